@@ -1,0 +1,27 @@
+"""flm_exu: a study package for a single flexible-link manipulator.
+
+Three models of the same hub-driven flexible link, run on one parameter object and one input:
+``amm`` (assumed modes, analytic), ``cms`` (Craig-Bampton floating frame, Exudyn) and ``ancf``
+(nonlinear ANCF cable elements, Exudyn).
+
+>>> from flm_exu import LinkParams, BangBang, simulate
+>>> p = LinkParams.from_preset("paper_table1")
+>>> r = simulate("amm", p, BangBang(), t_end=1.0)
+"""
+
+from importlib import metadata as _metadata
+
+from .drives import BangBang, CallableMotion, Drive, PrescribedMotion, SpinUp, TabulatedTorque, TorqueDrive
+from .params import LinkParams, available_presets
+from .registry import MODELS, natural_frequencies, simulate
+from .results import EnergyRecord, SimulationError, SimulationResult
+
+try:
+    __version__ = _metadata.version("flm_exu")
+except _metadata.PackageNotFoundError:  # pragma: no cover - running from a bare checkout
+    __version__ = "0+unknown"
+
+__all__ = ["LinkParams", "available_presets", "BangBang", "TabulatedTorque", "SpinUp",
+           "CallableMotion", "Drive", "TorqueDrive", "PrescribedMotion", "simulate",
+           "natural_frequencies", "MODELS", "SimulationResult", "EnergyRecord",
+           "SimulationError", "__version__"]
