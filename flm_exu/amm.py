@@ -240,6 +240,13 @@ def build_system(params: LinkParams, settings: AMMSettings) -> AMMSystem:
     inertia = p.hub_inertia + integrals.link_inertia
     if p.rigid_joint:
         inertia += p.reflected_rotor_inertia
+    # the hub angle's own inertia once the modes are accounted for: zero for a massless hub,
+    # where θ would be a constraint rather than a degree of freedom
+    schur = inertia - integrals.coupling @ np.linalg.solve(integrals.mass, integrals.coupling)
+    if not schur > 1e-9 * inertia:
+        raise ValueError(f"LinkParams.hub_inertia = {p.hub_inertia:g} kg m^2 leaves the hub "
+                         f"without inertia of its own in the amm model; use hub_inertia "
+                         f"(+ G^2 rotor_inertia for a rigid joint) > 0")
     return AMMSystem(params=p, settings=settings, mass=integrals.mass,
                      mass_centrifugal=centrifugal, coupling=integrals.coupling,
                      stiffness=integrals.stiffness, damping=beta * integrals.stiffness,
@@ -253,113 +260,92 @@ def build_system(params: LinkParams, settings: AMMSettings) -> AMMSystem:
 # Rotor coordinate index 0 (the hub itself for a rigid joint); hub index h; modes from h+1.
 # ``consts`` = (I0, Jr, Ks, G, c_b, T_s, has_rotor)
 # ------------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
-def _cholesky_solve(A, rhs, o, L, tmp, out):
-    """Solve A[o:, o:] x = rhs[o:] into out[o:] for a small SPD block (Cholesky in L)."""
-    n = A.shape[0]
-    for j in range(o, n):
-        s = A[j, j]
-        for k in range(o, j):
-            s -= L[j, k] * L[j, k]
-        L[j, j] = math.sqrt(s)
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(o, j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / L[j, j]
-    for i in range(o, n):
-        s = rhs[i]
-        for k in range(o, i):
-            s -= L[i, k] * tmp[k]
-        tmp[i] = s / L[i, i]
-    for i in range(n - 1, o - 1, -1):
-        s = tmp[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * out[k]
-        out[i] = s / L[i, i]
-
-
 def _workspace(nq: int, n: int):
     """Scratch arrays of the kernels, allocated once per run (the kernels allocate nothing)."""
-    dyn = (np.zeros((nq, nq)), np.zeros(nq), np.zeros((nq, nq)), np.zeros(nq), np.zeros(nq),
-           np.zeros(n), np.zeros(n))
+    dyn = (np.zeros(nq), np.zeros(n))
     rk = tuple(np.zeros(2 * nq + 2) for _ in range(6))
     return dyn, rk
 
 
 @njit(cache=True, inline="always")
 def _dynamics(y, u, stick, slip_sign, mats, consts, ws):
-    """Accelerations (into ws[4]); returns friction torque (motor side), input and dissipated power.
+    """Accelerations (into ws[0]); returns friction torque (motor side), input and dissipated power.
 
     ``stick``: the rotor is held by stiction (its rate is zero and stays zero); otherwise the
-    rotor slips with kinetic friction −T_s·slip_sign.
+    rotor slips with kinetic friction −T_s·slip_sign. The mass matrix [[m(δ), bᵀ], [b, M]]
+    is solved by block elimination with the constant M⁻¹ and g = M⁻¹b precomputed: only the
+    scalar m(δ) − bᵀg changes with the state (a rotor row, if any, is uncoupled in the mass).
     """
-    Md, Mc, b, K, C = mats
-    M, F, L, tmp, qdd, mcd, mcv = ws
+    Md, Mc, b, K, C, Minv, g = mats
+    qdd, fd = ws
     I0, Jr, Ks, G, cb, Ts = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
+    bg = consts[7]
     n = Md.shape[0]
     h = 1 if consts[6] > 0.5 else 0
     d0 = h + 1
     nq = d0 + n
     th_d = y[nq + h]
-    for i in range(n):
-        a = 0.0
-        c = 0.0
-        for j in range(n):
-            a += Mc[i, j] * y[d0 + j]
-            c += Mc[i, j] * y[nq + d0 + j]
-        mcd[i] = a
-        mcv[i] = c
     dmd = 0.0
     dmv = 0.0
     p_struct = 0.0
+    gf = 0.0
     for i in range(n):
-        dmd += y[d0 + i] * mcd[i]
-        dmv += y[d0 + i] * mcv[i]
-        M[h, d0 + i] = b[i]
-        M[d0 + i, h] = b[i]
+        a = 0.0
+        c = 0.0
         ks = 0.0
         cs = 0.0
         for j in range(n):
-            M[d0 + i, d0 + j] = Md[i, j]
+            a += Mc[i, j] * y[d0 + j]
+            c += Mc[i, j] * y[nq + d0 + j]
             ks += K[i, j] * y[d0 + j]
             cs += C[i, j] * y[nq + d0 + j]
-        F[d0 + i] = th_d * th_d * mcd[i] - ks - cs
+        dmd += y[d0 + i] * a
+        dmv += y[d0 + i] * c
+        fd[i] = th_d * th_d * a - ks - cs
+        gf += g[i] * fd[i]
         p_struct += y[nq + d0 + i] * cs
-    M[h, h] = I0 + dmd
-    F[h] = -2.0 * th_d * dmv
-    if h == 1:
-        for i in range(1, nq):
-            M[0, i] = 0.0
-            M[i, 0] = 0.0
-        M[0, 0] = Jr
-        spring = Ks * (y[0] - y[1])
-        F[0] = -spring
-        F[1] += spring
+    schur = I0 + dmd - bg
+    f_hub = -2.0 * th_d * dmv
     motor_rate = G * y[nq]
     drive = u - cb * motor_rate          # motor-side torque on the rotor, friction aside
-    if stick:
-        qdd[0] = 0.0
-        _cholesky_solve(M, F, 1, L, tmp, qdd)
-        s = -F[0]
-        for i in range(1, nq):
-            s += M[0, i] * qdd[i]
-        friction = s / G - drive
+    if h == 1:
+        spring = Ks * (y[0] - y[1])
+        f_hub += spring
+        if stick:
+            qdd[0] = 0.0
+            friction = spring / G - drive
+        else:
+            friction = -Ts * slip_sign
+            qdd[0] = (G * (drive + friction) - spring) / Jr
+        th_dd = (f_hub - gf) / schur
+    elif stick:
+        th_dd = 0.0
+        friction = -f_hub / G - drive
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += Minv[i, j] * fd[j]
+            friction += b[i] * s / G
     else:
         friction = -Ts * slip_sign
-        F[0] += G * (drive + friction)
-        _cholesky_solve(M, F, 0, L, tmp, qdd)
+        th_dd = (f_hub + G * (drive + friction) - gf) / schur
+    qdd[h] = th_dd
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += Minv[i, j] * fd[j]
+        qdd[d0 + i] = s - g[i] * th_dd
     p_in = u * motor_rate
     p_diss = -friction * motor_rate + cb * motor_rate * motor_rate + p_struct
     return friction, p_in, p_diss
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _derivative(y, u, stick, slip_sign, mats, consts, ws, dy):
     """dy/dt of y = [q, q̇, E_diss, W_in] (into dy)."""
     nq = (y.shape[0] - 2) // 2
     _, p_in, p_diss = _dynamics(y, u, stick, slip_sign, mats, consts, ws)
-    qdd = ws[4]
+    qdd = ws[0]
     for i in range(nq):
         dy[i] = y[nq + i]
         dy[nq + i] = qdd[i]
@@ -527,7 +513,7 @@ def _output_dynamics(Y, stuck, u, mats, consts, ws):
         rate = Y[i, nq]
         sign = 1.0 if rate > 0.0 else (-1.0 if rate < 0.0 else 0.0)
         friction[i], _, _ = _dynamics(Y[i], u[i], stuck[i], sign, mats, consts, ws)
-        qdd[i] = ws[4]
+        qdd[i] = ws[0]
     return qdd, friction
 
 
@@ -604,15 +590,18 @@ def _torque_segments(drive: TorqueDrive, knots: np.ndarray) -> tuple[np.ndarray,
 
 
 def _mats(system: AMMSystem) -> tuple:
+    inverse = np.linalg.inv(system.mass)
+    inverse = 0.5 * (inverse + inverse.T)
     return (system.mass, system.mass_centrifugal, system.coupling, system.stiffness,
-            system.damping)
+            system.damping, inverse, inverse @ system.coupling)
 
 
 def _consts(system: AMMSystem) -> np.ndarray:
     p = system.params
+    g = np.linalg.solve(system.mass, system.coupling)
     return np.array([system.hub_side_inertia, system.rotor_inertia, p.joint_stiffness or 0.0,
                      p.gear_ratio, p.bearing_damping, p.friction_torque,
-                     1.0 if system.has_rotor else 0.0])
+                     1.0 if system.has_rotor else 0.0, system.coupling @ g])
 
 
 def _step_size(system: AMMSystem, settings: AMMSettings) -> float:

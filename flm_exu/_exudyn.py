@@ -1,0 +1,675 @@
+r"""Everything that imports Exudyn, shared by the two Exudyn models (``ancf`` and ``cms``).
+
+The two models differ in their link (ANCF cable elements on a planar hub node, or a
+floating-frame reduced-order body on a 3D frame node) but share the drive train, the solver
+set-up, the failure checks and the energy bookkeeping. This module works on *rotation
+coordinates*: a node number and the index of the hub's rotation about the z axis inside it
+(coordinate 2 of a ``NodeRigidBody2D``; the z rotation of a ``NodeRigidBodyRxyz`` frame node).
+
+Drive train (DESIGN.md conventions, the same equations as :mod:`flm_exu.amm`)
+-----------------------------------------------------------------------------
+The rotor is modelled at the gearbox output: its coordinate is φ (the rotor itself turns by
+α = G φ), its inertia is G² I_r, the motor torque appears there as G u, the Coulomb friction
+as G T_f and the bearing damping as G² c_b. With a joint spring the rotor is its own 1-DOF body
+(``Node1D`` + ``ObjectRotationalMass1D``) coupled to the hub coordinate by a
+``CoordinateSpringDamper`` K_s. With a rigid joint there is no rotor body: the caller gives its
+hub body the inertia :func:`hub_body_inertia` (I_h + G² I_r) and the loads act on the hub
+coordinate. A prescribed motion (``drive.prescribed``) bypasses rotor, spring and bearing (an
+ideal drive, as in the AMM): a ``CoordinateConstraint`` with an offset user function holds the
+hub on θ(t), and the torque the drive applies is −λ, the negative constraint force.
+
+Motor torque, sampled on the step grid
+--------------------------------------
+The torque is a ``LoadCoordinate`` whose value a ``preStepUserFunction`` sets once per step.
+Exudyn 1.13.6 calls it with the step's *end* time t_{k+1} (measured: a load user function is
+also only ever evaluated at t_{k+1}, 7.6 calls per step, with bit-identical results), so the
+implicit integrators see the sample u_k at every grid point t_k — the trapezoidal rule thus
+integrates the piecewise-linear interpolant of the samples. The time is rounded to the grid
+(k = round(t/dt)) because accumulated time drifts by 1e-16 per step, and at a jump of the drive
+the sample is the mean ½(u(t_k⁻) + u(t_k⁺)): the interpolant is then a ramp centred on the jump,
+with the exact impulse and the exact first moment (no dt/2 delay). That is why the drive's
+breakpoints must lie on the step grid (:func:`check_time_step`). One Python call per step, with
+Python kept out of the Newton loop; it works for any ``TorqueDrive``.
+
+Energies consistent with the integrator
+---------------------------------------
+Sensors are written every step (``solution.sensors.writePeriod = dt``; Exudyn's default is
+0.01 s). The work of a force F on its coordinate q, and so the input work and the dissipation of
+friction and bearing, is integrated as Σ ½(F_k + F_{k+1})(q_{k+1} − q_k): the trapezoidal rule
+(Newmark γ = ½, β = ¼) satisfies exactly this discrete energy balance, so with it the residual
+of the energy balance measures the Newton tolerance and the nonlinear terms only. Generalized-α
+with ρ∞ < 1 adds numerical dissipation in the high modes that no sensor sees; it shows up in
+the residual.
+
+Solver (measured on this machine, see the ANCF prototype notes)
+--------------------------------------------------------------
+Exudyn's default absolute Newton tolerance (1e-10) is below the round-off floor of a stiff
+slender link: the adaptive step then shrinks silently to 1e-7 s and a 1 s run takes minutes while
+``SolveDynamic`` reports success. :func:`solver_settings` therefore takes tolerances from the
+model (scaled to its force level), switches the adaptive step *off* (a Newton failure then stops
+the run at once with ``exudyn.SolverError`` instead of crawling), uses the ``EigenSparse`` linear
+solver, and :func:`run_dynamic` checks the step and Newton counters after every run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+import exudyn as exu
+from exudyn.itemInterface import (CoordinateConstraint, CoordinateSpringDamper,
+                                  CoordinateSpringDamperExt, LoadCoordinate, MarkerBodyPosition,
+                                  MarkerNodeCoordinate, Node1D, NodeGenericData, NodePointGround,
+                                  ObjectGround, ObjectRotationalMass1D, SensorLoad, SensorNode,
+                                  SensorObject, SensorUserFunction)
+
+from .drives import Drive, PrescribedMotion, TorqueDrive
+from .params import LinkParams
+
+__all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "RunStatus", "new_system",
+           "hub_body_inertia", "add_drive", "check_time_step", "solver_settings", "run_dynamic",
+           "sensor_data", "work_integral", "drive_histories", "add_user_sensor",
+           "eigenfrequencies"]
+
+OV = exu.OutputVariableType
+
+#: integrator names of the settings dataclasses → Exudyn solver types
+INTEGRATORS = {"generalized_alpha": exu.DynamicSolverType.GeneralizedAlpha,
+               "trapezoidal": exu.DynamicSolverType.TrapezoidalIndex2}
+
+#: relative time below which two instants are the same grid point
+_GRID_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class Ground:
+    """Ground items every model needs.
+
+    Attributes
+    ----------
+    object : int
+        ``ObjectGround`` at the origin.
+    node : int
+        ``NodePointGround`` at the origin.
+    coordinate_marker : int
+        ``MarkerNodeCoordinate`` on the ground node: the fixed "zero" coordinate that friction,
+        bearing and prescribed-motion connectors act against.
+    position_marker : int
+        ``MarkerBodyPosition`` of the ground object at the origin (for the hub's pivot joint).
+    """
+
+    object: int
+    node: int
+    coordinate_marker: int
+    position_marker: int
+
+
+def new_system() -> tuple[Any, Any, Ground]:
+    """A fresh ``SystemContainer``, its ``MainSystem`` and the ground items.
+
+    Keep the returned container alive as long as the system is used.
+
+    Returns
+    -------
+    SC : exudyn.SystemContainer
+    mbs : exudyn.MainSystem
+    ground : Ground
+    """
+    SC = exu.SystemContainer()
+    mbs = SC.AddSystem()
+    o = mbs.AddObject(ObjectGround(referencePosition=[0.0, 0.0, 0.0]))
+    n = mbs.AddNode(NodePointGround(referenceCoordinates=[0.0, 0.0, 0.0]))
+    mc = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
+    mp = mbs.AddMarker(MarkerBodyPosition(bodyNumber=o, localPosition=[0.0, 0.0, 0.0]))
+    return SC, mbs, Ground(object=o, node=n, coordinate_marker=mc, position_marker=mp)
+
+
+def hub_body_inertia(params: LinkParams) -> float:
+    """Inertia the model must give its hub body about the rotation axis [kg m²].
+
+    I_h, plus the reflected rotor inertia G² I_r for a rigid joint (rotor and hub are then one
+    body, and :func:`add_drive` adds no rotor body).
+    """
+    extra = params.reflected_rotor_inertia if params.rigid_joint else 0.0
+    return params.hub_inertia + extra
+
+
+@dataclass
+class DriveParts:
+    """The Exudyn items :func:`add_drive` created, and what is needed to read them back.
+
+    Attributes
+    ----------
+    kind : {"torque", "prescribed", "none"}
+        Motor torque, prescribed hub motion, or nothing (linearised model for eigenvalues).
+    hub_node, hub_coordinate : int
+        The hub's node and the index of its rotation coordinate.
+    hub_marker : int
+        ``MarkerNodeCoordinate`` on the hub rotation.
+    drive_node, drive_coordinate, drive_marker : int
+        Where torque, friction and bearing act: the rotor (gearbox output angle φ) with a joint
+        spring, the hub otherwise.
+    rotor_node : int or None
+        ``Node1D`` of the rotor (joint spring only).
+    spring, friction, bearing, load, constraint : int or None
+        Object / load numbers of the joint spring, friction connector, bearing damper, torque
+        load and prescribed-motion constraint (None when absent).
+    sensors : dict
+        Sensor numbers by name: ``hub`` (coordinates), ``hub_t`` (velocities), ``hub_tt``
+        (accelerations), ``rotor``, ``rotor_t``, ``spring``, ``friction``, ``bearing``, ``load``,
+        ``constraint`` (those that apply).
+    dt : float
+        Step the torque samples are taken on [s].
+    pre_step : callable or None
+        The installed ``preStepUserFunction`` (``pre_step(mbs, t) -> True``). A model that needs
+        its own pre-step function must call this one from it.
+    keep_alive : list
+        User functions referenced by the system (must outlive it).
+    """
+
+    kind: str
+    params: LinkParams
+    hub_node: int
+    hub_coordinate: int
+    hub_marker: int
+    drive_node: int
+    drive_coordinate: int
+    drive_marker: int
+    rotor_node: int | None = None
+    spring: int | None = None
+    friction: int | None = None
+    bearing: int | None = None
+    load: int | None = None
+    constraint: int | None = None
+    sensors: dict = field(default_factory=dict)
+    dt: float = 0.0
+    pre_step: Callable | None = None
+    keep_alive: list = field(default_factory=list)
+
+    @property
+    def drive_inertia(self) -> float:
+        """Inertia at the drive coordinate's own body [kg m²] (rotor, or the whole rigid system)."""
+        p = self.params
+        return p.reflected_rotor_inertia if self.rotor_node is not None else p.rigid_inertia
+
+
+def sampled_torque(drive: TorqueDrive, t_k: float, dt: float) -> float:
+    """The grid sample u_k of a torque drive at t_k [N m]: ½(u(t_k⁻) + u(t_k⁺)).
+
+    Equal to u(t_k) where u is continuous, the mean of both sides at a jump.
+    """
+    eps = 1e-6 * dt
+    return 0.5 * (float(drive.torque(t_k - eps)) + float(drive.torque(t_k + eps)))
+
+
+def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: LinkParams,
+              drive: Drive | None, dt: float, *, stick_deflection: float = 1e-5,
+              linear: bool = False) -> DriveParts:
+    """Add rotor, joint spring, motor torque, bearing friction and damping (or a prescribed
+    hub motion) to a system whose hub rotation is coordinate ``hub_coordinate`` of ``hub_node``.
+
+    Parameters
+    ----------
+    mbs : exudyn.MainSystem
+        The system (not yet assembled).
+    ground : Ground
+        From :func:`new_system`.
+    hub_node, hub_coordinate : int
+        Hub node and the index of its rotation coordinate (2 for ``NodeRigidBody2D``).
+        The hub body must have the inertia :func:`hub_body_inertia` (``params``).
+    params : LinkParams
+        Uses gear_ratio G, rotor_inertia I_r [kg m²], joint_stiffness K_s [N m/rad],
+        friction_torque T_f [N m], bearing_damping c_b [N m s/rad].
+    drive : Drive or None
+        A ``TorqueDrive`` (torque G u on the drive coordinate), a ``PrescribedMotion``
+        (hub follows θ(t)), or None for no input.
+    dt : float
+        Time step [s]; the torque is sampled at k·dt (see the module docstring).
+    stick_deflection : float
+        Bristle deflection of the friction model at full friction torque [rad at the gearbox
+        output], > 0: sticking stiffness k = G T_f / stick_deflection, sticking damping
+        2 √(k J) with J the inertia of the drive coordinate's body.
+    linear : bool
+        Leave out friction, bearing damping and the input (for linearised eigenfrequencies:
+        undamped, slip-free rest).
+
+    Returns
+    -------
+    DriveParts
+    """
+    p = params
+    G = p.gear_ratio
+    hub_marker = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=hub_node, coordinate=hub_coordinate))
+    prescribed = drive is not None and drive.prescribed and not linear
+    parts = DriveParts(kind="none" if (drive is None or linear) else
+                       ("prescribed" if prescribed else "torque"),
+                       params=p, hub_node=hub_node, hub_coordinate=hub_coordinate,
+                       hub_marker=hub_marker, drive_node=hub_node,
+                       drive_coordinate=hub_coordinate, drive_marker=hub_marker, dt=float(dt))
+    S = parts.sensors
+    S["hub"] = mbs.AddSensor(SensorNode(nodeNumber=hub_node, storeInternal=True,
+                                        outputVariableType=OV.Coordinates))
+    S["hub_t"] = mbs.AddSensor(SensorNode(nodeNumber=hub_node, storeInternal=True,
+                                          outputVariableType=OV.Coordinates_t))
+
+    if prescribed:
+        assert isinstance(drive, PrescribedMotion)
+
+        def offset(mbs, t, itemNumber, lOffset):
+            return float(drive.angle(t))
+
+        def offset_t(mbs, t, itemNumber, lOffset):
+            return float(drive.rate(t))
+
+        parts.keep_alive += [offset, offset_t]
+        parts.constraint = mbs.AddObject(CoordinateConstraint(
+            markerNumbers=[ground.coordinate_marker, hub_marker],
+            offsetUserFunction=offset, offsetUserFunction_t=offset_t))
+        S["constraint"] = mbs.AddSensor(SensorObject(objectNumber=parts.constraint,
+                                                     storeInternal=True,
+                                                     outputVariableType=OV.Force))
+        return parts
+
+    if not p.rigid_joint:
+        rotor = mbs.AddNode(Node1D(referenceCoordinates=[0.0], initialCoordinates=[0.0],
+                                   initialVelocities=[0.0]))
+        mbs.AddObject(ObjectRotationalMass1D(nodeNumber=rotor, inertia=p.reflected_rotor_inertia))
+        rotor_marker = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=rotor, coordinate=0))
+        # force output K (theta - phi): the torque on the hub is -Force
+        parts.spring = mbs.AddObject(CoordinateSpringDamper(
+            markerNumbers=[rotor_marker, hub_marker], stiffness=p.joint_stiffness, damping=0.0))
+        parts.rotor_node, parts.drive_node, parts.drive_coordinate = rotor, rotor, 0
+        parts.drive_marker = rotor_marker
+        S["rotor"] = mbs.AddSensor(SensorNode(nodeNumber=rotor, storeInternal=True,
+                                              outputVariableType=OV.Coordinates))
+        S["rotor_t"] = mbs.AddSensor(SensorNode(nodeNumber=rotor, storeInternal=True,
+                                                outputVariableType=OV.Coordinates_t))
+        S["spring"] = mbs.AddSensor(SensorObject(objectNumber=parts.spring, storeInternal=True,
+                                                 outputVariableType=OV.Force))
+    elif parts.kind == "torque":
+        # the transmitted torque of a rigid joint needs the hub acceleration (rotor inertia)
+        S["hub_tt"] = mbs.AddSensor(SensorNode(nodeNumber=hub_node, storeInternal=True,
+                                               outputVariableType=OV.Coordinates_tt))
+    if linear or drive is None:
+        return parts
+
+    if p.bearing_damping > 0:
+        # force output G^2 c_b phi_dot: the torque on the drive coordinate is -Force
+        parts.bearing = mbs.AddObject(CoordinateSpringDamper(
+            markerNumbers=[ground.coordinate_marker, parts.drive_marker], stiffness=0.0,
+            damping=G**2 * p.bearing_damping))
+        S["bearing"] = mbs.AddSensor(SensorObject(objectNumber=parts.bearing, storeInternal=True,
+                                                  outputVariableType=OV.Force))
+    if p.friction_torque > 0:
+        if not stick_deflection > 0:
+            raise ValueError(f"stick_deflection = {stick_deflection!r} is out of range: valid "
+                             f"range is (0, inf) rad")
+        f_c = G * p.friction_torque
+        k_st = f_c / stick_deflection
+        data = mbs.AddNode(NodeGenericData(numberOfDataCoordinates=3,
+                                           initialCoordinates=[0.0, 0.0, 0.0]))
+        # bristle model (frictionProportionalZone = 0): stick/slip switched in PostNewton;
+        # the stiction (breakaway) torque equals the Coulomb torque (staticFrictionOffset 0)
+        parts.friction = mbs.AddObject(CoordinateSpringDamperExt(
+            markerNumbers=[ground.coordinate_marker, parts.drive_marker], nodeNumber=data,
+            dynamicFrictionForce=f_c, staticFrictionOffsetForce=0.0,
+            stickingStiffness=k_st, stickingDamping=2.0 * math.sqrt(k_st * parts.drive_inertia),
+            frictionProportionalZone=0.0))
+        S["friction"] = mbs.AddSensor(SensorObject(objectNumber=parts.friction,
+                                                   storeInternal=True,
+                                                   outputVariableType=OV.Force))
+
+    assert isinstance(drive, TorqueDrive)
+    dt = float(dt)
+    parts.load = mbs.AddLoad(LoadCoordinate(markerNumber=parts.drive_marker,
+                                            load=G * sampled_torque(drive, 0.0, dt)))
+    S["load"] = mbs.AddSensor(SensorLoad(loadNumber=parts.load, storeInternal=True))
+    load = parts.load
+
+    def pre_step(mbs, t):
+        # t is the end time t_{k+1} of the step about to be solved (Exudyn 1.13.6)
+        mbs.SetLoadParameter(load, "load", G * sampled_torque(drive, round(t / dt) * dt, dt))
+        return True
+
+    parts.pre_step = pre_step
+    parts.keep_alive.append(pre_step)
+    mbs.SetPreStepUserFunction(pre_step)
+    return parts
+
+
+def add_user_sensor(mbs, function: Callable) -> int:
+    """A ``SensorUserFunction`` (stored internally) calling ``function(mbs, t, configuration)``.
+
+    ``function`` returns a list of floats; it is evaluated at every written step.
+    """
+    def uf(mbs, t, sensorNumbers, factors, configuration):
+        return function(mbs, t, configuration)
+
+    return mbs.AddSensor(SensorUserFunction(sensorNumbers=[], storeInternal=True,
+                                            sensorUserFunction=uf))
+
+
+def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
+                    f_max: float | None = None, steps_per_period: float = 20.0) -> int:
+    """Validate a fixed time step against the run and the drive; return the number of steps.
+
+    Parameters
+    ----------
+    owner : str
+        Name used in error messages (e.g. ``"ANCFSettings.dt"``).
+    dt : float
+        Time step [s].
+    drive : Drive
+        Its breakpoints must be multiples of ``dt`` (the torque is sampled on the grid).
+    t_end : float
+        End time [s]; must be a multiple of ``dt``.
+    f_max : float, optional
+        Highest frequency the run must resolve [Hz]: dt ≤ 1 / (steps_per_period f_max).
+    steps_per_period : float
+        Steps per period of ``f_max`` required.
+
+    Raises
+    ------
+    ValueError
+        Naming the step, the limit it broke, and a valid value.
+    """
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) \
+            or dt <= 0:
+        raise ValueError(f"{owner} = {dt!r} is out of range: valid range is (0, inf) s")
+    n = int(round(t_end / dt))
+    if n < 1 or abs(n * dt - t_end) > _GRID_EPS * max(1.0, t_end) + 1e-6 * dt:
+        raise ValueError(f"{owner} = {dt:g} s does not divide t_end = {t_end:g} s into whole "
+                         f"steps; use e.g. dt = {t_end / max(1, math.ceil(t_end / dt)):.6g} s")
+    for b in drive.breakpoints(t_end):
+        k = round(b / dt)
+        if abs(k * dt - b) > 1e-6 * dt:
+            raise ValueError(f"{owner} = {dt:g} s does not resolve the drive: its breakpoint at "
+                             f"t = {b:g} s is not on the step grid; use a dt that divides all "
+                             f"breakpoints {list(np.round(drive.breakpoints(t_end), 12))} s")
+    if f_max is not None and dt > 1.0 / (steps_per_period * f_max):
+        raise ValueError(f"{owner} = {dt:g} s is too large: it must resolve the first flexible "
+                         f"mode ({f_max:.4g} Hz) with at least {steps_per_period:g} steps per "
+                         f"period, i.e. dt <= {1.0 / (steps_per_period * f_max):.3g} s")
+    return n
+
+
+def solver_settings(dt: float, t_end: float, *, integrator: str = "generalized_alpha",
+                    spectral_radius: float = 0.8, relative_tolerance: float = 1e-6,
+                    absolute_tolerance: float = 1e-6, modified_newton: bool = True,
+                    max_newton_iterations: int = 25, sparse: bool = True,
+                    adaptive_step: bool = False, discontinuous_tolerance: float = 1e-6,
+                    discontinuous_iterations: int = 20):
+    """Exudyn ``SimulationSettings`` for a fixed-step implicit run, and the solver type.
+
+    Parameters
+    ----------
+    dt, t_end : float
+        Step and end time [s]; the run has round(t_end/dt) steps.
+    integrator : {"generalized_alpha", "trapezoidal"}
+        Generalized-α (with ``spectral_radius`` ρ∞ ∈ [0, 1]; 1 is the trapezoidal rule) or
+        Exudyn's ``TrapezoidalIndex2`` (energy-conserving, index-2 constraints).
+    relative_tolerance, absolute_tolerance : float
+        Newton tolerances; the absolute one is in the units of the residual (force) and must
+        lie above the problem's round-off floor (Exudyn's 1e-10 does not, for a stiff link).
+    modified_newton : bool
+        Reuse the Jacobian across steps (much cheaper; for very stiff links it can accept a
+        wrong solution with a loose absolute tolerance, use full Newton there).
+    sparse : bool
+        ``EigenSparse`` linear solver (else ``EXUdense``, faster only below ~40 coordinates).
+    adaptive_step : bool
+        Let Exudyn halve the step after a Newton failure. Off by default: a failure then stops
+        the run at once and :func:`run_dynamic` says what to change.
+    discontinuous_tolerance, discontinuous_iterations
+        Tolerance [force units] and iteration limit of the stick/slip (PostNewton) loop;
+        Exudyn's default tolerance is 1, which accepts switches without iterating.
+
+    Returns
+    -------
+    settings : exudyn.SimulationSettings
+    solver_type : exudyn.DynamicSolverType
+    """
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator = {integrator!r}; valid: {', '.join(INTEGRATORS)}")
+    s = exu.SimulationSettings()
+    ti = s.timeIntegration
+    ti.numberOfSteps = int(round(t_end / dt))
+    ti.endTime = float(t_end)
+    ti.startTime = 0.0
+    ti.verboseMode = 0
+    ti.adaptiveStep = bool(adaptive_step)
+    ti.automaticStepSize = bool(adaptive_step)
+    ti.generalizedAlpha.spectralRadius = float(spectral_radius)
+    ti.newton.relativeTolerance = float(relative_tolerance)
+    ti.newton.absoluteTolerance = float(absolute_tolerance)
+    ti.newton.useModifiedNewton = bool(modified_newton)
+    ti.newton.maxIterations = int(max_newton_iterations)
+    ti.discontinuous.iterationTolerance = float(discontinuous_tolerance)
+    ti.discontinuous.maxIterations = int(discontinuous_iterations)
+    s.linearSolver.solverType = (exu.LinearSolverType.EigenSparse if sparse
+                                 else exu.LinearSolverType.EXUdense)
+    s.solution.file.write = False
+    s.solution.sensors.writePeriod = float(dt)
+    s.show.statistics = False
+    s.show.computationTime = False
+    return s, INTEGRATORS[integrator]
+
+
+@dataclass
+class RunStatus:
+    """Outcome of :func:`run_dynamic`.
+
+    Attributes
+    ----------
+    ok : bool
+    message : str
+        "ok (…counters…)" or what failed and what to change.
+    wall_time : float
+        Wall-clock time of ``SolveDynamic`` [s].
+    stats : dict
+        Exudyn's counters: steps, newton_iterations, jacobian_updates,
+        discontinuous_iterations, reached_time.
+    """
+
+    ok: bool
+    message: str
+    wall_time: float
+    stats: dict
+
+    def __iter__(self):  # allows ``ok, message = run_dynamic(...)[:2]``-style unpacking
+        return iter((self.ok, self.message, self.wall_time, self.stats))
+
+
+def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
+                max_newton_per_step: float = 12.0, check: Callable | None = None) -> RunStatus:
+    """Run ``SolveDynamic`` and check that it really did what was asked.
+
+    A run fails when Exudyn raises ``exudyn.SolverError``, when fewer (or more: silent step
+    reduction) steps than planned were taken, when the end time was not reached, when Newton
+    needed more than ``max_newton_per_step`` iterations per step on average, or when the system
+    state is not finite.
+
+    Parameters
+    ----------
+    mbs : exudyn.MainSystem
+        Assembled system.
+    settings, solver_type
+        From :func:`solver_settings`.
+    owner : str
+        Name of the model's settings class, used in the advice ("raise ANCFSettings.…").
+    max_newton_per_step : float
+        Average Newton iterations per step above which the run counts as failed.
+    check : callable, optional
+        ``check() -> str`` returning an extra failure reason ("" when fine).
+
+    Returns
+    -------
+    RunStatus
+    """
+    ti = settings.timeIntegration
+    planned = int(ti.numberOfSteps)
+    t_end = float(ti.endTime)
+    error = ""
+    start = time.perf_counter()
+    try:
+        mbs.SolveDynamic(settings, solverType=solver_type)
+    except exu.SolverError as exc:
+        error = str(exc) or "SolveDynamic terminated"
+    wall = time.perf_counter() - start
+    it = mbs.sys["dynamicSolver"].it
+    steps = int(it.currentStepIndex) - 1
+    stats = {"steps": steps, "planned_steps": planned,
+             "newton_iterations": int(it.newtonStepsCount),
+             "jacobian_updates": int(it.newtonJacobiCount),
+             "discontinuous_iterations": int(it.discontinuousIterationsCount),
+             "reached_time": float(it.currentTime)}
+    advice = (f"reduce {owner}.dt, or loosen the Newton tolerances (absolute_tolerance must lie "
+              f"above the residual's round-off floor), or use full Newton "
+              f"({owner}.newton='full')")
+    dt = t_end / planned
+    if error:
+        return RunStatus(False, f"Newton did not converge at t = {it.currentTime:.6g} s "
+                                f"(Exudyn: {error}); {advice}", wall, stats)
+    reached = abs(float(it.currentTime) - t_end) <= 1e-6 * dt + 1e-12 * t_end
+    if not reached or steps != planned:
+        return RunStatus(False, f"the solver took {steps} steps to t = {it.currentTime:.6g} s "
+                                f"instead of {planned} steps to {t_end:g} s (the step was "
+                                f"reduced); {advice}", wall, stats)
+    if it.newtonStepsCount > max_newton_per_step * planned:
+        return RunStatus(False, f"{it.newtonStepsCount / planned:.1f} Newton iterations per "
+                                f"step (limit {max_newton_per_step:g}); {advice}", wall, stats)
+    state = np.asarray(mbs.systemData.GetODE2Coordinates())
+    if not np.all(np.isfinite(state)):
+        return RunStatus(False, f"non-finite coordinates at the end of the run; {advice}",
+                         wall, stats)
+    if check is not None:
+        reason = check()
+        if reason:
+            return RunStatus(False, reason, wall, stats)
+    per_step = it.newtonStepsCount / max(planned, 1)
+    return RunStatus(True, f"ok ({steps} steps, {per_step:.2f} Newton iterations/step, "
+                           f"{it.newtonJacobiCount} Jacobians, "
+                           f"{it.discontinuousIterationsCount} stick/slip iterations)",
+                     wall, stats)
+
+
+def sensor_data(mbs, sensor: int, column: int | None = None, n_rows: int | None = None
+                ) -> np.ndarray:
+    """Stored values of a sensor, without the time column.
+
+    Parameters
+    ----------
+    sensor : int
+        Sensor number (created with ``storeInternal=True``).
+    column : int, optional
+        Return only this value column (0-based, time excluded).
+    n_rows : int, optional
+        Expected number of rows (steps + 1); the rows are checked, then cut to it.
+
+    Returns
+    -------
+    ndarray
+        (rows, values), or (rows,) with ``column``.
+    """
+    data = np.asarray(mbs.GetSensorStoredData(sensor), dtype=float)
+    if data.ndim == 1:
+        data = data.reshape(1, -1)
+    values = data[:, 1:]
+    if n_rows is not None:
+        if len(values) < n_rows:
+            raise RuntimeError(f"sensor {sensor} stored {len(values)} rows, expected {n_rows}; "
+                               f"solution.sensors.writePeriod must equal dt")
+        values = values[:n_rows]
+    return values[:, column] if column is not None else values
+
+
+def work_integral(force, coordinate) -> np.ndarray:
+    """Cumulative work Σ ½(F_k + F_{k+1})(q_{k+1} − q_k) [J] on the step grid, starting at 0.
+
+    The discrete work that the trapezoidal rule (Newmark γ = ½, β = ¼) balances exactly.
+    """
+    force = np.asarray(force, dtype=float)
+    coordinate = np.asarray(coordinate, dtype=float)
+    if force.size < 2:
+        return np.zeros(force.size)
+    return np.concatenate([[0.0], np.cumsum(0.5 * (force[1:] + force[:-1]) * np.diff(coordinate))])
+
+
+def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray]:
+    """Read the drive-train sensors into arrays on the step grid (n_rows = steps + 1).
+
+    Returns
+    -------
+    dict of ndarray
+        ``hub_angle`` θ [rad], ``hub_rate`` θ̇ [rad/s], ``rotor_angle`` α = G φ [rad] (motor
+        side; G θ for a rigid joint or a prescribed motion), ``rotor_rate`` α̇ [rad/s],
+        ``hub_torque`` [N m] (spring torque K_s(φ − θ); transmitted torque of a rigid joint
+        G u + G T_f − G² c_b θ̇ − G² I_r θ̈; −λ of a prescribed motion), ``applied_torque`` u [N m]
+        (motor side; the drive's torque τ at the hub for a prescribed motion),
+        ``friction_torque`` T_f [N m] (motor side, acting on the rotor), ``bearing_torque`` [N m]
+        (motor side), ``joint_energy`` ½ K_s(θ − φ)² [J], ``rotor_kinetic`` ½ G² I_r φ̇² [J] (0
+        for a rigid joint: it is in the hub body), ``friction_dissipated``,
+        ``bearing_dissipated``, ``input_work`` [J] (∫ u α̇ dt; ∫ τ θ̇ dt prescribed).
+    """
+    p, S, G = parts.params, parts.sensors, parts.params.gear_ratio
+    c = parts.hub_coordinate
+    hub = sensor_data(mbs, S["hub"], c, n_rows)
+    hub_t = sensor_data(mbs, S["hub_t"], c, n_rows)
+    zero = np.zeros(n_rows)
+    out = {"hub_angle": hub, "hub_rate": hub_t}
+    if parts.rotor_node is not None:
+        phi = sensor_data(mbs, S["rotor"], 0, n_rows)
+        phi_t = sensor_data(mbs, S["rotor_t"], 0, n_rows)
+        spring = sensor_data(mbs, S["spring"], 0, n_rows)      # K (theta - phi)
+        out["hub_torque"] = -spring
+        out["joint_energy"] = 0.5 * spring**2 / p.joint_stiffness
+        out["rotor_kinetic"] = 0.5 * p.reflected_rotor_inertia * phi_t**2
+    else:
+        phi, phi_t = hub, hub_t
+        out["joint_energy"] = zero.copy()
+        out["rotor_kinetic"] = zero.copy()
+    out["rotor_angle"], out["rotor_rate"] = G * phi, G * phi_t
+    fric = sensor_data(mbs, S["friction"], 0, n_rows) if "friction" in S else zero
+    bear = sensor_data(mbs, S["bearing"], 0, n_rows) if "bearing" in S else zero
+    out["friction_torque"] = -fric / G
+    out["bearing_torque"] = -bear / G
+    out["friction_dissipated"] = work_integral(fric, phi)
+    out["bearing_dissipated"] = work_integral(bear, phi)
+    if parts.kind == "prescribed":
+        tau = -sensor_data(mbs, S["constraint"], 0, n_rows)
+        out["hub_torque"] = tau
+        out["applied_torque"] = tau
+        out["input_work"] = work_integral(tau, hub)
+    elif parts.kind == "torque":
+        load = sensor_data(mbs, S["load"], 0, n_rows)           # G u
+        out["applied_torque"] = load / G
+        out["input_work"] = work_integral(load, phi)
+        if parts.rotor_node is None:
+            hub_tt = sensor_data(mbs, S["hub_tt"], c, n_rows)
+            out["hub_torque"] = load - fric - bear - p.reflected_rotor_inertia * hub_tt
+    else:
+        out["applied_torque"] = zero.copy()
+        out["input_work"] = zero.copy()
+        out.setdefault("hub_torque", zero.copy())
+    return out
+
+
+def eigenfrequencies(mbs, drop_below: float) -> np.ndarray:
+    """Undamped eigenfrequencies [Hz] of the assembled system about its initial state.
+
+    ``ComputeODE2Eigenvalues`` (dense, constraints removed by the SVD nullspace projection);
+    the rigid-body mode(s) are dropped by frequency: entries below ``drop_below`` [Hz] (use a
+    fraction of the expected first flexible frequency, not "drop the first", since a system
+    held by a constraint has no rigid mode).
+
+    Returns
+    -------
+    ndarray
+        Ascending frequencies above ``drop_below`` [Hz].
+    """
+    f, _ = mbs.ComputeODE2Eigenvalues(convert2Frequencies=True, useSparseSolver=False)
+    f = np.sort(np.real(np.asarray(f, dtype=complex)))
+    return f[f > drop_below]

@@ -1,0 +1,469 @@
+r"""Nonlinear ANCF cable finite-element model of the flexible link (``"ancf"``), in Exudyn.
+
+The fully nonlinear reference of the study (the paper's LS-DYNA model): large rotation and
+large deformation, axial and bending strain exact in the element's kinematics (so centrifugal
+stiffening is in), no modal truncation.
+
+Model (2D, x–y plane, no gravity)
+---------------------------------
+- Hub: ``NodeRigidBody2D`` + ``ObjectRigidBody2D`` of inertia I_h (+ G² I_r with a rigid joint),
+  pinned at the origin by a ``RevoluteJoint2D``; its rotation coordinate (index 2) is θ.
+- Drive train (rotor, joint spring, motor torque, bearing friction and damping, or a prescribed
+  hub motion): :func:`flm_exu._exudyn.add_drive`, the same code as the ``cms`` model.
+- Link: ``n_elements`` ``ObjectANCFCable2D`` (cubic Hermite position, nodal coordinates
+  x, y, x', y'), root clamped to the hub by a ``GenericJoint`` with constrained axes
+  [1,1,0,0,0,1] (position and in-plane rotation; more axes would be redundant).
+- Structural damping: Kelvin–Voigt, ``bendingDamping = β EI``, ``axialDamping = β EA`` with
+  β = :func:`flm_exu.beam_modes.kelvin_voigt_coefficient` — the same β as the AMM, so the first
+  flexible mode decays with ζ₁ = ``damping_ratio`` and mode i with ζᵢ = β ωᵢ / 2 (checked with
+  complex eigenvalues in the prototype: ζ = 0.0200, 0.0528, 0.0974 for ζ₁ = 0.02).
+- Payload: a ``MassPoint2D`` on the tip node; with ``payload_inertia > 0`` a rigid body (mass
+  and rotary inertia) clamped to the tip by a second ``GenericJoint``.
+
+Energies
+--------
+Kinetic: the cables' ``KineticEnergy`` (``GetObjectOutputBody``) + ½ J_hub θ̇² + rotor + payload;
+strain: the cables' ``PotentialEnergy``; joint: ½ K_s (θ − φ)². Dissipated: friction and bearing
+as the trapezoidal work of their connector torques, structural damping from the axial strain ε
+and curvature κ at 3 Gauss points per element, dD = Σ w (βEA Δε² + βEI Δκ²) / Δt per step —
+the trapezoidal rule's own discrete dissipation of a linear damper (Δq = Δt · mean rate).
+
+Accuracy (measured, see tests/test_ancf.py)
+-------------------------------------------
+16 elements put the first three frequencies within 4e-5 of the frequency equation; the step is
+the accuracy limit of the time histories, not the mesh (see :class:`ANCFSettings`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from exudyn.beams import GenerateBeamElementsAlongLine
+from exudyn.itemInterface import (Cable2D, GenericJoint, MarkerBodyPosition, MarkerBodyRigid,
+                                  MassPoint2D, NodeRigidBody2D, ObjectRigidBody2D,
+                                  RevoluteJoint2D, VCable2D, VGenericJoint)
+
+from . import _exudyn as X
+from .beam_modes import BeamProblem, kelvin_voigt_coefficient, solve_modes
+from .drives import Drive
+from .params import LinkParams
+from .results import EnergyRecord, SimulationResult
+
+__all__ = ["ANCFSettings", "LinkParts", "add_link", "simulate", "natural_frequencies"]
+
+_INTEGRATORS = tuple(X.INTEGRATORS)
+_NEWTON = ("auto", "modified", "full")
+_MAX_ELEMENTS = 1024
+# 3-point Gauss rule on [-1, 1] for the structural dissipation
+_GP = np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
+_GW = np.array([5.0, 8.0, 5.0]) / 9.0
+# the aluminium link of Table I: where abs. tolerance 1e-6 N and modified Newton were measured
+_EA_REF = 71e9 * 0.019 * 0.0032
+# element bending frequency x dt above which modified Newton may accept a wrong step
+_MODIFIED_NEWTON_LIMIT = 300.0
+
+
+@dataclass(frozen=True)
+class ANCFSettings:
+    """Numerical options of the ANCF model.
+
+    Parameters
+    ----------
+    n_elements : int
+        Number of ANCF cable elements, 1 ≤ n ≤ 1024. 16 (default) puts f₁…f₃ within 4e-5 of
+        the frequency equation and Exudyn's large-deflection cantilever within 1e-6 m.
+    dt : float
+        Fixed time step [s], > 0. Must divide t_end and the drive's breakpoints, and resolve the
+        first flexible mode (see ``max_step_fraction``). The default 2.5e-4 s keeps the tip
+        deflection within a few % of the step-converged history for the light Table I hub; 1e-3 s
+        is enough for the hub angle only (the higher modes drift in phase, (ωΔt)²/12 per period).
+    integrator : {"generalized_alpha", "trapezoidal"}
+        Exudyn's generalized-α (``spectral_radius`` ρ∞) or ``TrapezoidalIndex2``
+        (energy-conserving: use it when the energy balance is the point).
+    spectral_radius : float
+        ρ∞ of generalized-α, 0 ≤ ρ∞ ≤ 1 (1: no numerical dissipation).
+    relative_tolerance : float
+        Newton relative tolerance, 0 < value ≤ 1e-2.
+    absolute_tolerance : float or None
+        Newton absolute tolerance on the residual [N]; None scales it to the link:
+        max(1e-6, 10 · EA ε_mach n / L), above the round-off floor of the stiff axial terms.
+    newton : {"auto", "modified", "full"}
+        Modified Newton (Jacobian reused) or full Newton. "auto" takes full Newton when the
+        element's bending frequency times dt exceeds 300 (very stiff links: modified Newton with a
+        loose tolerance was seen to accept a wrong solution there).
+    output_step : float or None
+        Sampling interval of the result [s], a multiple of dt; None: every step.
+    max_step_fraction : float or None
+        dt must not exceed this fraction of the first flexible period (from the beam's
+        frequency equation), 0 < value ≤ 1; None switches the check off (e.g. a rigid-limit run
+        that does not mean to resolve the link's vibration).
+    stick_deflection : float
+        Friction bristle deflection at the full friction torque [rad], > 0.
+    """
+
+    n_elements: int = 16
+    dt: float = 2.5e-4
+    integrator: str = "generalized_alpha"
+    spectral_radius: float = 0.8
+    relative_tolerance: float = 1e-6
+    absolute_tolerance: float | None = None
+    newton: str = "auto"
+    output_step: float | None = None
+    max_step_fraction: float | None = 0.05
+    stick_deflection: float = 1e-5
+
+    def __post_init__(self) -> None:
+        n = self.n_elements
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) \
+                or not 1 <= n <= _MAX_ELEMENTS:
+            raise ValueError(f"ANCFSettings.n_elements = {n!r} is out of range: valid range is "
+                             f"integers 1..{_MAX_ELEMENTS}")
+        if self.integrator not in _INTEGRATORS:
+            raise ValueError(f"ANCFSettings.integrator = {self.integrator!r}; valid: "
+                             f"{', '.join(_INTEGRATORS)}")
+        if self.newton not in _NEWTON:
+            raise ValueError(f"ANCFSettings.newton = {self.newton!r}; valid: {', '.join(_NEWTON)}")
+        for key, lo, hi, optional, unit in (
+                ("dt", 0.0, math.inf, False, "s"),
+                ("spectral_radius", None, 1.0, False, ""),
+                ("relative_tolerance", 0.0, 1e-2, False, ""),
+                ("absolute_tolerance", 0.0, math.inf, True, "N"),
+                ("output_step", 0.0, math.inf, True, "s"),
+                ("max_step_fraction", 0.0, 1.0, True, ""),
+                ("stick_deflection", 0.0, math.inf, False, "rad")):
+            value = getattr(self, key)
+            if value is None and optional:
+                continue
+            bad = isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value)
+            if not bad:
+                bad = (value < 0.0 or value > hi) if lo is None else not lo < value <= hi
+            if bad:
+                rng = f"[0, {hi:g}]" if lo is None else f"({lo:g}, {hi:g}]"
+                raise ValueError(f"ANCFSettings.{key} = {value!r} is out of range: valid range "
+                                 f"is {rng}{' ' + unit if unit else ''}"
+                                 f"{' or None' if optional else ''}")
+        if self.output_step is not None:
+            k = self.output_step / self.dt
+            if abs(k - round(k)) > 1e-6 * k or round(k) < 1:
+                raise ValueError(f"ANCFSettings.output_step = {self.output_step!r} s must be a "
+                                 f"whole multiple of dt = {self.dt!r} s")
+
+    def newton_tolerance(self, params: LinkParams) -> float:
+        """The absolute Newton tolerance used for ``params`` [N]."""
+        if self.absolute_tolerance is not None:
+            return float(self.absolute_tolerance)
+        floor = params.axial_stiffness * np.finfo(float).eps * self.n_elements / params.length
+        return max(1e-6, 10.0 * floor)
+
+    def modified_newton(self, params: LinkParams) -> bool:
+        """Whether modified Newton is used for ``params``."""
+        if self.newton != "auto":
+            return self.newton == "modified"
+        le = params.length / self.n_elements
+        omega_el = (4.730 / le) ** 2 * math.sqrt(params.bending_stiffness / params.mass_per_length)
+        return omega_el * self.dt <= _MODIFIED_NEWTON_LIMIT
+
+
+@dataclass
+class LinkParts:
+    """Items of the ANCF link created by :func:`add_link`.
+
+    Attributes
+    ----------
+    cables : list of int
+        ``ObjectANCFCable2D`` object numbers, root to tip.
+    nodes : list of int
+        ``NodePoint2DSlope1`` node numbers, root to tip (n_elements + 1).
+    clamp : int
+        The root ``GenericJoint``.
+    element_length : float
+        [m].
+    """
+
+    cables: list
+    nodes: list
+    clamp: int
+    element_length: float
+
+
+def add_link(mbs, hub_rigid_marker: int, length: float, n_elements: int, *,
+             mass_per_length: float, bending_stiffness: float, axial_stiffness: float,
+             beta: float = 0.0) -> LinkParts:
+    """Add the ANCF link along the x axis from the origin, clamped to a rigid-body marker.
+
+    Parameters
+    ----------
+    mbs : exudyn.MainSystem
+    hub_rigid_marker : int
+        ``MarkerBodyRigid`` at the origin on the hub (the clamp's first marker).
+    length : float
+        Link length L [m].
+    n_elements : int
+        Number of ``ObjectANCFCable2D`` elements.
+    mass_per_length, bending_stiffness, axial_stiffness : float
+        ρA [kg/m], EI [N m²], EA [N].
+    beta : float
+        Kelvin–Voigt coefficient β [s]: bendingDamping = β EI, axialDamping = β EA.
+
+    Returns
+    -------
+    LinkParts
+    """
+    template = Cable2D(massPerLength=mass_per_length, bendingStiffness=bending_stiffness,
+                       axialStiffness=axial_stiffness, bendingDamping=beta * bending_stiffness,
+                       axialDamping=beta * axial_stiffness, useReducedOrderIntegration=0,
+                       visualization=VCable2D(show=False))
+    beam = GenerateBeamElementsAlongLine(mbs, positionStart=[0.0, 0.0, 0.0],
+                                         positionEnd=[length, 0.0, 0.0],
+                                         numberOfElements=int(n_elements), beamTemplate=template)
+    cables, nodes = list(beam["elements"]), list(beam["nodes"])
+    root = mbs.AddMarker(MarkerBodyRigid(bodyNumber=cables[0], localPosition=[0.0, 0.0, 0.0]))
+    clamp = mbs.AddObject(GenericJoint(markerNumbers=[hub_rigid_marker, root],
+                                       constrainedAxes=[1, 1, 0, 0, 0, 1],
+                                       visualization=VGenericJoint(show=False)))
+    return LinkParts(cables=cables, nodes=nodes, clamp=clamp,
+                     element_length=length / n_elements)
+
+
+@dataclass
+class _Model:
+    SC: object
+    mbs: object
+    ground: X.Ground
+    hub_node: int
+    hub_inertia: float
+    link: LinkParts
+    drive: X.DriveParts
+    payload: tuple          # (node or None, mass, inertia)
+    beta: float
+    sensors: dict
+
+
+def _build(params: LinkParams, settings: ANCFSettings, drive: Drive | None, *,
+           linear: bool = False) -> _Model:
+    p = params
+    SC, mbs, ground = X.new_system()
+    prescribed = drive is not None and drive.prescribed and not linear
+    # an ideal prescribed drive bypasses the rotor (as the amm model does)
+    J_hub = p.hub_inertia if prescribed else X.hub_body_inertia(p)
+    hub_node = mbs.AddNode(NodeRigidBody2D(referenceCoordinates=[0.0, 0.0, 0.0]))
+    hub = mbs.AddObject(ObjectRigidBody2D(nodeNumber=hub_node, mass=1.0, inertia=J_hub))
+    mbs.AddObject(RevoluteJoint2D(markerNumbers=[
+        ground.position_marker,
+        mbs.AddMarker(MarkerBodyPosition(bodyNumber=hub, localPosition=[0.0, 0.0, 0.0]))]))
+    hub_rigid = mbs.AddMarker(MarkerBodyRigid(bodyNumber=hub, localPosition=[0.0, 0.0, 0.0]))
+    beta = 0.0 if linear else kelvin_voigt_coefficient(p)
+    link = add_link(mbs, hub_rigid, p.length, settings.n_elements,
+                    mass_per_length=p.mass_per_length, bending_stiffness=p.bending_stiffness,
+                    axial_stiffness=p.axial_stiffness, beta=beta)
+    tip = link.nodes[-1]
+    payload_node = None
+    if p.payload_inertia > 0:
+        payload_node = mbs.AddNode(NodeRigidBody2D(referenceCoordinates=[p.length, 0.0, 0.0]))
+        body = mbs.AddObject(ObjectRigidBody2D(nodeNumber=payload_node, mass=p.payload_mass,
+                                               inertia=p.payload_inertia))
+        m_tip = mbs.AddMarker(MarkerBodyRigid(bodyNumber=link.cables[-1],
+                                              localPosition=[link.element_length, 0.0, 0.0]))
+        m_pay = mbs.AddMarker(MarkerBodyRigid(bodyNumber=body, localPosition=[0.0, 0.0, 0.0]))
+        mbs.AddObject(GenericJoint(markerNumbers=[m_tip, m_pay], constrainedAxes=[1, 1, 0, 0, 0, 1],
+                                   visualization=VGenericJoint(show=False)))
+    elif p.payload_mass > 0:
+        mbs.AddObject(MassPoint2D(nodeNumber=tip, mass=p.payload_mass))
+    parts = X.add_drive(mbs, ground, hub_node, 2, p, drive,
+                        settings.dt, stick_deflection=settings.stick_deflection, linear=linear)
+    model = _Model(SC=SC, mbs=mbs, ground=ground, hub_node=hub_node, hub_inertia=J_hub,
+                   link=link, drive=parts, payload=(payload_node, p.payload_mass,
+                                                    p.payload_inertia),
+                   beta=beta, sensors={})
+    if not linear:
+        _add_sensors(model)
+    mbs.Assemble()
+    return model
+
+
+def _add_sensors(model: _Model) -> None:
+    mbs, link, OV = model.mbs, model.link, X.OV
+    S = model.sensors
+    S["tip"] = mbs.AddSensor(X.SensorNode(nodeNumber=link.nodes[-1], storeInternal=True,
+                                          outputVariableType=OV.Position))
+    cables, hub_node, J_hub = link.cables, model.hub_node, model.hub_inertia
+    tip = link.nodes[-1]
+    pay_node, m_p, J_p = model.payload
+    origin = [0.0, 0.0, 0.0]
+
+    def energies(mbs, t, configuration):
+        kin = pot = 0.0
+        for c in cables:
+            kin += mbs.GetObjectOutputBody(c, OV.KineticEnergy, localPosition=origin,
+                                           configuration=configuration)
+            pot += mbs.GetObjectOutputBody(c, OV.PotentialEnergy, localPosition=origin,
+                                           configuration=configuration)
+        w = mbs.GetNodeOutput(hub_node, OV.Coordinates_t, configuration=configuration)[2]
+        kin += 0.5 * J_hub * w * w
+        if m_p > 0 or J_p > 0:
+            node = tip if pay_node is None else pay_node
+            v = mbs.GetNodeOutput(node, OV.Coordinates_t, configuration=configuration)
+            kin += 0.5 * m_p * (v[0] * v[0] + v[1] * v[1])
+            if pay_node is not None:
+                kin += 0.5 * J_p * v[2] * v[2]
+        return [kin, pot]
+
+    S["energy"] = X.add_user_sensor(mbs, energies)
+    if model.beta > 0:
+        le = link.element_length
+        points = [[(g + 1.0) * 0.5 * le, 0.0, 0.0] for g in _GP]
+
+        def strains(mbs, t, configuration):
+            out = []
+            for c in cables:
+                for x in points:
+                    out.append(mbs.GetObjectOutputBody(c, OV.StrainLocal, localPosition=x,
+                                                       configuration=configuration))
+                    out.append(mbs.GetObjectOutputBody(c, OV.CurvatureLocal, localPosition=x,
+                                                       configuration=configuration))
+            return out
+
+        S["strain"] = X.add_user_sensor(mbs, strains)
+
+
+def _first_frequency(params: LinkParams) -> float:
+    """First flexible frequency of the beam on the hub (frequency equation) [Hz]."""
+    return float(solve_modes(BeamProblem.from_params(params, "hub"), 1).frequency_hz[0])
+
+
+def _empty_result(params, settings, drive, message, wall=0.0, stats=None):
+    z = np.zeros(0)
+    energy = EnergyRecord(kinetic=z, strain=z, joint=z, dissipated=z, input_work=z)
+    return SimulationResult(model="ancf", t=z, hub_angle=z, hub_rate=z, rotor_angle=z,
+                            tip_deflection=z, tip_position=np.zeros((0, 2)), hub_torque=z,
+                            energy=energy, success=False, message=message, wall_time=wall,
+                            params=params, settings=settings, drive=drive.to_dict(),
+                            stats=stats or {})
+
+
+def simulate(params: LinkParams, drive: Drive, t_end: float,
+             settings: ANCFSettings | None = None) -> SimulationResult:
+    """Simulate the ANCF model from rest (use :func:`flm_exu.simulate` as the entry point).
+
+    Parameters
+    ----------
+    params : LinkParams
+        The physical system.
+    drive : Drive
+        Motor torque (any ``TorqueDrive``) or prescribed hub motion.
+    t_end : float
+        End time [s], a multiple of ``settings.dt``.
+    settings : ANCFSettings, optional
+
+    Returns
+    -------
+    SimulationResult
+        ``success`` False (with empty arrays and a message saying what to change) when Newton
+        failed, the step count differs from the plan, or a state is not finite. ``extra``
+        holds ``friction_torque``, ``bearing_torque``, ``applied_torque`` [N m], the
+        dissipation parts ``dissipated_friction``, ``dissipated_bearing``,
+        ``dissipated_structural`` [J], and ``rotor_rate`` α̇ [rad/s].
+
+    Raises
+    ------
+    ValueError
+        When dt does not divide t_end or the drive's breakpoints, or does not resolve the
+        first flexible mode (checked before anything is solved).
+    """
+    settings = settings or ANCFSettings()
+    if not isinstance(settings, ANCFSettings):
+        raise TypeError(f"settings must be ANCFSettings, got {type(settings).__name__}")
+    start = time.perf_counter()
+    p, dt = params, settings.dt
+    f1 = _first_frequency(p) if settings.max_step_fraction is not None else None
+    steps = X.check_time_step("ANCFSettings.dt", dt, drive, t_end, f_max=f1,
+                              steps_per_period=(1.0 / settings.max_step_fraction
+                                                if f1 is not None else 20.0))
+    if settings.output_step is not None and settings.output_step > t_end:
+        raise ValueError(f"ANCFSettings.output_step = {settings.output_step:g} s exceeds "
+                         f"t_end = {t_end:g} s")
+    model = _build(p, settings, drive)
+    sim, solver = X.solver_settings(
+        dt, t_end, integrator=settings.integrator, spectral_radius=settings.spectral_radius,
+        relative_tolerance=settings.relative_tolerance,
+        absolute_tolerance=settings.newton_tolerance(p),
+        modified_newton=settings.modified_newton(p),
+        discontinuous_tolerance=1e-4 * max(p.gear_ratio * p.friction_torque, 1e-2))
+    status = X.run_dynamic(model.mbs, sim, solver, owner="ANCFSettings")
+    if not status.ok:
+        return _empty_result(p, settings, drive, status.message,
+                             time.perf_counter() - start, status.stats)
+    result = _collect(model, p, settings, drive, steps, status)
+    result.wall_time = time.perf_counter() - start
+    result.stats["solve_time"] = status.wall_time
+    return result
+
+
+def _collect(model: _Model, p: LinkParams, settings: ANCFSettings, drive: Drive, steps: int,
+             status: X.RunStatus) -> SimulationResult:
+    mbs, rows, dt = model.mbs, steps + 1, settings.dt
+    h = X.drive_histories(mbs, model.drive, rows)
+    t = np.arange(rows) * dt
+    pos = X.sensor_data(mbs, model.sensors["tip"], None, rows)[:, :2]
+    theta = h["hub_angle"]
+    tip_deflection = -np.sin(theta) * pos[:, 0] + np.cos(theta) * pos[:, 1]
+    e = X.sensor_data(mbs, model.sensors["energy"], None, rows)
+    kinetic = e[:, 0] + h["rotor_kinetic"]
+    strain = e[:, 1]
+    structural = np.zeros(rows)
+    if "strain" in model.sensors:
+        sd = X.sensor_data(mbs, model.sensors["strain"], None, rows)
+        eps, kap = sd[:, 0::2], sd[:, 1::2]
+        w = np.tile(_GW, settings.n_elements) * model.link.element_length / 2.0
+        d = model.beta * (p.axial_stiffness * np.diff(eps, axis=0) ** 2
+                          + p.bending_stiffness * np.diff(kap, axis=0) ** 2) @ w / dt
+        structural = np.concatenate([[0.0], np.cumsum(d)])
+    dissipated = h["friction_dissipated"] + h["bearing_dissipated"] + structural
+    series = dict(t=t, hub_angle=theta, hub_rate=h["hub_rate"], rotor_angle=h["rotor_angle"],
+                  tip_deflection=tip_deflection, hub_torque=h["hub_torque"])
+    extra = dict(friction_torque=h["friction_torque"], bearing_torque=h["bearing_torque"],
+                 applied_torque=h["applied_torque"], rotor_rate=h["rotor_rate"],
+                 dissipated_friction=h["friction_dissipated"],
+                 dissipated_bearing=h["bearing_dissipated"], dissipated_structural=structural)
+    energy = dict(kinetic=kinetic, strain=strain, joint=h["joint_energy"],
+                  dissipated=dissipated, input_work=h["input_work"])
+    finite = all(np.all(np.isfinite(v)) for v in (*series.values(), *energy.values(), pos))
+    if settings.output_step is not None:
+        k = int(round(settings.output_step / dt))
+        pick = np.arange(0, rows, k)
+        series = {key: v[pick] for key, v in series.items()}
+        energy = {key: v[pick] for key, v in energy.items()}
+        extra = {key: v[pick] for key, v in extra.items()}
+        pos = pos[pick]
+    stats = dict(status.stats, n_elements=settings.n_elements, dt=dt,
+                 integrator=settings.integrator,
+                 absolute_tolerance=settings.newton_tolerance(p),
+                 modified_newton=settings.modified_newton(p))
+    message = status.message
+    if not finite:
+        return _empty_result(p, settings, drive, "non-finite values in the results; reduce "
+                             "ANCFSettings.dt or use full Newton (newton='full')", 0.0, stats)
+    return SimulationResult(model="ancf", tip_position=pos, energy=EnergyRecord(**energy),
+                            success=True, message=message, params=p, settings=settings,
+                            drive=drive.to_dict(), stats=stats, extra=extra, **series)
+
+
+def natural_frequencies(params: LinkParams, n: int = 4,
+                        settings: ANCFSettings | None = None) -> np.ndarray:
+    """First ``n`` flexible natural frequencies [Hz] of the ANCF model linearised about rest.
+
+    Undamped, friction-free (slip-free rest), free hub; the rigid-body rotation is dropped
+    by frequency. Exudyn's ``ComputeODE2Eigenvalues`` with the constraints projected out.
+    """
+    settings = settings or ANCFSettings()
+    model = _build(params, settings, None, linear=True)
+    f = X.eigenfrequencies(model.mbs, drop_below=1e-2 * _first_frequency(params))
+    if len(f) < n:
+        raise ValueError(f"the ancf model with ANCFSettings.n_elements = {settings.n_elements} "
+                         f"has {len(f)} flexible frequencies; ask for n <= {len(f)} or raise "
+                         f"n_elements")
+    return f[:n]

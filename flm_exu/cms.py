@@ -1,0 +1,698 @@
+r"""Floating-frame Craig–Bampton model of the flexible link (``"cms"``).
+
+The paper's "linear FEM" curve: linear elasticity of the link in a frame that turns with the
+hub, reduced to a few modes, with the full inertia coupling of the floating frame.
+
+Model
+-----
+- **Mesh.** A 3D solid of the link's real rectangular section, x along the link
+  (0 ≤ x ≤ L), y the bending direction (``thickness``), z the rotation axis (``width``);
+  10-node (second-order) tetrahedra from Netgen, imported with
+  ``exudyn.FEM.FEMinterface.ImportMeshFromNGsolve``. For a parameter set given by ``area``
+  and ``second_moment`` the rectangle is :attr:`LinkParams.section_rectangle`, which has
+  exactly that A and I, so mass and bending stiffness are those of ``params``.
+- **Material.** Isotropic linear elastic with E, ρ from ``params`` and Poisson's ratio ν from
+  :class:`CMSSettings` (``LinkParams`` has none). A free prismatic bar bends with E (not
+  E/(1−ν²)); ν acts only at the clamped root face, which stops the anticlastic (Poisson)
+  deformation over about one width and stiffens the link by ≈ 0.2 % in frequency for the
+  paper's strip. ``poisson_ratio = 0`` removes that effect and makes the solid an
+  Euler–Bernoulli beam to ≈ 0.01 %.
+- **Payload.** The point mass ``payload_mass`` is lumped on the tip face (area weights, so at
+  the face centre); its rotary inertia ``payload_inertia`` is added to the FE mass matrix as
+  the rank-one term J_p g gᵀ, with g·u the face rotation about z measured by the area-weighted
+  least-squares fit of the x-displacements. Both enter the FE mass matrix *before* the
+  reduction, so the modes include them.
+- **Reduction.** Hurty–Craig–Bampton with the root face as one rigid (RBE2) interface. Its
+  6 static modes are the rigid-body modes and are left out (the floating frame carries them),
+  so the basis is the ``n_modes`` fixed-interface eigenmodes; the floating frame *is* the
+  rigid root face, clamped to the hub.
+- **Body.** ``ObjectFFRFreducedOrder`` on a rigid-body node with Rxyz rotation coordinates;
+  x, y, z, rot_x, rot_y of that node are fixed by coordinate constraints (planar motion),
+  rot_z is the hub angle θ. The hub inertia, rotor, joint spring, bearing friction and
+  damping, the motor torque and prescribed motions act on that rotation coordinate through
+  the shared module :mod:`flm_exu._exudyn`, as for the ANCF model.
+- **Damping.** ``stiffnessProportionalDamping`` β = :func:`flm_exu.beam_modes.
+  kelvin_voigt_coefficient` on the modal coordinates: the same Kelvin–Voigt β as the other
+  models, so mode i has ζᵢ = β ωᵢ / 2.
+
+Known limit
+-----------
+The reduced matrices of ``ObjectFFRFreducedOrder`` are constant: the model is geometrically
+linear in the floating frame. It has the full inertial (centrifugal and Coriolis) coupling of
+the floating frame, but no geometric (centrifugal) stiffening; for fast spin-ups it is softer
+than the ANCF model, like the AMM with ``geometric_stiffening=False``.
+
+Mode cache
+----------
+Meshing and the reduction take seconds; the reduced body (``ObjectFFRFreducedOrderInterface``
+data), the tip-face node list and weights and the clamped eigenvalues are kept in one ``.npz``
+file per basis in ``CMSSettings.cache_dir``. Its name is a SHA-256 of everything that
+determines the basis (geometry, E, ρ, ν, payload, mesh size, element order, n_modes, node
+type, cache format, flm_exu / exudyn / ngsolve versions). Files are written atomically
+(temporary file + rename). On loading, the stored key, array shapes and a checksum of the
+arrays are verified; a stale or damaged file is reported with a warning and rebuilt, never used.
+ngsolve is imported only when a basis has to be built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .beam_modes import kelvin_voigt_coefficient
+from .drives import Drive
+from .params import LinkParams
+from .results import EnergyRecord, SimulationResult
+
+__all__ = ["CMSSettings", "ModeBasis", "CacheWarning", "simulate", "natural_frequencies",
+           "mode_basis", "cache_path", "default_cache_dir"]
+
+#: version of the cache file layout and of the code that builds the basis; bump on changes
+CACHE_FORMAT = 1
+#: rotation parametrisation of the floating frame node (stored in the cached body)
+NODE_TYPE = "NodeType.RotationRxyz"
+_INTEGRATORS = ("generalized_alpha", "trapezoidal")
+_MAX_MODES = 60
+
+
+class CacheWarning(UserWarning):
+    """A cached mode basis was stale or damaged and has been rebuilt."""
+
+
+def default_cache_dir() -> Path:
+    """``$FLM_EXU_CACHE`` if set, else ``~/.cache/flm_exu`` (the CMS basis goes in ``cms/``)."""
+    env = os.environ.get("FLM_EXU_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "flm_exu"
+
+
+@dataclass(frozen=True)
+class CMSSettings:
+    """Numerical options of the Craig–Bampton floating-frame model.
+
+    Parameters
+    ----------
+    mesh_size : float
+        Netgen ``maxh`` of the tetrahedral mesh [m], > 0 and at most the larger section
+        dimension (checked against the parameters when the basis is built). 0.01 m gives 3.1k
+        nodes for the paper's link and frequencies within 0.03 % (f1) / 0.1 % (f4) of the
+        converged mesh; 0.005 m (9.8k nodes) for reference runs.
+    n_modes : int
+        Fixed-interface (clamped) eigenmodes kept, 1 ≤ n ≤ 60. They include out-of-plane
+        modes, which planar motion does not excite: the default 8 are 6 in-plane modes (up to
+        ≈ 280 Hz) and 2 out-of-plane ones for the paper's link.
+    poisson_ratio : float
+        ν of the solid [-], 0 ≤ ν < 0.5. ``LinkParams`` has no ν; 0.33 is aluminium. ν = 0
+        removes the ≈ 0.2 % stiffening of the clamped root face and makes the solid
+        Euler–Bernoulli-like (the beam models' assumption).
+    element_order : int
+        1 (4-node) or 2 (10-node tetrahedra, default). Linear tetrahedra lock in bending and
+        are for tests of the machinery only.
+    dt : float
+        Time step [s], > 0. The light hub lets the torque steps excite the 35–116 Hz modes, and
+        the trapezoidal period error then dominates: the tip-deflection error is ≈ 0.8 % of its
+        peak at 1e-4 s, 3 % at 2.5e-4 s and 30 % at 1e-3 s (hub angle 0.06 %, 0.24 %, 2 %).
+    output_step : float or None
+        Sampling interval of the result [s] (a multiple of ``dt`` is used); None = every step.
+    integrator : {"generalized_alpha", "trapezoidal"}
+        Exudyn's implicit generalized-α, or its ``TrapezoidalIndex2`` (energy conserving).
+    spectral_radius : float
+        ρ∞ of generalized-α, 0 ≤ ρ∞ ≤ 1; 1 (default) is the trapezoidal rule without numerical
+        damping, so the energy balance measures the model alone. Ignored for
+        ``"trapezoidal"``.
+    relative_tolerance, absolute_tolerance : float
+        Newton tolerances (absolute on the residual, in N, N m); the defaults fit this problem
+        (≈ 4 Newton iterations per step, no step rejections).
+    cache_dir : str or None
+        Folder of the mode-basis cache; None = :func:`default_cache_dir` (``$FLM_EXU_CACHE`` or
+        ``~/.cache/flm_exu``), evaluated when the basis is needed.
+    use_cache : bool
+        Read and write the cache (False: always mesh and reduce, write nothing).
+    """
+
+    mesh_size: float = 0.01
+    n_modes: int = 8
+    poisson_ratio: float = 0.33
+    element_order: int = 2
+    dt: float = 1e-4
+    output_step: float | None = 1e-3
+    integrator: str = "generalized_alpha"
+    spectral_radius: float = 1.0
+    relative_tolerance: float = 1e-8
+    absolute_tolerance: float = 1e-6
+    cache_dir: str | None = None
+    use_cache: bool = True
+
+    def __post_init__(self) -> None:
+        def real(name, low, high, low_open=True, high_open=False, allow_none=False):
+            value = getattr(self, name)
+            if value is None and allow_none:
+                return
+            ok = (not isinstance(value, bool) and isinstance(value, (int, float, np.floating))
+                  and math.isfinite(value)
+                  and (value > low if low_open else value >= low)
+                  and (value < high if high_open else value <= high))
+            if not ok:
+                interval = (f"{'(' if low_open else '['}{low:g}, {high:g}"
+                            f"{')' if high_open else ']'}")
+                raise ValueError(f"CMSSettings.{name} = {value!r} is out of range: valid range "
+                                 f"is {interval}{' or None' if allow_none else ''}")
+            object.__setattr__(self, name, float(value))
+
+        if isinstance(self.n_modes, bool) or not isinstance(self.n_modes, (int, np.integer)) \
+                or not 1 <= self.n_modes <= _MAX_MODES:
+            raise ValueError(f"CMSSettings.n_modes = {self.n_modes!r} is out of range: valid "
+                             f"range is integers 1..{_MAX_MODES} (fixed-interface modes)")
+        object.__setattr__(self, "n_modes", int(self.n_modes))
+        if self.element_order not in (1, 2) or isinstance(self.element_order, bool):
+            raise ValueError(f"CMSSettings.element_order = {self.element_order!r}; valid: 1 or 2")
+        real("mesh_size", 0.0, math.inf, high_open=True)
+        real("poisson_ratio", 0.0, 0.5, low_open=False, high_open=True)
+        real("dt", 0.0, 0.1)
+        real("output_step", 0.0, math.inf, high_open=True, allow_none=True)
+        real("spectral_radius", 0.0, 1.0, low_open=False)
+        real("relative_tolerance", 0.0, 1e-2)
+        real("absolute_tolerance", 0.0, 1.0)
+        if self.integrator not in _INTEGRATORS:
+            raise ValueError(f"CMSSettings.integrator = {self.integrator!r}; valid: "
+                             f"{', '.join(_INTEGRATORS)}")
+        if self.output_step is not None and self.output_step < self.dt * (1 - 1e-9):
+            raise ValueError(f"CMSSettings.output_step = {self.output_step!r} is out of range: "
+                             f"valid range is [dt, inf) = [{self.dt:g}, inf) s or None")
+        if self.cache_dir is not None and not isinstance(self.cache_dir, (str, os.PathLike)):
+            raise TypeError(f"CMSSettings.cache_dir must be a path or None, got "
+                            f"{self.cache_dir!r}")
+        if self.cache_dir is not None:
+            object.__setattr__(self, "cache_dir", str(self.cache_dir))
+
+    def resolved_cache_dir(self) -> Path:
+        """The folder the CMS bases are stored in (``<cache_dir>/cms``)."""
+        base = Path(self.cache_dir).expanduser() if self.cache_dir else default_cache_dir()
+        return base / "cms"
+
+
+# ------------------------------------------------------------------------------------------
+# Mode basis: mesh, reduction, cache
+# ------------------------------------------------------------------------------------------
+@dataclass
+class ModeBasis:
+    """A reduced floating-frame body and what the model needs beside it.
+
+    Attributes
+    ----------
+    interface : exudyn.FEM.ObjectFFRFreducedOrderInterface
+        Reduced matrices of the body (node type ``NODE_TYPE``).
+    tip_nodes : ndarray of int
+        Mesh nodes on the tip face (x = L).
+    tip_weights : ndarray
+        Their area weights (sum 1): the weighted mean is the tip-face centre.
+    clamped_frequencies : ndarray
+        Fixed-interface (clamped-root) eigenfrequencies of the kept modes [Hz].
+    in_plane : ndarray of bool
+        Which modes bend in the plane of motion (the others are out-of-plane or torsion).
+    n_nodes : int
+        Mesh nodes.
+    key : str
+        Cache key (SHA-256 of :func:`basis_key_data`).
+    source : str
+        ``"built"`` or ``"cache"``.
+    build_time : float
+        Wall time to mesh and reduce, or to load [s].
+    path : Path or None
+        The cache file (None when the cache is off).
+    """
+
+    interface: Any
+    tip_nodes: np.ndarray
+    tip_weights: np.ndarray
+    clamped_frequencies: np.ndarray
+    in_plane: np.ndarray
+    n_nodes: int
+    key: str
+    source: str = "built"
+    build_time: float = 0.0
+    path: Path | None = None
+    timings: dict = field(default_factory=dict)
+
+
+def _version(name: str) -> str:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "-"
+
+
+def section(params: LinkParams) -> tuple[float, float]:
+    """(width along z, thickness along y) of the meshed rectangle [m]: A and I of ``params``."""
+    return params.section_rectangle
+
+
+def check_mesh_size(params: LinkParams, settings: CMSSettings) -> None:
+    """Raise ValueError if ``settings.mesh_size`` does not fit the link's section."""
+    width, thickness = section(params)
+    if settings.mesh_size > max(width, thickness):
+        raise ValueError(
+            f"CMSSettings.mesh_size = {settings.mesh_size:g} m is out of range: it is larger "
+            f"than the link's section ({width:g} m x {thickness:g} m); valid range is "
+            f"(0, {max(width, thickness):g}] m (0.01 m or less is recommended)")
+    if settings.mesh_size < thickness / 8:
+        raise ValueError(
+            f"CMSSettings.mesh_size = {settings.mesh_size:g} m is out of range: below a "
+            f"eighth of the thickness ({thickness:g} m) the mesh would have millions of "
+            f"nodes; valid range is [{thickness / 8:g}, {max(width, thickness):g}] m")
+
+
+def basis_key_data(params: LinkParams, settings: CMSSettings) -> dict[str, Any]:
+    """Everything that determines the mode basis (the cache key is its SHA-256)."""
+    width, thickness = section(params)
+    return {"cache_format": CACHE_FORMAT, "node_type": NODE_TYPE,
+            "length": params.length, "width": width, "thickness": thickness,
+            "youngs_modulus": params.youngs_modulus, "density": params.density,
+            "poisson_ratio": settings.poisson_ratio,
+            "payload_mass": params.payload_mass, "payload_inertia": params.payload_inertia,
+            "mesh_size": settings.mesh_size, "element_order": settings.element_order,
+            "n_modes": settings.n_modes,
+            "versions": {name: _version(name) for name in ("flm_exu", "exudyn", "ngsolve")}}
+
+
+def _key(data: dict[str, Any]) -> str:
+    text = json.dumps(data, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def cache_path(params: LinkParams, settings: CMSSettings) -> Path:
+    """The cache file that holds (or will hold) the basis of ``params`` / ``settings``."""
+    key = _key(basis_key_data(params, settings))
+    return settings.resolved_cache_dir() / f"cms_{key[:32]}.npz"
+
+
+def _classify_in_plane(modes: np.ndarray, tip_nodes: np.ndarray,
+                       tip_weights: np.ndarray) -> np.ndarray:
+    """True for modes whose tip-face centre moves mostly in y (in-plane bending).
+
+    In-plane bending moves the tip by about twice the modes' RMS displacement; out-of-plane
+    bending moves it in z, torsion and extension leave the face centre's y motion ~0.
+    """
+    nodes = modes.shape[0] // 3
+    uy = tip_weights @ modes[3 * tip_nodes + 1, :]
+    uz = tip_weights @ modes[3 * tip_nodes + 2, :]
+    rms = np.sqrt(np.sum(modes**2, axis=0) / nodes)
+    return (np.abs(uy) > np.abs(uz)) & (np.abs(uy) > 0.5 * rms)
+
+
+def _build_basis(params: LinkParams, settings: CMSSettings) -> tuple[Any, dict]:
+    """Mesh, import, add the payload, reduce (HCB) and build the reduced body.
+
+    Returns the ``ObjectFFRFreducedOrderInterface`` and the model's extra arrays. This is the
+    only function that imports ngsolve.
+    """
+    import scipy.sparse as sps
+    import ngsolve as ngs
+    from netgen.occ import Box, OCCGeometry, Pnt, X
+    from exudyn.FEM import FEMinterface, HCBstaticModeSelection, ObjectFFRFreducedOrderInterface
+
+    check_mesh_size(params, settings)
+    width, thickness = section(params)
+    length = params.length
+    timings = {}
+    start = time.perf_counter()
+    box = Box(Pnt(0.0, -thickness / 2, -width / 2), Pnt(length, thickness / 2, width / 2))
+    box.faces.Min(X).name = "root"
+    box.faces.Max(X).name = "tip"
+    mesh = ngs.Mesh(OCCGeometry(box).GenerateMesh(maxh=settings.mesh_size))
+    timings["mesh"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    fem = FEMinterface()
+    fem.ImportMeshFromNGsolve(mesh, density=params.density, youngsModulus=params.youngs_modulus,
+                              poissonsRatio=settings.poisson_ratio,
+                              meshOrder=settings.element_order)
+    tol = 1e-6 * length
+    root = np.array(fem.GetNodesInPlane([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], tolerance=tol))
+    tip = np.array(fem.GetNodesInPlane([length, 0.0, 0.0], [1.0, 0.0, 0.0], tolerance=tol))
+    weights = np.asarray(fem.GetNodeWeightsFromSurfaceAreas(list(tip)), dtype=float)
+    if len(root) < 3 or len(tip) < 3:  # pragma: no cover - netgen always meshes the faces
+        raise RuntimeError(f"mesh has {len(root)} root and {len(tip)} tip nodes")
+    positions = fem.GetNodePositionsAsArray()
+    if params.payload_mass > 0:
+        for node, w in zip(tip, weights):
+            fem.AddNodeMass(int(node), params.payload_mass * w)
+    if params.payload_inertia > 0:
+        # the face's rotation about z: least-squares fit of u_x = -(y - y_c) phi over the face
+        y = positions[tip, 1] - weights @ positions[tip, 1]
+        g = -weights * y / float(weights @ y**2)
+        dofs = 3 * tip
+        n_dof = 3 * len(positions)
+        rows, cols = np.meshgrid(dofs, dofs, indexing="ij")
+        added = sps.csr_matrix((params.payload_inertia * np.outer(g, g).ravel(),
+                                (rows.ravel(), cols.ravel())), shape=(n_dof, n_dof))
+        fem.massMatrix = (sps.csr_matrix(fem.massMatrix) + added).tocsr()
+    timings["import"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    fem.ComputeHurtyCraigBamptonModes(boundaryNodesList=[list(root)],
+                                      nEigenModes=settings.n_modes, useSparseSolver=True,
+                                      computationMode=HCBstaticModeSelection.RBE2)
+    modes = fem.modeBasis["matrix"]
+    if modes.shape[1] != settings.n_modes:  # pragma: no cover - exudyn contract
+        raise RuntimeError(f"HCB returned {modes.shape[1]} modes, expected {settings.n_modes}")
+    timings["reduction"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    body = ObjectFFRFreducedOrderInterface(fem, rigidBodyNodeType=NODE_TYPE)
+    timings["reduced_body"] = time.perf_counter() - start
+    extra = {"tip_nodes": tip.astype(np.int64), "tip_weights": weights,
+             "clamped_frequencies": np.sqrt(np.abs(np.asarray(fem.eigenValues))) / (2 * np.pi),
+             "in_plane": _classify_in_plane(modes, tip, weights),
+             "n_nodes": np.array(len(positions)),
+             "timings": np.array(json.dumps(timings))}
+    return body, extra
+
+
+_CHECKED = ("modeBasis", "massMatrixReduced", "stiffnessMatrixReduced", "xRef", "inertiaLocal",
+            "mXRefTildePsi", "mPhitTPsi", "tip_nodes", "tip_weights", "clamped_frequencies")
+
+
+def _checksum(data: dict) -> str:
+    digest = hashlib.sha256()
+    for name in _CHECKED:
+        array = np.ascontiguousarray(np.asarray(data[name]))
+        digest.update(name.encode())
+        digest.update(str(array.shape).encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def _write_cache(path: Path, body: dict, extra: dict, key_data: dict) -> None:
+    """Write one basis atomically: a temporary file in the same folder, then a rename."""
+    data = dict(body)
+    data["fileVersion"] = 1
+    data["type"] = "ObjectFFRFreducedOrderInterface"
+    data.update(extra)
+    data["flm_key"] = np.array(json.dumps(key_data, sort_keys=True, default=repr))
+    data["flm_checksum"] = np.array(_checksum(data))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _read_cache(path: Path, key_data: dict, n_modes: int) -> tuple[Any, dict]:
+    """Load and verify a cached basis; raise ValueError (or a zip/IO error) if it is not valid."""
+    from exudyn.FEM import ObjectFFRFreducedOrderInterface
+
+    with np.load(path, allow_pickle=True) as npz:
+        data = {name: npz[name] for name in npz.files}     # reads (and CRC-checks) every array
+    stored_key = json.loads(str(data["flm_key"]))
+    if stored_key != json.loads(json.dumps(key_data, sort_keys=True, default=repr)):
+        raise ValueError("stored key differs from the requested basis (stale entry)")
+    if str(data["flm_checksum"]) != _checksum(data):
+        raise ValueError("checksum mismatch (damaged entry)")
+    modes = data["modeBasis"]
+    n_nodes = int(data["n_nodes"])
+    tip = data["tip_nodes"]
+    shapes_ok = (modes.shape == (3 * n_nodes, n_modes)
+                 and data["stiffnessMatrixReduced"].shape == (n_modes, n_modes)
+                 and data["massMatrixReduced"].shape == (n_modes, n_modes)
+                 and data["xRef"].shape == (3 * n_nodes,)
+                 and tip.ndim == 1 and tip.shape == data["tip_weights"].shape
+                 and tip.size > 0 and tip.min() >= 0 and tip.max() < n_nodes
+                 and abs(float(np.sum(data["tip_weights"])) - 1.0) < 1e-9
+                 and data["clamped_frequencies"].shape == (n_modes,)
+                 and data["in_plane"].shape == (n_modes,)
+                 and str(data["rigidBodyNodeType"]) == NODE_TYPE)
+    if not shapes_ok:
+        raise ValueError("array shapes do not match the requested basis")
+    if not all(np.all(np.isfinite(data[name])) for name in _CHECKED):
+        raise ValueError("non-finite values")
+    body = ObjectFFRFreducedOrderInterface()
+    body.LoadFromFile(str(path))
+    return body, data
+
+
+def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
+    """The reduced body of ``params`` / ``settings``, from the cache or freshly built.
+
+    A cache entry that cannot be read, or whose key, checksum or shapes do not match, is
+    reported with a :class:`CacheWarning` and rebuilt.
+    """
+    check_mesh_size(params, settings)
+    key_data = basis_key_data(params, settings)
+    key = _key(key_data)
+    path = cache_path(params, settings) if settings.use_cache else None
+    if path is not None and path.exists():
+        start = time.perf_counter()
+        try:
+            body, data = _read_cache(path, key_data, settings.n_modes)
+        except Exception as exc:  # noqa: BLE001 - any failure means: do not use it
+            warnings.warn(f"CMS mode cache {path} is not usable ({type(exc).__name__}: {exc}); "
+                          f"rebuilding it", CacheWarning, stacklevel=3)
+        else:
+            return ModeBasis(interface=body, tip_nodes=data["tip_nodes"].astype(int),
+                             tip_weights=data["tip_weights"],
+                             clamped_frequencies=data["clamped_frequencies"],
+                             in_plane=data["in_plane"].astype(bool),
+                             n_nodes=int(data["n_nodes"]), key=key, source="cache",
+                             build_time=time.perf_counter() - start, path=path,
+                             timings={"load": time.perf_counter() - start})
+    start = time.perf_counter()
+    body, extra = _build_basis(params, settings)
+    if path is not None:
+        _write_cache(path, body.GetDictionary(), extra, key_data)
+    return ModeBasis(interface=body, tip_nodes=extra["tip_nodes"].astype(int),
+                     tip_weights=extra["tip_weights"],
+                     clamped_frequencies=extra["clamped_frequencies"],
+                     in_plane=extra["in_plane"].astype(bool), n_nodes=int(extra["n_nodes"]),
+                     key=key, source="built", build_time=time.perf_counter() - start, path=path,
+                     timings=json.loads(str(extra["timings"])))
+
+
+# ------------------------------------------------------------------------------------------
+# The multibody system
+# ------------------------------------------------------------------------------------------
+@dataclass
+class _Body:
+    """Item numbers of the CMS body on its frame node."""
+
+    body: int
+    frame_node: int
+    modal_node: int
+    hub: int | None
+    tip_marker: int
+    constraints: list
+    n_modes: int
+
+
+#: index of the hub rotation (rot_z) among the Rxyz frame node's 6 coordinates
+HUB_COORDINATE = 5
+
+
+def _add_body(mbs, ground, basis: ModeBasis, params: LinkParams, beta: float) -> _Body:
+    """The reduced body with its frame clamped to the hub: planar, turning about z."""
+    from exudyn.itemInterface import (CoordinateConstraint, MarkerNodeCoordinate,
+                                      MarkerSuperElementPosition, ObjectRigidBody)
+    from . import _exudyn as ex
+
+    items = basis.interface.AddObjectFFRFreducedOrder(
+        mbs, positionRef=[0.0, 0.0, 0.0], initialVelocity=[0.0, 0.0, 0.0],
+        initialAngularVelocity=[0.0, 0.0, 0.0], massProportionalDamping=0.0,
+        stiffnessProportionalDamping=float(beta), gravity=[0.0, 0.0, 0.0])
+    body, frame, modal = (items["oFFRFreducedOrder"], items["nRigidBody"],
+                          items["nGenericODE2"])
+    # planar motion: x, y, z, rot_x, rot_y of the frame node fixed; rot_z is the hub angle
+    constraints = []
+    for i in range(HUB_COORDINATE):
+        marker = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=frame, coordinate=i))
+        constraints.append(mbs.AddObject(CoordinateConstraint(
+            markerNumbers=[ground.coordinate_marker, marker])))
+    inertia = ex.hub_body_inertia(params)
+    hub = None
+    if inertia > 0:
+        # the hub is a rigid body on the same node: its inertia adds to the frame's
+        # (the mass only acts on constrained translations)
+        hub = mbs.AddObject(ObjectRigidBody(nodeNumber=frame, physicsMass=1e-3,
+                                            physicsInertia=[inertia, inertia, inertia,
+                                                            0.0, 0.0, 0.0]))
+    tip = mbs.AddMarker(MarkerSuperElementPosition(
+        bodyNumber=body, meshNodeNumbers=[int(i) for i in basis.tip_nodes],
+        weightingFactors=[float(w) for w in basis.tip_weights]))
+    return _Body(body=body, frame_node=frame, modal_node=modal, hub=hub, tip_marker=tip,
+                 constraints=constraints, n_modes=int(basis.interface.nModes))
+
+
+def _first_in_plane(basis: ModeBasis) -> float:
+    f = basis.clamped_frequencies[basis.in_plane]
+    return float(f[0]) if f.size else float(basis.clamped_frequencies[0])
+
+
+def simulate(params: LinkParams, drive: Drive, t_end: float,
+             settings: CMSSettings | None = None) -> SimulationResult:
+    """Simulate the CMS model from rest (use :func:`flm_exu.simulate` as the entry point).
+
+    Parameters
+    ----------
+    params : LinkParams
+        The physical system.
+    drive : Drive
+        Motor torque or prescribed hub motion; its breakpoints must lie on the step grid.
+    t_end : float
+        End time [s], a multiple of ``settings.dt``.
+    settings : CMSSettings, optional
+
+    Returns
+    -------
+    SimulationResult
+        ``extra`` holds the modal coordinates ``modal_coordinates`` (N, n_modes), the
+        out-of-plane tip displacement ``tip_z`` [m], the applied (motor) torque and the
+        friction torque [N m]; ``stats`` the solver counters and how the basis was obtained
+        (``basis_source`` "built"/"cache", ``basis_time`` [s], ``mesh_nodes``). A solver
+        failure gives ``success=False`` and a message saying which setting to change.
+    """
+    from exudyn.itemInterface import SensorMarker, SensorNode
+    from . import _exudyn as ex
+
+    settings = settings or CMSSettings()
+    start = time.perf_counter()
+    owner = "CMSSettings"
+    n_steps = ex.check_time_step(f"{owner}.dt", settings.dt, drive, t_end)
+    basis = mode_basis(params, settings)
+    beta = kelvin_voigt_coefficient(params)
+
+    SC, mbs, ground = ex.new_system()
+    b = _add_body(mbs, ground, basis, params, beta)
+    parts = ex.add_drive(mbs, ground, b.frame_node, HUB_COORDINATE, params, drive, settings.dt)
+    s_tip = mbs.AddSensor(SensorMarker(markerNumber=b.tip_marker, storeInternal=True,
+                                       outputVariableType=ex.OV.Position))
+    s_q = mbs.AddSensor(SensorNode(nodeNumber=b.modal_node, storeInternal=True,
+                                   outputVariableType=ex.OV.Coordinates))
+    s_qt = mbs.AddSensor(SensorNode(nodeNumber=b.modal_node, storeInternal=True,
+                                    outputVariableType=ex.OV.Coordinates_t))
+    body, hub = b.body, b.hub
+    KE, PE = ex.OV.KineticEnergy, ex.OV.PotentialEnergy
+
+    def energies(mbs, t, configuration):
+        out = [mbs.GetObjectOutputBody(body, KE, localPosition=[0.0, 0.0, 0.0],
+                                       configuration=configuration),
+               mbs.GetObjectOutputBody(body, PE, localPosition=[0.0, 0.0, 0.0],
+                                       configuration=configuration)]
+        out.append(0.0 if hub is None else mbs.GetObjectOutputBody(
+            hub, KE, localPosition=[0.0, 0.0, 0.0], configuration=configuration))
+        return out
+
+    s_energy = ex.add_user_sensor(mbs, energies)
+    mbs.Assemble()
+    sim, solver_type = ex.solver_settings(
+        settings.dt, t_end, integrator=settings.integrator,
+        spectral_radius=settings.spectral_radius,
+        relative_tolerance=settings.relative_tolerance,
+        absolute_tolerance=settings.absolute_tolerance)
+    status = ex.run_dynamic(mbs, sim, solver_type, owner=owner)
+
+    n_rows = n_steps + 1
+    if not status.ok:   # keep the valid part of the run
+        n_rows = min(len(np.atleast_2d(mbs.GetSensorStoredData(s)))
+                     for s in [s_tip, s_q, s_qt, s_energy, *parts.sensors.values()])
+    hist = ex.drive_histories(mbs, parts, n_rows)
+    tip = ex.sensor_data(mbs, s_tip, None, n_rows)
+    q = ex.sensor_data(mbs, s_q, None, n_rows)
+    qt = ex.sensor_data(mbs, s_qt, None, n_rows)
+    en = ex.sensor_data(mbs, s_energy, None, n_rows)
+    t = settings.dt * np.arange(n_rows)
+
+    # structural damping: work of the modal damping forces beta K q_dot, trapezoidal in q
+    damping_force = beta * qt @ basis.interface.stiffnessMatrixReduced
+    structural = np.concatenate([[0.0], np.cumsum(
+        0.5 * np.sum((damping_force[1:] + damping_force[:-1]) * np.diff(q, axis=0), axis=1))])
+    theta = hist["hub_angle"]
+    c, s = np.cos(theta), np.sin(theta)
+    deflection = -s * tip[:, 0] + c * tip[:, 1]      # the frame's origin is the pivot
+    kinetic = en[:, 0] + en[:, 2] + hist["rotor_kinetic"]
+    energy = EnergyRecord(kinetic=kinetic, strain=en[:, 1], joint=hist["joint_energy"],
+                          dissipated=(hist["friction_dissipated"] + hist["bearing_dissipated"]
+                                      + structural),
+                          input_work=hist["input_work"])
+
+    pick = np.arange(n_rows)
+    if settings.output_step is not None:
+        every = max(1, int(round(settings.output_step / settings.dt)))
+        pick = pick[::every]
+        if pick[-1] != n_rows - 1 and status.ok:
+            pick = np.append(pick, n_rows - 1)
+    energy = EnergyRecord(**{name: getattr(energy, name)[pick] for name in EnergyRecord.FIELDS})
+    stats = dict(status.stats, basis_source=basis.source, basis_time=basis.build_time,
+                 mesh_nodes=basis.n_nodes, n_modes=settings.n_modes,
+                 kelvin_voigt_beta=beta, solve_time=status.wall_time)
+    message = status.message
+    if basis.source == "built":
+        message += f"; mode basis built in {basis.build_time:.2f} s"
+    result = SimulationResult(
+        model="cms", t=t[pick], hub_angle=theta[pick], hub_rate=hist["hub_rate"][pick],
+        rotor_angle=hist["rotor_angle"][pick], tip_deflection=deflection[pick],
+        tip_position=tip[pick, :2], hub_torque=hist["hub_torque"][pick], energy=energy,
+        success=status.ok, message=message, params=params, settings=settings,
+        drive=drive.to_dict(), stats=stats,
+        extra={"modal_coordinates": q[pick], "tip_z": tip[pick, 2],
+               "applied_torque": hist["applied_torque"][pick],
+               "friction_torque": hist["friction_torque"][pick]})
+    result.wall_time = time.perf_counter() - start
+    return result
+
+
+def natural_frequencies(params: LinkParams, n: int = 4,
+                        settings: CMSSettings | None = None) -> np.ndarray:
+    """First ``n`` in-plane flexible natural frequencies [Hz], linearised about rest.
+
+    The assembled system (body, hub, rotor and joint spring; no friction, no damping) is
+    solved with the 5 planar constraints of the frame removed as fixed coordinates. The
+    rigid-body mode of a free hub is dropped, and so are the out-of-plane and torsion modes
+    of the solid (an eigenvector counts as in-plane when most of its modal kinetic energy is
+    in in-plane clamped modes). Without settings the basis gets max(8, 2n) modes.
+    """
+    from . import _exudyn as ex
+
+    if settings is None:
+        settings = CMSSettings(n_modes=max(CMSSettings().n_modes, 2 * n))
+    basis = mode_basis(params, settings)
+    SC, mbs, ground = ex.new_system()
+    b = _add_body(mbs, ground, basis, params, 0.0)
+    ex.add_drive(mbs, ground, b.frame_node, HUB_COORDINATE, params, None, settings.dt,
+                 linear=True)
+    mbs.Assemble()
+    i0 = mbs.GetNodeODE2Index(b.frame_node)
+    iq = mbs.GetNodeODE2Index(b.modal_node)
+    fixed = list(range(i0, i0 + HUB_COORDINATE))
+    # numberOfEigenvalues must be given: with 0 Exudyn 1.13.6 returns no eigenvectors when
+    # constrainedCoordinates is used (it maps them back into an array of 0 columns)
+    n_free = mbs.systemData.ODE2Size() - len(fixed)
+    freq, vectors = mbs.ComputeODE2Eigenvalues(constrainedCoordinates=fixed,
+                                               ignoreAlgebraicEquations=True,
+                                               numberOfEigenvalues=n_free,
+                                               convert2Frequencies=True)
+    modal = np.asarray(vectors)[iq:iq + b.n_modes, :]     # rows in the full coordinate space
+    mass = np.diag(basis.interface.massMatrixReduced)
+    energy = modal**2 * mass[:, None]
+    share = energy[basis.in_plane].sum(axis=0) / np.maximum(energy.sum(axis=0), 1e-300)
+    freq = np.real(np.asarray(freq))
+    flexible = (freq > 0.5 * _first_in_plane(basis)) & (share > 0.5)
+    found = np.sort(freq[flexible])
+    if len(found) < n:
+        raise ValueError(f"the cms model with CMSSettings.n_modes = {settings.n_modes} has "
+                         f"{len(found)} in-plane flexible frequencies; ask for n <= "
+                         f"{len(found)} or raise n_modes (about 3 of 4 modes are in-plane)")
+    return found[:n]
