@@ -81,6 +81,10 @@ OV = exu.OutputVariableType
 INTEGRATORS = {"generalized_alpha": exu.DynamicSolverType.GeneralizedAlpha,
                "trapezoidal": exu.DynamicSolverType.TrapezoidalIndex2}
 
+#: sign of the CoordinateConstraint force on its first marker (measured, see drive_histories)
+_TIE_SIGN = 1.0
+_USE_TIE = True
+
 #: relative time below which two instants are the same grid point
 _GRID_EPS = 1e-9
 
@@ -185,6 +189,7 @@ class DriveParts:
     bearing: int | None = None
     load: int | None = None
     constraint: int | None = None
+    rotor_tie: int | None = None
     sensors: dict = field(default_factory=dict)
     dt: float = 0.0
     pre_step: Callable | None = None
@@ -290,10 +295,28 @@ def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: L
                                                 outputVariableType=OV.Coordinates_t))
         S["spring"] = mbs.AddSensor(SensorObject(objectNumber=parts.spring, storeInternal=True,
                                                  outputVariableType=OV.Force))
+        if parts.kind == "torque":
+            S["rotor_tt"] = mbs.AddSensor(SensorNode(nodeNumber=rotor, storeInternal=True,
+                                                     outputVariableType=OV.Coordinates_tt))
     elif parts.kind == "torque":
         # the transmitted torque of a rigid joint needs the hub acceleration (rotor inertia)
         S["hub_tt"] = mbs.AddSensor(SensorNode(nodeNumber=hub_node, storeInternal=True,
                                                outputVariableType=OV.Coordinates_tt))
+        if p.friction_torque > 0 and _USE_TIE:
+            # friction acts on a massless rotor node tied rigidly to the hub (the rotor's
+            # inertia stays in the hub body): its equation 0 = G u - F_f - F_b + lambda gives
+            # the friction torque the integrator really applied (see drive_histories)
+            rotor = mbs.AddNode(Node1D(referenceCoordinates=[0.0], initialCoordinates=[0.0],
+                                       initialVelocities=[0.0]))
+            mbs.AddObject(ObjectRotationalMass1D(nodeNumber=rotor, inertia=0.0))
+            rotor_marker = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=rotor, coordinate=0))
+            parts.rotor_tie = mbs.AddObject(CoordinateConstraint(
+                markerNumbers=[rotor_marker, hub_marker]))
+            parts.drive_node, parts.drive_coordinate = rotor, 0
+            parts.drive_marker = rotor_marker
+            S["rotor_tie"] = mbs.AddSensor(SensorObject(objectNumber=parts.rotor_tie,
+                                                        storeInternal=True,
+                                                        outputVariableType=OV.Force))
     if linear or drive is None:
         return parts
 
@@ -632,8 +655,23 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
         out["joint_energy"] = zero.copy()
         out["rotor_kinetic"] = zero.copy()
     out["rotor_angle"], out["rotor_rate"] = G * phi, G * phi_t
-    fric = sensor_data(mbs, S["friction"], 0, n_rows) if "friction" in S else zero
     bear = sensor_data(mbs, S["bearing"], 0, n_rows) if "bearing" in S else zero
+    fric = zero
+    if "friction" in S:
+        # The connector's Force output is evaluated after its stick/slip data were updated,
+        # so at a switch it is not the force the step was solved with (measured: up to 2 G T_f
+        # off, energy residual 3e-3 of the input work). The rotor's own equation gives the
+        # force the integrator applied: J phi'' = G u - F_f - F_b + (spring or tie torque).
+        load = sensor_data(mbs, S["load"], 0, n_rows)
+        if parts.rotor_node is not None:
+            acc = sensor_data(mbs, S["rotor_tt"], 0, n_rows)
+            spring = sensor_data(mbs, S["spring"], 0, n_rows)
+            fric = load - bear + spring - p.reflected_rotor_inertia * acc
+        elif "rotor_tie" not in S:
+            fric = sensor_data(mbs, S["friction"], 0, n_rows)
+        else:
+            tie = sensor_data(mbs, S["rotor_tie"], 0, n_rows)
+            fric = load - bear + _TIE_SIGN * tie
     out["friction_torque"] = -fric / G
     out["bearing_torque"] = -bear / G
     out["friction_dissipated"] = work_integral(fric, phi)
