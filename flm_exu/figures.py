@@ -31,12 +31,12 @@ def style(model: str) -> dict:
 
 
 def save_figure(fig, path: str | os.PathLike, formats: Iterable[str] = ("png", "pdf")) -> list[Path]:
-    """Save ``fig`` as ``path`` with each suffix in ``formats``; returns the written paths."""
+    """Save ``fig`` as ``path`` + ``.png``, ``.pdf``, …; returns the written paths."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     written = []
     for fmt in formats:
-        target = path.with_suffix("." + fmt)
+        target = path.with_name(f"{path.name}.{fmt}")   # names may contain dots
         fig.savefig(target, dpi=150, bbox_inches="tight")
         written.append(target)
     return written

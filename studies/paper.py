@@ -1,0 +1,367 @@
+"""Report of the paper study: figures (PNG + PDF + CSV) and reports/REPORT.md.
+
+Called by the runner as ``report(study, run, out_dir, coarse)`` with the finished results.
+Every figure draws each model in its own colour and line style (flm_exu.figures.MODEL_STYLE).
+"""
+
+from __future__ import annotations
+
+import datetime
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from flm_exu import MODELS, BangBang, LinkParams, natural_frequencies
+from flm_exu.beam_modes import BeamProblem, solve_modes
+from flm_exu.figures import save_figure, style
+
+PAPER_MAX_HUB_ANGLE = {"AMM / linear FEM (Table I)": 0.68, "LS-DYNA (Section III link)": 0.42}
+
+
+def _models(run, group):
+    return [m for m in MODELS if run.select(group=group, model=m)]
+
+
+def _save(fig, out: Path, name: str, data: dict[str, np.ndarray] | pd.DataFrame) -> str:
+    save_figure(fig, out / name)
+    frame = data if isinstance(data, pd.DataFrame) else pd.DataFrame(
+        {k: pd.Series(v) for k, v in data.items()})
+    frame.to_csv(out / f"{name}.csv", index=False)
+    plt.close(fig)
+    return name
+
+
+def _frequency_table(study, coarse, models):
+    """Frequency equation against each model, Table I, rigid joint, no payload [Hz]."""
+    p = LinkParams.from_preset("paper_table1")
+    exact = solve_modes(BeamProblem.from_params(p, "hub"), 4).frequency_hz
+    rows = {"frequency equation": exact}
+    errors = {}
+    for model in models:
+        settings = {**study.definition.get("settings", {}).get(model, {}),
+                    **(study.definition.get("coarse", {}).get("settings", {}).get(model, {})
+                       if coarse else {})}
+        try:
+            rows[model] = natural_frequencies(model, p, 4, settings or None)
+        except Exception as exc:  # a model's failure is reported, not fatal
+            errors[model] = f"{type(exc).__name__}: {exc}"
+    table = pd.DataFrame(rows, index=[f"f{i + 1}" for i in range(4)]).T
+    return table, exact, errors
+
+
+def _convergence(run, group, model, setting, finest_first=False):
+    """Max |hub angle| and |tip| differences against the finest run, per setting value."""
+    pairs = sorted(run.select(group=group, model=model), key=lambda cr: dict(cr[0].tags)[setting])
+    if len(pairs) < 2:
+        return None
+    ref_case, ref = pairs[-1] if not finest_first else pairs[0]
+    rows = []
+    for case, r in pairs:
+        value = dict(case.tags)[setting]
+        rows.append({setting: value,
+                     "hub_angle_error": float(np.max(np.abs(r.hub_angle - ref.hub_angle))),
+                     "tip_error": float(np.max(np.abs(r.tip_deflection - ref.tip_deflection))),
+                     "final_hub_angle": float(r.hub_angle[-1]),
+                     "wall_time": r.wall_time})
+    return pd.DataFrame(rows)
+
+
+def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    drive = BangBang(**{k: v for k, v in study.definition["drive"].items() if k != "type"})
+
+    # Fig. 3: the input
+    t = np.linspace(0.0, 1.0, 2001)
+    fig, ax = plt.subplots(figsize=(6, 3))
+    ax.plot(t, drive.torque(t), color="k")
+    ax.set(xlabel="time t [s]", ylabel="motor torque u [N m]", title="Fig. 3: bang-bang torque")
+    ax.grid(alpha=0.3)
+    written.append(_save(fig, out, "fig3_torque", {"t": t, "torque": drive.torque(t)}))
+
+    # Fig. 4 hub angle, tip deflection, Fig. 5 energies, residual: Table I
+    models = _models(run, "table1")
+    table1 = {m: run.select(group="table1", model=m)[0][1] for m in models}
+    p1 = LinkParams.from_preset("paper_table1")
+    rigid_angle, _ = drive.rigid_body_motion(p1.rigid_inertia, t)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    data = {"t_rigid": t, "hub_angle_rigid": rigid_angle}
+    for m, r in table1.items():
+        ax.plot(r.t, r.hub_angle, **style(m))
+        data[f"t_{m}"], data[f"hub_angle_{m}"] = r.t, r.hub_angle
+    ax.plot(t, rigid_angle, **style("rigid"))
+    ax.set(xlabel="time t [s]", ylabel="hub angle θ [rad]",
+           title="Fig. 4: hub angle, Table I link, ±0.3 N m bang-bang")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    written.append(_save(fig, out, "fig4_hub_angle", data))
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    data = {}
+    for m, r in table1.items():
+        ax.plot(r.t, 1e3 * r.tip_deflection, **style(m))
+        data[f"t_{m}"], data[f"tip_deflection_{m}"] = r.t, r.tip_deflection
+    ax.set(xlabel="time t [s]", ylabel="tip deflection [mm]",
+           title="Tip deflection in the hub frame, Table I link")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    written.append(_save(fig, out, "tip_deflection", data))
+
+    def energy_figure(results, title, name):
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharex=True)
+        data = {}
+        for m, r in results.items():
+            axes[0].plot(r.t, 1e3 * r.energy.kinetic, **style(m))
+            axes[1].plot(r.t, 1e3 * r.energy.strain, **style(m))
+            data[f"t_{m}"] = r.t
+            data[f"kinetic_{m}"], data[f"strain_{m}"] = r.energy.kinetic, r.energy.strain
+        axes[0].set(xlabel="time t [s]", ylabel="kinetic energy [mJ]")
+        axes[1].set(xlabel="time t [s]", ylabel="internal (strain) energy [mJ]")
+        for a in axes:
+            a.grid(alpha=0.3)
+        axes[0].legend()
+        fig.suptitle(title)
+        return _save(fig, out, name, data)
+
+    written.append(energy_figure(table1, "Fig. 5: kinetic and internal energy, Table I link",
+                                 "fig5_energy"))
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    data = {}
+    for m, r in table1.items():
+        scale = max(np.max(np.abs(r.energy.input_work)), 1e-300)
+        ax.plot(r.t, r.energy_residual / scale, **style(m))
+        data[f"t_{m}"], data[f"relative_residual_{m}"] = r.t, r.energy_residual / scale
+    ax.set(xlabel="time t [s]", ylabel="energy residual / max input work [-]",
+           title="Energy balance: input work − (kinetic + strain + joint + dissipated)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    written.append(_save(fig, out, "energy_residual", data))
+
+    # Fig. 6-8: payloads
+    payloads = sorted({dict(c.tags)["payload_mass"] for c, _ in run.select(group="payload")})
+    fig, axes = plt.subplots(1, len(payloads), figsize=(4 * len(payloads), 3.8), sharey=True)
+    axes = np.atleast_1d(axes)
+    data = {}
+    for ax, mass in zip(axes, payloads):
+        for case, r in run.select(group="payload", payload_mass=mass):
+            ax.plot(r.t, r.hub_angle, **style(case.model))
+            data[f"t_{case.model}_{mass:g}"], data[f"hub_angle_{case.model}_{mass:g}"] = \
+                r.t, r.hub_angle
+        ax.set(title=f"payload {mass:g} kg", xlabel="time t [s]")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("hub angle θ [rad]")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Fig. 6: hub angle for three payloads")
+    written.append(_save(fig, out, "fig6_payload_hub_angle", data))
+    for fig_no, mass in ((7, 0.05), (8, 0.2)):
+        results = {c.model: r for c, r in run.select(group="payload", payload_mass=mass)}
+        if results:
+            written.append(energy_figure(results, f"Fig. {fig_no}: energies, payload {mass:g} kg",
+                                         f"fig{fig_no}_energy_payload"))
+
+    # Fig. 9: lengths
+    lengths = sorted({dict(c.tags)["length"] for c, _ in run.select(group="length")})
+    fig, axes = plt.subplots(1, len(lengths), figsize=(4 * len(lengths), 3.8), sharey=True)
+    axes = np.atleast_1d(axes)
+    data = {}
+    for ax, length in zip(axes, lengths):
+        for case, r in run.select(group="length", length=length):
+            ax.plot(r.t, r.hub_angle, **style(case.model))
+            data[f"t_{case.model}_{length:g}"], data[f"hub_angle_{case.model}_{length:g}"] = \
+                r.t, r.hub_angle
+        ax.set(title=f"link length {length:g} m", xlabel="time t [s]")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("hub angle θ [rad]")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Fig. 9: hub angle for three link lengths")
+    written.append(_save(fig, out, "fig9_length_hub_angle", data))
+
+    # geometry reconciliation: Table I (19 mm) against Section III (32 mm)
+    presets = ["paper_table1", "paper_lsdyna"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    data, recon = {}, []
+    for ax, preset in zip(axes, presets):
+        p = LinkParams.from_preset(preset)
+        rigid, _ = drive.rigid_body_motion(p.rigid_inertia, t)
+        ax.plot(t, rigid, **style("rigid"))
+        data[f"t_rigid"], data[f"hub_angle_rigid_{preset}"] = t, rigid
+        row = {"link": f"{preset} ({1e3 * p.width:g} mm wide)", "inertia [kg m^2]": p.rigid_inertia,
+               "rigid final angle [rad]": float(rigid[-1])}
+        for case, r in run.select(group="geometry", preset=preset):
+            ax.plot(r.t, r.hub_angle, **style(case.model))
+            data[f"t_{case.model}_{preset}"] = r.t
+            data[f"hub_angle_{case.model}_{preset}"] = r.hub_angle
+            row[f"{case.model} max θ [rad]"] = float(np.max(r.hub_angle))
+            row[f"{case.model} θ(t_end) [rad]"] = float(r.hub_angle[-1])
+        recon.append(row)
+        ax.set(title=f"{preset}: {1e3 * p.width:g} mm × {1e3 * p.thickness:g} mm",
+               xlabel="time t [s]")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("hub angle θ [rad]")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("The paper's 0.68 vs 0.42 rad: two links of different width")
+    written.append(_save(fig, out, "geometry_reconciliation", data))
+    recon = pd.DataFrame(recon)
+    recon.to_csv(out / "geometry_reconciliation_table.csv", index=False)
+
+    # convergence
+    conv_specs = [("conv_amm", "amm", "n_modes", "AMM: number of modes"),
+                  ("conv_ancf", "ancf", "n_elements", "ANCF: number of elements"),
+                  ("conv_cms_modes", "cms", "n_modes", "CMS: number of eigenmodes"),
+                  ("conv_cms_mesh", "cms", "mesh_size", "CMS: mesh size [m]")]
+    convergence = {}
+    for group, model, setting, label in conv_specs:
+        table = _convergence(run, group, model, setting, finest_first=setting == "mesh_size")
+        if table is not None:
+            convergence[(group, model, setting, label)] = table
+    if convergence:
+        fig, axes = plt.subplots(1, len(convergence), figsize=(4.2 * len(convergence), 3.8))
+        axes = np.atleast_1d(axes)
+        frames = []
+        for ax, ((group, model, setting, label), table) in zip(axes, convergence.items()):
+            default = getattr(MODELS[model].settings_class(), setting)
+            body = table.iloc[:-1] if setting != "mesh_size" else table.iloc[1:]
+            ax.loglog(body[setting], body["hub_angle_error"], "o-", color=style(model)["color"],
+                      label="hub angle")
+            ax.loglog(body[setting], body["tip_error"], "s--", color=style(model)["color"],
+                      label="tip deflection", alpha=0.6)
+            ax.axvline(default, color="0.5", linestyle=":", label=f"default {default:g}")
+            ax.set(xlabel=label, ylabel="max difference to finest [rad, m]")
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=7)
+            frames.append(table.assign(group=group, model=model))
+        fig.suptitle("Convergence against the finest run of each sweep")
+        written.append(_save(fig, out, "convergence", pd.concat(frames)))
+
+    freq_table, exact, freq_errors = _frequency_table(study, coarse, models)
+    freq_table.to_csv(out / "natural_frequencies.csv")
+
+    # energy balance of every run
+    balance = pd.DataFrame([{"case": c.label(), "model": c.model,
+                             "max |residual| / max input work": r.relative_energy_residual,
+                             "wall time [s]": r.wall_time,
+                             "real-time factor": r.real_time_factor}
+                            for c in run.cases for r in [run.result(c)] if r is not None])
+    balance = balance.drop_duplicates("case")
+    balance.to_csv(out / "runs.csv", index=False)
+
+    _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, freq_errors,
+                    convergence, balance, written)
+    return [out / "REPORT.md"]
+
+
+def _md_table(frame: pd.DataFrame, floatfmt: str = ".4g", index: bool = False) -> str:
+    frame = frame.reset_index() if index else frame
+    head = "| " + " | ".join(str(c) for c in frame.columns) + " |"
+    rule = "|" + "|".join("---" for _ in frame.columns) + "|"
+    rows = ["| " + " | ".join(format(v, floatfmt) if isinstance(v, (float, np.floating))
+                              else str(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join([head, rule, *rows])
+
+
+def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, freq_errors,
+                    convergence, balance, written):
+    p1, p2 = LinkParams.from_preset("paper_table1"), LinkParams.from_preset("paper_lsdyna")
+    drive = BangBang()
+    rigid1 = drive.rigid_body_motion(p1.rigid_inertia, 1.0)[0]
+    rigid2 = drive.rigid_body_motion(p2.rigid_inertia, 1.0)[0]
+    lines = [
+        "# flm_exu: the flexible-link manipulator of Reddy & Jacob, three models",
+        "",
+        f"Generated by `flm-study run {study.name}`{' --coarse (CI settings)' if coarse else ''} "
+        f"on {datetime.date.today().isoformat()}: {len(run.cases)} cases, "
+        f"{len(run.computed)} computed and {len(run.cached)} from the cache in "
+        f"{run.wall_time:.1f} s. Models: {', '.join(table1)}. Figures are PNG and PDF with "
+        f"their data as CSV beside them.",
+        "",
+        "## The paper's numbers against ours",
+        "",
+        "| quantity | paper | ours |",
+        "|---|---|---|",
+    ]
+    for m, r in table1.items():
+        lines.append(f"| max hub angle, Table I link (19 mm), `{m}` | 0.68 rad (AMM, FEM) | "
+                     f"{np.max(r.hub_angle):.4f} rad |")
+    for _, row in recon.iterrows():
+        if "lsdyna" in row["link"]:
+            for m in table1:
+                key = f"{m} max θ [rad]"
+                if key in row:
+                    lines.append(f"| max hub angle, Section III link (32 mm), `{m}` | 0.42 rad "
+                                 f"(LS-DYNA) | {row[key]:.4f} rad |")
+    lines += [f"| rigid body, Table I link (I = {p1.rigid_inertia:.5f} kg m²) | – | "
+              f"{rigid1:.4f} rad |",
+              f"| rigid body, Section III link (I = {p2.rigid_inertia:.5f} kg m²) | – | "
+              f"{rigid2:.4f} rad |", ""]
+    lines += [
+        "## What the 0.68 vs 0.42 rad gap is made of",
+        "",
+        "![geometry](geometry_reconciliation.png)",
+        "",
+        _md_table(recon),
+        "",
+        f"The paper reads the gap as an elasticity that AMM overestimates. It is not: its AMM "
+        f"and FEM models use Table I's link (3.2 mm × 19 mm, I_total = {p1.rigid_inertia:.5f} "
+        f"kg m²), its LS-DYNA model the Section III link (3.2 mm × 32 mm, I_total = "
+        f"{p2.rigid_inertia:.5f} kg m²). A rigid body of each comes to rest at "
+        f"{rigid1:.4f} and {rigid2:.4f} rad; the ratio {rigid1 / rigid2:.3f} is the inertia "
+        f"ratio, against the paper's 0.68/0.42 = {0.68 / 0.42:.3f}. Every model here, on "
+        f"either link, ends within a few percent of its rigid-body value: the flexibility "
+        f"adds vibration about the rigid motion, not a different final angle.",
+        "",
+        "## Paper figures",
+        "",
+    ]
+    for name, caption in (("fig3_torque", "Fig. 3: the bang-bang input"),
+                          ("fig4_hub_angle", "Fig. 4: hub angle of the three models, Table I"),
+                          ("fig5_energy", "Fig. 5: kinetic and internal energy"),
+                          ("fig6_payload_hub_angle", "Fig. 6: payload study"),
+                          ("fig7_energy_payload", "Fig. 7: energies, 0.05 kg payload"),
+                          ("fig8_energy_payload", "Fig. 8: energies, 0.2 kg payload"),
+                          ("fig9_length_hub_angle", "Fig. 9: link-length study"),
+                          ("tip_deflection", "Ours: tip deflection in the hub frame")):
+        if name in written:
+            lines += [f"### {caption}", "", f"![{name}]({name}.png)", ""]
+    lines += ["## Natural frequencies [Hz], Table I, rigid joint, no payload", "",
+              _md_table(freq_table, ".5g", index=True), "",
+              "Relative error against the frequency equation:", ""]
+    rel = (freq_table.drop(index="frequency equation") - exact) / exact
+    lines += [_md_table(rel, ".2e", index=True), ""]
+    for m, err in freq_errors.items():
+        lines.append(f"- `{m}` frequencies failed: {err}")
+    lines += ["The CMS solid has the rectangle's own second moment scaled to Table I's I and a "
+              "Poisson ratio; the small excess over the Euler–Bernoulli line is the 3D clamp of "
+              "the root face (see the CMS docstring).", ""]
+    if convergence:
+        lines += ["## Convergence", "", "![convergence](convergence.png)", ""]
+        for (group, model, setting, label), table in convergence.items():
+            lines += [f"### {label}", "", _md_table(table), ""]
+    lines += ["## Energy balance and run times", "",
+              "![residual](energy_residual.png)", "",
+              "Largest relative residual of each model over all its runs:", ""]
+    worst = balance.groupby("model")[["max |residual| / max input work", "wall time [s]"]].max()
+    lines += [_md_table(worst, ".3g", index=True), "",
+              "Every run is listed in `runs.csv` with its residual, wall time and real-time "
+              "factor.", ""]
+    if run.failures:
+        lines += ["## Failed runs", ""]
+        lines += [f"- {c.label()}: {msg}" for c, msg in run.failures]
+        lines.append("")
+    lines += ["## Where the models differ, and why", "",
+              "- `amm` and `cms` are linear in the deformation: the link's kinetic energy keeps "
+              "the v²θ̇² and coupling terms, but neither has the centrifugal stiffening of the "
+              "modes (the AMM offers it as an option). At the bang-bang's peak rate of about "
+              "2.2 rad/s, far below the first clamped frequency of 20.7 rad/s, this matters "
+              "little; `ancf` has it, being fully nonlinear.",
+              "- The paper's AMM has two modes; with the hub's own boundary-value modes two "
+              "modes already give the first two frequencies exactly, and the hub angle "
+              "converges quickly with the number of modes (see the convergence table).",
+              "- `cms` is a 3D solid: its Poisson clamp at the root makes it slightly stiffer "
+              "than the Euler–Bernoulli line the other two share.",
+              "- Time integration: `amm` uses RK4 (or an adaptive scheme) with a step set by "
+              "its highest mode; the two Exudyn models use generalized-α, whose phase error "
+              "in the 35–116 Hz modes is what sets their time step.", ""]
+    (out / "REPORT.md").write_text("\n".join(lines))
