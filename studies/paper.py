@@ -10,6 +10,7 @@ import datetime
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+from matplotlib.ticker import NullFormatter, ScalarFormatter
 import numpy as np
 import pandas as pd
 
@@ -25,6 +26,7 @@ def _models(run, group):
 
 
 def _save(fig, out: Path, name: str, data: dict[str, np.ndarray] | pd.DataFrame) -> str:
+    fig.tight_layout()
     save_figure(fig, out / name)
     frame = data if isinstance(data, pd.DataFrame) else pd.DataFrame(
         {k: pd.Series(v) for k, v in data.items()})
@@ -218,8 +220,12 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
         if table is not None:
             convergence[(group, model, setting, label)] = table
     if convergence:
-        fig, axes = plt.subplots(1, len(convergence), figsize=(4.2 * len(convergence), 3.8))
-        axes = np.atleast_1d(axes)
+        cols = min(2, len(convergence))
+        rows_ = -(-len(convergence) // cols)
+        fig, axes = plt.subplots(rows_, cols, figsize=(5.5 * cols, 4 * rows_), squeeze=False)
+        axes = axes.ravel()
+        for ax in axes[len(convergence):]:
+            ax.set_visible(False)
         frames = []
         for ax, ((group, model, setting, label), table) in zip(axes, convergence.items()):
             default = getattr(MODELS[model].settings_class(), setting)
@@ -230,6 +236,9 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
                       label="tip deflection", alpha=0.6)
             ax.axvline(default, color="0.5", linestyle=":", label=f"default {default:g}")
             ax.set(xlabel=label, ylabel="max difference to finest [rad, m]")
+            ax.set_xticks(list(body[setting]))
+            ax.xaxis.set_major_formatter(ScalarFormatter())
+            ax.xaxis.set_minor_formatter(NullFormatter())
             ax.grid(alpha=0.3, which="both")
             ax.legend(fontsize=7)
             frames.append(table.assign(group=group, model=model))
