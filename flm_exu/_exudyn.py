@@ -14,7 +14,10 @@ as G T_f and the bearing damping as G² c_b. With a joint spring the rotor is it
 (``Node1D`` + ``ObjectRotationalMass1D``) coupled to the hub coordinate by a
 ``CoordinateSpringDamper`` K_s. With a rigid joint there is no rotor body: the caller gives its
 hub body the inertia :func:`hub_body_inertia` (I_h + G² I_r) and the loads act on the hub
-coordinate. A prescribed motion (``drive.prescribed``) bypasses rotor, spring and bearing (an
+coordinate (with friction, on a massless ``Node1D`` tied to it by a ``CoordinateConstraint``, so
+that the friction torque can be read back from that node's equation, see below). Friction is
+the bristle model of ``CoordinateSpringDamperExt`` (Coulomb torque = stiction torque G T_f),
+the bearing a ``CoordinateSpringDamper`` with damping G² c_b. A prescribed motion (``drive.prescribed``) bypasses rotor, spring and bearing (an
 ideal drive, as in the AMM): a ``CoordinateConstraint`` with an offset user function holds the
 hub on θ(t), and the torque the drive applies is −λ, the negative constraint force.
 
@@ -37,7 +40,12 @@ Sensors are written every step (``solution.sensors.writePeriod = dt``; Exudyn's 
 0.01 s). The work of a force F on its coordinate q, and so the input work and the dissipation of
 friction and bearing, is integrated as Σ ½(F_k + F_{k+1})(q_{k+1} − q_k): the trapezoidal rule
 (Newmark γ = ½, β = ¼) satisfies exactly this discrete energy balance, so with it the residual
-of the energy balance measures the Newton tolerance and the nonlinear terms only. Generalized-α
+of the energy balance measures the Newton tolerance and the nonlinear terms only. The friction
+torque in that sum is not the friction connector's ``Force`` output (measured: that output is
+evaluated after the stick/slip data update and differs from the force the step was solved with
+by up to 2 G T_f at a switch, which left 3e-3 of the input work unbalanced) but the one the rotor's
+own equation gives, G u − F_b + (spring or tie torque) − J φ̈; with it the paper case with all
+losses balances to 3e-6. Generalized-α
 with ρ∞ < 1 adds numerical dissipation in the high modes that no sensor sees; it shows up in
 the residual.
 
@@ -71,7 +79,8 @@ from .drives import Drive, PrescribedMotion, TorqueDrive
 from .params import LinkParams
 
 __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "RunStatus", "new_system",
-           "hub_body_inertia", "add_drive", "check_time_step", "solver_settings", "run_dynamic",
+           "hub_body_inertia", "add_drive", "check_time_step", "solver_settings",
+           "default_solver_settings", "run_dynamic", "sampled_torque",
            "sensor_data", "work_integral", "drive_histories", "add_user_sensor",
            "eigenfrequencies"]
 
@@ -83,7 +92,6 @@ INTEGRATORS = {"generalized_alpha": exu.DynamicSolverType.GeneralizedAlpha,
 
 #: sign of the CoordinateConstraint force on its first marker (measured, see drive_histories)
 _TIE_SIGN = 1.0
-_USE_TIE = True
 
 #: relative time below which two instants are the same grid point
 _GRID_EPS = 1e-9
@@ -213,7 +221,7 @@ def sampled_torque(drive: TorqueDrive, t_k: float, dt: float) -> float:
 
 def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: LinkParams,
               drive: Drive | None, dt: float, *, stick_deflection: float = 1e-5,
-              linear: bool = False) -> DriveParts:
+              linear: bool = False, torque_sampling: str = "grid") -> DriveParts:
     """Add rotor, joint spring, motor torque, bearing friction and damping (or a prescribed
     hub motion) to a system whose hub rotation is coordinate ``hub_coordinate`` of ``hub_node``.
 
@@ -241,6 +249,11 @@ def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: L
     linear : bool
         Leave out friction, bearing damping and the input (for linearised eigenfrequencies:
         undamped, slip-free rest).
+    torque_sampling : {"grid", "exact"}
+        "grid": the sample u_k set once per step by a pre-step function (fixed steps only: a
+        step that Exudyn's adaptive control retries with a smaller size keeps the load of the
+        rejected step). "exact": a load user function evaluating u(t) at the solver's own times
+        (for runs with adaptive steps, e.g. baselines with Exudyn's default settings).
 
     Returns
     -------
@@ -302,7 +315,7 @@ def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: L
         # the transmitted torque of a rigid joint needs the hub acceleration (rotor inertia)
         S["hub_tt"] = mbs.AddSensor(SensorNode(nodeNumber=hub_node, storeInternal=True,
                                                outputVariableType=OV.Coordinates_tt))
-        if p.friction_torque > 0 and _USE_TIE:
+        if p.friction_torque > 0:
             # friction acts on a massless rotor node tied rigidly to the hub (the rotor's
             # inertia stays in the hub body): its equation 0 = G u - F_f - F_b + lambda gives
             # the friction torque the integrator really applied (see drive_histories)
@@ -348,6 +361,17 @@ def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: L
 
     assert isinstance(drive, TorqueDrive)
     dt = float(dt)
+    if torque_sampling == "exact":
+        def load_uf(mbs, t, load):
+            return G * float(drive.torque(t))
+
+        parts.keep_alive.append(load_uf)
+        parts.load = mbs.AddLoad(LoadCoordinate(markerNumber=parts.drive_marker, load=0.0,
+                                                loadUserFunction=load_uf))
+        S["load"] = mbs.AddSensor(SensorLoad(loadNumber=parts.load, storeInternal=True))
+        return parts
+    if torque_sampling != "grid":
+        raise ValueError(f"torque_sampling = {torque_sampling!r}; valid: 'grid', 'exact'")
     parts.load = mbs.AddLoad(LoadCoordinate(markerNumber=parts.drive_marker,
                                             load=G * sampled_torque(drive, 0.0, dt)))
     S["load"] = mbs.AddSensor(SensorLoad(loadNumber=parts.load, storeInternal=True))
@@ -481,6 +505,25 @@ def solver_settings(dt: float, t_end: float, *, integrator: str = "generalized_a
     return s, INTEGRATORS[integrator]
 
 
+def default_solver_settings(dt: float, t_end: float):
+    """Exudyn's own default ``SimulationSettings`` (for baseline benchmarks), and the solver type.
+
+    Only what a run needs is set: end time, initial step count, no solution file, sensors
+    every ``dt``. Everything else (Newton tolerances 1e-8 / 1e-10, dense linear solver,
+    adaptive step, generalized-α ρ∞ = 0.9) stays at Exudyn's defaults.
+    """
+    s = exu.SimulationSettings()
+    ti = s.timeIntegration
+    ti.numberOfSteps = int(round(t_end / dt))
+    ti.endTime = float(t_end)
+    ti.verboseMode = 0
+    s.solution.file.write = False
+    s.solution.sensors.writePeriod = float(dt)
+    s.show.statistics = False
+    s.show.computationTime = False
+    return s, exu.DynamicSolverType.GeneralizedAlpha
+
+
 @dataclass
 class RunStatus:
     """Outcome of :func:`run_dynamic`.
@@ -561,9 +604,12 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
         return RunStatus(False, f"the solver took {steps} steps to t = {it.currentTime:.6g} s "
                                 f"instead of {planned} steps to {t_end:g} s (the step was "
                                 f"reduced); {advice}", wall, stats)
-    if it.newtonStepsCount > max_newton_per_step * planned:
-        return RunStatus(False, f"{it.newtonStepsCount / planned:.1f} Newton iterations per "
-                                f"step (limit {max_newton_per_step:g}); {advice}", wall, stats)
+    # every stick/slip (discontinuous) iteration re-solves the step: count per solve
+    solves = max(planned, int(it.discontinuousIterationsCount))
+    if it.newtonStepsCount > max_newton_per_step * solves:
+        return RunStatus(False, f"{it.newtonStepsCount / solves:.1f} Newton iterations per "
+                                f"step solve (limit {max_newton_per_step:g}); {advice}",
+                         wall, stats)
     state = np.asarray(mbs.systemData.GetODE2Coordinates())
     if not np.all(np.isfinite(state)):
         return RunStatus(False, f"non-finite coordinates at the end of the run; {advice}",
@@ -667,8 +713,6 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
             acc = sensor_data(mbs, S["rotor_tt"], 0, n_rows)
             spring = sensor_data(mbs, S["spring"], 0, n_rows)
             fric = load - bear + spring - p.reflected_rotor_inertia * acc
-        elif "rotor_tie" not in S:
-            fric = sensor_data(mbs, S["friction"], 0, n_rows)
         else:
             tie = sensor_data(mbs, S["rotor_tie"], 0, n_rows)
             fric = load - bear + _TIE_SIGN * tie

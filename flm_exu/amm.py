@@ -706,7 +706,9 @@ def _torque_drive_result(system, settings, drive, t_end):
         stats = {"integrator": settings.method, "rhs_evaluations": int(nfev),
                  "events": int(events)}
     t = knots[out_index][:len(Y)]
-    seg = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(u_a) - 1)
+    # the input on the interval that ends at each output: the state there was reached under
+    # it (at a jump of the input the new value only acts from the next step on)
+    seg = np.clip(np.searchsorted(knots, t, side="left") - 1, 0, len(u_a) - 1)
     u = u_a[seg] + slope[seg] * (t - knots[seg])
     qdd, friction = _output_dynamics(Y, stuck, u, mats, consts, ws)
     p = system.params

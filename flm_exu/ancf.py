@@ -22,16 +22,25 @@ Model (2D, x–y plane, no gravity)
 
 Energies
 --------
-Kinetic: the cables' ``KineticEnergy`` (``GetObjectOutputBody``) + ½ J_hub θ̇² + rotor + payload;
-strain: the cables' ``PotentialEnergy``; joint: ½ K_s (θ − φ)². Dissipated: friction and bearing
-as the trapezoidal work of their connector torques, structural damping from the axial strain ε
-and curvature κ at 3 Gauss points per element, dD = Σ w (βEA Δε² + βEI Δκ²) / Δt per step —
-the trapezoidal rule's own discrete dissipation of a linear damper (Δq = Δt · mean rate).
+No Python runs inside the time loop except one pre-step call (the torque sample): the sensors
+store nodal coordinates and rates (C++), and the energies follow in numpy from the element's
+own formulas (:func:`link_fields`: ε = |r'| − 1, κ = (r' × r'')/|r'|², axial terms on 5 Gauss
+points, bending on 3, consistent mass), which reproduce Exudyn's ``KineticEnergy`` and
+``PotentialEnergy`` element outputs to round-off (tested) at a third of the cost of calling
+them per step. Kinetic: cables + ½ J_hub θ̇² + rotor + payload; strain: cables; joint:
+½ K_s (θ − φ)². Dissipated: friction and bearing as the trapezoidal work of their torques
+(:func:`flm_exu._exudyn.drive_histories`), structural damping from ε and κ at the Gauss points,
+dD = Σ w β (EA Δε² + EI Δκ²) / Δt per step — the trapezoidal rule's own discrete dissipation of a
+linear damper (Δq = Δt · mean rate).
 
 Accuracy (measured, see tests/test_ancf.py)
 -------------------------------------------
-16 elements put the first three frequencies within 4e-5 of the frequency equation; the step is
-the accuracy limit of the time histories, not the mesh (see :class:`ANCFSettings`).
+16 elements put the first three frequencies within 4e-5 of the frequency equation (observed
+order 3.9–4.0, the Hermite element's h⁴); the bang-bang tip history changes by 4e-5 of its peak
+from 16 to 32 elements. The step is the accuracy limit of the time histories, not the mesh: see
+``ANCFSettings.dt``. Against the AMM (4 modes, Table I, ζ₁ = 0.01): hub angle within 0.3 % of
+its peak, tip deflection within 3.4 %; the tip difference is the centrifugal stiffening that the
+ANCF element has and the AMM by default not (with ``geometric_stiffening=True``: 0.8 %).
 """
 
 from __future__ import annotations
@@ -39,12 +48,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from exudyn.beams import GenerateBeamElementsAlongLine
-from exudyn.itemInterface import (Cable2D, GenericJoint, MarkerBodyPosition, MarkerBodyRigid,
-                                  MassPoint2D, NodeRigidBody2D, ObjectRigidBody2D,
-                                  RevoluteJoint2D, VCable2D, VGenericJoint)
+from exudyn.itemInterface import (Cable2D, CoordinateConstraint, Force, GenericJoint,
+                                  MarkerBodyPosition, MarkerBodyRigid, MarkerNodeCoordinate,
+                                  MarkerNodePosition, MassPoint2D, NodeRigidBody2D,
+                                  ObjectRigidBody2D, RevoluteJoint2D, VCable2D, VGenericJoint)
 
 from . import _exudyn as X
 from .beam_modes import BeamProblem, kelvin_voigt_coefficient, solve_modes
@@ -52,18 +63,18 @@ from .drives import Drive
 from .params import LinkParams
 from .results import EnergyRecord, SimulationResult
 
-__all__ = ["ANCFSettings", "LinkParts", "add_link", "simulate", "natural_frequencies"]
+__all__ = ["ANCFSettings", "ANCFModel", "LinkParts", "add_link", "build_model", "run_model",
+           "link_fields", "exudyn_link_energies", "static_tip_displacement", "simulate",
+           "natural_frequencies"]
 
 _INTEGRATORS = tuple(X.INTEGRATORS)
 _NEWTON = ("auto", "modified", "full")
 _MAX_ELEMENTS = 1024
-# 3-point Gauss rule on [-1, 1] for the structural dissipation
-_GP = np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
-_GW = np.array([5.0, 8.0, 5.0]) / 9.0
 # the aluminium link of Table I: where abs. tolerance 1e-6 N and modified Newton were measured
 _EA_REF = 71e9 * 0.019 * 0.0032
-# element bending frequency x dt above which modified Newton may accept a wrong step
-_MODIFIED_NEWTON_LIMIT = 300.0
+# omega_1 dt above which modified Newton may accept a wrong step (measured in the rigid limit:
+# E x 1e3, omega_1 dt = 2.7, fine; E x 1e4, omega_1 dt = 8.4, 3e-3 wrong without any error)
+_MODIFIED_NEWTON_LIMIT = 1.0
 
 
 @dataclass(frozen=True)
@@ -78,24 +89,31 @@ class ANCFSettings:
     dt : float
         Fixed time step [s], > 0. Must divide t_end and the drive's breakpoints, and resolve the
         first flexible mode (see ``max_step_fraction``). The default 2.5e-4 s keeps the tip
-        deflection within a few % of the step-converged history for the light Table I hub; 1e-3 s
-        is enough for the hub angle only (the higher modes drift in phase, (ωΔt)²/12 per period).
+        deflection within 2.2 % (of its peak) of the step-converged history even without
+        structural damping (Table I, ζ₁ = 0; 1e-3 s: 26 %, the light hub lets the torque steps
+        ring the 35–116 Hz modes, whose phase drifts by (ωΔt)²/12 per period). With ζ₁ = 0.01
+        (paper_table1) the errors are 0.1 % (2.5e-4 s) and 1.6 % (1e-3 s); 1e-3 s is always
+        enough for the hub angle (≤ 2 % of its peak).
     integrator : {"generalized_alpha", "trapezoidal"}
         Exudyn's generalized-α (``spectral_radius`` ρ∞) or ``TrapezoidalIndex2``
         (energy-conserving: use it when the energy balance is the point).
     spectral_radius : float
         ρ∞ of generalized-α, 0 ≤ ρ∞ ≤ 1 (1: no numerical dissipation).
     relative_tolerance : float
-        Newton relative tolerance, 0 < value ≤ 1e-2.
+        Newton relative tolerance, 0 < value ≤ 1e-2. The default 1e-8 costs ~8 % more Newton
+        iterations than 1e-6, but 1e-6 let a stiff link (rigid limit, E × 1e6) converge to a
+        wrong solution without any error.
     absolute_tolerance : float or None
         Newton absolute tolerance on the residual [N]; None scales it to the link:
         max(1e-6, 10 · EA ε_mach n / L), above the round-off floor of the stiff axial terms.
     newton : {"auto", "modified", "full"}
-        Modified Newton (Jacobian reused) or full Newton. "auto" takes full Newton when the
-        element's bending frequency times dt exceeds 300 (very stiff links: modified Newton with a
-        loose tolerance was seen to accept a wrong solution there).
+        Modified Newton (Jacobian reused) or full Newton. "auto" takes full Newton when
+        ω₁ dt > 1, i.e. the step does not resolve the first flexible mode (only possible with
+        ``max_step_fraction=None``): for such stiff links modified Newton was seen to accept a
+        wrong solution without any error (rigid limit E × 1e4: 3e-3 rad off).
     output_step : float or None
-        Sampling interval of the result [s], a multiple of dt; None: every step.
+        Sampling interval of the result [s]: every max(1, round(output_step/dt))-th step (the
+        same 1 ms grid as the other models by default); None: every step.
     max_step_fraction : float or None
         dt must not exceed this fraction of the first flexible period (from the beam's
         frequency equation), 0 < value ≤ 1; None switches the check off (e.g. a rigid-limit run
@@ -108,10 +126,10 @@ class ANCFSettings:
     dt: float = 2.5e-4
     integrator: str = "generalized_alpha"
     spectral_radius: float = 0.8
-    relative_tolerance: float = 1e-6
+    relative_tolerance: float = 1e-8
     absolute_tolerance: float | None = None
     newton: str = "auto"
-    output_step: float | None = None
+    output_step: float | None = 1e-3
     max_step_fraction: float | None = 0.05
     stick_deflection: float = 1e-5
 
@@ -146,11 +164,6 @@ class ANCFSettings:
                 raise ValueError(f"ANCFSettings.{key} = {value!r} is out of range: valid range "
                                  f"is {rng}{' ' + unit if unit else ''}"
                                  f"{' or None' if optional else ''}")
-        if self.output_step is not None:
-            k = self.output_step / self.dt
-            if abs(k - round(k)) > 1e-6 * k or round(k) < 1:
-                raise ValueError(f"ANCFSettings.output_step = {self.output_step!r} s must be a "
-                                 f"whole multiple of dt = {self.dt!r} s")
 
     def newton_tolerance(self, params: LinkParams) -> float:
         """The absolute Newton tolerance used for ``params`` [N]."""
@@ -163,9 +176,7 @@ class ANCFSettings:
         """Whether modified Newton is used for ``params``."""
         if self.newton != "auto":
             return self.newton == "modified"
-        le = params.length / self.n_elements
-        omega_el = (4.730 / le) ** 2 * math.sqrt(params.bending_stiffness / params.mass_per_length)
-        return omega_el * self.dt <= _MODIFIED_NEWTON_LIMIT
+        return 2.0 * math.pi * _first_frequency(params) * self.dt <= _MODIFIED_NEWTON_LIMIT
 
 
 @dataclass
@@ -229,8 +240,68 @@ def add_link(mbs, hub_rigid_marker: int, length: float, n_elements: int, *,
                      element_length=length / n_elements)
 
 
+def static_tip_displacement(length: float, n_elements: int, *, bending_stiffness: float,
+                            axial_stiffness: float, mass_per_length: float,
+                            force: tuple[float, float], load_steps: int = 1,
+                            absolute_tolerance: float = 1e-3) -> np.ndarray:
+    """Static tip displacement of the link clamped to a fixed hub under a tip force [m].
+
+    The same link and clamp as :func:`simulate` (:func:`add_link` on a hub body whose three
+    coordinates are held), solved with Exudyn's static Newton solver; for validation against
+    large-deflection references such as Exudyn's ``ANCFcantileverTest``.
+
+    Parameters
+    ----------
+    length : float
+        [m].
+    n_elements : int
+    bending_stiffness, axial_stiffness, mass_per_length : float
+        EI [N m²], EA [N], ρA [kg/m].
+    force : (float, float)
+        Tip force (x, y) [N], inertial frame.
+    load_steps : int
+        Load increments of the static solver.
+    absolute_tolerance : float
+        Newton absolute tolerance [N].
+
+    Returns
+    -------
+    ndarray
+        (2,) tip displacement (x, y) relative to the undeformed tip [m].
+    """
+    SC, mbs, ground = X.new_system()
+    hub_node = mbs.AddNode(NodeRigidBody2D(referenceCoordinates=[0.0, 0.0, 0.0]))
+    hub = mbs.AddObject(ObjectRigidBody2D(nodeNumber=hub_node, mass=1.0, inertia=1.0))
+    for c in range(3):
+        mbs.AddObject(CoordinateConstraint(markerNumbers=[
+            ground.coordinate_marker,
+            mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=hub_node, coordinate=c))]))
+    hub_rigid = mbs.AddMarker(MarkerBodyRigid(bodyNumber=hub, localPosition=[0.0, 0.0, 0.0]))
+    link = add_link(mbs, hub_rigid, length, n_elements, mass_per_length=mass_per_length,
+                    bending_stiffness=bending_stiffness, axial_stiffness=axial_stiffness)
+    tip = mbs.AddMarker(MarkerNodePosition(nodeNumber=link.nodes[-1]))
+    mbs.AddLoad(Force(markerNumber=tip, loadVector=[float(force[0]), float(force[1]), 0.0]))
+    mbs.Assemble()
+    s = X.exu.SimulationSettings()
+    s.staticSolver.verboseMode = 0
+    s.solution.file.write = False
+    s.staticSolver.newton.relativeTolerance = 1e-8
+    s.staticSolver.newton.absoluteTolerance = float(absolute_tolerance)
+    s.staticSolver.numberOfLoadSteps = int(load_steps)
+    s.linearSolver.solverType = X.exu.LinearSolverType.EigenSparse
+    try:
+        mbs.SolveStatic(s)
+    except X.exu.SolverError as exc:
+        raise RuntimeError(f"static solution did not converge ({exc}); raise load_steps or "
+                           f"absolute_tolerance") from None
+    u = mbs.GetNodeOutput(link.nodes[-1], X.OV.Displacement)
+    return np.array([u[0], u[1]])
+
+
 @dataclass
-class _Model:
+class ANCFModel:
+    """An assembled ANCF system and its parts (from :func:`build_model`)."""
+
     SC: object
     mbs: object
     ground: X.Ground
@@ -243,8 +314,14 @@ class _Model:
     sensors: dict
 
 
-def _build(params: LinkParams, settings: ANCFSettings, drive: Drive | None, *,
-           linear: bool = False) -> _Model:
+def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None, *,
+                linear: bool = False, torque_sampling: str = "grid") -> ANCFModel:
+    """Build and assemble the Exudyn system of the ANCF model (what :func:`simulate` solves).
+
+    ``linear=True`` leaves out damping, friction, the input and the sensors (for the
+    linearised eigenfrequencies). ``torque_sampling`` as in :func:`flm_exu._exudyn.add_drive`
+    ("exact" only for runs with adaptive steps, such as benchmark baselines).
+    """
     p = params
     SC, mbs, ground = X.new_system()
     prescribed = drive is not None and drive.prescribed and not linear
@@ -274,8 +351,9 @@ def _build(params: LinkParams, settings: ANCFSettings, drive: Drive | None, *,
     elif p.payload_mass > 0:
         mbs.AddObject(MassPoint2D(nodeNumber=tip, mass=p.payload_mass))
     parts = X.add_drive(mbs, ground, hub_node, 2, p, drive,
-                        settings.dt, stick_deflection=settings.stick_deflection, linear=linear)
-    model = _Model(SC=SC, mbs=mbs, ground=ground, hub_node=hub_node, hub_inertia=J_hub,
+                        settings.dt, stick_deflection=settings.stick_deflection, linear=linear,
+                        torque_sampling=torque_sampling)
+    model = ANCFModel(SC=SC, mbs=mbs, ground=ground, hub_node=hub_node, hub_inertia=J_hub,
                    link=link, drive=parts, payload=(payload_node, p.payload_mass,
                                                     p.payload_inertia),
                    beta=beta, sensors={})
@@ -285,51 +363,98 @@ def _build(params: LinkParams, settings: ANCFSettings, drive: Drive | None, *,
     return model
 
 
-def _add_sensors(model: _Model) -> None:
+def _add_sensors(model: ANCFModel) -> None:
+    """Node sensors (C++, no Python per step): the energies follow in numpy afterwards."""
     mbs, link, OV = model.mbs, model.link, X.OV
     S = model.sensors
+    S["nodes"] = [mbs.AddSensor(X.SensorNode(nodeNumber=n, storeInternal=True,
+                                             outputVariableType=OV.Coordinates))
+                  for n in link.nodes]
+    S["nodes_t"] = [mbs.AddSensor(X.SensorNode(nodeNumber=n, storeInternal=True,
+                                               outputVariableType=OV.Coordinates_t))
+                    for n in link.nodes]
     S["tip"] = mbs.AddSensor(X.SensorNode(nodeNumber=link.nodes[-1], storeInternal=True,
                                           outputVariableType=OV.Position))
-    cables, hub_node, J_hub = link.cables, model.hub_node, model.hub_inertia
-    tip = link.nodes[-1]
-    pay_node, m_p, J_p = model.payload
-    origin = [0.0, 0.0, 0.0]
-
-    def energies(mbs, t, configuration):
-        kin = pot = 0.0
-        for c in cables:
-            kin += mbs.GetObjectOutputBody(c, OV.KineticEnergy, localPosition=origin,
-                                           configuration=configuration)
-            pot += mbs.GetObjectOutputBody(c, OV.PotentialEnergy, localPosition=origin,
-                                           configuration=configuration)
-        w = mbs.GetNodeOutput(hub_node, OV.Coordinates_t, configuration=configuration)[2]
-        kin += 0.5 * J_hub * w * w
-        if m_p > 0 or J_p > 0:
-            node = tip if pay_node is None else pay_node
-            v = mbs.GetNodeOutput(node, OV.Coordinates_t, configuration=configuration)
-            kin += 0.5 * m_p * (v[0] * v[0] + v[1] * v[1])
-            if pay_node is not None:
-                kin += 0.5 * J_p * v[2] * v[2]
-        return [kin, pot]
-
-    S["energy"] = X.add_user_sensor(mbs, energies)
-    if model.beta > 0:
-        le = link.element_length
-        points = [[(g + 1.0) * 0.5 * le, 0.0, 0.0] for g in _GP]
-
-        def strains(mbs, t, configuration):
-            out = []
-            for c in cables:
-                for x in points:
-                    out.append(mbs.GetObjectOutputBody(c, OV.StrainLocal, localPosition=x,
-                                                       configuration=configuration))
-                    out.append(mbs.GetObjectOutputBody(c, OV.CurvatureLocal, localPosition=x,
-                                                       configuration=configuration))
-            return out
-
-        S["strain"] = X.add_user_sensor(mbs, strains)
+    if model.payload[0] is not None:
+        S["payload_t"] = mbs.AddSensor(X.SensorNode(nodeNumber=model.payload[0],
+                                                    storeInternal=True,
+                                                    outputVariableType=OV.Coordinates_t))
 
 
+def _hermite(x: np.ndarray, le: float, derivative: int) -> np.ndarray:
+    """Cubic Hermite shape functions of ObjectANCFCable2D (and derivatives) at x, (len(x), 4).
+
+    Order [position node 0, slope node 0, position node 1, slope node 1].
+    """
+    xi = np.asarray(x, dtype=float) / le
+    if derivative == 0:
+        s = [1 - 3 * xi**2 + 2 * xi**3, le * (xi - 2 * xi**2 + xi**3), 3 * xi**2 - 2 * xi**3,
+             le * (-xi**2 + xi**3)]
+    elif derivative == 1:
+        s = [(-6 * xi + 6 * xi**2) / le, 1 - 4 * xi + 3 * xi**2, (6 * xi - 6 * xi**2) / le,
+             -2 * xi + 3 * xi**2]
+    else:
+        s = [(-6 + 12 * xi) / le**2, (-4 + 6 * xi) / le, (6 - 12 * xi) / le**2,
+             (-2 + 6 * xi) / le]
+    return np.stack(s, axis=-1)
+
+
+def _gauss(n_points: int, le: float) -> tuple[np.ndarray, np.ndarray]:
+    g, w = np.polynomial.legendre.leggauss(n_points)
+    return (g + 1.0) * 0.5 * le, w * 0.5 * le
+
+
+def link_fields(q_nodes: np.ndarray, qd_nodes: np.ndarray, le: float) -> dict:
+    """Kinetic energy, axial strain and curvature of the cable elements from nodal coordinates.
+
+    The formulas of Exudyn's ``ObjectANCFCable2D`` (checked against its ``StrainLocal``,
+    ``CurvatureLocal``, ``KineticEnergy`` and ``PotentialEnergy`` outputs to round-off):
+    ε = |r'| − 1, κ = (r' × r'') / |r'|², axial terms on 5 Gauss points, bending terms on 3,
+    consistent mass (exact with 4 points).
+
+    Parameters
+    ----------
+    q_nodes, qd_nodes : ndarray
+        (rows, n + 1, 4) absolute nodal coordinates (x, y, x', y') and their rates.
+    le : float
+        Element length [m].
+
+    Returns
+    -------
+    dict
+        ``ke_density`` (rows,) ∫ ½|ṙ|² dx [m³/s²] (times ρA: kinetic energy), ``eps`` (rows, n, 5)
+        and ``eps_w`` (5,), ``kappa`` (rows, n, 3) and ``kappa_w`` (3,): strains at the Gauss
+        points and the Gauss weights [m].
+    """
+    qe = np.concatenate([q_nodes[:, :-1], q_nodes[:, 1:]], axis=2)      # (rows, n, 8)
+    qde = np.concatenate([qd_nodes[:, :-1], qd_nodes[:, 1:]], axis=2)
+    xm, wm = _gauss(4, le)
+    S0 = _hermite(xm, le, 0)
+    vx, vy = qde[..., 0::2] @ S0.T, qde[..., 1::2] @ S0.T               # (rows, n, 4)
+    ke = 0.5 * ((vx**2 + vy**2) @ wm).sum(axis=1)
+    xa, wa = _gauss(5, le)
+    S1 = _hermite(xa, le, 1)
+    eps = np.hypot(qe[..., 0::2] @ S1.T, qe[..., 1::2] @ S1.T) - 1.0
+    xb, wb = _gauss(3, le)
+    S1, S2 = _hermite(xb, le, 1), _hermite(xb, le, 2)
+    rx1, ry1 = qe[..., 0::2] @ S1.T, qe[..., 1::2] @ S1.T
+    rx2, ry2 = qe[..., 0::2] @ S2.T, qe[..., 1::2] @ S2.T
+    kappa = (rx1 * ry2 - ry1 * rx2) / (rx1**2 + ry1**2)
+    return {"ke_density": ke, "eps": eps, "eps_w": wa, "kappa": kappa, "kappa_w": wb}
+
+
+def exudyn_link_energies(model: ANCFModel) -> tuple[float, float]:
+    """Kinetic and strain energy of the cables at the system's current state, from Exudyn's
+    own element outputs [J] (to check :func:`link_fields`)."""
+    OV, kin, pot = X.OV, 0.0, 0.0
+    for c in model.link.cables:
+        kin += model.mbs.GetObjectOutputBody(c, OV.KineticEnergy, localPosition=[0.0, 0.0, 0.0])
+        pot += model.mbs.GetObjectOutputBody(c, OV.PotentialEnergy,
+                                             localPosition=[0.0, 0.0, 0.0])
+    return kin, pot
+
+
+@lru_cache(maxsize=64)
 def _first_frequency(params: LinkParams) -> float:
     """First flexible frequency of the beam on the hub (frequency equation) [Hz]."""
     return float(solve_modes(BeamProblem.from_params(params, "hub"), 1).frequency_hz[0])
@@ -380,13 +505,26 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     start = time.perf_counter()
     p, dt = params, settings.dt
     f1 = _first_frequency(p) if settings.max_step_fraction is not None else None
-    steps = X.check_time_step("ANCFSettings.dt", dt, drive, t_end, f_max=f1,
-                              steps_per_period=(1.0 / settings.max_step_fraction
-                                                if f1 is not None else 20.0))
+    X.check_time_step("ANCFSettings.dt", dt, drive, t_end, f_max=f1,
+                      steps_per_period=(1.0 / settings.max_step_fraction
+                                        if f1 is not None else 20.0))
     if settings.output_step is not None and settings.output_step > t_end:
         raise ValueError(f"ANCFSettings.output_step = {settings.output_step:g} s exceeds "
                          f"t_end = {t_end:g} s")
-    model = _build(p, settings, drive)
+    model = build_model(p, settings, drive)
+    result = run_model(model, p, settings, drive, t_end)
+    result.wall_time = time.perf_counter() - start
+    return result
+
+
+def run_model(model: ANCFModel, params: LinkParams, settings: ANCFSettings, drive: Drive,
+              t_end: float) -> SimulationResult:
+    """Solve a model from :func:`build_model` to ``t_end`` and collect the result.
+
+    No validation of dt here (:func:`simulate` does it); ``wall_time`` is the solve time.
+    """
+    p, dt = params, settings.dt
+    steps = int(round(t_end / dt))
     sim, solver = X.solver_settings(
         dt, t_end, integrator=settings.integrator, spectral_radius=settings.spectral_radius,
         relative_tolerance=settings.relative_tolerance,
@@ -395,15 +533,15 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         discontinuous_tolerance=1e-4 * max(p.gear_ratio * p.friction_torque, 1e-2))
     status = X.run_dynamic(model.mbs, sim, solver, owner="ANCFSettings")
     if not status.ok:
-        return _empty_result(p, settings, drive, status.message,
-                             time.perf_counter() - start, status.stats)
+        return _empty_result(p, settings, drive, status.message, status.wall_time,
+                             status.stats)
     result = _collect(model, p, settings, drive, steps, status)
-    result.wall_time = time.perf_counter() - start
+    result.wall_time = status.wall_time
     result.stats["solve_time"] = status.wall_time
     return result
 
 
-def _collect(model: _Model, p: LinkParams, settings: ANCFSettings, drive: Drive, steps: int,
+def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Drive, steps: int,
              status: X.RunStatus) -> SimulationResult:
     mbs, rows, dt = model.mbs, steps + 1, settings.dt
     h = X.drive_histories(mbs, model.drive, rows)
@@ -411,17 +549,31 @@ def _collect(model: _Model, p: LinkParams, settings: ANCFSettings, drive: Drive,
     pos = X.sensor_data(mbs, model.sensors["tip"], None, rows)[:, :2]
     theta = h["hub_angle"]
     tip_deflection = -np.sin(theta) * pos[:, 0] + np.cos(theta) * pos[:, 1]
-    e = X.sensor_data(mbs, model.sensors["energy"], None, rows)
-    kinetic = e[:, 0] + h["rotor_kinetic"]
-    strain = e[:, 1]
+    S = model.sensors
+    ref = np.array([model.mbs.GetNodeParameter(n, "referenceCoordinates")
+                    for n in model.link.nodes], dtype=float)
+    q = np.stack([X.sensor_data(mbs, k, None, rows) for k in S["nodes"]], axis=1) + ref
+    qd = np.stack([X.sensor_data(mbs, k, None, rows) for k in S["nodes_t"]], axis=1)
+    fields = link_fields(q, qd, model.link.element_length)
+    EA, EI = p.axial_stiffness, p.bending_stiffness
+    strain = (0.5 * EA * (fields["eps"] ** 2 @ fields["eps_w"]).sum(axis=1)
+              + 0.5 * EI * (fields["kappa"] ** 2 @ fields["kappa_w"]).sum(axis=1))
+    kinetic = (p.mass_per_length * fields["ke_density"] + 0.5 * model.hub_inertia
+               * h["hub_rate"] ** 2 + h["rotor_kinetic"])
+    pay_node, m_p, J_p = model.payload
+    if pay_node is not None:
+        v = X.sensor_data(mbs, S["payload_t"], None, rows)
+        kinetic = kinetic + 0.5 * m_p * (v[:, 0] ** 2 + v[:, 1] ** 2) + 0.5 * J_p * v[:, 2] ** 2
+    elif m_p > 0:
+        kinetic = kinetic + 0.5 * m_p * (qd[:, -1, 0] ** 2 + qd[:, -1, 1] ** 2)
     structural = np.zeros(rows)
-    if "strain" in model.sensors:
-        sd = X.sensor_data(mbs, model.sensors["strain"], None, rows)
-        eps, kap = sd[:, 0::2], sd[:, 1::2]
-        w = np.tile(_GW, settings.n_elements) * model.link.element_length / 2.0
-        d = model.beta * (p.axial_stiffness * np.diff(eps, axis=0) ** 2
-                          + p.bending_stiffness * np.diff(kap, axis=0) ** 2) @ w / dt
-        structural = np.concatenate([[0.0], np.cumsum(d)])
+    if model.beta > 0:
+        # Kelvin-Voigt: the trapezoidal rule's discrete dissipation of a linear damper,
+        # sum over Gauss points of w * beta * (EA d_eps^2 + EI d_kappa^2) / dt per step
+        d_eps = (np.diff(fields["eps"], axis=0) ** 2 @ fields["eps_w"]).sum(axis=1)
+        d_kap = (np.diff(fields["kappa"], axis=0) ** 2 @ fields["kappa_w"]).sum(axis=1)
+        structural = np.concatenate([[0.0], np.cumsum(model.beta * (EA * d_eps + EI * d_kap)
+                                                      / dt)])
     dissipated = h["friction_dissipated"] + h["bearing_dissipated"] + structural
     series = dict(t=t, hub_angle=theta, hub_rate=h["hub_rate"], rotor_angle=h["rotor_angle"],
                   tip_deflection=tip_deflection, hub_torque=h["hub_torque"])
@@ -433,7 +585,7 @@ def _collect(model: _Model, p: LinkParams, settings: ANCFSettings, drive: Drive,
                   dissipated=dissipated, input_work=h["input_work"])
     finite = all(np.all(np.isfinite(v)) for v in (*series.values(), *energy.values(), pos))
     if settings.output_step is not None:
-        k = int(round(settings.output_step / dt))
+        k = max(1, int(round(settings.output_step / dt)))
         pick = np.arange(0, rows, k)
         series = {key: v[pick] for key, v in series.items()}
         energy = {key: v[pick] for key, v in energy.items()}
@@ -460,7 +612,7 @@ def natural_frequencies(params: LinkParams, n: int = 4,
     by frequency. Exudyn's ``ComputeODE2Eigenvalues`` with the constraints projected out.
     """
     settings = settings or ANCFSettings()
-    model = _build(params, settings, None, linear=True)
+    model = build_model(params, settings, None, linear=True)
     f = X.eigenfrequencies(model.mbs, drop_below=1e-2 * _first_frequency(params))
     if len(f) < n:
         raise ValueError(f"the ancf model with ANCFSettings.n_elements = {settings.n_elements} "

@@ -16,7 +16,7 @@ Model
   E/(1−ν²)); ν acts only at the clamped root face, which stops the anticlastic (Poisson)
   deformation over about one width and stiffens the link by ≈ 0.2 % in frequency for the
   paper's strip. ``poisson_ratio = 0`` removes that effect and makes the solid an
-  Euler–Bernoulli beam to ≈ 0.01 %.
+  Euler–Bernoulli beam to ≈ 0.02 %.
 - **Payload.** The point mass ``payload_mass`` is lumped on the tip face (area weights, so at
   the face centre); its rotary inertia ``payload_inertia`` is added to the FE mass matrix as
   the rank-one term J_p g gᵀ, with g·u the face rotation about z measured by the area-weighted
@@ -24,8 +24,10 @@ Model
   reduction, so the modes include them.
 - **Reduction.** Hurty–Craig–Bampton with the root face as one rigid (RBE2) interface. Its
   6 static modes are the rigid-body modes and are left out (the floating frame carries them),
-  so the basis is the ``n_modes`` fixed-interface eigenmodes; the floating frame *is* the
-  rigid root face, clamped to the hub.
+  so the basis is fixed-interface eigenmodes: the first ``n_modes`` that bend in the plane
+  of motion (out-of-plane bending, torsion and extension modes of the solid are dropped,
+  planar motion does not excite them). The floating frame *is* the rigid root face,
+  clamped to the hub.
 - **Body.** ``ObjectFFRFreducedOrder`` on a rigid-body node with Rxyz rotation coordinates;
   x, y, z, rot_x, rot_y of that node are fixed by coordinate constraints (planar motion),
   rot_z is the hub angle θ. The hub inertia, rotor, joint spring, bearing friction and
@@ -35,12 +37,24 @@ Model
   kelvin_voigt_coefficient` on the modal coordinates: the same Kelvin–Voigt β as the other
   models, so mode i has ζᵢ = β ωᵢ / 2.
 
+Accuracy (paper's Table I link; tests/test_cms.py has the full tables)
+---------------------------------------------------------------------
+Defaults (maxh 0.01 m, 8 modes, ν = 0.33): hub-frequencies +0.012 / +0.19 / +0.35 / +0.32 %
+above the beam's frequency equation, of which the Poisson clamp is +0.01 / +0.16 / +0.28 /
++0.24 % and the mesh +0.005 / +0.04 / +0.08 / +0.10 %; with ν = 0 the solid is the beam to
+0.02 %. Bang-bang against the AMM (4 modes): hub angle 0.07 %, tip deflection 0.9 % of the
+peak (ζ₁ = 0.01); energy balance residual 3e-7 (rigid joint) to 6e-5 (friction, spring) of
+the input work.
+
 Known limit
 -----------
 The reduced matrices of ``ObjectFFRFreducedOrder`` are constant: the model is geometrically
 linear in the floating frame. It has the full inertial (centrifugal and Coriolis) coupling of
 the floating frame, but no geometric (centrifugal) stiffening; for fast spin-ups it is softer
-than the ANCF model, like the AMM with ``geometric_stiffening=False``.
+than the ANCF model, like the AMM with ``geometric_stiffening=False``. As the hub rate nears
+the first clamped frequency (20.7 rad/s for the paper's link) the effective stiffness
+K − θ̇² M̃ vanishes and the deflection diverges: such runs are reported as failed
+(``CMSSettings.max_deflection``), use the ``ancf`` model for them.
 
 Mode cache
 ----------
@@ -56,7 +70,6 @@ ngsolve is imported only when a basis has to be built.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -80,7 +93,7 @@ __all__ = ["CMSSettings", "ModeBasis", "CacheWarning", "simulate", "natural_freq
            "mode_basis", "cache_path", "default_cache_dir"]
 
 #: version of the cache file layout and of the code that builds the basis; bump on changes
-CACHE_FORMAT = 1
+CACHE_FORMAT = 3
 #: rotation parametrisation of the floating frame node (stored in the cached body)
 NODE_TYPE = "NodeType.RotationRxyz"
 _INTEGRATORS = ("generalized_alpha", "trapezoidal")
@@ -104,14 +117,18 @@ class CMSSettings:
     Parameters
     ----------
     mesh_size : float
-        Netgen ``maxh`` of the tetrahedral mesh [m], > 0 and at most the larger section
-        dimension (checked against the parameters when the basis is built). 0.01 m gives 3.1k
-        nodes for the paper's link and frequencies within 0.03 % (f1) / 0.1 % (f4) of the
-        converged mesh; 0.005 m (9.8k nodes) for reference runs.
+        Netgen ``maxh`` of the tetrahedral mesh [m], between thickness/8 and the larger
+        section dimension (checked against the parameters when the basis is built). Netgen
+        puts one quadratic element across the thickness, which carries the linear bending
+        strain exactly. For the paper's link 0.01 m gives 3k nodes (1.5 s to mesh and reduce)
+        and frequencies within 0.005 % (f1) … 0.10 % (f4) of the converged mesh (0.0032 m,
+        25k nodes); 0.005 m (9.8k nodes, 6 s) halves that.
     n_modes : int
-        Fixed-interface (clamped) eigenmodes kept, 1 ≤ n ≤ 60. They include out-of-plane
-        modes, which planar motion does not excite: the default 8 are 6 in-plane modes (up to
-        ≈ 280 Hz) and 2 out-of-plane ones for the paper's link.
+        In-plane bending modes kept, 1 ≤ n ≤ 60: the first n fixed-interface (clamped-root)
+        eigenmodes that bend in the plane of motion. The solid's out-of-plane bending, torsion
+        and extension modes are computed too but left out: planar motion does not excite
+        them (they only pick up mesh-asymmetry noise, 1e-5 of the in-plane motion).
+        For the paper's link 8 modes reach ≈ 660 Hz clamped.
     poisson_ratio : float
         ν of the solid [-], 0 ≤ ν < 0.5. ``LinkParams`` has no ν; 0.33 is aluminium. ν = 0
         removes the ≈ 0.2 % stiffening of the clamped root face and makes the solid
@@ -120,11 +137,15 @@ class CMSSettings:
         1 (4-node) or 2 (10-node tetrahedra, default). Linear tetrahedra lock in bending and
         are for tests of the machinery only.
     dt : float
-        Time step [s], > 0. The light hub lets the torque steps excite the 35–116 Hz modes, and
-        the trapezoidal period error then dominates: the tip-deflection error is ≈ 0.8 % of its
-        peak at 1e-4 s, 3 % at 2.5e-4 s and 30 % at 1e-3 s (hub angle 0.06 %, 0.24 %, 2 %).
+        Time step [s], > 0; t_end and the drive's breakpoints must be multiples of it. The
+        light hub lets the torque steps excite the 35–116 Hz modes, and the trapezoidal period
+        error then dominates. Paper case, 1 s bang-bang, error against dt = 2.5e-5 s in % of
+        the peak, undamped: tip 0.32 / 2.1 / 24 % and hub angle 0.02 / 0.14 / 1.7 % at
+        dt = 1e-4 / 2.5e-4 / 1e-3 s; with ζ₁ = 0.01 (the preset): tip 0.015 / 0.10 / 1.6 %.
+        1e-4 s (RTF ≈ 1) keeps tip histories accurate; 1e-3 s is for hub angles only.
     output_step : float or None
-        Sampling interval of the result [s] (a multiple of ``dt`` is used); None = every step.
+        Sampling interval of the result [s], > 0: every round(output_step/dt)-th step (at
+        least every step); None = every step.
     integrator : {"generalized_alpha", "trapezoidal"}
         Exudyn's implicit generalized-α, or its ``TrapezoidalIndex2`` (energy conserving).
     spectral_radius : float
@@ -134,6 +155,15 @@ class CMSSettings:
     relative_tolerance, absolute_tolerance : float
         Newton tolerances (absolute on the residual, in N, N m); the defaults fit this problem
         (≈ 4 Newton iterations per step, no step rejections).
+    newton : {"modified", "full"}
+        Modified Newton (Jacobian reused across steps; one factorisation for a whole
+        frictionless run) or full Newton.
+    max_deflection : float
+        Largest tip deflection accepted, as a fraction of the length [-], > 0 (default a
+        quarter). Beyond it the run is reported as failed: the model is linear in the floating
+        frame and has no geometric stiffening, so as the hub rate approaches the first clamped
+        frequency it softens and then diverges (see "Known limit"). The paper's cases stay
+        below 0.11 (1.5 m link).
     cache_dir : str or None
         Folder of the mode-basis cache; None = :func:`default_cache_dir` (``$FLM_EXU_CACHE`` or
         ``~/.cache/flm_exu``), evaluated when the basis is needed.
@@ -151,6 +181,8 @@ class CMSSettings:
     spectral_radius: float = 1.0
     relative_tolerance: float = 1e-8
     absolute_tolerance: float = 1e-6
+    newton: str = "modified"
+    max_deflection: float = 0.25
     cache_dir: str | None = None
     use_cache: bool = True
 
@@ -184,12 +216,12 @@ class CMSSettings:
         real("spectral_radius", 0.0, 1.0, low_open=False)
         real("relative_tolerance", 0.0, 1e-2)
         real("absolute_tolerance", 0.0, 1.0)
+        real("max_deflection", 0.0, math.inf, high_open=True)
+        if self.newton not in ("modified", "full"):
+            raise ValueError(f"CMSSettings.newton = {self.newton!r}; valid: modified, full")
         if self.integrator not in _INTEGRATORS:
             raise ValueError(f"CMSSettings.integrator = {self.integrator!r}; valid: "
                              f"{', '.join(_INTEGRATORS)}")
-        if self.output_step is not None and self.output_step < self.dt * (1 - 1e-9):
-            raise ValueError(f"CMSSettings.output_step = {self.output_step!r} is out of range: "
-                             f"valid range is [dt, inf) = [{self.dt:g}, inf) s or None")
         if self.cache_dir is not None and not isinstance(self.cache_dir, (str, os.PathLike)):
             raise TypeError(f"CMSSettings.cache_dir must be a path or None, got "
                             f"{self.cache_dir!r}")
@@ -220,7 +252,10 @@ class ModeBasis:
     clamped_frequencies : ndarray
         Fixed-interface (clamped-root) eigenfrequencies of the kept modes [Hz].
     in_plane : ndarray of bool
-        Which modes bend in the plane of motion (the others are out-of-plane or torsion).
+        Which modes bend in the plane of motion (all kept modes do; kept for checks).
+    dropped_frequencies : ndarray
+        Clamped frequencies of the out-of-plane, torsion and extension modes below the highest
+        kept one, which were left out [Hz].
     n_nodes : int
         Mesh nodes.
     key : str
@@ -231,6 +266,9 @@ class ModeBasis:
         Wall time to mesh and reduce, or to load [s].
     path : Path or None
         The cache file (None when the cache is off).
+    timings : dict
+        Wall times of the build steps (mesh, import, reduction, reduced_body) [s], and
+        ``load`` [s] when read from the cache.
     """
 
     interface: Any
@@ -238,6 +276,7 @@ class ModeBasis:
     tip_weights: np.ndarray
     clamped_frequencies: np.ndarray
     in_plane: np.ndarray
+    dropped_frequencies: np.ndarray
     n_nodes: int
     key: str
     source: str = "built"
@@ -297,18 +336,26 @@ def cache_path(params: LinkParams, settings: CMSSettings) -> Path:
     return settings.resolved_cache_dir() / f"cms_{key[:32]}.npz"
 
 
-def _classify_in_plane(modes: np.ndarray, tip_nodes: np.ndarray,
-                       tip_weights: np.ndarray) -> np.ndarray:
-    """True for modes whose tip-face centre moves mostly in y (in-plane bending).
+def _classify_in_plane(modes: np.ndarray, positions: np.ndarray, bin_width: float
+                       ) -> np.ndarray:
+    """True for in-plane bending modes of the solid (the others: out-of-plane bending,
+    torsion, extension).
 
-    In-plane bending moves the tip by about twice the modes' RMS displacement; out-of-plane
-    bending moves it in z, torsion and extension leave the face centre's y motion ~0.
+    In-plane bending moves every cross-section in y as a whole: the mean of u_y over a slice
+    x ∈ [k h, (k+1) h) carries most of the mode's displacement. Out-of-plane bending has
+    u_y ≈ 0, torsion u_y = −z φ with zero slice mean, extension mostly u_x.
     """
-    nodes = modes.shape[0] // 3
-    uy = tip_weights @ modes[3 * tip_nodes + 1, :]
-    uz = tip_weights @ modes[3 * tip_nodes + 2, :]
-    rms = np.sqrt(np.sum(modes**2, axis=0) / nodes)
-    return (np.abs(uy) > np.abs(uz)) & (np.abs(uy) > 0.5 * rms)
+    x = positions[:, 0]
+    n_bins = max(1, int(np.ceil((x.max() - x.min()) / bin_width)))
+    bins = np.minimum(((x - x.min()) / bin_width).astype(int), n_bins - 1)
+    uy = modes[1::3, :]
+    counts = np.bincount(bins, minlength=n_bins).astype(float)
+    means = np.zeros((n_bins, modes.shape[1]))
+    np.add.at(means, bins, uy)
+    means /= np.maximum(counts, 1.0)[:, None]
+    slice_part = np.sum(means[bins] ** 2, axis=0)
+    total = np.sum(modes**2, axis=0)
+    return slice_part > 0.5 * total
 
 
 def _build_basis(params: LinkParams, settings: CMSSettings) -> tuple[Any, dict]:
@@ -361,36 +408,66 @@ def _build_basis(params: LinkParams, settings: CMSSettings) -> tuple[Any, dict]:
     timings["import"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    fem.ComputeHurtyCraigBamptonModes(boundaryNodesList=[list(root)],
-                                      nEigenModes=settings.n_modes, useSparseSolver=True,
-                                      computationMode=HCBstaticModeSelection.RBE2)
-    modes = fem.modeBasis["matrix"]
-    if modes.shape[1] != settings.n_modes:  # pragma: no cover - exudyn contract
-        raise RuntimeError(f"HCB returned {modes.shape[1]} modes, expected {settings.n_modes}")
+    # the solid's clamped spectrum mixes in-plane bending with out-of-plane bending, torsion
+    # and extension (about 9 of the first 15 are in-plane for the paper's strip): compute
+    # enough fixed-interface modes, then keep the first n_modes in-plane ones
+    n = settings.n_modes
+    n_eig = int(math.ceil(1.7 * n)) + 4
+    for _ in range(4):
+        fem.ComputeHurtyCraigBamptonModes(boundaryNodesList=[list(root)], nEigenModes=n_eig,
+                                          useSparseSolver=True,
+                                          computationMode=HCBstaticModeSelection.RBE2,
+                                          timerTreshold=10**12)      # no timing printout
+        modes = np.asarray(fem.modeBasis["matrix"])
+        in_plane = _classify_in_plane(modes, positions, settings.mesh_size)
+        if in_plane.sum() >= n:
+            break
+        n_eig *= 2
+    else:  # pragma: no cover - a slender link always has enough in-plane modes
+        raise RuntimeError(f"only {int(in_plane.sum())} in-plane modes among {n_eig} "
+                           f"clamped modes; lower CMSSettings.n_modes")
+    keep = np.flatnonzero(in_plane)[:n]
+    eigenvalues = np.abs(np.asarray(fem.eigenValues))[: modes.shape[1]]
+    fem.modeBasis["matrix"] = np.ascontiguousarray(modes[:, keep])
+    fem.eigenValues = eigenvalues[keep]
     timings["reduction"] = time.perf_counter() - start
+    timings["clamped_modes_computed"] = n_eig
+    dropped = np.sqrt(eigenvalues[~in_plane]) / (2 * np.pi)
 
     start = time.perf_counter()
     body = ObjectFFRFreducedOrderInterface(fem, rigidBodyNodeType=NODE_TYPE)
     timings["reduced_body"] = time.perf_counter() - start
     extra = {"tip_nodes": tip.astype(np.int64), "tip_weights": weights,
              "clamped_frequencies": np.sqrt(np.abs(np.asarray(fem.eigenValues))) / (2 * np.pi),
-             "in_plane": _classify_in_plane(modes, tip, weights),
+             "in_plane": np.ones(n, dtype=bool),
+             "dropped_frequencies": dropped[dropped < _highest_kept_hz(eigenvalues, keep)],
              "n_nodes": np.array(len(positions)),
              "timings": np.array(json.dumps(timings))}
     return body, extra
 
 
 _CHECKED = ("modeBasis", "massMatrixReduced", "stiffnessMatrixReduced", "xRef", "inertiaLocal",
-            "mXRefTildePsi", "mPhitTPsi", "tip_nodes", "tip_weights", "clamped_frequencies")
+            "mXRefTildePsi", "mPhitTPsi", "tip_nodes", "tip_weights", "clamped_frequencies",
+            "dropped_frequencies")
+
+
+def _highest_kept_hz(eigenvalues: np.ndarray, keep: np.ndarray) -> float:
+    """Highest kept clamped frequency [Hz] (the dropped modes below it are recorded)."""
+    return float(np.sqrt(eigenvalues[keep[-1]]) / (2 * np.pi))
 
 
 def _checksum(data: dict) -> str:
+    """SHA-256 over every entry of a cache file (names, shapes, dtypes and contents)."""
     digest = hashlib.sha256()
-    for name in _CHECKED:
-        array = np.ascontiguousarray(np.asarray(data[name]))
-        digest.update(name.encode())
-        digest.update(str(array.shape).encode())
-        digest.update(array.tobytes())
+    for name in sorted(data):
+        if name == "flm_checksum":
+            continue
+        array = np.asarray(data[name])
+        digest.update(f"{name}{array.shape}{array.dtype.kind}".encode())
+        if array.dtype == object:       # the (empty) postProcessingModes dict
+            digest.update(repr(array.item() if array.ndim == 0 else array.tolist()).encode())
+        else:
+            digest.update(np.ascontiguousarray(array).tobytes())
     return digest.hexdigest()
 
 
@@ -468,17 +545,27 @@ def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
                              tip_weights=data["tip_weights"],
                              clamped_frequencies=data["clamped_frequencies"],
                              in_plane=data["in_plane"].astype(bool),
+                             dropped_frequencies=data["dropped_frequencies"],
                              n_nodes=int(data["n_nodes"]), key=key, source="cache",
                              build_time=time.perf_counter() - start, path=path,
-                             timings={"load": time.perf_counter() - start})
+                             timings=dict(json.loads(str(data["timings"])),
+                                          load=time.perf_counter() - start))
     start = time.perf_counter()
     body, extra = _build_basis(params, settings)
     if path is not None:
-        _write_cache(path, body.GetDictionary(), extra, key_data)
+        try:
+            _write_cache(path, body.GetDictionary(), extra, key_data)
+        except OSError as exc:      # a read-only or full cache folder must not stop a run
+            warnings.warn(f"could not write the CMS mode cache {path} ({exc}); the basis is "
+                          f"used without caching (set CMSSettings.cache_dir or FLM_EXU_CACHE "
+                          f"to a writable folder)", CacheWarning, stacklevel=2)
+            path = None
     return ModeBasis(interface=body, tip_nodes=extra["tip_nodes"].astype(int),
                      tip_weights=extra["tip_weights"],
                      clamped_frequencies=extra["clamped_frequencies"],
-                     in_plane=extra["in_plane"].astype(bool), n_nodes=int(extra["n_nodes"]),
+                     in_plane=extra["in_plane"].astype(bool),
+                     dropped_frequencies=extra["dropped_frequencies"],
+                     n_nodes=int(extra["n_nodes"]),
                      key=key, source="built", build_time=time.perf_counter() - start, path=path,
                      timings=json.loads(str(extra["timings"])))
 
@@ -526,9 +613,8 @@ def _add_body(mbs, ground, basis: ModeBasis, params: LinkParams, beta: float) ->
     if inertia > 0:
         # the hub is a rigid body on the same node: its inertia adds to the frame's
         # (the mass only acts on constrained translations)
-        hub = mbs.AddObject(ObjectRigidBody(nodeNumber=frame, physicsMass=1e-3,
-                                            physicsInertia=[inertia, inertia, inertia,
-                                                            0.0, 0.0, 0.0]))
+        hub = mbs.AddObject(ObjectRigidBody(nodeNumber=frame, mass=1e-3,
+                                            inertia=[inertia, inertia, inertia, 0.0, 0.0, 0.0]))
     tip = mbs.AddMarker(MarkerSuperElementPosition(
         bodyNumber=body, meshNodeNumbers=[int(i) for i in basis.tip_nodes],
         weightingFactors=[float(w) for w in basis.tip_weights]))
@@ -601,7 +687,8 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         settings.dt, t_end, integrator=settings.integrator,
         spectral_radius=settings.spectral_radius,
         relative_tolerance=settings.relative_tolerance,
-        absolute_tolerance=settings.absolute_tolerance)
+        absolute_tolerance=settings.absolute_tolerance,
+        modified_newton=settings.newton == "modified")
     status = ex.run_dynamic(mbs, sim, solver_type, owner=owner)
 
     n_rows = n_steps + 1
@@ -622,6 +709,20 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     theta = hist["hub_angle"]
     c, s = np.cos(theta), np.sin(theta)
     deflection = -s * tip[:, 0] + c * tip[:, 1]      # the frame's origin is the pivot
+    ok, message = status.ok, status.message
+    peak = float(np.max(np.abs(deflection), initial=0.0))
+    if ok and not peak <= settings.max_deflection * params.length:
+        first = np.flatnonzero(~(np.abs(deflection) <= settings.max_deflection
+                                 * params.length))[0]
+        omega_c = 2 * np.pi * _first_in_plane(basis)
+        ok = False
+        message = (f"tip deflection {peak:.3g} m (from t = {t[first]:.4g} s) exceeds "
+                   f"CMSSettings.max_deflection = {settings.max_deflection:g} of the length: "
+                   f"beyond the small-deformation range of this linear floating-frame model "
+                   f"(constant reduced matrices, no geometric stiffening; it softens as the hub "
+                   f"rate, max {np.max(np.abs(hist['hub_rate'])):.3g} rad/s, approaches the "
+                   f"first clamped frequency {omega_c:.3g} rad/s). Use the 'ancf' model or a "
+                   f"gentler drive (raise max_deflection only to accept the linear result)")
     kinetic = en[:, 0] + en[:, 2] + hist["rotor_kinetic"]
     energy = EnergyRecord(kinetic=kinetic, strain=en[:, 1], joint=hist["joint_energy"],
                           dissipated=(hist["friction_dissipated"] + hist["bearing_dissipated"]
@@ -638,14 +739,13 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     stats = dict(status.stats, basis_source=basis.source, basis_time=basis.build_time,
                  mesh_nodes=basis.n_nodes, n_modes=settings.n_modes,
                  kelvin_voigt_beta=beta, solve_time=status.wall_time)
-    message = status.message
     if basis.source == "built":
         message += f"; mode basis built in {basis.build_time:.2f} s"
     result = SimulationResult(
         model="cms", t=t[pick], hub_angle=theta[pick], hub_rate=hist["hub_rate"][pick],
         rotor_angle=hist["rotor_angle"][pick], tip_deflection=deflection[pick],
         tip_position=tip[pick, :2], hub_torque=hist["hub_torque"][pick], energy=energy,
-        success=status.ok, message=message, params=params, settings=settings,
+        success=ok, message=message, params=params, settings=settings,
         drive=drive.to_dict(), stats=stats,
         extra={"modal_coordinates": q[pick], "tip_z": tip[pick, 2],
                "applied_torque": hist["applied_torque"][pick],

@@ -70,6 +70,31 @@ def _convergence(run, group, model, setting, finest_first=False):
     return pd.DataFrame(rows)
 
 
+def _agreement(run):
+    """Each cheap model against the nonlinear reference on the paper case (Table I)."""
+    ref = run.select(group="table1", model="ancf")
+    if not ref:
+        return None
+    ref = ref[0][1]
+    variants = [(f"{m} (study default)", r) for c, r in run.select(group="table1")
+                for m in [c.model] if m != "ancf"]
+    variants += [(f"amm, {dict(c.tags)['n_modes']} modes", r)
+                 for c, r in run.select(group="conv_amm") if dict(c.tags)["n_modes"] == 4]
+    variants += [("amm, 4 modes, geometric stiffening", r)
+                 for _, r in run.select(group="stiffening")]
+    rows = []
+    for name, r in variants:
+        if len(r.t) != len(ref.t) or not np.allclose(r.t, ref.t):
+            continue
+        rows.append({"model": name,
+                     "max |Δθ| / max |θ| [-]": float(np.max(np.abs(r.hub_angle - ref.hub_angle))
+                                                  / np.max(np.abs(ref.hub_angle))),
+                     "max |Δtip| / max |tip| [-]": float(
+                         np.max(np.abs(r.tip_deflection - ref.tip_deflection))
+                         / np.max(np.abs(ref.tip_deflection)))})
+    return pd.DataFrame(rows) if rows else None
+
+
 def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -245,6 +270,10 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
         fig.suptitle("Convergence against the finest run of each sweep")
         written.append(_save(fig, out, "convergence", pd.concat(frames)))
 
+    agreement = _agreement(run)
+    if agreement is not None:
+        agreement.to_csv(out / "agreement_with_ancf.csv", index=False)
+
     freq_table, exact, freq_errors = _frequency_table(study, coarse, models)
     freq_table.to_csv(out / "natural_frequencies.csv")
 
@@ -258,7 +287,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     balance.to_csv(out / "runs.csv", index=False)
 
     _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, freq_errors,
-                    convergence, balance, written)
+                    convergence, balance, written, agreement)
     return [out / "REPORT.md"]
 
 
@@ -272,7 +301,7 @@ def _md_table(frame: pd.DataFrame, floatfmt: str = ".4g", index: bool = False) -
 
 
 def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, freq_errors,
-                    convergence, balance, written):
+                    convergence, balance, written, agreement):
     p1, p2 = LinkParams.from_preset("paper_table1"), LinkParams.from_preset("paper_lsdyna")
     drive = BangBang()
     rigid1 = drive.rigid_body_motion(p1.rigid_inertia, 1.0)[0]
@@ -341,9 +370,10 @@ def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, f
     lines += [_md_table(rel, ".2e", index=True), ""]
     for m, err in freq_errors.items():
         lines.append(f"- `{m}` frequencies failed: {err}")
-    lines += ["The CMS solid has the rectangle's own second moment scaled to Table I's I and a "
-              "Poisson ratio; the small excess over the Euler–Bernoulli line is the 3D clamp of "
-              "the root face (see the CMS docstring).", ""]
+    lines += ["The CMS solid is the rectangle with Table I's A and I (18.9 mm × 3.22 mm) and "
+              "Poisson ratio 0.33; its small excess over the Euler–Bernoulli line is mostly the "
+              "3D clamp of the root face, which blocks the Poisson contraction there, and partly "
+              "the mesh (see the CMS docstring and tests/test_cms.py).", ""]
     if convergence:
         lines += ["## Convergence", "", "![convergence](convergence.png)", ""]
         for (group, model, setting, label), table in convergence.items():
@@ -359,18 +389,33 @@ def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, f
         lines += ["## Failed runs", ""]
         lines += [f"- {c.label()}: {msg}" for c, msg in run.failures]
         lines.append("")
-    lines += ["## Where the models differ, and why", "",
-              "- `amm` and `cms` are linear in the deformation: the link's kinetic energy keeps "
-              "the v²θ̇² and coupling terms, but neither has the centrifugal stiffening of the "
-              "modes (the AMM offers it as an option). At the bang-bang's peak rate of about "
-              "2.2 rad/s, far below the first clamped frequency of 20.7 rad/s, this matters "
-              "little; `ancf` has it, being fully nonlinear.",
-              "- The paper's AMM has two modes; with the hub's own boundary-value modes two "
-              "modes already give the first two frequencies exactly, and the hub angle "
-              "converges quickly with the number of modes (see the convergence table).",
-              "- `cms` is a 3D solid: its Poisson clamp at the root makes it slightly stiffer "
-              "than the Euler–Bernoulli line the other two share.",
-              "- Time integration: `amm` uses RK4 (or an adaptive scheme) with a step set by "
-              "its highest mode; the two Exudyn models use generalized-α, whose phase error "
-              "in the 35–116 Hz modes is what sets their time step.", ""]
+    lines += ["## Where the models differ, and why", ""]
+    if agreement is not None:
+        lines += ["Each model against the nonlinear `ancf` reference on the paper case (Table I "
+                  "link, bang-bang), largest difference over the run relative to the "
+                  "reference's peak:", "", _md_table(agreement, ".3g"), ""]
+    lines += [
+        "- `amm` and `cms` are linear in the deformation. Their kinetic energy keeps the "
+        "v²θ̇² and coupling terms, so the modes soften as the hub turns, but neither has the "
+        "centrifugal stiffening that `ancf` has by nature (its element is fully nonlinear). At "
+        "the bang-bang's peak rate of 2.2 rad/s against the first clamped frequency of "
+        "20.7 rad/s this shifts the modal frequencies by about 1 %, which the tip deflection "
+        "shows as a slow phase drift: switching the AMM's `geometric_stiffening` on closes most "
+        "of the remaining gap (table above). The hub angle is hardly affected.",
+        "- The paper's AMM has two modes. With the hub's own boundary-value modes two modes "
+        "give the first two frequencies exactly; the third and fourth modes, which the torque "
+        "steps excite, are missing, and that is the rest of the two-mode model's tip error "
+        "(see the convergence table: four modes are within 2e-5 rad of twelve).",
+        "- `cms` is a 3D solid: the clamp of its root face blocks the Poisson contraction and "
+        "makes it 0.1–0.3 % stiffer in the second to fourth modes than the Euler–Bernoulli "
+        "line the other two share (frequency table).",
+        "- Time integration: `amm` uses RK4 with a step set by its highest mode; the two "
+        "Exudyn models use generalized-α, whose phase error in the 35–116 Hz modes, excited by "
+        "the torque steps, sets their time step (2.5e-4 s for `ancf`, 1e-4 s for `cms`; at "
+        "1e-3 s the undamped tip deflection is off by a quarter of its peak).",
+        "- The paper finds the LS-DYNA hub angle \"smoother\". None of the three models shows "
+        "that on either link: the light hub rings against the link in all of them, the "
+        "nonlinear one included. What smoothed the paper's curve (output filtering of the "
+        "explicit solver, a different hub) cannot be told from the paper; it is not the "
+        "nonlinearity.", ""]
     (out / "REPORT.md").write_text("\n".join(lines))

@@ -1,0 +1,127 @@
+"""Benchmark of the ANCF model (``python benchmarks/bench_ancf.py``, a few minutes).
+
+1. Real-time factor of the paper case (Table I, bang-bang, 1 s) with the default settings.
+2. Cost against the number of elements, 8 … 128, and its log-log slope.
+3. Baseline: the same model with Exudyn's *default* solver settings, in the same process, on a
+   short run (8 elements, a compressed bang-bang), and the cost ratio at equal accuracy: the
+   errors of both against a dt = 2.5e-5 s reference; the tuned settings with the largest step
+   that is at least as accurate as the baseline.
+
+Timings on a shared 2-core machine vary by up to 2x between runs; compare numbers printed by
+the same run only.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
+from flm_exu import _exudyn as X  # noqa: E402
+from flm_exu.ancf import ANCFSettings, build_model  # noqa: E402
+
+
+def best_of(k, fn):
+    """Fastest of k calls of fn() (the result of that call)."""
+    best = None
+    for _ in range(k):
+        r = fn()
+        if best is None or r.wall_time < best.wall_time:
+            best = r
+    return best
+
+
+def real_time_factor(p):
+    print("== 1. paper case, default settings (16 elements, dt 2.5e-4 s, GA rho 0.8), 1 s")
+    r = best_of(3, lambda: simulate("ancf", p, BangBang(), 1.0).check())
+    print(f"   wall {r.wall_time:.3f} s (solve {r.stats['solve_time']:.3f} s), real-time factor "
+          f"{r.real_time_factor:.2f}; {r.message}")
+    print(f"   final hub angle {r.hub_angle[-1]:.6f} rad, max |tip| "
+          f"{np.max(np.abs(r.tip_deflection)) * 1e3:.3f} mm, energy residual "
+          f"{r.relative_energy_residual:.1e} of the input work")
+    r = best_of(3, lambda: simulate("ancf", p, BangBang(), 1.0, {"dt": 1e-3}).check())
+    print(f"   dt 1e-3 (hub angle only): wall {r.wall_time:.3f} s, real-time factor "
+          f"{r.real_time_factor:.2f}")
+
+
+def cost_vs_elements(p, t_end=0.5):
+    print(f"== 2. cost against elements (default dt, t_end {t_end} s)")
+    ns, walls = [8, 16, 32, 64, 128], []
+    for n in ns:
+        r = best_of(2 if n <= 32 else 1,
+                    lambda: simulate("ancf", p, BangBang(), t_end, {"n_elements": n}).check())
+        walls.append(r.stats["solve_time"])
+        per_step = r.stats["newton_iterations"] / r.stats["steps"]
+        print(f"   n = {n:4d}: solve {r.stats['solve_time']:.3f} s, wall {r.wall_time:.3f} s, "
+              f"RTF {t_end / r.wall_time:.2f}, {per_step:.2f} Newton/step, "
+              f"{r.stats['jacobian_updates']} Jacobians")
+    slope = np.polyfit(np.log(ns), np.log(walls), 1)[0]
+    slope_hi = np.polyfit(np.log(ns[2:]), np.log(walls[2:]), 1)[0]
+    print(f"   log-log slope of solve time: {slope:.2f} over 8..128, {slope_hi:.2f} over 32..128")
+
+
+def _errors(t, theta, tip, ref):
+    th = np.interp(ref.t, t, theta)
+    w = np.interp(ref.t, t, tip)
+    return (np.max(np.abs(th - ref.hub_angle)) / np.max(np.abs(ref.hub_angle)),
+            np.max(np.abs(w - ref.tip_deflection)) / np.max(np.abs(ref.tip_deflection)))
+
+
+def baseline(p, n=8):
+    # the paper's drive compressed: at rest for 10 ms (where Exudyn's default absolute
+    # tolerance 1e-10 cannot be met), then +-0.3 N m for 20 ms each
+    drive = BangBang(amplitude=0.3, t_on=0.01, t_switch=0.03, t_off=0.05)
+    t_end, dt = 0.06, 1e-3
+    print(f"== 3. baseline: Exudyn's default solver settings, {n} elements, bang-bang "
+          f"10/30/50 ms, t_end {t_end} s, initial dt {dt} s")
+    for label, q in (("paper case (zeta 0.01)", p),
+                     ("undamped (zeta 0)", p.replace(damping_ratio=0.0))):
+        ref = simulate("ancf", q, drive, t_end, ANCFSettings(
+            n_elements=n, dt=2.5e-5, integrator="trapezoidal", output_step=5e-4)).check()
+        # adaptive steps: the torque is evaluated at the solver's own times
+        model = build_model(q, ANCFSettings(n_elements=n, dt=dt), drive, torque_sampling="exact")
+        sim, solver = X.default_solver_settings(dt, t_end)
+        status = X.run_dynamic(model.mbs, sim, solver, owner="settings")
+        st = status.stats
+        print(f"   {label}: defaults {status.wall_time:.2f} s wall, {st['steps']} steps "
+              f"(planned {st['planned_steps']}), reached t = {st['reached_time']:.4g} s, "
+              f"{st['newton_iterations']} Newton iterations")
+        if abs(st["reached_time"] - t_end) > 1e-9:
+            print("      -> Exudyn's defaults fail (the step shrinks to its 1e-8 s minimum); "
+                  "no accuracy to compare")
+            continue
+        data = np.asarray(model.mbs.GetSensorStoredData(model.drive.sensors["hub"]))
+        tip = np.asarray(model.mbs.GetSensorStoredData(model.sensors["tip"]))
+        theta = data[:, 3]
+        e_th, e_w = _errors(data[:, 0], theta,
+                            -np.sin(theta) * tip[:, 1] + np.cos(theta) * tip[:, 2], ref)
+        print(f"      defaults error against a dt = 2.5e-5 s reference: hub {e_th:.1e}, "
+              f"tip {e_w:.1e} (of peak); its steps grow back to {dt:g} s once the torque is on, "
+              f"and a load function read at the step end shifts each switch by half a step")
+        for dt_t in (1e-3, 5e-4, 2.5e-4, 1.25e-4, 6.25e-5):
+            r = best_of(3, lambda: simulate("ancf", q, drive, t_end, ANCFSettings(
+                n_elements=n, dt=dt_t, max_step_fraction=None)).check())
+            f_th, f_w = _errors(r.t, r.hub_angle, r.tip_deflection, ref)
+            print(f"      tuned dt {dt_t:.3g}: {r.stats['solve_time']:.4f} s, hub {f_th:.1e}, "
+                  f"tip {f_w:.1e}")
+            if f_th <= e_th and f_w <= e_w:
+                print(f"      -> equal accuracy: the tuned settings are "
+                      f"{status.wall_time / r.stats['solve_time']:.0f}x faster than the defaults")
+                break
+
+
+def main():
+    p = LinkParams.from_preset("paper_table1")
+    start = time.perf_counter()
+    real_time_factor(p)
+    cost_vs_elements(p)
+    baseline(p)
+    print(f"(total {time.perf_counter() - start:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,341 @@
+"""Physics of the ANCF cable model: frequencies, large deflection, energy balance, convergence,
+agreement with the AMM, rigid limit, and clear errors.
+
+Every reference value carries its source; tolerances follow from the discretisation (mesh:
+Hermite-cubic elements, eigenvalue error O(h^4); time: the integrator's measured step error).
+"""
+
+import numpy as np
+import pytest
+
+from flm_exu import (BangBang, LinkParams, SimulationError, SpinUp, TabulatedTorque,
+                     natural_frequencies, simulate)
+from flm_exu.ancf import (ANCFSettings, build_model, exudyn_link_energies, run_model,
+                          static_tip_displacement)
+from flm_exu.beam_modes import BeamProblem, solve_modes
+
+# DESIGN.md "Reference values": Table I hub (I_h = 5.8598e-4 kg m^2, I = 5.253e-11 m^4), rigid
+# joint, free pivot, no payload, roots of the frequency equation
+# (I_h b^3/rhoA)(1 + cos bL cosh bL) + (sin bL cosh bL - cos bL sinh bL) = 0 [Hz].
+HUB_FREQUENCIES_HZ = np.array([13.391, 35.316, 65.209])
+# DESIGN.md: rigid body of Table I (I_total = 0.04062 kg m^2) under the +-0.3 N m bang-bang:
+# final angle 0.3 (0.3 s)^2 / I_total, peak rate 0.3 * 0.3 s / I_total.
+RIGID_FINAL_ANGLE = 0.664622
+RIGID_PEAK_RATE = 2.21541
+# Exudyn Examples/ANCFcantileverTest.py (DESIGN.md): L = 2 m, E = 2.07e11 Pa, rho = 7800 kg/m^3,
+# b = h = 0.1 m, tip force 3EI/L^2 downwards; converged tip displacement, agreeing with the
+# extensible elastica.
+CANTILEVER_TIP = np.array([-0.508537304, -1.207239855])
+# Hermite-cubic beam elements: eigenvalue error O(h^(2(p+1-m))) = O(h^4) for p = 3, m = 2
+# (Strang & Fix, An Analysis of the Finite Element Method, ch. 6); the same for displacements.
+EXPECTED_RATE = 4.0
+
+
+@pytest.fixture(scope="module")
+def table1():
+    return LinkParams.from_preset("paper_table1")
+
+
+@pytest.fixture(scope="module")
+def full():
+    """Table I with joint spring, rotor, friction 0.02 N m, bearing and structural damping."""
+    return LinkParams.from_preset("paper_table1_full")
+
+
+@pytest.fixture(scope="module")
+def amm_paper(table1):
+    return simulate("amm", table1, BangBang(), 1.0, {"n_modes": 4})
+
+
+@pytest.fixture(scope="module")
+def ancf_paper(table1):
+    """The paper case with the default settings (16 elements, dt 2.5e-4 s, GA rho 0.8)."""
+    return simulate("ancf", table1, BangBang(), 1.0, {"output_step": 1e-3}).check()
+
+
+# ------------------------------------------------------------------------------ frequencies
+def test_frequencies_match_frequency_equation_at_default_mesh(table1):
+    f = natural_frequencies("ancf", table1, 3)
+    # measured at 16 elements: +2e-6, +8e-6, +4e-5; 0.5 % is the brief's bound
+    np.testing.assert_allclose(f, HUB_FREQUENCIES_HZ, rtol=5e-3)
+    # the reference has 5 digits: the FE values agree to its rounding (5e-5 relative)
+    np.testing.assert_allclose(f, HUB_FREQUENCIES_HZ, rtol=5e-5)
+
+
+def test_frequencies_converge_from_above_at_rate_four(table1):
+    exact = solve_modes(BeamProblem.from_params(table1, "hub"), 3).frequency_hz
+    history = np.array([natural_frequencies("ancf", table1, 3, ANCFSettings(n_elements=n))
+                        for n in (4, 8, 16)])
+    error = history - exact
+    # conforming Hermite elements with consistent mass: upper bounds, decreasing with n
+    assert np.all(error > 0)
+    assert np.all(np.diff(error, axis=0) < 0)
+    # Richardson estimate of the observed order from n, 2n, 4n (no reference needed);
+    # measured 3.89, 3.76, 3.62 (f3 still pre-asymptotic at n = 4)
+    rate = np.log2((history[0] - history[1]) / (history[1] - history[2]))
+    assert np.all(np.abs(rate - EXPECTED_RATE) < 0.5), rate
+
+
+@pytest.mark.slow
+def test_frequencies_fine_mesh_rate(table1):
+    history = np.array([natural_frequencies("ancf", table1, 4, ANCFSettings(n_elements=n))
+                        for n in (8, 16, 32)])
+    rate = np.log2((history[0] - history[1]) / (history[1] - history[2]))
+    # measured 3.97, 3.94, 3.92, 3.88
+    assert np.all(np.abs(rate - EXPECTED_RATE) < 0.2), rate
+
+
+@pytest.mark.parametrize("preset", ["paper_table1", "paper_table1_full"])
+def test_frequencies_with_payload_match_the_bvp(preset):
+    # the beam's boundary-value problem with payload (and rotor + joint spring for _full)
+    p = LinkParams.from_preset(preset).replace(payload_mass=0.05, payload_inertia=1e-5)
+    f_bvp = solve_modes(BeamProblem.from_params(p, "hub"), 4).frequency_hz
+    f = natural_frequencies("ancf", p, 4)
+    # discretisation error at 16 elements (no payload): 2e-6 ... 1.5e-4 for f1..f4
+    np.testing.assert_allclose(f, f_bvp, rtol=3e-4)
+    assert np.all(f >= f_bvp * (1 - 1e-7))
+
+
+# ---------------------------------------------------------------------- large deflection
+def test_large_deflection_cantilever_through_our_link_setup():
+    L, E, rho, b, h = 2.0, 2.07e11, 7800.0, 0.1, 0.1
+    A, I = b * h, b * h**3 / 12
+    tip = static_tip_displacement(L, 64, bending_stiffness=E * I, axial_stiffness=E * A,
+                                  mass_per_length=rho * A, force=(0.0, -3 * E * I / L**2))
+    # measured error at 64 elements: 1.0e-9, 1.6e-9 m (32 elements: 2.6e-8, 2.9e-8 m)
+    np.testing.assert_allclose(tip, CANTILEVER_TIP, atol=5e-9)
+
+
+# -------------------------------------------------------------------------- energy balance
+def _balance(result):
+    scale = np.max(np.abs(result.energy.input_work))
+    return np.max(np.abs(result.energy_residual)) / scale
+
+
+def test_energy_post_processing_equals_exudyn_element_outputs(full):
+    # the energies are computed in numpy from nodal sensors (no Python in the time loop);
+    # they must be those of Exudyn's own Cable2D element at the final state
+    s = ANCFSettings(dt=1e-3)
+    model = build_model(full, s, BangBang())
+    r = run_model(model, full, s, BangBang(), 0.6).check()
+    ke_cables, pe_cables = exudyn_link_energies(model)
+    rotor = 0.5 * full.rotor_inertia * r.extra["rotor_rate"][-1] ** 2
+    hub = 0.5 * full.hub_inertia * r.hub_rate[-1] ** 2
+    np.testing.assert_allclose(r.energy.strain[-1], pe_cables, rtol=1e-10)
+    np.testing.assert_allclose(r.energy.kinetic[-1] - hub - rotor, ke_cables, rtol=1e-10)
+
+
+def test_energy_balance_undamped_paper_case(table1):
+    p = table1.replace(damping_ratio=0.0)
+    # Trapezoidal rule: with the work sums taken as the trapezoid on the step grid (as the
+    # integrator itself does), the discrete balance is exact for every linear force; what is
+    # left is the mean-of-end-forces error of the nonlinear ANCF elastic forces, O(dt^2), and
+    # the Newton tolerance. Measured 7.1e-6 at dt = 1e-3 (4.5e-7 at 2.5e-4): far below 1e-3.
+    r = simulate("ancf", p, BangBang(), 1.0, {"integrator": "trapezoidal", "dt": 1e-3}).check()
+    assert _balance(r) < 1e-4
+    assert np.all(r.energy.dissipated == 0)
+    # Default generalized-alpha (rho 0.8): its numerical dissipation of the high modes is seen
+    # by no sensor and appears in the residual; measured 1.6e-5 at the default dt = 2.5e-4
+    # (4.8e-4 at dt = 1e-3), so 1e-3 holds with a margin of 60.
+    r = simulate("ancf", p, BangBang(), 1.0).check()
+    assert _balance(r) < 1e-3
+
+
+def test_trapezoidal_residual_is_second_order_in_dt(table1):
+    # the residual is the integrator's own error: it must shrink as dt^2
+    p = table1.replace(damping_ratio=0.0)
+    res = [_balance(simulate("ancf", p, BangBang(), 1.0,
+                             {"integrator": "trapezoidal", "dt": dt}).check())
+           for dt in (1e-3, 5e-4)]
+    assert 3.0 < res[0] / res[1] < 5.5, res        # measured 7.1e-6 / 1.8e-6
+
+
+def test_energy_balance_with_all_losses(full):
+    # friction 0.02 N m, bearing 1e-3 N m s/rad, zeta 0.01, rotor + joint spring.
+    # Trapezoidal, dt = 1e-3: measured 2.6e-6. The friction work uses the friction torque from
+    # the rotor's equation (flm_exu._exudyn.drive_histories): the friction connector's Force
+    # output, read after its stick/slip update, gave 3e-3 here. Structural damping: the
+    # trapezoidal discrete dissipation of the Kelvin-Voigt terms at the element's Gauss points.
+    r = simulate("ancf", full, BangBang(), 1.0, {"integrator": "trapezoidal", "dt": 1e-3}).check()
+    assert _balance(r) < 1e-4
+    parts = {k: r.extra[f"dissipated_{k}"][-1] for k in ("friction", "bearing", "structural")}
+    assert all(v > 0 for v in parts.values()), parts
+    # the friction work is at most T_f times the rotor's path length
+    path = np.sum(np.abs(np.diff(r.rotor_angle)))
+    assert parts["friction"] <= full.friction_torque * path * (1 + 1e-6)
+    # default GA rho 0.8 at dt = 2.5e-4: measured 1.5e-5 (numerical dissipation, as above)
+    r = simulate("ancf", full, BangBang(), 1.0).check()
+    assert _balance(r) < 1e-3
+
+
+def test_energy_balance_prescribed_spin_up(full):
+    r = simulate("ancf", full, SpinUp(omega=4.0, t_ramp=1.0), 1.5,
+                 {"integrator": "trapezoidal", "dt": 1e-3}).check()
+    # the hub follows the motion (index-2 trapezoidal: measured error 6.7e-7 rad)
+    np.testing.assert_allclose(r.hub_angle, SpinUp().angle(r.t), atol=1e-5)
+    # drive torque = -lambda; the work of the constraint torque balances (measured 6.0e-6)
+    assert _balance(r) < 1e-4
+    # ideal drive: rigid estimate (I_h + rhoAL^3/3) * peak acceleration 8 rad/s^2 = 0.325 N m
+    assert 0.30 < r.hub_torque.max() < 0.36
+
+
+# -------------------------------------------------------------------------- mesh convergence
+def _tip_rate(params, ns, dt, t_end):
+    runs = [simulate("ancf", params, BangBang(), t_end, {"n_elements": n, "dt": dt}).check()
+            for n in ns]
+    d1 = np.max(np.abs(runs[0].tip_deflection - runs[1].tip_deflection))
+    d2 = np.max(np.abs(runs[1].tip_deflection - runs[2].tip_deflection))
+    return np.log2(d1 / d2)
+
+
+def test_tip_history_mesh_convergence_coarse(table1):
+    # same dt for all meshes: the step error is common and cancels in the differences;
+    # measured 4.27 (n = 4, 8, 16, dt 2.5e-4, 1 s)
+    rate = _tip_rate(table1, (4, 8, 16), 5e-4, 0.6)
+    assert abs(rate - EXPECTED_RATE) < 0.6, rate
+
+
+@pytest.mark.slow
+def test_tip_history_mesh_convergence_fine(table1):
+    rate = _tip_rate(table1, (8, 16, 32), 2.5e-4, 1.0)     # measured 4.11
+    assert abs(rate - EXPECTED_RATE) < 0.4, rate
+
+
+# --------------------------------------------------------------------------- AMM agreement
+def test_agrees_with_amm_on_the_paper_case(ancf_paper, amm_paper):
+    a, r = amm_paper, ancf_paper
+    np.testing.assert_allclose(r.t, a.t, atol=1e-12)
+    hub_err = np.max(np.abs(r.hub_angle - a.hub_angle)) / np.max(np.abs(a.hub_angle))
+    tip_err = np.max(np.abs(r.tip_deflection - a.tip_deflection)) / np.max(np.abs(a.tip_deflection))
+    # measured 2.7e-3 and 3.4e-2. The tip difference is physics, not numerics: the ANCF
+    # element has centrifugal (geometric) stiffening, the AMM by default not (see next test);
+    # 32 elements change the ANCF tip by 4e-5 of the peak, dt = 1e-4 by 2e-3.
+    assert hub_err < 0.01
+    assert tip_err < 0.05
+
+
+def test_amm_difference_is_geometric_stiffening(table1, ancf_paper):
+    a = simulate("amm", table1, BangBang(), 1.0, {"n_modes": 4, "geometric_stiffening": True})
+    tip_err = (np.max(np.abs(ancf_paper.tip_deflection - a.tip_deflection))
+               / np.max(np.abs(a.tip_deflection)))
+    hub_err = np.max(np.abs(ancf_paper.hub_angle - a.hub_angle)) / np.max(np.abs(a.hub_angle))
+    # measured 8.0e-3 and 5e-4 (against 3.4e-2 and 2.7e-3 without stiffening)
+    assert tip_err < 0.015
+    assert hub_err < 0.002
+
+
+def test_time_step_matters_for_the_undamped_tip(table1):
+    # Without structural damping the torque steps ring the 35/65/116 Hz modes and the
+    # trapezoidal-type period error (w dt)^2/12 accumulates: at dt = 1e-3 the tip history is
+    # 26 % (of its peak) off the dt = 5e-5 solution, at 2.5e-4 only 2.2 % (measured; the CMS
+    # model found the same). The default dt is therefore 2.5e-4 s. Here: 1e-3 vs 2.5e-4.
+    p = table1.replace(damping_ratio=0.0)
+    coarse = simulate("ancf", p, BangBang(), 1.0, {"dt": 1e-3}).check()
+    fine = simulate("ancf", p, BangBang(), 1.0, {"output_step": 1e-3}).check()
+    peak = np.max(np.abs(fine.tip_deflection))
+    assert np.max(np.abs(coarse.tip_deflection - fine.tip_deflection)) / peak > 0.1
+
+
+def test_smooth_torque_gear_and_payload_body_match_amm(table1):
+    # a smooth torque leaves no step error at switches, so the two models must agree closely:
+    # gearbox G = 2 with a rotor on a rigid joint, payload with rotary inertia (a rigid body
+    # clamped to the tip), AMM with centrifugal stiffening as the ANCF element has it
+    p = table1.replace(payload_mass=0.05, payload_inertia=1e-5, gear_ratio=2.0,
+                       rotor_inertia=2e-5)
+    drive = TabulatedTorque(times=(0.0, 0.1, 0.3, 0.5, 0.6), torques=(0.0, 0.2, 0.2, -0.2, 0.0))
+    a = simulate("amm", p, drive, 0.8, {"n_modes": 6, "geometric_stiffening": True})
+    r = simulate("ancf", p, drive, 0.8, {"output_step": 1e-3}).check()
+
+    def rel(x, y):
+        return np.max(np.abs(x - y)) / np.max(np.abs(y))
+
+    # measured: hub 3.8e-5, rotor (= G theta) 3.8e-5, tip 1.0e-3, hub torque 1.1e-4, work 6e-6
+    assert rel(r.hub_angle, a.hub_angle) < 5e-4
+    assert rel(r.rotor_angle, a.rotor_angle) < 5e-4
+    assert rel(r.tip_deflection, a.tip_deflection) < 1e-2
+    assert rel(r.hub_torque, a.hub_torque) < 1e-3
+    assert abs(r.energy.input_work[-1] / a.energy.input_work[-1] - 1) < 1e-4
+    assert r.relative_energy_residual < 1e-4        # measured 8.8e-8
+
+
+@pytest.mark.parametrize("rigid", [False, True])
+def test_gear_ratio_and_losses_match_amm(full, rigid):
+    # G = 3 with rotor, friction and bearing, on the joint spring or rigid (friction on the
+    # tied massless node); the conventions alpha = G phi, G u, G T_f, G^2 c_b must be the AMM's
+    p = full.replace(gear_ratio=3.0, rotor_inertia=1e-5, friction_torque=0.005,
+                     bearing_damping=1e-4, joint_stiffness=None if rigid else 100.0)
+    drive = BangBang(amplitude=0.1)
+    a = simulate("amm", p, drive, 1.0, {"n_modes": 6, "geometric_stiffening": True})
+    r = simulate("ancf", p, drive, 1.0, {"output_step": 1e-3}).check()
+
+    def rel(x, y):
+        return np.max(np.abs(x - y)) / np.max(np.abs(y))
+
+    # measured: hub 5.0e-4 / 3.9e-4, rotor 7.3e-4 / 3.9e-4, tip 5.4e-3 / 4.7e-3 (spring / rigid)
+    assert rel(r.hub_angle, a.hub_angle) < 2e-3
+    assert rel(r.rotor_angle, a.rotor_angle) < 2e-3
+    assert rel(r.tip_deflection, a.tip_deflection) < 2e-2
+    # input work and dissipation at the end: measured within 0.7 %
+    for name in ("input_work", "dissipated"):
+        assert abs(getattr(r.energy, name)[-1] / getattr(a.energy, name)[-1] - 1) < 0.02
+    assert r.relative_energy_residual < 1e-3        # measured 1.5e-5 (GA rho 0.8)
+
+
+# ------------------------------------------------------------------------------ rigid limit
+def test_rigid_limit(table1):
+    p = table1.replace(youngs_modulus=table1.youngs_modulus * 1e6, damping_ratio=0.0)
+    # dt = 1e-3 does not resolve the stiff link's 13 kHz mode, on purpose: switch the check off;
+    # "auto" picks full Newton and an absolute tolerance above the round-off floor (0.17 N)
+    s = ANCFSettings(dt=1e-3, max_step_fraction=None)
+    assert not s.modified_newton(p)
+    r = simulate("ancf", p, BangBang(), 1.0, s).check()
+    assert abs(r.hub_angle[-1] - RIGID_FINAL_ANGLE) < 1e-4      # measured 0.664616
+    # the torque sample at the 0.5 s switch is the mean of both sides: the rate there misses
+    # half a step's impulse, 0.3 N m * dt / (2 I_total) = 3.69e-3 rad/s (measured deficit
+    # 3.80e-3: the remaining 1.1e-4 is the stiff link's own vibration, 1e-4 of the rate)
+    i_total = table1.rigid_inertia
+    deficit = RIGID_PEAK_RATE - r.hub_rate.max()
+    assert abs(deficit - 0.3 * 1e-3 / (2 * i_total)) < 2e-4
+
+
+# ------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("field, value", [("n_elements", 0), ("n_elements", 2.5), ("dt", -1e-3),
+                                          ("dt", float("nan")), ("spectral_radius", 1.5),
+                                          ("relative_tolerance", 0.0), ("integrator", "rk4"),
+                                          ("newton", "quasi"), ("max_step_fraction", 2.0)])
+def test_bad_settings_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        ANCFSettings(**{field: value})
+
+
+def test_output_step_samples_whole_steps(table1):
+    r = simulate("ancf", table1, BangBang(), 0.01, {"dt": 2.5e-4, "output_step": 1e-3}).check()
+    np.testing.assert_allclose(np.diff(r.t), 1e-3, rtol=1e-9)
+    r = simulate("ancf", table1, BangBang(), 0.01, {"dt": 2.5e-4, "output_step": 1e-4}).check()
+    np.testing.assert_allclose(np.diff(r.t), 2.5e-4, rtol=1e-9)   # never finer than dt
+
+
+@pytest.mark.parametrize("dt, t_end, match", [
+    (0.5, 1.0, "breakpoint"),          # the paper's switch at 0.2 s is not on the grid
+    (3e-4, 0.9, "breakpoint"),         # divides t_end, not the 0.2 s switch
+    (4e-3, 1.0, "first flexible"),     # on the grid, but 1/(20 * 13.39 Hz) = 3.7e-3 s
+    (3e-4, 1.0, "t_end"),
+])
+def test_absurd_time_step_is_rejected_before_solving(table1, dt, t_end, match):
+    with pytest.raises(ValueError, match=match):
+        simulate("ancf", table1, BangBang(), t_end, {"dt": dt})
+
+
+def test_impossible_solver_setting_fails_clearly(table1):
+    r = simulate("ancf", table1, BangBang(), 0.1,
+                 {"absolute_tolerance": 1e-14, "relative_tolerance": 1e-14})
+    assert not r.success
+    assert "Newton did not converge" in r.message and "ANCFSettings" in r.message
+    assert r.t.size == 0                   # no arrays marked valid
+    with pytest.raises(SimulationError):
+        r.check()
+
+
+def test_unknown_setting_is_rejected(table1):
+    with pytest.raises(TypeError, match="n_elements"):
+        simulate("ancf", table1, BangBang(), 1.0, {"elements": 8})

@@ -1,0 +1,451 @@
+"""Physics and machinery of the Craig-Bampton floating-frame model (``"cms"``).
+
+Every test uses a mode cache in a temporary folder of this session (``FLM_EXU_CACHE`` is set
+for the whole module), except the cache tests, which use their own folders.
+
+Tolerances come from the discretisation, measured on the paper's link (Table I preset, rigid
+joint, no payload; maxh = mesh_size, 10-node tets; modes = in-plane HCB fixed-interface
+modes), errors against the beam's frequency equation 13.391 / 35.316 / 65.209 / 116.564 Hz
+(DESIGN.md):
+
+    maxh    nu     modes   f1       f2       f3       f4
+    0.018   0.33   8       +0.221 % +0.903 % +1.956 % +2.785 %
+    0.01    0.33   8       +0.012   +0.191   +0.347   +0.321     (default)
+    0.005   0.33   8       +0.008   +0.174   +0.306   +0.256
+    0.0032  0.33   8       +0.007   +0.153   +0.267   +0.220     (25k nodes)
+    0.018   0      8       +0.018   +0.057   +0.202   +0.356
+    0.01    0      8       -0.001   +0.002   +0.009   +0.017
+    0.0032  0      8       -0.003   -0.004   -0.010   -0.020
+    0.01    0.33   3       +0.019   +0.361   +0.775
+    0.01    0.33   4       +0.013   +0.214   +0.394   +0.377
+    0.01    0.33   6       +0.012   +0.192   +0.350   +0.323
+    0.01    0.33   12, 16  +0.012   +0.191   +0.347   +0.320
+
+So at the default (maxh 0.01, nu 0.33, 8 modes) the 0.01-0.35 % above the beam splits into
+the Poisson effect of the clamped root face (nu 0.33 vs 0 on the converged mesh: +0.010,
++0.157, +0.277, +0.240 %) and the mesh (maxh 0.01 vs 0.0032: +0.005, +0.04, +0.08, +0.10 %);
+modal truncation beyond 8 modes is < 0.001 %. With nu = 0 the converged solid is the
+Euler-Bernoulli beam to 0.02 % (the rest is shear and the 5-digit reference).
+"""
+
+import subprocess
+import sys
+import textwrap
+import warnings
+
+import numpy as np
+import pytest
+
+import flm_exu
+from flm_exu import BangBang, LinkParams, SpinUp, natural_frequencies, simulate
+from flm_exu import cms
+from flm_exu.beam_modes import BeamProblem, solve_modes
+from flm_exu.cms import CacheWarning, CMSSettings
+
+# DESIGN.md "Reference values": Table I hub, I = 5.253e-11 m^4, rigid joint, free pivot, no
+# payload; roots of the beam's frequency equation (confirmed there by 200 Hermite elements).
+HUB_FREQUENCIES_HZ = np.array([13.391, 35.316, 65.209, 116.564])
+
+
+@pytest.fixture(scope="module", autouse=True)
+def session_cache(tmp_path_factory):
+    """A fresh mode cache for this module (also for calls with default settings)."""
+    folder = tmp_path_factory.mktemp("cms_cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FLM_EXU_CACHE", str(folder))
+        yield folder
+
+
+@pytest.fixture(scope="module")
+def table1():
+    return LinkParams.from_preset("paper_table1")
+
+
+@pytest.fixture(scope="module")
+def undamped(table1):
+    return table1.replace(damping_ratio=0.0)
+
+
+@pytest.fixture(scope="module")
+def full():
+    """Joint spring, rotor, Coulomb friction with stiction, bearing and structural damping."""
+    return LinkParams.from_preset("paper_table1_full")
+
+
+@pytest.fixture(scope="module")
+def bangbang_default(table1):
+    return simulate("cms", table1, BangBang(), 1.0).check()
+
+
+def relative_peak_error(a, b):
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+# ------------------------------------------------------------------------------ frequencies
+def test_frequencies_of_paper_case(table1):
+    f = natural_frequencies("cms", table1, 3)
+    np.testing.assert_allclose(f, HUB_FREQUENCIES_HZ[:3], rtol=0.01)
+    # the table above: the default sits 0-0.4 % above the beam (mesh and Poisson both stiffen)
+    assert np.all(f / HUB_FREQUENCIES_HZ[:3] - 1 > -2e-4)
+    assert np.all(f / HUB_FREQUENCIES_HZ[:3] - 1 < 4e-3)
+
+
+def test_poisson_effect_versus_discretisation(table1):
+    """nu = 0 reproduces the beam; nu = 0.33 adds the clamped-root stiffening of 0-0.3 %."""
+    f_nu = natural_frequencies("cms", table1, 4, CMSSettings(poisson_ratio=0.33))
+    f_0 = natural_frequencies("cms", table1, 4, CMSSettings(poisson_ratio=0.0))
+    # maxh 0.01, nu 0: mesh error alone, +0.000..0.02 % (table); 0.05 % covers it
+    np.testing.assert_allclose(f_0, HUB_FREQUENCIES_HZ, rtol=5e-4)
+    poisson = f_nu / f_0 - 1
+    assert np.all(poisson > 0)                      # the clamp stops the anticlastic strain
+    assert np.all(poisson < 4e-3)
+    assert np.all(poisson[1:] > 1e-3)               # +0.16..0.34 % on f2..f4 (table)
+
+
+def test_mesh_convergence_coarse(table1):
+    coarse = natural_frequencies("cms", table1, 4, CMSSettings(mesh_size=0.018))
+    fine = natural_frequencies("cms", table1, 4, CMSSettings(mesh_size=0.01))
+    # both above the beam, the finer mesh closer: conforming elements converge from above
+    assert np.all(fine < coarse)
+    assert np.all(fine > HUB_FREQUENCIES_HZ)
+    assert np.all(fine - HUB_FREQUENCIES_HZ < 0.5 * (coarse - HUB_FREQUENCIES_HZ))
+
+
+@pytest.mark.slow
+def test_mesh_convergence_fine(table1):
+    """maxh 0.01 -> 0.005 -> 0.0032 (25k nodes): the mesh part of the error is < 0.1 %."""
+    f = np.array([natural_frequencies("cms", table1, 4, CMSSettings(mesh_size=h))
+                  for h in (0.01, 0.005, 0.0032)])
+    assert np.all(np.diff(f, axis=0) < 0)                       # monotone from above
+    np.testing.assert_allclose(f[0], f[-1], rtol=1.2e-3)        # table: <= 0.10 %
+    f0 = np.array([natural_frequencies("cms", table1, 4,
+                                       CMSSettings(mesh_size=h, poisson_ratio=0.0))
+                   for h in (0.005, 0.0032)])
+    np.testing.assert_allclose(f0[-1], HUB_FREQUENCIES_HZ, rtol=3e-4)   # table: 0.02 %
+    poisson = f[-1] / f0[-1] - 1                                # converged Poisson effect
+    assert np.all((poisson > 0) & (poisson < 3.5e-3))
+
+
+def test_mode_count_convergence(table1):
+    f = np.array([natural_frequencies("cms", table1, 3, CMSSettings(n_modes=m))
+                  for m in (3, 6, 12)])
+    # nested Ritz spaces: never increasing with more modes, and converged by 6 modes
+    assert np.all(np.diff(f, axis=0) <= 1e-9 * f[0])
+    np.testing.assert_allclose(f[1], f[2], rtol=1e-4)
+    assert np.all(f[0] - f[2] > 3 * (f[1] - f[2]))
+
+
+@pytest.mark.slow
+def test_mode_count_convergence_fine(table1):
+    f8 = natural_frequencies("cms", table1, 4, CMSSettings(n_modes=8))
+    f16 = natural_frequencies("cms", table1, 4, CMSSettings(n_modes=16))
+    np.testing.assert_allclose(f8, f16, rtol=5e-5)
+
+
+def test_payload_mass_and_inertia_match_the_beam(table1):
+    """Point mass and rotary inertia at the tip against the beam's BVP with the same payload.
+
+    With nu = 0 the model is the beam (0.02 % at maxh 0.01); J_p = 1e-4 kg m^2 lowers f4 by
+    12 %, so the rotary-inertia term is really tested.
+    """
+    p = table1.replace(payload_mass=0.05, payload_inertia=1e-4)
+    exact = solve_modes(BeamProblem.from_params(p, "hub"), 4).frequency_hz
+    f = natural_frequencies("cms", p, 4, CMSSettings(poisson_ratio=0.0))
+    np.testing.assert_allclose(f, exact, rtol=5e-4)
+    no_inertia = solve_modes(BeamProblem.from_params(p.replace(payload_inertia=0.0), "hub"),
+                             4).frequency_hz
+    assert exact[3] < 0.95 * no_inertia[3]
+
+
+def test_joint_spring_and_rotor_frequencies_match_the_amm(full):
+    """With joint spring and rotor the AMM's hub modes are exact for its beam (test_amm)."""
+    f_amm = natural_frequencies("amm", full, 4, {"n_modes": 6})
+    f = natural_frequencies("cms", full, 4, CMSSettings(poisson_ratio=0.0))
+    np.testing.assert_allclose(f, f_amm, rtol=5e-4)
+
+
+def test_basis_holds_in_plane_bending_modes_only(table1):
+    """The clamped solid's spectrum starts 3.29 (y), 19.3 (z), 20.6 (y), 57.8 (y), 113 (y),
+    121 (z), 187 (y), 280 (y), 287 Hz (torsion) ...; only the y bending modes are kept."""
+    basis = cms.mode_basis(table1, CMSSettings())
+    assert basis.in_plane.all() and len(basis.clamped_frequencies) == 8
+    # DESIGN.md clamped-free limit for I = 5.253e-11: 3.287, 20.599, 57.676 Hz; the solid is
+    # +0.1..0.3 % stiffer (Poisson clamp and mesh, as for the hub frequencies)
+    rel = basis.clamped_frequencies[:3] / np.array([3.287, 20.599, 57.676]) - 1
+    assert np.all((rel > 0) & (rel < 4e-3))
+    assert np.all(np.diff(basis.clamped_frequencies) > 0)
+    dropped = basis.dropped_frequencies
+    # out-of-plane EB: 19.39 and 121.5 Hz for the 18.9 mm width (shear: the solid is softer)
+    np.testing.assert_allclose(dropped[:2], [19.28, 120.59], rtol=5e-3)
+    f = natural_frequencies("cms", table1, 5)
+    assert np.min(np.abs(f[:, None] - dropped[None, :2])) > 1.0
+
+
+# ------------------------------------------------------------------------------ dynamics
+def test_result_fields_and_frames(bangbang_default, table1):
+    r = bangbang_default
+    n = len(r.t)
+    assert r.tip_position.shape == (n, 2)
+    for name in ("hub_angle", "hub_rate", "rotor_angle", "tip_deflection", "hub_torque"):
+        assert getattr(r, name).shape == (n,)
+    np.testing.assert_allclose(np.diff(r.t), 1e-3, rtol=1e-9)           # output_step
+    # tip deflection in the hub frame, tip position inertial: consistent with each other
+    c, s = np.cos(r.hub_angle), np.sin(r.hub_angle)
+    np.testing.assert_allclose(-s * r.tip_position[:, 0] + c * r.tip_position[:, 1],
+                               r.tip_deflection, atol=1e-12)
+    along = c * r.tip_position[:, 0] + s * r.tip_position[:, 1]
+    assert np.max(np.abs(along - table1.length)) < 2e-3                  # foreshortening only
+    # planar: the out-of-plane tip motion is mesh-asymmetry noise (< 1e-4 of the in-plane)
+    assert np.max(np.abs(r.extra["tip_z"])) < 1e-4 * np.max(np.abs(r.tip_deflection))
+    np.testing.assert_array_equal(r.rotor_angle, r.hub_angle)            # rigid joint, G = 1
+    assert r.extra["modal_coordinates"].shape == (n, 8)
+    assert r.stats["steps"] == 10000
+
+
+def test_agreement_with_amm_paper_case(bangbang_default, table1):
+    """The paper case (zeta_1 = 0.01) against the AMM with 4 hub modes.
+
+    Measured at the defaults: hub angle 0.07 % of its peak, tip deflection 0.9 % of its peak.
+    The AMM uses the paper's I = 5.253e-11 and an EB beam (no nu); the CMS meshes the
+    rectangle with that same A and I (section_rectangle), so its only physical difference is
+    the +0.16..0.28 % Poisson stiffening of the clamped root (test_poisson_effect...), plus
+    the time step (dt = 1e-4: ~0.8 % tip error, CMSSettings.dt).
+    """
+    a = simulate("amm", table1, BangBang(), 1.0, {"n_modes": 4}).check()
+    r = bangbang_default
+    np.testing.assert_allclose(r.t, a.t, atol=1e-12)
+    assert relative_peak_error(r.hub_angle, a.hub_angle) < 0.01
+    assert relative_peak_error(r.tip_deflection, a.tip_deflection) < 0.05
+    # and the rigid-body limit of the motion (DESIGN.md: 0.664622 rad) within 0.5 %
+    assert abs(r.hub_angle[-1] - 0.664622) < 5e-3 * 0.664622
+
+
+def test_undamped_difference_to_amm_is_the_poisson_stiffening(undamped):
+    """Without damping the late tip history is sensitive to 0.2 % frequency shifts.
+
+    Undamped, nu = 0.33 differs from the AMM by ~11 % of the tip peak at t ~ 1 s: the
+    +0.16 % / +0.28 % higher f2 / f3 of the clamped solid turn into phase drift of the
+    35/65 Hz ringing. With nu = 0 (the solid as an EB beam) the same run agrees to 0.2 %.
+    So the difference is the 3D root physics, not an error of either model.
+    """
+    a = simulate("amm", undamped, BangBang(), 1.0, {"n_modes": 4}).check()
+    r0 = simulate("cms", undamped, BangBang(), 1.0, {"poisson_ratio": 0.0}).check()
+    assert relative_peak_error(r0.hub_angle, a.hub_angle) < 1e-3
+    assert relative_peak_error(r0.tip_deflection, a.tip_deflection) < 0.01
+    r = simulate("cms", undamped, BangBang(), 1.0, {"poisson_ratio": 0.33}).check()
+    early = r.t <= 0.5
+    # the first half (before the drift accumulates) still agrees to ~1 %
+    assert (np.max(np.abs(r.tip_deflection - a.tip_deflection)[early])
+            < 0.02 * np.max(np.abs(a.tip_deflection)))
+    assert relative_peak_error(r.tip_deflection, a.tip_deflection) > 0.03
+
+
+def test_energy_balance_undamped(undamped):
+    r = simulate("cms", undamped, BangBang(), 1.0).check()
+    scale = np.max(np.abs(r.energy.input_work))
+    assert scale > 0.05
+    np.testing.assert_array_equal(r.energy.dissipated, 0.0)
+    assert np.max(np.abs(r.energy_residual)) < 1e-3 * scale        # measured 2e-6
+    np.testing.assert_array_equal(r.energy.joint, 0.0)
+
+
+def test_energy_balance_with_all_losses(full):
+    r = simulate("cms", full, BangBang(), 1.5).check()
+    e = r.energy
+    scale = np.max(np.abs(e.input_work))
+    assert e.dissipated[-1] > 0.5 * e.input_work[-1]                  # the losses really act
+    assert np.max(e.joint) > 0                                         # the spring works
+    assert np.max(np.abs(r.energy_residual)) < 1e-3 * scale           # measured 6.4e-5
+    # Coulomb friction never exceeds T_s (the bristle model's stick/slip iteration: 5e-5)
+    assert np.all(np.abs(r.extra["friction_torque"]) <= full.friction_torque * (1 + 1e-3))
+    a = simulate("amm", full, BangBang(), 1.5, {"n_modes": 4}).check()
+    assert relative_peak_error(r.hub_angle, a.hub_angle) < 0.01        # measured 0.11 %
+    assert relative_peak_error(r.tip_deflection, a.tip_deflection) < 0.05   # 0.85 %
+
+
+def test_energy_balance_payload_and_trapezoidal(table1):
+    p = table1.replace(payload_mass=0.05, payload_inertia=1e-5)
+    r = simulate("cms", p, BangBang(), 1.0,
+                 {"integrator": "trapezoidal", "dt": 2e-4}).check()
+    scale = np.max(np.abs(r.energy.input_work))
+    assert np.max(np.abs(r.energy_residual)) < 1e-3 * scale
+
+
+def test_prescribed_spin_up(undamped):
+    drive = SpinUp(omega=4.0, t_ramp=1.0)
+    r = simulate("cms", undamped, drive, 1.5).check()
+    np.testing.assert_allclose(r.hub_angle, drive.angle(r.t), atol=1e-9)
+    scale = np.max(np.abs(r.energy.input_work))
+    assert np.max(np.abs(r.energy_residual)) < 1e-3 * scale
+    a = simulate("amm", undamped, drive, 1.5, {"n_modes": 4}).check()
+    # slow motion, quasi-static deflection: the two linear-elastic models agree closely
+    assert relative_peak_error(r.tip_deflection, a.tip_deflection) < 0.02   # measured 0.4 %
+    assert relative_peak_error(r.hub_torque, a.hub_torque) < 0.02           # measured 0.3 %
+
+
+def test_fast_spin_beyond_the_model_limit_is_a_failure(undamped):
+    """No geometric stiffening: spun near the first clamped frequency (20.7 rad/s) the linear
+    floating-frame body softens and diverges. The run must say so, not return garbage."""
+    r = simulate("cms", undamped, SpinUp(omega=30.0, t_ramp=0.5), 1.5, {"dt": 5e-4})
+    assert np.max(np.abs(r.tip_deflection)) > 0.25 * undamped.length
+    assert not r.success
+    assert "max_deflection" in r.message and "ancf" in r.message
+    with pytest.raises(flm_exu.SimulationError, match="geometric stiffening"):
+        r.check()
+    # a Newton failure (here the divergence itself at 60 rad/s) gives the valid part of the run
+    r = simulate("cms", undamped, SpinUp(omega=60.0, t_ramp=0.5), 2.0, {"dt": 1e-3})
+    assert not r.success and "CMSSettings" in r.message
+    assert len(r.t) == len(r.hub_angle) == len(r.energy.kinetic) < 2001
+
+
+# ------------------------------------------------------------------------------ cache
+def test_cache_is_reused(tmp_path, table1, monkeypatch):
+    settings = CMSSettings(cache_dir=str(tmp_path))
+    first = cms.mode_basis(table1, settings)
+    assert first.source == "built" and first.path.is_file()
+    assert first.path.parent == tmp_path / "cms"
+
+    def no_build(*args, **kwargs):
+        raise AssertionError("the basis was rebuilt although it is cached")
+
+    monkeypatch.setattr(cms, "_build_basis", no_build)
+    second = cms.mode_basis(table1, settings)
+    assert second.source == "cache"
+    np.testing.assert_array_equal(second.clamped_frequencies, first.clamped_frequencies)
+    np.testing.assert_array_equal(second.interface.modeBasis, first.interface.modeBasis)
+    r = simulate("cms", table1, BangBang(), 0.3, settings).check()
+    assert r.stats["basis_source"] == "cache"
+    # the hub, drive and damping are not part of the basis: same file
+    assert cms.cache_path(table1.replace(hub_inertia=1e-3, damping_ratio=0.0),
+                          settings) == first.path
+
+
+def test_cache_key_covers_the_basis(tmp_path, table1):
+    s = CMSSettings(cache_dir=str(tmp_path))
+    base = cms.cache_path(table1, s)
+    others = [cms.cache_path(table1, CMSSettings(cache_dir=str(tmp_path), poisson_ratio=0.3)),
+              cms.cache_path(table1, CMSSettings(cache_dir=str(tmp_path), mesh_size=0.011)),
+              cms.cache_path(table1, CMSSettings(cache_dir=str(tmp_path), n_modes=9)),
+              cms.cache_path(table1.replace(payload_mass=0.01), s),
+              cms.cache_path(table1.replace(payload_inertia=1e-6), s),
+              cms.cache_path(table1.replace(youngs_modulus=70e9), s),
+              cms.cache_path(table1.replace(length=0.8), s)]
+    assert len({base, *others}) == len(others) + 1
+
+
+def test_damaged_cache_is_rebuilt(tmp_path, table1):
+    settings = CMSSettings(cache_dir=str(tmp_path), mesh_size=0.018)
+    good = cms.mode_basis(table1, settings)
+    path = good.path
+    # 1) truncated file (a crash while copying, a full disk)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.warns(CacheWarning, match="not usable"):
+        again = cms.mode_basis(table1, settings)
+    assert again.source == "built"
+    np.testing.assert_allclose(again.clamped_frequencies, good.clamped_frequencies, rtol=1e-6)
+    assert cms.mode_basis(table1, settings).source == "cache"     # the rebuilt file is good
+    # 2) a valid zip whose stiffness matrix was changed: the checksum catches it
+    with np.load(path, allow_pickle=True) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["stiffnessMatrixReduced"] = arrays["stiffnessMatrixReduced"] * 1.01
+    np.savez(path, **arrays)
+    with pytest.warns(CacheWarning, match="checksum"):
+        assert cms.mode_basis(table1, settings).source == "built"
+    # 3) an entry written for another basis under this name (stale key)
+    with np.load(path, allow_pickle=True) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["flm_key"] = np.array('{"stale": true}')
+    np.savez(path, **arrays)
+    with pytest.warns(CacheWarning, match="stale"):
+        assert cms.mode_basis(table1, settings).source == "built"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert cms.mode_basis(table1, settings).source == "cache"
+    assert not list(path.parent.glob("*.tmp"))                     # atomic writes leave none
+
+
+def test_warm_cache_run_does_not_import_ngsolve(tmp_path):
+    code = textwrap.dedent(f"""
+        import sys
+        from flm_exu import LinkParams, BangBang, simulate
+        p = LinkParams.from_preset("paper_table1")
+        s = {{"cache_dir": {str(tmp_path)!r}, "mesh_size": 0.018, "dt": 1e-3}}
+        assert simulate("cms", p, BangBang(), 0.2, s).check().stats["basis_source"] == "built"
+        assert "ngsolve" in sys.modules
+    """)
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+    warm = textwrap.dedent(f"""
+        import sys
+        from flm_exu import LinkParams, BangBang, simulate
+        p = LinkParams.from_preset("paper_table1")
+        s = {{"cache_dir": {str(tmp_path)!r}, "mesh_size": 0.018, "dt": 1e-3}}
+        assert simulate("cms", p, BangBang(), 0.2, s).check().stats["basis_source"] == "cache"
+        print("ngsolve" in sys.modules, "netgen" in sys.modules)
+    """)
+    out = subprocess.run([sys.executable, "-c", warm], check=True, capture_output=True,
+                         text=True)
+    assert out.stdout.strip().splitlines()[-1] == "False False"
+
+
+def test_cache_can_be_switched_off(tmp_path, table1):
+    settings = CMSSettings(cache_dir=str(tmp_path), use_cache=False, mesh_size=0.018)
+    basis = cms.mode_basis(table1, settings)
+    assert basis.source == "built" and basis.path is None
+    assert cms.mode_basis(table1, settings).source == "built"
+    assert not any(tmp_path.rglob("*"))
+
+
+def test_unwritable_cache_does_not_stop_a_run(tmp_path, table1, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise PermissionError("read-only file system")
+
+    monkeypatch.setattr(cms, "_write_cache", refuse)
+    settings = CMSSettings(cache_dir=str(tmp_path / "ro"), mesh_size=0.018)
+    with pytest.warns(CacheWarning, match="could not write"):
+        basis = cms.mode_basis(table1, settings)
+    assert basis.source == "built" and basis.path is None
+
+
+def test_cache_dir_default_from_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "x"))
+    assert CMSSettings().resolved_cache_dir() == tmp_path / "x" / "cms"
+    monkeypatch.delenv("FLM_EXU_CACHE")
+    assert cms.default_cache_dir() == cms.Path.home() / ".cache" / "flm_exu"
+
+
+# ------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("changes, field", [
+    ({"n_modes": 0}, "n_modes"),
+    ({"n_modes": 2.5}, "n_modes"),
+    ({"n_modes": 1000}, "n_modes"),
+    ({"mesh_size": 0.0}, "mesh_size"),
+    ({"mesh_size": -0.01}, "mesh_size"),
+    ({"mesh_size": float("nan")}, "mesh_size"),
+    ({"poisson_ratio": 0.5}, "poisson_ratio"),
+    ({"poisson_ratio": -0.1}, "poisson_ratio"),
+    ({"dt": 0.0}, "dt"),
+    ({"spectral_radius": 1.5}, "spectral_radius"),
+    ({"integrator": "rk4"}, "integrator"),
+    ({"element_order": 3}, "element_order"),
+    ({"newton": "quasi"}, "newton"),
+    ({"max_deflection": 0.0}, "max_deflection"),
+    ({"output_step": 0.0}, "output_step"),
+])
+def test_bad_settings(changes, field):
+    with pytest.raises(ValueError, match=f"CMSSettings.{field}"):
+        CMSSettings(**changes)
+
+
+def test_bad_input_against_the_parameters(table1):
+    # a mesh coarser than the section: one element would span the whole link cross-section
+    with pytest.raises(ValueError, match="mesh_size.*larger than the link's section"):
+        simulate("cms", table1, BangBang(), 1.0, {"mesh_size": 0.05})
+    with pytest.raises(ValueError, match="mesh_size"):
+        natural_frequencies("cms", table1, 3, {"mesh_size": 1e-4})
+    with pytest.raises(ValueError, match="CMSSettings.dt"):
+        simulate("cms", table1, BangBang(), 1.0, {"dt": 3e-4})      # misses the switches
+    with pytest.raises(ValueError, match="n_modes"):
+        natural_frequencies("cms", table1, 5, {"n_modes": 4})
+    with pytest.raises(TypeError, match="CMSSettings has no field"):
+        simulate("cms", table1, BangBang(), 1.0, {"modes": 4})
