@@ -87,7 +87,7 @@ import numpy as np
 from .beam_modes import kelvin_voigt_coefficient
 from .drives import Drive
 from .params import LinkParams
-from .results import EnergyRecord, SimulationResult
+from .results import EnergyRecord, SimulationResult, save_npz_atomic
 
 __all__ = ["CMSSettings", "ModeBasis", "CacheWarning", "simulate", "natural_frequencies",
            "mode_basis", "cache_path", "default_cache_dir"]
@@ -479,15 +479,7 @@ def _write_cache(path: Path, body: dict, extra: dict, key_data: dict) -> None:
     data.update(extra)
     data["flm_key"] = np.array(json.dumps(key_data, sort_keys=True, default=repr))
     data["flm_checksum"] = np.array(_checksum(data))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    save_npz_atomic(path, data)
 
 
 def _read_cache(path: Path, key_data: dict, n_modes: int) -> tuple[Any, dict]:

@@ -247,15 +247,23 @@ _UNITS = {"length": "m", "width": "m", "thickness": "m", "youngs_modulus": "Pa",
           "bearing_damping": "N m s/rad"}
 
 
-def _preset_dir() -> Path:
-    """The folder holding the preset TOML files, for editable and wheel installs alike."""
-    try:  # wheels and editable installs map models/ to the package flm_exu.models
-        folder = Path(str(resources.files("flm_exu.models")))
+def package_data_dir(name: str) -> Path:
+    """The data folder ``name`` (``models``, ``studies``) of the package.
+
+    Wheels and editable installs map the top-level folder to the package ``flm_exu.<name>``;
+    a bare source checkout finds it beside the package.
+    """
+    try:
+        folder = Path(str(resources.files(f"flm_exu.{name}")))
         if folder.is_dir():
             return folder
     except (ModuleNotFoundError, TypeError):  # pragma: no cover
         pass
-    return Path(__file__).resolve().parent.parent / "models"  # source checkout
+    return Path(__file__).resolve().parent.parent / name
+
+
+def _preset_dir() -> Path:
+    return package_data_dir("models")
 
 
 def available_presets() -> list[str]:

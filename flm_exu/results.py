@@ -220,15 +220,7 @@ class SimulationResult:
         for name, values in self.extra.items():
             arrays[f"extra.{name}"] = np.asarray(values)
         arrays["metadata"] = np.array(json.dumps(self.metadata(), default=_json_default))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        save_npz_atomic(path, arrays)
         return path
 
     @classmethod
@@ -255,6 +247,21 @@ class SimulationResult:
         from .figures import plot_result
 
         return plot_result(self, path=path, **kwargs)
+
+
+def save_npz_atomic(path: str | os.PathLike, arrays: dict) -> None:
+    """``np.savez`` to a temporary file in the same folder, then a rename: a reader never sees
+    a half-written file, and an interrupted write leaves nothing behind."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _json_default(obj: Any) -> Any:

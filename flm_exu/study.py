@@ -26,12 +26,11 @@ import os
 import time
 import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable
 
 from .drives import BangBang, Drive, drive_from_dict
-from .params import LinkParams
+from .params import LinkParams, package_data_dir
 from .registry import MODELS, get_model, simulate
 from .results import SimulationResult, package_versions
 
@@ -258,13 +257,7 @@ def _progress_bar(total: int, enabled: bool):
 
 # --------------------------------------------------------------------------------- studies
 def _studies_dir() -> Path:
-    try:  # wheels and editable installs map studies/ to the package flm_exu.studies
-        folder = Path(str(resources.files("flm_exu.studies")))
-        if folder.is_dir():
-            return folder
-    except (ModuleNotFoundError, TypeError):  # pragma: no cover
-        pass
-    return Path(__file__).resolve().parent.parent / "studies"
+    return package_data_dir("studies")
 
 
 def available_studies() -> dict[str, str]:

@@ -167,44 +167,34 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     ax.grid(alpha=0.3)
     written.append(_save(fig, out, "energy_residual", data))
 
-    # Fig. 6-8: payloads
-    payloads = sorted({dict(c.tags)["payload_mass"] for c, _ in run.select(group="payload")})
-    fig, axes = plt.subplots(1, len(payloads), figsize=(4 * len(payloads), 3.8), sharey=True)
-    axes = np.atleast_1d(axes)
-    data = {}
-    for ax, mass in zip(axes, payloads):
-        for case, r in run.select(group="payload", payload_mass=mass):
-            ax.plot(r.t, r.hub_angle, **style(case.model))
-            data[f"t_{case.model}_{mass:g}"], data[f"hub_angle_{case.model}_{mass:g}"] = \
-                r.t, r.hub_angle
-        ax.set(title=f"payload {mass:g} kg", xlabel="time t [s]")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("hub angle θ [rad]")
-    axes[0].legend(fontsize=7)
-    fig.suptitle("Fig. 6: hub angle for three payloads")
-    written.append(_save(fig, out, "fig6_payload_hub_angle", data))
+    def sweep_figure(group, tag, panel_title, title, name):
+        """Hub angle of every model, one panel per value of the swept parameter."""
+        values = sorted({dict(c.tags)[tag] for c, _ in run.select(group=group)})
+        fig, axes = plt.subplots(1, len(values), figsize=(4 * len(values), 3.8), sharey=True)
+        axes = np.atleast_1d(axes)
+        data = {}
+        for ax, value in zip(axes, values):
+            for case, r in run.select(group=group, **{tag: value}):
+                ax.plot(r.t, r.hub_angle, **style(case.model))
+                data[f"t_{case.model}_{value:g}"] = r.t
+                data[f"hub_angle_{case.model}_{value:g}"] = r.hub_angle
+            ax.set(title=panel_title.format(value), xlabel="time t [s]")
+            ax.grid(alpha=0.3)
+        axes[0].set_ylabel("hub angle θ [rad]")
+        axes[0].legend(fontsize=7)
+        fig.suptitle(title)
+        return _save(fig, out, name, data)
+
+    written.append(sweep_figure("payload", "payload_mass", "payload {:g} kg",
+                                "Fig. 6: hub angle for three payloads", "fig6_payload_hub_angle"))
     for fig_no, mass in ((7, 0.05), (8, 0.2)):
         results = {c.model: r for c, r in run.select(group="payload", payload_mass=mass)}
         if results:
             written.append(energy_figure(results, f"Fig. {fig_no}: energies, payload {mass:g} kg",
                                          f"fig{fig_no}_energy_payload"))
-
-    # Fig. 9: lengths
-    lengths = sorted({dict(c.tags)["length"] for c, _ in run.select(group="length")})
-    fig, axes = plt.subplots(1, len(lengths), figsize=(4 * len(lengths), 3.8), sharey=True)
-    axes = np.atleast_1d(axes)
-    data = {}
-    for ax, length in zip(axes, lengths):
-        for case, r in run.select(group="length", length=length):
-            ax.plot(r.t, r.hub_angle, **style(case.model))
-            data[f"t_{case.model}_{length:g}"], data[f"hub_angle_{case.model}_{length:g}"] = \
-                r.t, r.hub_angle
-        ax.set(title=f"link length {length:g} m", xlabel="time t [s]")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("hub angle θ [rad]")
-    axes[0].legend(fontsize=7)
-    fig.suptitle("Fig. 9: hub angle for three link lengths")
-    written.append(_save(fig, out, "fig9_length_hub_angle", data))
+    written.append(sweep_figure("length", "length", "link length {:g} m",
+                                "Fig. 9: hub angle for three link lengths",
+                                "fig9_length_hub_angle"))
 
     # geometry reconciliation: Table I (19 mm) against Section III (32 mm)
     presets = ["paper_table1", "paper_lsdyna"]
