@@ -167,10 +167,10 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     ax.grid(alpha=0.3)
     written.append(_save(fig, out, "energy_residual", data))
 
-    def sweep_figure(group, tag, panel_title, title, name):
+    def sweep_figure(group, tag, panel_title, title, name, sharey=True):
         """Hub angle of every model, one panel per value of the swept parameter."""
         values = sorted({dict(c.tags)[tag] for c, _ in run.select(group=group)})
-        fig, axes = plt.subplots(1, len(values), figsize=(4 * len(values), 3.8), sharey=True)
+        fig, axes = plt.subplots(1, len(values), figsize=(4 * len(values), 3.8), sharey=sharey)
         axes = np.atleast_1d(axes)
         data = {}
         for ax, value in zip(axes, values):
@@ -193,8 +193,8 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
             written.append(energy_figure(results, f"Fig. {fig_no}: energies, payload {mass:g} kg",
                                          f"fig{fig_no}_energy_payload"))
     written.append(sweep_figure("length", "length", "link length {:g} m",
-                                "Fig. 9: hub angle for three link lengths",
-                                "fig9_length_hub_angle"))
+                                "Fig. 9: hub angle for three link lengths (own scales)",
+                                "fig9_length_hub_angle", sharey=False))
 
     # geometry reconciliation: Table I (19 mm) against Section III (32 mm)
     presets = ["paper_table1", "paper_lsdyna"]
