@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 
 from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
 from flm_exu import _exudyn as X  # noqa: E402
-from flm_exu.ancf import ANCFSettings, build_model  # noqa: E402
+from flm_exu.ancf import ANCFSettings, build_model, link_history  # noqa: E402
 
 
 def best_of(k, fn):
@@ -95,10 +95,10 @@ def baseline(p, n=8):
                   "no accuracy to compare")
             continue
         data = np.asarray(model.mbs.GetSensorStoredData(model.drive.sensors["hub"]))
-        tip = np.asarray(model.mbs.GetSensorStoredData(model.sensors["tip"]))
+        tip = link_history(model)[0][:, -1, :2]          # last node (x, y): the tip position
         theta = data[:, 3]
         e_th, e_w = _errors(data[:, 0], theta,
-                            -np.sin(theta) * tip[:, 1] + np.cos(theta) * tip[:, 2], ref)
+                            -np.sin(theta) * tip[:, 0] + np.cos(theta) * tip[:, 1], ref)
         print(f"      defaults error against a dt = 2.5e-5 s reference: hub {e_th:.1e}, "
               f"tip {e_w:.1e} (of peak); its steps grow back to {dt:g} s once the torque is on, "
               f"and a load function read at the step end shifts each switch by half a step")

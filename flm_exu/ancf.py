@@ -64,8 +64,8 @@ from .params import LinkParams
 from .results import EnergyRecord, SimulationResult
 
 __all__ = ["ANCFSettings", "ANCFModel", "LinkParts", "add_link", "build_model", "run_model",
-           "link_fields", "exudyn_link_energies", "static_tip_displacement", "simulate",
-           "natural_frequencies"]
+           "link_fields", "link_history", "exudyn_link_energies", "static_tip_displacement",
+           "simulate", "natural_frequencies"]
 
 _INTEGRATORS = tuple(X.INTEGRATORS)
 _NEWTON = ("auto", "modified", "full")
@@ -364,7 +364,13 @@ def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None,
 
 
 def _add_sensors(model: ANCFModel) -> None:
-    """Node sensors (C++, no Python per step): the energies follow in numpy afterwards."""
+    """Node sensors (C++, no Python per step): the energies follow in numpy afterwards.
+
+    The tip position is the last node's (x, y) (``NodePoint2DSlope1``: position = reference +
+    coordinates), so it needs no sensor of its own. (One ``SensorBody`` on an empty
+    ``ObjectGenericODE2`` spanning all link nodes stores the same data in two sensors, but
+    that object made every Jacobian ~2.5x as expensive: measured slower overall.)
+    """
     mbs, link, OV = model.mbs, model.link, X.OV
     S = model.sensors
     S["nodes"] = [mbs.AddSensor(X.SensorNode(nodeNumber=n, storeInternal=True,
@@ -373,12 +379,27 @@ def _add_sensors(model: ANCFModel) -> None:
     S["nodes_t"] = [mbs.AddSensor(X.SensorNode(nodeNumber=n, storeInternal=True,
                                                outputVariableType=OV.Coordinates_t))
                     for n in link.nodes]
-    S["tip"] = mbs.AddSensor(X.SensorNode(nodeNumber=link.nodes[-1], storeInternal=True,
-                                          outputVariableType=OV.Position))
     if model.payload[0] is not None:
         S["payload_t"] = mbs.AddSensor(X.SensorNode(nodeNumber=model.payload[0],
                                                     storeInternal=True,
                                                     outputVariableType=OV.Coordinates_t))
+
+
+def link_history(model: ANCFModel, rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Stored absolute nodal coordinates (x, y, x', y') and their rates of the link.
+
+    Returns
+    -------
+    q, qd : ndarray
+        (rows, n + 1, 4), root to tip; ``q[:, -1, :2]`` is the tip position [m].
+    """
+    mbs, nodes = model.mbs, model.link.nodes
+    ref = np.array([mbs.GetNodeParameter(n, "referenceCoordinates") for n in nodes],
+                   dtype=float)
+    S = model.sensors
+    q = np.stack([X.sensor_data(mbs, k, None, rows) for k in S["nodes"]], axis=1) + ref
+    qd = np.stack([X.sensor_data(mbs, k, None, rows) for k in S["nodes_t"]], axis=1)
+    return q, qd
 
 
 def _hermite(x: np.ndarray, le: float, derivative: int) -> np.ndarray:
@@ -426,20 +447,43 @@ def link_fields(q_nodes: np.ndarray, qd_nodes: np.ndarray, le: float) -> dict:
         and ``eps_w`` (5,), ``kappa`` (rows, n, 3) and ``kappa_w`` (3,): strains at the Gauss
         points and the Gauss weights [m].
     """
-    qe = np.concatenate([q_nodes[:, :-1], q_nodes[:, 1:]], axis=2)      # (rows, n, 8)
-    qde = np.concatenate([qd_nodes[:, :-1], qd_nodes[:, 1:]], axis=2)
+    q_nodes, qd_nodes = np.asarray(q_nodes, dtype=float), np.asarray(qd_nodes, dtype=float)
+    rows, n = q_nodes.shape[0], q_nodes.shape[1] - 1
+    # element coordinates [x0, y0, x0', y0', x1, y1, x1', y1'] as one contiguous (rows n, 8)
+    # block, so that every field is a single matrix product with the shape functions
+    qe = np.concatenate([q_nodes[:, :-1], q_nodes[:, 1:]], axis=2).reshape(rows * n, 8)
+    qde = np.concatenate([qd_nodes[:, :-1], qd_nodes[:, 1:]], axis=2).reshape(rows * n, 8)
+
+    def fields(q, shapes):
+        # W (2 k, 8) @ q.T -> x and y components at the k points of each shape set, as
+        # contiguous rows of length rows·n (fast element-wise arithmetic afterwards)
+        k_all = sum(len(S) for S in shapes)
+        W = np.zeros((2 * k_all, 8))
+        col, out = 0, []
+        for S in shapes:
+            k = len(S)
+            W[col:col + k, 0::2] = S
+            W[col + k:col + 2 * k, 1::2] = S
+            col += 2 * k
+        r = W @ q.T
+        col = 0
+        for S in shapes:
+            k = len(S)
+            out.append((r[col:col + k], r[col + k:col + 2 * k]))
+            col += 2 * k
+        return out
+
     xm, wm = _gauss(4, le)
-    S0 = _hermite(xm, le, 0)
-    vx, vy = qde[..., 0::2] @ S0.T, qde[..., 1::2] @ S0.T               # (rows, n, 4)
-    ke = 0.5 * ((vx**2 + vy**2) @ wm).sum(axis=1)
+    ((vx, vy),) = fields(qde, [_hermite(xm, le, 0)])
+    ke = 0.5 * (wm @ (vx * vx + vy * vy)).reshape(rows, n).sum(axis=1)
     xa, wa = _gauss(5, le)
-    S1 = _hermite(xa, le, 1)
-    eps = np.hypot(qe[..., 0::2] @ S1.T, qe[..., 1::2] @ S1.T) - 1.0
     xb, wb = _gauss(3, le)
-    S1, S2 = _hermite(xb, le, 1), _hermite(xb, le, 2)
-    rx1, ry1 = qe[..., 0::2] @ S1.T, qe[..., 1::2] @ S1.T
-    rx2, ry2 = qe[..., 0::2] @ S2.T, qe[..., 1::2] @ S2.T
-    kappa = (rx1 * ry2 - ry1 * rx2) / (rx1**2 + ry1**2)
+    (ax, ay), (rx1, ry1), (rx2, ry2) = fields(qe, [_hermite(xa, le, 1), _hermite(xb, le, 1),
+                                                   _hermite(xb, le, 2)])
+    eps = np.sqrt(ax * ax + ay * ay) - 1.0
+    kappa = (rx1 * ry2 - ry1 * rx2) / (rx1 * rx1 + ry1 * ry1)
+    eps = np.ascontiguousarray(eps.T).reshape(rows, n, len(xa))
+    kappa = np.ascontiguousarray(kappa.T).reshape(rows, n, len(xb))
     return {"ke_density": ke, "eps": eps, "eps_w": wa, "kappa": kappa, "kappa_w": wb}
 
 
@@ -546,14 +590,11 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
     mbs, rows, dt = model.mbs, steps + 1, settings.dt
     h = X.drive_histories(mbs, model.drive, rows)
     t = np.arange(rows) * dt
-    pos = X.sensor_data(mbs, model.sensors["tip"], None, rows)[:, :2]
+    S = model.sensors
+    q, qd = link_history(model, rows)
+    pos = q[:, -1, :2].copy()
     theta = h["hub_angle"]
     tip_deflection = -np.sin(theta) * pos[:, 0] + np.cos(theta) * pos[:, 1]
-    S = model.sensors
-    ref = np.array([model.mbs.GetNodeParameter(n, "referenceCoordinates")
-                    for n in model.link.nodes], dtype=float)
-    q = np.stack([X.sensor_data(mbs, k, None, rows) for k in S["nodes"]], axis=1) + ref
-    qd = np.stack([X.sensor_data(mbs, k, None, rows) for k in S["nodes_t"]], axis=1)
     fields = link_fields(q, qd, model.link.element_length)
     EA, EI = p.axial_stiffness, p.bending_stiffness
     strain = (0.5 * EA * (fields["eps"] ** 2 @ fields["eps_w"]).sum(axis=1)

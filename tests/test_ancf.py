@@ -339,3 +339,67 @@ def test_impossible_solver_setting_fails_clearly(table1):
 def test_unknown_setting_is_rejected(table1):
     with pytest.raises(TypeError, match="n_elements"):
         simulate("ancf", table1, BangBang(), 1.0, {"elements": 8})
+
+
+class _ScalarOnlyDrive(BangBang):
+    """A torque drive whose ``torque`` refuses arrays (exercises the point-wise fallback)."""
+
+    def torque(self, t):
+        if np.ndim(t):
+            raise TypeError("scalar times only")
+        return super().torque(t)
+
+
+@pytest.mark.parametrize("drive", [
+    BangBang(), TabulatedTorque(times=(0.0, 0.1, 0.2, 0.3), torques=(0.0, 0.2, -0.1, 0.05)),
+    _ScalarOnlyDrive()])
+def test_tabulated_torque_samples_equal_the_grid_samples(drive):
+    # the pre-step function looks the torque up in a vectorised table: it must hold exactly
+    # (bitwise) the samples G u_k = G sampled_torque(drive, k dt, dt), jumps included
+    from flm_exu._exudyn import _TorqueSamples, sampled_torque
+    dt, gain = 2.5e-4, 3.0
+    samples = _TorqueSamples(drive, dt, gain)
+    for k in (5000, 0, 799, 800, 801, 2000, 3199, 3200, 9000):     # also beyond one block
+        assert samples.value(k) == gain * sampled_torque(drive, k * dt, dt)
+
+
+def test_pre_step_sets_the_sampled_load_only_when_it_changes(table1):
+    # after a run the load holds the last step's sample; the run's load history (SensorLoad)
+    # is the grid samples, with the mean at each jump of the bang-bang
+    from flm_exu._exudyn import sampled_torque, sensor_data
+    s = ANCFSettings(dt=1e-3, output_step=None)
+    drive = BangBang(t_on=0.002, t_switch=0.005, t_off=0.008)
+    model = build_model(table1, s, drive)
+    calls = []
+    mbs = model.mbs
+    original = mbs.SetLoadParameter
+
+    class Spy:
+        def __getattr__(self, name):
+            return getattr(mbs, name)
+
+        def SetLoadParameter(self, *args):
+            calls.append(args)
+            return original(*args)
+
+    pre_step = model.drive.pre_step
+    mbs.SetPreStepUserFunction(lambda m, t: pre_step(Spy(), t))
+    r = run_model(model, table1, s, drive, 0.01).check()
+    load = sensor_data(mbs, model.drive.sensors["load"], 0, 11)
+    expected = [sampled_torque(drive, k * 1e-3, 1e-3) for k in range(11)]
+    np.testing.assert_array_equal(load, expected)
+    assert expected[2] == 0.15 and expected[5] == 0.0 and expected[8] == -0.15
+    # one change per distinct consecutive value: 0.15, 0.3, 0, -0.3, -0.15, 0
+    assert len(calls) == 6
+    assert r.success
+
+
+def test_tip_position_is_the_last_node_position(table1):
+    # the tip sensor was dropped: the result's tip position comes from the last node's
+    # coordinates (reference + displacement), which must be Exudyn's node Position output
+    s = ANCFSettings(dt=1e-3, output_step=None)
+    model = build_model(table1, s, BangBang())
+    r = run_model(model, table1, s, BangBang(), 0.3).check()
+    from flm_exu._exudyn import OV
+    tip = model.mbs.GetNodeOutput(model.link.nodes[-1], OV.Position)
+    np.testing.assert_array_equal(r.tip_position[-1], tip[:2])
