@@ -43,8 +43,10 @@ Defaults (maxh 0.01 m, 8 modes, ν = 0.33): hub-frequencies +0.012 / +0.19 / +0.
 above the beam's frequency equation, of which the Poisson clamp is +0.01 / +0.16 / +0.28 /
 +0.24 % and the mesh +0.005 / +0.04 / +0.08 / +0.10 %; with ν = 0 the solid is the beam to
 0.02 %. Bang-bang against the AMM (4 modes): hub angle 0.07 %, tip deflection 0.9 % of the
-peak (ζ₁ = 0.01); energy balance residual 3e-7 (rigid joint) to 6e-5 (friction, spring) of
-the input work.
+peak (ζ₁ = 0.01, dt = 1e-4 s; 0.04 % / 0.6 % at the default dt = 5e-4 s, where part of the
+two models' time-step errors cancel). Energy balance residual, of the input work: 3e-7 at
+dt = 1e-4 s; at the default 5e-4 s 8e-6 (rigid joint) and 7e-6 (``paper_table1_full``:
+friction, joint spring, bearing).
 
 Known limit
 -----------
@@ -65,11 +67,42 @@ determines the basis (geometry, E, ρ, ν, payload, mesh size, element order, n_
 type, cache format, flm_exu / exudyn / ngsolve versions). Files are written atomically
 (temporary file + rename). On loading, the stored key, array shapes and a checksum of the
 arrays are verified; a stale or damaged file is reported with a warning and rebuilt, never used.
-ngsolve is imported only when a basis has to be built.
+ngsolve is imported only when a basis has to be built. Within one process a basis that was
+verified (or written) is kept in memory (up to 8) and reused while its file is byte for byte
+unchanged (a CRC of the file, ~1 ms, instead of ~20 ms to load, verify and rebuild the body).
+
+Speed (paper case, 1 s bang-bang, cached basis, one core)
+--------------------------------------------------------
+Real-time factor (best of 3 on a quiet machine; a busy one gives up to 40 % less; run
+benchmarks/bench_cms.py): default dt = 5e-4 s 16.5 (the former code at this step: 9.8);
+dt = 1e-4 s 3.3 (former code, then the default: 2.1); dt = 1e-3 s 29 (former: 19). What a
+step costs is Exudyn's Newton loop (FFRF mass matrix and right-hand side ≈ 75 % of the solve,
+≈ 28 µs per step); what was cut around it:
+
+- torque-driven runs without friction (:class:`_StepRecorder`) set the torque sample and record
+  all ODE2 coordinates and velocities in the pre-step function (the torque samples of the whole
+  run are computed in one vectorised call; ``SetLoadParameter`` only when the sample changes),
+  and write the sensors only at the output rate. The every-step work integrals (input work,
+  bearing and structural dissipation) come from the recorded state, as before from every-step
+  sensors; the energies are evaluated at the output times only, in numpy from the reduced
+  matrices. Results are identical to the every-step sensor path to round-off (1e-12,
+  tests/test_cms.py); friction and prescribed motions keep every-step sensors (their work
+  integrals need connector and constraint forces);
+- the Newton relative tolerance is 1e-5 without friction (2.7 instead of 3.4 iterations per
+  step, see :class:`CMSSettings`);
+- the linear solver is EXUdense (≈ 20 coordinates with a dense FFRF block; −10 % against
+  EigenSparse, identical results) up to 30 modes;
+- the default step is 5e-4 s (accuracy table at :class:`CMSSettings`).
+
+Cheaper still, not the default: fewer modes (at dt = 5e-4 s, 6 modes run 1.25× and 4 modes
+1.6× as fast as 8, with tip errors of 0.40 % and 0.33 % against the 8-mode dt = 2.5e-5 s run;
+their frequencies are in tests/test_cms.py), or dt = 1e-3 s (RTF ≈ 29, tip error 1.6 %).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -77,6 +110,7 @@ import os
 import tempfile
 import time
 import warnings
+import zlib
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -97,6 +131,11 @@ CACHE_FORMAT = 3
 #: rotation parametrisation of the floating frame node (stored in the cached body)
 NODE_TYPE = "NodeType.RotationRxyz"
 _INTEGRATORS = ("generalized_alpha", "trapezoidal")
+#: up to this many modes the linear solver is EXUdense, above EigenSparse
+_DENSE_MAX_MODES = 30
+#: default Newton relative tolerances (CMSSettings.relative_tolerance = None), see there
+RELATIVE_TOLERANCE = 1e-5
+RELATIVE_TOLERANCE_FRICTION = 1e-8
 _MAX_MODES = 60
 
 
@@ -140,9 +179,23 @@ class CMSSettings:
         Time step [s], > 0; t_end and the drive's breakpoints must be multiples of it. The
         light hub lets the torque steps excite the 35–116 Hz modes, and the trapezoidal period
         error then dominates. Paper case, 1 s bang-bang, error against dt = 2.5e-5 s in % of
-        the peak, undamped: tip 0.32 / 2.1 / 24 % and hub angle 0.02 / 0.14 / 1.7 % at
-        dt = 1e-4 / 2.5e-4 / 1e-3 s; with ζ₁ = 0.01 (the preset): tip 0.015 / 0.10 / 1.6 %.
-        1e-4 s (RTF ≈ 1) keeps tip histories accurate; 1e-3 s is for hub angles only.
+        the peak:
+
+        ==========  =====================  =====================  ==================
+        dt [s]      tip, ζ₁ = 0.01 (preset)  tip, undamped        hub angle, undamped
+        ==========  =====================  =====================  ==================
+        1e-4        0.015                  0.32                   0.02
+        2.5e-4      0.10                   2.1                    0.14
+        5e-4        0.40                   7.9                    0.54
+        1e-3        1.6                    24                     1.7
+        ==========  =====================  =====================  ==================
+
+        (hub angle with ζ₁ = 0.01: 0.001 / 0.007 / 0.028 / 0.11 %). The default 5e-4 s is the
+        largest step on the 1 ms output grid that keeps the damped paper case within 0.5 %
+        (tip 0.40 %, hub angle 0.03 %, energy residual 7.5e-6 of the input work) at a
+        real-time factor of about 16 (1e-4 s: about 3). The error grows as dt² and is
+        larger for lightly damped links: for undamped or lightly damped tip histories use
+        1e-4 s (2.5e-4 s for ≈ 2 %); 1e-3 s is for hub angles only.
     output_step : float or None
         Sampling interval of the result [s], > 0: every round(output_step/dt)-th step (at
         least every step); None = every step.
@@ -152,9 +205,16 @@ class CMSSettings:
         ρ∞ of generalized-α, 0 ≤ ρ∞ ≤ 1; 1 (default) is the trapezoidal rule without numerical
         damping, so the energy balance measures the model alone. Ignored for
         ``"trapezoidal"``.
-    relative_tolerance, absolute_tolerance : float
-        Newton tolerances (absolute on the residual, in N, N m); the defaults fit this problem
-        (≈ 4 Newton iterations per step, no step rejections).
+    relative_tolerance : float or None
+        Relative Newton tolerance (Exudyn's: relative to the step's initial residual).
+        None (default): 1e-5, or 1e-8 when the link has Coulomb friction. Measured on the
+        paper case against 1e-8: 2.7 instead of 3.4 Newton iterations per step (−15 % run
+        time), tip history changed by 1e-6 of its peak, energy residual unchanged; with the
+        stick/slip friction of ``paper_table1_full`` a loose tolerance moves the switch
+        instants (tip 0.2–0.9 %, friction torque up to 0.6 % above T_f at 1e-5), hence 1e-8.
+    absolute_tolerance : float
+        Absolute Newton tolerance on the residual [N, N m]; the default fits this problem
+        (no step rejections).
     newton : {"modified", "full"}
         Modified Newton (Jacobian reused across steps; one factorisation for a whole
         frictionless run) or full Newton.
@@ -175,11 +235,11 @@ class CMSSettings:
     n_modes: int = 8
     poisson_ratio: float = 0.33
     element_order: int = 2
-    dt: float = 1e-4
+    dt: float = 5e-4
     output_step: float | None = 1e-3
     integrator: str = "generalized_alpha"
     spectral_radius: float = 1.0
-    relative_tolerance: float = 1e-8
+    relative_tolerance: float | None = None
     absolute_tolerance: float = 1e-6
     newton: str = "modified"
     max_deflection: float = 0.25
@@ -214,7 +274,7 @@ class CMSSettings:
         real("dt", 0.0, 0.1)
         real("output_step", 0.0, math.inf, high_open=True, allow_none=True)
         real("spectral_radius", 0.0, 1.0, low_open=False)
-        real("relative_tolerance", 0.0, 1e-2)
+        real("relative_tolerance", 0.0, 1e-2, allow_none=True)
         real("absolute_tolerance", 0.0, 1.0)
         real("max_deflection", 0.0, math.inf, high_open=True)
         if self.newton not in ("modified", "full"):
@@ -227,6 +287,13 @@ class CMSSettings:
                             f"{self.cache_dir!r}")
         if self.cache_dir is not None:
             object.__setattr__(self, "cache_dir", str(self.cache_dir))
+
+    def newton_relative_tolerance(self, params: LinkParams) -> float:
+        """``relative_tolerance``, or when None the default for ``params``: 1e-8 with Coulomb
+        friction (``friction_torque > 0``), 1e-5 without."""
+        if self.relative_tolerance is not None:
+            return self.relative_tolerance
+        return RELATIVE_TOLERANCE_FRICTION if params.friction_torque > 0 else RELATIVE_TOLERANCE
 
     def resolved_cache_dir(self) -> Path:
         """The folder the CMS bases are stored in (``<cache_dir>/cms``)."""
@@ -285,7 +352,9 @@ class ModeBasis:
     timings: dict = field(default_factory=dict)
 
 
+@functools.lru_cache(maxsize=None)
 def _version(name: str) -> str:
+    # importlib.metadata scans the environment (~1 ms per call): once per process
     try:
         return metadata.version(name)
     except metadata.PackageNotFoundError:
@@ -515,6 +584,49 @@ def _read_cache(path: Path, key_data: dict, n_modes: int) -> tuple[Any, dict]:
     return body, data
 
 
+#: verified bases of this process, by cache file: (key, digest of the file's bytes, basis)
+_LOADED: dict[str, tuple[str, str, ModeBasis]] = {}
+
+
+def _file_digest(path: Path) -> str:
+    data = path.read_bytes()
+    return f"{len(data)}:{zlib.crc32(data):08x}:{zlib.adler32(data):08x}"
+
+
+#: how many bases :data:`_LOADED` keeps (the oldest is dropped first)
+_LOADED_MAX = 8
+
+
+def _remember(basis: ModeBasis) -> None:
+    """Keep a basis that was verified against (or written to) its cache file."""
+    if basis.path is None:
+        return
+    _LOADED.pop(str(basis.path), None)
+    try:
+        _LOADED[str(basis.path)] = (basis.key, _file_digest(basis.path), basis)
+    except OSError:
+        return
+    while len(_LOADED) > _LOADED_MAX:
+        del _LOADED[next(iter(_LOADED))]
+
+
+def _remembered(path: Path, key: str) -> ModeBasis | None:
+    """The basis verified earlier in this process from ``path``, if the file is byte for byte
+    the one that was verified (a hash of its bytes: ~1 ms, against ~20 ms to load, check and
+    rebuild the reduced body)."""
+    entry = _LOADED.get(str(path))
+    if entry is None or entry[0] != key:
+        return None
+    try:
+        same = _file_digest(path) == entry[1]
+    except OSError:
+        same = False
+    if not same:
+        del _LOADED[str(path)]
+        return None
+    return entry[2]
+
+
 def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
     """The reduced body of ``params`` / ``settings``, from the cache or freshly built.
 
@@ -527,21 +639,29 @@ def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
     path = cache_path(params, settings) if settings.use_cache else None
     if path is not None and path.exists():
         start = time.perf_counter()
+        remembered = _remembered(path, key)
+        if remembered is not None:
+            return dataclasses.replace(remembered, source="cache",
+                                       build_time=time.perf_counter() - start,
+                                       timings=dict(remembered.timings,
+                                                    load=time.perf_counter() - start))
         try:
             body, data = _read_cache(path, key_data, settings.n_modes)
         except Exception as exc:  # noqa: BLE001 - any failure means: do not use it
             warnings.warn(f"CMS mode cache {path} is not usable ({type(exc).__name__}: {exc}); "
                           f"rebuilding it", CacheWarning, stacklevel=3)
         else:
-            return ModeBasis(interface=body, tip_nodes=data["tip_nodes"].astype(int),
-                             tip_weights=data["tip_weights"],
-                             clamped_frequencies=data["clamped_frequencies"],
-                             in_plane=data["in_plane"].astype(bool),
-                             dropped_frequencies=data["dropped_frequencies"],
-                             n_nodes=int(data["n_nodes"]), key=key, source="cache",
-                             build_time=time.perf_counter() - start, path=path,
-                             timings=dict(json.loads(str(data["timings"])),
-                                          load=time.perf_counter() - start))
+            basis = ModeBasis(interface=body, tip_nodes=data["tip_nodes"].astype(int),
+                              tip_weights=data["tip_weights"],
+                              clamped_frequencies=data["clamped_frequencies"],
+                              in_plane=data["in_plane"].astype(bool),
+                              dropped_frequencies=data["dropped_frequencies"],
+                              n_nodes=int(data["n_nodes"]), key=key, source="cache",
+                              build_time=time.perf_counter() - start, path=path,
+                              timings=dict(json.loads(str(data["timings"])),
+                                           load=time.perf_counter() - start))
+            _remember(basis)
+            return basis
     start = time.perf_counter()
     body, extra = _build_basis(params, settings)
     if path is not None:
@@ -552,14 +672,16 @@ def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
                           f"used without caching (set CMSSettings.cache_dir or FLM_EXU_CACHE "
                           f"to a writable folder)", CacheWarning, stacklevel=2)
             path = None
-    return ModeBasis(interface=body, tip_nodes=extra["tip_nodes"].astype(int),
-                     tip_weights=extra["tip_weights"],
-                     clamped_frequencies=extra["clamped_frequencies"],
-                     in_plane=extra["in_plane"].astype(bool),
-                     dropped_frequencies=extra["dropped_frequencies"],
-                     n_nodes=int(extra["n_nodes"]),
-                     key=key, source="built", build_time=time.perf_counter() - start, path=path,
-                     timings=json.loads(str(extra["timings"])))
+    basis = ModeBasis(interface=body, tip_nodes=extra["tip_nodes"].astype(int),
+                      tip_weights=extra["tip_weights"],
+                      clamped_frequencies=extra["clamped_frequencies"],
+                      in_plane=extra["in_plane"].astype(bool),
+                      dropped_frequencies=extra["dropped_frequencies"],
+                      n_nodes=int(extra["n_nodes"]),
+                      key=key, source="built", build_time=time.perf_counter() - start,
+                      path=path, timings=json.loads(str(extra["timings"])))
+    _remember(basis)
+    return basis
 
 
 # ------------------------------------------------------------------------------------------
@@ -576,10 +698,17 @@ class _Body:
     tip_marker: int
     constraints: list
     n_modes: int
+    hub_inertia: float = 0.0
 
 
 #: index of the hub rotation (rot_z) among the Rxyz frame node's 6 coordinates
 HUB_COORDINATE = 5
+#: torque-driven runs without friction record their every-step data in the pre-step function
+#: (:class:`_StepRecorder`) and write the sensors at the output rate only; False: every-step
+#: sensors and an energy sensor, as friction and prescribed motions use (for tests)
+_RECORD_STEPS = True
+#: mass of the hub's rigid body [kg] (only its inertia acts: the translations are fixed)
+_HUB_MASS = 1e-3
 
 
 def _add_body(mbs, ground, basis: ModeBasis, params: LinkParams, beta: float) -> _Body:
@@ -605,18 +734,133 @@ def _add_body(mbs, ground, basis: ModeBasis, params: LinkParams, beta: float) ->
     if inertia > 0:
         # the hub is a rigid body on the same node: its inertia adds to the frame's
         # (the mass only acts on constrained translations)
-        hub = mbs.AddObject(ObjectRigidBody(nodeNumber=frame, mass=1e-3,
+        hub = mbs.AddObject(ObjectRigidBody(nodeNumber=frame, mass=_HUB_MASS,
                                             inertia=[inertia, inertia, inertia, 0.0, 0.0, 0.0]))
     tip = mbs.AddMarker(MarkerSuperElementPosition(
         bodyNumber=body, meshNodeNumbers=[int(i) for i in basis.tip_nodes],
         weightingFactors=[float(w) for w in basis.tip_weights]))
     return _Body(body=body, frame_node=frame, modal_node=modal, hub=hub, tip_marker=tip,
-                 constraints=constraints, n_modes=int(basis.interface.nModes))
+                 constraints=constraints, n_modes=int(basis.interface.nModes),
+                 hub_inertia=float(inertia))
 
 
 def _first_in_plane(basis: ModeBasis) -> float:
     f = basis.clamped_frequencies[basis.in_plane]
     return float(f[0]) if f.size else float(basis.clamped_frequencies[0])
+
+
+
+def _grid_torque_samples(drive, dt: float, n_steps: int) -> np.ndarray:
+    """u_k of :func:`flm_exu._exudyn.sampled_torque` for k = 0..n_steps, in one call.
+
+    Bit-identical to the per-step samples (same grid times k·dt, same ½(u⁻ + u⁺)); a drive
+    whose ``torque`` does not take arrays is sampled point by point.
+    """
+    from . import _exudyn as ex
+
+    t = np.arange(n_steps + 1) * dt
+    eps = 1e-6 * dt
+    try:
+        lo = np.asarray(drive.torque(t - eps), dtype=float)
+        hi = np.asarray(drive.torque(t + eps), dtype=float)
+    except (TypeError, ValueError):
+        lo = hi = None
+    if lo is None or lo.shape != t.shape or hi.shape != t.shape:
+        return np.array([ex.sampled_torque(drive, tk, dt) for tk in t])
+    return 0.5 * (lo + hi)
+
+
+class _StepRecorder:
+    """Pre-step function of a torque-driven run without friction: sets the torque sample and
+    records the state, so that no sensor has to be written every step.
+
+    Exudyn calls it once per step with the step's end time t_k (see :mod:`flm_exu._exudyn`),
+    before the step is solved: the current state is then the converged state at t_{k-1}.
+    It replaces the drive's own pre-step function (``DriveParts.pre_step``) and sets the same
+    load, G·u_k from :func:`_grid_torque_samples`. The recorded coordinates and velocities on
+    the step grid give the work integrals (input work, bearing and structural dissipation)
+    exactly as the every-step sensors did.
+    """
+
+    def __init__(self, mbs, parts, drive, params: LinkParams, dt: float, n_steps: int):
+        self.mbs, self.n_steps = mbs, n_steps
+        self.loads = params.gear_ratio * _grid_torque_samples(drive, dt, n_steps)
+        n2 = mbs.systemData.ODE2Size()
+        self.coordinates = np.zeros((n_steps + 1, n2))
+        self.velocities = np.zeros((n_steps + 1, n2))
+        self.drive_index = mbs.GetNodeODE2Index(parts.drive_node) + parts.drive_coordinate
+        self.done = 0
+        sd, load, loads = mbs.systemData, parts.load, self.loads.tolist()
+        get_q, get_v, set_load = sd.GetODE2Coordinates, sd.GetODE2Coordinates_t, \
+            mbs.SetLoadParameter
+        pos, vel = self.coordinates, self.velocities
+
+        last = [None]
+
+        def pre_step(mbs, t):
+            k = round(t / dt)          # this step ends at t_k; the state is the one at t_{k-1}
+            if 0 < k <= n_steps:
+                pos[k - 1] = get_q()
+                vel[k - 1] = get_v()
+                if loads[k] != last[0]:        # (piecewise-constant torques: a few calls)
+                    set_load(load, "load", loads[k])
+                    last[0] = loads[k]
+                self.done = k
+            return True
+
+        self.pre_step = pre_step
+        mbs.SetPreStepUserFunction(pre_step)
+
+    def finish(self, ok: bool) -> int:
+        """Record the final state (of a successful run); return the valid rows."""
+        if not ok:
+            return max(1, self.done)
+        sd = self.mbs.systemData
+        self.coordinates[self.n_steps] = sd.GetODE2Coordinates()
+        self.velocities[self.n_steps] = sd.GetODE2Coordinates_t()
+        return self.n_steps + 1
+
+
+def _energies_at(b: "_Body", interface, pos, vel, i_frame: int, i_q: int) -> np.ndarray:
+    """Kinetic energy of the body, its strain energy and the hub's kinetic energy at the
+    given states (rows of all ODE2 coordinates and velocities), as columns (rows, 3).
+
+    What Exudyn's ``KineticEnergy`` / ``PotentialEnergy`` outputs of the two objects give,
+    evaluated on all rows at once (checked against them to 1e-14, tests/test_cms.py):
+    the floating body in its frame, r = x̄ + Ψq, v = ω × r + Ψq̇ with ω = θ̇ e_z (rot_x, rot_y
+    and the translations are fixed), T = ½ θ̇² J(q) − θ̇ c(q)·q̇ + ½ q̇ᵀ M_ΨΨ q̇ with
+    J(q) = Θ̄_zz + 2 q·(x̄̃ᵀMΨ̃)_z + qᵀ(Ψ̃ᵀMΨ̃)_zz q and c(q) = (x̄̃ᵀMΨ)_z + qᵀ(Ψ̃ᵀMΨ)_z, from the
+    reduced matrices of ``ObjectFFRFreducedOrderInterface``; strain energy ½ qᵀ K q; hub
+    ½ (m |v|² + J_h |ψ̇|²) (isotropic J_h).
+    """
+    m = b.n_modes
+    q, qt = pos[:, i_q:i_q + m], vel[:, i_q:i_q + m]
+    rate = vel[:, i_frame + HUB_COORDINATE]
+    a = np.asarray(interface.mXRefTildePsiTilde)[2, 2::3]
+    bb = np.asarray(interface.mPsiTildePsiTilde)[2::3, 2::3]
+    inertia = (float(np.asarray(interface.inertiaLocal)[2, 2]) + 2.0 * q @ a
+               + np.einsum("ij,jk,ik->i", q, bb, q))
+    coupling = np.asarray(interface.mXRefTildePsi)[2] + q @ np.asarray(interface.mPsiTildePsi)[2::3]
+    out = np.zeros((len(pos), 3))
+    out[:, 0] = (0.5 * rate**2 * inertia - rate * np.sum(coupling * qt, axis=1)
+                 + 0.5 * np.einsum("ij,jk,ik->i", qt, np.asarray(interface.massMatrixReduced),
+                                   qt))
+    out[:, 1] = 0.5 * np.einsum("ij,jk,ik->i", q, np.asarray(interface.stiffnessMatrixReduced),
+                                q)
+    if b.hub is not None:
+        v = vel[:, i_frame:i_frame + 6]
+        out[:, 2] = 0.5 * (_HUB_MASS * np.sum(v[:, :3]**2, axis=1)
+                           + b.hub_inertia * np.sum(v[:, 3:]**2, axis=1))
+    return out
+
+
+def _tip_local(basis: ModeBasis) -> tuple[np.ndarray, np.ndarray]:
+    """Tip-face centre in the floating frame: reference position (3,) and modal part (3, m)."""
+    body = basis.interface
+    w, nodes = np.asarray(basis.tip_weights), np.asarray(basis.tip_nodes)
+    x_ref = np.asarray(body.xRef).reshape(-1, 3)[nodes]
+    psi = np.asarray(body.modeBasis).reshape(-1, 3, body.nModes)[nodes]
+    return w @ x_ref, np.einsum("i,ijk->jk", w, psi)
 
 
 def simulate(params: LinkParams, drive: Drive, t_end: float,
@@ -639,8 +883,9 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         ``extra`` holds the modal coordinates ``modal_coordinates`` (N, n_modes), the
         out-of-plane tip displacement ``tip_z`` [m], the applied (motor) torque and the
         friction torque [N m]; ``stats`` the solver counters and how the basis was obtained
-        (``basis_source`` "built"/"cache", ``basis_time`` [s], ``mesh_nodes``). A solver
-        failure gives ``success=False`` and a message saying which setting to change.
+        (``basis_source`` "built"/"cache", ``basis_time`` [s], ``mesh_nodes``,
+        ``every_step_data`` "pre-step recorder" or "sensors"). A solver failure gives
+        ``success=False`` and a message saying which setting to change.
     """
     from exudyn.itemInterface import SensorMarker, SensorNode
     from . import _exudyn as ex
@@ -648,67 +893,125 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     settings = settings or CMSSettings()
     start = time.perf_counter()
     owner = "CMSSettings"
-    n_steps = ex.check_time_step(f"{owner}.dt", settings.dt, drive, t_end)
+    dt = settings.dt
+    n_steps = ex.check_time_step(f"{owner}.dt", dt, drive, t_end)
     basis = mode_basis(params, settings)
     beta = kelvin_voigt_coefficient(params)
+    every = (1 if settings.output_step is None
+             else max(1, int(round(settings.output_step / dt))))
 
     SC, mbs, ground = ex.new_system()
     b = _add_body(mbs, ground, basis, params, beta)
-    parts = ex.add_drive(mbs, ground, b.frame_node, HUB_COORDINATE, params, drive, settings.dt)
+    parts = ex.add_drive(mbs, ground, b.frame_node, HUB_COORDINATE, params, drive, dt)
+    # torque drive without friction: the every-step data come from the pre-step function
+    recorded = (_RECORD_STEPS and parts.kind == "torque" and parts.friction is None
+                and parts.pre_step is not None)
     s_tip = mbs.AddSensor(SensorMarker(markerNumber=b.tip_marker, storeInternal=True,
                                        outputVariableType=ex.OV.Position))
-    s_q = mbs.AddSensor(SensorNode(nodeNumber=b.modal_node, storeInternal=True,
-                                   outputVariableType=ex.OV.Coordinates))
-    s_qt = mbs.AddSensor(SensorNode(nodeNumber=b.modal_node, storeInternal=True,
-                                    outputVariableType=ex.OV.Coordinates_t))
-    body, hub = b.body, b.hub
-    KE, PE = ex.OV.KineticEnergy, ex.OV.PotentialEnergy
+    if not recorded:
+        s_q = mbs.AddSensor(SensorNode(nodeNumber=b.modal_node, storeInternal=True,
+                                       outputVariableType=ex.OV.Coordinates))
+        s_qt = mbs.AddSensor(SensorNode(nodeNumber=b.modal_node, storeInternal=True,
+                                        outputVariableType=ex.OV.Coordinates_t))
+        body, hub = b.body, b.hub
+        KE, PE = ex.OV.KineticEnergy, ex.OV.PotentialEnergy
 
-    def energies(mbs, t, configuration):
-        out = [mbs.GetObjectOutputBody(body, KE, localPosition=[0.0, 0.0, 0.0],
-                                       configuration=configuration),
-               mbs.GetObjectOutputBody(body, PE, localPosition=[0.0, 0.0, 0.0],
-                                       configuration=configuration)]
-        out.append(0.0 if hub is None else mbs.GetObjectOutputBody(
-            hub, KE, localPosition=[0.0, 0.0, 0.0], configuration=configuration))
-        return out
+        def energies(mbs, t, configuration):
+            out = [mbs.GetObjectOutputBody(body, KE, localPosition=[0.0, 0.0, 0.0],
+                                           configuration=configuration),
+                   mbs.GetObjectOutputBody(body, PE, localPosition=[0.0, 0.0, 0.0],
+                                           configuration=configuration)]
+            out.append(0.0 if hub is None else mbs.GetObjectOutputBody(
+                hub, KE, localPosition=[0.0, 0.0, 0.0], configuration=configuration))
+            return out
 
-    s_energy = ex.add_user_sensor(mbs, energies)
+        s_energy = ex.add_user_sensor(mbs, energies)
     mbs.Assemble()
     sim, solver_type = ex.solver_settings(
-        settings.dt, t_end, integrator=settings.integrator,
+        dt, t_end, integrator=settings.integrator,
         spectral_radius=settings.spectral_radius,
-        relative_tolerance=settings.relative_tolerance,
+        relative_tolerance=settings.newton_relative_tolerance(params),
         absolute_tolerance=settings.absolute_tolerance,
-        modified_newton=settings.newton == "modified")
-    status = ex.run_dynamic(mbs, sim, solver_type, owner=owner)
-
-    n_rows = n_steps + 1
-    if not status.ok:   # keep the valid part of the run
-        n_rows = min(len(np.atleast_2d(mbs.GetSensorStoredData(s)))
-                     for s in [s_tip, s_q, s_qt, s_energy, *parts.sensors.values()])
-    hist = ex.drive_histories(mbs, parts, n_rows)
-    tip = ex.sensor_data(mbs, s_tip, None, n_rows)
-    q = ex.sensor_data(mbs, s_q, None, n_rows)
-    qt = ex.sensor_data(mbs, s_qt, None, n_rows)
-    en = ex.sensor_data(mbs, s_energy, None, n_rows)
-    t = settings.dt * np.arange(n_rows)
+        modified_newton=settings.newton == "modified",
+        # 6 + n_modes + (rotor, tie) + 5-6 constraint coordinates: with the dense FFRF
+        # block, EXUdense is faster (paper case: -10 % solve time, identical results)
+        sparse=settings.n_modes > _DENSE_MAX_MODES)
+    i_frame = mbs.GetNodeODE2Index(b.frame_node)
+    i_q = mbs.GetNodeODE2Index(b.modal_node)
+    m = b.n_modes
+    if recorded:
+        recorder = _StepRecorder(mbs, parts, drive, params, dt, n_steps)
+        # everything else is pointwise: sensors only at the output rate (when the output
+        # grid ends on the last step; else every step, as without the recorder)
+        every_sensor = every if n_steps % every == 0 else 1
+        sim.solution.sensors.writePeriod = every_sensor * dt
+        status = ex.run_dynamic(mbs, sim, solver_type, owner=owner)
+        n_rows = recorder.finish(status.ok)
+        pick = np.arange(0, n_rows, every)
+        if pick[-1] != n_rows - 1 and status.ok:
+            pick = np.append(pick, n_rows - 1)
+        sensor_rows = pick // every_sensor
+        times = np.atleast_2d(mbs.GetSensorStoredData(s_tip))[:, 0]
+        n_out = min(len(pick), len(times))
+        pick, sensor_rows = pick[:n_out], sensor_rows[:n_out]
+        n_sensor = int(sensor_rows[-1]) + 1
+        if not np.allclose(times[sensor_rows], dt * pick, rtol=0.0, atol=1e-6 * dt):
+            raise RuntimeError("CMS: sensor rows are not at the output times (Exudyn's "
+                               "solution.sensors.writePeriod behaved unexpectedly)")
+        hist = {k: v[sensor_rows] for k, v in ex.drive_histories(mbs, parts, n_sensor).items()}
+        pos, vel = recorder.coordinates[:n_rows], recorder.velocities[:n_rows]
+        G = params.gear_ratio
+        phi = pos[:, recorder.drive_index]
+        hist["input_work"] = ex.work_integral(recorder.loads[:n_rows], phi)[pick]
+        hist["friction_dissipated"] = np.zeros(len(pick))
+        hist["bearing_dissipated"] = (
+            ex.work_integral(G**2 * params.bearing_damping * vel[:, recorder.drive_index],
+                             phi)[pick] if parts.bearing is not None else np.zeros(len(pick)))
+        q_all, qt_all = pos[:, i_q:i_q + m], vel[:, i_q:i_q + m]
+        tip = ex.sensor_data(mbs, s_tip, None, n_sensor)[sensor_rows]
+        q = q_all[pick]
+        en = _energies_at(b, basis.interface, pos[pick], vel[pick], i_frame, i_q)
+        # the limit check sees every step: local y of the tip-face centre, linear in q
+        tip_ref, tip_psi = _tip_local(basis)
+        deflection_all = tip_ref[1] + q_all @ tip_psi[1]
+        theta = hist["hub_angle"]
+    else:
+        status = ex.run_dynamic(mbs, sim, solver_type, owner=owner)
+        n_rows = n_steps + 1
+        if not status.ok:   # keep the valid part of the run
+            n_rows = min(len(np.atleast_2d(mbs.GetSensorStoredData(s)))
+                         for s in [s_tip, s_q, s_qt, s_energy, *parts.sensors.values()])
+        pick = np.arange(0, n_rows, every)
+        if pick[-1] != n_rows - 1 and status.ok:
+            pick = np.append(pick, n_rows - 1)
+        hist = ex.drive_histories(mbs, parts, n_rows)
+        tip = ex.sensor_data(mbs, s_tip, None, n_rows)
+        q_all = ex.sensor_data(mbs, s_q, None, n_rows)
+        qt_all = ex.sensor_data(mbs, s_qt, None, n_rows)
+        en = ex.sensor_data(mbs, s_energy, None, n_rows)
+        theta_all = hist["hub_angle"]
+        deflection_all = -np.sin(theta_all) * tip[:, 0] + np.cos(theta_all) * tip[:, 1]
+        hist = {k: v[pick] for k, v in hist.items()}
+        tip, q, en = tip[pick], q_all[pick], en[pick]
+        theta = hist["hub_angle"]
+    t_all = dt * np.arange(n_rows)
+    t = t_all[pick]
 
     # structural damping: work of the modal damping forces beta K q_dot, trapezoidal in q
-    damping_force = beta * qt @ basis.interface.stiffnessMatrixReduced
+    damping_force = beta * qt_all @ basis.interface.stiffnessMatrixReduced
     structural = np.concatenate([[0.0], np.cumsum(
-        0.5 * np.sum((damping_force[1:] + damping_force[:-1]) * np.diff(q, axis=0), axis=1))])
-    theta = hist["hub_angle"]
+        0.5 * np.sum((damping_force[1:] + damping_force[:-1]) * np.diff(q_all, axis=0),
+                     axis=1))])[pick]
     c, s = np.cos(theta), np.sin(theta)
     deflection = -s * tip[:, 0] + c * tip[:, 1]      # the frame's origin is the pivot
     ok, message = status.ok, status.message
-    peak = float(np.max(np.abs(deflection), initial=0.0))
+    peak = float(np.max(np.abs(deflection_all), initial=0.0))
     if ok and not peak <= settings.max_deflection * params.length:
-        first = np.flatnonzero(~(np.abs(deflection) <= settings.max_deflection
+        first = np.flatnonzero(~(np.abs(deflection_all) <= settings.max_deflection
                                  * params.length))[0]
         omega_c = 2 * np.pi * _first_in_plane(basis)
         ok = False
-        message = (f"tip deflection {peak:.3g} m (from t = {t[first]:.4g} s) exceeds "
+        message = (f"tip deflection {peak:.3g} m (from t = {t_all[first]:.4g} s) exceeds "
                    f"CMSSettings.max_deflection = {settings.max_deflection:g} of the length: "
                    f"beyond the small-deformation range of this linear floating-frame model "
                    f"(constant reduced matrices, no geometric stiffening; it softens as the hub "
@@ -720,28 +1023,21 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
                           dissipated=(hist["friction_dissipated"] + hist["bearing_dissipated"]
                                       + structural),
                           input_work=hist["input_work"])
-
-    pick = np.arange(n_rows)
-    if settings.output_step is not None:
-        every = max(1, int(round(settings.output_step / settings.dt)))
-        pick = pick[::every]
-        if pick[-1] != n_rows - 1 and status.ok:
-            pick = np.append(pick, n_rows - 1)
-    energy = EnergyRecord(**{name: getattr(energy, name)[pick] for name in EnergyRecord.FIELDS})
     stats = dict(status.stats, basis_source=basis.source, basis_time=basis.build_time,
                  mesh_nodes=basis.n_nodes, n_modes=settings.n_modes,
-                 kelvin_voigt_beta=beta, solve_time=status.wall_time)
+                 kelvin_voigt_beta=beta, solve_time=status.wall_time,
+                 every_step_data="pre-step recorder" if recorded else "sensors")
     if basis.source == "built":
         message += f"; mode basis built in {basis.build_time:.2f} s"
     result = SimulationResult(
-        model="cms", t=t[pick], hub_angle=theta[pick], hub_rate=hist["hub_rate"][pick],
-        rotor_angle=hist["rotor_angle"][pick], tip_deflection=deflection[pick],
-        tip_position=tip[pick, :2], hub_torque=hist["hub_torque"][pick], energy=energy,
+        model="cms", t=t, hub_angle=theta, hub_rate=hist["hub_rate"],
+        rotor_angle=hist["rotor_angle"], tip_deflection=deflection,
+        tip_position=tip[:, :2], hub_torque=hist["hub_torque"], energy=energy,
         success=ok, message=message, params=params, settings=settings,
         drive=drive.to_dict(), stats=stats,
-        extra={"modal_coordinates": q[pick], "tip_z": tip[pick, 2],
-               "applied_torque": hist["applied_torque"][pick],
-               "friction_torque": hist["friction_torque"][pick]})
+        extra={"modal_coordinates": q, "tip_z": tip[:, 2],
+               "applied_torque": hist["applied_torque"],
+               "friction_torque": hist["friction_torque"]})
     result.wall_time = time.perf_counter() - start
     return result
 

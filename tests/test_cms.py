@@ -199,7 +199,7 @@ def test_result_fields_and_frames(bangbang_default, table1):
     assert np.max(np.abs(r.extra["tip_z"])) < 1e-4 * np.max(np.abs(r.tip_deflection))
     np.testing.assert_array_equal(r.rotor_angle, r.hub_angle)            # rigid joint, G = 1
     assert r.extra["modal_coordinates"].shape == (n, 8)
-    assert r.stats["steps"] == 10000
+    assert r.stats["steps"] == round(1.0 / CMSSettings().dt) == 2000      # dt = 5e-4
 
 
 def test_agreement_with_amm_paper_case(bangbang_default, table1):
@@ -209,7 +209,7 @@ def test_agreement_with_amm_paper_case(bangbang_default, table1):
     The AMM uses the paper's I = 5.253e-11 and an EB beam (no nu); the CMS meshes the
     rectangle with that same A and I (section_rectangle), so its only physical difference is
     the +0.16..0.28 % Poisson stiffening of the clamped root (test_poisson_effect...), plus
-    the time step (dt = 1e-4: ~0.8 % tip error, CMSSettings.dt).
+    the time step (default dt = 5e-4: 0.4 % tip error against dt = 2.5e-5, CMSSettings.dt).
     """
     a = simulate("amm", table1, BangBang(), 1.0, {"n_modes": 4}).check()
     r = bangbang_default
@@ -226,13 +226,14 @@ def test_undamped_difference_to_amm_is_the_poisson_stiffening(undamped):
     Undamped, nu = 0.33 differs from the AMM by ~11 % of the tip peak at t ~ 1 s: the
     +0.16 % / +0.28 % higher f2 / f3 of the clamped solid turn into phase drift of the
     35/65 Hz ringing. With nu = 0 (the solid as an EB beam) the same run agrees to 0.2 %.
-    So the difference is the 3D root physics, not an error of either model.
+    So the difference is the 3D root physics, not an error of either model. Undamped tip
+    histories need dt = 1e-4 (0.3 % error; the default 5e-4 gives 7.9 %, CMSSettings.dt).
     """
     a = simulate("amm", undamped, BangBang(), 1.0, {"n_modes": 4}).check()
-    r0 = simulate("cms", undamped, BangBang(), 1.0, {"poisson_ratio": 0.0}).check()
+    r0 = simulate("cms", undamped, BangBang(), 1.0, {"poisson_ratio": 0.0, "dt": 1e-4}).check()
     assert relative_peak_error(r0.hub_angle, a.hub_angle) < 1e-3
     assert relative_peak_error(r0.tip_deflection, a.tip_deflection) < 0.01
-    r = simulate("cms", undamped, BangBang(), 1.0, {"poisson_ratio": 0.33}).check()
+    r = simulate("cms", undamped, BangBang(), 1.0, {"poisson_ratio": 0.33, "dt": 1e-4}).check()
     early = r.t <= 0.5
     # the first half (before the drift accumulates) still agrees to ~1 %
     assert (np.max(np.abs(r.tip_deflection - a.tip_deflection)[early])
@@ -296,6 +297,120 @@ def test_fast_spin_beyond_the_model_limit_is_a_failure(undamped):
     r = simulate("cms", undamped, SpinUp(omega=60.0, t_ramp=0.5), 2.0, {"dt": 1e-3})
     assert not r.success and "CMSSettings" in r.message
     assert len(r.t) == len(r.hub_angle) == len(r.energy.kinetic) < 2001
+
+
+# ------------------------------------------------------------------------------ speed machinery
+def _assert_same_result(a, b, rtol=1e-12):
+    assert a.success == b.success
+    assert a.message.split(";")[0][:40] == b.message.split(";")[0][:40]
+    np.testing.assert_array_equal(a.t, b.t)
+    arrays = [(name, getattr(a, name), getattr(b, name))
+              for name in ("hub_angle", "hub_rate", "rotor_angle", "tip_deflection",
+                           "tip_position", "hub_torque")]
+    arrays += [(f"energy.{name}", getattr(a.energy, name), getattr(b.energy, name))
+               for name in a.energy.FIELDS]
+    arrays += [(f"extra.{name}", a.extra[name], b.extra[name]) for name in a.extra]
+    for name, x, y in arrays:
+        assert x.shape == y.shape, name
+        scale = max(float(np.max(np.abs(x), initial=0.0)), 1e-300)
+        assert float(np.max(np.abs(x - y), initial=0.0)) <= rtol * scale, name
+
+
+@pytest.mark.parametrize("case", ["paper", "spring_bearing_payload", "odd_output_step",
+                                  "newton_failure", "deflection_limit"])
+def test_step_recorder_reproduces_the_every_step_sensors(case, table1, full, monkeypatch):
+    """Frictionless torque runs record the every-step state in the pre-step function, write
+    the sensors only at the output rate and evaluate the energies afterwards (numpy, from
+    the reduced matrices). They must give what every-step sensors and Exudyn's own
+    KineticEnergy / PotentialEnergy outputs give, to round-off, also for failed runs."""
+    params, drive, t_end, settings = {
+        "paper": (table1, BangBang(), 0.6, {}),
+        "spring_bearing_payload": (full.replace(friction_torque=0.0, payload_mass=0.05,
+                                                payload_inertia=1e-5),
+                                   BangBang(), 0.6, {"dt": 2.5e-4}),
+        "odd_output_step": (table1, flm_exu.TabulatedTorque(times=(0.0, 0.1, 0.3),
+                                                            torques=(0.0, 0.2, -0.1)),
+                            0.3, {"dt": 1e-4, "output_step": 7e-4}),
+        "newton_failure": (table1.replace(damping_ratio=0.0), BangBang(amplitude=30.0), 1.0,
+                           {"dt": 1e-3}),
+        "deflection_limit": (table1, BangBang(), 0.6, {"max_deflection": 0.01}),
+    }[case]
+    fast = simulate("cms", params, drive, t_end, settings)
+    assert fast.stats["every_step_data"] == "pre-step recorder"
+    monkeypatch.setattr(cms, "_RECORD_STEPS", False)
+    slow = simulate("cms", params, drive, t_end, settings)
+    assert slow.stats["every_step_data"] == "sensors"
+    _assert_same_result(fast, slow)
+    if case == "newton_failure":
+        assert not fast.success and "Newton" in fast.message and 2 < len(fast.t) < 1001
+    if case == "deflection_limit":
+        assert not fast.success and "max_deflection" in fast.message
+
+
+def test_friction_and_prescribed_runs_keep_the_every_step_sensors(full, undamped):
+    r = simulate("cms", full, BangBang(), 0.1).check()
+    assert r.stats["every_step_data"] == "sensors"
+    r = simulate("cms", undamped, SpinUp(omega=4.0, t_ramp=1.0), 0.1).check()
+    assert r.stats["every_step_data"] == "sensors"
+
+
+def test_grid_torque_samples_are_the_per_step_samples():
+    from flm_exu import _exudyn as ex
+    from flm_exu.drives import TorqueDrive
+
+    class ScalarOnly(TorqueDrive):          # a drive that cannot take arrays
+        def torque(self, t):
+            return 0.1 if float(t) >= 0.05 else 0.0
+
+        def breakpoints(self, t_end):
+            return np.array([0.05])
+
+    dt = 1e-3
+    for drive in (BangBang(), flm_exu.TabulatedTorque(times=(0.0, 0.31, 0.7),
+                                                      torques=(0.0, 0.2, -0.1)), ScalarOnly()):
+        got = cms._grid_torque_samples(drive, dt, 1000)
+        want = [ex.sampled_torque(drive, round(k * dt / dt) * dt, dt) for k in range(1001)]
+        np.testing.assert_array_equal(got, want)
+
+
+def test_default_newton_tolerance_depends_on_friction(table1, full):
+    assert CMSSettings().newton_relative_tolerance(table1) == cms.RELATIVE_TOLERANCE == 1e-5
+    assert CMSSettings().newton_relative_tolerance(full) == 1e-8
+    assert CMSSettings(relative_tolerance=1e-6).newton_relative_tolerance(full) == 1e-6
+
+
+def test_default_newton_tolerance_costs_no_accuracy(table1):
+    """1e-5 against 1e-8 on the paper case: the same history to 1e-5 of its peak (measured
+    1.3e-6) and an energy residual below 1e-5 of the input work (measured 7.6e-6)."""
+    loose = simulate("cms", table1, BangBang(), 1.0).check()
+    tight = simulate("cms", table1, BangBang(), 1.0, {"relative_tolerance": 1e-8}).check()
+    assert relative_peak_error(loose.tip_deflection, tight.tip_deflection) < 1e-5
+    assert relative_peak_error(loose.hub_angle, tight.hub_angle) < 1e-5
+    assert loose.relative_energy_residual < 1e-5
+    assert (loose.stats["newton_iterations"] < 0.9 * tight.stats["newton_iterations"])
+
+
+def test_basis_is_kept_in_memory_while_its_file_is_unchanged(tmp_path, table1, monkeypatch):
+    settings = CMSSettings(cache_dir=str(tmp_path), mesh_size=0.018)
+    first = cms.mode_basis(table1, settings)
+    loaded = cms.mode_basis(table1, settings)
+    assert loaded.source == "cache"
+
+    def no_read(*args, **kwargs):
+        raise AssertionError("the cache file was read again although it is unchanged")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(cms, "_read_cache", no_read)
+        again = cms.mode_basis(table1, settings)
+    assert again.source == "cache" and again.interface is loaded.interface
+    np.testing.assert_array_equal(again.clamped_frequencies, first.clamped_frequencies)
+    # a changed file (same size, same key) is read and verified again
+    with np.load(first.path, allow_pickle=True) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["massMatrixReduced"] = arrays["massMatrixReduced"] * 1.01
+    np.savez(first.path, **arrays)
+    with pytest.warns(CacheWarning, match="checksum"):
+        assert cms.mode_basis(table1, settings).source == "built"
 
 
 # ------------------------------------------------------------------------------ cache
