@@ -1,7 +1,8 @@
 """Speed of the study runner on the paper study.
 
-Prints the wall time of the whole paper study (cases + report) from an empty cache with
---jobs 1 and --jobs 2 (and their ratio, the parallel speed-up), and from a full cache.
+Prints the wall time of the whole paper study (cases + report) from empty caches, from an
+empty result cache with --jobs 1 and --jobs 2 (and their ratio, the parallel speed-up), and
+from a full cache (a re-run: nothing is simulated, unchanged figures are not redrawn).
 Targets: under 2 minutes from empty on a 2-core machine, under 5 s from a full cache.
 
     python benchmarks/bench_study.py [--coarse]
@@ -33,16 +34,18 @@ def main():
     study = load_study("paper")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        # the CMS mode bases have a cache of their own: warm it once so that both timed
-        # runs do the same work (the cold basis cost is measured in bench_cms.py)
-        os.environ.setdefault("FLM_EXU_CACHE", str(tmp / "bases"))
-        timed_study(study, tmp / "warmup", tmp / "out", 2, args.coarse)
+        # truly from nothing: empty result cache and empty CMS mode-basis cache
+        os.environ["FLM_EXU_CACHE"] = str(tmp / "bases")
+        wall, run = timed_study(study, tmp / "cold", tmp / "out_cold", 2, args.coarse)
+        print(f"empty caches (results and CMS bases), --jobs 2: {wall:6.1f} s  ({run.summary()})")
+        # then with the bases cached, so that --jobs 1 and 2 do the same work
         times = {}
         for jobs in (1, 2):
-            wall, run = timed_study(study, tmp / f"empty{jobs}", tmp / "out", jobs, args.coarse)
+            wall, run = timed_study(study, tmp / f"empty{jobs}", tmp / f"out{jobs}", jobs,
+                                    args.coarse)
             times[jobs] = wall
             print(f"empty result cache, --jobs {jobs}: {wall:6.1f} s  ({run.summary()})")
-        wall, run = timed_study(study, tmp / "empty2", tmp / "out", 2, args.coarse)
+        wall, run = timed_study(study, tmp / "empty2", tmp / "out2", 2, args.coarse)
         print(f"full result cache,  --jobs 2: {wall:6.1f} s  ({run.summary()})")
         print(f"speed-up of --jobs 2 over --jobs 1: {times[1] / times[2]:.2f}x")
 

@@ -37,7 +37,7 @@ def save_figure(fig, path: str | os.PathLike, formats: Iterable[str] = ("png", "
     written = []
     for fmt in formats:
         target = path.with_name(f"{path.name}.{fmt}")   # names may contain dots
-        fig.savefig(target, dpi=150, bbox_inches="tight")
+        fig.savefig(target, dpi=150)   # layout is the caller's (tight_layout): no second pass
         written.append(target)
     return written
 

@@ -26,11 +26,18 @@ def _models(run, group):
 
 
 def _save(fig, out: Path, name: str, data: dict[str, np.ndarray] | pd.DataFrame) -> str:
-    fig.tight_layout()
-    save_figure(fig, out / name)
+    """Write the figure (PNG, PDF) and its data (CSV); a figure whose data are unchanged
+    since the last report is not drawn again (rendering is most of a cached re-run)."""
     frame = data if isinstance(data, pd.DataFrame) else pd.DataFrame(
         {k: pd.Series(v) for k, v in data.items()})
-    frame.to_csv(out / f"{name}.csv", index=False)
+    csv = frame.to_csv(index=False)
+    target = out / f"{name}.csv"
+    unchanged = (target.is_file() and target.read_text() == csv
+                 and all((out / f"{name}.{fmt}").is_file() for fmt in ("png", "pdf")))
+    if not unchanged:
+        fig.tight_layout()
+        save_figure(fig, out / name)
+        target.write_text(csv)
     plt.close(fig)
     return name
 
