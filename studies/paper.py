@@ -290,10 +290,12 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
 
 def _md_table(frame: pd.DataFrame, floatfmt: str = ".4g", index: bool = False) -> str:
     frame = frame.reset_index() if index else frame
-    head = "| " + " | ".join(str(c) for c in frame.columns) + " |"
+    cell = lambda v: (format(v, floatfmt) if isinstance(v, (float, np.floating))  # noqa: E731
+                      else str(v).replace("|", "\\|"))
+    head = "| " + " | ".join(cell(c) for c in frame.columns) + " |"
     rule = "|" + "|".join("---" for _ in frame.columns) + "|"
-    rows = ["| " + " | ".join(format(v, floatfmt) if isinstance(v, (float, np.floating))
-                              else str(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    rows = ["| " + " | ".join(cell(v) for v in row) + " |"
+            for row in frame.itertuples(index=False)]
     return "\n".join([head, rule, *rows])
 
 
