@@ -18,17 +18,6 @@ RIGID_FINAL_ANGLE = 0.664622
 RIGID_PEAK_RATE = 2.21541
 
 
-@pytest.fixture(scope="module")
-def table1():
-    return LinkParams.from_preset("paper_table1")
-
-
-@pytest.fixture(scope="module")
-def full():
-    """Table I with joint spring, rotor, friction, bearing and structural damping all on."""
-    return LinkParams.from_preset("paper_table1_full")
-
-
 def test_hub_shapes_reproduce_frequency_equation(table1):
     f = natural_frequencies("amm", table1, 4)
     # 5 significant digits are given; the linearised AMM spans the exact eigenmodes

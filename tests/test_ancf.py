@@ -32,17 +32,6 @@ EXPECTED_RATE = 4.0
 
 
 @pytest.fixture(scope="module")
-def table1():
-    return LinkParams.from_preset("paper_table1")
-
-
-@pytest.fixture(scope="module")
-def full():
-    """Table I with joint spring, rotor, friction 0.02 N m, bearing and structural damping."""
-    return LinkParams.from_preset("paper_table1_full")
-
-
-@pytest.fixture(scope="module")
 def amm_paper(table1):
     return simulate("amm", table1, BangBang(), 1.0, {"n_modes": 4})
 

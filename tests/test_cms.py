@@ -57,19 +57,8 @@ def session_cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def table1():
-    return LinkParams.from_preset("paper_table1")
-
-
-@pytest.fixture(scope="module")
 def undamped(table1):
     return table1.replace(damping_ratio=0.0)
-
-
-@pytest.fixture(scope="module")
-def full():
-    """Joint spring, rotor, Coulomb friction with stiction, bearing and structural damping."""
-    return LinkParams.from_preset("paper_table1_full")
 
 
 @pytest.fixture(scope="module")
