@@ -630,11 +630,18 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
     planned = int(ti.numberOfSteps)
     t_end = float(ti.endTime)
     error = ""
+    # Exudyn warns of "memory allocations in every time step" when Python functions run per
+    # step: ours do by design (the pre-step torque), so the warning is only noise in studies
+    import exudyn.solver as exu_solver
+    threshold = exu_solver.solverCheckMemoryAllocationsThreshold
+    exu_solver.solverCheckMemoryAllocationsThreshold = float("inf")
     start = time.perf_counter()
     try:
         mbs.SolveDynamic(settings, solverType=solver_type)
     except exu.SolverError as exc:
         error = str(exc) or "SolveDynamic terminated"
+    finally:
+        exu_solver.solverCheckMemoryAllocationsThreshold = threshold
     wall = time.perf_counter() - start
     it = mbs.sys["dynamicSolver"].it
     steps = int(it.currentStepIndex) - 1
