@@ -551,7 +551,7 @@ def _integrate_rk4_prescribed(y0, times, rates, accels, Md, Mc, b, K, C, I0):
         y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         Y[i + 1] = y
         if not np.all(np.isfinite(y)):
-            return Y[:i + 2], 1
+            return Y[:i + 1], 1      # the valid part only, never a non-finite row
     return Y, 0
 
 
@@ -759,7 +759,9 @@ def _prescribed_result(system, settings, drive: PrescribedMotion, t_end):
                         rtol=settings.rtol, atol=settings.atol,
                         first_step=None)
         Y = sol.y.T
-        status = 0 if sol.status == 0 and np.all(np.isfinite(Y)) else 1
+        finite = np.all(np.isfinite(Y), axis=1)
+        status = 0 if sol.status == 0 and finite.all() else 1
+        Y = Y[:np.argmin(finite)] if not finite.all() else Y   # the valid part only
         stats = {"integrator": settings.method, "rhs_evaluations": int(sol.nfev)}
         detail = "" if sol.status == 0 else sol.message
     t = knots[out_index][:len(Y)]

@@ -198,3 +198,15 @@ def test_bad_input_is_rejected_before_integration(table1):
         simulate("amm", table1, BangBang(), 1.0, {"modes": 2})
     with pytest.raises(ValueError, match="n_modes"):
         natural_frequencies("amm", table1, 4, AMMSettings(n_modes=2))
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "adaptive"])
+def test_divergence_is_reported_not_returned_as_nan(table1, integrator):
+    """The linear model without stiffening spun far beyond its first clamped frequency grows
+    like exp(sqrt(Omega^2 - omega_1^2) t) and overflows: the result is marked failed, says what
+    to change, and holds only the finite part of the run."""
+    r = simulate("amm", table1, SpinUp(omega=200.0, t_ramp=0.2), 6.0,
+                 AMMSettings(shapes="clamped", integrator=integrator))
+    assert not r.success and "non-finite" in r.message
+    assert len(r.t) < 6001 and np.all(np.isfinite(r.tip_deflection))
+    assert np.all(np.isfinite(r.energy_residual))
