@@ -211,6 +211,23 @@ class AMMSystem:
         return M, C, K
 
     @cached_property
+    def kernel_arrays(self) -> tuple[tuple, np.ndarray]:
+        """(mats, consts) of the compiled kernels.
+
+        mats = (M, M̃, b, K, βK, M⁻¹, g = M⁻¹b); consts = (I₀, G²I_r, K_s, G, c_b, T_s,
+        has_rotor, bᵀg).
+        """
+        inverse = np.linalg.inv(self.mass)
+        inverse = 0.5 * (inverse + inverse.T)
+        g = inverse @ self.coupling
+        p = self.params
+        consts = np.array([self.hub_side_inertia, self.rotor_inertia, p.joint_stiffness or 0.0,
+                           p.gear_ratio, p.bearing_damping, p.friction_torque,
+                           1.0 if self.has_rotor else 0.0, self.coupling @ g])
+        return (self.mass, self.mass_centrifugal, self.coupling, self.stiffness, self.damping,
+                inverse, g), consts
+
+    @cached_property
     def max_eigenvalue_modulus(self) -> float:
         """max |λ| of the linearised damped system [1/s]: what limits an explicit step."""
         M, C, K = self.linear_matrices()
@@ -393,6 +410,37 @@ def _switch_fn(y, u, stick, slip_sign, mats, consts, ws):
 
 
 @njit(cache=True)
+def _friction_at_step_start(y, u, stick, slip_sign, check_stick, mats, consts, ws):
+    """Friction state for the step starting at state y: (stick, slip_sign).
+
+    Sticking is decided only where the rotor came to rest (``check_stick``); a rotor that
+    sticks, or is at rest, slips once the holding torque exceeds T_s (also when the input
+    jumps), against that torque. The rotor rate of a rotor that sticks is set to zero in y.
+    """
+    fr = _holding_torque(y, u, mats, consts, ws)
+    if abs(fr) <= consts[5]:
+        if check_stick:
+            y[(y.shape[0] - 2) // 2] = 0.0
+            return True, slip_sign
+        return stick, slip_sign
+    return False, (-1.0 if fr > 0.0 else 1.0)
+
+
+@njit(cache=True)
+def _friction_after_switch(y, u, stick, slip_sign, mats, consts, ws):
+    """Friction state after a located switch at state y: (stick, slip_sign, check_stick).
+
+    A sticking rotor whose holding torque reached T_s slips against it; a slipping rotor whose
+    rate reached zero is set exactly at rest, to stick or reverse as the next step decides.
+    """
+    if stick:
+        fr = _holding_torque(y, u, mats, consts, ws)
+        return False, (-1.0 if fr > 0.0 else 1.0), False
+    y[(y.shape[0] - 2) // 2] = 0.0
+    return False, slip_sign, True
+
+
+@njit(cache=True)
 def _locate(y, t, h, u_a, slope, t_a, stick, slip_sign, mats, consts, ws, rk):
     """Step size τ in (0, h] at which the switching function of an RK4 step from y vanishes.
 
@@ -460,13 +508,8 @@ def _integrate_rk4(y0, knots, out_index, u_a, slope, h_max, mats, consts, ws, rk
             h = min(h_nom, t_end - t)
             u_now = u_a[k] + slope[k] * (t - t_a)
             if Ts > 0.0 and (stick or check_stick):
-                fr = _holding_torque(y, u_now, mats, consts, ws)
-                if abs(fr) <= Ts and check_stick:
-                    stick = True
-                    y[nq] = 0.0
-                elif abs(fr) > Ts:   # at rest, or the input jumped beyond stiction: slip
-                    stick = False
-                    slip_sign = -1.0 if fr > 0.0 else 1.0
+                stick, slip_sign = _friction_at_step_start(y, u_now, stick, slip_sign,
+                                                           check_stick, mats, consts, ws)
                 check_stick = False
                 if t == knots[0]:
                     stuck[0] = stick
@@ -479,13 +522,8 @@ def _integrate_rk4(y0, knots, out_index, u_a, slope, h_max, mats, consts, ws, rk
                 y[:] = rk[5]
                 t += tau
                 events += 1
-                if stick:       # holding torque reached T_s: slip against it
-                    fr = _holding_torque(y, u_a[k] + slope[k] * (t - t_a), mats, consts, ws)
-                    stick = False
-                    slip_sign = -1.0 if fr > 0.0 else 1.0
-                else:           # rotor rate reached zero: stick or reverse, decided next
-                    y[nq] = 0.0
-                    check_stick = True
+                stick, slip_sign, check_stick = _friction_after_switch(
+                    y, u_a[k] + slope[k] * (t - t_a), stick, slip_sign, mats, consts, ws)
                 if events > max_events:
                     return Y[:k_out], stuck[:k_out], 2, steps, events
             else:
@@ -589,21 +627,6 @@ def _torque_segments(drive: TorqueDrive, knots: np.ndarray) -> tuple[np.ndarray,
     return u1 - 0.25 * span * slope, slope
 
 
-def _mats(system: AMMSystem) -> tuple:
-    inverse = np.linalg.inv(system.mass)
-    inverse = 0.5 * (inverse + inverse.T)
-    return (system.mass, system.mass_centrifugal, system.coupling, system.stiffness,
-            system.damping, inverse, inverse @ system.coupling)
-
-
-def _consts(system: AMMSystem) -> np.ndarray:
-    p = system.params
-    g = np.linalg.solve(system.mass, system.coupling)
-    return np.array([system.hub_side_inertia, system.rotor_inertia, p.joint_stiffness or 0.0,
-                     p.gear_ratio, p.bearing_damping, p.friction_torque,
-                     1.0 if system.has_rotor else 0.0, system.coupling @ g])
-
-
 def _step_size(system: AMMSystem, settings: AMMSettings) -> float:
     lam = system.max_eigenvalue_modulus
     if settings.dt is None:
@@ -619,7 +642,7 @@ def _step_size(system: AMMSystem, settings: AMMSettings) -> float:
 def _integrate_adaptive(system: AMMSystem, settings: AMMSettings, y0, knots, out_index,
                         u_a, slope, breaks):
     """solve_ivp between the drive's breakpoints, restarted at every stick/slip switch."""
-    mats, consts = _mats(system), _consts(system)
+    mats, consts = system.kernel_arrays
     nq, Ts = system.n_coordinates, consts[5]
     ws, _ = _workspace(nq, system.mass.shape[0])
     out_t = knots[out_index]
@@ -637,11 +660,9 @@ def _integrate_adaptive(system: AMMSystem, settings: AMMSettings, y0, knots, out
         ua, sl, ta, t_seg_end = u_a[start], slope[start], knots[start], knots[end]
         while t_seg_end - t > 1e-14:
             if Ts > 0 and (stick or check_stick):
-                fr = _holding_torque(y, ua + sl * (t - ta), mats, consts, ws)
-                if abs(fr) <= Ts and check_stick:
-                    stick, y[nq] = True, 0.0
-                elif abs(fr) > Ts:
-                    stick, slip_sign = False, (-1.0 if fr > 0 else 1.0)
+                stick, slip_sign = _friction_at_step_start(y, ua + sl * (t - ta), stick,
+                                                           slip_sign, check_stick, mats,
+                                                           consts, ws)
                 check_stick = False
                 if t == 0.0:
                     stuck[0] = stick
@@ -672,11 +693,8 @@ def _integrate_adaptive(system: AMMSystem, settings: AMMSettings, y0, knots, out
             if sol.status == 1:
                 t, y = float(sol.t_events[0][0]), sol.y_events[0][0].copy()
                 events += 1
-                if stick:
-                    fr = _holding_torque(y, ua + sl * (t - ta), mats, consts, ws)
-                    stick, slip_sign = False, (-1.0 if fr > 0 else 1.0)
-                else:
-                    y[nq], check_stick = 0.0, True
+                stick, slip_sign, check_stick = _friction_after_switch(
+                    y, ua + sl * (t - ta), stick, slip_sign, mats, consts, ws)
                 if events > settings.max_events:
                     return Y[:filled], stuck[:filled], 2, nfev, events, ""
             else:
@@ -690,7 +708,7 @@ def _integrate_adaptive(system: AMMSystem, settings: AMMSettings, y0, knots, out
 def _torque_drive_result(system, settings, drive, t_end):
     knots, out_index = _knots(t_end, settings, drive)
     u_a, slope = _torque_segments(drive, knots)
-    mats, consts = _mats(system), _consts(system)
+    mats, consts = system.kernel_arrays
     nq = system.n_coordinates
     ws, rk = _workspace(nq, system.mass.shape[0])
     y0 = np.zeros(2 * nq + 2)
