@@ -225,6 +225,11 @@ def test_time_step_matters_for_the_undamped_tip(table1):
     assert np.max(np.abs(coarse.tip_deflection - fine.tip_deflection)) / peak > 0.1
 
 
+def rel(x, y):
+    """Largest difference relative to the peak of the second history."""
+    return np.max(np.abs(x - y)) / np.max(np.abs(y))
+
+
 def test_smooth_torque_gear_and_payload_body_match_amm(table1):
     # a smooth torque leaves no step error at switches, so the two models must agree closely:
     # gearbox G = 2 with a rotor on a rigid joint, payload with rotary inertia (a rigid body
@@ -234,9 +239,6 @@ def test_smooth_torque_gear_and_payload_body_match_amm(table1):
     drive = TabulatedTorque(times=(0.0, 0.1, 0.3, 0.5, 0.6), torques=(0.0, 0.2, 0.2, -0.2, 0.0))
     a = simulate("amm", p, drive, 0.8, {"n_modes": 6, "geometric_stiffening": True})
     r = simulate("ancf", p, drive, 0.8, {"output_step": 1e-3}).check()
-
-    def rel(x, y):
-        return np.max(np.abs(x - y)) / np.max(np.abs(y))
 
     # measured: hub 3.8e-5, rotor (= G theta) 3.8e-5, tip 1.0e-3, hub torque 1.1e-4, work 6e-6
     assert rel(r.hub_angle, a.hub_angle) < 5e-4
@@ -256,9 +258,6 @@ def test_gear_ratio_and_losses_match_amm(full, rigid):
     drive = BangBang(amplitude=0.1)
     a = simulate("amm", p, drive, 1.0, {"n_modes": 6, "geometric_stiffening": True})
     r = simulate("ancf", p, drive, 1.0, {"output_step": 1e-3}).check()
-
-    def rel(x, y):
-        return np.max(np.abs(x - y)) / np.max(np.abs(y))
 
     # measured: hub 5.0e-4 / 3.9e-4, rotor 7.3e-4 / 3.9e-4, tip 5.4e-3 / 4.7e-3 (spring / rigid)
     assert rel(r.hub_angle, a.hub_angle) < 2e-3
