@@ -118,8 +118,11 @@ def test_mesh_convergence_fine(table1):
 def test_mode_count_convergence(table1):
     f = np.array([natural_frequencies("cms", table1, 3, CMSSettings(n_modes=m))
                   for m in (3, 6, 12)])
-    # nested Ritz spaces: never increasing with more modes, and converged by 6 modes
-    assert np.all(np.diff(f, axis=0) <= 1e-9 * f[0])
+    # nested Ritz spaces: never increasing with more modes, and converged by 6 modes. Nested
+    # only to the reduction's reproducibility: Exudyn's HCB uses ARPACK with a random start
+    # vector ("results are not fully repeatable", exudyn.FEM), and identical builds were seen
+    # to differ by up to 3e-7 of f1 (the 6 -> 12 step moves f1 by about 5e-7 of itself)
+    assert np.all(np.diff(f, axis=0) <= 1e-6 * f[0])
     np.testing.assert_allclose(f[1], f[2], rtol=1e-4)
     assert np.all(f[0] - f[2] > 3 * (f[1] - f[2]))
 
