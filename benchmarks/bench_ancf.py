@@ -35,17 +35,31 @@ def best_of(k, fn):
     return best
 
 
-def real_time_factor(p):
-    print("== 1. paper case, default settings (16 elements, dt 2.5e-4 s, GA rho 0.8), 1 s")
-    r = best_of(3, lambda: simulate("ancf", p, BangBang(), 1.0).check())
-    print(f"   wall {r.wall_time:.3f} s (solve {r.stats['solve_time']:.3f} s), real-time factor "
-          f"{r.real_time_factor:.2f}; {r.message}")
-    print(f"   final hub angle {r.hub_angle[-1]:.6f} rad, max |tip| "
-          f"{np.max(np.abs(r.tip_deflection)) * 1e3:.3f} mm, energy residual "
-          f"{r.relative_energy_residual:.1e} of the input work")
-    r = best_of(3, lambda: simulate("ancf", p, BangBang(), 1.0, {"dt": 1e-3}).check())
-    print(f"   dt 1e-3 (hub angle only): wall {r.wall_time:.3f} s, real-time factor "
-          f"{r.real_time_factor:.2f}")
+def real_time_factor(p, repeats=7):
+    print(f"== 1. paper case, default settings ({ANCFSettings().n_elements} elements, dt "
+          f"{ANCFSettings().dt:g} s, GA rho {ANCFSettings().spectral_radius:g}), 1 s; best of "
+          f"{repeats}, interleaved with the other settings so that all see the same load")
+    variants = {
+        "default": {},
+        "default, Newton atol 1e-6 N": {"absolute_tolerance": 1e-6},
+        "16 elements, dt 2.5e-4, atol 1e-6 (earlier default)":
+            {"n_elements": 16, "dt": 2.5e-4, "absolute_tolerance": 1e-6},
+        "dt 1e-3 (hub angle only)": {"dt": 1e-3},
+    }
+    best = {}
+    for _ in range(repeats):
+        for name, s in variants.items():
+            r = simulate("ancf", p, BangBang(), 1.0, s).check()
+            if name not in best or r.wall_time < best[name].wall_time:
+                best[name] = r
+    base = best["default"]
+    for name, r in best.items():
+        print(f"   {name:52s} wall {r.wall_time:.3f} s, RTF {r.real_time_factor:5.1f} "
+              f"({r.real_time_factor / base.real_time_factor:.2f} x default), "
+              f"{r.stats['newton_iterations'] / r.stats['steps']:.2f} Newton/step")
+    print(f"   default: final hub angle {base.hub_angle[-1]:.6f} rad, max |tip| "
+          f"{np.max(np.abs(base.tip_deflection)) * 1e3:.3f} mm, energy residual "
+          f"{base.relative_energy_residual:.1e} of the input work; {base.message}")
 
 
 def cost_vs_elements(p, t_end=0.5):

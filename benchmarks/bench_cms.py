@@ -2,8 +2,9 @@
 
 Run ``OPENBLAS_NUM_THREADS=1 python benchmarks/bench_cms.py [mesh_size ...]``; prints only.
 Uses a temporary cache folder, so the cold numbers are really cold. The real-time factors are
-the best of 3 runs (the machine's load makes single runs vary by ±30 %); ``tip err`` is the
-tip-deflection error against dt = 2.5e-5 s in % of its peak (paper case, ζ₁ = 0.01).
+the best of 7 runs, interleaved (the machine's load makes single runs vary by ±30 %), with the
+ratio to the default run; ``tip err`` is the tip-deflection error against dt = 2.5e-5 s and
+12 modes in % of its peak (paper case, ζ₁ = 0.01).
 """
 
 from __future__ import annotations
@@ -19,10 +20,10 @@ from flm_exu import cms
 from flm_exu.cms import CMSSettings
 
 
-def main(mesh_sizes=(0.01, 0.005)) -> None:
+def main(mesh_sizes=(0.01, 0.005), repeats=7) -> None:
     p = LinkParams.from_preset("paper_table1")
     with tempfile.TemporaryDirectory() as folder:
-        print("mode basis (paper_table1, 8 modes, nu = 0.33)")
+        print(f"mode basis (paper_table1, {CMSSettings().n_modes} modes, nu = 0.33)")
         print(f"{'maxh [m]':>9} {'nodes':>7} {'cold [s]':>9} {'mesh':>6} {'import':>7} "
               f"{'HCB':>6} {'body':>6} {'warm [s]':>9} {'file [MB]':>10}")
         for h in mesh_sizes:
@@ -41,22 +42,33 @@ def main(mesh_sizes=(0.01, 0.005)) -> None:
                   f"{tm['import']:7.2f} {tm['reduction']:6.2f} {tm['reduced_body']:6.2f} "
                   f"{t_warm:9.3f} {cold.path.stat().st_size / 1e6:10.2f}")
 
-        print("\npaper case, BangBang, t_end = 1 s, basis cached (maxh 0.01, 8 modes), "
-              "best of 3")
+        print(f"\npaper case, BangBang, t_end = 1 s, basis cached (maxh 0.01, "
+              f"{CMSSettings().n_modes} modes unless said), best of {repeats}, all settings "
+              f"interleaved so that they see the same load")
         ref = simulate("cms", p, BangBang(), 1.0,
-                       CMSSettings(dt=2.5e-5, cache_dir=folder)).check()
+                       CMSSettings(dt=2.5e-5, n_modes=12, cache_dir=folder)).check()
         peak = np.max(np.abs(ref.tip_deflection))
-        print(f"{'dt [s]':>9} {'rtol':>7} {'wall [s]':>9} {'solve [s]':>10} {'RTF':>6} "
+        variants = {"dt 1e-4": dict(dt=1e-4), "dt 2.5e-4": dict(dt=2.5e-4),
+                    "default (dt 5e-4)": {}, "dt 1e-3": dict(dt=1e-3),
+                    "default, atol 1e-6": dict(absolute_tolerance=1e-6),
+                    "8 modes, atol 1e-6 (earlier default)": dict(n_modes=8,
+                                                                 absolute_tolerance=1e-6)}
+        settings = {k: CMSSettings(cache_dir=folder, **v) for k, v in variants.items()}
+        for s in settings.values():
+            simulate("cms", p, BangBang(), 1.0, s)          # warm-up (imports, bases)
+        best = {}
+        for _ in range(repeats):
+            for k, s in settings.items():
+                r = simulate("cms", p, BangBang(), 1.0, s).check()
+                if k not in best or r.wall_time < best[k].wall_time:
+                    best[k] = r
+        base = best["default (dt 5e-4)"]
+        print(f"{'settings':>38} {'wall [s]':>9} {'solve [s]':>10} {'RTF':>6} {'x default':>10} "
               f"{'Newton/step':>12} {'|residual|/W':>13} {'tip err %':>10}")
-        for dt, rtol in ((1e-4, 1e-8), (1e-4, None), (2.5e-4, None), (5e-4, None),
-                         (1e-3, None)):
-            s = CMSSettings(dt=dt, relative_tolerance=rtol, cache_dir=folder)
-            simulate("cms", p, BangBang(), 1.0, s)          # warm-up (imports, caches)
-            runs = [simulate("cms", p, BangBang(), 1.0, s).check() for _ in range(3)]
-            r = min(runs, key=lambda x: x.wall_time)
+        for k, r in best.items():
             err = 100 * np.max(np.abs(r.tip_deflection - ref.tip_deflection)) / peak
-            print(f"{dt:9.2g} {s.newton_relative_tolerance(p):7.0e} {r.wall_time:9.3f} "
-                  f"{r.stats['solve_time']:10.3f} {r.real_time_factor:6.1f} "
+            print(f"{k:>38} {r.wall_time:9.3f} {r.stats['solve_time']:10.3f} "
+                  f"{r.real_time_factor:6.1f} {r.real_time_factor / base.real_time_factor:10.2f} "
                   f"{r.stats['newton_iterations'] / r.stats['steps']:12.2f} "
                   f"{r.relative_energy_residual:13.2e} {err:10.3f}")
 

@@ -35,10 +35,10 @@ linear damper (Δq = Δt · mean rate).
 
 Accuracy (measured, see tests/test_ancf.py)
 -------------------------------------------
-16 elements put the first three frequencies within 4e-5 of the frequency equation (observed
-order 3.9–4.0, the Hermite element's h⁴); the bang-bang tip history changes by 4e-5 of its peak
-from 16 to 32 elements. The step is the accuracy limit of the time histories, not the mesh: see
-``ANCFSettings.dt``. Against the AMM (4 modes, Table I, ζ₁ = 0.01): hub angle within 0.3 % of
+8 elements (the default) put the first three frequencies within 6e-4 of the frequency equation
+(observed order 3.9–4.0, the Hermite element's h⁴, 16 elements: 4e-5); the bang-bang tip
+history is within 6.5e-4 of its peak of the 32-element one. The step is the accuracy limit of
+the time histories, not the mesh: see ``ANCFSettings.n_elements`` and ``ANCFSettings.dt``. Against the AMM (4 modes, Table I, ζ₁ = 0.01): hub angle within 0.3 % of
 its peak, tip deflection within 3.4 %; the tip difference is the centrifugal stiffening that the
 ANCF element has and the AMM by default not (with ``geometric_stiffening=True``: 0.8 %).
 """
@@ -84,16 +84,30 @@ class ANCFSettings:
     Parameters
     ----------
     n_elements : int
-        Number of ANCF cable elements, 1 ≤ n ≤ 1024. 16 (default) puts f₁…f₃ within 4e-5 of
-        the frequency equation and Exudyn's large-deflection cantilever within 1e-6 m.
+        Number of ANCF cable elements, 1 ≤ n ≤ 1024. The default 8 puts f₁ … f₄ within
+        2e-5, 1.2e-4, 5.8e-4, 2.2e-3 of the frequency equation (error ∝ h⁴), and the paper
+        case's histories (ζ₁ = 0.01, step-converged, against 32 elements) within 4.5e-5 (hub
+        angle) and 6.5e-4 (tip deflection) of their peaks: a fifth of the time-step error at
+        the default ``dt``, so more elements buy nothing there (16 elements: 2.3e-6 and
+        3.5e-5; undamped, 8 elements: 1.0e-3 and 1.5e-2, use 16 with a small dt).
     dt : float
         Fixed time step [s], > 0. Must divide t_end and the drive's breakpoints, and resolve the
-        first flexible mode (see ``max_step_fraction``). The default 2.5e-4 s keeps the tip
-        deflection within 2.2 % (of its peak) of the step-converged history even without
-        structural damping (Table I, ζ₁ = 0; 1e-3 s: 26 %, the light hub lets the torque steps
-        ring the 35–116 Hz modes, whose phase drifts by (ωΔt)²/12 per period). With ζ₁ = 0.01
-        (paper_table1) the errors are 0.1 % (2.5e-4 s) and 1.6 % (1e-3 s); 1e-3 s is always
-        enough for the hub angle (≤ 2 % of its peak).
+        first flexible mode (see ``max_step_fraction``). The light hub lets the torque steps
+        ring the 35–116 Hz modes, whose phase drifts by (ωΔt)²/12 per period, so the step sets
+        the accuracy of the tip history. Paper case, 1 s bang-bang, 8 elements, largest error
+        against 32 elements at dt = 2.5e-5 s, in % of the peak:
+
+        ==========  ===================  ===================  ==================
+        dt [s]      hub, ζ₁ = 0.01       tip, ζ₁ = 0.01       tip, undamped
+        ==========  ===================  ===================  ==================
+        2.5e-4      0.003                0.04                 0.6
+        5e-4        0.025                0.35                 7.4
+        1e-3        0.11                 1.6                  26
+        ==========  ===================  ===================  ==================
+
+        The default 5e-4 s is the largest step on the 1 ms output grid that keeps the damped
+        paper case's tip within 0.5 % (the same step and accuracy as the ``cms`` model); for
+        undamped or lightly damped tip histories use 2.5e-4 s or less.
     integrator : {"generalized_alpha", "trapezoidal"}
         Exudyn's generalized-α (``spectral_radius`` ρ∞) or ``TrapezoidalIndex2``
         (energy-conserving: use it when the energy balance is the point).
@@ -104,8 +118,11 @@ class ANCFSettings:
         iterations than 1e-6, but 1e-6 let a stiff link (rigid limit, E × 1e6) converge to a
         wrong solution without any error.
     absolute_tolerance : float or None
-        Newton absolute tolerance on the residual [N]; None scales it to the link:
-        max(1e-6, 10 · EA ε_mach n / L), above the round-off floor of the stiff axial terms.
+        Newton absolute tolerance on the residual [N]; None: 1e-3 of the run's force scale
+        (:func:`flm_exu._exudyn.newton_absolute_tolerance`: the smaller of the peak drive
+        torque and the friction torque, over L), and at least 10 · EA ε_mach n / L, the
+        round-off floor of the stiff axial terms. Paper case: 3e-4 N, 28 % fewer Newton
+        iterations than 1e-6 N, histories within 1e-5 (hub) and 1e-4 (tip) of their peaks.
     newton : {"auto", "modified", "full"}
         Modified Newton (Jacobian reused) or full Newton. "auto" takes full Newton when
         ω₁ dt > 1, i.e. the step does not resolve the first flexible mode (only possible with
@@ -122,8 +139,8 @@ class ANCFSettings:
         Friction bristle deflection at the full friction torque [rad], > 0.
     """
 
-    n_elements: int = 16
-    dt: float = 2.5e-4
+    n_elements: int = 8
+    dt: float = 5e-4
     integrator: str = "generalized_alpha"
     spectral_radius: float = 0.8
     relative_tolerance: float = 1e-8
@@ -165,12 +182,13 @@ class ANCFSettings:
                                  f"is {rng}{' ' + unit if unit else ''}"
                                  f"{' or None' if optional else ''}")
 
-    def newton_tolerance(self, params: LinkParams) -> float:
-        """The absolute Newton tolerance used for ``params`` [N]."""
+    def newton_tolerance(self, params: LinkParams, drive: Drive | None = None,
+                         t_end: float = 0.0) -> float:
+        """The absolute Newton tolerance used for a run of ``params`` under ``drive`` [N]."""
         if self.absolute_tolerance is not None:
             return float(self.absolute_tolerance)
         floor = params.axial_stiffness * np.finfo(float).eps * self.n_elements / params.length
-        return max(1e-6, 10.0 * floor)
+        return X.newton_absolute_tolerance(params, drive, t_end, self.dt, floor=10.0 * floor)
 
     def modified_newton(self, params: LinkParams) -> bool:
         """Whether modified Newton is used for ``params``."""
@@ -572,7 +590,7 @@ def run_model(model: ANCFModel, params: LinkParams, settings: ANCFSettings, driv
     sim, solver = X.solver_settings(
         dt, t_end, integrator=settings.integrator, spectral_radius=settings.spectral_radius,
         relative_tolerance=settings.relative_tolerance,
-        absolute_tolerance=settings.newton_tolerance(p),
+        absolute_tolerance=settings.newton_tolerance(p, drive, t_end),
         modified_newton=settings.modified_newton(p),
         discontinuous_tolerance=1e-4 * max(p.gear_ratio * p.friction_torque, 1e-2))
     status = X.run_dynamic(model.mbs, sim, solver, owner="ANCFSettings")
@@ -634,7 +652,7 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
         pos = pos[pick]
     stats = dict(status.stats, n_elements=settings.n_elements, dt=dt,
                  integrator=settings.integrator,
-                 absolute_tolerance=settings.newton_tolerance(p),
+                 absolute_tolerance=settings.newton_tolerance(p, drive, steps * dt),
                  modified_newton=settings.modified_newton(p))
     message = status.message
     if not finite:

@@ -39,7 +39,7 @@ Model
 
 Accuracy (paper's Table I link; tests/test_cms.py has the full tables)
 ---------------------------------------------------------------------
-Defaults (maxh 0.01 m, 8 modes, ν = 0.33): hub-frequencies +0.012 / +0.19 / +0.35 / +0.32 %
+Defaults (maxh 0.01 m, 6 modes, ν = 0.33): hub-frequencies +0.012 / +0.19 / +0.35 / +0.32 %
 above the beam's frequency equation, of which the Poisson clamp is +0.01 / +0.16 / +0.28 /
 +0.24 % and the mesh +0.005 / +0.04 / +0.08 / +0.10 %; with ν = 0 the solid is the beam to
 0.02 %. Bang-bang against the AMM (4 modes): hub angle 0.07 %, tip deflection 0.9 % of the
@@ -167,7 +167,11 @@ class CMSSettings:
         eigenmodes that bend in the plane of motion. The solid's out-of-plane bending, torsion
         and extension modes are computed too but left out: planar motion does not excite
         them (they only pick up mesh-asymmetry noise, 1e-5 of the in-plane motion).
-        For the paper's link 8 modes reach ≈ 660 Hz clamped.
+        The default 6 reaches 280 Hz clamped on the paper's link. Its truncation error is
+        2 % of the time-step error at the default ``dt``: paper case (1 s bang-bang,
+        dt = 2.5e-5 s, against 12 modes) hub angle 3.7e-6, tip 5.4e-5 of their peaks with
+        ζ₁ = 0.01 (undamped 5.8e-5, 8.6e-4); 4 modes: 6.0e-5, 8.2e-4; 8 modes: 5.4e-7,
+        7.7e-6. The hub frequencies f₁ … f₄ move by < 3e-5 from 6 to 8 modes.
     poisson_ratio : float
         ν of the solid [-], 0 ≤ ν < 0.5. ``LinkParams`` has no ν; 0.33 is aluminium. ν = 0
         removes the ≈ 0.2 % stiffening of the clamped root face and makes the solid
@@ -192,8 +196,9 @@ class CMSSettings:
 
         (hub angle with ζ₁ = 0.01: 0.001 / 0.007 / 0.028 / 0.11 %). The default 5e-4 s is the
         largest step on the 1 ms output grid that keeps the damped paper case within 0.5 %
-        (tip 0.40 %, hub angle 0.03 %, energy residual 7.5e-6 of the input work) at a
-        real-time factor of about 16 (1e-4 s: about 3). The error grows as dt² and is
+        (tip 0.40 %, hub angle 0.03 %, energy residual 6.3e-6 of the input work) at a
+        real-time factor of about 22 (``benchmarks/bench_cms.py``, best of 7; 1e-4 s: about
+        5). The error grows as dt² and is
         larger for lightly damped links: for undamped or lightly damped tip histories use
         1e-4 s (2.5e-4 s for ≈ 2 %); 1e-3 s is for hub angles only.
     output_step : float or None
@@ -212,9 +217,12 @@ class CMSSettings:
         time), tip history changed by 1e-6 of its peak, energy residual unchanged; with the
         stick/slip friction of ``paper_table1_full`` a loose tolerance moves the switch
         instants (tip 0.2–0.9 %, friction torque up to 0.6 % above T_f at 1e-5), hence 1e-8.
-    absolute_tolerance : float
-        Absolute Newton tolerance on the residual [N, N m]; the default fits this problem
-        (no step rejections).
+    absolute_tolerance : float or None
+        Absolute Newton tolerance on the residual [N, N m], in (0, 1]; None (default): 1e-3 of
+        the run's force scale (:func:`flm_exu._exudyn.newton_absolute_tolerance`: the smaller
+        of the peak drive torque and the friction torque, over L; paper case 3e-4). Against
+        1e-6 on the paper case: 15 % fewer Newton iterations, histories within 1e-5 of their
+        peaks.
     newton : {"modified", "full"}
         Modified Newton (Jacobian reused across steps; one factorisation for a whole
         frictionless run) or full Newton.
@@ -232,7 +240,7 @@ class CMSSettings:
     """
 
     mesh_size: float = 0.01
-    n_modes: int = 8
+    n_modes: int = 6
     poisson_ratio: float = 0.33
     element_order: int = 2
     dt: float = 5e-4
@@ -240,7 +248,7 @@ class CMSSettings:
     integrator: str = "generalized_alpha"
     spectral_radius: float = 1.0
     relative_tolerance: float | None = None
-    absolute_tolerance: float = 1e-6
+    absolute_tolerance: float | None = None
     newton: str = "modified"
     max_deflection: float = 0.25
     cache_dir: str | None = None
@@ -275,7 +283,7 @@ class CMSSettings:
         real("output_step", 0.0, math.inf, high_open=True, allow_none=True)
         real("spectral_radius", 0.0, 1.0, low_open=False)
         real("relative_tolerance", 0.0, 1e-2, allow_none=True)
-        real("absolute_tolerance", 0.0, 1.0)
+        real("absolute_tolerance", 0.0, 1.0, allow_none=True)
         real("max_deflection", 0.0, math.inf, high_open=True)
         if self.newton not in ("modified", "full"):
             raise ValueError(f"CMSSettings.newton = {self.newton!r}; valid: modified, full")
@@ -294,6 +302,15 @@ class CMSSettings:
         if self.relative_tolerance is not None:
             return self.relative_tolerance
         return RELATIVE_TOLERANCE_FRICTION if params.friction_torque > 0 else RELATIVE_TOLERANCE
+
+    def newton_absolute_tolerance(self, params: LinkParams, drive: Drive | None = None,
+                                  t_end: float = 0.0) -> float:
+        """``absolute_tolerance``, or when None 1e-3 of the run's force scale
+        (:func:`flm_exu._exudyn.newton_absolute_tolerance`) [N, N m]."""
+        if self.absolute_tolerance is not None:
+            return self.absolute_tolerance
+        from . import _exudyn as ex
+        return ex.newton_absolute_tolerance(params, drive, t_end, self.dt)
 
     def resolved_cache_dir(self) -> Path:
         """The folder the CMS bases are stored in (``<cache_dir>/cms``)."""
@@ -931,7 +948,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         dt, t_end, integrator=settings.integrator,
         spectral_radius=settings.spectral_radius,
         relative_tolerance=settings.newton_relative_tolerance(params),
-        absolute_tolerance=settings.absolute_tolerance,
+        absolute_tolerance=settings.newton_absolute_tolerance(params, drive, t_end),
         modified_newton=settings.newton == "modified",
         # 6 + n_modes + (rotor, tie) + 5-6 constraint coordinates: with the dense FFRF
         # block, EXUdense is faster (paper case: -10 % solve time, identical results)
@@ -1050,7 +1067,7 @@ def natural_frequencies(params: LinkParams, n: int = 4,
     solved with the 5 planar constraints of the frame removed as fixed coordinates. The
     rigid-body mode of a free hub is dropped, and so are the out-of-plane and torsion modes
     of the solid (an eigenvector counts as in-plane when most of its modal kinetic energy is
-    in in-plane clamped modes). Without settings the basis gets max(8, 2n) modes.
+    in in-plane clamped modes). Without settings the basis gets max(6, 2n) modes.
     """
     from . import _exudyn as ex
 

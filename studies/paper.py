@@ -410,8 +410,9 @@ def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, f
         "line the other two share (frequency table).",
         "- Time integration: `amm` uses RK4 with a step set by its highest mode; the two "
         "Exudyn models use generalized-α, whose phase error in the 35–116 Hz modes, excited by "
-        "the torque steps, sets their time step (2.5e-4 s for `ancf`, 1e-4 s for `cms`; at "
-        "1e-3 s the undamped tip deflection is off by a quarter of its peak).",
+        "the torque steps, sets their time step: 5e-4 s for both keeps the damped paper case "
+        "within 0.4 % of the tip's peak (hub angle 0.03 %); undamped, the tip needs 2.5e-4 s "
+        "or less (at 5e-4 s it is off by 7–8 % of its peak, at 1e-3 s by a quarter).",
         "- The paper finds the LS-DYNA hub angle \"smoother\". None of the three models shows "
         "that on either link: the light hub rings against the link in all of them, the "
         "nonlinear one included. What smoothed the paper's curve (output filtering of the "

@@ -38,17 +38,21 @@ def amm_paper(table1):
 
 @pytest.fixture(scope="module")
 def ancf_paper(table1):
-    """The paper case with the default settings (16 elements, dt 2.5e-4 s, GA rho 0.8)."""
+    """The paper case with the default settings (8 elements, dt 5e-4 s, GA rho 0.8)."""
     return simulate("ancf", table1, BangBang(), 1.0, {"output_step": 1e-3}).check()
 
 
 # ------------------------------------------------------------------------------ frequencies
 def test_frequencies_match_frequency_equation_at_default_mesh(table1):
     f = natural_frequencies("ancf", table1, 3)
-    # measured at 16 elements: +2e-6, +8e-6, +4e-5; 0.5 % is the brief's bound
+    # 0.5 % is the brief's bound
     np.testing.assert_allclose(f, HUB_FREQUENCIES_HZ, rtol=5e-3)
-    # the reference has 5 digits: the FE values agree to its rounding (5e-5 relative)
-    np.testing.assert_allclose(f, HUB_FREQUENCIES_HZ, rtol=5e-5)
+    # against the exact roots: conforming elements lie above them, and at the default 8
+    # elements the h^4 error is 16 times that of 16 elements (+2e-6, +8e-6, +4e-5 measured
+    # there): measured +2.2e-5, +1.2e-4, +5.8e-4
+    exact = solve_modes(BeamProblem.from_params(table1, "hub"), 3).frequency_hz
+    assert np.all(f > exact)
+    assert np.all(f / exact - 1 < 16 * np.array([2e-6, 8e-6, 4e-5]) * 1.25)
 
 
 def test_frequencies_converge_from_above_at_rate_four(table1):
@@ -79,8 +83,9 @@ def test_frequencies_with_payload_match_the_bvp(preset):
     # the beam's boundary-value problem with payload (and rotor + joint spring for _full)
     p = LinkParams.from_preset(preset).replace(payload_mass=0.05, payload_inertia=1e-5)
     f_bvp = solve_modes(BeamProblem.from_params(p, "hub"), 4).frequency_hz
-    f = natural_frequencies("ancf", p, 4)
-    # discretisation error at 16 elements (no payload): 2e-6 ... 1.5e-4 for f1..f4
+    # 16 elements, so that the payload terms are checked well below the mesh error of the
+    # default 8 (2e-5 ... 2.2e-3); discretisation error at 16 (no payload): 2e-6 ... 1.5e-4
+    f = natural_frequencies("ancf", p, 4, ANCFSettings(n_elements=16))
     np.testing.assert_allclose(f, f_bvp, rtol=3e-4)
     assert np.all(f >= f_bvp * (1 - 1e-7))
 
@@ -124,17 +129,20 @@ def test_energy_balance_undamped_paper_case(table1):
     assert _balance(r) < 1e-4
     assert np.all(r.energy.dissipated == 0)
     # Default generalized-alpha (rho 0.8): its numerical dissipation of the high modes is seen
-    # by no sensor and appears in the residual; measured 1.6e-5 at the default dt = 2.5e-4
-    # (4.8e-4 at dt = 1e-3), so 1e-3 holds with a margin of 60.
+    # by no sensor and appears in the residual; measured 1.1e-4 at the default dt = 5e-4
+    # (1.6e-5 at 2.5e-4, 4.8e-4 at 1e-3: about dt^2), so 1e-3 holds with a margin of 9.
     r = simulate("ancf", p, BangBang(), 1.0).check()
     assert _balance(r) < 1e-3
 
 
 def test_trapezoidal_residual_is_second_order_in_dt(table1):
-    # the residual is the integrator's own error: it must shrink as dt^2
+    # the residual is the integrator's own error: it must shrink as dt^2. The Newton
+    # tolerance is held at 1e-6 N so that its own share of the residual (about 3e-6 with the
+    # default, drive-scaled 3e-4 N) does not hide the integrator's
     p = table1.replace(damping_ratio=0.0)
     res = [_balance(simulate("ancf", p, BangBang(), 1.0,
-                             {"integrator": "trapezoidal", "dt": dt}).check())
+                             {"integrator": "trapezoidal", "dt": dt,
+                              "absolute_tolerance": 1e-6}).check())
            for dt in (1e-3, 5e-4)]
     assert 3.0 < res[0] / res[1] < 5.5, res        # measured 7.1e-6 / 1.8e-6
 
@@ -152,7 +160,7 @@ def test_energy_balance_with_all_losses(full):
     # the friction work is at most T_f times the rotor's path length
     path = np.sum(np.abs(np.diff(r.rotor_angle)))
     assert parts["friction"] <= full.friction_torque * path * (1 + 1e-6)
-    # default GA rho 0.8 at dt = 2.5e-4: measured 1.5e-5 (numerical dissipation, as above)
+    # default GA rho 0.8 at dt = 5e-4: measured 7.0e-5 (numerical dissipation, as above)
     r = simulate("ancf", full, BangBang(), 1.0).check()
     assert _balance(r) < 1e-3
 
@@ -196,9 +204,9 @@ def test_agrees_with_amm_on_the_paper_case(ancf_paper, amm_paper):
     np.testing.assert_allclose(r.t, a.t, atol=1e-12)
     hub_err = np.max(np.abs(r.hub_angle - a.hub_angle)) / np.max(np.abs(a.hub_angle))
     tip_err = np.max(np.abs(r.tip_deflection - a.tip_deflection)) / np.max(np.abs(a.tip_deflection))
-    # measured 2.7e-3 and 3.4e-2. The tip difference is physics, not numerics: the ANCF
+    # measured 2.6e-3 and 3.3e-2. The tip difference is physics, not numerics: the ANCF
     # element has centrifugal (geometric) stiffening, the AMM by default not (see next test);
-    # 32 elements change the ANCF tip by 4e-5 of the peak, dt = 1e-4 by 2e-3.
+    # 16 elements change the ANCF tip by 6e-4 of the peak, dt = 1e-4 by 4e-3.
     assert hub_err < 0.01
     assert tip_err < 0.05
 
@@ -208,7 +216,8 @@ def test_amm_difference_is_geometric_stiffening(table1, ancf_paper):
     tip_err = (np.max(np.abs(ancf_paper.tip_deflection - a.tip_deflection))
                / np.max(np.abs(a.tip_deflection)))
     hub_err = np.max(np.abs(ancf_paper.hub_angle - a.hub_angle)) / np.max(np.abs(a.hub_angle))
-    # measured 8.0e-3 and 5e-4 (against 3.4e-2 and 2.7e-3 without stiffening)
+    # measured 1.1e-2 and 7.5e-4 (against 3.3e-2 and 2.6e-3 without stiffening); of the
+    # 1.1e-2, 4e-3 is the ANCF's time-step error at the default dt (8.0e-3 at dt = 2.5e-4)
     assert tip_err < 0.015
     assert hub_err < 0.002
 
@@ -216,11 +225,12 @@ def test_amm_difference_is_geometric_stiffening(table1, ancf_paper):
 def test_time_step_matters_for_the_undamped_tip(table1):
     # Without structural damping the torque steps ring the 35/65/116 Hz modes and the
     # trapezoidal-type period error (w dt)^2/12 accumulates: at dt = 1e-3 the tip history is
-    # 26 % (of its peak) off the dt = 5e-5 solution, at 2.5e-4 only 2.2 % (measured; the CMS
-    # model found the same). The default dt is therefore 2.5e-4 s. Here: 1e-3 vs 2.5e-4.
+    # 26 % (of its peak) off the converged one, at 5e-4 (the default, chosen for the damped
+    # paper case) 7.4 %, at 2.5e-4 only 0.6 % (measured, 8 elements; the CMS model found the
+    # same), as ANCFSettings.dt says. Here: 1e-3 vs 2.5e-4, measured 26 %.
     p = table1.replace(damping_ratio=0.0)
     coarse = simulate("ancf", p, BangBang(), 1.0, {"dt": 1e-3}).check()
-    fine = simulate("ancf", p, BangBang(), 1.0, {"output_step": 1e-3}).check()
+    fine = simulate("ancf", p, BangBang(), 1.0, {"dt": 2.5e-4}).check()
     peak = np.max(np.abs(fine.tip_deflection))
     assert np.max(np.abs(coarse.tip_deflection - fine.tip_deflection)) / peak > 0.1
 
@@ -273,7 +283,8 @@ def test_gear_ratio_and_losses_match_amm(full, rigid):
 def test_rigid_limit(table1):
     p = table1.replace(youngs_modulus=table1.youngs_modulus * 1e6, damping_ratio=0.0)
     # dt = 1e-3 does not resolve the stiff link's 13 kHz mode, on purpose: switch the check off;
-    # "auto" picks full Newton and an absolute tolerance above the round-off floor (0.17 N)
+    # "auto" picks full Newton and an absolute tolerance above the round-off floor (0.08 N at
+    # 8 elements; 1e-3 of the drive's force scale would be 3e-4 N)
     s = ANCFSettings(dt=1e-3, max_step_fraction=None)
     assert not s.modified_newton(p)
     r = simulate("ancf", p, BangBang(), 1.0, s).check()
@@ -322,6 +333,34 @@ def test_impossible_solver_setting_fails_clearly(table1):
     assert r.t.size == 0                   # no arrays marked valid
     with pytest.raises(SimulationError):
         r.check()
+
+
+def test_default_newton_tolerance_follows_the_drive_and_costs_no_accuracy(table1, full):
+    from flm_exu import _exudyn as X
+    # 1e-3 of the force scale: peak torque / L (paper: 0.3 N m over 0.9 m) ...
+    s = ANCFSettings()
+    assert s.newton_tolerance(table1, BangBang(), 1.0) == pytest.approx(
+        1e-3 * 0.3 / table1.length, rel=1e-12)
+    # ... or the friction torque G T_f when smaller (paper_table1_full: 0.02 N m), which must
+    # not be blurred either; a prescribed motion: the rigid system's peak J |theta''|
+    assert X.torque_scale(full, BangBang(), 1.0, s.dt) == pytest.approx(
+        full.gear_ratio * full.friction_torque)
+    spin = SpinUp(omega=4.0, t_ramp=1.0)
+    inertia = table1.rigid_inertia - table1.reflected_rotor_inertia
+    peak = np.max(np.abs(spin.acceleration(np.arange(2001) * s.dt)))
+    assert X.torque_scale(table1, spin, 1.0, s.dt) == pytest.approx(inertia * peak)
+    # the round-off floor of a stiff link wins over the drive's scale
+    stiff = table1.replace(youngs_modulus=table1.youngs_modulus * 1e6)
+    assert s.newton_tolerance(stiff, BangBang(), 1.0) > 100 * s.newton_tolerance(
+        table1, BangBang(), 1.0)
+    # against Exudyn-style 1e-6 N on the paper case: the same histories to 1e-4 of their
+    # peaks (measured 5e-6 hub angle, 3e-5 tip; the default dt's own error is 3.5e-3 of the
+    # tip's peak) with fewer Newton iterations (measured 3.50 against 4.90 per step)
+    loose = simulate("ancf", table1, BangBang(), 1.0).check()
+    tight = simulate("ancf", table1, BangBang(), 1.0, {"absolute_tolerance": 1e-6}).check()
+    assert rel(loose.hub_angle, tight.hub_angle) < 1e-4
+    assert rel(loose.tip_deflection, tight.tip_deflection) < 1e-4
+    assert loose.stats["newton_iterations"] < 0.8 * tight.stats["newton_iterations"]
 
 
 def test_unknown_setting_is_rejected(table1):

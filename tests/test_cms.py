@@ -160,7 +160,7 @@ def test_basis_holds_in_plane_bending_modes_only(table1):
     """The clamped solid's spectrum starts 3.29 (y), 19.3 (z), 20.6 (y), 57.8 (y), 113 (y),
     121 (z), 187 (y), 280 (y), 287 Hz (torsion) ...; only the y bending modes are kept."""
     basis = cms.mode_basis(table1, CMSSettings())
-    assert basis.in_plane.all() and len(basis.clamped_frequencies) == 8
+    assert basis.in_plane.all() and len(basis.clamped_frequencies) == CMSSettings().n_modes
     # DESIGN.md clamped-free limit for I = 5.253e-11: 3.287, 20.599, 57.676 Hz; the solid is
     # +0.1..0.3 % stiffer (Poisson clamp and mesh, as for the hub frequencies)
     rel = basis.clamped_frequencies[:3] / np.array([3.287, 20.599, 57.676]) - 1
@@ -190,7 +190,7 @@ def test_result_fields_and_frames(bangbang_default, table1):
     # planar: the out-of-plane tip motion is mesh-asymmetry noise (< 1e-4 of the in-plane)
     assert np.max(np.abs(r.extra["tip_z"])) < 1e-4 * np.max(np.abs(r.tip_deflection))
     np.testing.assert_array_equal(r.rotor_angle, r.hub_angle)            # rigid joint, G = 1
-    assert r.extra["modal_coordinates"].shape == (n, 8)
+    assert r.extra["modal_coordinates"].shape == (n, CMSSettings().n_modes)
     assert r.stats["steps"] == round(1.0 / CMSSettings().dt) == 2000      # dt = 5e-4
 
 
@@ -372,14 +372,18 @@ def test_default_newton_tolerance_depends_on_friction(table1, full):
 
 
 def test_default_newton_tolerance_costs_no_accuracy(table1):
-    """1e-5 against 1e-8 on the paper case: the same history to 1e-5 of its peak (measured
-    1.3e-6) and an energy residual below 1e-5 of the input work (measured 7.6e-6)."""
+    """The defaults (relative 1e-5, absolute 1e-3 of the drive's force scale: 3e-4 here)
+    against 1e-8 / 1e-6 on the paper case: the same history to 5e-5 of its peak (measured
+    9e-6 tip, 2e-6 hub angle; the time-step error of the default dt is 4e-3, so the
+    Newton error is 1/400 of it) and an energy residual below 1e-5 of the input work
+    (measured 6.3e-6), with 30 % fewer Newton iterations (4660 against 6751)."""
     loose = simulate("cms", table1, BangBang(), 1.0).check()
-    tight = simulate("cms", table1, BangBang(), 1.0, {"relative_tolerance": 1e-8}).check()
-    assert relative_peak_error(loose.tip_deflection, tight.tip_deflection) < 1e-5
-    assert relative_peak_error(loose.hub_angle, tight.hub_angle) < 1e-5
+    tight = simulate("cms", table1, BangBang(), 1.0,
+                     {"relative_tolerance": 1e-8, "absolute_tolerance": 1e-6}).check()
+    assert relative_peak_error(loose.tip_deflection, tight.tip_deflection) < 5e-5
+    assert relative_peak_error(loose.hub_angle, tight.hub_angle) < 5e-5
     assert loose.relative_energy_residual < 1e-5
-    assert (loose.stats["newton_iterations"] < 0.9 * tight.stats["newton_iterations"])
+    assert loose.stats["newton_iterations"] < 0.8 * tight.stats["newton_iterations"]
 
 
 def test_basis_is_kept_in_memory_while_its_file_is_unchanged(tmp_path, table1, monkeypatch):
