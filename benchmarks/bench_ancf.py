@@ -24,6 +24,8 @@ from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
 from flm_exu import _exudyn as X  # noqa: E402
 from flm_exu.ancf import ANCFSettings, build_model, link_history  # noqa: E402
 
+from _timing import best_interleaved  # noqa: E402  (benchmarks/, the script's folder)
+
 
 def best_of(k, fn):
     """Fastest of k calls of fn() (the result of that call)."""
@@ -46,12 +48,8 @@ def real_time_factor(p, repeats=7):
             {"n_elements": 16, "dt": 2.5e-4, "absolute_tolerance": 1e-6},
         "dt 1e-3 (hub angle only)": {"dt": 1e-3},
     }
-    best = {}
-    for _ in range(repeats):
-        for name, s in variants.items():
-            r = simulate("ancf", p, BangBang(), 1.0, s).check()
-            if name not in best or r.wall_time < best[name].wall_time:
-                best[name] = r
+    best = best_interleaved({name: (lambda s=s: simulate("ancf", p, BangBang(), 1.0, s).check())
+                             for name, s in variants.items()}, repeats)
     base = best["default"]
     for name, r in best.items():
         print(f"   {name:52s} wall {r.wall_time:.3f} s, RTF {r.real_time_factor:5.1f} "

@@ -19,6 +19,8 @@ from flm_exu import BangBang, LinkParams, simulate
 from flm_exu import cms
 from flm_exu.cms import CMSSettings
 
+from _timing import best_interleaved  # benchmarks/, the script's folder
+
 
 def main(mesh_sizes=(0.01, 0.005), repeats=7) -> None:
     p = LinkParams.from_preset("paper_table1")
@@ -56,12 +58,9 @@ def main(mesh_sizes=(0.01, 0.005), repeats=7) -> None:
         settings = {k: CMSSettings(cache_dir=folder, **v) for k, v in variants.items()}
         for s in settings.values():
             simulate("cms", p, BangBang(), 1.0, s)          # warm-up (imports, bases)
-        best = {}
-        for _ in range(repeats):
-            for k, s in settings.items():
-                r = simulate("cms", p, BangBang(), 1.0, s).check()
-                if k not in best or r.wall_time < best[k].wall_time:
-                    best[k] = r
+        best = best_interleaved(
+            {k: (lambda s=s: simulate("cms", p, BangBang(), 1.0, s).check())
+             for k, s in settings.items()}, repeats)
         base = best["default (dt 5e-4)"]
         print(f"{'settings':>38} {'wall [s]':>9} {'solve [s]':>10} {'RTF':>6} {'x default':>10} "
               f"{'Newton/step':>12} {'|residual|/W':>13} {'tip err %':>10}")

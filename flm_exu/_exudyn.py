@@ -84,7 +84,8 @@ from .params import LinkParams
 
 __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "RunStatus", "new_system",
            "hub_body_inertia", "add_drive", "check_time_step", "solver_settings",
-           "default_solver_settings", "run_dynamic", "sampled_torque",
+           "default_solver_settings", "run_dynamic", "sampled_torque", "grid_torque_samples",
+           "torque_scale", "newton_absolute_tolerance",
            "sensor_data", "work_integral", "drive_histories", "add_user_sensor",
            "eigenfrequencies"]
 
@@ -223,6 +224,24 @@ def sampled_torque(drive: TorqueDrive, t_k: float, dt: float) -> float:
     return 0.5 * (float(drive.torque(t_k - eps)) + float(drive.torque(t_k + eps)))
 
 
+def grid_torque_samples(drive: TorqueDrive, dt: float, k0: int, k1: int) -> np.ndarray:
+    """The grid samples u_k of :func:`sampled_torque` for k = k0 … k1 − 1 [N m], in one call.
+
+    Bit-identical to the scalar samples (the same k·dt ± 1e-6 dt floats go in); a drive whose
+    ``torque`` does not take arrays is sampled point by point.
+    """
+    t = np.arange(k0, k1, dtype=float) * dt
+    eps = 1e-6 * dt
+    try:
+        lo = np.asarray(drive.torque(t - eps), dtype=float)
+        hi = np.asarray(drive.torque(t + eps), dtype=float)
+        if lo.shape == t.shape and hi.shape == t.shape:
+            return 0.5 * (lo + hi)
+    except (TypeError, ValueError):
+        pass
+    return np.array([sampled_torque(drive, tk, dt) for tk in t])
+
+
 class _TorqueSamples:
     """The grid samples G u_k = G :func:`sampled_torque` (drive, k dt, dt), tabulated in blocks.
 
@@ -241,18 +260,8 @@ class _TorqueSamples:
         self.block: list[float] = []
 
     def _fill(self, k0: int) -> None:
-        dt, eps = self.dt, 1e-6 * self.dt
-        t = np.arange(k0, k0 + self._BLOCK, dtype=float) * dt
-        try:
-            u = 0.5 * (np.asarray(self.drive.torque(t - eps), dtype=float)
-                       + np.asarray(self.drive.torque(t + eps), dtype=float))
-            if u.shape != t.shape:
-                raise ValueError("drive.torque is not vectorised")
-            values = (self.gain * u).tolist()
-        except (TypeError, ValueError):
-            values = [self.gain * sampled_torque(self.drive, k * dt, dt)
-                      for k in range(k0, k0 + self._BLOCK)]
-        self.start, self.block = k0, values
+        u = grid_torque_samples(self.drive, self.dt, k0, k0 + self._BLOCK)
+        self.start, self.block = k0, (self.gain * u).tolist()
 
     def value(self, k: int) -> float:
         """G u_k."""
@@ -513,20 +522,18 @@ def _on_grid(fn: Callable, t: np.ndarray) -> np.ndarray:
 def torque_scale(params: LinkParams, drive: Drive | None, t_end: float, dt: float) -> float:
     """The smallest torque level that shapes a run [N m] (0 when nothing drives it).
 
-    The peak torque on the hub side over the step grid (G |u|, or for a prescribed motion the
-    rigid system's J |θ̈|), and the friction torque G T_f when there is friction: a Newton
+    The peak torque on the hub side over the step grid (G |u_k| of the grid samples, or for a
+    prescribed motion the rigid system's J |θ̈|), and the friction torque G T_f when there is friction: a Newton
     residual must be small against both, or it moves the motion or the stick/slip switches.
     """
     levels = []
     if drive is not None:
-        t = np.arange(int(round(t_end / dt)) + 1) * dt
+        n = int(round(t_end / dt)) + 1
         if drive.prescribed:
             inertia = params.rigid_inertia - params.reflected_rotor_inertia
-            peak = inertia * np.max(np.abs(_on_grid(drive.acceleration, t)))
-        else:
-            eps = 1e-6 * dt    # both sides of a jump, as sampled_torque
-            peak = params.gear_ratio * max(np.max(np.abs(_on_grid(drive.torque, t - eps))),
-                                           np.max(np.abs(_on_grid(drive.torque, t + eps))))
+            peak = inertia * np.max(np.abs(_on_grid(drive.acceleration, np.arange(n) * dt)))
+        else:   # the samples the solver sees
+            peak = params.gear_ratio * np.max(np.abs(grid_torque_samples(drive, dt, 0, n)))
         if math.isfinite(peak) and peak > 0:
             levels.append(float(peak))
     if params.friction_torque > 0 and not (drive is not None and drive.prescribed):

@@ -767,26 +767,6 @@ def _first_in_plane(basis: ModeBasis) -> float:
 
 
 
-def _grid_torque_samples(drive, dt: float, n_steps: int) -> np.ndarray:
-    """u_k of :func:`flm_exu._exudyn.sampled_torque` for k = 0..n_steps, in one call.
-
-    Bit-identical to the per-step samples (same grid times k·dt, same ½(u⁻ + u⁺)); a drive
-    whose ``torque`` does not take arrays is sampled point by point.
-    """
-    from . import _exudyn as ex
-
-    t = np.arange(n_steps + 1) * dt
-    eps = 1e-6 * dt
-    try:
-        lo = np.asarray(drive.torque(t - eps), dtype=float)
-        hi = np.asarray(drive.torque(t + eps), dtype=float)
-    except (TypeError, ValueError):
-        lo = hi = None
-    if lo is None or lo.shape != t.shape or hi.shape != t.shape:
-        return np.array([ex.sampled_torque(drive, tk, dt) for tk in t])
-    return 0.5 * (lo + hi)
-
-
 class _StepRecorder:
     """Pre-step function of a torque-driven run without friction: sets the torque sample and
     records the state, so that no sensor has to be written every step.
@@ -794,14 +774,16 @@ class _StepRecorder:
     Exudyn calls it once per step with the step's end time t_k (see :mod:`flm_exu._exudyn`),
     before the step is solved: the current state is then the converged state at t_{k-1}.
     It replaces the drive's own pre-step function (``DriveParts.pre_step``) and sets the same
-    load, G·u_k from :func:`_grid_torque_samples`. The recorded coordinates and velocities on
+    load, G·u_k from :func:`flm_exu._exudyn.grid_torque_samples`. The recorded coordinates and velocities on
     the step grid give the work integrals (input work, bearing and structural dissipation)
     exactly as the every-step sensors did.
     """
 
     def __init__(self, mbs, parts, drive, params: LinkParams, dt: float, n_steps: int):
         self.mbs, self.n_steps = mbs, n_steps
-        self.loads = params.gear_ratio * _grid_torque_samples(drive, dt, n_steps)
+        from . import _exudyn as ex
+
+        self.loads = params.gear_ratio * ex.grid_torque_samples(drive, dt, 0, n_steps + 1)
         n2 = mbs.systemData.ODE2Size()
         self.coordinates = np.zeros((n_steps + 1, n2))
         self.velocities = np.zeros((n_steps + 1, n2))

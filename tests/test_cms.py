@@ -360,7 +360,7 @@ def test_grid_torque_samples_are_the_per_step_samples():
     dt = 1e-3
     for drive in (BangBang(), flm_exu.TabulatedTorque(times=(0.0, 0.31, 0.7),
                                                       torques=(0.0, 0.2, -0.1)), ScalarOnly()):
-        got = cms._grid_torque_samples(drive, dt, 1000)
+        got = ex.grid_torque_samples(drive, dt, 0, 1001)
         want = [ex.sampled_torque(drive, round(k * dt / dt) * dt, dt) for k in range(1001)]
         np.testing.assert_array_equal(got, want)
 
