@@ -546,17 +546,17 @@ def newton_absolute_tolerance(params: LinkParams, drive: Drive | None, t_end: fl
     """Absolute Newton tolerance on the residual for a run [N, N m].
 
     ``NEWTON_FORCE_FRACTION`` (1e-3) of the force scale :func:`torque_scale` / L, and not below
-    ``floor`` (the round-off floor of the model's stiffest terms) or 1e-8. The residual is a
-    force (N on positions, N m on rotations and slopes), so a fixed tolerance is either far too
-    strict for a strongly driven link (extra Newton iterations that change nothing) or too
-    loose for a weak one; relative to the drive it costs a fixed small fraction of its effect.
+    ``floor`` (the round-off floor of the model's stiffest terms) or 1e-6 (the fixed tolerance
+    both models used before, which held in every case tested: a weakly driven run is never
+    asked for more). The residual is a force (N on positions, N m on rotations and slopes), so
+    a fixed tolerance is far too strict for a strongly driven link (extra Newton iterations that
+    change nothing); relative to the drive it costs a fixed small fraction of its effect.
     Measured on the paper case (both Exudyn models): the histories move by < 1e-4 of their
-    peaks against a 1e-6 N tolerance, 20 times less than the time-step error of the default
-    dt, with 15–30 % fewer Newton iterations.
+    peaks against a 1e-6 N tolerance, 1/100 of the time-step error of the default dt, with
+    15–30 % fewer Newton iterations.
     """
     scale = torque_scale(params, drive, t_end, dt) / params.length
-    tol = NEWTON_FORCE_FRACTION * scale if scale > 0 else 1e-6
-    return max(tol, float(floor), 1e-8)
+    return max(NEWTON_FORCE_FRACTION * scale, float(floor), 1e-6)
 
 
 def solver_settings(dt: float, t_end: float, *, integrator: str = "generalized_alpha",

@@ -349,6 +349,8 @@ def test_default_newton_tolerance_follows_the_drive_and_costs_no_accuracy(table1
     inertia = table1.rigid_inertia - table1.reflected_rotor_inertia
     peak = np.max(np.abs(spin.acceleration(np.arange(2001) * s.dt)))
     assert X.torque_scale(table1, spin, 1.0, s.dt) == pytest.approx(inertia * peak)
+    # a weak drive is never asked for more than the fixed 1e-6 N used before
+    assert s.newton_tolerance(table1, BangBang(amplitude=1e-4), 1.0) == 1e-6
     # the round-off floor of a stiff link wins over the drive's scale
     stiff = table1.replace(youngs_modulus=table1.youngs_modulus * 1e6)
     assert s.newton_tolerance(stiff, BangBang(), 1.0) > 100 * s.newton_tolerance(
