@@ -520,25 +520,20 @@ def _on_grid(fn: Callable, t: np.ndarray) -> np.ndarray:
 
 
 def torque_scale(params: LinkParams, drive: Drive | None, t_end: float, dt: float) -> float:
-    """The smallest torque level that shapes a run [N m] (0 when nothing drives it).
+    """The peak torque that drives a run [N m] (0 when nothing drives it).
 
-    The peak torque on the hub side over the step grid (G |u_k| of the grid samples, or for a
-    prescribed motion the rigid system's J |θ̈|), and the friction torque G T_f when there is friction: a Newton
-    residual must be small against both, or it moves the motion or the stick/slip switches.
+    G |u_k| over the grid samples the solver sees, or for a prescribed motion the rigid
+    system's J |θ̈| over the step grid.
     """
-    levels = []
-    if drive is not None:
-        n = int(round(t_end / dt)) + 1
-        if drive.prescribed:
-            inertia = params.rigid_inertia - params.reflected_rotor_inertia
-            peak = inertia * np.max(np.abs(_on_grid(drive.acceleration, np.arange(n) * dt)))
-        else:   # the samples the solver sees
-            peak = params.gear_ratio * np.max(np.abs(grid_torque_samples(drive, dt, 0, n)))
-        if math.isfinite(peak) and peak > 0:
-            levels.append(float(peak))
-    if params.friction_torque > 0 and not (drive is not None and drive.prescribed):
-        levels.append(params.gear_ratio * params.friction_torque)
-    return min(levels) if levels else 0.0
+    if drive is None:
+        return 0.0
+    n = int(round(t_end / dt)) + 1
+    if drive.prescribed:
+        inertia = params.rigid_inertia - params.reflected_rotor_inertia
+        peak = inertia * np.max(np.abs(_on_grid(drive.acceleration, np.arange(n) * dt)))
+    else:
+        peak = params.gear_ratio * np.max(np.abs(grid_torque_samples(drive, dt, 0, n)))
+    return float(peak) if math.isfinite(peak) and peak > 0 else 0.0
 
 
 def newton_absolute_tolerance(params: LinkParams, drive: Drive | None, t_end: float,
@@ -546,16 +541,21 @@ def newton_absolute_tolerance(params: LinkParams, drive: Drive | None, t_end: fl
     """Absolute Newton tolerance on the residual for a run [N, N m].
 
     ``NEWTON_FORCE_FRACTION`` (1e-3) of the force scale :func:`torque_scale` / L, and not below
-    ``floor`` (the round-off floor of the model's stiffest terms) or 1e-6 (the fixed tolerance
-    both models used before, which held in every case tested: a weakly driven run is never
-    asked for more). The residual is a force (N on positions, N m on rotations and slopes), so
-    a fixed tolerance is far too strict for a strongly driven link (extra Newton iterations that
-    change nothing); relative to the drive it costs a fixed small fraction of its effect.
-    Measured on the paper case (both Exudyn models): the histories move by < 1e-4 of their
-    peaks against a 1e-6 N tolerance, 1/100 of the time-step error of the default dt, with
-    15–30 % fewer Newton iterations.
+    ``floor`` (the round-off floor of the model's stiffest terms) or 1e-6, the fixed tolerance
+    both models used before (a weakly driven run is never asked for more). The residual is a
+    force (N on positions, N m on rotations and slopes), so a fixed tolerance is far too strict
+    for a strongly driven link: extra Newton iterations that change nothing. Measured on the
+    paper case (both Exudyn models): the histories move by < 1e-4 of their peaks against
+    1e-6 N, 1/100 of the time-step error of the default dt, with 15–30 % fewer iterations.
+
+    With Coulomb friction (a torque drive on a bearing with ``friction_torque > 0``) it stays
+    at 1e-6 (or ``floor``): the stick/slip switches are decided on the Newton solution, and on
+    ``paper_table1_full`` a tolerance of 1e-3 G T_f / L = 2.2e-5 moved the tip history by 2.5 %
+    of its peak (1e-6: 0.9 %, against 1e-8, which is the spread of the regularised friction
+    model itself) and took more Newton iterations, not fewer.
     """
-    scale = torque_scale(params, drive, t_end, dt) / params.length
+    friction = params.friction_torque > 0 and not (drive is not None and drive.prescribed)
+    scale = 0.0 if friction else torque_scale(params, drive, t_end, dt) / params.length
     return max(NEWTON_FORCE_FRACTION * scale, float(floor), 1e-6)
 
 

@@ -36,11 +36,16 @@ linear damper (Δq = Δt · mean rate).
 Accuracy (measured, see tests/test_ancf.py)
 -------------------------------------------
 8 elements (the default) put the first three frequencies within 6e-4 of the frequency equation
-(observed order 3.9–4.0, the Hermite element's h⁴, 16 elements: 4e-5); the bang-bang tip
+(observed order 3.9–4.0, the Hermite element's h⁴; 16 elements: 4e-5); the bang-bang tip
 history is within 6.5e-4 of its peak of the 32-element one. The step is the accuracy limit of
-the time histories, not the mesh: see ``ANCFSettings.n_elements`` and ``ANCFSettings.dt``. Against the AMM (4 modes, Table I, ζ₁ = 0.01): hub angle within 0.3 % of
-its peak, tip deflection within 3.4 %; the tip difference is the centrifugal stiffening that the
-ANCF element has and the AMM by default not (with ``geometric_stiffening=True``: 0.8 %).
+the time histories, not the mesh: see ``ANCFSettings.n_elements`` and ``ANCFSettings.dt``.
+Against the AMM (4 modes, Table I, ζ₁ = 0.01): hub angle within 0.26 % of its peak, tip
+deflection within 3.3 %; the tip difference is the centrifugal stiffening that the ANCF element
+has and the AMM by default not (with ``geometric_stiffening=True``: 1.1 %, of which 0.4 % is
+the time-step error of the default dt).
+
+Speed (``benchmarks/bench_ancf.py``): paper case at the defaults about 14 times real time on
+one core; the cost grows about linearly with the number of elements.
 """
 
 from __future__ import annotations
@@ -119,9 +124,9 @@ class ANCFSettings:
         wrong solution without any error.
     absolute_tolerance : float or None
         Newton absolute tolerance on the residual [N]; None: 1e-3 of the run's force scale
-        (:func:`flm_exu._exudyn.newton_absolute_tolerance`: the smaller of the peak drive
-        torque and the friction torque, over L), and at least 10 · EA ε_mach n / L, the
-        round-off floor of the stiff axial terms. Paper case: 3e-4 N, 28 % fewer Newton
+        (:func:`flm_exu._exudyn.newton_absolute_tolerance`: the peak drive torque over L; with
+        Coulomb friction a fixed 1e-6), at least 1e-6 and at least 10 · EA ε_mach n / L, the
+        round-off floor of the stiff axial terms. Paper case: 3.3e-4 N, 29 % fewer Newton
         iterations than 1e-6 N, histories within 1e-5 (hub) and 1e-4 (tip) of their peaks.
     newton : {"auto", "modified", "full"}
         Modified Newton (Jacobian reused) or full Newton. "auto" takes full Newton when

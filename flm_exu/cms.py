@@ -45,7 +45,7 @@ above the beam's frequency equation, of which the Poisson clamp is +0.01 / +0.16
 0.02 %. Bang-bang against the AMM (4 modes): hub angle 0.07 %, tip deflection 0.9 % of the
 peak (ζ₁ = 0.01, dt = 1e-4 s; 0.04 % / 0.6 % at the default dt = 5e-4 s, where part of the
 two models' time-step errors cancel). Energy balance residual, of the input work: 3e-7 at
-dt = 1e-4 s; at the default 5e-4 s 8e-6 (rigid joint) and 7e-6 (``paper_table1_full``:
+dt = 1e-4 s; at the default 5e-4 s 6e-6 (rigid joint) and 7e-6 (``paper_table1_full``:
 friction, joint spring, bearing).
 
 Known limit
@@ -219,10 +219,10 @@ class CMSSettings:
         instants (tip 0.2–0.9 %, friction torque up to 0.6 % above T_f at 1e-5), hence 1e-8.
     absolute_tolerance : float or None
         Absolute Newton tolerance on the residual [N, N m], in (0, 1]; None (default): 1e-3 of
-        the run's force scale (:func:`flm_exu._exudyn.newton_absolute_tolerance`: the smaller
-        of the peak drive torque and the friction torque, over L; paper case 3e-4). Against
-        1e-6 on the paper case: 15 % fewer Newton iterations, histories within 1e-5 of their
-        peaks.
+        the run's force scale (:func:`flm_exu._exudyn.newton_absolute_tolerance`: the peak
+        drive torque over L, at least 1e-6; with Coulomb friction a fixed 1e-6; paper case
+        3.3e-4). Against 1e-6 on the paper case: 14 % fewer Newton iterations, histories
+        within 1e-5 of their peaks.
     newton : {"modified", "full"}
         Modified Newton (Jacobian reused across steps; one factorisation for a whole
         frictionless run) or full Newton.

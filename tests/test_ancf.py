@@ -341,10 +341,10 @@ def test_default_newton_tolerance_follows_the_drive_and_costs_no_accuracy(table1
     s = ANCFSettings()
     assert s.newton_tolerance(table1, BangBang(), 1.0) == pytest.approx(
         1e-3 * 0.3 / table1.length, rel=1e-12)
-    # ... or the friction torque G T_f when smaller (paper_table1_full: 0.02 N m), which must
-    # not be blurred either; a prescribed motion: the rigid system's peak J |theta''|
-    assert X.torque_scale(full, BangBang(), 1.0, s.dt) == pytest.approx(
-        full.gear_ratio * full.friction_torque)
+    # ... but with Coulomb friction the fixed 1e-6 N: the stick/slip switches are sensitive
+    # to the Newton error (paper_table1_full: 2.2e-5 N moved the tip by 2.5 % of its peak)
+    assert s.newton_tolerance(full, BangBang(), 1.0) == 1e-6
+    # a prescribed motion: the rigid system's peak J |theta''|
     spin = SpinUp(omega=4.0, t_ramp=1.0)
     inertia = table1.rigid_inertia - table1.reflected_rotor_inertia
     peak = np.max(np.abs(spin.acceleration(np.arange(2001) * s.dt)))

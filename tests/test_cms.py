@@ -197,7 +197,7 @@ def test_result_fields_and_frames(bangbang_default, table1):
 def test_agreement_with_amm_paper_case(bangbang_default, table1):
     """The paper case (zeta_1 = 0.01) against the AMM with 4 hub modes.
 
-    Measured at the defaults: hub angle 0.07 % of its peak, tip deflection 0.9 % of its peak.
+    Measured at the defaults: hub angle 0.04 % of its peak, tip deflection 0.6 % of its peak.
     The AMM uses the paper's I = 5.253e-11 and an EB beam (no nu); the CMS meshes the
     rectangle with that same A and I (section_rectangle), so its only physical difference is
     the +0.16..0.28 % Poisson stiffening of the clamped root (test_poisson_effect...), plus
@@ -238,7 +238,9 @@ def test_energy_balance_undamped(undamped):
     scale = np.max(np.abs(r.energy.input_work))
     assert scale > 0.05
     np.testing.assert_array_equal(r.energy.dissipated, 0.0)
-    assert np.max(np.abs(r.energy_residual)) < 1e-3 * scale        # measured 2e-6
+    # measured 5.2e-5 (2e-6 with a 1e-6 N Newton tolerance: the default's drive-scaled 3.3e-4 N
+    # is what remains; the time-step error of the default dt is 60 times larger in the tip)
+    assert np.max(np.abs(r.energy_residual)) < 1e-3 * scale
     np.testing.assert_array_equal(r.energy.joint, 0.0)
 
 
@@ -248,12 +250,14 @@ def test_energy_balance_with_all_losses(full):
     scale = np.max(np.abs(e.input_work))
     assert e.dissipated[-1] > 0.5 * e.input_work[-1]                  # the losses really act
     assert np.max(e.joint) > 0                                         # the spring works
-    assert np.max(np.abs(r.energy_residual)) < 1e-3 * scale           # measured 6.4e-5
+    assert np.max(np.abs(r.energy_residual)) < 1e-3 * scale           # measured 7.0e-6
     # Coulomb friction never exceeds T_s (the bristle model's stick/slip iteration: 5e-5)
     assert np.all(np.abs(r.extra["friction_torque"]) <= full.friction_torque * (1 + 1e-3))
     a = simulate("amm", full, BangBang(), 1.5, {"n_modes": 4}).check()
-    assert relative_peak_error(r.hub_angle, a.hub_angle) < 0.01        # measured 0.11 %
-    assert relative_peak_error(r.tip_deflection, a.tip_deflection) < 0.05   # 0.85 %
+    assert relative_peak_error(r.hub_angle, a.hub_angle) < 0.01        # measured 0.10 %
+    # measured 1.3 %: the stick/slip switches of the regularised friction spread the tip by
+    # about 1 % between Newton tolerances (flm_exu._exudyn.newton_absolute_tolerance)
+    assert relative_peak_error(r.tip_deflection, a.tip_deflection) < 0.05
 
 
 def test_energy_balance_payload_and_trapezoidal(table1):
