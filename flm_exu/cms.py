@@ -926,11 +926,12 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
 
         s_energy = ex.add_user_sensor(mbs, energies)
     mbs.Assemble()
+    rtol = settings.newton_relative_tolerance(params)
+    atol = settings.newton_absolute_tolerance(params, drive, t_end)
     sim, solver_type = ex.solver_settings(
         dt, t_end, integrator=settings.integrator,
         spectral_radius=settings.spectral_radius,
-        relative_tolerance=settings.newton_relative_tolerance(params),
-        absolute_tolerance=settings.newton_absolute_tolerance(params, drive, t_end),
+        relative_tolerance=rtol, absolute_tolerance=atol,
         modified_newton=settings.newton == "modified",
         # 6 + n_modes + (rotor, tie) + 5-6 constraint coordinates: with the dense FFRF
         # block, EXUdense is faster (paper case: -10 % solve time, identical results)
@@ -1025,6 +1026,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     stats = dict(status.stats, basis_source=basis.source, basis_time=basis.build_time,
                  mesh_nodes=basis.n_nodes, n_modes=settings.n_modes,
                  kelvin_voigt_beta=beta, solve_time=status.wall_time,
+                 relative_tolerance=rtol, absolute_tolerance=atol,
                  every_step_data="pre-step recorder" if recorded else "sensors")
     if basis.source == "built":
         message += f"; mode basis built in {basis.build_time:.2f} s"

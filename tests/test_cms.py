@@ -382,6 +382,7 @@ def test_default_newton_tolerance_costs_no_accuracy(table1):
     Newton error is 1/400 of it) and an energy residual below 1e-5 of the input work
     (measured 6.3e-6), with 30 % fewer Newton iterations (4660 against 6751)."""
     loose = simulate("cms", table1, BangBang(), 1.0).check()
+    assert loose.stats["absolute_tolerance"] == pytest.approx(1e-3 * 0.3 / table1.length)
     tight = simulate("cms", table1, BangBang(), 1.0,
                      {"relative_tolerance": 1e-8, "absolute_tolerance": 1e-6}).check()
     assert relative_peak_error(loose.tip_deflection, tight.tip_deflection) < 5e-5
