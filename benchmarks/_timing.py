@@ -19,3 +19,8 @@ def best_interleaved(calls: dict[str, Callable], repeats: int) -> dict:
             if name not in best or result.wall_time < best[name].wall_time:
                 best[name] = result
     return best
+
+
+def best_of(repeats: int, call: Callable):
+    """The fastest of ``repeats`` results of one call, by its ``wall_time``."""
+    return best_interleaved({"call": call}, repeats)["call"]

@@ -24,17 +24,7 @@ from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
 from flm_exu import _exudyn as X  # noqa: E402
 from flm_exu.ancf import ANCFSettings, build_model, link_history  # noqa: E402
 
-from _timing import best_interleaved  # noqa: E402  (benchmarks/, the script's folder)
-
-
-def best_of(k, fn):
-    """Fastest of k calls of fn() (the result of that call)."""
-    best = None
-    for _ in range(k):
-        r = fn()
-        if best is None or r.wall_time < best.wall_time:
-            best = r
-    return best
+from _timing import best_interleaved, best_of  # noqa: E402  (benchmarks/)
 
 
 def real_time_factor(p, repeats=7):

@@ -224,6 +224,17 @@ def sampled_torque(drive: TorqueDrive, t_k: float, dt: float) -> float:
     return 0.5 * (float(drive.torque(t_k - eps)) + float(drive.torque(t_k + eps)))
 
 
+def _on_grid(fn: Callable, t: np.ndarray) -> np.ndarray:
+    """fn at the times t, vectorised where fn takes arrays, point by point otherwise."""
+    try:
+        values = np.asarray(fn(t), dtype=float)
+        if values.shape == t.shape:
+            return values
+    except (TypeError, ValueError):
+        pass
+    return np.array([float(fn(float(x))) for x in t])
+
+
 def grid_torque_samples(drive: TorqueDrive, dt: float, k0: int, k1: int) -> np.ndarray:
     """The grid samples u_k of :func:`sampled_torque` for k = k0 … k1 − 1 [N m], in one call.
 
@@ -232,14 +243,7 @@ def grid_torque_samples(drive: TorqueDrive, dt: float, k0: int, k1: int) -> np.n
     """
     t = np.arange(k0, k1, dtype=float) * dt
     eps = 1e-6 * dt
-    try:
-        lo = np.asarray(drive.torque(t - eps), dtype=float)
-        hi = np.asarray(drive.torque(t + eps), dtype=float)
-        if lo.shape == t.shape and hi.shape == t.shape:
-            return 0.5 * (lo + hi)
-    except (TypeError, ValueError):
-        pass
-    return np.array([sampled_torque(drive, tk, dt) for tk in t])
+    return 0.5 * (_on_grid(drive.torque, t - eps) + _on_grid(drive.torque, t + eps))
 
 
 class _TorqueSamples:
@@ -506,17 +510,6 @@ def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
 
 #: Newton absolute tolerance as a fraction of the run's force scale (see newton_absolute_tolerance)
 NEWTON_FORCE_FRACTION = 1e-3
-
-
-def _on_grid(fn: Callable, t: np.ndarray) -> np.ndarray:
-    """fn at the times t, vectorised where fn takes arrays, point by point otherwise."""
-    try:
-        values = np.asarray(fn(t), dtype=float)
-        if values.shape == t.shape:
-            return values
-    except (TypeError, ValueError):
-        pass
-    return np.array([float(fn(float(x))) for x in t])
 
 
 def torque_scale(params: LinkParams, drive: Drive | None, t_end: float, dt: float) -> float:

@@ -187,8 +187,7 @@ class ANCFSettings:
                                  f"is {rng}{' ' + unit if unit else ''}"
                                  f"{' or None' if optional else ''}")
 
-    def newton_tolerance(self, params: LinkParams, drive: Drive | None = None,
-                         t_end: float = 0.0) -> float:
+    def newton_tolerance(self, params: LinkParams, drive: Drive | None, t_end: float) -> float:
         """The absolute Newton tolerance used for a run of ``params`` under ``drive`` [N]."""
         if self.absolute_tolerance is not None:
             return float(self.absolute_tolerance)
@@ -592,24 +591,24 @@ def run_model(model: ANCFModel, params: LinkParams, settings: ANCFSettings, driv
     """
     p, dt = params, settings.dt
     steps = int(round(t_end / dt))
+    atol = settings.newton_tolerance(p, drive, t_end)
     sim, solver = X.solver_settings(
         dt, t_end, integrator=settings.integrator, spectral_radius=settings.spectral_radius,
-        relative_tolerance=settings.relative_tolerance,
-        absolute_tolerance=settings.newton_tolerance(p, drive, t_end),
+        relative_tolerance=settings.relative_tolerance, absolute_tolerance=atol,
         modified_newton=settings.modified_newton(p),
         discontinuous_tolerance=1e-4 * max(p.gear_ratio * p.friction_torque, 1e-2))
     status = X.run_dynamic(model.mbs, sim, solver, owner="ANCFSettings")
     if not status.ok:
         return _empty_result(p, settings, drive, status.message, status.wall_time,
                              status.stats)
-    result = _collect(model, p, settings, drive, steps, status)
+    result = _collect(model, p, settings, drive, steps, status, atol)
     result.wall_time = status.wall_time
     result.stats["solve_time"] = status.wall_time
     return result
 
 
 def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Drive, steps: int,
-             status: X.RunStatus) -> SimulationResult:
+             status: X.RunStatus, absolute_tolerance: float) -> SimulationResult:
     mbs, rows, dt = model.mbs, steps + 1, settings.dt
     h = X.drive_histories(mbs, model.drive, rows)
     t = np.arange(rows) * dt
@@ -657,7 +656,7 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
         pos = pos[pick]
     stats = dict(status.stats, n_elements=settings.n_elements, dt=dt,
                  integrator=settings.integrator,
-                 absolute_tolerance=settings.newton_tolerance(p, drive, steps * dt),
+                 absolute_tolerance=absolute_tolerance,
                  modified_newton=settings.modified_newton(p))
     message = status.message
     if not finite:

@@ -303,8 +303,8 @@ class CMSSettings:
             return self.relative_tolerance
         return RELATIVE_TOLERANCE_FRICTION if params.friction_torque > 0 else RELATIVE_TOLERANCE
 
-    def newton_absolute_tolerance(self, params: LinkParams, drive: Drive | None = None,
-                                  t_end: float = 0.0) -> float:
+    def newton_absolute_tolerance(self, params: LinkParams, drive: Drive | None,
+                                  t_end: float) -> float:
         """``absolute_tolerance``, or when None 1e-3 of the run's force scale
         (:func:`flm_exu._exudyn.newton_absolute_tolerance`) [N, N m]."""
         if self.absolute_tolerance is not None:
