@@ -16,10 +16,14 @@ Every physics path is timed on its own, since each runs its own compiled kernel:
 - ``adaptive``: scipy's DOP853 on the paper case (the baseline of earlier versions);
 - ``paper no stiffening check``: the paper case with ``max_stiffening_error=None`` (the
   default runs one stiffened companion: the kernel alone, no result assembled);
-- ``feedback PD``: the paper link under a PD on the hub angle (``Feedback``, 1 ms samples),
-  and ``feedback / plain torque``: its wall time over the paper case's (issue 12 asks for
-  at most 1.5; the controller's Python call and ``Feedback.evaluate`` alone cost ~4 µs per
-  sample, 7 x the whole plain run's 0.5 µs per output step).
+- ``feedback PD``: the paper link under a PD on the hub angle as a
+  ``flm_exu.control.LinearController`` (``Feedback``, 1 ms samples: the AMM runs its law in
+  the compiled sample loop), and ``feedback / plain torque``: its wall time over the paper
+  case's (issue 12 asks for at most 1.5); the same with friction against the friction case,
+  and both without the stiffening check (whose companion run depends on the torque history:
+  this ratio is the sample loop's own cost);
+- ``feedback Python PD``: the same PD as a Python function (one call a sample: the call and
+  ``Feedback.evaluate`` cost ~4 µs per sample, several times the RK4 work between samples).
 
 The cold start runs in a fresh interpreter with ``NUMBA_CACHE_DIR`` set to an empty folder:
 the first paper-case call (which also imports scipy and numba) compiles what the default run
@@ -65,6 +69,7 @@ print(json.dumps(out))
 def cases():
     table1 = LinkParams.from_preset("paper_table1")
     full = LinkParams.from_preset("paper_table1_full")
+    friction = full.replace(joint_stiffness=None)
     counter = iter(range(1, 10**9))
     return [
         ("paper", lambda: simulate("amm", table1, BangBang(), 1.0), 1.0, 101),
@@ -74,8 +79,7 @@ def cases():
          1.0, 31),
         ("paper 8 modes", lambda: simulate("amm", table1, BangBang(), 1.0,
                                            AMMSettings(n_modes=8)), 1.0, 31),
-        ("friction", lambda: simulate("amm", full.replace(joint_stiffness=None), BangBang(),
-                                      1.5), 1.5, 31),
+        ("friction", lambda: simulate("amm", friction, BangBang(), 1.5), 1.5, 31),
         ("joint spring", lambda: simulate("amm", full.replace(friction_torque=0.0),
                                           BangBang(), 1.0), 1.0, 31),
         ("full", lambda: simulate("amm", full, BangBang(), 1.5), 1.5, 31),
@@ -87,12 +91,27 @@ def cases():
                                       AMMSettings(integrator="adaptive")), 1.0, 3),
         ("paper no stiffening check", lambda: simulate(
             "amm", table1, BangBang(), 1.0, AMMSettings(max_stiffening_error=None)), 1.0, 101),
-        ("feedback PD", lambda: simulate("amm", table1, PD, 1.0), 1.0, 11),
+        ("feedback PD", lambda: simulate("amm", table1, PD, 1.0), 1.0, 31),
+        ("feedback PD no stiffening check", lambda: simulate(
+            "amm", table1, PD, 1.0, AMMSettings(max_stiffening_error=None)), 1.0, 101),
+        ("feedback PD friction", lambda: simulate("amm", friction, PD, 1.5), 1.5, 31),
+        ("feedback Python PD", lambda: simulate("amm", table1, PYTHON_PD, 1.0), 1.0, 11),
     ]
 
 
-PD = Feedback(lambda t, y: 1.6 * (0.5 - y["hub_angle"]) - 0.35 * y["hub_rate"],
-              outputs=("hub_angle", "hub_rate"), sample_time=1e-3)
+def _pd_drives():
+    import control as ct
+
+    from flm_exu.control import LinearController
+
+    law = LinearController(ct.ss([], [], [], [[-1.6, -0.35]], inputs=["hub_angle", "hub_rate"]),
+                           1e-3, setpoint={"hub_angle": 0.5})
+    python = Feedback(lambda t, y: 1.6 * (0.5 - y["hub_angle"]) - 0.35 * y["hub_rate"],
+                      outputs=("hub_angle", "hub_rate"), sample_time=1e-3)
+    return law.feedback(), python
+
+
+PD, PYTHON_PD = _pd_drives()
 
 
 def main(quick: bool = False):
@@ -119,7 +138,12 @@ def main(quick: bool = False):
     print(f"\nstiffening check / no check (paper): "
           f"{walls['paper'] / walls['paper no stiffening check']:.2f}")
     print(f"feedback / plain torque (paper link, 1 s): "
-          f"{walls['feedback PD'] / walls['paper']:.1f}")
+          f"{walls['feedback PD'] / walls['paper']:.2f} (LinearController), "
+          f"{walls['feedback Python PD'] / walls['paper']:.1f} (Python function)")
+    print(f"feedback / plain torque, both without the stiffening check: "
+          f"{walls['feedback PD no stiffening check'] / walls['paper no stiffening check']:.2f}")
+    print(f"feedback / plain torque with friction: "
+          f"{walls['feedback PD friction'] / walls['friction']:.2f} (LinearController)")
 
 
 if __name__ == "__main__":

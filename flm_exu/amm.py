@@ -82,6 +82,12 @@ that, as the paper case's is, runs once). ``"adaptive"``:
 ``scipy.integrate.solve_ivp`` (DOP853 by default) with the switching instants as terminal
 events. The dissipated energy and the input work are integrated as extra states by the same
 integrator, so the energy balance measures the integrator's error alone.
+
+Under a :class:`~flm_exu.drives.Feedback` drive the RK4 steps end at every sample instant.
+A :class:`flm_exu.control.LinearController` (PD, LQR, LQG, any discrete linear law on outputs
+linear in the state) runs inside the compiled sample loop, at about the cost of a plain
+torque; any other controller is called from Python once a sample (~4 µs a call, several
+times the RK4 work between two samples of the paper case). Both give the same history.
 """
 
 from __future__ import annotations
@@ -1023,6 +1029,81 @@ def _integrate_friction(y, knots, out_index, u_a, slope, h_max, Mc, K, C, Minv, 
     return k_out, status, steps, events
 
 
+# ---- a linear controller in the loop (Feedback with a LinearController) ------------------
+@njit(cache=True, inline="always")
+def _linear_law(y, Cm, r, z, Ac, Bc, Cc, Dc, saturation, e, z_new):
+    """The torque of the discrete law z⁺ = A z + B e, u = C z + D e, e = Cm y − r at a sample
+    (z advanced in place; e, z_new scratch), clipped to ±saturation [N m]."""
+    for i in range(Cm.shape[0]):
+        s = 0.0
+        for j in range(Cm.shape[1]):
+            s += Cm[i, j] * y[j]
+        e[i] = s - r[i]
+    u = 0.0
+    for i in range(z.shape[0]):
+        u += Cc[i] * z[i]
+    for i in range(e.shape[0]):
+        u += Dc[i] * e[i]
+    for i in range(z.shape[0]):
+        s = 0.0
+        for j in range(z.shape[0]):
+            s += Ac[i, j] * z[j]
+        for j in range(e.shape[0]):
+            s += Bc[i, j] * e[j]
+        z_new[i] = s
+    for i in range(z.shape[0]):
+        z[i] = z_new[i]
+    return min(max(u, -saturation), saturation)
+
+
+@njit(cache=True)
+def _integrate_linear_feedback(y, knots, bounds, out_index, first, last, h, Mc, K, C, Minv, g,
+                               b, c, max_events, law, Cm, r, z, Ac, Bc, Cc, Dc, held, zero, Y,
+                               u_out, stuck, friction, a0, Ys, us, ss, fs, a0s, index, k4, yt,
+                               qdd, fd, y_new, y_try, fstate, e, z_new):
+    """:func:`_integrate_feedback`'s sample loop compiled, for a linear controller (the
+    Python call of a controller costs ~4 µs a sample, 8 x the RK4 work between two samples
+    of the paper case). ``law`` = (saturation, friction-free flag); the controller's state z
+    is advanced in place. Returns (outputs filled, status, steps, events)."""
+    m = y.shape[0]
+    saturation, friction_free = law[0], law[1] > 0.5
+    filled, status, steps, events = 1, 0, 0, 0
+    for k in range(bounds.shape[0] - 1):
+        a, bk = bounds[k], bounds[k + 1]
+        u_k = _linear_law(y, Cm, r, z, Ac, Bc, Cc, Dc, saturation, e, z_new)
+        if not math.isfinite(u_k):
+            status = 3
+            break
+        for i in range(a, bk):
+            held[i] = u_k
+        count = last[k] - first[k]
+        index[0] = 0
+        for i in range(count):
+            index[i + 1] = out_index[first[k] + i] - a
+        if friction_free:
+            got, status, done = _integrate_smooth(
+                y, knots[a:bk + 1], index[:count + 1], held[a:bk], zero[a:bk], h, Mc, K, C,
+                Minv, g, b, c, Ys, us, k4, yt, qdd, fd)
+        else:
+            got, status, done, switches = _integrate_friction(
+                y, knots[a:bk + 1], index[:count + 1], held[a:bk], zero[a:bk], h, Mc, K, C,
+                Minv, g, b, c, max_events - events, Ys, us, ss, fs, a0s, k4, yt, qdd, fd,
+                y_new, y_try, fstate)
+            events += switches
+            for i in range(1, got):
+                stuck[filled + i - 1] = ss[i]
+                friction[filled + i - 1] = fs[i]
+                a0[filled + i - 1] = a0s[i]
+        for i in range(1, got):
+            for j in range(m):
+                Y[filled + i - 1, j] = Ys[i, j]
+            u_out[filled + i - 1] = us[i]
+        filled += got - 1
+        steps += done
+        if status != 0:
+            break
+    return filled, status, steps, events
+
 # ---- prescribed hub motion: y = [δ (n), δ̇ (n), E_diss, W_in] ------------------------------
 @njit(cache=True, inline="always")
 def _prescribed_rate(y, rate, accel, Mc, K, C, Minv, b, I0, dy):
@@ -1407,43 +1488,61 @@ def _torque_drive_result(system, settings, drive, t_end, grid, h):
     return result
 
 
+def _measurement_rows(system: AMMSystem, names: tuple) -> np.ndarray:
+    """Rows c with value = c · y of the outputs in ``names`` that are linear in the RK4 state
+    y (all but ``tip_acceleration``, whose row is left zero)."""
+    p = system.params
+    h = 1 if system.has_rotor else 0
+    nq = system.n_coordinates
+    rows = np.zeros((len(names), 2 * nq + 2))
+    for i, name in enumerate(names):
+        if name in ("hub_angle", "endpoint"):
+            rows[i, h] = p.length if name == "endpoint" else 1.0
+        if name == "hub_rate":
+            rows[i, nq + h] = 1.0
+        elif name in ("tip_deflection", "endpoint"):
+            rows[i, h + 1:nq] = system.tip_value
+        elif name == "root_strain":
+            rows[i, h + 1:nq] = 0.5 * p.thickness * system.root_curvature
+    return rows
+
+
 def _feedback_measure(system: AMMSystem, settings: AMMSettings, names: tuple):
     """measure(y, u, stuck) -> {name: value} of the Feedback drive's outputs at a state y
     (the held torque u and stick flag for ``tip_acceleration``), as Python floats."""
     p = system.params
-    h = 1 if system.has_rotor else 0
     nq = system.n_coordinates
-    tip_value = system.tip_value
-    curvature = 0.5 * p.thickness * system.root_curvature
-    L = p.length
+    rows = _measurement_rows(system, names)
+    acceleration = "tip_acceleration" in names
 
     def measure(y, u, stuck):
-        delta = y[h + 1:nq]
-        values = {}
-        for name in names:
-            if name == "hub_angle":
-                values[name] = float(y[h])
-            elif name == "hub_rate":
-                values[name] = float(y[nq + h])
-            elif name == "tip_deflection":
-                values[name] = float(delta @ tip_value)
-            elif name == "endpoint":
-                values[name] = L * float(y[h]) + float(delta @ tip_value)
-            elif name == "root_strain":
-                values[name] = float(delta @ curvature)
-            else:                                         # tip_acceleration
-                row = y[None, :]
-                friction = np.zeros(1)
-                if p.friction_torque > 0.0 and not stuck:
-                    rate = y[nq]
-                    friction[0] = -p.friction_torque * (1.0 if rate > 0 else
-                                                        -1.0 if rate < 0 else 0.0)
-                values[name] = float(_torque_link_outputs(
-                    system, settings, row, np.array([u]), friction,
-                    np.array([bool(stuck)]))["tip_acceleration"][0])
+        values = dict(zip(names, (rows @ y).tolist()))
+        if acceleration:
+            row = y[None, :]
+            friction = np.zeros(1)
+            if p.friction_torque > 0.0 and not stuck:
+                rate = y[nq]
+                friction[0] = -p.friction_torque * (1.0 if rate > 0 else
+                                                    -1.0 if rate < 0 else 0.0)
+            values["tip_acceleration"] = float(_torque_link_outputs(
+                system, settings, row, np.array([u]), friction,
+                np.array([bool(stuck)]))["tip_acceleration"][0])
         return values
 
     return measure
+
+
+def _compiled_law(drive):
+    """The Feedback's controller as (outputs, r, A, B, C, D) if the compiled loop can run it
+    (a :class:`flm_exu.control.LinearController` on outputs linear in the state), else None."""
+    from .control import LinearController
+
+    controller = drive.controller
+    if (not isinstance(controller, LinearController)
+            or type(controller).__call__ is not LinearController.__call__
+            or "tip_acceleration" in controller.outputs):
+        return None
+    return controller.law()
 
 
 def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_free):
@@ -1475,9 +1574,25 @@ def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_f
     held, zero = np.zeros(len(knots) - 1), np.zeros(len(knots) - 1)
     k4, yt, y_new, y_try = np.zeros((4, m)), np.zeros(m), np.zeros(m), np.zeros(m)
     qdd, fd = np.zeros(nq), np.zeros(n)
-    measure = _feedback_measure(system, settings, drive.outputs)
     fstate = np.array([0.0, 0.0, 1.0])     # friction state (stick, slip sign, check) at rest
     y = np.zeros(m)
+    law = _compiled_law(drive)
+    if law is not None:
+        names, r, A, B, C, D = law
+        z = np.zeros(A.shape[0])           # the controller's reset state (Feedback at t = 0)
+        saturation = math.inf if drive.saturation is None else drive.saturation
+        filled, status, steps, events = _integrate_linear_feedback(
+            y, knots, bounds, out_index, first, last, h, *model, settings.max_events,
+            np.array([saturation, 1.0 if friction_free else 0.0]),
+            _measurement_rows(system, names), r, z, A, B, C, D, held, zero, Y, u, stuck,
+            friction, a0, Ys, us, ss, fs, a0s, index, k4, yt, qdd, fd, y_new, y_try, fstate,
+            np.zeros(len(names)), np.zeros(A.shape[0]))
+        drive.controller.set_state(z)      # where the Python loop would have left it
+        if status == 3:
+            status = 1                     # a non-finite torque: the state diverged
+        return (Y[:filled], u[:filled], stuck[:filled], friction[:filled], a0[:filled],
+                status, steps, events, (knots, out_index, held, zero))
+    measure = _feedback_measure(system, settings, drive.outputs)
     filled, status, steps, events = 1, 0, 0, 0
     u_prev, stuck_prev = 0.0, False
     evaluate = drive.evaluate

@@ -632,6 +632,23 @@ class LinearController:
         """State back to zero (the start of a run)."""
         self._z = np.zeros(self._A.shape[0])
 
+    def law(self) -> tuple:
+        """(outputs, setpoint r, A, B, C, D) as float arrays (C and D as vectors): the data
+        a model needs to run this controller in its own compiled loop (the ``amm`` model
+        does; the result is the same as calling the controller at every sample)."""
+        return (self.outputs, self._r, np.ascontiguousarray(self._A),
+                np.ascontiguousarray(self._B.reshape(self._A.shape[0], len(self.outputs))),
+                np.ascontiguousarray(self._C), np.ascontiguousarray(self._D))
+
+    def set_state(self, z) -> None:
+        """Set the controller's state z [its own units] (a model that ran :meth:`law` in its
+        own loop leaves the state where the calls would have left it)."""
+        z = np.array(z, dtype=float)
+        if z.shape != self._z.shape:
+            raise ValueError(f"LinearController.set_state: state of shape {z.shape}, expected "
+                             f"{self._z.shape}")
+        self._z = z
+
     def __call__(self, t: float, y) -> float:
         e = np.array([y[n] for n in self.outputs]) - self._r
         u = float(self._C @ self._z + self._D @ e)

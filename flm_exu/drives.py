@@ -312,7 +312,9 @@ class Feedback(TorqueDrive):
         an integrator). A controller with a ``reset()`` method (e.g.
         :class:`flm_exu.control.LinearController`) is reset at the first sample, t = 0, so
         one Feedback can drive several runs; any other stateful controller must be made anew
-        for each run.
+        for each run. The ``amm`` model runs a LinearController (not a subclass that
+        overrides its call) in its compiled loop, with the same result and end state, at
+        the cost of a plain torque; a Python controller costs a call per sample.
     outputs : tuple of str
         The outputs the controller reads, each one of :data:`OUTPUTS`, no repeats.
     sample_time : float

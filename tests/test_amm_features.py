@@ -268,6 +268,77 @@ def test_feedback_with_friction_stops_within_the_dead_band(full):
     assert abs(r.hub_angle[-1] - 0.5) <= p.friction_torque / 1.6 * (1 + 1e-6)
 
 
+@pytest.mark.parametrize("case", ["pd", "observer with friction", "saturated with spring"])
+def test_linear_controller_runs_compiled_exactly_as_its_python_call(table1, full, case):
+    """A LinearController runs in the AMM's compiled sample loop (issue 12's speed target:
+    the Python call costs ~8 x the RK4 work between two samples). The loop must be the same
+    sampled law: the same run with the controller hidden behind a plain Python callable (the
+    generic path, one call a sample) gives the same history to round-off, and leaves the
+    controller in the same state. Cases: a static PD; a dynamic (stateful) observer-based
+    law on hub angle and tip deflection with stick/slip friction; a saturated PD with the
+    joint spring, on endpoint and root strain (all outputs linear in the state)."""
+    import control as ct
+
+    from flm_exu import Feedback
+    from flm_exu.control import LinearController
+
+    T = 1e-3
+    if case == "pd":
+        p, law = table1, LinearController(
+            ct.ss([], [], [], [[-1.6, -0.35]], inputs=["hub_angle", "hub_rate"]), T,
+            setpoint={"hub_angle": 0.5})
+        saturation = None
+    elif case == "observer with friction":
+        # PI on the hub angle (one state: z_{k+1} = z_k + T e_k) plus tip feedback
+        ki, kp, kt = 0.5, 1.6, 5.0
+        K = ct.ss([[1.0]], [[T, 0.0]], [[-ki]], [[-kp, -kt]], dt=T,
+                  inputs=["hub_angle", "tip_deflection"])
+        p, law, saturation = full.replace(joint_stiffness=None), LinearController(
+            K, T, setpoint={"hub_angle": 0.3}), None
+    else:
+        p, law = full.replace(friction_torque=0.0), LinearController(
+            ct.ss([], [], [], [[-2.0, 5.0]], inputs=["endpoint", "root_strain"]), T,
+            setpoint={"endpoint": 0.4})
+        saturation = 0.05
+    outputs = law.outputs
+    compiled = simulate("amm", p, law.feedback(saturation=saturation), 1.5)
+    state_compiled = np.array(law._z)
+    law.reset()                              # a plain callable is not reset by Feedback
+    python = simulate("amm", p, Feedback(lambda t, y: law(t, y), outputs=outputs,
+                                         sample_time=T, saturation=saturation), 1.5)
+    assert compiled.success and python.success, (compiled.message, python.message)
+    scale = np.max(np.abs(python.hub_angle))
+    assert scale > 0.05                                   # it moved
+    assert np.max(np.abs(compiled.hub_angle - python.hub_angle)) <= 1e-12 * scale
+    assert np.max(np.abs(compiled.hub_torque - python.hub_torque)) <= 1e-12 * np.max(
+        np.abs(python.hub_torque))
+    assert np.allclose(law._z, state_compiled, rtol=0, atol=1e-12)
+    if saturation is not None:                            # and the limit acts
+        free = simulate("amm", p, law.feedback(), 1.5)
+        n = len(free.t)
+        assert np.max(np.abs(free.hub_angle - compiled.hub_angle[:n])) > 1e-3 * scale
+
+
+def test_a_subclassed_linear_controller_keeps_its_own_call(table1):
+    """A LinearController subclass that changes __call__ must run its own call, not the
+    compiled law of its matrices."""
+    import control as ct
+
+    from flm_exu.control import LinearController
+
+    class Offset(LinearController):
+        def __call__(self, t, y):
+            return super().__call__(t, y) + 0.01
+
+    def make(cls):
+        return cls(ct.ss([], [], [], [[-1.6, -0.35]], inputs=["hub_angle", "hub_rate"]), 1e-3)
+    plain = simulate("amm", table1, make(LinearController).feedback(), 1.0)
+    offset = simulate("amm", table1, make(Offset).feedback(), 1.0)
+    # the constant offset torque 0.01 N m moves the PD's rest angle to 0.01 / 1.6 rad
+    assert abs(plain.hub_angle[-1]) < 1e-6
+    assert abs(offset.hub_angle[-1] - 0.01 / 1.6) < 0.1 * 0.01 / 1.6
+
+
 @pytest.mark.parametrize("joint", ["rigid", "spring"])
 def test_feedback_matches_the_linear_closed_loop_at_small_amplitude(table1, full, joint):
     """The plant of flm_exu.control.linearize('amm'), discretised with a zero-order hold at
