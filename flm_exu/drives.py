@@ -105,7 +105,15 @@ class Drive(ABC):
 
     def to_dict(self) -> dict[str, Any]:
         """Type name and parameters, for result metadata and cache keys."""
-        return {"type": type(self).__name__, **asdict(self)}  # type: ignore[call-overload]
+        values = {f.name: getattr(self, f.name) for f in fields(self)}  # type: ignore[arg-type]
+        if any(not isinstance(v, _PLAIN) for v in values.values()):
+            values = asdict(self)      # type: ignore[call-overload]  (nested: deep copies)
+        return {"type": type(self).__name__, **values}
+
+
+#: field values to_dict can return as they are (immutable; ``asdict`` would copy them
+#: recursively, at ~60 µs a call: a tenth of a paper-case AMM run)
+_PLAIN = (int, float, str, bool, type(None))
 
 
 class TorqueDrive(Drive):

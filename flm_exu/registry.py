@@ -145,10 +145,18 @@ def _gib(n: float) -> str:
     return f"{n / 2**30:.3g} GiB" if n >= 2**28 else f"{n / 2**20:.3g} MiB"
 
 
+#: planned arrays up to this size [bytes] are not checked against the available memory
+#: (unless $FLM_EXU_MAX_MEMORY is set): the check guards against runs that would exhaust the
+#: machine, and a run this small cannot
+_NEVER_REFUSED = 32 * 2**20
+
+
 def check_memory(module, params, drive, t_end, settings) -> int | None:
     """Refuse a run whose planned arrays exceed :func:`memory_limit`, before it starts.
 
-    Uses the model module's ``memory_estimate(params, drive, t_end, settings) -> int``
+    Estimates up to 32 MiB pass without reading the available memory (unless
+    ``$FLM_EXU_MAX_MEMORY`` is set). Uses the model module's
+    ``memory_estimate(params, drive, t_end, settings) -> int``
     [bytes] if it has one (a module without it is not checked).
 
     Returns
@@ -165,6 +173,8 @@ def check_memory(module, params, drive, t_end, settings) -> int | None:
     if estimate_fn is None:
         return None
     estimate = int(estimate_fn(params, drive, t_end, settings))
+    if estimate <= _NEVER_REFUSED and not os.environ.get(MEMORY_ENV, "").strip():
+        return estimate        # not worth reading /proc/meminfo (~40 µs, 10 % of an AMM run)
     limit = memory_limit()
     if limit is not None and estimate > limit:
         source = f"set by ${MEMORY_ENV}" if os.environ.get(MEMORY_ENV, "").strip() \
