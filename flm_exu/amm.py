@@ -1478,11 +1478,11 @@ def _torque_drive_result(system, settings, drive, t_end, grid, h):
                                       * Y[:, nq]) - system.rotor_inertia * a0)
         joint = np.zeros(len(t))
     message = _status_message(status, settings, stats, detail)
-    outputs = _torque_link_outputs(system, settings, Y, u, friction, stuck)
+    link, outputs = _torque_link_histories(system, settings, Y, u, friction, stuck)
     result = _assemble(system, drive, t, Y[:, :nq], Y[:, nq:2 * nq], Y[:, 2 * nq],
                        Y[:, 2 * nq + 1], hub_torque, joint, h_idx, status == 0, message,
-                       stats, extra={"friction_torque": friction, "stuck": stuck.astype(float)},
-                       outputs=outputs)
+                       stats, {"friction_torque": friction, "stuck": stuck.astype(float)},
+                       link, outputs)
     if drive.feedback:
         result._replay_grid = replay      # the held torques, for the stiffening companion
     return result
@@ -1524,9 +1524,9 @@ def _feedback_measure(system: AMMSystem, settings: AMMSettings, names: tuple):
                 rate = y[nq]
                 friction[0] = -p.friction_torque * (1.0 if rate > 0 else
                                                     -1.0 if rate < 0 else 0.0)
-            values["tip_acceleration"] = float(_torque_link_outputs(
+            values["tip_acceleration"] = float(_torque_link_histories(
                 system, settings, row, np.array([u]), friction,
-                np.array([bool(stuck)]))["tip_acceleration"][0])
+                np.array([bool(stuck)]))[1]["tip_acceleration"][0])
         return values
 
     return measure
@@ -1718,10 +1718,9 @@ def _prescribed_result(system, settings, drive: PrescribedMotion, t_end, grid, h
     q = np.column_stack([theta, Y[:, :n]])
     qd = np.column_stack([rate, Y[:, n:2 * n]])
     message = _status_message(status, settings, stats, detail)
-    outputs = _link_outputs(system, settings, Y, 0, n, rate, accel)
+    link, outputs = _link_histories(system, settings, Y, 0, n, rate, theta, I0, accel=accel)
     return _assemble(system, drive, t, q, qd, Y[:, 2 * n], Y[:, 2 * n + 1], hub_torque,
-                     np.zeros(len(t)), 0, status == 0, message, stats, extra={},
-                     prescribed_inertia=I0, outputs=outputs)
+                     np.zeros(len(t)), 0, status == 0, message, stats, {}, link, outputs)
 
 
 def _status_message(status: int, settings: AMMSettings, stats: dict, detail: str) -> str:
@@ -1733,11 +1732,6 @@ def _status_message(status: int, settings: AMMSettings, stats: dict, detail: str
     # the advice is added by simulate, which knows the whole run
     return (f"integration failed (non-finite state{': ' + detail if detail else ''}): the "
             f"state diverged after the last sample returned")
-
-
-def _quadratic(x: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """xₜᵀ A xₜ for every row t of x (3x faster than a three-operand einsum)."""
-    return np.einsum("ti,ti->t", x @ a, x)
 
 
 def _output_map(system: AMMSystem, n_stations: int, width: int, d: int, dv: int
@@ -1772,88 +1766,136 @@ def _output_map(system: AMMSystem, n_stations: int, width: int, d: int, dv: int
     return memo[key]
 
 
-def _link_outputs(system: AMMSystem, settings: AMMSettings, Y: np.ndarray, d: int, dv: int,
-                  rate: np.ndarray, hub_accel) -> dict:
-    """The link's shape and sensors (issue 11) at the stored states Y, vectorised.
+@njit(cache=True)
+def _row_histories(R, delta, delta_d, rate, theta, hub_terms, stuck, free_hub, accel, n, I0,
+                   inertia, g_tip, L, mass, stiffness, coupling, kinetic, strain, tip_acc,
+                   tip_position):
+    """Row by row, from R = Y @ W (:func:`_output_map`) and the link coordinates: θ̈ into
+    ``accel`` if ``free_hub`` (else ``accel`` is the prescribed θ̈), the kinetic energy of
+    the hub side and link, the strain energy, the tip's normal acceleration and position.
 
-    ``deflection`` = δ · vᵢ(stations); ``root_strain`` = (thickness/2) Σ δᵢ vᵢ''(0), + in
-    tension on the trailing − surface (v'' > 0 stretches y = −h/2); ``tip_acceleration``
-    along the deformed normal at the tip (:func:`flm_exu.control.tip_normal_acceleration`),
-    with θ̈ and δ̈ from the equations at the stored states. ``hub_accel``: θ̈ of a prescribed
-    motion, or a callable (R, schur_terms) -> θ̈ for a torque drive (the hub is free).
+    Torque drive: θ̈ = (−2θ̇ δ̇·M̃δ − θ̇² (M̃δ)·g − l·g + hub_terms) / (I₀ − bᵀg + δ·M̃δ), the
+    block elimination of ``_accel`` (hub_terms: the joint spring's or the drive's torque on
+    the hub; 0 where ``stuck``). One compiled pass replaces ~40 array operations (a third of
+    the paper case's run time).
     """
-    from .control import tip_normal_acceleration
+    for t in range(R.shape[0]):
+        dmd = 0.0
+        dvd = 0.0
+        for i in range(n):
+            dmd += delta[t, i] * R[t, i]
+            dvd += delta_d[t, i] * R[t, i]
+        td = rate[t]
+        rate2 = td * td
+        if free_hub:
+            if stuck[t]:
+                accel[t] = 0.0
+            else:
+                accel[t] = (-2.0 * td * dvd - (rate2 * R[t, n] + R[t, n + 1]) + hub_terms[t]) \
+                    / (I0 + dmd)
+        tdd = accel[t]
+        v, vd, psi = R[t, n + 4], R[t, n + 5], R[t, n + 6]
+        vdd = rate2 * R[t, n + 2] + R[t, n + 3] - tdd * g_tip
+        # flm_exu.control.tip_normal_acceleration's formula, row by row
+        tip_acc[t] = ((vdd + tdd * L - rate2 * v) * math.cos(psi)
+                      + (tdd * v + 2.0 * td * vd + rate2 * L) * math.sin(psi))
+        cross = 0.0
+        vmv = 0.0
+        dkd = 0.0
+        for i in range(n):
+            cross += delta_d[t, i] * coupling[i]
+            mi = 0.0
+            ki = 0.0
+            for j in range(n):
+                mi += mass[i, j] * delta_d[t, j]
+                ki += stiffness[i, j] * delta[t, j]
+            vmv += delta_d[t, i] * mi
+            dkd += delta[t, i] * ki
+        kinetic[t] = 0.5 * (inertia + dmd) * rate2 + td * cross + 0.5 * vmv
+        strain[t] = 0.5 * dkd
+        c, s = math.cos(theta[t]), math.sin(theta[t])
+        tip_position[t, 0] = L * c - v * s
+        tip_position[t, 1] = L * s + v * c
 
+
+def _link_histories(system: AMMSystem, settings: AMMSettings, Y: np.ndarray, d: int, dv: int,
+                    rate: np.ndarray, theta: np.ndarray, inertia: float, accel=None,
+                    hub_terms=None, stuck=None) -> tuple[dict, dict]:
+    """The link's histories at the stored states Y (δ in columns d:d+n, δ̇ in dv:dv+n):
+    (energies and tip: ``kinetic`` of hub side and link, ``strain``, ``tip``,
+    ``tip_position``, ``accel`` θ̈; the shape and sensors of issue 11: ``stations``,
+    ``deflection`` = δ · vᵢ(stations), ``root_strain`` = (thickness/2) Σ δᵢ vᵢ''(0), + in
+    tension on the trailing − surface (v'' > 0 stretches y = −h/2), ``tip_acceleration``
+    along the deformed normal at the tip (:func:`flm_exu.control.tip_normal_acceleration`)).
+
+    ``accel``: θ̈ of a prescribed motion; None for a torque drive, whose θ̈ follows from the
+    equations with ``hub_terms`` (the torque on the hub besides the link's) and ``stuck``.
+    """
     Mc, _, _, _, g, _, c = system.kernel_arrays
     n = Mc.shape[0]
+    rows = len(Y)
     R = Y @ _output_map(system, settings.n_stations, Y.shape[1], d, dv)
-    rate2 = rate * rate
-    theta_dd = hub_accel(R, rate2) if callable(hub_accel) else hub_accel
-    tip_dd = rate2 * R[:, n + 2] + R[:, n + 3] - theta_dd * float(g @ system.tip_value)
+    free_hub = accel is None
+    accel = np.zeros(rows) if free_hub else np.ascontiguousarray(accel, dtype=float)
+    if hub_terms is None:
+        hub_terms = np.zeros(rows)
+    if stuck is None:
+        stuck = np.zeros(rows, dtype=bool)
+    kinetic, strain, tip_acc = np.zeros(rows), np.zeros(rows), np.zeros(rows)
+    tip_position = np.zeros((rows, 2))
+    _row_histories(R, Y[:, d:d + n], Y[:, dv:dv + n], np.ascontiguousarray(rate, dtype=float),
+                   np.ascontiguousarray(theta, dtype=float), np.ascontiguousarray(hub_terms),
+                   np.ascontiguousarray(stuck), free_hub, accel, n, float(c[0] - c[7]),
+                   float(inertia), float(g @ system.tip_value), system.params.length,
+                   system.mass, system.stiffness, system.coupling, kinetic, strain, tip_acc,
+                   tip_position)
     stations, _ = system.station_shapes(settings.n_stations)
-    return {
-        "stations": stations,
-        "deflection": R[:, n + 8:],
-        "root_strain": R[:, n + 7],
-        "tip_acceleration": tip_normal_acceleration(
-            system.params.length, rate, theta_dd, R[:, n + 4], R[:, n + 5], tip_dd,
-            R[:, n + 6]),
-    }
+    link = {"kinetic": kinetic, "strain": strain, "tip": R[:, n + 4],
+            "tip_position": tip_position, "accel": accel}
+    outputs = {"stations": stations, "deflection": R[:, n + 8:], "root_strain": R[:, n + 7],
+               "tip_acceleration": tip_acc}
+    return link, outputs
 
 
-def _torque_link_outputs(system, settings, Y, u, friction, stuck) -> dict:
-    """:func:`_link_outputs` of a torque drive: θ̈ from ``_accel``'s equations at the
-    stored states (block elimination of [[m(δ), bᵀ], [b, M]], the input ``u`` and the
-    ``friction`` torque as the run had them, θ̈ = 0 where a rigid-joint rotor ``stuck``)."""
-    Mc, _, _, _, _, _, c = system.kernel_arrays
-    I0, Ks, G, cb, bg = c[0], c[2], c[3], c[4], c[7]
-    n = Mc.shape[0]
+def _torque_link_histories(system, settings, Y, u, friction, stuck) -> tuple[dict, dict]:
+    """:func:`_link_histories` of a torque drive: θ̈ from ``_accel``'s equations at the
+    stored states, the input ``u`` and the ``friction`` torque as the run had them, θ̈ = 0
+    where a rigid-joint rotor is ``stuck``."""
+    c = system.kernel_arrays[6]
+    Ks, G, cb = c[2], c[3], c[4]
+    n = system.mass.shape[0]
     h = 1 if system.has_rotor else 0
     nq = h + 1 + n
-    delta, delta_d = Y[:, h + 1:nq], Y[:, nq + h + 1:2 * nq]
-
-    def hub_accel(R, rate2):
-        a = R[:, :n]
-        schur = (I0 - bg) + np.einsum("ti,ti->t", delta, a)
-        force = -2.0 * Y[:, nq + h] * np.einsum("ti,ti->t", delta_d, a) \
-            - (rate2 * R[:, n] + R[:, n + 1])
-        if h == 1:
-            return (force + Ks * (Y[:, 0] - Y[:, 1])) / schur
-        theta_dd = (force + G * (u - cb * G * Y[:, nq] + friction)) / schur
-        return np.where(stuck, 0.0, theta_dd) if stuck.any() else theta_dd
-
-    return _link_outputs(system, settings, Y, h + 1, nq + h + 1, Y[:, nq + h], hub_accel)
+    if h == 1:
+        hub_terms, stuck = Ks * (Y[:, 0] - Y[:, 1]), None
+    else:
+        hub_terms = G * (u - cb * G * Y[:, nq] + friction)
+    return _link_histories(system, settings, Y, h + 1, nq + h + 1, Y[:, nq + h], Y[:, h],
+                           system.hub_side_inertia, hub_terms=hub_terms, stuck=stuck)
 
 
 def _assemble(system, drive, t, q, qd, dissipated, input_work, hub_torque, joint, h_idx,
-              success, message, stats, extra, prescribed_inertia=None, outputs=None):
-    """SimulationResult from coordinates (h_idx: index of θ in q); ``outputs``: the link's
-    shape and sensors (:func:`_link_outputs`)."""
+              success, message, stats, extra, link, outputs):
+    """SimulationResult from coordinates (h_idx: index of θ in q), the link's histories and
+    its shape and sensors (:func:`_link_histories`)."""
     p = system.params
     n = system.mass.shape[0]
-    delta, delta_d = q[:, h_idx + 1:], qd[:, h_idx + 1:]
     theta, theta_d = q[:, h_idx], qd[:, h_idx]
-    Mc = system.mass_centrifugal
-    inertia = (system.hub_side_inertia if prescribed_inertia is None else prescribed_inertia)
-    kinetic = 0.5 * (inertia + _quadratic(delta, Mc)) * theta_d**2 \
-        + theta_d * (delta_d @ system.coupling) + 0.5 * _quadratic(delta_d, system.mass)
-    if system.has_rotor and prescribed_inertia is None:
-        kinetic += 0.5 * system.rotor_inertia * qd[:, 0] ** 2
+    kinetic = link["kinetic"]
+    if system.has_rotor and h_idx == 1:
+        kinetic = kinetic + 0.5 * system.rotor_inertia * qd[:, 0] ** 2
         rotor = p.gear_ratio * q[:, 0]
     else:
         rotor = p.gear_ratio * theta
-    strain = 0.5 * _quadratic(delta, system.stiffness)
-    tip = delta @ system.tip_value
-    c, s = np.cos(theta), np.sin(theta)
-    tip_position = np.column_stack([p.length * c - tip * s, p.length * s + tip * c])
-    energy = EnergyRecord(kinetic=kinetic, strain=strain, joint=joint, dissipated=dissipated,
-                          input_work=input_work)
-    extra = dict(extra, modal_coordinates=delta.reshape(len(t), n))
+    energy = EnergyRecord(kinetic=kinetic, strain=link["strain"], joint=joint,
+                          dissipated=dissipated, input_work=input_work)
+    extra = dict(extra, modal_coordinates=q[:, h_idx + 1:].reshape(len(t), n))
     return SimulationResult(model="amm", t=t, hub_angle=theta, hub_rate=theta_d,
-                            rotor_angle=rotor, tip_deflection=tip, tip_position=tip_position,
-                            hub_torque=hub_torque, energy=energy, success=success,
-                            message=message, params=p, settings=system.settings,
-                            drive=drive.to_dict(), stats=stats, extra=extra, **(outputs or {}))
+                            rotor_angle=rotor, tip_deflection=link["tip"],
+                            tip_position=link["tip_position"], hub_torque=hub_torque,
+                            energy=energy, success=success, message=message, params=p,
+                            settings=system.settings, drive=drive.to_dict(), stats=stats,
+                            extra=extra, **outputs)
 
 
 def _clamped_omega_lower_bound(p: LinkParams) -> float:
