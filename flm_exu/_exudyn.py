@@ -55,11 +55,10 @@ Sensors are written every step (``solution.sensors.writePeriod = dt``; Exudyn's 
 friction and bearing, is integrated as Σ ½(F_k + F_{k+1})(q_{k+1} − q_k): the trapezoidal rule
 (Newmark γ = ½, β = ¼) satisfies exactly this discrete energy balance, so with it the residual
 of the energy balance measures the Newton tolerance and the nonlinear terms only. The friction
-torque in that sum is not the friction connector's ``Force`` output (measured: that output is
-evaluated after the stick/slip data update and differs from the force the step was solved with
-by up to 2 G T_f at a switch, which left 3e-3 of the input work unbalanced) but the one the rotor's
-own equation gives, G u − F_b + (spring or tie torque) − J φ̈; with it the paper case with all
-losses balances to 3e-6. Generalized-α
+torque in that sum is the one the rotor's own equation gives, G u − F_b + (spring or tie
+torque) − J φ̈: the torque the step was solved with (stick's holding torque, or slip's ±G T_f,
+whichever the accepted solve used), also across a stick/slip switch, where the friction
+state already holds the next step's value. Generalized-α
 with ρ∞ < 1 adds numerical dissipation in the high modes that no sensor sees; it shows up in
 the residual.
 
@@ -85,8 +84,8 @@ import numpy as np
 
 import exudyn as exu
 from exudyn.itemInterface import (CoordinateConstraint, CoordinateSpringDamper,
-                                  CoordinateSpringDamperExt, LoadCoordinate, MarkerBodyPosition,
-                                  MarkerNodeCoordinate, Node1D, NodeGenericData, NodePointGround,
+                                  LoadCoordinate, MarkerBodyPosition,
+                                  MarkerNodeCoordinate, Node1D, NodePointGround,
                                   ObjectGround, ObjectRotationalMass1D, SensorLoad, SensorNode,
                                   SensorObject, SensorUserFunction)
 
@@ -208,8 +207,8 @@ class DriveParts:
     rotor_node : int or None
         ``Node1D`` of the rotor (joint spring only).
     spring, friction, bearing, load, constraint : int or None
-        Object / load numbers of the joint spring, friction connector, bearing damper, torque
-        load and prescribed-motion constraint (None when absent).
+        Object / load numbers of the joint spring, friction's stick constraint, bearing
+        damper, torque load and prescribed-motion constraint (None when absent).
     sensors : dict
         Sensor numbers by name: ``hub`` (coordinates), ``hub_t`` (velocities), ``hub_tt``
         (accelerations), ``rotor``, ``rotor_t``, ``spring``, ``friction``, ``bearing``, ``load``,
@@ -219,6 +218,9 @@ class DriveParts:
     pre_step : callable or None
         The installed ``preStepUserFunction`` (``pre_step(mbs, t) -> True``). A model that needs
         its own pre-step function must call this one from it.
+    post_newton : callable or None
+        The installed ``postNewtonUserFunction`` (Coulomb friction's stick/slip switch,
+        ``post_newton(mbs, t) -> [error, -1]``); a model that needs its own must call it.
     keep_alive : list
         User functions referenced by the system (must outlive it).
     errors : list
@@ -244,6 +246,7 @@ class DriveParts:
     sensors: dict = field(default_factory=dict)
     dt: float = 0.0
     pre_step: Callable | None = None
+    post_newton: Callable | None = None
     keep_alive: list = field(default_factory=list)
     errors: list = field(default_factory=list)
 
@@ -378,7 +381,7 @@ class _TorqueSamples:
 
 
 def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: LinkParams,
-              drive: Drive | None, dt: float, *, stick_deflection: float = 1e-5,
+              drive: Drive | None, dt: float, *,
               linear: bool = False, torque_sampling: str = "grid",
               readers: dict[str, Callable] | None = None,
               owner: str = "the model", plant: bool = False) -> DriveParts:
@@ -402,10 +405,6 @@ def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: L
         (hub follows θ(t)), or None for no input.
     dt : float
         Time step [s]; the torque is sampled at k·dt (see the module docstring).
-    stick_deflection : float
-        Bristle deflection of the friction model at full friction torque [rad at the gearbox
-        output], > 0: sticking stiffness k = G T_f / stick_deflection, sticking damping
-        2 √(k J) with J the inertia of the drive coordinate's body.
     linear : bool
         Leave out friction, bearing damping and the input (for linearised eigenfrequencies:
         undamped, slip-free rest).
@@ -464,7 +463,7 @@ def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: L
     if params.bearing_damping > 0:
         _add_bearing(mbs, ground, parts)
     if params.friction_torque > 0:
-        _add_friction(mbs, ground, parts, stick_deflection)
+        _add_friction(mbs, ground, parts)
     if drive.feedback:
         _add_feedback_torque(mbs, parts, drive, float(dt), readers or {}, owner)
     elif torque_sampling == "exact":
@@ -555,24 +554,95 @@ def _add_bearing(mbs, ground: Ground, parts: DriveParts) -> None:
     parts.sensors["bearing"] = _sensor(mbs, SensorObject, parts.bearing, OV.Force)
 
 
-def _add_friction(mbs, ground: Ground, parts: DriveParts, stick_deflection: float) -> None:
-    """Coulomb friction G T_f with stiction at the drive coordinate: Exudyn's bristle model
-    (``CoordinateSpringDamperExt``, stick/slip switched in PostNewton)."""
-    if not stick_deflection > 0:
-        raise ValueError(f"stick_deflection = {stick_deflection!r} is out of range: valid "
-                         f"range is (0, inf) rad")
+#: discontinuous error returned by the friction's PostNewton function after a switch: above
+#: every iteration tolerance the models set (1e-4 of the friction force, or 1e-6)
+_SWITCHED = 1.0
+
+
+class _CoulombFriction:
+    """Coulomb friction with exact stiction at the drive coordinate, switched in PostNewton.
+
+    Stick: a velocity-level ``CoordinateConstraint`` holds the drive coordinate's rate at
+    zero; its force is the holding torque F_f. Slip in direction σ = ±1: the constraint is
+    off and a ``LoadCoordinate`` applies the Coulomb torque −σ f_c (f_c = G T_f). After each
+    Newton solve of a step (Exudyn's PostNewton loop, the step is re-solved while the error
+    exceeds the tolerance) the state is checked at the step's end:
+
+    - stick with |F_f| > f_c: slip in the direction of F_f (against the holding torque);
+    - slip σ with σ φ̇ < 0 (the rate reversed within the step): stick.
+
+    A state already tried in the step is not tried again: a rotor that cannot decide between
+    slip and stick within the step is held (it sticks, whatever the holding torque).
+
+    Why not Exudyn's bristle model (``CoordinateSpringDamperExt``): measured on random
+    friction runs, its switching generated energy where the step does not resolve the
+    bristle (√(k/J) dt up to 30) or the rotor on the joint spring: after a reversal it
+    re-sticks with the bristle preloaded to the old slip force, and at breakaway it slips
+    in the direction of the (near-zero, noisy) rate rather than against the holding torque.
+    The friction work then went negative (down to −4 times the input work) and ρ∞ = 0.8
+    dissipated part of that energy numerically: energy residuals up to 3 of the input work.
+    Here, with the trapezoidal rule, a step's friction work ½(F_k + F_{k+1})(φ_{k+1} − φ_k) is
+    ≥ 0 whenever the accepted state obeys the rules: slip moves along σ at both ends against
+    f_c; stick holds φ̇ = 0; a breakaway step starts at rest with |F_k| ≤ f_c; a stop step
+    starts in slip along σ. Only a held cycle can break it (measured: the friction work never
+    went below zero on 600 random runs, residual ≤ 3e-4 of the input work with ρ∞ = 1;
+    tests/test_ancf_features.py).
+    """
+
+    def __init__(self, parts: DriveParts, f_c: float, constraint: int, load: int):
+        self.node, self.coordinate = parts.drive_node, parts.drive_coordinate
+        self.f_c, self.constraint, self.load = float(f_c), constraint, load
+        self.mode = 0            # 0: stick; ±1: slip direction σ
+        self.t = None            # end time of the step being solved
+        self.tried: set[int] = set()
+
+    def _set(self, mbs, mode: int) -> None:
+        if (mode == 0) != (self.mode == 0):
+            mbs.SetObjectParameter(self.constraint, "activeConnector", mode == 0)
+        mbs.SetLoadParameter(self.load, "load", -mode * self.f_c)
+        self.mode = mode
+
+    def __call__(self, mbs, t):
+        if t != self.t:          # a new step (every PostNewton call of a step has its t)
+            self.t, self.tried = t, {self.mode}
+        if self.mode == 0:
+            # holding torque F_f in J φ'' = ... − F_f: the constraint's force output is the
+            # force on its first marker (ground), the drive gets its negative
+            hold = float(np.atleast_1d(mbs.GetObjectOutput(self.constraint, OV.Force))[0])
+            if abs(hold) <= self.f_c * (1.0 + 1e-12):
+                return [0.0, -1.0]
+            new = 1 if hold > 0 else -1
+        else:
+            rate = float(np.atleast_1d(
+                mbs.GetNodeOutput(self.node, OV.Coordinates_t))[self.coordinate])
+            if self.mode * rate >= 0:
+                return [0.0, -1.0]
+            new = 0
+        if new in self.tried:
+            # a cycle (no state is consistent at the step's end, e.g. a rotor at the
+            # breakaway threshold): hold the rotor, which does no work on a rotor at rest
+            if self.mode == 0:
+                return [0.0, -1.0]
+            new = 0
+            self.tried.update((-1, 1))
+        self.tried.add(new)
+        self._set(mbs, new)
+        return [max(_SWITCHED, self.f_c), -1.0]
+
+
+def _add_friction(mbs, ground: Ground, parts: DriveParts) -> None:
+    """Coulomb friction G T_f with stiction (breakaway torque = Coulomb torque) at the drive
+    coordinate: :class:`_CoulombFriction` (exact stick, switched in PostNewton)."""
     f_c = parts.params.gear_ratio * parts.params.friction_torque
-    k_st = f_c / stick_deflection
-    data = mbs.AddNode(NodeGenericData(numberOfDataCoordinates=3,
-                                       initialCoordinates=[0.0, 0.0, 0.0]))
-    # bristle model (frictionProportionalZone = 0): stick/slip switched in PostNewton;
-    # the stiction (breakaway) torque equals the Coulomb torque (staticFrictionOffset 0)
-    parts.friction = mbs.AddObject(CoordinateSpringDamperExt(
-        markerNumbers=[ground.coordinate_marker, parts.drive_marker], nodeNumber=data,
-        dynamicFrictionForce=f_c, staticFrictionOffsetForce=0.0,
-        stickingStiffness=k_st, stickingDamping=2.0 * math.sqrt(k_st * parts.drive_inertia),
-        frictionProportionalZone=0.0))
-    parts.sensors["friction"] = _sensor(mbs, SensorObject, parts.friction, OV.Force)
+    parts.friction = mbs.AddObject(CoordinateConstraint(
+        markerNumbers=[ground.coordinate_marker, parts.drive_marker], velocityLevel=True,
+        activeConnector=True))
+    load = mbs.AddLoad(LoadCoordinate(markerNumber=parts.drive_marker, load=0.0))
+    parts.sensors["friction"] = mbs.AddSensor(SensorLoad(loadNumber=load, storeInternal=True))
+    friction = _CoulombFriction(parts, f_c, parts.friction, load)
+    parts.post_newton = friction
+    parts.keep_alive.append(friction)
+    mbs.SetPostNewtonUserFunction(friction)
 
 
 def _add_exact_torque(mbs, parts: DriveParts, drive: TorqueDrive) -> None:
@@ -1120,10 +1190,10 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
     bear = sensor_data(mbs, S["bearing"], 0, n_rows) if "bearing" in S else zero
     fric = zero
     if "friction" in S:
-        # The connector's Force output is evaluated after its stick/slip data were updated,
-        # so at a switch it is not the force the step was solved with (measured: up to 2 G T_f
-        # off, energy residual 3e-3 of the input work). The rotor's own equation gives the
-        # force the integrator applied: J phi'' = G u - F_f - F_b + (spring or tie torque).
+        # The friction state is switched after the solve (PostNewton), so at a switch the
+        # stick constraint's force / the slip load hold the next step's values, not the force
+        # the step was solved with. The rotor's own equation gives the force the integrator
+        # applied: J phi'' = G u - F_f - F_b + (spring or tie torque).
         load = sensor_data(mbs, S["load"], 0, n_rows)
         if parts.rotor_node is not None:
             acc = sensor_data(mbs, S["rotor_tt"], 0, n_rows)

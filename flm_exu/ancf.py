@@ -54,7 +54,7 @@ part recorded before the failure.
 
 Speed (``benchmarks/bench_ancf.py``): paper case at the defaults about 14 times real time on
 one core; the cost grows about linearly with the number of elements. The defaults (issue 10:
-ρ∞ = 1 for a friction-free torque drive, 0.8 with friction or a prescribed motion; the cable's
+ρ∞ = 1 for a torque drive, 0.8 for a prescribed motion; the cable's
 reduced integration, Newton tolerance 3e-3 of the force scale) solve 1.14–1.18 times faster
 than the previous ones (ρ∞ = 0.8, full integration, 1e-3) at equal or better accuracy against
 a converged run; the accuracy tables of :class:`ANCFSettings` were measured with the previous
@@ -156,14 +156,15 @@ class ANCFSettings:
         (energy-conserving: use it when the energy balance is the point).
     spectral_radius : float or None
         ρ∞ of generalized-α, 0 ≤ ρ∞ ≤ 1 (1: no numerical dissipation). None (default):
-        :meth:`resolved_spectral_radius`: 1.0 for a torque drive without Coulomb friction,
-        0.8 with friction or a prescribed hub motion.
+        :meth:`resolved_spectral_radius`: 1.0 for a torque drive (with or without Coulomb
+        friction), 0.8 for a prescribed hub motion.
         Measured against a converged run (16 elements, dt 5e-5 s; ``benchmarks/bench_ancf.py``
         section 4): without friction ρ∞ = 1 is as fast as 0.8 and as accurate or more (tip
         error damped 3.3e-3 against 3.5e-3 of the peak, undamped 7.0e-2 against 7.4e-2) and
-        leaves a tenth of the energy residual (3e-6 against 3e-5); with stick/slip friction
-        ρ∞ = 0.8 damps the switches' high-frequency ringing (``paper_table1_full`` G = 3:
-        hub error 3.3e-4 against 6.2e-4 with ρ∞ = 1).
+        leaves a tenth of the energy residual (3e-6 against 3e-5). With stick/slip friction
+        ρ∞ = 1 too: numerical damping of ρ∞ = 0.8 took up to 1.3 % of the input work out of
+        the balance (the stick's rate jumps excite the rotor's stiff modes; 300 random
+        friction runs, 4 elements, see tests/test_ancf_features.py), with ρ∞ = 1 at most 3e-4.
     relative_tolerance : float
         Newton relative tolerance, 0 < value ≤ 1e-2. The default 1e-8 costs ~8 % more Newton
         iterations than 1e-6, but 1e-6 let a stiff link (rigid limit, E × 1e6) converge to a
@@ -190,7 +191,9 @@ class ANCFSettings:
         frequency equation), 0 < value ≤ 1; None switches the check off (e.g. a rigid-limit run
         that does not mean to resolve the link's vibration).
     stick_deflection : float
-        Friction bristle deflection at the full friction torque [rad], > 0.
+        Not used (accepted, > 0, so that settings written before still load): it was the
+        bristle deflection of Exudyn's friction model, which friction no longer uses; the
+        stick is now exact (:class:`flm_exu._exudyn._CoulombFriction`).
     reduced_integration : bool
         The cable's ``useReducedOrderIntegration`` (default True): axial work on 4 Gauss
         points and bending on 2 instead of 5 and 3 (the energies follow the element's own
@@ -271,8 +274,8 @@ class ANCFSettings:
     def resolved_spectral_radius(self, params: LinkParams, drive: Drive | None = None
                                  ) -> float:
         """``spectral_radius``, or when None: 1.0 (no numerical dissipation) for a torque
-        drive on a friction-free link, 0.8 with Coulomb friction (``friction_torque > 0``) or
-        a prescribed hub motion (``drive.prescribed``).
+        drive (with or without Coulomb friction), 0.8 for a prescribed hub motion
+        (``drive.prescribed``).
 
         A prescribed motion is an index-3 constraint whose multiplier (the drive torque) is
         the integrator's least damped variable: with ρ∞ = 1 Kane's spin-up beam (8 m, 8
@@ -283,7 +286,7 @@ class ANCFSettings:
         """
         if self.spectral_radius is not None:
             return self.spectral_radius
-        if params.friction_torque > 0 or (drive is not None and drive.prescribed):
+        if drive is not None and drive.prescribed:
             return 0.8
         return 1.0
 
@@ -507,7 +510,7 @@ def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None,
     readers = (_feedback_readers(mbs, link, hub_node, p)
                if drive is not None and drive.feedback and not linear else None)
     parts = X.add_drive(mbs, ground, hub_node, 2, p, drive,
-                        settings.dt, stick_deflection=settings.stick_deflection, linear=linear,
+                        settings.dt, linear=linear,
                         torque_sampling=torque_sampling, readers=readers,
                         owner="ANCFSettings.dt", plant=plant)
     model = ANCFModel(SC=SC, mbs=mbs, ground=ground, hub_node=hub_node, hub_inertia=J_hub,
