@@ -657,6 +657,10 @@ class _Solid:
     positions: np.ndarray
     mesh_size: float
     timings: dict
+    #: the largest clamped eigensolution computed so far for each payload (mass, inertia):
+    #: (modes, eigenvalues) as :func:`_clamped_modes` returns them; a basis with fewer
+    #: in-plane modes takes its first ones instead of solving again
+    eigen: dict = field(default_factory=dict)
 
 
 #: solids meshed and imported in this process, by :func:`_solid_key` (most recent last);
@@ -720,16 +724,29 @@ def _mesh_and_import(params: LinkParams, settings: CMSSettings) -> _Solid:
 
     start = time.perf_counter()
     fem = FEMinterface()
-    fem.ImportMeshFromNGsolve(mesh, density=params.density, youngsModulus=params.youngs_modulus,
-                              poissonsRatio=settings.poisson_ratio,
-                              meshOrder=settings.element_order)
+    # one NGsolve thread: the assembly takes 0.1 s of CPU on one and 0.2-0.45 s on two
+    # (the TaskManager's threads wait busily), and the study's other core is busy anyway;
+    # no boundary node sets (a Python loop over every surface triangle per face, 0.2 s of
+    # the paper link's 0.5 s import, 0.7 s at h = 0.005 m): the faces are found by position
+    threads = ngs.GetNumThreads()
+    ngs.SetNumThreads(1)
+    try:
+        fem.ImportMeshFromNGsolve(mesh, density=params.density,
+                                  youngsModulus=params.youngs_modulus,
+                                  poissonsRatio=settings.poisson_ratio,
+                                  meshOrder=settings.element_order,
+                                  createBoundaryNodeSets=False)
+    finally:
+        ngs.SetNumThreads(threads)
+    positions = fem.GetNodePositionsAsArray()
+    # the nodes of the planes x = 0 and x = L, ascending (FEMinterface.GetNodesInPlane's
+    # test |(p - p0) . e_x| <= tol, without its Python loop over the nodes)
     tol = 1e-6 * length
-    root = np.array(fem.GetNodesInPlane([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], tolerance=tol))
-    tip = np.array(fem.GetNodesInPlane([length, 0.0, 0.0], [1.0, 0.0, 0.0], tolerance=tol))
+    root = np.flatnonzero(np.abs(positions[:, 0] - 0.0) <= tol)
+    tip = np.flatnonzero(np.abs(positions[:, 0] - length) <= tol)
     weights = np.asarray(fem.GetNodeWeightsFromSurfaceAreas(list(tip)), dtype=float)
     if len(root) < 3 or len(tip) < 3:  # pragma: no cover - netgen always meshes the faces
         raise RuntimeError(f"mesh has {len(root)} root and {len(tip)} tip nodes")
-    positions = fem.GetNodePositionsAsArray()
     timings["import"] = time.perf_counter() - start
     return _Solid(fem=fem, mass=fem.massMatrix.copy(), root=root, tip=tip, weights=weights,
                   positions=positions, mesh_size=mesh_size, timings=timings)
@@ -757,37 +774,75 @@ def _add_payload(solid: _Solid, params: LinkParams) -> None:
         fem.massMatrix = (sps.csr_matrix(fem.massMatrix) + added).tocsr()
 
 
-def _build_basis(params: LinkParams, settings: CMSSettings) -> tuple[Any, dict]:
-    """Mesh and import (or reuse this process's solid, :func:`_solid`), reduce (HCB) and
-    build the reduced body.
+#: seed of the eigensolver's start vector: ARPACK's own (v0=None) continues a random
+#: sequence across the calls of a process, so a basis would depend on what the process
+#: computed before (1e-8 … 5e-7 in the eigenvalues, measured); a fixed start vector makes it
+#: the same in every process (a study's worker and its parent)
+_EIGEN_SEED = 20261220
 
-    Returns the ``ObjectFFRFreducedOrderInterface`` and the model's extra arrays.
+
+def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``n_eig`` lowest fixed-interface (root face clamped) eigenmodes of the FE model.
+
+    What ``FEMinterface.ComputeHurtyCraigBamptonModes`` (RBE2, sparse, one boundary, its
+    rigid-body motion excluded) computes for this case: the eigenmodes of the interior
+    block, ``eigsh(Kii, n_eig, Mii, sigma=0)``, zero on the root DOFs (its static modes are
+    the 6 rigid-body modes and are left out). Here the interior block is factorised once
+    (Exudyn factorises it a second time for the empty set of static modes: 0.07 s of the
+    paper link's 0.45 s, 0.8 s of 2.6 s at h = 0.005 m) and the start vector is fixed
+    (:data:`_EIGEN_SEED`).
+
+    Returns
+    -------
+    modes : ndarray, shape (3 n_nodes, n_eig)
+        Mass-normalised mode vectors (x, y, z per node).
+    eigenvalues : ndarray
+        |ω²| [1/s²], ascending.
     """
-    from exudyn.FEM import HCBstaticModeSelection, ObjectFFRFreducedOrderInterface
+    import scipy.sparse.linalg as sla
 
-    solid = _solid(params, settings)
-    _add_payload(solid, params)
-    fem, root, tip, weights, positions = (solid.fem, solid.root, solid.tip, solid.weights,
-                                          solid.positions)
-    mesh_size = solid.mesh_size
-    reused = solid.timings["solid"] == "reused"
-    timings = {"mesh": 0.0 if reused else solid.timings["mesh"],
-               "import": 0.0 if reused else solid.timings["import"],
-               "solid": solid.timings["solid"]}
+    stiffness = fem.GetStiffnessMatrix(sparse=True)
+    mass = fem.GetMassMatrix(sparse=True)
+    n_dof = stiffness.shape[0]
+    clamped = (3 * np.asarray(root)[:, None] + np.arange(3)).ravel()
+    interior = np.delete(np.arange(n_dof), clamped)
+    k_ii = stiffness[interior, :][:, interior].tocsc()
+    m_ii = mass[interior, :][:, interior]
+    lu = sla.splu(k_ii)
+    inverse = sla.LinearOperator(k_ii.shape, matvec=lu.solve, dtype=float)
+    v0 = np.random.default_rng(_EIGEN_SEED).uniform(-1.0, 1.0, k_ii.shape[0])
+    values, vectors = sla.eigsh(A=k_ii, k=n_eig, M=m_ii, which="LM", sigma=0, mode="normal",
+                                OPinv=inverse, v0=v0)
+    order = np.argsort(values, kind="stable")
+    modes = np.zeros((n_dof, n_eig))
+    modes[interior, :] = vectors[:, order]
+    return modes, np.abs(values[order])
 
-    start = time.perf_counter()
-    # the solid's clamped spectrum mixes in-plane bending with out-of-plane bending, torsion
-    # and extension (about 9 of the first 15 are in-plane for the paper's strip): compute
-    # enough fixed-interface modes, then keep the first n_modes in-plane ones
-    n = settings.n_modes
+
+def _clamped_modes(solid: _Solid, params: LinkParams, n: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """Enough clamped eigenmodes of the solid (with its payload) for ``n`` in-plane modes.
+
+    The solid's clamped spectrum mixes in-plane bending with out-of-plane bending, torsion
+    and extension (about 9 of the first 15 are in-plane for the paper's strip): enough
+    fixed-interface modes are computed, ceil(1.7 n) + 4, doubled until n of them are in-plane.
+    The largest solution of each payload is kept with the solid (:attr:`_Solid.eigen`):
+    a basis of this solid and payload with no more in-plane modes takes its first modes
+    instead of solving again (the paper study's 2, 4, 6 and 8 modes are one solve), equal to
+    a solve of its own to the eigensolver's tolerance.
+
+    Returns the modes and eigenvalues (square sections' bending pairs turned in and out of
+    the plane, :func:`_separate_planes`), the in-plane flags, the clusters rotated and the
+    number of eigenmodes computed.
+    """
+    positions, mesh_size = solid.positions, solid.mesh_size
+    payload = (params.payload_mass, params.payload_inertia)
+    stored = solid.eigen.get(payload)
+    if stored is not None and stored[2].sum() >= n:
+        return stored
     n_eig = int(math.ceil(1.7 * n)) + 4
     for _ in range(4):
-        fem.ComputeHurtyCraigBamptonModes(boundaryNodesList=[list(root)], nEigenModes=n_eig,
-                                          useSparseSolver=True,
-                                          computationMode=HCBstaticModeSelection.RBE2,
-                                          timerTreshold=10**12)      # no timing printout
-        modes = np.asarray(fem.modeBasis["matrix"])
-        eigenvalues = np.abs(np.asarray(fem.eigenValues))[: modes.shape[1]]
+        modes, eigenvalues = _clamped_eigensolution(solid.fem, solid.root, n_eig)
         # a square section's bending pairs come out mixed: turn them to in/out of plane
         modes, eigenvalues, rotated = _separate_planes(modes, eigenvalues, positions,
                                                        mesh_size)
@@ -802,19 +857,115 @@ def _build_basis(params: LinkParams, settings: CMSSettings) -> tuple[Any, dict]:
             f"{np.array2string(_in_plane_share(modes, positions, mesh_size)[:8], precision=2)}"
             f" …); this is a bug of the mode classification, please report it with the "
             f"LinkParams and CMSSettings")
+    solution = (modes, eigenvalues, in_plane, rotated, n_eig)
+    if stored is None or in_plane.sum() > stored[2].sum():
+        solid.eigen[payload] = solution
+    return solution
+
+
+def _skew_rows(v: np.ndarray) -> np.ndarray:
+    """Exudyn's ``ComputeSkewMatrix`` without its Python loop over the nodes: for a vector of
+    3 n components (or each column of a (3 n, m) matrix) the (3 n, 3) (or (3 n, 3 m)) stack of
+    the nodes' 3 × 3 skew matrices, entry for entry the same."""
+    v = np.asarray(v, dtype=float)
+    columns = v[:, None] if v.ndim == 1 else v
+    n_nodes, n_cols = columns.shape[0] // 3, columns.shape[1]
+    x, y, z = (columns[k::3, :] for k in range(3))            # (n_nodes, m)
+    zero = np.zeros_like(x)
+    blocks = np.stack([np.stack([zero, -z, y], axis=-1),
+                       np.stack([z, zero, -x], axis=-1),
+                       np.stack([-y, x, zero], axis=-1)], axis=1)   # (n_nodes, 3, m, 3)
+    return blocks.reshape(3 * n_nodes, 3 * n_cols)
+
+
+def _reduced_body(fem, modes: np.ndarray):
+    """``ObjectFFRFreducedOrderInterface(fem, rigidBodyNodeType=NODE_TYPE)`` for the mode
+    basis ``modes``: the same formulas and operations as Exudyn's constructor (so the same
+    numbers), with the skew matrices of the reference positions and of the modes built by
+    :func:`_skew_rows` instead of a Python loop over nodes and modes (0.27 of the paper link's
+    0.45 s, 0.7 s at h = 0.005 m). tests/test_cms.py compares it with the constructor."""
+    from exudyn.advancedUtilities import RoundMatrix
+
+    stiffness = fem.GetStiffnessMatrix(sparse=True)
+    mass = fem.GetMassMatrix(sparse=True)
+    nodes = fem.GetNodePositionsAsArray()
+    mass_reduced = modes.T @ mass @ modes
+    stiffness_reduced = modes.T @ stiffness @ modes
+    RoundMatrix(mass_reduced, 1e-13 * abs(mass_reduced).max())
+    RoundMatrix(stiffness_reduced, 1e-13 * abs(stiffness_reduced).max())
+    n_modes, n_nodes, dim = modes.shape[1], len(nodes), len(nodes[0])
+    n_rot = 3                                       # NODE_TYPE: Rxyz rotation parameters
+    phit = np.kron(np.ones(n_nodes), np.eye(3)).T
+    phit_m = phit.T @ mass
+    x_ref = nodes.flatten()
+    x_ref_tilde = _skew_rows(x_ref)
+    mtt = phit_m @ phit
+    total_mass = mtt[0, 0]
+    psi_tilde = _skew_rows(modes)
+    chi_u = 1.0 / total_mass * (phit_m @ x_ref)
+    data = {"modeBasis": modes,
+            "trigList": np.array(fem.GetSurfaceTriangles6() or fem.GetSurfaceTriangles()),
+            "postProcessingModes": fem.postProcessingModes,
+            "massMatrixReduced": mass_reduced, "stiffnessMatrixReduced": stiffness_reduced,
+            "infoList": np.array([n_modes, n_nodes, dim, n_rot, dim + n_rot,
+                                  dim + n_rot + n_modes]),
+            "rigidBodyNodeType": NODE_TYPE, "xRef": x_ref,
+            "inertiaLocal": x_ref_tilde.T @ mass @ x_ref_tilde,
+            "Mtt": mtt, "totalMass": total_mass, "chiU": chi_u, "chiUtilde": _skew_rows(chi_u),
+            "mPsiTildePsi": psi_tilde.T @ mass @ modes,
+            "mPsiTildePsiTilde": psi_tilde.T @ mass @ psi_tilde,
+            "mPhitTPsi": phit.T @ mass @ modes,
+            "mPhitTPsiTilde": phit.T @ mass @ psi_tilde,
+            "mXRefTildePsi": x_ref_tilde.T @ mass @ modes,
+            "mXRefTildePsiTilde": x_ref_tilde.T @ mass @ psi_tilde}
+    return _body_from_dictionary(data)
+
+
+def _body_from_dictionary(data: dict):
+    """The reduced body from its dictionary (``SetWithDictionary``) and the constant FFRF mass
+    block, as Exudyn's constructor and ``LoadFromFile`` leave it."""
+    from exudyn.FEM import ObjectFFRFreducedOrderInterface
+
+    body = ObjectFFRFreducedOrderInterface()
+    body.SetWithDictionary(dict(data, fileVersion=1))
+    n_ffrf = int(body.nODE2FFRFreduced)
+    body.massMatrixFFRFreduced = np.zeros((n_ffrf, n_ffrf))
+    body.massMatrixFFRFreduced[0:3, 0:3] = body.Mtt
+    body.massMatrixFFRFreduced[int(body.nODE2rigid):, int(body.nODE2rigid):] = \
+        body.massMatrixReduced
+    return body
+
+
+def _build_basis(params: LinkParams, settings: CMSSettings) -> tuple[Any, dict]:
+    """Mesh and import (or reuse this process's solid, :func:`_solid`), reduce (HCB) and
+    build the reduced body.
+
+    Returns the ``ObjectFFRFreducedOrderInterface`` and the model's extra arrays.
+    """
+    solid = _solid(params, settings)
+    _add_payload(solid, params)
+    tip, weights, positions = solid.tip, solid.weights, solid.positions
+    reused = solid.timings["solid"] == "reused"
+    timings = {"mesh": 0.0 if reused else solid.timings["mesh"],
+               "import": 0.0 if reused else solid.timings["import"],
+               "solid": solid.timings["solid"]}
+
+    start = time.perf_counter()
+    n = settings.n_modes
+    modes, eigenvalues, in_plane, rotated, n_eig = _clamped_modes(solid, params, n)
     keep = np.flatnonzero(in_plane)[:n]
-    fem.modeBasis["matrix"] = np.ascontiguousarray(modes[:, keep])
-    fem.eigenValues = eigenvalues[keep]
+    kept_modes = np.ascontiguousarray(modes[:, keep])
+    kept_eigenvalues = eigenvalues[keep]
     timings["reduction"] = time.perf_counter() - start
     timings["clamped_modes_computed"] = n_eig
     timings["clusters_rotated"] = rotated
     dropped = np.sqrt(eigenvalues[~in_plane]) / (2 * np.pi)
 
     start = time.perf_counter()
-    body = ObjectFFRFreducedOrderInterface(fem, rigidBodyNodeType=NODE_TYPE)
+    body = _reduced_body(solid.fem, kept_modes)
     timings["reduced_body"] = time.perf_counter() - start
     extra = {"tip_nodes": tip.astype(np.int64), "tip_weights": weights,
-             "clamped_frequencies": np.sqrt(np.abs(np.asarray(fem.eigenValues))) / (2 * np.pi),
+             "clamped_frequencies": np.sqrt(kept_eigenvalues) / (2 * np.pi),
              "in_plane": np.ones(n, dtype=bool),
              "dropped_frequencies": dropped[dropped < _highest_kept_hz(eigenvalues, keep)],
              "n_nodes": np.array(len(positions)),
@@ -906,7 +1057,6 @@ def _read_cache(path: Path, key_data: dict, n_modes: int) -> tuple[Any, dict]:
     (``SetWithDictionary``), not with Exudyn's ``LoadFromFile``, which unpickles.
     """
     import scipy.sparse as sps
-    from exudyn.FEM import ObjectFFRFreducedOrderInterface
 
     with np.load(path, allow_pickle=False) as npz:
         data = {name: npz[name] for name in npz.files}     # reads (and CRC-checks) every array
@@ -944,15 +1094,7 @@ def _read_cache(path: Path, key_data: dict, n_modes: int) -> tuple[Any, dict]:
         raise ValueError("non-finite values")
     body_data["rigidBodyNodeType"] = str(data["rigidBodyNodeType"])
     body_data["postProcessingModes"] = dict(meta["postProcessingModes"])
-    body_data["fileVersion"] = 1
-    body = ObjectFFRFreducedOrderInterface()
-    body.SetWithDictionary(body_data)
-    # what Exudyn's LoadFromFile does after SetWithDictionary: the constant FFRF mass block
-    n_ffrf = int(body.nODE2FFRFreduced)
-    body.massMatrixFFRFreduced = np.zeros((n_ffrf, n_ffrf))
-    body.massMatrixFFRFreduced[0:3, 0:3] = body.Mtt
-    body.massMatrixFFRFreduced[int(body.nODE2rigid):, int(body.nODE2rigid):] = \
-        body.massMatrixReduced
+    body = _body_from_dictionary(body_data)
     data["timings"] = np.asarray(json.dumps(meta.get("timings", {})))
     return body, data
 

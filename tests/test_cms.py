@@ -635,6 +635,68 @@ def test_bases_with_other_mode_counts_share_one_mesh(tmp_path, table1, monkeypat
                                np.diag(fresh.interface.stiffnessMatrixReduced), rtol=2e-5)
 
 
+def test_fewer_modes_take_the_solids_eigensolution(tmp_path, table1, monkeypatch):
+    """Issue 10: a basis with no more in-plane modes than one already solved for the same
+    solid and payload takes that solution's first modes (no eigensolve); they are the modes
+    of a solve of its own to the eigensolver's round-off (fresh builds of the old code
+    differed by 1.8e-6 in the reduced stiffness, see above), and the in-plane selection is
+    the same (same dropped out-of-plane frequencies below the highest kept mode)."""
+    s8 = CMSSettings(cache_dir=str(tmp_path), mesh_size=0.018, n_modes=8)
+    eight = cms.mode_basis(table1, s8)
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("solved again")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(cms, "_clamped_eigensolution", no_solve)
+        three = cms.mode_basis(table1, dataclasses.replace(s8, n_modes=3))
+    own = cms.mode_basis(table1, dataclasses.replace(s8, n_modes=3, use_cache=False))
+    assert own.timings["clamped_modes_computed"] < eight.timings["clamped_modes_computed"]
+    np.testing.assert_array_equal(three.clamped_frequencies, eight.clamped_frequencies[:3])
+    np.testing.assert_allclose(three.clamped_frequencies, own.clamped_frequencies, rtol=2e-6)
+    k3, k_own = three.interface.stiffnessMatrixReduced, own.interface.stiffnessMatrixReduced
+    np.testing.assert_allclose(np.diag(k3), np.diag(k_own), rtol=2e-5)
+    # off the diagonal both are round-off of the modes' K-orthogonality (measured 1e-9)
+    np.testing.assert_allclose(k3 - np.diag(np.diag(k3)), 0.0, atol=1e-8 * k_own.max())
+    np.testing.assert_allclose(three.dropped_frequencies, own.dropped_frequencies, rtol=2e-6)
+
+
+def test_fresh_builds_are_identical(table1):
+    """The eigensolver's start vector is fixed (cms._EIGEN_SEED): two builds of one basis,
+    in any state of the process, give the same arrays (ARPACK's own start vector gave
+    1e-9 … 2e-6 between builds), so a basis built in a study's worker is the parent's."""
+    s = CMSSettings(mesh_size=0.018, n_modes=4, use_cache=False)
+    a, b = cms.mode_basis(table1, s), cms.mode_basis(table1, s)
+    for name, value in a.interface.GetDictionary().items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(value, b.interface.GetDictionary()[name], err_msg=name)
+
+
+def test_reduced_body_is_exudyns(table1):
+    """cms._reduced_body (vectorised skew matrices) gives what Exudyn's
+    ObjectFFRFreducedOrderInterface constructor gives for the same FE model and modes:
+    the same formulas and operations, so equal to round-off (measured: identical)."""
+    from exudyn.FEM import ObjectFFRFreducedOrderInterface
+
+    s = CMSSettings(mesh_size=0.018, n_modes=3, use_cache=False)
+    solid = cms._solid(table1, s)
+    cms._add_payload(solid, table1.replace(payload_mass=0.05, payload_inertia=1e-5))
+    modes, _, in_plane, _, _ = cms._clamped_modes(solid, table1, 3)
+    modes = np.ascontiguousarray(modes[:, np.flatnonzero(in_plane)[:3]])
+    ours = cms._reduced_body(solid.fem, modes).GetDictionary()
+    solid.fem.modeBasis = {"matrix": modes, "type": "HCBmodes"}
+    theirs = ObjectFFRFreducedOrderInterface(solid.fem, rigidBodyNodeType=cms.NODE_TYPE
+                                             ).GetDictionary()
+    assert set(ours) == set(theirs)
+    for name, value in theirs.items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_allclose(ours[name], value, rtol=1e-13,
+                                       atol=1e-13 * max(np.abs(value).max(), 1e-300),
+                                       err_msg=name)
+        else:
+            assert str(ours[name]) == str(value), name
+
+
 def test_cache_can_be_switched_off(tmp_path, table1):
     settings = CMSSettings(cache_dir=str(tmp_path), use_cache=False, mesh_size=0.018)
     basis = cms.mode_basis(table1, settings)
