@@ -118,3 +118,98 @@ def test_plot_mode_shapes_writes_a_png(tmp_path):
     plot_mode_shapes("ancf", P, n=3, path=tmp_path / "m.png")
     data = (tmp_path / "m.png").read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000
+
+
+# --- Coulomb friction: stiction, passivity, energy balance ---------------------------------
+# Runs found by sampling tests/test_properties.py's strategies with friction_torque = 1e-2 N m
+# (300 runs of 0.3 s, 4 elements, dt 1 ms; values rounded). With Exudyn's bristle friction
+# (CoordinateSpringDamperExt, before 86d907a) the friction work went down to -3.0, -3.7 and
+# -1.2 times the peak input work (energy generated at stick/slip switches the step does not
+# resolve: rotor on a stiff joint spring or a nearly massless hub) and the energy residual
+# reached 2.8, 2.1 and 5.8e-3 of it (the first two failed the 1 % validity check).
+FRICTION_CASES = {
+    "spring_stiff": (LinkParams(length=6.0, width=1.235, thickness=0.1404,
+                                youngs_modulus=1.572e10, density=2701.0, hub_inertia=0.01617,
+                                rotor_inertia=1.531e-4, joint_stiffness=1228.0,
+                                friction_torque=0.01, damping_ratio=0.01366),
+                     BangBang(amplitude=-0.07853, t_on=0.037, t_switch=0.094, t_off=0.118)),
+    "spring_light_rotor": (LinkParams(length=4.663, width=0.05264, thickness=0.01251,
+                                      youngs_modulus=1.654e11, density=3821.0,
+                                      hub_inertia=0.04511, rotor_inertia=1.007e-6,
+                                      joint_stiffness=14.99, friction_torque=0.01,
+                                      bearing_damping=1.238e-4, damping_ratio=0.05522),
+                           BangBang(amplitude=0.02485, t_on=0.101, t_switch=0.115,
+                                    t_off=0.223)),
+    "rigid_light_hub": (LinkParams(length=5.764, width=0.105, thickness=0.03428,
+                                   youngs_modulus=8.957e10, density=1922.0, hub_inertia=0.00698,
+                                   friction_torque=0.01, bearing_damping=2.104e-5,
+                                   damping_ratio=0.0325),
+                        BangBang(amplitude=-0.01444, t_on=0.191, t_switch=0.209, t_off=0.248)),
+}
+COARSE = {"n_elements": 4, "dt": 1e-3}      # tests/test_properties.py's settings for these links
+
+
+@pytest.mark.parametrize("name", FRICTION_CASES)
+def test_friction_never_generates_energy_and_the_balance_closes(name):
+    """Coulomb friction only dissipates: its work Σ ½(F_k + F_{k+1}) Δφ_k grows step by step
+    (the stick/slip rules keep every step's work >= 0 with the trapezoidal rule, see
+    flm_exu._exudyn._CoulombFriction). The energy balance then closes to the level of the same
+    run without friction (measured: 2.8e-14, 5.9e-11, 6.5e-12 of the peak input work with
+    friction, 2.7e-14, 1.6e-10, 5.3e-12 without): the Newton tolerance and round-off, not the
+    friction."""
+    p, drive = FRICTION_CASES[name]
+    r = simulate("ancf", p, drive, 0.3, COARSE)
+    free = simulate("ancf", p.replace(friction_torque=0.0), drive, 0.3, COARSE)
+    assert r.success, r.message
+    scale = np.max(np.abs(r.energy.input_work))
+    friction_work = r.extra["dissipated_friction"]
+    assert friction_work[-1] > 0                                  # the friction acts
+    assert np.min(np.diff(friction_work)) >= -1e-12 * scale
+    assert r.relative_energy_residual <= 10 * free.relative_energy_residual + 1e-9
+    # Coulomb's law: the friction torque never exceeds T_f (exactly T_f while slipping)
+    assert np.max(np.abs(r.extra["friction_torque"])) <= p.friction_torque * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("joint", [None, 100.0], ids=["rigid", "spring"])
+def test_stuck_rotor_stays_exactly_at_rest_holding_the_applied_torque(joint):
+    """Friction 1e-2 N m above a 3e-3 N m bang-bang (paper link; G = 2): stiction holds the
+    rotor, so nothing moves (the torque acts on the rotor and a stuck rotor transmits none of
+    it through the spring either), the friction torque is the holding torque -u (the rotor's
+    equation at rest: 0 = G u - G T_hold), and no work is done. With the bristle model the
+    rotor crept on its bristle (measured 6e-6 rad)."""
+    p = P.replace(friction_torque=1e-2, gear_ratio=2.0, joint_stiffness=joint,
+                  rotor_inertia=1e-5 if joint else 0.0)
+    r = simulate("ancf", p, BangBang(amplitude=3e-3), 1.0).check()
+    assert np.max(np.abs(r.rotor_angle)) == 0.0
+    assert np.max(np.abs(r.hub_angle)) <= 1e-14
+    np.testing.assert_allclose(r.extra["friction_torque"], -r.extra["applied_torque"],
+                               rtol=1e-9, atol=1e-12 * 3e-3)
+    assert np.max(np.abs(r.energy.input_work)) == 0.0
+
+
+@pytest.fixture(scope="module")
+def stick_slip_amm():
+    """Friction 2e-3 N m under the 3e-3 N m bang-bang (paper link, rigid joint): the hub
+    slips and sticks again (the link's vibration moves it on after the torque ends). The AMM resolves stick
+    and slip as a hybrid system with located switches (flm_exu.amm), the reference."""
+    p = P.replace(friction_torque=2e-3)
+    drive = BangBang(amplitude=3e-3)
+    a = simulate("amm", p, drive, 1.0, {"n_modes": 6, "geometric_stiffening": True}).check()
+    return p, drive, a
+
+
+def test_stick_slip_balances_and_agrees_with_the_amm(stick_slip_amm):
+    """The hub history within 1 % of its peak from the AMM's (measured 0.34 %; the Exudyn
+    models decide a switch at the end of a step, the AMM locates it; the bristle model: 1.6 %
+    and friction work that decreased in places), every step's dissipation >= 0, the balance
+    closed (measured 1.8e-6 of the input work), the input work and the dissipation within
+    1 % of the AMM's (measured 0.04 %)."""
+    p, drive, a = stick_slip_amm
+    r = simulate("ancf", p, drive, 1.0).check()
+    peak = np.max(np.abs(a.hub_angle))
+    assert np.max(np.abs(r.hub_angle - a.hub_angle)) <= 0.01 * peak
+    scale = np.max(np.abs(r.energy.input_work))
+    assert np.min(np.diff(r.energy.dissipated)) >= -1e-12 * scale
+    assert r.relative_energy_residual <= 1e-4
+    for name in ("input_work", "dissipated"):
+        assert abs(getattr(r.energy, name)[-1] / getattr(a.energy, name)[-1] - 1) < 0.01
