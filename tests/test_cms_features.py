@@ -348,3 +348,57 @@ def test_closed_loop_matches_the_plant(cache):
     for name, h, tol in (("hub_angle", r.hub_angle, 5e-4), ("tip_deflection", r.tip_deflection,
                                                              0.03)):
         assert np.max(np.abs(h - y[name])) < tol * np.max(np.abs(y[name])), name
+
+
+# ------------------------------------------------------------------ Coulomb friction
+# The CMS model shares the drive train (flm_exu._exudyn): Coulomb friction with exact
+# stiction. The references are the ANCF tests' (tests/test_ancf_features.py): Coulomb
+# friction only dissipates, a stuck rotor holds the applied torque, and the AMM's hybrid
+# stick/slip solution.
+
+def test_friction_never_generates_energy(cache):
+    """The paper link with a light rotor (1e-6 kg m^2) on a soft joint spring (15 N m/rad),
+    T_f = 1e-2 N m and a 2.5e-2 N m bang-bang (drive train of a random run that generated
+    energy in the ANCF model, tests/test_ancf_features.py). The energy balance closed with
+    Exudyn's bristle friction too (rho_inf = 1, residual 3e-10), but the dissipation fell by
+    up to 0.69 of the peak input work in a step (friction generating energy); now every step's
+    dissipation (friction, bearing, structural damping) is >= 0 and the balance closes
+    (measured 2.8e-9)."""
+    p = P.replace(hub_inertia=0.04511, rotor_inertia=1.007e-6, joint_stiffness=14.99,
+                  friction_torque=0.01, bearing_damping=1.238e-4)
+    drive = BangBang(amplitude=0.02485, t_on=0.101, t_switch=0.115, t_off=0.223)
+    r = simulate("cms", p, drive, 0.3, {"cache_dir": cache}).check()
+    scale = np.max(np.abs(r.energy.input_work))
+    assert np.min(np.diff(r.energy.dissipated)) >= -1e-12 * scale
+    assert r.relative_energy_residual <= 1e-6
+    assert np.max(np.abs(r.extra["friction_torque"])) <= p.friction_torque * (1 + 1e-9)
+
+
+def test_stuck_rotor_stays_exactly_at_rest(cache):
+    """Friction 1e-2 N m above a 3e-3 N m bang-bang, joint spring, G = 2: nothing moves, the
+    friction torque is the holding torque -u (0 = G u - G T_hold at rest), no work is done
+    (the bristle model let the rotor creep)."""
+    p = P.replace(friction_torque=1e-2, gear_ratio=2.0, joint_stiffness=100.0,
+                  rotor_inertia=1e-5)
+    r = simulate("cms", p, BangBang(amplitude=3e-3), 1.0, {"cache_dir": cache}).check()
+    assert np.max(np.abs(r.rotor_angle)) == 0.0
+    assert np.max(np.abs(r.hub_angle)) <= 1e-14
+    np.testing.assert_allclose(r.extra["friction_torque"], -r.extra["applied_torque"],
+                               rtol=1e-9, atol=1e-12 * 3e-3)
+    assert np.max(np.abs(r.energy.input_work)) == 0.0
+
+
+def test_stick_slip_agrees_with_the_amm(cache):
+    """Friction 2e-3 N m under the 3e-3 N m bang-bang (paper link, rigid joint): hub within
+    1 % of its peak from the AMM's hybrid stick/slip solution (measured 0.42 %; the bristle
+    model 4.9 %, with a dissipation that fell in places), every step's dissipation >= 0,
+    balance closed (measured 4e-9), input work within 1 % of the AMM's (measured 0.2 %)."""
+    p = P.replace(friction_torque=2e-3)
+    drive = BangBang(amplitude=3e-3)
+    a = simulate("amm", p, drive, 1.0, {"n_modes": 6, "geometric_stiffening": True}).check()
+    r = simulate("cms", p, drive, 1.0, {"cache_dir": cache}).check()
+    assert np.max(np.abs(r.hub_angle - a.hub_angle)) <= 0.01 * np.max(np.abs(a.hub_angle))
+    scale = np.max(np.abs(r.energy.input_work))
+    assert np.min(np.diff(r.energy.dissipated)) >= -1e-12 * scale
+    assert r.relative_energy_residual <= 1e-4
+    assert abs(r.energy.input_work[-1] / a.energy.input_work[-1] - 1) < 0.01
