@@ -1,11 +1,14 @@
-"""Report of the validation study (issue 13, first cut): reports/VALIDATION.md.
+"""Report of the validation study (issue 13): reports/VALIDATION.md.
 
 Called by the runner as ``report(study, run, out_dir, coarse)`` with the finished cases (the
-damped bang-bang rest-angle runs, the Kane-Ryan-Banerjee spin-ups). The frequency tables
-(:func:`flm_exu.natural_frequencies` against :func:`flm_exu.beam_modes.solve_modes`) and
-Exudyn's static cantilever (:func:`flm_exu.ancf.static_tip_displacement`) are computed here:
-they are not time simulations. Every row holds source, quantity, reference value, the
-model's value, its error, the bound and why that bound; ``validation.csv`` holds them all.
+damped bang-bang rest-angle runs, Kane-Ryan-Banerjee's and Simo-Vu-Quoc's spin-ups, the
+time-step series). Computed here, as they are not time simulations: the frequency tables
+(:func:`flm_exu.natural_frequencies` against :func:`flm_exu.beam_modes.solve_modes`), an
+independent Euler-Bernoulli Hermite FE of the link (:func:`_fe_model`, written here and
+sharing nothing with the package's models), Exudyn's static cantilever
+(:func:`flm_exu.ancf.static_tip_displacement`), the mesh and mode convergence orders and the
+linear plants (:func:`flm_exu.linearize`). Every row holds source, quantity, reference value,
+the model's value, its error, the bound and why that bound; ``validation.csv`` holds them all.
 """
 
 from __future__ import annotations
@@ -17,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import brentq
+import scipy.linalg as sl
+from scipy.optimize import brentq, least_squares
 
-from flm_exu import MODELS, LinkParams, SpinUp, natural_frequencies
+from flm_exu import MODELS, LinkParams, SpinUp, linearize, natural_frequencies
 from flm_exu.ancf import static_tip_displacement
 from flm_exu.beam_modes import BeamProblem, solve_modes
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
@@ -27,9 +31,21 @@ from flm_exu.registry import get_model
 from flm_exu.study import markdown_table
 
 DESIGN = "DESIGN.md Reference values"
-SECTIONS = ("## 1. Natural frequencies", "## 2. Rigid-body rest angle",
-            "## 3. Exudyn's large-deflection cantilever", "## 4. Kane, Ryan & Banerjee",
-            "## 5. Energy balance")
+FREQ_EQ = "frequency equation (flm_exu.beam_modes.solve_modes)"
+FE_SRC = "independent Euler-Bernoulli Hermite FE (studies/validation.py)"
+SECTIONS = ("## 1. Natural frequencies", "## 2. Independent FE check",
+            "## 3. Rigid-body rest angle", "## 4. Exudyn's large-deflection cantilever",
+            "## 5. Kane, Ryan & Banerjee", "## 6. Simo & Vu-Quoc",
+            "## 7. Convergence orders", "## 8. Linear plants", "## 9. Energy balance")
+SPIN_UP = {
+    "kane": ("Kane, Ryan & Banerjee (1987), J. Guid. Control Dyn. 10(2)",
+             "L = 8 m, E = 6.8952e10 Pa, ρ = 2766.67 kg/m³, A = 7.2968e-5 m², "
+             "I = 8.2189e-9 m⁴"),
+    "simo": ("Simo & Vu-Quoc (1986), J. Appl. Mech. 53",
+             "L = 10 m, EA = 2.8e7 N, EI = 1.4e4 N m², ρA = 1.2 kg/m (here E = 7e10 Pa, "
+             "ρ = 3000 kg/m³, A = 4e-4 m², I = 2e-7 m⁴: the rectangle t = 77.46 mm in the "
+             "plane of motion, w = 5.164 mm)"),
+}
 
 
 def _save(fig, out: Path, name: str, data, **layout) -> str:
@@ -40,6 +56,17 @@ def _save(fig, out: Path, name: str, data, **layout) -> str:
     save_figure(fig, out / name)
     frame.to_csv(out / f"{name}.csv", index=False)
     return name
+
+
+def _plain_log(ax, axes="y") -> None:
+    """Decade labels as plain text (1e-08), no minor labels: matplotlib's default mathtext
+    labels on log axes cost ~1 s a figure here (measured: 10 of the report's 17 s)."""
+    from matplotlib.ticker import LogFormatter, NullFormatter
+
+    for name in axes:
+        axis = getattr(ax, f"{name}axis")
+        axis.set_major_formatter(LogFormatter(labelOnlyBase=True))
+        axis.set_minor_formatter(NullFormatter())
 
 
 def _config(study, coarse: bool) -> dict:
@@ -53,83 +80,240 @@ def _row(section, source, quantity, reference, model, value, error, bound, why):
             "bound": bound, "within": bool(abs(error) <= bound), "why this bound": why}
 
 
-# ----------------------------------------------------------------------------- frequencies
-def _frequencies(c, coarse):
-    """Each model's first n frequencies against the frequency equation's roots."""
-    n = int(c["frequency_modes"])
+def _beta_h(problem_params: LinkParams, f_hz: float, n_elements: int) -> float:
+    """β h of a mode of frequency f [Hz] on an n-element mesh: β⁴ = ω² ρA / EI."""
+    p = problem_params
+    beta = (2 * np.pi * f_hz) ** 0.5 * (p.mass_per_length / p.bending_stiffness) ** 0.25
+    return float(beta * p.length / n_elements)
+
+
+def _frequency_cases(c):
+    """(name, params, BeamProblem) of every frequency case (section 1 and 2)."""
     p0 = LinkParams.from_preset("paper_table1")
     full = LinkParams.from_preset("paper_table1_full").replace(friction_torque=0.0)
     j_big = float(c["clamped_limit_hub_inertia"])
-    cases = [("Table I hub", p0, BeamProblem.from_params(p0), c["table1_hub_hz"], 0.0),
+    cases = [("Table I hub", p0, BeamProblem.from_params(p0)),
              ("clamped-free limit (J_h = %g kg m²)" % j_big, p0.replace(hub_inertia=j_big),
-              BeamProblem.from_params(p0, root="clamped"), c["clamped_free_hz"],
-              p0.mass_per_length * p0.length**3 / (3 * j_big)),
+              BeamProblem.from_params(p0, root="clamped")),
              ("pinned-free limit (J_h = 0)", p0.replace(hub_inertia=0.0),
-              BeamProblem.from_params(p0.replace(hub_inertia=0.0)), None, 0.0)]
+              BeamProblem.from_params(p0.replace(hub_inertia=0.0)))]
     for m in c["payloads"]:
         p = p0.replace(payload_mass=float(m))
-        cases.append((f"payload {m:g} kg", p, BeamProblem.from_params(p), None, 0.0))
+        cases.append((f"payload {m:g} kg", p, BeamProblem.from_params(p)))
     cases.append(("joint spring (paper_table1_full, no friction)", full,
-                  BeamProblem.from_params(full), None, 0.0))
+                  BeamProblem.from_params(full)))
+    return cases
+
+
+def _model_bound(model, p, f_ref, c, settings, limit=0.0):
+    """The relative bound on a model's frequency and why (section 1; reused in 2 and 8)."""
+    if model == "amm":
+        bound, why = 1e-8, ("the AMM's basis is the exact modes of the same frequency "
+                            "equation: round-off only")
+    elif model == "ancf":
+        n_el = get_model("ancf").make_settings(settings or {}).n_elements
+        bh = _beta_h(p, f_ref, n_el)
+        bound = bh**4 / 720
+        why = (f"{n_el} Hermite-cubic elements: eigenvalue error O((βh)^4) (Strang & Fix "
+               f"1973, ch. 6); bound (βh)^4/720 with βh = {bh:.3g} (the measured errors are "
+               "0.4 of it; the order itself in section 7)")
+    else:
+        bound = float(c["cms_frequency_bound"])
+        why = ("empirical: the solid mesh" + (f" (coarse: mesh_size {settings['mesh_size']} m)"
+                                              if settings else " (default mesh)")
+               + ", the solid's Poisson and shear effects and the Craig-Bampton truncation; "
+               "no a-priori estimate is implemented (section 7: mesh observed only)")
+    if limit:
+        why += (f"; + {limit:.2g} for the finite hub inertia (the link's inertia about the "
+                "pivot over J_h)")
+    return bound + limit, why
+
+
+# ----------------------------------------------------------------------------- frequencies
+def _quoted_rows(c):
+    """DESIGN.md's quoted values against the frequency equation's roots."""
+    p0 = LinkParams.from_preset("paper_table1")
+    decimals = int(c["quoted_decimals"])
+    half = 0.5 * 10.0 ** -decimals
+    rows = []
+    for name, problem, quoted in (
+            ("Table I hub", BeamProblem.from_params(p0), c["table1_hub_hz"]),
+            ("clamped-free (clamped root)", BeamProblem.from_params(p0, root="clamped"),
+             c["clamped_free_hz"])):
+        exact = solve_modes(problem, len(quoted)).frequency_hz
+        for k, q in enumerate(quoted):
+            rounded = round(float(exact[k]), decimals)
+            why = (f"DESIGN.md quotes {q:.{decimals}f} Hz, i.e. to {decimals} decimals "
+                   f"(1 mHz): a correctly rounded value is within half a unit in its last "
+                   f"digit, {half:g} Hz absolute ({half / q:.2g} relative), of the root")
+            if abs(rounded - q) > 0.5 * half:
+                why += (f". NOT MET: the root {exact[k]:.5f} Hz rounds to {rounded:.{decimals}f}; "
+                        f"DESIGN.md's {q:.{decimals}f} is one unit off in the last digit "
+                        "(a rounding slip in DESIGN.md, which should read "
+                        f"{rounded:.{decimals}f})")
+            rows.append(_row("quoted", DESIGN, f"{name}: f{k + 1} [Hz]", float(q),
+                             "frequency equation", float(exact[k]), float(exact[k] - q),
+                             half, why))
+    return rows
+
+
+def _frequencies(c, cases):
+    """Each model's first n frequencies against the frequency equation's roots."""
+    n = int(c["frequency_modes"])
     cms_settings = c.get("cms_frequency_settings") or None
-    cms_bound = float(c["cms_frequency_bound"])
-    n_el = get_model("ancf").make_settings({}).n_elements
-    rows, fig_rows = [], []
-    for name, p, problem, quoted, limit in cases:
+    rows, fig_rows, computed = [], [], {}
+    for name, p, problem in cases:
         modes = solve_modes(problem, n)
         exact = modes.frequency_hz
-        src = "frequency equation (flm_exu.beam_modes.solve_modes)"
-        if quoted is not None:
-            for k, q in enumerate(quoted):
-                rows.append(_row("frequencies", DESIGN, f"{name}: f{k + 1} [Hz]", float(q),
-                                 "frequency equation", float(exact[k]),
-                                 float(exact[k] - q), 5e-4 + 3e-5 * q,
-                                 "the quoted value has 5 digits (half a unit in the last: "
-                                 "5e-4 Hz) and 3e-5 relative rounding of the quoted "
-                                 "second clamped root (20.59845 Hz quoted 20.599)"))
+        clamped = "clamped" in name
+        limit = p.mass_per_length * p.length**3 / (3 * p.hub_inertia) if clamped else 0.0
         for model in MODELS:
             settings = cms_settings if model == "cms" else None
             f = natural_frequencies(model, p, n, settings)
+            computed[(name, model)] = f
             for k in range(n):
                 rel = float(f[k] / exact[k] - 1)
-                if model == "amm":
-                    bound, why = 1e-8 + limit, ("the AMM's basis is the exact modes of the "
-                                                "same frequency equation: round-off only")
-                elif model == "ancf":
-                    bh = modes.beta[k] * p.length / n_el
-                    bound = bh**4 / 720 + limit
-                    why = (f"{n_el} Hermite-cubic elements: eigenvalue error O((βh)^4) "
-                           f"(Strang & Fix ch. 6); bound (βh)^4/720 with βh = {bh:.3g} "
-                           "(the measured errors are 0.4 of it)")
-                else:
-                    bound = cms_bound + limit
-                    why = ("empirical: the solid mesh" + (" (coarse: mesh_size 0.015 m)" if
-                           settings else " (default mesh)") + " and the Craig-Bampton "
-                           "truncation; no a-priori estimate is implemented")
-                if limit:
-                    why += (f"; + {limit:.2g} for the finite hub inertia (the link's inertia "
-                            "about the pivot over J_h)")
-                rows.append(_row("frequencies", src, f"{name}: f{k + 1} [Hz]",
+                bound, why = _model_bound(model, p, exact[k], c, settings, limit)
+                rows.append(_row("frequencies", FREQ_EQ, f"{name}: f{k + 1} [Hz]",
                                  float(exact[k]), model, float(f[k]), rel, bound, why))
                 fig_rows.append({"case": name, "mode": k + 1, "model": model,
                                  "relative error": rel})
-    return rows, pd.DataFrame(fig_rows)
+    return rows, pd.DataFrame(fig_rows), computed
 
 
-def _frequency_figure(frame, out):
+def _frequency_figure(frame, out, name, title, ylabel):
     fig, ax = new_figure(1, 1, figsize=(9, 4))
     cases = list(dict.fromkeys(frame["case"]))
-    for model in MODELS:
+    models = list(dict.fromkeys(frame["model"]))
+    for j, model in enumerate(models):
         sel = frame[frame["model"] == model]
-        x = [cases.index(cs) + 0.15 * (m - 2.5) for cs, m in zip(sel["case"], sel["mode"])]
+        x = [cases.index(cs) + 0.15 * (m - 2.5) + 0.03 * j
+             for cs, m in zip(sel["case"], sel["mode"])]
         st = style(model)
         ax.semilogy(x, np.maximum(np.abs(sel["relative error"]), 1e-16), "o",
                     color=st["color"], label=st.get("label", model))
     ax.set_xticks(range(len(cases)), [cs.split(" (")[0] for cs in cases], fontsize=7)
-    ax.set(ylabel="|f / f_exact − 1| [-]", title="natural frequencies vs the frequency equation")
+    ax.set(ylabel=ylabel, title=title)
+    _plain_log(ax)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    return _save(fig, out, "frequency_errors", frame, bottom=0.7)
+    return _save(fig, out, name, frame, bottom=0.7)
+
+
+# ---------------------------------------------------------------------- independent FE
+def _fe_model(p: LinkParams, n_elements: int):
+    """Euler-Bernoulli Hermite-cubic FE of the link on its hub, independent of the package.
+
+    Absolute transverse deflection w(x) with nodal (w, w'); the hub is the root node's slope
+    θ = w'(0) with w(0) = 0 (a rigid clamp on a free pivot), inertia I_h (+ G² I_r for a rigid
+    joint); a joint spring K_s adds the gearbox output angle φ (inertia G² I_r) and the energy
+    K_s (φ − θ)²/2; the payload m_p, J_p sits on the tip node. Consistent mass (Przemieniecki
+    1968, ch. 11).
+
+    Returns
+    -------
+    K, M : ndarray
+        Stiffness and mass on the free coordinates [SI].
+    i_torque, i_tip : int
+        Index of the coordinate the motor torque acts on (φ or θ) and of w(L).
+    """
+    L, EI, rA = p.length, p.bending_stiffness, p.mass_per_length
+    h = L / n_elements
+    ke = EI / h**3 * np.array([[12, 6 * h, -12, 6 * h], [6 * h, 4 * h * h, -6 * h, 2 * h * h],
+                               [-12, -6 * h, 12, -6 * h], [6 * h, 2 * h * h, -6 * h, 4 * h * h]])
+    me = rA * h / 420 * np.array([[156, 22 * h, 54, -13 * h],
+                                  [22 * h, 4 * h * h, 13 * h, -3 * h * h],
+                                  [54, 13 * h, 156, -22 * h],
+                                  [-13 * h, -3 * h * h, -22 * h, 4 * h * h]])
+    nd = 2 * (n_elements + 1)
+    K, M = np.zeros((nd, nd)), np.zeros((nd, nd))
+    for e in range(n_elements):
+        K[2 * e:2 * e + 4, 2 * e:2 * e + 4] += ke
+        M[2 * e:2 * e + 4, 2 * e:2 * e + 4] += me
+    M[1, 1] += p.hub_inertia
+    M[nd - 2, nd - 2] += p.payload_mass
+    M[nd - 1, nd - 1] += p.payload_inertia
+    K, M = K[1:, 1:], M[1:, 1:]                      # w(0) = 0; θ is now coordinate 0
+    i_tip = nd - 3
+    if p.joint_stiffness is None:
+        M[0, 0] += p.reflected_rotor_inertia
+        return K, M, 0, i_tip
+    k = p.joint_stiffness
+    K = np.pad(K, ((1, 0), (1, 0)))
+    M = np.pad(M, ((1, 0), (1, 0)))
+    M[0, 0] = p.reflected_rotor_inertia
+    K[np.ix_([0, 1], [0, 1])] += k * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    return K, M, 0, i_tip + 1
+
+
+def _fe_frequencies(p: LinkParams, n: int, n_elements: int) -> np.ndarray:
+    """First n flexible frequencies [Hz] of the FE (the one rigid-body mode dropped).
+
+    Shift-invert: the largest eigenvalues μ = 1/(λ + s) of (M, K + sM), s of the order of
+    the first eigenvalue. ``eigh(K, M)`` directly leaves the low modes a relative round-off
+    of ε λ_max/λ₁ (measured 7e-8 on f1 with 100 elements, above the discretisation error);
+    shifted, it is ε (λ + s)²/(s λ), ~1e-14.
+    """
+    K, M, _, _ = _fe_model(p, n_elements)
+    s = 100.0 * p.bending_stiffness / (p.mass_per_length * p.length**4)
+    mu = sl.eigh(M, K + s * M, eigvals_only=True, subset_by_index=[len(K) - n - 1, len(K) - 1])
+    lam = np.sort(1.0 / mu - s)
+    return np.sqrt(lam[1:]) / (2 * np.pi)
+
+
+def _fe_endpoint_zero(p: LinkParams, n_elements: int) -> float:
+    """Real RHP zero σ [rad/s] of torque -> endpoint w(L) of the FE.
+
+    The transmission zeros are the s where [[M s² + K, −b], [c, 0]] is singular, b the
+    torque's coordinate and c = w(L): the eigenvalues of the pencil (K, M) with b's row and
+    c's column removed (the link with its tip held still on the arc). A real pair ±σ has
+    s² = σ² > 0, i.e. a negative eigenvalue −σ² (Cannon & Schmitz 1984).
+    """
+    K, M, i_u, i_y = _fe_model(p, n_elements)
+    rows = np.delete(np.arange(len(K)), i_u)
+    cols = np.delete(np.arange(len(K)), i_y)
+    # inverted, μ = 1/λ (the pinned-tip pencil is regular at 0): the low eigenvalues come out
+    # with a relative round-off of ε, not ε λ_max/λ (as for the frequencies)
+    mu = sl.eig(M[np.ix_(rows, cols)], K[np.ix_(rows, cols)], right=False)
+    mu = mu[np.isfinite(mu) & (np.abs(mu.imag) <= 1e-9 * np.abs(mu))].real
+    return float(np.sqrt(-1.0 / mu[mu < 0].min()))
+
+
+def _fe_check(c, cases, computed):
+    """Section 2: the frequency equation and every model against the independent FE."""
+    n = int(c["frequency_modes"])
+    n_fe = int(c["fe_elements"])
+    cms_settings = c.get("cms_frequency_settings") or None
+    rows, fig_rows = [], []
+    for name, p, problem in cases:
+        fe = _fe_frequencies(p, n, n_fe)
+        exact = solve_modes(problem, n).frequency_hz
+        clamped = "clamped" in name
+        for k in range(n):
+            bh = _beta_h(p, fe[k], n_fe)
+            fe_bound = bh**4 / 720
+            fe_why = (f"the FE's own error: {n_fe} Hermite cubics, (βh)^4/720 with βh = "
+                      f"{bh:.3g} (as for the ANCF, Strang & Fix ch. 6)")
+            # the limit case: the FE holds J_h = 1e4 itself, the frequency equation a clamp
+            limit = p.mass_per_length * p.length**3 / (3 * p.hub_inertia) if clamped else 0.0
+            rows.append(_row("frequencies FE", FE_SRC, f"{name}: f{k + 1} [Hz]", float(fe[k]),
+                             "frequency equation", float(exact[k]), float(exact[k] / fe[k] - 1),
+                             fe_bound + limit, fe_why + (f"; + {limit:.2g}: the equation's "
+                                                         "clamp against the FE's finite J_h"
+                                                         if limit else "")))
+            fig_rows.append({"case": name, "mode": k + 1, "model": "frequency equation",
+                             "relative error": float(exact[k] / fe[k] - 1)})
+            for model in MODELS:
+                f = computed[(name, model)]
+                settings = cms_settings if model == "cms" else None
+                bound, why = _model_bound(model, p, fe[k], c, settings)
+                rel = float(f[k] / fe[k] - 1)
+                rows.append(_row("frequencies FE", FE_SRC, f"{name}: f{k + 1} [Hz]",
+                                 float(fe[k]), model, float(f[k]), rel, bound + fe_bound,
+                                 why + "; + " + fe_why))
+                fig_rows.append({"case": name, "mode": k + 1, "model": model,
+                                 "relative error": rel})
+    return rows, pd.DataFrame(fig_rows)
 
 
 # ------------------------------------------------------------------------------ rest angle
@@ -166,7 +350,7 @@ def _rest_angle(run, c, out):
            title="damped link after the bang-bang")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    return rows, _save(fig, out, "rest_angle", data)
+    return rows, _save(fig, out, "validation_rest_angle", data)
 
 
 # ------------------------------------------------------------------------------ cantilever
@@ -191,7 +375,7 @@ def _cantilever(c):
     return rows
 
 
-# ------------------------------------------------------------------------------------ Kane
+# ------------------------------------------------------------------------------- spin-ups
 def _first_clamped_omega(p) -> float:
     return float(solve_modes(BeamProblem.from_params(p, root="clamped"), 1).omega[0])
 
@@ -203,34 +387,46 @@ def _crossing_time(drive: SpinUp, omega_c: float) -> float:
     return float(brentq(lambda t: drive.rate(t) - omega_c, 0.0, drive.t_ramp))
 
 
-def _kane(run, c, coarse, out):
+def _spin_up(run, c, beam, out):
+    """A spin-up beam (``beam`` = "kane" or "simo"): the ANCF reference with its convergence
+    evidence, the stiffened AMM against it, the linear models' validity against the time the
+    rate passes the first clamped frequency."""
+    source, _ = SPIN_UP[beam]
+    omegas = c[f"{beam}_omegas"]
     rows, validity, conv = [], [], []
-    ref_settings = c["kane_reference"]
-    fig, axes = new_figure(len(c["kane_omegas"]), 1, figsize=(8, 8), sharex=True)
+    ref_settings = c[f"{beam}_reference"]
+    fig, axes = new_figure(len(omegas), 1, figsize=(8, 2.7 * len(omegas)), sharex=True,
+                           squeeze=False)
     data = {}
-    for ax, omega in zip(axes, c["kane_omegas"]):
+    for ax, omega in zip(axes[:, 0], omegas):
         tag = f"{omega:g}"
         ancf = {(int(dict(cs.settings)["n_elements"]), float(dict(cs.settings)["dt"])): (cs, r)
-                for cs, r in run.select(group=f"kane_{tag}", model="ancf")}
+                for group in (f"{beam}_{tag}", f"{beam}_{tag}_dt")
+                for cs, r in run.select(group=group, model="ancf")}
         key = (int(ref_settings["n_elements"]), float(ref_settings["dt"]))
         ref_case, ref = ancf[key]
         peak = float(np.max(np.abs(ref.tip_deflection)))
-        finest = max(ancf, key=lambda k: (k[0], -k[1]))
-        if finest != key:
-            ref_error = float(np.max(np.abs(ref.tip_deflection
-                                            - ancf[finest][1].tip_deflection)) / peak)
+
+        def change(k):
+            return float(np.max(np.abs(ancf[k][1].tip_deflection - ref.tip_deflection)) / peak)
+
+        finer_mesh = [k for k in ancf if k[1] == key[1] and k[0] > key[0]]
+        finer_step = [k for k in ancf if k[0] == key[0] and k[1] < key[1]]
+        if finer_mesh and finer_step:
+            mesh_k, step_k = max(finer_mesh), min(finer_step, key=lambda k: k[1])
+            d_mesh, d_step = change(mesh_k), change(step_k)
+            ref_error = d_mesh + d_step
             for k, (cs, r) in sorted(ancf.items()):
                 conv.append({"Ω [rad/s]": omega, "elements": k[0], "dt [s]": k[1],
                              "peak tip [m]": float(np.max(np.abs(r.tip_deflection))),
-                             "max |Δ| / peak vs finest [-]": float(
-                                 np.max(np.abs(r.tip_deflection
-                                               - ancf[finest][1].tip_deflection)) / peak)})
-            why_ref = (f"reference {key[0]} el./dt {key[1]:g} s differs from {finest[0]} "
-                       f"el./dt {finest[1]:g} s by {ref_error:.2g} of the peak")
+                             "max |Δ| / peak vs the reference [-]": change(k)})
+            why_ref = (f"reference {key[0]} el./dt {key[1]:g} s; it changes by {d_mesh:.2g} "
+                       f"of the peak with {mesh_k[0]} elements and by {d_step:.2g} with dt "
+                       f"{step_k[1]:g} s: the sum {ref_error:.2g}")
         else:
-            ref_error = float(c.get("kane_reference_error", 0.0))
-            why_ref = (f"reference {key[0]} el./dt {key[1]:g} s, measured {ref_error:g} of "
-                       "the peak from the converged one (tests/test_amm_validity.py)")
+            ref_error = float(c[f"{beam}_reference_error"][tag])
+            why_ref = (f"coarse reference {key[0]} el./dt {key[1]:g} s, {ref_error:g} of the "
+                       "peak from 32 el./dt 2.5e-3 s (measured in this study's full run)")
         st = style("ancf")
         ax.plot(ref.t, ref.tip_deflection, color=st["color"], label=f"ANCF {key[0]} el.")
         data[f"t_{tag}"] = ref.t
@@ -239,7 +435,7 @@ def _kane(run, c, coarse, out):
         omega_c = _first_clamped_omega(ref_case.params)
         t_cross = _crossing_time(ref_case.drive, omega_c)
         failed = {cs.key(): msg for cs, msg in run.failures}
-        for cs in (k for k in run.cases if k.group == f"kane_models_{tag}"):
+        for cs in (k for k in run.cases if k.group == f"{beam}_models_{tag}"):
             r = run.result(cs)
             stiff = bool(getattr(get_model(cs.model).make_settings(cs.settings_dict),
                                  "geometric_stiffening", False))
@@ -247,42 +443,371 @@ def _kane(run, c, coarse, out):
             message = r.message if r is not None else failed.get(cs.key(), "not run")
             event = re.search(r"from t = ([0-9.eE+-]+) s on", message) or re.search(
                 r"at t = ([0-9.eE+-]+) s", message)
+            peak_msg = re.search(r"\(peak ([0-9.eE+-]+) m\)", message)
             validity.append({"Ω [rad/s]": omega, "model": label,
                              "success": bool(r is not None and r.success),
                              "invalid from [s]": float(event.group(1)) if event and (
                                  r is None or not r.success) else float("nan"),
                              "first clamped ω [rad/s]": omega_c,
                              "rate passes it at [s]": t_cross,
+                             "peak of the linear solution [m]": float(peak_msg.group(1))
+                             if peak_msg else float("nan"),
                              "message": message.split(";")[0]})
             if r is None:
                 continue
             if stiff and r.success:
-                tip = np.interp(ref.t, r.t, r.tip_deflection)
-                err = float(np.max(np.abs(tip - ref.tip_deflection)) / peak)
+                window = ref.t <= r.t[-1] + 1e-9
+                tip = np.interp(ref.t[window], r.t, r.tip_deflection)
+                err = float(np.max(np.abs(tip - ref.tip_deflection[window])) / peak)
+                coef = float(c["amm_kane_coefficient"])
                 rows.append(_row(
-                    "kane", "Kane, Ryan & Banerjee (1987) beam; reference: ANCF converged "
-                    "in mesh and step (this study)",
-                    f"tip deflection history, Ω = {tag} rad/s: max |Δ| / peak [-]",
+                    beam, f"{source} beam; reference: ANCF converged in mesh and step "
+                    "(this study)",
+                    f"tip deflection history, Ω = {tag} rad/s, 0-{r.t[-1]:g} s: "
+                    "max |Δ| / peak [-]",
                     peak, f"amm stiffened ({r.stats.get('shapes')} basis, "
                     f"{cs.settings_dict.get('n_modes')} modes)", float(np.max(np.abs(tip))),
-                    err, float(c["amm_kane_coefficient"]) * (peak / length) ** 2 + ref_error,
+                    err, coef * (peak / length) ** 2 + ref_error,
                     "the AMM keeps the foreshortening to second order in the deflection, so "
-                    "its relative error is of order (δ/L)²: bound "
-                    f"{c['amm_kane_coefficient']:g} (δ_peak/L)² with δ_peak/L = "
-                    f"{peak / length:.3g} (coefficient measured 0.26-0.29 at Ω = 4, 6, 10) "
-                    f"+ the reference's error ({why_ref})"))
+                    f"its relative error is of order (δ/L)²: bound {coef:g} (δ_peak/L)² with "
+                    f"δ_peak/L = {peak / length:.3g} (coefficient measured 0.26-0.29 on "
+                    f"Kane's beam at Ω = 4, 6, 10) + the reference's error ({why_ref})"))
             st = style(cs.model)
             ax.plot(r.t, r.tip_deflection, color=st["color"],
                     linestyle=st["linestyle"] if stiff else ":", label=label)
             data[f"t_{label.replace(' ', '_')}_{tag}"] = r.t
             data[f"tip_{label.replace(' ', '_')}_{tag}"] = r.tip_deflection
-        ax.set(ylabel="tip deflection [m]", title=f"Ω = {tag} rad/s", ylim=(1.3 * min(ref.tip_deflection.min(), 0) - 0.05,
-                                              1.3 * max(ref.tip_deflection.max(), 0) + 0.05))
+        lo, hi = min(ref.tip_deflection.min(), 0), max(ref.tip_deflection.max(), 0)
+        ax.set(ylabel="tip deflection [m]", title=f"Ω = {tag} rad/s",
+               ylim=(1.3 * lo - 0.05, 1.3 * hi + 0.05))
+        if np.isfinite(t_cross):
+            ax.axvline(t_cross, color="0.5", ls=":", lw=0.8)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    axes[-1].set(xlabel="time t [s]")
-    name = _save(fig, out, "kane_spin_up", data, hspace=0.4)
+    axes[-1, 0].set(xlabel="time t [s] (dotted line: the rate passes the first clamped "
+                           "frequency)")
+    name = _save(fig, out, f"validation_{beam}", data, hspace=0.4)
     return rows, pd.DataFrame(validity), pd.DataFrame(conv), name
+
+
+def _spin_up_text(beam, c, coarse, rows, validity, conv, name):
+    source, beam_text = SPIN_UP[beam]
+    ref = c[f"{beam}_reference"]
+    lin = validity[validity["model"].str.endswith("linear")]
+    omega_c = validity["first clamped ω [rad/s]"].iloc[0]
+    lines = [
+        f"{beam_text}; θ(t) = SpinUp(Ω, T = {c['kane_t_ramp']:g} s), run to 20 s"
+        + (" (coarse: the floating-frame runs on Kane's beam to 10 s)" if coarse
+           and beam == "kane" else "") + ". Reference: the ANCF model at "
+        f"{ref['n_elements']} elements, dt {ref['dt']:g} s"
+        + (" (convergence evidence below)." if not conv.empty else
+           " (coarse: convergence evidence in the full version)."),
+        "",
+    ]
+    if beam == "simo":
+        lines += [
+            "What the paper reports, quoted qualitatively only (no digitised curves here): it "
+            "shows this spin-up at Ω = 4 and Ω = 10 rad/s, and at Ω = 10 rad/s the linear "
+            "floating-frame (\"structural dynamics\") formulation diverges while the "
+            "geometrically exact beam stays bounded. This study reproduces that: the ANCF and "
+            "the stiffened AMM stay bounded and agree, and the linear models are flagged and "
+            "diverge (below). Here the beam's first clamped frequency is "
+            f"{omega_c:.3g} rad/s, so Ω = 4 rad/s lies just above it too, and the linear "
+            "solution diverges there as well, only later and more slowly (growth rate "
+            "√(Ω² − ω₁²) ≈ 1.2 rad/s once the rate is past ω₁).",
+            ""]
+    lines += [f"![{beam}]({name}.png)", "", _table(rows), ""]
+    if not conv.empty:
+        lines += ["Convergence of the ANCF reference (mesh and step):", "",
+                  markdown_table(conv), ""]
+    lines += [
+        f"**The linear floating-frame models (the AMM without stiffening, the CMS) are "
+        f"outside their validity range in these spin-ups**: the beam's first clamped "
+        f"frequency is {omega_c:.3g} rad/s, below every final rate here, and past it the "
+        "linear models soften without bound (dynamic softening, Kane et al. 1987). Each run "
+        "stops with a failure message, flagged no later than the rate passes that frequency: "
+        "the softening already amplifies the deflection beyond the validity checks (the "
+        "missing stiffening estimated > 10 % of the tip, then the deflection beyond 0.15 L), "
+        "and past it the linear solution grows without bound (its peak below).",
+        "",
+        *[f"- Ω = {r['Ω [rad/s]']:g} rad/s: {r['model']} flagged from t = "
+          f"{r['invalid from [s]']:.3g} s; the rate passes {r['first clamped ω [rad/s]']:.3g} "
+          f"rad/s at t = {r['rate passes it at [s]']:.3g} s; the linear solution then reaches "
+          f"{r['peak of the linear solution [m]']:.3g} m."
+          for _, r in lin.iterrows()],
+        "",
+        markdown_table(lin[["Ω [rad/s]", "model", "success", "invalid from [s]",
+                            "rate passes it at [s]", "peak of the linear solution [m]",
+                            "message"]]),
+        "",
+    ]
+    return lines
+
+
+# ------------------------------------------------------------------- convergence orders
+def _fit_order(h, err, h_ref=None):
+    """Least-squares order p and constant of err = C h^p (or C (h^p − h_ref^p), the error
+    measured against a reference run with its own error C h_ref^p), in log space."""
+    h, err = np.asarray(h, float), np.asarray(err, float)
+    if h_ref is None:
+        slope, _ = np.polyfit(np.log(h), np.log(err), 1)
+        return float(slope)
+    def res(x):
+        return x[0] + np.log(np.abs(h ** x[1] - h_ref ** x[1])) - np.log(err)
+    p0 = np.polyfit(np.log(h), np.log(err), 1)[0]
+    sol = least_squares(res, [np.log(err[0]) - p0 * np.log(h[0]), p0])
+    return float(sol.x[1])
+
+
+def _order_why(c, text):
+    return (f"|observed − expected| ≤ {c['order_bound']:g}: the pre-asymptotic terms of the "
+            "error expansion bend the fitted slope by less than that on this range (measured "
+            "local slopes in the table), while a lost order (a non-smooth input, a Newton "
+            "tolerance floor, a wrong element or integrator) shows as ≥ 1; " + text)
+
+
+def _mesh_order(c):
+    """ANCF frequency error vs number of elements (expected h^4) and the CMS vs mesh size."""
+    p = LinkParams.from_preset("paper_table1")
+    n = int(c["frequency_modes"])
+    exact = solve_modes(BeamProblem.from_params(p), n).frequency_hz
+    counts = [int(k) for k in c["ancf_mesh_elements"]]
+    table, rows = [], []
+    errs = np.array([natural_frequencies("ancf", p, n, {"n_elements": k}) / exact - 1
+                     for k in counts])
+    for k, e in zip(counts, errs):
+        table.append({"series": "ANCF", "elements": k, "mesh size [m]": p.length / k,
+                      **{f"f{j + 1} error": float(e[j]) for j in range(n)}})
+    for j in range(n):
+        bh = np.array([_beta_h(p, exact[j], k) for k in counts])
+        use = bh <= 1.0            # asymptotic range: a wavelength resolved by ≥ 2π elements
+        if use.sum() < 2:
+            continue
+        obs = _fit_order(np.array(counts, float)[use] ** -1.0, errs[use, j])
+        rows.append(_row(
+            "convergence", "Strang & Fix (1973), ch. 6: Hermite-cubic eigenvalues, error "
+            "O(h^{2(p+1-m)}) = O(h^4) (p = 3, m = 2); reference the frequency equation",
+            f"mesh order, ANCF f{j + 1} (Table I hub) vs elements "
+            f"{', '.join(str(k) for k, u in zip(counts, use) if u)} [-]",
+            4.0, "ancf", obs, obs - 4.0, float(c["order_bound"]),
+            _order_why(c, f"fit on the elements with βh ≤ 1 (β the mode's wavenumber)")))
+    # the CMS: observed only (unstructured Netgen meshes, not nested; the limit is the 3D
+    # solid, which differs from the Euler-Bernoulli frequency equation by its Poisson and
+    # shear effects, so no order against the equation can be claimed)
+    cms_rows = []
+    sizes = [None] + [float(s) for s in c.get("cms_mesh_sizes", [])]
+    if len(sizes) > 1:
+        for s in sizes:
+            settings = {"mesh_size": s} if s is not None else None
+            f = natural_frequencies("cms", p, n, settings)
+            h = get_model("cms").make_settings(settings or {}).resolved_mesh_size(p)
+            cms_rows.append({"series": "CMS", "elements": float("nan"),
+                             "mesh size [m]": float(h) if h is not None else float("nan"),
+                             **{f"f{j + 1} error": float(f[j] / exact[j] - 1)
+                                for j in range(n)}})
+        f0 = natural_frequencies("cms", p, n, {"mesh_size": 0.01, "poisson_ratio": 0.0})
+        cms_rows.append({"series": "CMS ν = 0", "elements": float("nan"),
+                         "mesh size [m]": 0.01,
+                         **{f"f{j + 1} error": float(f0[j] / exact[j] - 1) for j in range(n)}})
+    return rows, pd.DataFrame(table + cms_rows)
+
+
+def _modes_order(c):
+    """AMM with clamped (Ritz) modes on the free hub: frequency error vs number of modes."""
+    p = LinkParams.from_preset("paper_table1")
+    n = int(c["frequency_modes"])
+    exact = solve_modes(BeamProblem.from_params(p), n).frequency_hz
+    counts = [int(k) for k in c["amm_mode_counts"]]
+    table, errs = [], []
+    for k in counts:
+        f = natural_frequencies("amm", p, min(k, n), {"n_modes": k, "shapes": "clamped"})
+        e = np.full(n, np.nan)
+        e[:len(f)] = f / exact[:len(f)] - 1
+        errs.append(e)
+        table.append({"series": "AMM clamped modes", "modes": k,
+                      **{f"f{j + 1} error": float(e[j]) for j in range(n)}})
+    errs = np.array(errs)
+    use = np.array(counts) >= int(c["amm_mode_fit_from"])
+    rows = []
+    for j in range(n):
+        obs = -_fit_order(np.array(counts, float)[use], errs[use, j])
+        rows.append(_row(
+            "convergence", "Rayleigh-Ritz (Strang & Fix 1973, ch. 6): the eigenvalue error is "
+            "the energy norm² of the mode's truncation; derivation below: n^-7",
+            f"modes order, AMM clamped basis on the Table I hub, f{j + 1} vs n = "
+            f"{counts[int(np.argmax(use))]}-{counts[-1]} [-]", 7.0, "amm", obs, obs - 7.0,
+            float(c["order_bound"]), _order_why(c, f"fit on n ≥ {c['amm_mode_fit_from']}")))
+    return rows, pd.DataFrame(table)
+
+
+DT_SERIES = {"dt_amm": ("amm", 4.0, "RK4 (Butcher 2008, §32): global error O(dt^4)"),
+             "dt_ancf": ("ancf", 2.0, "generalized-α (Chung & Hulbert 1993, J. Appl. Mech. "
+                                      "60): second order for every ρ∞"),
+             "dt_cms": ("cms", 2.0, "generalized-α with ρ∞ = 1, the trapezoidal rule "
+                                    "(Chung & Hulbert 1993): second order")}
+
+
+def _dt_order(run, c):
+    rows, table = [], []
+    for group, (model, expected, source) in DT_SERIES.items():
+        series = sorted(((float(dict(cs.settings)["dt"]), r)
+                         for cs, r in run.select(group=group) if r.success), key=lambda x: x[0])
+        if len(series) < 3:
+            continue
+        h_ref, ref = series[0]
+        peak = float(np.max(np.abs(ref.tip_deflection)))
+        h = np.array([s[0] for s in series[1:]])
+        err = np.array([np.max(np.abs(r.tip_deflection - ref.tip_deflection)) / peak
+                        for _, r in series[1:]])
+        for hh, e in zip(h, err):
+            table.append({"series": model, "dt [s]": hh, "max |Δ tip| / peak vs finest [-]":
+                          float(e), "reference dt [s]": h_ref})
+        obs = _fit_order(h, err, h_ref)
+        rows.append(_row(
+            "convergence", source + "; reference the same model at the smallest dt",
+            f"time-step order, {model} tip history (Table I, SpinUp 2 rad/s over 0.5 s), dt "
+            f"= {', '.join(f'{x:g}' for x in h)} s vs {h_ref:g} s [-]",
+            expected, model, obs, obs - expected, float(c["order_bound"]),
+            _order_why(c, "fit of C (dt^p − dt_ref^p), the reference's own error modelled")))
+    return rows, pd.DataFrame(table)
+
+
+def _local_slopes(x, e):
+    x, e = np.asarray(x, float), np.asarray(e, float)
+    return np.log(e[:-1] / e[1:]) / np.log(x[:-1] / x[1:])
+
+
+def _convergence_figure(mesh, modes, dt, out):
+    fig, axes = new_figure(1, 3, figsize=(12, 4))
+    n = len([k for k in mesh.columns if k.endswith(" error")])
+    ancf = mesh[mesh["series"] == "ANCF"]
+    for j in range(n):
+        axes[0].loglog(ancf["elements"], np.abs(ancf[f"f{j + 1} error"]), "o-",
+                       label=f"ANCF f{j + 1}")
+    x = np.array([4.0, 32.0])
+    axes[0].loglog(x, 0.3 * (x / 4) ** -4.0, "k:", label="slope −4")
+    axes[0].set(xlabel="elements", ylabel="|f / f_exact − 1|", title="mesh (ANCF)")
+    for j in range(n):
+        axes[1].loglog(modes["modes"], np.abs(modes[f"f{j + 1} error"]), "o-",
+                       label=f"AMM clamped f{j + 1}")
+    x = np.array([8.0, 16.0])
+    axes[1].loglog(x, 1e-6 * (x / 8) ** -7.0, "k:", label="slope −7")
+    axes[1].set(xlabel="modes n", title="modes (AMM, clamped basis, free hub)")
+    for model in dict.fromkeys(dt["series"]) if not dt.empty else []:
+        sel = dt[dt["series"] == model]
+        st = style(model)
+        axes[2].loglog(sel["dt [s]"], sel["max |Δ tip| / peak vs finest [-]"], "o-",
+                       color=st["color"], label=st.get("label", model))
+    x = np.array([2.5e-4, 2e-3])
+    axes[2].loglog(x, 1e-3 * (x / 2e-3) ** 2, "k:", label="slope 2")
+    axes[2].loglog(x, 1e-7 * (x / 2e-3) ** 4, "k--", label="slope 4")
+    axes[2].set(xlabel="dt [s]", ylabel="max |Δ tip| / peak", title="time step")
+    for ax in axes:
+        _plain_log(ax, "xy")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    frame = pd.concat([mesh.assign(panel="mesh"), modes.assign(panel="modes"),
+                       dt.assign(panel="dt")], ignore_index=True)
+    return _save(fig, out, "validation_convergence", frame, wspace=0.6)
+
+
+# ------------------------------------------------------------------------- linear plants
+def _oscillatory_hz(poles, n):
+    w = np.sort(np.abs(poles[np.abs(poles) > 1e-3]))
+    return w[::2][:n] / (2 * np.pi)          # each undamped pole pair once
+
+
+def _rhp_zero(G) -> float:
+    import control as ct
+    z = np.asarray(ct.zeros(G))
+    real = z[np.abs(z.imag) <= 1e-6 * np.maximum(np.abs(z), 1.0)].real
+    real = real[real > 0]
+    return float(real.min()) if real.size else float("nan")
+
+
+def _plants(c):
+    """Each model's plant about rest: poles against the frequency equation, the endpoint
+    channel's RHP zero against the FE."""
+    n = int(c["frequency_modes"])
+    cms_settings = c.get("cms_frequency_settings") or None
+    n_fe = int(c["fe_elements"])
+    n_amm = int(c["plant_amm_modes"])
+    rows, table = [], []
+    for m_p in c["plant_payloads"]:
+        p = LinkParams.from_preset("paper_table1").replace(damping_ratio=0.0,
+                                                           payload_mass=float(m_p))
+        case = "Table I" + (f", payload {m_p:g} kg" if m_p else "")
+        exact = solve_modes(BeamProblem.from_params(p), n).frequency_hz
+        sigma_fe = _fe_endpoint_zero(p, n_fe)
+        fe_err = 2 * abs(sigma_fe - _fe_endpoint_zero(p, n_fe // 2))
+        for model in MODELS:
+            settings = {"amm": {"n_modes": n_amm}, "cms": cms_settings, "ancf": None}[model]
+            G = linearize(model, p, outputs=("hub_angle", "endpoint"), settings=settings)
+            f = _oscillatory_hz(G.poles(), n)
+            f_own = natural_frequencies(model, p, n, settings)
+            own = float(np.max(np.abs(f / f_own - 1)))
+            for k in range(n):
+                bound, why = _model_bound(model, p, exact[k], c, settings if model == "cms"
+                                          else None)
+                rows.append(_row("plants", FREQ_EQ + "; poles of flm_exu.linearize",
+                                 f"{case}: pole |s|/2π, mode {k + 1} [Hz]", float(exact[k]),
+                                 model, float(f[k]), float(f[k] / exact[k] - 1), bound,
+                                 why + " (the plant's poles are the model's own frequencies: "
+                                 f"max |f_pole / natural_frequencies − 1| = {own:.2g})"))
+            sigma = _rhp_zero(G[1, 0])
+            if model == "cms":
+                bound = float(c["cms_frequency_bound"])
+                why = ("the CMS's frequency bound (the zero is the frequency of the link with "
+                       "its tip held on the arc, the same solid and truncation errors)")
+                est = float("nan")
+            else:
+                finer = {"amm": {"n_modes": 2 * n_amm},
+                         "ancf": {"n_elements": 2 * get_model("ancf").make_settings({})
+                                  .n_elements}}[model]
+                sigma2 = _rhp_zero(linearize(model, p, outputs=("endpoint",),
+                                             settings=finer))
+                est = abs(sigma - sigma2)
+                bound = (2 * est + fe_err) / sigma_fe
+                what = (f"{n_amm} → {2 * n_amm} hub modes" if model == "amm" else
+                        "8 → 16 elements")
+                why = (f"a-posteriori: twice the change from {what} ({est:.2g} rad/s; for an "
+                       "error ∝ n^-q, q ≥ 1, the error is ≤ that) + the FE's own error "
+                       f"(twice its change from {n_fe // 2} to {n_fe} elements, "
+                       f"{fe_err:.2g} rad/s), relative")
+            rows.append(_row("plants", FE_SRC + f": zero of torque → endpoint, {n_fe} "
+                             "elements (Cannon & Schmitz 1984: non-minimum phase)",
+                             f"{case}: endpoint channel's real RHP zero σ [rad/s]", sigma_fe,
+                             model, sigma, sigma / sigma_fe - 1, bound, why))
+            table.append({"case": case, "model": model, "states": G.nstates,
+                          "pole frequencies [Hz]": ", ".join(f"{x:.5g}" for x in f),
+                          "RHP zero σ [rad/s]": sigma, "FE σ [rad/s]": sigma_fe,
+                          "change with refinement [rad/s]": est})
+    return rows, pd.DataFrame(table)
+
+
+def _plants_figure(rows, out):
+    frame = pd.DataFrame(rows)
+    fig, axes = new_figure(1, 2, figsize=(10, 3.8))
+    for ax, kind in zip(axes, ("pole", "zero")):
+        sel = frame[frame["quantity"].str.contains(kind)]
+        labels = list(dict.fromkeys(sel["quantity"]))
+        for j, model in enumerate(MODELS):
+            s = sel[sel["model"] == model]
+            st = style(model)
+            ax.semilogy([labels.index(q) + 0.1 * j for q in s["quantity"]],
+                        np.maximum(np.abs(s["error"]), 1e-16), "o", color=st["color"],
+                        label=st.get("label", model))
+        ax.set_xticks(range(len(labels)), [q.split(" [")[0].replace("Table I", "T.I")
+                                           .replace("endpoint channel's real RHP zero σ",
+                                                    "RHP zero")
+                                           .replace("pole |s|/2π, ", "")
+                                           for q in labels], fontsize=6, rotation=70)
+        _plain_log(ax)
+        ax.grid(alpha=0.3, which="both")
+        ax.set(ylabel="relative error", title="poles vs the frequency equation" if kind ==
+               "pole" else "endpoint zero vs the FE")
+        ax.legend(fontsize=7)
+    return _save(fig, out, "validation_plants", frame, bottom=1.6, wspace=0.5)
 
 
 # ---------------------------------------------------------------------------------- energy
@@ -300,8 +825,8 @@ def _energy(run):
                      f"largest relative residual over {int((frame['model'] == m).sum())} "
                      f"runs (worst: {lab}) [-]", 0.0, m, v, v, lim,
                      "the model's own validity limit max_energy_residual (a run beyond it "
-                     "is cut and marked failed; the linear spin-ups of section 4 count on their "
-                     "valid part)")
+                     "is cut and marked failed; the linear spin-ups of sections 5 and 6 count "
+                     "on their valid part)")
                 for m, lab, v, lim in zip(worst["model"], worst["case"],
                                           worst["residual / max|input work| [-]"],
                                           worst["limit"])]
@@ -319,9 +844,10 @@ def _energy_figure(frame, out):
     ax.axhline(0.01, color="0.5", ls=":", lw=0.8)
     ax.set(xlabel="run (study order, per model)", ylabel="max |residual| / max |W_in| [-]",
            title="energy balance of every run")
+    _plain_log(ax)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    return _save(fig, out, "energy_balance", frame)
+    return _save(fig, out, "validation_energy", frame)
 
 
 def _table(rows) -> str:
@@ -337,24 +863,50 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     out.mkdir(parents=True, exist_ok=True)
     c = _config(study, coarse)
     written = []
+    timings = {}
 
-    freq_rows, freq_frame = _frequencies(c, coarse)
-    written.append(_frequency_figure(freq_frame, out))
+    def timed(label, fn, *args):
+        t0 = time.perf_counter()
+        value = fn(*args)
+        timings[label] = time.perf_counter() - t0
+        return value
+
+    cases = _frequency_cases(c)
+    quoted_rows = _quoted_rows(c)
+    freq_rows, freq_frame, computed = timed("frequencies", _frequencies, c, cases)
+    written.append(_frequency_figure(freq_frame, out, "validation_frequencies",
+                                     "natural frequencies vs the frequency equation",
+                                     "|f / f_exact − 1| [-]"))
+    fe_rows, fe_frame = timed("FE check", _fe_check, c, cases, computed)
+    written.append(_frequency_figure(fe_frame, out, "validation_fe",
+                                     "frequencies vs the independent Hermite FE",
+                                     "|f / f_FE − 1| [-]"))
     rest_rows, name = _rest_angle(run, c, out)
     written.append(name)
-    cant_rows = _cantilever(c)
-    kane_rows, validity, conv, name = _kane(run, c, coarse, out)
-    written.append(name)
+    cant_rows = timed("cantilever", _cantilever, c)
+    spin = {}
+    for beam in ("kane", "simo"):
+        spin[beam] = _spin_up(run, c, beam, out)
+        written.append(spin[beam][3])
+    mesh_rows, mesh = timed("mesh orders", _mesh_order, c)
+    mode_rows, modes = timed("mode orders", _modes_order, c)
+    dt_rows, dt = _dt_order(run, c)
+    written.append(_convergence_figure(mesh, modes, dt, out))
+    plant_rows, plants = timed("plants", _plants, c)
+    written.append(_plants_figure(plant_rows, out))
     energy_rows, energy_frame = _energy(run)
     written.append(_energy_figure(energy_frame, out))
 
-    all_rows = freq_rows + rest_rows + cant_rows + kane_rows + energy_rows
+    conv_rows = mesh_rows + mode_rows + dt_rows
+    all_rows = (quoted_rows + freq_rows + fe_rows + rest_rows + cant_rows + spin["kane"][0]
+                + spin["simo"][0] + conv_rows + plant_rows + energy_rows)
     table = pd.DataFrame(all_rows)
     table.to_csv(out / "validation.csv", index=False)
-    validity.to_csv(out / "kane_validity.csv", index=False)
-    written += ["validation.csv", "kane_validity.csv"]
+    validity = pd.concat([v.assign(beam=b) for b, (_, v, _, _) in spin.items()],
+                         ignore_index=True)
+    validity.to_csv(out / "validation_spin_up_validity.csv", index=False)
+    written += ["validation.csv", "validation_spin_up_validity.csv"]
     outside = table[~table["within"]]
-    lin = validity[validity["model"].str.endswith("linear")]
     failures = [f"- {case.label()}: {msg.split(';')[0]}" for case, msg in run.failures]
 
     lines = [
@@ -362,39 +914,65 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         f"Written by `flm-study run validation{' --coarse' if coarse else ''}` on "
         f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
-        f"{' (coarse CI settings)' if coarse else ''}. First cut of issue 13: not yet "
-        "covered are Simo & Vu-Quoc's spin-up beam, convergence orders, the independent FE "
-        "check of the frequencies and the control plants' poles.",
+        f"{' (coarse CI settings)' if coarse else ''} (issue 13).",
         "",
         f"**{len(table) - len(outside)} of {len(table)} rows within their bound.**"
         + ("" if outside.empty else " Outside: " + "; ".join(
-            f"{r.model}, {r.quantity}" for r in outside.itertuples())),
+            f"{r.model}, {r.quantity} (source {r.source})" for r in outside.itertuples())),
         "",
         "Each row: source, quantity, reference value, the model's value, its error, the "
-        "bound and why that bound (relative errors for frequencies and histories, absolute "
-        "otherwise). All rows: `validation.csv`.",
+        "bound and why that bound (relative errors for frequencies, zeros and histories, "
+        "absolute otherwise; orders as observed − expected). All rows: `validation.csv`.",
+        "",
+        "**Outside their validity range** (flagged by the models themselves, shown here, "
+        "not hidden):",
+        "",
+        "- the linear floating-frame models (AMM without stiffening, CMS) in every spin-up "
+        "of sections 5 and 6: past the first clamped frequency they diverge;",
+        "- the AMM and the CMS for the large-deflection cantilever of section 4 (0.6 L, linear "
+        "in the deformation, valid to 0.15 L): only the ANCF is compared there;",
+        "- the AMM with few modes: with the clamped basis on a free hub 2 modes leave f2 "
+        f"{100 * float(modes[modes['modes'] == 2]['f2 error'].iloc[0]):.2g} % high (section "
+        "7); under a prescribed motion the hub basis has almost no root curvature (Kane's "
+        "beam: peak tip 31 % low with 2 hub modes, AMMSettings.shapes), so the AMM takes the "
+        "clamped basis there; the root strain needs ≥ 8 hub modes (flm_exu.linearize). With "
+        "its hub basis the AMM's frequencies are exact for any n.",
         "",
         SECTIONS[0] + " vs the frequency equation",
         "",
         "`natural_frequencies(model, p, n)` against the roots of the frequency equation "
-        "(`BeamProblem.from_params`, `solve_modes`); the quoted DESIGN.md values are checked "
-        "against the roots first. Error: f / f_exact − 1.",
+        "(`BeamProblem.from_params`, `solve_modes`). Error: f / f_exact − 1. First, "
+        "DESIGN.md's quoted values against the roots (error: root − quoted, absolute, Hz):",
         "",
-        "![frequencies](frequency_errors.png)",
+        _table(quoted_rows),
+        "",
+        "![frequencies](validation_frequencies.png)",
         "",
         _table(freq_rows),
         "",
-        SECTIONS[1],
+        SECTIONS[1] + " of the frequencies",
+        "",
+        f"An Euler–Bernoulli beam of {c['fe_elements']} Hermite-cubic elements with the hub "
+        "(and a joint spring's gearbox side), payload mass and inertia, written in "
+        "studies/validation.py with numpy/scipy only (`scipy.linalg.eigh` of K, M; nothing "
+        "from the package's models or its frequency equation). Same cases as section 1, the "
+        "clamped-free limit with the finite J_h itself. Error: f / f_FE − 1.",
+        "",
+        f"![FE](validation_fe.png)",
+        "",
+        _table(fe_rows),
+        "",
+        SECTIONS[2],
         "",
         "After the bang-bang the total angular momentum is zero, so a damped link comes to "
         "rest at the rigid-body angle. Table I link with damping ratio 0.05, every model, "
         "4 s. Error: final angle − 0.664622 rad.",
         "",
-        "![rest angle](rest_angle.png)",
+        "![rest angle](validation_rest_angle.png)",
         "",
         _table(rest_rows),
         "",
-        SECTIONS[2] + " vs the extensible elastica",
+        SECTIONS[3] + " vs the extensible elastica",
         "",
         "`static_tip_displacement` (the package's link and clamp, Exudyn's static solver) "
         "against the converged tip of Exudyn's ANCFcantileverTest (deflection 0.6 L). Only "
@@ -403,49 +981,83 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         _table(cant_rows),
         "",
-        SECTIONS[3] + "'s spin-up beam",
+        SECTIONS[4] + "'s spin-up beam",
         "",
-        "L = 8 m, E = 6.8952e10 Pa, ρ = 2766.67 kg/m³, A = 7.2968e-5 m², I = 8.2189e-9 m⁴; "
-        f"θ(t) = SpinUp(Ω, T = {c['kane_t_ramp']:g} s), run to 20 s. Reference: the ANCF "
-        f"model at {c['kane_reference']['n_elements']} elements, dt "
-        f"{c['kane_reference']['dt']:g} s"
-        + (" (convergence evidence below)." if not conv.empty else
-           " (coarse: convergence evidence in the full version and in "
-           "tests/test_amm_validity.py's slow test)."),
+        *_spin_up_text("kane", c, coarse, *spin["kane"]),
+        SECTIONS[5] + "'s spin-up beam",
         "",
-        "![Kane](kane_spin_up.png)",
+        *_spin_up_text("simo", c, coarse, *spin["simo"]),
+        SECTIONS[6] + ": mesh, modes and time step",
         "",
-        _table(kane_rows),
+        "Observed order: least-squares slope of log(error) against log(h), log(1/n) or "
+        "log(dt) over the asymptotic range, against the expected order of the method.",
         "",
-    ]
-    if not conv.empty:
-        lines += ["Convergence of the ANCF reference (mesh and step):", "",
-                  markdown_table(conv), ""]
-    lines += [
-        "**The linear floating-frame models (the AMM without stiffening, the CMS) are "
-        "outside their validity range in every one of these spin-ups**: the beam's first "
-        f"clamped frequency is {validity['first clamped ω [rad/s]'].iloc[0]:.3g} rad/s, "
-        "below all three final rates, and past it the linear models soften without bound "
-        "(dynamic softening, Kane et al. 1987). Each run stops with a failure message, "
-        "and every one is flagged before the rate passes that frequency: the softening "
-        "already amplifies the deflection beyond the validity checks (the missing "
-        "stiffening estimated > 10 % of the tip, then the deflection beyond 0.15 L), and "
-        "past it the linear solution grows without bound (the peaks in the messages).",
+        "![convergence](validation_convergence.png)",
         "",
-        *[f"- Ω = {r['Ω [rad/s]']:g} rad/s: {r['model']} flagged from t = "
-          f"{r['invalid from [s]']:.3g} s; the rate passes {r['first clamped ω [rad/s]']:.3g} "
-          f"rad/s at t = {r['rate passes it at [s]']:.3g} s."
-          for _, r in lin.iterrows()],
+        _table(conv_rows),
         "",
-        markdown_table(lin[["Ω [rad/s]", "model", "success", "invalid from [s]",
-                            "rate passes it at [s]", "message"]]),
+        "- **Mesh (ANCF)**: Table I hub frequencies at "
+        f"{', '.join(str(k) for k in c['ancf_mesh_elements'])} elements against the "
+        "frequency equation (local slopes "
+        + "; ".join(f"f{j + 1}: " + ", ".join(
+            f"{s:.2f}" for s in _local_slopes(mesh[mesh['series'] == 'ANCF']['elements'] ** -1.0,
+                                               np.abs(mesh[mesh['series'] == 'ANCF'][f'f{j + 1} error'])))
+            for j in range(int(c['frequency_modes']))) + ").",
+        "- **Modes (AMM)**: with the hub basis the AMM's frequencies are exact for any n (its "
+        "modes are the frequency equation's), so the order is measured with the clamped "
+        "basis on the free hub, a Rayleigh–Ritz approximation. Expected n^-7: the hub mode "
+        "is θx + v(x), v clamped-free with EI v'''' − ω²ρA v = ω²ρA θ x; its clamped-mode "
+        "coefficients are c_k ∝ ⟨x, φ_k⟩/(λ_k − ω²) with ⟨x, φ_k⟩ = φ_k''(0)/β_k⁴ ∝ β_k^-2 "
+        "(by parts, φ'''' = β⁴φ), so c_k ∝ β_k^-6, and the eigenvalue error, the energy norm² "
+        "of the truncation Σ_{k>n} λ_k c_k² ∝ Σ_{k>n} β_k^-8, falls as n^-7 (β_k ≈ (k − ½)π/L). "
+        "Local slopes f1: " + ", ".join(f"{s:.2f}" for s in _local_slopes(
+            modes['modes'], np.abs(modes['f1 error']))) + ".",
+        "- **Time step**: a smooth case (prescribed SpinUp, C² in the rate) on the Table I "
+        "link, 1 s, error against the same model at the smallest dt; every model is valid "
+        "there (rate ≤ 2 rad/s, first clamped frequency 20.7 rad/s). The ANCF series uses a "
+        "Newton absolute tolerance of 1e-6 N: with the default (3e-3 of the run's force "
+        "scale) the error stalls at 2.4e-4 of the tip peak from dt = 5e-4 s down (measured), "
+        "i.e. the default tolerance, not the integrator, limits such runs there.",
         "",
-        SECTIONS[4],
+        markdown_table(dt) if not dt.empty else "",
+        "",
+        "CMS against mesh size (Table I hub; observed only: Netgen's unstructured meshes are "
+        "not nested and the CMS converges to the 3D solid, which differs from the "
+        "Euler–Bernoulli equation by its Poisson and shear effects, so no order against the "
+        "equation can be claimed; the ν = 0 row shows the gap is mostly Poisson's):"
+        if (mesh["series"] != "ANCF").any() else
+        "CMS against mesh size: in the full (non-coarse) version only.",
+        "",
+        markdown_table(mesh),
+        "",
+        "AMM clamped basis against the number of modes (the frequency equation's hub modes "
+        "as reference):",
+        "",
+        markdown_table(modes),
+        "",
+        SECTIONS[7] + ": poles and the endpoint zero",
+        "",
+        "`flm_exu.linearize(model, p, outputs=(\"hub_angle\", \"endpoint\"))` about rest, "
+        "undamped (ζ = 0): the poles' |s|/2π against the frequency equation, and the "
+        "non-collocated endpoint channel's real right-half-plane zero (Cannon & Schmitz "
+        f"1984) against the independent FE's (section 2, {c['fe_elements']} elements; "
+        "the zeros are the eigenvalues of the pencil with the torque's row and the "
+        "endpoint's column removed). AMM with "
+        f"{c['plant_amm_modes']} hub modes, ANCF 8 elements, CMS "
+        + ("mesh 0.015 m (coarse)." if c.get("cms_frequency_settings") else "default mesh."),
+        "",
+        "![plants](validation_plants.png)",
+        "",
+        _table(plant_rows),
+        "",
+        markdown_table(plants),
+        "",
+        SECTIONS[8],
         "",
         "Largest relative residual |W_in − (E_mech + E_diss)| / max |W_in| of each model over "
-        "every run of this study (per run: `energy_balance.csv`).",
+        "every run of this study (per run: `validation_energy.csv`).",
         "",
-        "![energy](energy_balance.png)",
+        "![energy](validation_energy.png)",
         "",
         _table(energy_rows),
         "",
@@ -453,11 +1065,12 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         f"{len(run.cases)} cases, {len(run.cached)} from the cache, {len(run.computed)} "
         f"computed, {len(run.failures)} failed (the linear models' spin-ups, expected: "
-        f"section 4); runner wall time {run.wall_time:.2f} s.",
+        f"sections 5 and 6); runner wall time {run.wall_time:.2f} s.",
     ]
     if failures:
         lines += ["", "Failed cases:", ""] + failures
-    lines += ["", f"Report script wall time: {time.perf_counter() - start:.1f} s.", ""]
+    lines += ["", f"Report script wall time: {time.perf_counter() - start:.1f} s ("
+              + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()) + ").", ""]
     (out / "VALIDATION.md").write_text("\n".join(lines))
     written.append("VALIDATION.md")
     return written

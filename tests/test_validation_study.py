@@ -1,10 +1,12 @@
-"""Issue 13 (first cut): the validation study, coarse (CI) version, into a temporary folder.
+"""Issue 13: the validation study, coarse (CI) version, into a temporary folder.
 
 Every row of VALIDATION.md holds a reference, each model's error and a bound derived from the
 discretisation (the bounds and their reasons are in studies/validation.py and the report);
-here every reported error must lie within its bound, and the linear floating-frame models
-must be flagged, in Kane, Ryan & Banerjee's spin-up, no later than the prescribed rate passes
-the beam's first clamped frequency (2.91 rad/s; past it they soften without bound).
+here every reported error must lie within its bound (the one exception allowed: a value
+DESIGN.md quotes may be off by one unit in its last digit, which the report names), the
+observed convergence orders must match the expected ones, and the linear floating-frame
+models must be flagged, in both spin-up beams, no later than the prescribed rate passes the
+beam's first clamped frequency (past it they soften without bound).
 """
 
 from __future__ import annotations
@@ -15,10 +17,14 @@ import pytest
 
 from flm_exu.study import ResultCache, load_study, run_cases
 
-SECTIONS = ("## 1. Natural frequencies", "## 2. Rigid-body rest angle",
-            "## 3. Exudyn's large-deflection cantilever", "## 4. Kane, Ryan & Banerjee",
-            "## 5. Energy balance")
-FIGURES = ("frequency_errors", "rest_angle", "kane_spin_up", "energy_balance")
+SECTIONS = ("## 1. Natural frequencies", "## 2. Independent FE check",
+            "## 3. Rigid-body rest angle", "## 4. Exudyn's large-deflection cantilever",
+            "## 5. Kane, Ryan & Banerjee", "## 6. Simo & Vu-Quoc",
+            "## 7. Convergence orders", "## 8. Linear plants", "## 9. Energy balance")
+FIGURES = ("validation_frequencies", "validation_fe", "validation_rest_angle",
+           "validation_kane", "validation_simo", "validation_convergence",
+           "validation_plants", "validation_energy")
+MODELS = {"amm", "cms", "ancf"}
 
 
 @pytest.fixture(scope="module")
@@ -29,9 +35,14 @@ def report_dir(tmp_path_factory):
                     progress=False)
     # the only failures allowed are the linear models' spin-ups (checked below)
     for case, message in run.failures:
-        assert case.group.startswith("kane_models_"), (case.label(), message)
+        assert case.group.startswith(("kane_models_", "simo_models_")), (case.label(), message)
     study.report(run, tmp, coarse=True)
     return tmp
+
+
+@pytest.fixture(scope="module")
+def table(report_dir):
+    return pd.read_csv(report_dir / "validation.csv")
 
 
 def test_report_has_its_sections_and_figures(report_dir):
@@ -45,23 +56,63 @@ def test_report_has_its_sections_and_figures(report_dir):
             assert path.is_file() and path.stat().st_size > 0, path
 
 
-def test_every_error_within_its_bound(report_dir):
-    table = pd.read_csv(report_dir / "validation.csv")
-    assert set(table["section"]) == {"frequencies", "rest angle", "cantilever", "kane",
+def test_every_error_within_its_bound(table):
+    assert set(table["section"]) == {"quoted", "frequencies", "frequencies FE", "rest angle",
+                                     "cantilever", "kane", "simo", "convergence", "plants",
                                      "energy"}
-    # every model in the frequency, rest-angle and energy sections
-    for section in ("frequencies", "rest angle", "energy"):
-        assert {"amm", "cms", "ancf"} <= set(table[table["section"] == section]["model"])
+    # every model in the frequency, FE, rest-angle, plant and energy sections
+    for section in ("frequencies", "frequencies FE", "rest angle", "plants", "energy"):
+        assert MODELS <= set(table[table["section"] == section]["model"]), section
     assert np.all(np.isfinite(table["error"])) and np.all(table["bound"] > 0)
     outside = table[np.abs(table["error"]) > table["bound"]]
-    assert outside.empty, outside[["model", "quantity", "error", "bound"]].to_string()
+    # a value quoted in DESIGN.md may be one unit off in its last digit (a rounding slip the
+    # report names: 20.599 Hz for the root 20.59845 Hz); nothing else may be outside
+    slips = outside[(outside["section"] == "quoted")
+                    & (np.abs(outside["error"]) <= 2 * outside["bound"])]
+    rest = outside.drop(slips.index)
+    assert rest.empty, rest[["model", "quantity", "error", "bound"]].to_string()
+    assert (table["within"] == (np.abs(table["error"]) <= table["bound"])).all()
 
 
-def test_linear_models_flagged_before_the_clamped_frequency(report_dir):
-    v = pd.read_csv(report_dir / "kane_validity.csv")
+def test_fe_confirms_the_frequency_equation(table):
+    # the independent FE and the frequency equation agree to the FE's h^4 error, every case
+    fe = table[(table["section"] == "frequencies FE") & (table["model"] == "frequency equation")]
+    assert len(fe) == 6 * 4          # Table I, clamped, pinned, two payloads, joint spring
+    assert (np.abs(fe["error"]) <= fe["bound"]).all()
+    # a tight check: 1e-6 except the clamped limit (the equation's clamp against the FE's
+    # finite J_h = 1e4 kg m², a 4e-6 difference)
+    assert (fe[~fe["quantity"].str.contains("clamped")]["bound"] < 1e-6).all()
+
+
+def test_convergence_orders_observed_as_expected(table):
+    conv = table[table["section"] == "convergence"]
+    expected = {("mesh", "ancf"): 4.0, ("modes", "amm"): 7.0, ("time-step", "amm"): 4.0,
+                ("time-step", "ancf"): 2.0, ("time-step", "cms"): 2.0}
+    for (kind, model), order in expected.items():
+        rows = conv[conv["quantity"].str.startswith(kind) & (conv["model"] == model)]
+        assert len(rows) >= 1, (kind, model)
+        assert (rows["reference"] == order).all()
+        assert (np.abs(rows["value"] - order) <= 0.3).all(), rows[["quantity", "value"]]
+
+
+def test_plants_poles_and_endpoint_zero(table):
+    plants = table[table["section"] == "plants"]
+    zeros = plants[plants["quantity"].str.contains("RHP zero")]
+    assert MODELS <= set(zeros["model"])
+    # undamped reference of the paper link, Table I (tests/test_control.py: 65.70693 rad/s)
+    ref = zeros[~zeros["quantity"].str.contains("payload")]["reference"]
+    assert np.allclose(ref, 65.70693, rtol=1e-6)
+    assert (np.abs(zeros["error"]) <= zeros["bound"]).all()
+
+
+@pytest.mark.parametrize("beam, omegas", [("kane", {4.0, 6.0, 10.0}), ("simo", {4.0, 10.0})])
+def test_linear_models_flagged_before_the_clamped_frequency(report_dir, beam, omegas):
+    v = pd.read_csv(report_dir / "validation_spin_up_validity.csv")
+    v = v[v["beam"] == beam]
     linear = v[v["model"].str.endswith("linear")]
-    assert set(linear["Ω [rad/s]"]) == {4.0, 6.0, 10.0}
+    assert set(linear["Ω [rad/s]"]) == omegas
     assert not linear["success"].any()
     assert (linear["invalid from [s]"] <= linear["rate passes it at [s]"]).all()
-    # the stiffened AMM stays valid in all three
-    assert v[v["model"] == "amm stiffened"]["success"].all()
+    # the stiffened AMM stays valid in all of them
+    stiff = v[v["model"] == "amm stiffened"]
+    assert set(stiff["Ω [rad/s]"]) == omegas and stiff["success"].all()
