@@ -162,9 +162,12 @@ class ANCFSettings:
         section 4): without friction ρ∞ = 1 is as fast as 0.8 and as accurate or more (tip
         error damped 3.3e-3 against 3.5e-3 of the peak, undamped 7.0e-2 against 7.4e-2) and
         leaves a tenth of the energy residual (3e-6 against 3e-5). With stick/slip friction
-        ρ∞ = 1 too: numerical damping of ρ∞ = 0.8 took up to 1.3 % of the input work out of
-        the balance (the stick's rate jumps excite the rotor's stiff modes; 300 random
-        friction runs, 4 elements, see tests/test_ancf_features.py), with ρ∞ = 1 at most 3e-4.
+        (exact stiction, :class:`flm_exu._exudyn._CoulombFriction`) ρ∞ = 1 too: against
+        16 elements at dt 5e-5 s, ``paper_table1_full`` hub error 9.8e-4 against 1.2e-3 with
+        0.8 (G = 3: 3.0e-4 against 3.1e-4), the same Newton iterations, residual 7e-7
+        against 6e-5; on 300 random friction runs (4 elements) ρ∞ = 0.8 took up to 1.3 % of
+        the input work out of the balance (the stick's rate jumps excite the rotor's stiff
+        modes), ρ∞ = 1 at most 3e-4.
     relative_tolerance : float
         Newton relative tolerance, 0 < value ≤ 1e-2. The default 1e-8 costs ~8 % more Newton
         iterations than 1e-6, but 1e-6 let a stiff link (rigid limit, E × 1e6) converge to a
