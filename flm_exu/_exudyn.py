@@ -877,7 +877,10 @@ def newton_absolute_tolerance(params: LinkParams, drive: Drive | None, t_end: fl
     at 1e-6 (or ``floor``): the stick/slip switches are decided on the Newton solution, and on
     ``paper_table1_full`` a tolerance of 1e-3 G T_f / L = 2.2e-5 moved the tip history by 2.5 %
     of its peak (1e-6: 0.9 %, against 1e-8, which is the spread of the regularised friction
-    model itself) and took more Newton iterations, not fewer.
+    model itself) and took more Newton iterations, not fewer. (Measured with Exudyn's bristle
+    friction. With the exact stiction of :class:`_CoulombFriction` the same case moves by
+    6e-5 of the tip peak at 3.3e-4 N against 2e-7 N, with 29 % fewer iterations: the drive's
+    scale would now do; kept until the models' tolerance tests follow.)
     """
     friction = params.friction_torque > 0 and not (drive is not None and drive.prescribed)
     scale = 0.0 if friction else torque_scale(params, drive, t_end, dt) / params.length
