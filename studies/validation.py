@@ -428,7 +428,8 @@ def _spin_up(run, c, beam, out):
             why_ref = (f"coarse reference {key[0]} el./dt {key[1]:g} s, {ref_error:g} of the "
                        "peak from 32 el./dt 2.5e-3 s (measured in this study's full run)")
         st = style("ancf")
-        ax.plot(ref.t, ref.tip_deflection, color=st["color"], label=f"ANCF {key[0]} el.")
+        ax.plot(ref.t, ref.tip_deflection, color=st["color"], lw=3.5, alpha=0.5,
+                label=f"ANCF {key[0]} el.")
         data[f"t_{tag}"] = ref.t
         data[f"tip_ancf_{tag}"] = ref.tip_deflection
         length = ref_case.params.length
@@ -640,6 +641,24 @@ def _modes_order(c):
     return rows, pd.DataFrame(table)
 
 
+def _modes_tip(run):
+    """The AMM's tip and hub histories against its number of hub modes (observed only)."""
+    series = sorted(((int(dict(cs.settings)["n_modes"]), r)
+                     for cs, r in run.select(group="modes_tip") if r.success),
+                    key=lambda x: x[0])
+    if len(series) < 2:
+        return pd.DataFrame()
+    n_ref, ref = series[-1]
+    tip, hub = (float(np.max(np.abs(ref.tip_deflection))),
+                float(np.max(np.abs(ref.hub_angle))))
+    return pd.DataFrame([{"modes": n, "reference modes": n_ref,
+                          "max |Δ tip| / peak [-]": float(
+                              np.max(np.abs(r.tip_deflection - ref.tip_deflection)) / tip),
+                          "max |Δ hub angle| / peak [-]": float(
+                              np.max(np.abs(r.hub_angle - ref.hub_angle)) / hub)}
+                         for n, r in series[:-1]])
+
+
 DT_SERIES = {"dt_amm": ("amm", 4.0, "RK4 (Butcher 2008, §32): global error O(dt^4)"),
              "dt_ancf": ("ancf", 2.0, "generalized-α (Chung & Hulbert 1993, J. Appl. Mech. "
                                       "60): second order for every ρ∞"),
@@ -672,6 +691,13 @@ def _dt_order(run, c):
     return rows, pd.DataFrame(table)
 
 
+def _pct(frame, n, column) -> str:
+    """frame's value in ``column`` at ``modes == n``, as a percentage (— if absent)."""
+    if frame.empty or not (frame["modes"] == n).any():
+        return "—"
+    return f"{100 * float(frame[frame['modes'] == n][column].iloc[0]):.2g} %"
+
+
 def _local_slopes(x, e):
     x, e = np.asarray(x, float), np.asarray(e, float)
     return np.log(e[:-1] / e[1:]) / np.log(x[:-1] / x[1:])
@@ -702,13 +728,17 @@ def _convergence_figure(mesh, modes, dt, out):
     axes[2].loglog(x, 1e-3 * (x / 2e-3) ** 2, "k:", label="slope 2")
     axes[2].loglog(x, 1e-7 * (x / 2e-3) ** 4, "k--", label="slope 4")
     axes[2].set(xlabel="dt [s]", ylabel="max |Δ tip| / peak", title="time step")
-    for ax in axes:
+    axes[1].set(ylabel="|f / f_exact − 1|")
+    ticks = [sorted(set(ancf["elements"].astype(int))), [k for k in (2, 4, 8, 16) if k in set(modes["modes"])],
+             sorted(set(dt["dt [s]"])) if not dt.empty else []]
+    for ax, tick in zip(axes, ticks):
         _plain_log(ax, "xy")
+        ax.set_xticks(tick, [f"{t:g}" for t in tick])
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
     frame = pd.concat([mesh.assign(panel="mesh"), modes.assign(panel="modes"),
                        dt.assign(panel="dt")], ignore_index=True)
-    return _save(fig, out, "validation_convergence", frame, wspace=0.6)
+    return _save(fig, out, "validation_convergence", frame, wspace=0.9)
 
 
 # ------------------------------------------------------------------------- linear plants
@@ -787,27 +817,30 @@ def _plants(c):
 
 def _plants_figure(rows, out):
     frame = pd.DataFrame(rows)
-    fig, axes = new_figure(1, 2, figsize=(10, 3.8))
+    fig, axes = new_figure(1, 2, figsize=(10, 4.2))
     for ax, kind in zip(axes, ("pole", "zero")):
         sel = frame[frame["quantity"].str.contains(kind)]
         labels = list(dict.fromkeys(sel["quantity"]))
         for j, model in enumerate(MODELS):
             s = sel[sel["model"] == model]
             st = style(model)
-            ax.semilogy([labels.index(q) + 0.1 * j for q in s["quantity"]],
-                        np.maximum(np.abs(s["error"]), 1e-16), "o", color=st["color"],
+            x = [labels.index(q) + 0.12 * (j - 1) for q in s["quantity"]]
+            ax.semilogy(x, np.maximum(np.abs(s["error"]), 1e-16), "o", color=st["color"],
                         label=st.get("label", model))
+            ax.semilogy(x, s["bound"], "_", color=st["color"], markersize=12)
         ax.set_xticks(range(len(labels)), [q.split(" [")[0].replace("Table I", "T.I")
                                            .replace("endpoint channel's real RHP zero σ",
                                                     "RHP zero")
                                            .replace("pole |s|/2π, ", "")
                                            for q in labels], fontsize=6, rotation=70)
+        ax.set_ylim(1e-16 if kind == "pole" else 1e-7, 1.0)
         _plain_log(ax)
         ax.grid(alpha=0.3, which="both")
-        ax.set(ylabel="relative error", title="poles vs the frequency equation" if kind ==
-               "pole" else "endpoint zero vs the FE")
-        ax.legend(fontsize=7)
-    return _save(fig, out, "validation_plants", frame, bottom=1.6, wspace=0.5)
+        ax.set(ylabel="relative error (dash: bound)",
+               title="poles vs the frequency equation" if kind == "pole"
+               else "endpoint zero vs the FE")
+        ax.legend(fontsize=7, loc="lower right" if kind == "zero" else "center right")
+    return _save(fig, out, "validation_plants", frame, bottom=1.6, wspace=1.0)
 
 
 # ---------------------------------------------------------------------------------- energy
@@ -853,7 +886,7 @@ def _energy_figure(frame, out):
 def _table(rows) -> str:
     frame = pd.DataFrame(rows)[["source", "quantity", "reference", "model", "value", "error",
                                 "bound", "within", "why this bound"]]
-    return markdown_table(frame)
+    return markdown_table(frame, floatfmt=".6g")     # enough digits to see a quoted value
 
 
 def report(study, run, out: Path, coarse: bool = False) -> list[str]:
@@ -890,6 +923,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         written.append(spin[beam][3])
     mesh_rows, mesh = timed("mesh orders", _mesh_order, c)
     mode_rows, modes = timed("mode orders", _modes_order, c)
+    tip_modes = _modes_tip(run)
     dt_rows, dt = _dt_order(run, c)
     written.append(_convergence_figure(mesh, modes, dt, out))
     plant_rows, plants = timed("plants", _plants, c)
@@ -918,7 +952,9 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         f"**{len(table) - len(outside)} of {len(table)} rows within their bound.**"
         + ("" if outside.empty else " Outside: " + "; ".join(
-            f"{r.model}, {r.quantity} (source {r.source})" for r in outside.itertuples())),
+            (f"DESIGN.md's quoted {r.quantity} = {r.reference:g} (the root is {r.value:.5f}: "
+             "a rounding slip in DESIGN.md, section 1)" if r.section == "quoted" else
+             f"{r.model}, {r.quantity} (source {r.source})") for r in outside.itertuples())),
         "",
         "Each row: source, quantity, reference value, the model's value, its error, the "
         "bound and why that bound (relative errors for frequencies, zeros and histories, "
@@ -931,12 +967,16 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "of sections 5 and 6: past the first clamped frequency they diverge;",
         "- the AMM and the CMS for the large-deflection cantilever of section 4 (0.6 L, linear "
         "in the deformation, valid to 0.15 L): only the ANCF is compared there;",
-        "- the AMM with few modes: with the clamped basis on a free hub 2 modes leave f2 "
-        f"{100 * float(modes[modes['modes'] == 2]['f2 error'].iloc[0]):.2g} % high (section "
-        "7); under a prescribed motion the hub basis has almost no root curvature (Kane's "
-        "beam: peak tip 31 % low with 2 hub modes, AMMSettings.shapes), so the AMM takes the "
-        "clamped basis there; the root strain needs ≥ 8 hub modes (flm_exu.linearize). With "
-        "its hub basis the AMM's frequencies are exact for any n.",
+        "- the AMM with few modes for the tip: the paper's 2 hub modes leave the bang-bang's "
+        "tip history " + _pct(tip_modes, 2, "max |Δ tip| / peak [-]") + " off (hub angle "
+        + _pct(tip_modes, 2, "max |Δ hub angle| / peak [-]") + "), 4 modes "
+        + _pct(tip_modes, 4, "max |Δ tip| / peak [-]") + " (section 7); with the clamped basis "
+        "on a free hub 2 modes leave f2 "
+        f"{100 * float(modes[modes['modes'] == 2]['f2 error'].iloc[0]):.2g} % high; under a "
+        "prescribed motion the hub basis has almost no root curvature (Kane's beam: peak tip "
+        "31 % low with 2 hub modes, AMMSettings.shapes), so the AMM takes the clamped basis "
+        "there; the root strain needs ≥ 8 hub modes (flm_exu.linearize). With its hub basis "
+        "the AMM's frequencies are exact for any n.",
         "",
         SECTIONS[0] + " vs the frequency equation",
         "",
@@ -954,7 +994,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         f"An Euler–Bernoulli beam of {c['fe_elements']} Hermite-cubic elements with the hub "
         "(and a joint spring's gearbox side), payload mass and inertia, written in "
-        "studies/validation.py with numpy/scipy only (`scipy.linalg.eigh` of K, M; nothing "
+        "studies/validation.py with numpy/scipy only (shift-inverted `scipy.linalg.eigh` of K, M; nothing "
         "from the package's models or its frequency equation). Same cases as section 1, the "
         "clamped-free limit with the finite J_h itself. Error: f / f_FE − 1.",
         "",
@@ -1034,6 +1074,16 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "as reference):",
         "",
         markdown_table(modes),
+        "",
+        "The AMM's tip history against its number of hub modes (the paper's bang-bang, Table "
+        "I, 1 s, against the most modes; observed only: the torque steps excite every mode, "
+        "and how fast their tip contributions fall depends on the hub inertia and the "
+        "step's spectrum, so no a-priori rate is claimed). The tip converges much more "
+        "slowly than the hub angle: **few modes are outside the AMM's validity range for "
+        "the tip** (the paper's 2 modes leave it "
+        + _pct(tip_modes, 2, "max |Δ tip| / peak [-]") + " off), not for the hub angle.",
+        "",
+        markdown_table(tip_modes) if not tip_modes.empty else "",
         "",
         SECTIONS[7] + ": poles and the endpoint zero",
         "",
