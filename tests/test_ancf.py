@@ -269,16 +269,20 @@ def test_gear_ratio_and_losses_match_amm(full, rigid):
                      bearing_damping=1e-4, joint_stiffness=None if rigid else 100.0)
     drive = BangBang(amplitude=0.1)
     a = simulate("amm", p, drive, 1.0, {"n_modes": 6, "geometric_stiffening": True})
-    r = simulate("ancf", p, drive, 1.0, {"output_step": 1e-3}).check()
+    # dt = 2.5e-4: the rotor on the stiff joint spring rings at the stick/slip switches, and
+    # at the default 5e-4 generalized-alpha's second-order step error alone is 2e-3 of the
+    # rotor angle (measured 1.95e-3 hub, 2.6e-3 rotor; 4.1 x less at half the step)
+    r = simulate("ancf", p, drive, 1.0, {"output_step": 1e-3, "dt": 2.5e-4}).check()
 
-    # measured: hub 5.0e-4 / 3.9e-4, rotor 7.3e-4 / 3.9e-4, tip 5.4e-3 / 4.7e-3 (spring / rigid)
+    # measured (exact-stiction Coulomb friction, rho_inf 1): hub 4.8e-4 / 4.9e-4, rotor
+    # 9.1e-4 / 4.9e-4, tip 5.8e-3 / 6.2e-3 (spring / rigid): the AMM's own floor (6 modes)
     assert rel(r.hub_angle, a.hub_angle) < 2e-3
     assert rel(r.rotor_angle, a.rotor_angle) < 2e-3
     assert rel(r.tip_deflection, a.tip_deflection) < 2e-2
-    # input work and dissipation at the end: measured within 0.7 %
+    # input work and dissipation at the end: measured within 0.55 %
     for name in ("input_work", "dissipated"):
         assert abs(getattr(r.energy, name)[-1] / getattr(a.energy, name)[-1] - 1) < 0.02
-    assert r.relative_energy_residual < 1e-3        # measured 1.5e-5 (GA rho 0.8)
+    assert r.relative_energy_residual < 1e-3        # measured 1.9e-7 (GA rho 1)
 
 
 # ------------------------------------------------------------------------------ rigid limit
@@ -565,8 +569,9 @@ def test_prescribed_motion_defaults_to_damped_generalized_alpha():
     """Regression of the issue-10 defaults: with rho_inf = 1 a prescribed hub motion (an
     index-3 constraint whose multiplier is the drive torque) lost its energy balance on Kane,
     Ryan & Banerjee's spin-up beam (8 m, SpinUp(6, 15), 8 elements, dt 1e-2 s) at t = 10.5 s
-    (residual 177 x the input work). The default is now 0.8 for prescribed motions (and with
-    friction), 1 for a friction-free torque drive."""
+    (residual 177 x the input work). The default is now 0.8 for prescribed motions, 1 for a
+    torque drive (with Coulomb friction too: its exact-stiction switch does no work, and rho
+    1 was as accurate as 0.8 against a converged run, tests/test_ancf_features.py)."""
     import math
     A, I = 7.2968e-5, 8.2189e-9                  # Kane et al. (1987), J. Guidance 10(2)
     t = math.sqrt(12 * I / A)
@@ -575,7 +580,7 @@ def test_prescribed_motion_defaults_to_damped_generalized_alpha():
     s = ANCFSettings(dt=1e-2, output_step=1e-2)
     assert s.resolved_spectral_radius(kane, SpinUp(omega=6.0, t_ramp=15.0)) == 0.8
     assert s.resolved_spectral_radius(kane, BangBang()) == 1.0
-    assert s.resolved_spectral_radius(kane.replace(friction_torque=0.01), BangBang()) == 0.8
+    assert s.resolved_spectral_radius(kane.replace(friction_torque=0.01), BangBang()) == 1.0
     r = simulate("ancf", kane, SpinUp(omega=6.0, t_ramp=15.0), 12.0, s)
     assert r.success, r.message
     assert r.relative_energy_residual < 3e-3      # measured 1.4e-3 (rho_inf 0.8 dissipation)

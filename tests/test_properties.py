@@ -28,6 +28,7 @@ from hypothesis import HealthCheck, assume, example, given, settings, strategies
 
 from flm_exu import BangBang, LinkParams, SpinUp, simulate
 from flm_exu.results import EnergyRecord, SimulationResult
+from flm_exu.validity import roundoff_energy
 
 #: bounds when a model's settings do not carry them (the issue's 1 % rule; CMS's default range)
 DEFAULT_RESIDUAL = 0.01
@@ -148,11 +149,14 @@ def check_result(model: str, result: SimulationResult, t_end: float) -> None:
     bound = DEFAULT_RESIDUAL if bound is None else bound
     scale = float(np.max(np.abs(result.energy.input_work), initial=0.0))
     residual = float(np.max(np.abs(result.energy_residual), initial=0.0))
-    # a run with (numerically) no input work has nothing to compare the residual with
+    # the validity contract: the bound of the peak input work, or round-off's floor where
+    # the input work is itself round-off (flm_exu.validity.roundoff_energy; e.g. a SpinUp of
+    # 1e-15 rad/s puts in 6e-32 J)
+    allowed = max(bound * scale, roundoff_energy(result.params, len(result.t)))
     if scale > 0:
-        assert residual <= bound * scale * (1 + 1e-9), (
+        assert residual <= allowed * (1 + 1e-9), (
             f"success with energy residual {residual / scale:.3g} of the peak input work "
-            f"> {bound:g}")
+            f"> {bound:g} (round-off floor {allowed:.3g} J)")
     if model in ("amm", "cms"):
         limit = getattr(result.settings, "max_deflection", DEFAULT_DEFLECTION)
         limit = DEFAULT_DEFLECTION if limit is None else limit
