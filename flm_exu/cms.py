@@ -789,8 +789,11 @@ def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int) -> tuple[np.ndarra
     block, ``eigsh(Kii, n_eig, Mii, sigma=0)``, zero on the root DOFs (its static modes are
     the 6 rigid-body modes and are left out). Here the interior block is factorised once
     (Exudyn factorises it a second time for the empty set of static modes: 0.07 s of the
-    paper link's 0.45 s, 0.8 s of 2.6 s at h = 0.005 m) and the start vector is fixed
-    (:data:`_EIGEN_SEED`).
+    paper link's 0.45 s, 0.8 s of 2.6 s at h = 0.005 m), in SuperLU's symmetric mode, and the
+    start vector is fixed (:data:`_EIGEN_SEED`). The eigenvalues agree with Exudyn's to the
+    problem's round-off (paper study's bases: 1.3e-6 in f1 for the 1.5 m link, at most
+    2.6e-7 for the others; Exudyn's own builds of one basis differ by up to 1.4e-6 in the
+    Rayleigh quotient of mode 1, whose ω² is 1e-10 of the mesh's highest).
 
     Returns
     -------
@@ -808,7 +811,11 @@ def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int) -> tuple[np.ndarra
     interior = np.delete(np.arange(n_dof), clamped)
     k_ii = stiffness[interior, :][:, interior].tocsc()
     m_ii = mass[interior, :][:, interior]
-    lu = sla.splu(k_ii)
+    # K_ii is symmetric positive definite: a symmetric ordering without pivoting (SuperLU's
+    # symmetric mode) fills less than its default COLAMD (h = 0.005 m: 4.6 M against 7.8 M
+    # entries, factor 0.38 against 0.83 s, solve 13 against 20 ms)
+    lu = sla.splu(k_ii, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True})
     inverse = sla.LinearOperator(k_ii.shape, matvec=lu.solve, dtype=float)
     v0 = np.random.default_rng(_EIGEN_SEED).uniform(-1.0, 1.0, k_ii.shape[0])
     values, vectors = sla.eigsh(A=k_ii, k=n_eig, M=m_ii, which="LM", sigma=0, mode="normal",
@@ -1233,6 +1240,55 @@ def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
         while len(_UNWRITTEN) > _LOADED_MAX:
             del _UNWRITTEN[next(iter(_UNWRITTEN))]
     return basis
+
+
+#: rough cost of building a basis from nothing, for the study runner's planning only
+#: (:func:`preparation`): about 0.4 ms per node plus 0.3 s (paper study's bases, 2-core
+#: machine: 1.7 s for the paper link's 3k nodes, 4.1 s at h = 0.005 m, 9.8k nodes)
+_BUILD_SECONDS_PER_NODE = 4e-4
+_BUILD_SECONDS_FIXED = 0.3
+
+
+def _estimated_nodes(params: LinkParams, settings: CMSSettings) -> float:
+    """Nodes Netgen will make for the link (within about 30 % on the paper study's meshes):
+    3.5 L max(w, h) max(t, h) / h³ vertices, about 5 nodes per vertex for 10-node tetrahedra."""
+    width, thickness = section(params)
+    h = settings.resolved_mesh_size(params)
+    vertices = 3.5 * params.length * max(width, h) * max(thickness, h) / h**3
+    return vertices * (5.0 if settings.element_order == 2 else 1.0)
+
+
+def preparation(params: LinkParams, settings: CMSSettings) -> dict | None:
+    """The one-off work a run needs that another process can do beforehand (the study
+    runner's hook, :mod:`flm_exu.study`): building the mode basis into the cache.
+
+    Returns
+    -------
+    dict or None
+        ``key`` (the basis' cache file name), ``group`` (bases of one group share a mesh and
+        FE import, :func:`_solid_key`: one process should build them all) and ``cost`` (a
+        rough estimate of the build [s]); None when the basis is in the cache already, the
+        cache is off, or the mesh size does not fit (the run itself then says why).
+    """
+    if not settings.use_cache:
+        return None
+    try:
+        check_mesh_size(params, settings)
+        path = cache_path(params, settings)
+    except ValueError:
+        return None
+    if path.exists():
+        return None
+    nodes = _estimated_nodes(params, settings)
+    # more modes: a longer eigensolve (and the runner builds such a basis of a group first,
+    # so that the others take its eigensolution)
+    cost = _BUILD_SECONDS_FIXED + nodes * (_BUILD_SECONDS_PER_NODE + 2e-5 * settings.n_modes)
+    return {"key": path.name, "group": _solid_key(params, settings)[:32], "cost": cost}
+
+
+def prepare(params: LinkParams, settings: CMSSettings) -> None:
+    """Build the basis of ``params`` / ``settings`` into the cache (:func:`preparation`)."""
+    mode_basis(params, settings)
 
 
 # ------------------------------------------------------------------------------------------

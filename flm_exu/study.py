@@ -257,6 +257,7 @@ class RunReport:
     notes: list = field(default_factory=list)      # str: caps applied, cache files not used
     in_workers: list = field(default_factory=list)  # keys computed in worker processes
     workers_started: int = 0                        # worker processes started
+    prepared_in_workers: int = 0    # one-off preparations (CMS bases) made by workers
 
     def result(self, case: Case) -> SimulationResult | None:
         return self.results.get(case.key())
@@ -284,6 +285,8 @@ class RunReport:
             lines[0] += (f"; {len(self.in_workers)} of them computed in "
                          f"{self.workers_started} worker process"
                          f"{'es' if self.workers_started > 1 else ''}")
+        if self.prepared_in_workers:
+            lines[0] += f"; {self.prepared_in_workers} one-off preparations made there"
         lines += [f"  FAILED {case.label()}: {message}" for case, message in self.failures]
         lines += [f"  note: {note}" for note in self.notes]
         return "\n".join(lines)
@@ -323,7 +326,11 @@ def run_cases(cases: Iterable[Case], *, jobs: int | None = None, scheduler: str 
         cases to compute, is capped (the cap is in ``RunReport.notes``). Default (None):
         this process runs each model's first cases (imports, the numba compile, the first
         CMS basis: once, before any worker) and every cheap case, and starts workers only on
-        idle cores for dear cases worth more than their start (see ``_WORKER_PAYS``).
+        idle cores for dear cases worth more than their start (see ``_WORKER_PAYS``). With
+        an idle core, the models' one-off preparations (the CMS bases, by the model modules'
+        ``preparation`` / ``prepare`` hooks) worth more than that go to one worker started
+        at once, the dearest group first, while this process runs the other cases and
+        takes the cheapest groups itself when nothing else is left (see ``_PREPARE``).
         Measured, ``flm-study run paper`` (48 cases, 36 to compute), 2 shared cores under a
         load average of 3.5-9, best of 2 interleaved rounds, wall [CPU] s: from empty result,
         basis and numba caches ``--jobs 1`` 25.0 [22.6], ``--jobs 2`` 27.8 [29.4], default
@@ -604,12 +611,88 @@ def _idle_cores(cores: int) -> int:
     return max(0, min(cores - 1, math.floor(cores - load - 0.5)))
 
 
+# One-off preparations. A model module may offer two hooks (the runner calls them by name and
+# never branches on the model): ``preparation(params, settings)`` -> None, or a dict with the
+# ``key`` of a one-off piece of work the case needs (CMS: its mode basis, built into the basis
+# cache), the ``group`` of pieces that share work (CMS: one mesh and FE import) and a rough
+# ``cost`` [s]; ``prepare(params, settings)`` does it. The default run starts one worker at
+# once for them when they pay (_WORKER_PAYS of work, an idle core): it prepares whole groups,
+# the dearest first, and its imports are only the model's (no numba: it runs no case), while
+# this process runs the cases that need no preparation and takes the cheapest groups itself
+# when nothing else is left. A case whose group the worker has is run here once it is done
+# (its basis then comes from the cache in 20 ms). Measured on the paper study (12 bases,
+# 6 groups, empty caches): see run_cases.
+_PREPARE = "prepare:"     # key prefix of a worker's preparation task
+
+
+@dataclass
+class _Group:
+    """Pieces of one-off work of one model that share work, and who does them."""
+
+    model: str
+    items: dict                       # piece key -> (cost, params, settings)
+    cases: set                        # keys of the cases that need them
+    cost: float                       # estimate, the dearest piece [s]
+    owner: str | None = None          # None, "here" or "worker"
+    done: bool = False
+
+    def task(self) -> "_Prepare":
+        """The pieces, dearest first (a CMS basis of more modes first: fewer reuse its
+        eigensolution)."""
+        items = sorted(self.items.values(), key=lambda item: -item[0])
+        return _Prepare(self.model, tuple((params, settings) for _, params, settings in items))
+
+
+@dataclass(frozen=True)
+class _Prepare:
+    """A worker's task: ``prepare`` each (params, settings) of one group."""
+
+    model: str
+    items: tuple
+
+    def label(self) -> str:
+        return f"prepare {len(self.items)} for {self.model}"
+
+    def run(self) -> None:
+        module = get_model(self.model).load()
+        for params, settings in self.items:
+            module.prepare(params, settings)
+
+
+def _preparations(todo: dict) -> tuple[dict, dict]:
+    """The groups of one-off work the cases need (by the models' ``preparation`` hooks), and
+    the group of each case key that needs one."""
+    groups: dict[str, _Group] = {}
+    group_of: dict[str, str] = {}
+    for key, case in todo.items():
+        entry = get_model(case.model)
+        try:
+            module = entry.load()
+            hook = getattr(module, "preparation", None)
+            if hook is None or not hasattr(module, "prepare"):
+                continue
+            settings = entry.make_settings(case.settings_dict)
+            piece = hook(case.params, settings)
+        except Exception:          # the case fails with its own message when it runs
+            continue
+        if piece is None:
+            continue
+        gid = f"{case.model}:{piece['group']}"
+        group = groups.setdefault(gid, _Group(case.model, {}, set(), 0.0))
+        group.items.setdefault(piece["key"], (float(piece["cost"]), case.params, settings))
+        group.cases.add(key)
+        group.cost = max(group.cost, float(piece["cost"]))
+        group_of[key] = gid
+    return groups, group_of
+
+
 def _run_adaptive(todo: dict, finish, bar, max_workers: int, report: RunReport,
                   cores: int) -> None:
     """Run the cases in this process and start up to ``max_workers`` workers where they pay.
 
-    See the comment above for the rule. A worker that dies fails only its case (as in
-    :func:`_run_pool`); its other cases are run by the parent or a new worker.
+    See the comments above for the rules. A worker that dies fails only its case (as in
+    :func:`_run_pool`); its other cases are run by the parent or a new worker; a preparation
+    it did not finish is made here when its cases run.
     """
     context = multiprocessing.get_context("spawn")
     pending = list(todo.items())
@@ -618,24 +701,68 @@ def _run_adaptive(todo: dict, finish, bar, max_workers: int, report: RunReport,
     cost: dict[str, float] = {}        # model -> their mean [s]
     workers: list[_Worker] = []
     allowed = min(max_workers, _idle_cores(cores))   # before ours add to the load
+    groups, group_of = _preparations(todo) if allowed else ({}, {})
+    preparers: set = set()             # workers that have prepared and run no case yet
 
     def dear(case: Case) -> bool:
         return cost.get(case.model, 0.0) > _LOCAL_CASE_MAX
 
-    def next_here() -> int:
-        """Index of the case the parent runs next: a model's first and second case (warm-up
-        and cost), then the cheap ones, then the dear ones from the front."""
+    def waiting(key: str) -> bool:
+        """The case needs a preparation the worker has not finished."""
+        group = groups.get(group_of.get(key, ""))
+        return group is not None and group.owner == "worker" and not group.done
+
+    def unclaimed(key: str) -> bool:
+        group = groups.get(group_of.get(key, ""))
+        return group is not None and group.owner is None
+
+    def next_here() -> int | None:
+        """Index of the case the parent runs next: among those that need no preparation
+        left to anyone else, a model's first and second case (warm-up and cost), then the
+        cheap ones, then the dear ones from the front; then a case of the cheapest group no
+        one has taken (this process takes it); None if every case left waits for a
+        worker."""
+        ready = [(i, c) for i, (k, c) in enumerate(pending)
+                 if not waiting(k) and not unclaimed(k)]
         for wanted in (lambda c: runs.get(c.model, 0) < 2, lambda c: not dear(c)):
-            for i, (_, case) in enumerate(pending):
+            for i, case in ready:
                 if wanted(case):
                     return i
-        return 0
+        if ready:
+            return ready[0][0]
+        free = [(groups[group_of[k]].cost, i) for i, (k, _) in enumerate(pending)
+                if unclaimed(k)]
+        if free:
+            i = min(free)[1]
+            groups[group_of[pending[i][0]]].owner = "here"
+            return i
+        return None
+
+    def give_prepare(worker: _Worker) -> bool:
+        """Give the worker the dearest group no one has taken; False if there is none."""
+        free = [(g.cost, gid) for gid, g in groups.items() if g.owner is None]
+        if not free:
+            return False
+        gid = max(free)[1]
+        group = groups[gid]
+        group.owner = "worker"
+        try:
+            worker.give(_PREPARE + gid, group.task())
+        except (BrokenPipeError, EOFError, OSError):   # died before reading it
+            group.done = True                          # its cases prepare it here
+            drop(worker)
+        return True
 
     def give_dear(worker: _Worker) -> None:
         worker.key = None
+        if give_prepare(worker):
+            return
+        if worker in preparers and left_in_dear() <= _WORKER_PAYS:
+            return     # idle: a case would import and compile its model there (numba)
         for i in range(len(pending) - 1, -1, -1):
-            if dear(pending[i][1]):
+            if dear(pending[i][1]) and not waiting(pending[i][0]):
                 key, case = pending.pop(i)
+                preparers.discard(worker)
                 try:
                     worker.give(key, case)
                 except (BrokenPipeError, EOFError, OSError):   # died before reading it
@@ -645,6 +772,7 @@ def _run_adaptive(todo: dict, finish, bar, max_workers: int, report: RunReport,
 
     def drop(worker: _Worker) -> None:
         workers.remove(worker)
+        preparers.discard(worker)
         worker.conn.close()
         if worker.process.is_alive():
             worker.process.kill()
@@ -654,21 +782,38 @@ def _run_adaptive(todo: dict, finish, bar, max_workers: int, report: RunReport,
 
     def collect(worker: _Worker, ready: set) -> None:
         key, got = worker.key, worker.receive()
-        if got is None:                # died while running its case
+        if key.startswith(_PREPARE):
+            groups[key[len(_PREPARE):]].done = True    # failed or not: the cases run here
+            if got is None:
+                _log.debug("worker pid=%d died preparing %s", worker.process.pid, key)
+                drop(worker)
+                return
+            if got[2]:
+                _log.debug("worker pid=%d failed preparing %s: %s", worker.process.pid,
+                           key, got[2])
+            else:
+                report.prepared_in_workers += len(groups[key[len(_PREPARE):]].items)
+        elif got is None:                # died while running its case
             finish(key, None, worker.death_message())
             bar.update(1)
             drop(worker)
             return
-        if got[1] is not None:
-            report.in_workers.append(got[0])
-        finish(*got)
-        bar.update(1)
+        else:
+            if got[1] is not None:
+                report.in_workers.append(got[0])
+            finish(*got)
+            bar.update(1)
         if worker.exited(ready):
             drop(worker)
         else:
             give_dear(worker)
 
     try:
+        if allowed and sum(g.cost for g in groups.values()) > _WORKER_PAYS:
+            workers.append(_Worker(context))      # at once: its start overlaps our work
+            report.workers_started += 1
+            preparers.add(workers[-1])
+            give_prepare(workers[-1])
         while pending or any(w.key is not None for w in workers):
             for worker in list(workers):
                 if worker.key is None:
@@ -678,14 +823,27 @@ def _run_adaptive(todo: dict, finish, bar, max_workers: int, report: RunReport,
                 workers.append(_Worker(context))
                 report.workers_started += 1
                 give_dear(workers[-1])
+            here = next_here() if pending else None
             busy = [w for w in workers if w.key is not None]
             waits = [w.conn for w in busy] + [w.process.sentinel for w in busy]
-            ready = set(multiprocessing.connection.wait(waits, timeout=0 if pending else None))
+            if here is None and not waits:     # pragma: no cover - a group left unowned
+                for group in groups.values():
+                    group.done = True
+                continue
+            ready = set(multiprocessing.connection.wait(
+                waits, timeout=0 if here is not None else None))
             for worker in busy:
                 if worker.conn in ready or worker.process.sentinel in ready:
                     collect(worker, ready)
-            if pending and not ready:
-                key, case = pending.pop(next_here())
+            if here is not None and not ready:
+                key, case = pending.pop(here)
+                group = groups.get(group_of.get(key, ""))
+                if group is not None and not group.done:    # taken here: all of it now
+                    group.done = True
+                    try:
+                        group.task().run()
+                    except Exception as exc:     # the case itself reports what is wrong
+                        _log.debug("preparing %s here failed: %s", group_of[key], exc)
                 start = time.perf_counter()
                 result, message = _run_one(case)
                 runs[case.model] = runs.get(case.model, 0) + 1
@@ -708,7 +866,8 @@ def _salvage_and_stop(workers: list, finish, exc: BaseException) -> None:
         if isinstance(exc, KeyboardInterrupt):
             for worker in list(workers):
                 try:
-                    if worker.key is not None and worker.conn.poll(0):
+                    if (worker.key is not None and not worker.key.startswith(_PREPARE)
+                            and worker.conn.poll(0)):
                         finish(*worker.conn.recv())
                 except Exception:
                     pass

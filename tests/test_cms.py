@@ -957,3 +957,20 @@ def test_square_sections_simulate(geometry, amplitude, tmp_path):
     tip = float(np.max(np.abs(r.tip_deflection)))
     assert tip > 0
     assert float(np.max(np.abs(r.extra["tip_z"]))) < 1e-3 * tip
+
+
+def test_preparation_names_the_basis_to_build(tmp_path, table1):
+    """The study runner's hook (issue 10): what a run needs built, its group (bases of one
+    solid) and a rough cost that grows with the mesh; nothing once the basis is cached, with
+    the cache off, or for a mesh size that does not fit (the run says why)."""
+    s = CMSSettings(cache_dir=str(tmp_path), mesh_size=0.018, n_modes=2)
+    piece = cms.preparation(table1, s)
+    other = cms.preparation(table1, dataclasses.replace(s, n_modes=4))
+    finer = cms.preparation(table1, dataclasses.replace(s, mesh_size=0.009))
+    assert piece["key"] == cms.cache_path(table1, s).name and piece["key"] != other["key"]
+    assert piece["group"] == other["group"] != finer["group"]
+    assert 0 < piece["cost"] < other["cost"] < finer["cost"]
+    cms.prepare(table1, s)
+    assert cms.preparation(table1, s) is None
+    assert cms.preparation(table1, dataclasses.replace(s, use_cache=False)) is None
+    assert cms.preparation(table1, dataclasses.replace(s, mesh_size=1.0)) is None

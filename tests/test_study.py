@@ -314,3 +314,53 @@ def test_idle_cores_by_the_load_average(monkeypatch):
     for cores, load, idle in ((2, 0.3, 1), (2, 1.3, 0), (2, 5.0, 0), (8, 2.0, 5), (8, 0.0, 7)):
         monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
         assert study_mod._idle_cores(cores) == idle, (cores, load)
+
+
+def test_default_prepares_the_cms_bases_in_a_worker(tmp_path, monkeypatch, caplog):
+    """Issue 10: with an idle core, the default run starts one worker at once for the models'
+    one-off preparations (the CMS bases, by cms.preparation / cms.prepare), the dearest
+    group first, while this process runs the cases that need none and takes the cheapest
+    groups itself; the results are those of one process, bit for bit (the bases are the
+    same arrays wherever they are built: fixed eigensolver start vector), and no case ran
+    in the worker (it imports no numba)."""
+    p = LinkParams.from_preset("paper_table1")
+    cms = {"mesh_size": 0.018, "n_modes": 3, "dt": 1e-3}
+    cases = ([Case("cms", p, BangBang(), 0.2, dict(cms, mesh_size=h), group="mesh",
+                   tags={"h": h}) for h in (0.018, 0.015)]
+             + [Case("cms", p, BangBang(), 0.2, dict(cms, n_modes=n), group="modes",
+                     tags={"n": n}) for n in (2, 4)]
+             + [Case("amm", p, BangBang(), 0.2, {"n_modes": 2}, group="amm")])
+    monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "one"))
+    one = run_cases(cases, jobs=1, cache=ResultCache(tmp_path / "one" / "results"),
+                    progress=False)
+    monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "default"))
+    monkeypatch.setattr(study_mod, "_idle_cores", lambda cores: 1)
+    monkeypatch.setattr(study_mod, "_WORKER_PAYS", 0.0)    # these bases are cheap
+    monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
+    with caplog.at_level(logging.DEBUG, logger="flm_exu.study"):
+        default = run_cases(cases, jobs=None,
+                            cache=ResultCache(tmp_path / "default" / "results"),
+                            progress=False)
+    assert not one.failures and not default.failures, (one.summary(), default.summary())
+    assert default.workers_started == 1 and default.in_workers == []
+    assert 1 <= default.prepared_in_workers <= 3         # 3 bases in 2 groups
+    assert "one-off preparations" in default.summary()
+    assert "runs case prepare:cms:" in caplog.text
+    for case in cases:
+        a, b = one.result(case), default.result(case)
+        np.testing.assert_array_equal(a.hub_angle, b.hub_angle, err_msg=case.label())
+        np.testing.assert_array_equal(a.tip_deflection, b.tip_deflection,
+                                      err_msg=case.label())
+
+
+def test_default_prepares_nothing_when_the_cores_are_busy(tmp_path, monkeypatch):
+    """No idle core: no worker, the bases are built here as with one job."""
+    p = LinkParams.from_preset("paper_table1")
+    monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path))
+    monkeypatch.setattr(study_mod, "_idle_cores", lambda cores: 0)
+    monkeypatch.setattr(study_mod, "_WORKER_PAYS", 0.0)
+    monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
+    run = run_cases([Case("cms", p, BangBang(), 0.1, {"mesh_size": 0.018, "n_modes": 2,
+                                                      "dt": 1e-3})],
+                    jobs=None, cache=ResultCache(tmp_path / "results"), progress=False)
+    assert not run.failures and run.workers_started == 0 and run.prepared_in_workers == 0
