@@ -562,8 +562,8 @@ def _fit_order(h, err, h_ref=None):
 
 def _order_why(c, text):
     return (f"|observed − expected| ≤ {c['order_bound']:g}: the pre-asymptotic terms of the "
-            "error expansion bend the fitted slope by less than that on this range (measured "
-            "local slopes in the table), while a lost order (a non-smooth input, a Newton "
+            "error expansion bend the fitted slope by less than that on this range (the local "
+            "orders listed below the table), while a lost order (a non-smooth input, a Newton "
             "tolerance floor, a wrong element or integrator) shows as ≥ 1; " + text)
 
 
@@ -1038,7 +1038,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         "- **Mesh (ANCF)**: Table I hub frequencies at "
         f"{', '.join(str(k) for k in c['ancf_mesh_elements'])} elements against the "
-        "frequency equation (local slopes "
+        "frequency equation (local orders, one element count to the next: "
         + "; ".join(f"f{j + 1}: " + ", ".join(
             f"{s:.2f}" for s in _local_slopes(mesh[mesh['series'] == 'ANCF']['elements'] ** -1.0,
                                                np.abs(mesh[mesh['series'] == 'ANCF'][f'f{j + 1} error'])))
@@ -1050,23 +1050,30 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "coefficients are c_k ∝ ⟨x, φ_k⟩/(λ_k − ω²) with ⟨x, φ_k⟩ = φ_k''(0)/β_k⁴ ∝ β_k^-2 "
         "(by parts, φ'''' = β⁴φ), so c_k ∝ β_k^-6, and the eigenvalue error, the energy norm² "
         "of the truncation Σ_{k>n} λ_k c_k² ∝ Σ_{k>n} β_k^-8, falls as n^-7 (β_k ≈ (k − ½)π/L). "
-        "Local slopes f1: " + ", ".join(f"{s:.2f}" for s in _local_slopes(
+        "Local orders (n to the next n) f1: " + ", ".join(f"{-s:.2f}" for s in _local_slopes(
             modes['modes'], np.abs(modes['f1 error']))) + ".",
         "- **Time step**: a smooth case (prescribed SpinUp, C² in the rate) on the Table I "
         "link, 1 s, error against the same model at the smallest dt; every model is valid "
         "there (rate ≤ 2 rad/s, first clamped frequency 20.7 rad/s). The ANCF series uses a "
         "Newton absolute tolerance of 1e-6 N: with the default (3e-3 of the run's force "
         "scale) the error stalls at 2.4e-4 of the tip peak from dt = 5e-4 s down (measured), "
-        "i.e. the default tolerance, not the integrator, limits such runs there.",
+        "i.e. the default tolerance, not the integrator, limits such runs there. Local "
+        "orders (one dt to the next, the reference's error not removed): "
+        + "; ".join(f"{m}: " + ", ".join(f"{x:.2f}" for x in _local_slopes(
+            dt[dt["series"] == m]["dt [s]"], dt[dt["series"] == m]
+            ["max |Δ tip| / peak vs finest [-]"])) for m in dict.fromkeys(dt["series"]))
+        + ".",
         "",
         markdown_table(dt) if not dt.empty else "",
         "",
-        "CMS against mesh size (Table I hub; observed only: Netgen's unstructured meshes are "
-        "not nested and the CMS converges to the 3D solid, which differs from the "
+        "Frequency errors against the mesh, Table I hub: the ANCF against its elements (the "
+        "fits above), the CMS against Netgen's mesh size (observed only: the meshes are "
+        "unstructured and not nested, and the CMS converges to the 3D solid, which differs from the "
         "Euler–Bernoulli equation by its Poisson and shear effects, so no order against the "
         "equation can be claimed; the ν = 0 row shows the gap is mostly Poisson's):"
         if (mesh["series"] != "ANCF").any() else
-        "CMS against mesh size: in the full (non-coarse) version only.",
+        "Frequency errors against the mesh, Table I hub (the CMS against its mesh size in "
+        "the full, non-coarse version only):",
         "",
         markdown_table(mesh),
         "",
