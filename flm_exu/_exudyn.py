@@ -720,12 +720,16 @@ def _add_feedback_torque(mbs, parts: DriveParts, drive, dt: float, readers: dict
 
     The pre-step call before the step t_k → t_{k+1} sees the converged state at t_k (Exudyn
     1.13.6, measured), so the controller reads the outputs at t_j itself, once per sample in
-    increasing time. The new torque is the load value of the grid points t_{k+1} … t_{k+m}
-    (m steps per sample); the trapezoidal rule integrates their piecewise-linear interpolant,
-    i.e. the ZOH torque with its jumps moved by dt/2 (a jump at t_j would need the load at t_j
-    itself, which entered the step before, when y(t_j) was not known). So the Exudyn models
-    run the controller with a computation delay of dt/2 on top of the hold; the input work is
-    the trapezoidal work of the load actually applied, as for any torque.
+    increasing time. The load is a value per grid point, and the trapezoidal rule integrates
+    its piecewise-linear interpolant; the value at t_j itself entered the step before, when
+    y(t_j) was not known, and holds the previous sample's torque (or its boundary value b).
+    Setting u_j at t_{k+1} … t_{k+m} (m steps per sample) would move the ZOH jump by dt/2, a
+    first-order error in dt. So with m ≥ 2 the first grid point of the sample gets
+    u_j − (b − u_j)/2 and the others u_j: the trapezoidal impulse over each sample is then
+    exactly T u_j, and the remaining error, a ±(u_j − u_{j−1})/4 dipole over the first two
+    steps, is of second order (like the integrator's own). With m = 1 (a sample every step)
+    no such correction exists without growing alternations, and the dt/2 delay stays. The
+    input work is the trapezoidal work of the load actually applied, as for any torque.
     A controller's exception stops the run and is re-raised by :func:`run_dynamic`.
     """
     m = drive.steps_per_sample(dt, owner)
@@ -744,9 +748,18 @@ def _add_feedback_torque(mbs, parts: DriveParts, drive, dt: float, readers: dict
     # run_dynamic finds the errors here even when the model does not pass drive_parts
     mbs.variables[_ERRORS_KEY] = parts.errors
 
+    state["held"] = 0.0
+
+    def set_load(value):
+        if value != state["load"]:
+            mbs.SetLoadParameter(load, "load", value)
+            state["load"] = value
+
     def pre_step(mbs, t):
         k = round(t / dt) - 1              # the step about to be solved starts at t_k
         if k % m or k // m != state["next"]:
+            if k % m == 1 and k // m == state["next"] - 1:
+                set_load(state["held"])    # the sample's second step: the held torque
             return True
         j = state["next"]
         state["next"] = j + 1
@@ -756,9 +769,9 @@ def _add_feedback_torque(mbs, parts: DriveParts, drive, dt: float, readers: dict
         except BaseException as error:     # noqa: BLE001 - re-raised after the solver stops
             parts.errors.append(error)
             return False
-        if value != state["load"]:
-            mbs.SetLoadParameter(load, "load", value)
-            state["load"] = value
+        state["held"] = value
+        # with m >= 2: the trapezoidal impulse of the sample is exactly T u_j (see above)
+        set_load(value - 0.5 * (state["load"] - value) if m >= 2 else value)
         return True
 
     parts.pre_step = pre_step

@@ -117,31 +117,43 @@ def test_pd_feedback_settles_with_energy_balance(pd_run, table1):
 
 def test_pd_feedback_agrees_with_the_linear_closed_loop(pd_run, table1):
     """Against the AMM's linear plant (4 hub modes) under the same Feedback, run exactly by
-    linear_response: the ANCF model holds the sample from the grid point after the sample
-    instant, a computation delay of dt/2 (see _exudyn._add_feedback_torque), so the hub
-    difference is first order in dt (measured 1.64e-3 of the peak at dt 5e-4 s, 0.89e-3 at
-    2.5e-4 s) over the models' own difference (3e-4 at dt 1e-4 s). The tip (0.1 m, 11 % of L:
-    the ANCF's stiffening is in it) agrees within 0.8 % (measured 0.80 %, 0.42 %, 0.34 %)."""
+    linear_response. The ANCF model's ZOH is exact in impulse per sample (see
+    _exudyn._add_feedback_torque), so its own error is second order in dt (next test) and
+    the hub agrees to the models' own difference: measured 4.7e-4 of the peak at dt 5e-4 s,
+    2.5e-4 at 2.5e-4 s and 2.4e-4 at 1e-4 s (with the old dt/2 computation delay: 1.64e-3,
+    0.89e-3). The tip (0.1 m, 11 % of L: the ANCF's stiffening is in it) agrees within
+    0.8 % (measured 0.35 %, 0.31 %, 0.30 %)."""
     plant = linearize("amm", table1, outputs=("hub_angle", "hub_rate", "tip_deflection"),
                       settings={"n_modes": 4})
     t, y, _ = linear_response(plant, _pd(), 3.0)
     np.testing.assert_allclose(pd_run.t, t, atol=1e-12)
-    assert _peak_error(pd_run.hub_angle, y["hub_angle"]) < 2e-3
-    assert _peak_error(pd_run.tip_deflection, y["tip_deflection"]) < 9e-3
-    half = simulate("ancf", table1, _pd(), 3.0, {"dt": 2.5e-4}).check()
-    assert _peak_error(half.hub_angle, y["hub_angle"]) < \
-        0.6 * _peak_error(pd_run.hub_angle, y["hub_angle"])
+    assert _peak_error(pd_run.hub_angle, y["hub_angle"]) < 1e-3
+    assert _peak_error(pd_run.tip_deflection, y["tip_deflection"]) < 8e-3
+
+
+@pytest.mark.parametrize("model", ["ancf", "cms"])
+def test_feedback_closed_loop_converges_at_second_order(table1, model):
+    """The sampled loop (PD, T = 1 ms) in the Exudyn models against the same model at
+    dt = T/16: halving dt from 5e-4 s cuts the hub error by about 4 (generalized-alpha,
+    second order; measured 4.16 ANCF, 4.15 CMS over 1 s). The earlier dt/2 computation
+    delay made it first order (measured ratio 1.85)."""
+    settings = {"output_step": 1e-3}
+    ref = simulate(model, table1, _pd(), 1.0, dict(settings, dt=1e-3 / 16)).check()
+    errors = [_peak_error(simulate(model, table1, _pd(), 1.0, dict(settings, dt=dt))
+                          .check().hub_angle, ref.hub_angle) for dt in (5e-4, 2.5e-4)]
+    assert errors[0] / errors[1] > 3.4          # order > 1.77
+    assert errors[0] < 1e-3                     # measured 6.0e-4
 
 
 def test_pd_feedback_agrees_with_the_nonlinear_amm(pd_run, table1):
     """The AMM (4 hub modes, with geometric stiffening; its range checks off, the tip reaches
-    11 % of L) under the same Feedback, exact ZOH: measured hub 1.64e-3, tip 8.0e-3 of the
-    peaks at the ANCF's default dt (3.3e-4 and 3.8e-3 at dt 1e-4 s: the dt/2 delay, then the
-    models' own difference), as against the linear plant above."""
+    11 % of L) under the same Feedback, exact ZOH: measured hub 4.7e-4, tip 4.2e-3 of the
+    peaks at the ANCF's default dt (3.3e-4 and 3.4e-3 at dt 1e-4 s: the models' own
+    difference), as against the linear plant above."""
     amm = simulate("amm", table1, _pd(), 3.0, {"n_modes": 4, "geometric_stiffening": True,
                                                "max_deflection": None,
                                                "max_stiffening_error": None}).check()
-    assert _peak_error(pd_run.hub_angle, amm.hub_angle) < 2e-3
+    assert _peak_error(pd_run.hub_angle, amm.hub_angle) < 1e-3
     assert _peak_error(pd_run.tip_deflection, amm.tip_deflection) < 9e-3
 
 
@@ -166,9 +178,17 @@ def test_feedback_reads_the_state_at_the_sample_instant(table1):
     endpoint = np.array([s[1]["endpoint"] for s in seen])
     np.testing.assert_allclose(endpoint, table1.length * r.hub_angle[rows]
                                + r.tip_deflection[rows], rtol=1e-9, atol=1e-15)
-    # the held torque: on the grid points after each sample instant
+    # the held torque: on the grid points from the second after each sample instant (the
+    # first carries the impulse correction of the jump; dt 5e-4, output step 1e-3)
     u = r.extra["applied_torque"]
     np.testing.assert_allclose(u[rows[1:] + 1], 0.05 * np.sin(20 * times[1:]), atol=1e-15)
+    # over each sample the applied load's trapezoidal impulse is T u_j exactly
+    fine = simulate("ancf", table1, Feedback(law, outputs=outputs, sample_time=2e-3), 0.3,
+                    {"output_step": 5e-4}).check()
+    u = fine.extra["applied_torque"]
+    impulse = 0.5 * (u[:-1] + u[1:]) * 5e-4
+    per_sample = impulse.reshape(-1, 4).sum(axis=1)
+    np.testing.assert_allclose(per_sample, 2e-3 * 0.05 * np.sin(20 * times), atol=1e-15)
 
 
 def test_feedback_errors_are_clear(table1):
