@@ -40,8 +40,8 @@ prescribed motion's breakpoints must lie on the grid (:func:`check_time_step`).
 
 A :class:`~flm_exu.drives.Feedback` drive is sampled by the same pre-step function: at each
 sample instant it reads the outputs from the current state and holds the controller's torque
-(:func:`_add_feedback_torque`: ZOH with a computation delay of dt/2; input work as for any
-torque). One Python call per step, with
+(:func:`_add_feedback_torque`: ZOH with each sample's impulse exact, second order in dt;
+input work as for any torque). One Python call per step, with
 Python kept out of the Newton loop; it works for any ``TorqueDrive``. The samples are tabulated
 in blocks by one vectorised ``drive.torque`` call (bit-identical to :func:`sampled_torque`) and
 the load is only re-set when its value changes (measured: the per-step call with two scalar

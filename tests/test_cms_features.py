@@ -334,9 +334,10 @@ def test_feedback_reads_the_links_outputs(cache):
 
 def test_closed_loop_matches_the_plant(cache):
     """A PD on the hub angle (sampled 1 ms) run on the nonlinear CMS against the CMS plant's
-    exact sampled-data response (flm_exu.control.linear_response): measured hub angle 1.2e-4,
-    tip 1.1 % of their peaks at dt = 5e-4 s (2.4e-5 / 0.22 % at 1e-4 s: first order, the
-    Exudyn Feedback's computation delay of dt/2, flm_exu._exudyn)."""
+    exact sampled-data response (flm_exu.control.linear_response): measured hub angle 5.6e-6,
+    tip 0.17 % of their peaks at dt = 5e-4 s (2.2e-7 / 0.007 % at 1e-4 s: 25 x less for 5 x
+    the steps, generalized-alpha's second order; with the old dt/2 computation delay it was
+    1.2e-4 / 1.1 %, first order). Bounds: 10 x / 3 x the measured step error."""
     from flm_exu.drives import Feedback
 
     s = {"n_modes": 6, "cache_dir": cache}
@@ -345,8 +346,8 @@ def test_closed_loop_matches_the_plant(cache):
                  outputs=("hub_angle", "hub_rate"), sample_time=1e-3)
     t, y, _ = linear_response(G, d, 2.0)
     r = simulate("cms", P, d, 2.0, s).check()
-    for name, h, tol in (("hub_angle", r.hub_angle, 5e-4), ("tip_deflection", r.tip_deflection,
-                                                             0.03)):
+    for name, h, tol in (("hub_angle", r.hub_angle, 5e-5), ("tip_deflection", r.tip_deflection,
+                                                             5e-3)):
         assert np.max(np.abs(h - y[name])) < tol * np.max(np.abs(y[name])), name
 
 
