@@ -471,8 +471,9 @@ def _spin_up(run, c, beam, out):
                     err, coef * (peak / length) ** 2 + ref_error,
                     "the AMM keeps the foreshortening to second order in the deflection, so "
                     f"its relative error is of order (δ/L)²: bound {coef:g} (δ_peak/L)² with "
-                    f"δ_peak/L = {peak / length:.3g} (coefficient measured 0.26-0.29 on "
-                    f"Kane's beam at Ω = 4, 6, 10) + the reference's error ({why_ref})"))
+                    f"δ_peak/L = {peak / length:.3g} (this run's error / (δ_peak/L)²: "
+                    f"{err / (peak / length) ** 2:.2g}; 0.26-0.38 over both beams' full runs) "
+                    f"+ the reference's error ({why_ref})"))
             st = style(cs.model)
             ax.plot(r.t, r.tip_deflection, color=st["color"],
                     linestyle=st["linestyle"] if stiff else ":", label=label)
@@ -960,8 +961,8 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "bound and why that bound (relative errors for frequencies, zeros and histories, "
         "absolute otherwise; orders as observed − expected). All rows: `validation.csv`.",
         "",
-        "**Outside their validity range** (flagged by the models themselves, shown here, "
-        "not hidden):",
+        "**Outside their validity range** (shown here, not hidden; the runs are flagged by "
+        "the models' own checks):",
         "",
         "- the linear floating-frame models (AMM without stiffening, CMS) in every spin-up "
         "of sections 5 and 6: past the first clamped frequency they diverge;",
@@ -1056,8 +1057,10 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "link, 1 s, error against the same model at the smallest dt; every model is valid "
         "there (rate ≤ 2 rad/s, first clamped frequency 20.7 rad/s). The ANCF series uses a "
         "Newton absolute tolerance of 1e-6 N: with the default (3e-3 of the run's force "
-        "scale) the error stalls at 2.4e-4 of the tip peak from dt = 5e-4 s down (measured), "
-        "i.e. the default tolerance, not the integrator, limits such runs there. Local "
+        "scale, here 1.1e-3 N) the error stalls at 2.4e-4 of the tip peak from dt = 5e-4 s "
+        "down (measured 2026-12-20: 9.1e-4, 3.4e-4, 2.45e-4, 2.40e-4 at dt = 2e-3 … 2.5e-4 s), "
+        "four times the step's own error at the default dt (5.5e-5): for prescribed motions "
+        "the default tolerance, not the integrator, limits the ANCF's tip there. Local "
         "orders (one dt to the next, the reference's error not removed): "
         + "; ".join(f"{m}: " + ", ".join(f"{x:.2f}" for x in _local_slopes(
             dt[dt["series"] == m]["dt [s]"], dt[dt["series"] == m]
