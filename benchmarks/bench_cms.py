@@ -14,6 +14,15 @@ Measured 2026-12-15 (this shared 2-core machine), issue 10:
 - the paper study's 12 bases cold: 37.2 s each meshing its own solid, 29.3 s with the 6 bases
   that differ only in n_modes or the payload sharing one mesh and FE import (the machine was
   loaded: issue 10 measured 12.2 -> 2.7 s for 7 such bases on a quieter one).
+
+Measured 2026-12-20 (shared, load 2.8-5.3), the 12 bases cold in a fresh process, old
+(448a27c) against new cms.py, 3 interleaved rounds: CPU 26.0-29.1 s -> 19.1-19.4 s; wall per
+step in the least loaded round: mesh 10.5 -> 10.3 s (Netgen, unchanged), FE import 7.4 -> 3.4 s
+(one NGsolve thread, no boundary node sets), reduction 9.2 -> 5.1 s (one factorisation in
+SuperLU's symmetric mode, 9 eigensolves instead of 12), reduced body 1.9 -> 0.5 s (vectorised
+skew matrices). Frequencies within 1.3e-6 of the old code's (its own spread between two
+builds: 1.4e-6 in the Rayleigh quotient of mode 1); the CMS cases' histories within 3.4e-5 of
+their peaks (the 1.5 m link, Newton tolerance), 8e-6 or less for the others.
 Uses a temporary cache folder, so the cold numbers are really cold. The real-time factors are
 the best of 7 runs, interleaved (the machine's load makes single runs vary by ±30 %), with the
 ratio to the default run; ``tip err`` is the tip-deflection error against dt = 2.5e-5 s and
@@ -101,6 +110,7 @@ def study_bases() -> None:
         try:
             with tempfile.TemporaryDirectory() as folder:
                 seen, reused, start = set(), 0, time.perf_counter()
+                cpu_start, steps = time.process_time(), {}
                 for c in cases:
                     s = c.settings if isinstance(c.settings, CMSSettings) else \
                         CMSSettings(**dict(c.settings or ()))
@@ -109,12 +119,17 @@ def study_bases() -> None:
                     if path in seen:
                         continue
                     seen.add(path)
-                    reused += cms.mode_basis(c.params, s).timings.get("solid") == "reused"
+                    timings = cms.mode_basis(c.params, s).timings
+                    reused += timings.get("solid") == "reused"
+                    for step in ("mesh", "import", "reduction", "reduced_body"):
+                        steps[step] = steps.get(step, 0.0) + timings.get(step, 0.0)
                 total = time.perf_counter() - start
+                cpu = time.process_time() - cpu_start
         finally:
             cms._SOLIDS_MAX = saved
-        print(f"paper study, {len(seen)} bases cold, {label}: {total:.1f} s "
-              f"({reused} from a shared solid)")
+        print(f"paper study, {len(seen)} bases cold, {label}: {total:.1f} s wall, "
+              f"{cpu:.1f} s CPU ({reused} from a shared solid); wall per step: "
+              + ", ".join(f"{k} {v:.2f} s" for k, v in steps.items()))
 
 
 def linearize_timing(repeats: int = 7) -> None:

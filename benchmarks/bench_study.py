@@ -14,8 +14,14 @@ own numba cache in ``flm_exu/__pycache__`` is neither used nor touched):
     ``flm-study run paper`` as a user runs it, from empty caches with ``--jobs 1``,
     ``--jobs 2`` and the default, then the same with a warm numba cache (results and bases
     empty); prints each wall time and the ratio jobs 1 / jobs 2.
+``cold``
+    Issue 10's headline: ``flm-study run paper`` (default ``--jobs``) from empty result,
+    basis and numba caches, ``--repeats`` times; wall time, CPU time of the run and its
+    workers, and the 1-minute load average before each run (the default starts its basis
+    worker only with an idle core, load < 0.5 on 2 cores; a wall time is a claim only at
+    load < 1: ``uptime``). The CMS basis builds' share of the work is ``split``'s.
 
-    python benchmarks/bench_study.py [--part split|wall|all] [--coarse] [--repeats N]
+    python benchmarks/bench_study.py [--part split|wall|cold|all] [--coarse] [--repeats N]
 
 The machine is shared: compare numbers of the same round only; ``wall`` interleaves the
 variants (round-robin) and prints the best of ``--repeats``.
@@ -26,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -238,23 +245,53 @@ def split(coarse: bool) -> dict:
         if dt > 0:
             print(f"      {name:40s} {dt:5.2f} s")
     print(f"    rest (tables, CSV, REPORT.md)     {data['report'] - sum(data['per_figure'].values()) - sum(v for k, v in t.items() if 'natural' in k):6.2f} s")
-    print(f"  whole from empty, --jobs 1          "
-          f"{data['total'] - data['report_forked']:6.2f} s (in process, one report)")
+    whole = data['total'] - data['report_forked']
+    print(f"  whole from empty, --jobs 1          {whole:6.2f} s (in process, one report)")
+    print(f"  CMS basis builds' share             {t.get('CMS basis builds', 0) / whole:6.0%} "
+          f"of the wall time, {c.get('CMS basis builds', 0) / max(sum(c.values()), 1e-9):.0%}"
+          " of the CPU time of the parts above")
     return data
 
 
 # ---------------------------------------------------------------------------------- wall
-def _cli_run(tmp: Path, jobs: int | None, coarse: bool, numba_dir: Path | None = None) -> float:
+def _cli_run(tmp: Path, jobs: int | None, coarse: bool, numba_dir: Path | None = None,
+             with_cpu: bool = False):
+    """Wall time of ``flm-study run paper`` [s] (and, ``with_cpu``, the CPU time [s] of it and
+    its workers: user + system of the finished children)."""
     cli = shutil.which("flm-study") or "flm-study"
     cmd = [cli, "run", "paper", "--out", str(tmp / "out"), "--quiet"]
     cmd += ["--jobs", str(jobs)] if jobs else []
     cmd += ["--coarse"] if coarse else []
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=_cold_env(tmp, numba_dir), capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode not in (0, 1):
         raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr}")
-    return wall
+    if not with_cpu:
+        return wall
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, proc.stdout
+
+
+def cold(coarse: bool, repeats: int) -> list:
+    """The default ``flm-study run paper`` from empty caches, ``repeats`` times."""
+    rows = []
+    for r in range(repeats):
+        load = os.getloadavg()[0]
+        with tempfile.TemporaryDirectory() as tmp:
+            wall_s, cpu, out = _cli_run(Path(tmp), None, coarse, with_cpu=True)
+        summary = next((line.strip() for line in out.splitlines() if " cases: " in line), "")
+        rows.append((wall_s, cpu, load))
+        print(f"  run {r + 1}: {wall_s:5.1f} s wall, {cpu:5.1f} s CPU (run and workers), "
+              f"load average before {load:.2f}; {summary}")
+    best = min(rows)
+    print(f"flm-study run paper{' --coarse' if coarse else ''}, default --jobs, empty result, "
+          f"basis and numba caches: best {best[0]:.1f} s wall ({best[1]:.1f} s CPU) at load "
+          f"{best[2]:.2f}" + ("" if best[2] < 1.0 else
+                             "  [machine busy: not a wall-time claim]"))
+    return rows
 
 
 def wall(coarse: bool, repeats: int) -> dict:
@@ -287,7 +324,7 @@ def wall(coarse: bool, repeats: int) -> dict:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=("split", "wall", "all"), default="all")
+    parser.add_argument("--part", choices=("split", "wall", "cold", "all"), default="all")
     parser.add_argument("--coarse", action="store_true", help="the CI version of the study")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--child-split", help=argparse.SUPPRESS)
@@ -299,6 +336,8 @@ def main():
         split(args.coarse)
     if args.part in ("wall", "all"):
         wall(args.coarse, args.repeats)
+    if args.part in ("cold", "all"):
+        cold(args.coarse, args.repeats)
 
 
 if __name__ == "__main__":

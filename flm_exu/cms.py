@@ -87,7 +87,9 @@ Newton failure that the divergence causes), use the ``ancf`` model for them.
 
 Mode cache
 ----------
-Meshing and the reduction take seconds; the reduced body (``ObjectFFRFreducedOrderInterface``
+Meshing and the reduction take seconds (the paper study's 12 bases: 6 meshes and 9
+eigensolves; Netgen's meshing is most of it, see :func:`_mesh_and_import`, and the study
+runner builds the dearest in a worker, :func:`preparation`); the reduced body (``ObjectFFRFreducedOrderInterface``
 data), the tip-face node list and weights and the clamped eigenvalues are kept in one ``.npz``
 file per basis in ``CMSSettings.cache_dir``. Its name is a SHA-256 of everything that
 determines the basis (geometry, E, ρ, ν, payload, mesh size, element order, n_modes, node
@@ -323,7 +325,9 @@ class CMSSettings:
     use_cache : bool
         Read and write the cache (False: always mesh and reduce, write nothing). With the
         cache on, bases that differ only in ``n_modes`` or the payload also share one mesh
-        and FE import per process (the last four solids are kept in memory).
+        and FE import per process (the last four solids are kept in memory), and a basis
+        with no more in-plane modes than one already solved for the same solid and payload
+        takes that eigensolution's first modes (:func:`_clamped_modes`).
     n_stations : int
         Number of stations of ``SimulationResult.deflection`` (2 ≤ n ≤ 10000), equally spaced
         from the clamp to the tip (:func:`flm_exu.results.default_stations`); default 21.
