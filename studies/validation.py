@@ -279,6 +279,19 @@ def _fe_endpoint_zero(p: LinkParams, n_elements: int) -> float:
     return float(np.sqrt(-1.0 / mu[mu < 0].min()))
 
 
+def _pencil_zero(M, K, b, c) -> float:
+    """Real RHP zero σ [rad/s] of y = c·q, M q̈ + K q = b u, from the second-order pencil:
+    det [[K − λM, −b], [cᵀ, 0]] = 0 with λ = −s² (no first-order state space)."""
+    n = len(M)
+    A = np.block([[K, -np.asarray(b, float)[:, None]], [np.asarray(c, float)[None, :],
+                                                        np.zeros((1, 1))]])
+    B = np.zeros((n + 1, n + 1))
+    B[:n, :n] = M
+    lam = sl.eig(A, B, right=False)
+    lam = lam[np.isfinite(lam) & (np.abs(lam.imag) <= 1e-9 * np.abs(lam))].real
+    return float(np.sqrt(-lam[lam < 0].max()))
+
+
 def _fe_check(c, cases, computed):
     """Section 2: the frequency equation and every model against the independent FE."""
     n = int(c["frequency_modes"])
@@ -791,20 +804,30 @@ def _plants(c):
                 why = ("the CMS's frequency bound (the zero is the frequency of the link with "
                        "its tip held on the arc, the same solid and truncation errors)")
                 est = float("nan")
-            else:
-                finer = {"amm": {"n_modes": 2 * n_amm},
-                         "ancf": {"n_elements": 2 * get_model("ancf").make_settings({})
-                                  .n_elements}}[model]
+            elif model == "amm":
                 sigma2 = _rhp_zero(linearize(model, p, outputs=("endpoint",),
-                                             settings=finer))
+                                             settings={"n_modes": 2 * n_amm}))
                 est = abs(sigma - sigma2)
                 bound = (2 * est + fe_err) / sigma_fe
-                what = (f"{n_amm} → {2 * n_amm} hub modes" if model == "amm" else
-                        "8 → 16 elements")
-                why = (f"a-posteriori: twice the change from {what} ({est:.2g} rad/s; for an "
-                       "error ∝ n^-q, q ≥ 1, the error is ≤ that) + the FE's own error "
-                       f"(twice its change from {n_fe // 2} to {n_fe} elements, "
-                       f"{fe_err:.2g} rad/s), relative")
+                why = (f"a-posteriori: twice the change from {n_amm} → {2 * n_amm} hub modes "
+                       f"({est:.2g} rad/s; for an error ∝ n^-q, q ≥ 1, and monotone, as "
+                       "measured, the error is ≤ that) + the FE's own error (twice its change "
+                       f"from {n_fe // 2} to {n_fe} elements, {fe_err:.2g} rad/s), relative")
+            else:
+                n_el = get_model("ancf").make_settings({}).n_elements
+                est = abs(_fe_endpoint_zero(p, n_el) - sigma_fe)
+                plant = get_model("ancf").load().linear_plant(
+                    p, get_model("ancf").make_settings({}))
+                roundoff = abs(sigma - _pencil_zero(plant.mass, plant.stiffness, plant.input,
+                                                    plant.outputs["endpoint"][0]))
+                bound = (2 * est + roundoff + fe_err) / sigma_fe
+                why = (f"twice the discretisation error of {n_el} Hermite cubics, measured on "
+                       f"the same-mesh FE ({est:.2g} rad/s; the ANCF cable at rest is that "
+                       "bending element plus its axial part: its plant's pencil zero is the "
+                       "same-mesh FE's to 1e-9, table below) + the round-off of "
+                       f"control.zeros on this plant (its difference from the pencil zero, "
+                       f"{roundoff:.2g} rad/s) + the FE's own error ({fe_err:.2g} rad/s), "
+                       "relative")
             rows.append(_row("plants", FE_SRC + f": zero of torque → endpoint, {n_fe} "
                              "elements (Cannon & Schmitz 1984: non-minimum phase)",
                              f"{case}: endpoint channel's real RHP zero σ [rad/s]", sigma_fe,
@@ -813,7 +836,25 @@ def _plants(c):
                           "pole frequencies [Hz]": ", ".join(f"{x:.5g}" for x in f),
                           "RHP zero σ [rad/s]": sigma, "FE σ [rad/s]": sigma_fe,
                           "change with refinement [rad/s]": est})
-    return rows, pd.DataFrame(table)
+    p = LinkParams.from_preset("paper_table1").replace(damping_ratio=0.0)
+    sigma_fe = _fe_endpoint_zero(p, n_fe)
+    ancf_zero = []
+    for k in c["ancf_zero_elements"]:
+        settings = {"n_elements": int(k)}
+        G = linearize("ancf", p, outputs=("endpoint",), settings=settings)
+        sigma, same = _rhp_zero(G), _fe_endpoint_zero(p, int(k))
+        plant = get_model("ancf").load().linear_plant(
+            p, get_model("ancf").make_settings(settings))
+        pencil = _pencil_zero(plant.mass, plant.stiffness, plant.input,
+                              plant.outputs["endpoint"][0])
+        ancf_zero.append({"elements": int(k), "states": G.nstates,
+                          "ANCF σ, control.zeros [rad/s]": sigma,
+                          "ANCF σ, its M, K pencil [rad/s]": pencil,
+                          "same-mesh FE σ [rad/s]": same,
+                          "zeros / same-mesh FE − 1": sigma / same - 1,
+                          "pencil / same-mesh FE − 1": pencil / same - 1,
+                          f"zeros / FE({n_fe}) − 1": sigma / sigma_fe - 1})
+    return rows, pd.DataFrame(table), pd.DataFrame(ancf_zero)
 
 
 def _plants_figure(rows, out):
@@ -927,7 +968,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     tip_modes = _modes_tip(run)
     dt_rows, dt = _dt_order(run, c)
     written.append(_convergence_figure(mesh, modes, dt, out))
-    plant_rows, plants = timed("plants", _plants, c)
+    plant_rows, plants, ancf_zero = timed("plants", _plants, c)
     written.append(_plants_figure(plant_rows, out))
     energy_rows, energy_frame = _energy(run)
     written.append(_energy_figure(energy_frame, out))
@@ -1111,6 +1152,19 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         _table(plant_rows),
         "",
         markdown_table(plants),
+        "",
+        "The ANCF plant's endpoint zero against its number of elements (Table I), against "
+        "the Hermite FE of the same mesh and the 100-element one. The plant itself is exact: "
+        "the zero of its own M, K, b, c (the second-order pencil, as for the FE) is the "
+        "same-mesh FE's to ~1e-9 at every mesh (the same bending element). But "
+        "python-control's `zeros` of the StateSpace `linearize` returns loses accuracy as the "
+        "plant grows (68, 132, 260 states, axial modes up to ~1e6 rad/s, so ‖A‖ ~ 1e12): "
+        "beyond the default 8 elements it moves away from the converged value (16, 32 "
+        "elements: 2e-4, 1e-4), while the poles stay within 1e-9 of `natural_frequencies`. "
+        "Irrelevant for control design, but the zero of a refined ANCF plant should be taken "
+        "from its second-order form.",
+        "",
+        markdown_table(ancf_zero, floatfmt=".7g"),
         "",
         SECTIONS[8],
         "",
