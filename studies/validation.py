@@ -981,7 +981,8 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     validity = pd.concat([v.assign(beam=b) for b, (_, v, _, _) in spin.items()],
                          ignore_index=True)
     validity.to_csv(out / "validation_spin_up_validity.csv", index=False)
-    written += ["validation.csv", "validation_spin_up_validity.csv"]
+    ancf_zero.to_csv(out / "validation_ancf_zero.csv", index=False)
+    written += ["validation.csv", "validation_spin_up_validity.csv", "validation_ancf_zero.csv"]
     outside = table[~table["within"]]
     failures = [f"- {case.label()}: {msg.split(';')[0]}" for case, msg in run.failures]
 

@@ -105,6 +105,17 @@ def test_plants_poles_and_endpoint_zero(table):
     assert (np.abs(zeros["error"]) <= zeros["bound"]).all()
 
 
+def test_ancf_plant_is_the_hermite_beam_at_rest(report_dir):
+    # linearised at rest the ANCF cable's bending is the Hermite-cubic Euler-Bernoulli element:
+    # the zero of its plant's own second-order pencil equals the same-mesh independent FE's to
+    # round-off (measured <= 1.5e-9 from 2 to 32 elements), which a wrong mass or stiffness
+    # term, clamp or output row would break at the 1e-3 level (the 2-element mesh is 6.5e-3
+    # from the converged zero)
+    z = pd.read_csv(report_dir / "validation_ancf_zero.csv")
+    assert len(z) >= 3
+    assert (np.abs(z["pencil / same-mesh FE − 1"]) < 1e-7).all()
+
+
 @pytest.mark.parametrize("beam, omegas", [("kane", {4.0, 6.0, 10.0}), ("simo", {4.0, 10.0})])
 def test_linear_models_flagged_before_the_clamped_frequency(report_dir, beam, omegas):
     v = pd.read_csv(report_dir / "validation_spin_up_validity.csv")
