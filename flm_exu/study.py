@@ -620,8 +620,12 @@ def _idle_cores(cores: int) -> int:
 # the dearest first, and its imports are only the model's (no numba: it runs no case), while
 # this process runs the cases that need no preparation and takes the cheapest groups itself
 # when nothing else is left. A case whose group the worker has is run here once it is done
-# (its basis then comes from the cache in 20 ms). Measured on the paper study (12 bases,
-# 6 groups, empty caches): see run_cases.
+# (its basis then comes from the cache in 20 ms). Measured on the paper study from empty
+# caches (12 bases, 6 groups), with the worker forced on a machine without an idle core (load
+# 3.6; CPU times inflated by it): this process used 17.1 s of CPU instead of 26.4 s with one
+# job, the worker 13.5 s (its start and imports included), wall 31.7 against 31.0 s (no core
+# to gain, hence the idle-core rule). On an idle machine the expected wall time is the
+# larger of the two shares; `python benchmarks/bench_study.py --part cold` measures it.
 _PREPARE = "prepare:"     # key prefix of a worker's preparation task
 
 
@@ -631,7 +635,6 @@ class _Group:
 
     model: str
     items: dict                       # piece key -> (cost, params, settings)
-    cases: set                        # keys of the cases that need them
     cost: float                       # estimate, the dearest piece [s]
     owner: str | None = None          # None, "here" or "worker"
     done: bool = False
@@ -678,9 +681,8 @@ def _preparations(todo: dict) -> tuple[dict, dict]:
         if piece is None:
             continue
         gid = f"{case.model}:{piece['group']}"
-        group = groups.setdefault(gid, _Group(case.model, {}, set(), 0.0))
+        group = groups.setdefault(gid, _Group(case.model, {}, 0.0))
         group.items.setdefault(piece["key"], (float(piece["cost"]), case.params, settings))
-        group.cases.add(key)
         group.cost = max(group.cost, float(piece["cost"]))
         group_of[key] = gid
     return groups, group_of

@@ -364,3 +364,41 @@ def test_default_prepares_nothing_when_the_cores_are_busy(tmp_path, monkeypatch)
                                                       "dt": 1e-3})],
                     jobs=None, cache=ResultCache(tmp_path / "results"), progress=False)
     assert not run.failures and run.workers_started == 0 and run.prepared_in_workers == 0
+
+
+def test_a_killed_preparing_worker_leaves_its_bases_to_the_runner(tmp_path, monkeypatch):
+    """The worker that prepares the CMS bases dies (SIGKILL): no case fails, the runner builds
+    what the worker did not (issue 10's preparations, study._PREPARE)."""
+    import signal
+    import threading
+
+    p = LinkParams.from_preset("paper_table1")
+    cases = [Case("cms", p, BangBang(), 0.1, {"mesh_size": h, "n_modes": 2, "dt": 1e-3},
+                  group="mesh", tags={"h": h}) for h in (0.018, 0.012)]
+    monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path))
+    monkeypatch.setattr(study_mod, "_idle_cores", lambda cores: 1)
+    monkeypatch.setattr(study_mod, "_WORKER_PAYS", 0.0)
+    monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
+    killed = []
+
+    class Killer(logging.Handler):
+        def emit(self, record):
+            message = record.getMessage()
+            if "runs case prepare:" in message and not killed:
+                pid = int(message.split("pid=")[1].split()[0])
+                killed.append(pid)
+                threading.Timer(0.3, os.kill, (pid, signal.SIGKILL)).start()
+
+    log = logging.getLogger("flm_exu.study")
+    handler, level = Killer(), log.level
+    log.addHandler(handler)
+    log.setLevel(logging.DEBUG)
+    try:
+        run = run_cases(cases, jobs=None, cache=ResultCache(tmp_path / "results"),
+                        progress=False)
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+    assert killed and run.workers_started == 1
+    assert not run.failures and len(run.computed) == 2, run.summary()
+    assert run.prepared_in_workers == 0
