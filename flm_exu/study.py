@@ -362,7 +362,8 @@ def run_cases(cases: Iterable[Case], *, jobs: int | None = None, scheduler: str 
         SIGTERM (or SIGINT, as ``KeyboardInterrupt``) stopped the run; the workers are
         stopped within about a second and the finished cases are cached.
     """
-    start = time.perf_counter()
+    global _run_start_cpu
+    start, _run_start_cpu = time.perf_counter(), _cpu_sample()
     if jobs is not None:
         jobs = _checks.integer("run_cases", "jobs", jobs, low=1)
     for name, value in (("connect_timeout", connect_timeout), ("worker_timeout", worker_timeout)):
@@ -600,10 +601,39 @@ _WORKER_PAYS = 5.0        # [s] of dear work left before a worker is started: ab
 
 
 
+def _cpu_sample() -> tuple[int, int] | None:
+    """(idle, total) clock ticks of all CPUs since boot (``/proc/stat``, Linux), else None."""
+    try:
+        with open("/proc/stat") as fh:
+            values = [int(v) for v in fh.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    if len(values) < 5:
+        return None
+    return values[3] + values[4], sum(values)          # idle + iowait; user ... steal
+
+
+#: :func:`_cpu_sample` when the current :func:`run_cases` started (for :func:`_idle_cores`)
+_run_start_cpu: tuple[int, int] | None = None
+#: fewest clock ticks (all CPUs) between that sample and the decision for it to count
+_MIN_TICKS = 50
+
+
 def _idle_cores(cores: int) -> int:
-    """Cores besides this process's own that nobody uses now, by the 1-minute load average
-    (which may count this process too): ``floor(cores - load - 0.5)``, at most cores - 1; a
-    machine with one other busy process (load 1.3 on 2 cores) has none."""
+    """Cores besides this process's own that nobody uses now, at most cores - 1.
+
+    On Linux by what the CPUs did since the run started (``/proc/stat``, about a second of
+    imports, cache look-ups and preparations, while this process kept one core busy):
+    ``floor(idle share x cores + 0.25)``, so a core counts as idle when at least 3/4 of it
+    was. Otherwise (or over fewer than ``_MIN_TICKS`` ticks) by the 1-minute load average
+    (which may count this process too): ``floor(cores - load - 0.5)``; a machine with one
+    other busy process (load 1.3 on 2 cores) has none. The load average lags by a minute: on
+    a machine that has just become idle (load 0.6-1 after a finished run) it finds no idle
+    core, the sample does."""
+    now, start = _cpu_sample(), _run_start_cpu
+    if now is not None and start is not None and now[1] - start[1] >= _MIN_TICKS:
+        share = (now[0] - start[0]) / (now[1] - start[1])
+        return max(0, min(cores - 1, math.floor(share * cores + 0.25)))
     try:
         load = os.getloadavg()[0]
     except (AttributeError, OSError):      # not on this system: assume idle
@@ -702,8 +732,10 @@ def _run_adaptive(todo: dict, finish, bar, max_workers: int, report: RunReport,
     warm: dict[str, list] = {}         # model -> wall times of its warm cases here [s]
     cost: dict[str, float] = {}        # model -> their mean [s]
     workers: list[_Worker] = []
+    groups, group_of = _preparations(todo)    # imports the models (needed anyway)
     allowed = min(max_workers, _idle_cores(cores))   # before ours add to the load
-    groups, group_of = _preparations(todo) if allowed else ({}, {})
+    if not allowed:
+        groups, group_of = {}, {}
     preparers: set = set()             # workers that have prepared and run no case yet
 
     def dear(case: Case) -> bool:

@@ -311,9 +311,27 @@ def test_run_cases_checks_its_arguments(cases, tmp_path):
 def test_idle_cores_by_the_load_average(monkeypatch):
     """The default starts a worker only on a core nobody else uses: a measured worker on a
     loaded 2-core machine (load 3.6-4.9) made the paper study 1.5-1.7x slower."""
+    monkeypatch.setattr(study_mod, "_cpu_sample", lambda: None)      # not Linux
     for cores, load, idle in ((2, 0.3, 1), (2, 1.3, 0), (2, 5.0, 0), (8, 2.0, 5), (8, 0.0, 7)):
         monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
         assert study_mod._idle_cores(cores) == idle, (cores, load)
+
+
+def test_idle_cores_by_what_the_cpus_did_since_the_run_started(monkeypatch):
+    """On Linux the CPUs' idle share since run_cases started decides (the load average lags
+    a minute behind a machine that has just become idle); a core is idle when 3/4 of it
+    was. Too short an interval falls back to the load average."""
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.9, 0.9, 0.9))    # just became quiet
+    start = (1000, 10000)
+    monkeypatch.setattr(study_mod, "_run_start_cpu", start)
+    for cores, idle_ticks, total, idle in ((2, 100, 200, 1),      # only this process busy
+                                           (2, 60, 200, 0),       # another one at 40 %
+                                           (2, 0, 200, 0),        # both busy
+                                           (8, 700, 800, 7), (8, 300, 800, 3),
+                                           (2, 10, 20, 0)):       # too short: load 0.9
+        monkeypatch.setattr(study_mod, "_cpu_sample",
+                            lambda: (start[0] + idle_ticks, start[1] + total))
+        assert study_mod._idle_cores(cores) == idle, (cores, idle_ticks, total)
 
 
 def test_default_prepares_the_cms_bases_in_a_worker(tmp_path, monkeypatch, caplog):
