@@ -25,6 +25,14 @@ own numba cache in ``flm_exu/__pycache__`` is neither used nor touched):
 
 The machine is shared: compare numbers of the same round only; ``wall`` interleaves the
 variants (round-robin) and prints the best of ``--repeats``.
+
+Measured 2026-12-20 (issue 10, the CMS bases cheaper and prepared in a worker), ``cold``-style
+CLI runs from empty caches interleaved with the tree at 448a27c, load average 1.6-1.9 (one
+other engineer's process): default 20.0 / 17.9 s wall against 28.3 / 25.3 s before. ``split``
+(load 2.9): the 12 basis builds 17.0 s of CPU (mesh 7.6, import 3.9, reduction 6.0, reduced
+body 0.6 s wall), against 25.2 s (7.2, 6.8, 9.1, 1.9) before, 47 % of the one-process wall
+time. The 10 s target needs a quiet machine to be checked (``--part cold --repeats 3`` at
+load < 0.5).
 """
 
 from __future__ import annotations

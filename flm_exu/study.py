@@ -339,6 +339,11 @@ def run_cases(cases: Iterable[Case], *, jobs: int | None = None, scheduler: str 
         rounds) ``--jobs 1`` took 33.6 [32.1] and ``--jobs 2`` 39.5 [49.4]: each worker
         compiled numba again. A worker forced on the paper study under that load made it
         1.5-1.7x slower, hence the idle-core rule (see the comment above ``_run_adaptive``).
+        With the CMS bases prepared in a worker and built 26-34 % cheaper (issue 10,
+        2026-12-20, load average 1.6-1.9, 2 interleaved rounds, the CLI from empty caches):
+        default 20.0 and 17.9 s [28.3, 26.6 s CPU] against 28.3 and 25.3 s [30.4, 26.8] at
+        448a27c; at load 2-4.3 (no idle core, so no worker) 24.3 and 28.0 s against
+        27.6 and 33.4 s with ``--jobs 1``.
     scheduler : str, optional
         Address of a Dask distributed scheduler (``tcp://host:8786``) to run the cases on
         instead of local processes.
