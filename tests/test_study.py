@@ -354,6 +354,7 @@ def test_default_prepares_the_cms_bases_in_a_worker(tmp_path, monkeypatch, caplo
     monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "default"))
     monkeypatch.setattr(study_mod, "_idle_cores", lambda cores: 1)
     monkeypatch.setattr(study_mod, "_WORKER_PAYS", 0.0)    # these bases are cheap
+    monkeypatch.setattr(study_mod, "_LOCAL_CASE_MAX", 60.0)  # and no case is dear
     monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
     with caplog.at_level(logging.DEBUG, logger="flm_exu.study"):
         default = run_cases(cases, jobs=None,
@@ -396,6 +397,7 @@ def test_a_killed_preparing_worker_leaves_its_bases_to_the_runner(tmp_path, monk
     monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path))
     monkeypatch.setattr(study_mod, "_idle_cores", lambda cores: 1)
     monkeypatch.setattr(study_mod, "_WORKER_PAYS", 0.0)
+    monkeypatch.setattr(study_mod, "_LOCAL_CASE_MAX", 60.0)   # no case is sent to a worker
     monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
     killed = []
 
