@@ -1540,7 +1540,11 @@ def _compiled_law(drive):
     controller = drive.controller
     if (not isinstance(controller, LinearController)
             or type(controller).__call__ is not LinearController.__call__
-            or "tip_acceleration" in controller.outputs):
+            or type(controller).reset is not LinearController.reset
+            or "tip_acceleration" in controller.outputs
+            or not set(controller.outputs) <= set(drive.outputs)):
+        # an overridden call or reset, or outputs the Feedback does not hand over (the
+        # Python loop then raises the KeyError that names them): the controller's own call
         return None
     return controller.law()
 

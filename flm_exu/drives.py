@@ -366,6 +366,14 @@ class Feedback(TorqueDrive):
         object.__setattr__(self, "outputs", outputs)
         object.__setattr__(self, "sample_time", _real("Feedback", "sample_time",
                                                       self.sample_time, low=0.0, unit="s"))
+        designed = getattr(self.controller, "sample_time", None)
+        stateful = getattr(getattr(self.controller, "system", None), "nstates", 1) > 0
+        if (isinstance(designed, float) and stateful
+                and not math.isclose(designed, self.sample_time, rel_tol=1e-9)):
+            # a discrete law run at another rate has other dynamics (poles z = e^{sT})
+            raise ValueError(f"Feedback.sample_time = {self.sample_time!r} s, but the "
+                             f"controller was discretised at {designed!r} s: use its sample "
+                             f"time (e.g. controller.feedback())")
         if self.saturation is not None:
             object.__setattr__(self, "saturation", _real("Feedback", "saturation",
                                                          self.saturation, low=0.0, unit="N m"))

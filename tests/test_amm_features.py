@@ -339,6 +339,47 @@ def test_a_subclassed_linear_controller_keeps_its_own_call(table1):
     assert abs(offset.hub_angle[-1] - 0.01 / 1.6) < 0.1 * 0.01 / 1.6
 
 
+def test_compiled_loop_keeps_the_python_loops_rules(table1):
+    """The compiled loop is used only where it is the same law: a controller reading an
+    output its Feedback does not hand over fails as in the Python loop (KeyError naming
+    it), and a subclass's own reset() (a warm start) is honoured."""
+    import control as ct
+
+    from flm_exu import Feedback
+    from flm_exu.control import LinearController
+
+    T = 1e-3
+    pd = ct.ss([], [], [], [[-1.6, -0.35]], inputs=["hub_angle", "hub_rate"])
+    with pytest.raises(KeyError, match="hub_angle"):
+        simulate("amm", table1, Feedback(LinearController(pd, T), outputs=("hub_rate",),
+                                         sample_time=T), 0.1)
+
+    class WarmStart(LinearController):
+        def reset(self):
+            super().reset()
+            self._z = np.array([0.2])
+
+    integrator = ct.ss([[1.0]], [[T]], [[-1.0]], [[-1.0]], dt=T, inputs=["hub_angle"])
+    warm = simulate("amm", table1, WarmStart(integrator, T).feedback(), 0.2)
+    cold = simulate("amm", table1, LinearController(integrator, T).feedback(), 0.2)
+    # u_0 = -z_0 = -0.2 N m from the warm start: the hub moves the other way at once
+    assert warm.hub_angle[5] < 0.0 and cold.hub_angle[5] == 0.0
+
+
+def test_a_discrete_law_is_refused_at_another_sample_time():
+    import control as ct
+
+    from flm_exu import Feedback
+    from flm_exu.control import LinearController
+
+    law = LinearController(ct.ss([[1.0]], [[1e-3]], [[-1.0]], [[-1.0]], dt=1e-3,
+                                 inputs=["hub_angle"]), 1e-3)
+    with pytest.raises(ValueError, match=r"sample_time = 0.002 s.*discretised at 0.001 s"):
+        Feedback(law, outputs=("hub_angle",), sample_time=2e-3)
+    gain = LinearController(ct.ss([], [], [], [[-1.0]], inputs=["hub_angle"]), 1e-3)
+    Feedback(gain, outputs=("hub_angle",), sample_time=2e-3)     # a static gain: any rate
+
+
 @pytest.mark.parametrize("joint", ["rigid", "spring"])
 def test_feedback_matches_the_linear_closed_loop_at_small_amplitude(table1, full, joint):
     """The plant of flm_exu.control.linearize('amm'), discretised with a zero-order hold at
