@@ -113,6 +113,26 @@ _TIE_SIGN = 1.0
 #: key of ``mbs.variables`` under which a Feedback pre-step stores its exceptions
 _ERRORS_KEY = "flm_exu_pre_step_errors"
 
+
+def _interruptible(function: Callable) -> Callable:
+    """``function`` as an Exudyn user function that keeps an interrupt for the caller.
+
+    Exudyn turns any exception raised in a user function into an error of its own (a plain
+    ``Exception``), so a Ctrl-C (KeyboardInterrupt), a study's SIGTERM (its
+    ``StudyInterrupted``) or a SystemExit arriving during a solve would come back as a failed
+    run. Python delivers a signal at the next bytecode, i.e. inside one of these functions
+    (one runs every step), so they store it (``mbs.variables``) and :func:`run_dynamic`
+    raises it again once the solver has stopped.
+    """
+    def call(mbs, *args):
+        try:
+            return function(mbs, *args)
+        except (KeyboardInterrupt, SystemExit) as stop:   # a model error is an Exception
+            mbs.variables.setdefault(_ERRORS_KEY, []).append(stop)
+            raise
+
+    return call
+
 #: relative time below which two instants are the same grid point
 _GRID_EPS = 1e-9
 
@@ -221,6 +241,10 @@ class DriveParts:
     post_newton : callable or None
         The installed ``postNewtonUserFunction`` (Coulomb friction's stick/slip switch,
         ``post_newton(mbs, t) -> [error, -1]``); a model that needs its own must call it.
+    load_excess, held_samples, steps_per_sample
+        Feedback only: ``load_excess()`` [N m at the drive coordinate] the impulse
+        correction in the load of the step being solved (the load minus the held G u_j),
+        ``held_samples`` the held G u_j of every sample so far, m steps per sample.
     keep_alive : list
         User functions referenced by the system (must outlive it).
     errors : list
@@ -247,6 +271,9 @@ class DriveParts:
     dt: float = 0.0
     pre_step: Callable | None = None
     post_newton: Callable | None = None
+    load_excess: Callable | None = None
+    held_samples: list | None = None
+    steps_per_sample: int = 1
     keep_alive: list = field(default_factory=list)
     errors: list = field(default_factory=list)
 
@@ -590,6 +617,7 @@ class _CoulombFriction:
     """
 
     def __init__(self, parts: DriveParts, f_c: float, constraint: int, load: int):
+        self.parts = parts
         self.node, self.coordinate = parts.drive_node, parts.drive_coordinate
         self.f_c, self.constraint, self.load = float(f_c), constraint, load
         self.mode = 0            # 0: stick; ±1: slip direction σ
@@ -611,6 +639,10 @@ class _CoulombFriction:
             # holding torque F_f in J φ'' = ... − F_f: the constraint's force output is the
             # force on its first marker (ground), the drive gets its negative
             hold = _scalar(mbs.GetObjectOutput(self.constraint, OV.Force), 0)
+            if self.parts.load_excess is not None:
+                # a Feedback's impulse-correcting grid value is a quadrature weight, not a
+                # torque: the stick test holds the sample's held torque
+                hold -= self.parts.load_excess()
             if abs(hold) <= self.f_c * (1.0 + 1e-12):
                 return [0.0, -1.0]
             new = 1 if hold > 0 else -1
@@ -646,9 +678,9 @@ def _add_friction(mbs, ground: Ground, parts: DriveParts) -> None:
     load = mbs.AddLoad(LoadCoordinate(markerNumber=parts.drive_marker, load=0.0))
     parts.sensors["friction"] = mbs.AddSensor(SensorLoad(loadNumber=load, storeInternal=True))
     friction = _CoulombFriction(parts, f_c, parts.friction, load)
-    parts.post_newton = friction
-    parts.keep_alive.append(friction)
-    mbs.SetPostNewtonUserFunction(friction)
+    parts.post_newton = _interruptible(friction)
+    parts.keep_alive += [friction, parts.post_newton]
+    mbs.SetPostNewtonUserFunction(parts.post_newton)
 
 
 def _add_exact_torque(mbs, parts: DriveParts, drive: TorqueDrive) -> None:
@@ -657,6 +689,7 @@ def _add_exact_torque(mbs, parts: DriveParts, drive: TorqueDrive) -> None:
     assert isinstance(drive, TorqueDrive)
     G = parts.params.gear_ratio
 
+    @_interruptible
     def load_uf(mbs, t, load):
         return G * float(drive.torque(t))
 
@@ -678,6 +711,7 @@ def _add_grid_torque(mbs, parts: DriveParts, drive: TorqueDrive, dt: float) -> N
     samples = _TorqueSamples(drive, dt, G)
     state = {"load": float(mbs.GetLoadParameter(load, "load"))}    # the value the load holds
 
+    @_interruptible
     def pre_step(mbs, t):
         # t is the end time t_{k+1} of the step about to be solved (Exudyn 1.13.6). The
         # samples are tabulated (vectorised) and the load is only touched when its value
@@ -755,6 +789,7 @@ def _add_feedback_torque(mbs, parts: DriveParts, drive, dt: float, readers: dict
             mbs.SetLoadParameter(load, "load", value)
             state["load"] = value
 
+    @_interruptible
     def pre_step(mbs, t):
         k = round(t / dt) - 1              # the step about to be solved starts at t_k
         if k % m or k // m != state["next"]:
@@ -770,9 +805,14 @@ def _add_feedback_torque(mbs, parts: DriveParts, drive, dt: float, readers: dict
             parts.errors.append(error)
             return False
         state["held"] = value
+        held.append(value)
         # with m >= 2: the trapezoidal impulse of the sample is exactly T u_j (see above)
         set_load(value - 0.5 * (state["load"] - value) if m >= 2 else value)
         return True
+
+    held = []
+    parts.held_samples, parts.steps_per_sample = held, m
+    parts.load_excess = lambda: state["load"] - state["held"]
 
     parts.pre_step = pre_step
     parts.keep_alive.append(pre_step)
@@ -784,6 +824,7 @@ def add_user_sensor(mbs, function: Callable) -> int:
 
     ``function`` returns a list of floats; it is evaluated at every written step.
     """
+    @_interruptible
     def uf(mbs, t, sensorNumbers, factors, configuration):
         return function(mbs, t, configuration)
 
@@ -1046,18 +1087,25 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
     threshold = exu_solver.solverCheckMemoryAllocationsThreshold
     exu_solver.solverCheckMemoryAllocationsThreshold = float("inf")
     start = time.perf_counter()
+    interrupts = mbs.variables.setdefault(_ERRORS_KEY, [])
     try:
         with quiet():       # the failure banner goes to stdout; our message says it all
             mbs.SolveDynamic(settings, solverType=solver_type)
     except exu.SolverError as exc:
         error = str(exc) or "SolveDynamic terminated"
+    except Exception:
+        # a user function's interrupt, turned into Exudyn's error: the interrupt goes on
+        stops = [e for e in interrupts if isinstance(e, (KeyboardInterrupt, SystemExit))]
+        if stops:
+            raise stops[0] from None
+        raise
     finally:
         exu_solver.solverCheckMemoryAllocationsThreshold = threshold
     wall = time.perf_counter() - start
-    errors = drive_parts.errors if drive_parts is not None else \
-        mbs.variables.get(_ERRORS_KEY, [])
-    if errors:
-        raise errors[0]
+    errors = drive_parts.errors if drive_parts is not None else interrupts
+    stops = [e for e in interrupts if isinstance(e, (KeyboardInterrupt, SystemExit))]
+    if stops or errors:
+        raise (stops or errors)[0]
     it = mbs.sys["dynamicSolver"].it
     steps = int(it.currentStepIndex) - 1
     stats = {"steps": steps, "planned_steps": planned,
@@ -1235,8 +1283,18 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
         out["input_work"] = work_integral(tau, hub)
     elif parts.kind == "torque":
         load = sensor_data(mbs, S["load"], 0, n_rows)           # G u
-        out["applied_torque"] = load / G
         out["input_work"] = work_integral(load, phi)
+        if parts.held_samples is not None:
+            # Feedback: the torques are reported with the held G u_j of the step ending at
+            # each row (as the AMM reports them); the work integrals above use the applied
+            # grid values, whose first in each sample corrects the impulse of the jump. That
+            # correction is held by friction where the rotor sticks (its rate exactly 0)
+            held = _held_rows(parts, n_rows)
+            if "friction" in S:
+                fric = fric - np.where(phi_t == 0.0, load - held, 0.0)
+                out["friction_torque"] = -fric / G
+            load = held
+        out["applied_torque"] = load / G
         if parts.rotor_node is None:
             hub_tt = sensor_data(mbs, S["hub_tt"], c, n_rows)
             out["hub_torque"] = load - fric - bear - p.reflected_rotor_inertia * hub_tt
@@ -1245,6 +1303,17 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
         out["input_work"] = zero.copy()
         out.setdefault("hub_torque", zero.copy())
     return out
+
+
+def _held_rows(parts: DriveParts, n_rows: int) -> np.ndarray:
+    """A Feedback's held torque G u_j on the step ending at each row of the step grid (row
+    i: the step from t_{i-1}, sample (i − 1) // m; row 0: before any sample, 0)."""
+    held = np.zeros(n_rows)
+    samples = np.asarray(parts.held_samples, dtype=float)
+    if n_rows > 1 and samples.size:
+        index = np.minimum(np.arange(n_rows - 1) // parts.steps_per_sample, samples.size - 1)
+        held[1:] = samples[index]
+    return held
 
 
 def ode2_index(mbs, node: int, coordinate: int = 0) -> int:

@@ -213,3 +213,54 @@ def test_stick_slip_balances_and_agrees_with_the_amm(stick_slip_amm):
     assert r.relative_energy_residual <= 1e-4
     for name in ("input_work", "dissipated"):
         assert abs(getattr(r.energy, name)[-1] / getattr(a.energy, name)[-1] - 1) < 0.01
+
+
+# ------------------------------------------------------------ interrupts during a solve
+@pytest.mark.parametrize("model", ["ancf", "cms"])
+def test_ctrl_c_inside_the_solver_reaches_the_caller(table1, model, tmp_path):
+    """Ctrl-C (SIGINT) during a run must stop it with KeyboardInterrupt, not come back as a
+    failed run: Exudyn turns an exception raised in a user function into its own error, and
+    Python delivers the signal inside one (the pre-step runs every step). Found by review:
+    simulate raised Exudyn's ModelError and the study recorded a failed case."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from flm_exu import BangBang
+
+    settings = {"cache_dir": str(tmp_path)} if model == "cms" else {}
+    simulate(model, table1, BangBang(), 0.01, settings)         # warm: basis, imports
+    timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT))
+    start = time.perf_counter()
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            simulate(model, table1, BangBang(), 60.0, settings)
+    finally:
+        timer.cancel()
+    assert time.perf_counter() - start < 10.0        # it stopped, not ran to the end
+
+
+@pytest.mark.parametrize("model, sample_time", [("ancf", 1e-3), ("ancf", 1.5e-3),
+                                                ("cms", 1e-3)])
+def test_feedback_below_the_friction_torque_keeps_the_rotor_stuck(table1, model,
+                                                                  sample_time, tmp_path):
+    """A controller alternating +-0.08 N m every sample against T_f = 0.1 N m of Coulomb
+    friction: the rotor must not move (the AMM's hybrid friction: exactly 0). The Exudyn
+    Feedback's impulse-correcting first grid value of each sample (up to 0.16 N m here) is a
+    quadrature weight, not a torque, and must not break the rotor away (found by review:
+    3e-5 rad and 2.6e-4 J dissipated before the stick test held the held torque). The
+    reported torques are the held ones, as in the AMM, never beyond the saturation."""
+    from flm_exu import Feedback
+
+    p = table1.replace(friction_torque=0.1)
+    drive = Feedback(lambda t, y: 0.08 if round(t / sample_time) % 2 else -0.08,
+                     outputs=("hub_angle",), sample_time=sample_time, saturation=0.08)
+    settings = {"cache_dir": str(tmp_path)} if model == "cms" else {}
+    r = simulate(model, p, drive, 0.2, settings).check()
+    assert np.max(np.abs(r.hub_angle)) == 0.0 and np.max(np.abs(r.rotor_angle)) == 0.0
+    assert abs(r.energy.dissipated[-1]) < 1e-15
+    amm = simulate("amm", p, drive, 0.2).check()
+    assert np.max(np.abs(r.hub_torque)) <= 0.08 * (1 + 1e-12)
+    np.testing.assert_allclose(r.hub_torque, amm.hub_torque, rtol=0, atol=1e-12)

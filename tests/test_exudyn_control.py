@@ -178,17 +178,11 @@ def test_feedback_reads_the_state_at_the_sample_instant(table1):
     endpoint = np.array([s[1]["endpoint"] for s in seen])
     np.testing.assert_allclose(endpoint, table1.length * r.hub_angle[rows]
                                + r.tip_deflection[rows], rtol=1e-9, atol=1e-15)
-    # the held torque: on the grid points from the second after each sample instant (the
-    # first carries the impulse correction of the jump; dt 5e-4, output step 1e-3)
+    # the torque reported is the held one, on every output after the sample instant (the
+    # load's impulse-correcting grid values are not torques; dt 5e-4, output step 1e-3)
     u = r.extra["applied_torque"]
-    np.testing.assert_allclose(u[rows[1:] + 1], 0.05 * np.sin(20 * times[1:]), atol=1e-15)
-    # over each sample the applied load's trapezoidal impulse is T u_j exactly
-    fine = simulate("ancf", table1, Feedback(law, outputs=outputs, sample_time=2e-3), 0.3,
-                    {"output_step": 5e-4}).check()
-    u = fine.extra["applied_torque"]
-    impulse = 0.5 * (u[:-1] + u[1:]) * 5e-4
-    per_sample = impulse.reshape(-1, 4).sum(axis=1)
-    np.testing.assert_allclose(per_sample, 2e-3 * 0.05 * np.sin(20 * times), atol=1e-15)
+    held = 0.05 * np.sin(20 * times)
+    np.testing.assert_allclose(u[1:], np.repeat(held, 2)[:len(u) - 1], rtol=0, atol=1e-15)
 
 
 def test_feedback_errors_are_clear(table1):
