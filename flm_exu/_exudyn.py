@@ -16,8 +16,8 @@ as G T_f and the bearing damping as G² c_b. With a joint spring the rotor is it
 hub body the inertia :func:`hub_body_inertia` (I_h + G² I_r) and the loads act on the hub
 coordinate (with friction, on a massless ``Node1D`` tied to it by a ``CoordinateConstraint``, so
 that the friction torque can be read back from that node's equation, see below). Friction is
-the bristle model of ``CoordinateSpringDamperExt`` (Coulomb torque = stiction torque G T_f),
-the bearing a ``CoordinateSpringDamper`` with damping G² c_b. A prescribed motion (``drive.prescribed``) bypasses rotor, spring and bearing (an
+Coulomb's law with exact stiction, switched in PostNewton (:class:`_CoulombFriction`; Coulomb
+torque = stiction torque G T_f), the bearing a ``CoordinateSpringDamper`` with damping G² c_b. A prescribed motion (``drive.prescribed``) bypasses rotor, spring and bearing (an
 ideal drive, as in the AMM): a ``CoordinateConstraint`` with an offset user function holds the
 hub on θ(t), and the torque the drive applies is −λ, the negative constraint force.
 

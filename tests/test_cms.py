@@ -268,12 +268,13 @@ def test_energy_balance_with_all_losses(full):
     assert e.dissipated[-1] > 0.5 * e.input_work[-1]                  # the losses really act
     assert np.max(e.joint) > 0                                         # the spring works
     assert np.max(np.abs(r.energy_residual)) < 1e-3 * scale           # measured 7.0e-6
-    # Coulomb friction never exceeds T_s (the bristle model's stick/slip iteration: 5e-5)
+    # Coulomb friction never exceeds T_s (exact stiction: the holding torque is tested
+    # against it at every step's end)
     assert np.all(np.abs(r.extra["friction_torque"]) <= full.friction_torque * (1 + 1e-3))
     a = simulate("amm", full, BangBang(), 1.5, {"n_modes": 4}).check()
-    assert relative_peak_error(r.hub_angle, a.hub_angle) < 0.01        # measured 0.10 %
-    # measured 1.3 %: the stick/slip switches of the regularised friction spread the tip by
-    # about 1 % between Newton tolerances (flm_exu._exudyn.newton_absolute_tolerance)
+    assert relative_peak_error(r.hub_angle, a.hub_angle) < 0.01        # measured 0.16 %
+    # measured 1.2 %: mostly the 4-mode AMM's missing stiffening and the CMS step (the exact
+    # stiction no longer depends on the Newton tolerance, tests/test_ancf_features.py)
     assert relative_peak_error(r.tip_deflection, a.tip_deflection) < 0.05
 
 
