@@ -112,6 +112,7 @@ _TIE_SIGN = 1.0
 
 #: key of ``mbs.variables`` under which a Feedback pre-step stores its exceptions
 _ERRORS_KEY = "flm_exu_pre_step_errors"
+_FRICTION_KEY = "flm_exu_coulomb_friction"     # set when the system has Coulomb friction
 
 
 def _interruptible(function: Callable) -> Callable:
@@ -678,6 +679,7 @@ def _add_friction(mbs, ground: Ground, parts: DriveParts) -> None:
     load = mbs.AddLoad(LoadCoordinate(markerNumber=parts.drive_marker, load=0.0))
     parts.sensors["friction"] = mbs.AddSensor(SensorLoad(loadNumber=load, storeInternal=True))
     friction = _CoulombFriction(parts, f_c, parts.friction, load)
+    mbs.variables[_FRICTION_KEY] = True
     parts.post_newton = _interruptible(friction)
     parts.keep_alive += [friction, parts.post_newton]
     mbs.SetPostNewtonUserFunction(parts.post_newton)
@@ -1140,10 +1142,12 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
         if reason:
             return RunStatus(False, reason, wall, stats)
     per_step = it.newtonStepsCount / max(planned, 1)
+    # Exudyn counts one discontinuous iteration a step even with no PostNewton function:
+    # name them only where friction switches stick and slip
+    switched = (f", {it.discontinuousIterationsCount} stick/slip iterations"
+                if mbs.variables.get(_FRICTION_KEY) else "")
     return RunStatus(True, f"ok ({steps} steps, {per_step:.2f} Newton iterations/step, "
-                           f"{it.newtonJacobiCount} Jacobians, "
-                           f"{it.discontinuousIterationsCount} stick/slip iterations)",
-                     wall, stats)
+                           f"{it.newtonJacobiCount} Jacobians{switched})", wall, stats)
 
 
 def sensor_data(mbs, sensor: int, column: int | None = None, n_rows: int | None = None
