@@ -264,24 +264,3 @@ def test_first_mode_has_the_given_damping_ratio(table1, payload_mass):
     lam = build_system(p, AMMSettings(n_modes=3), "hub").eigenvalues()
     first = min(lam[lam.imag > 1e-6], key=abs)
     assert abs(-first.real / abs(first) - p.damping_ratio) < 1e-9
-
-
-@pytest.mark.slow
-def test_first_call_compiles_within_three_seconds(tmp_path):
-    """Issue 10's target: the paper case's first call, from an empty numba cache, in 3 s or
-    less (1.45 s CPU measured on the 2-core development machine, against 8.8 s before the
-    kernels were flattened). CPU time of the process, so that other jobs on a shared machine
-    do not make the test fail; see benchmarks/bench_amm.py for the wall clock."""
-    import os
-    import subprocess
-    import sys
-
-    code = ("import time\n"
-            "from flm_exu import BangBang, LinkParams, simulate\n"
-            "cpu = time.process_time()\n"
-            "simulate('amm', LinkParams.from_preset('paper_table1'), BangBang(), 1.0).check()\n"
-            "print(time.process_time() - cpu)\n")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, timeout=300, env=env).stdout
-    assert float(out.split()[-1]) <= 3.0

@@ -179,9 +179,9 @@ def test_energy_balance_prescribed_spin_up(full):
 
 
 # -------------------------------------------------------------------------- mesh convergence
-def _tip_rate(params, ns, dt, t_end):
-    runs = [simulate("ancf", params, BangBang(), t_end, {"n_elements": n, "dt": dt}).check()
-            for n in ns]
+def _tip_rate(params, ns, dt, t_end, **settings):
+    runs = [simulate("ancf", params, BangBang(), t_end,
+                     dict(settings, n_elements=n, dt=dt)).check() for n in ns]
     d1 = np.max(np.abs(runs[0].tip_deflection - runs[1].tip_deflection))
     d2 = np.max(np.abs(runs[1].tip_deflection - runs[2].tip_deflection))
     return np.log2(d1 / d2)
@@ -196,8 +196,11 @@ def test_tip_history_mesh_convergence_coarse(table1):
 
 @pytest.mark.slow
 def test_tip_history_mesh_convergence_fine(table1):
-    rate = _tip_rate(table1, (8, 16, 32), 2.5e-4, 1.0)     # measured 4.11
-    assert abs(rate - EXPECTED_RATE) < 0.4, rate
+    # the 16/32-element difference is 1.4e-6 m: the default Newton tolerance (1e-3 of the
+    # force scale) moves the tip by ~5e-7 m, which bent the rate to 3.59; at 1e-5 N the
+    # Newton error is far below it (1e-6 N with full Newton: the same 4.113)
+    rate = _tip_rate(table1, (8, 16, 32), 2.5e-4, 1.0, absolute_tolerance=1e-5)
+    assert abs(rate - EXPECTED_RATE) < 0.4, rate             # measured 4.11
 
 
 # --------------------------------------------------------------------------- AMM agreement
