@@ -444,36 +444,19 @@ def test_hub_angle_channel_is_minimum_phase(table1, changes):
 
 
 def _fe_endpoint_zeros(p, n_elements):
-    """Zeros s² = −ω² of torque → endpoint of a Hermite-cubic FE link on the hub (test's own).
-
-    Absolute deflection w(x) with nodal (w, w'), w(0) = 0 and w'(0) = θ (clamped to the hub,
-    inertia I_h + G²I_r), payload m_p, J_p at the tip; the endpoint is w(L) = Lθ + v(L). The
+    """Zeros s² = −ω² of torque → endpoint of a Hermite-cubic FE link on the hub, written
+    independently of the models (the validation study's, studies/validation.py::_fe_model:
+    absolute deflection w(x) with nodal (w, w'), w(0) = 0 and w'(0) = θ, hub inertia
+    I_h + G²I_r, payload m_p, J_p at the tip; the endpoint is w(L) = Lθ + v(L)). The
     transmission zeros are the s where [[Ms² + K, −b], [c, 0]] is singular, i.e. the
     eigenvalues of the pencil with the hub's row (b = e_θ) and the tip's column (c = e_wL)
     removed: the link with its tip held on the arc and the torque whatever keeps it there.
     """
-    L, EI, rA = p.length, p.bending_stiffness, p.mass_per_length
-    h = L / n_elements
-    ke = EI / h**3 * np.array([[12, 6 * h, -12, 6 * h],
-                               [6 * h, 4 * h * h, -6 * h, 2 * h * h],
-                               [-12, -6 * h, 12, -6 * h],
-                               [6 * h, 2 * h * h, -6 * h, 4 * h * h]])
-    me = rA * h / 420 * np.array([[156, 22 * h, 54, -13 * h],
-                                  [22 * h, 4 * h * h, 13 * h, -3 * h * h],
-                                  [54, 13 * h, 156, -22 * h],
-                                  [-13 * h, -3 * h * h, -22 * h, 4 * h * h]])
-    nd = 2 * (n_elements + 1)
-    K, M = np.zeros((nd, nd)), np.zeros((nd, nd))
-    for e in range(n_elements):
-        K[2 * e:2 * e + 4, 2 * e:2 * e + 4] += ke
-        M[2 * e:2 * e + 4, 2 * e:2 * e + 4] += me
-    M[1, 1] += p.hub_inertia + p.reflected_rotor_inertia
-    M[nd - 2, nd - 2] += p.payload_mass
-    M[nd - 1, nd - 1] += p.payload_inertia
-    free = np.arange(1, nd)                       # w(0) = 0; free dof 0 is θ, −2 is w(L)
-    K, M = K[np.ix_(free, free)], M[np.ix_(free, free)]
-    rows = np.arange(1, nd - 1)
-    cols = np.delete(np.arange(nd - 1), nd - 3)
+    from flm_exu.studies.validation import _fe_model
+
+    K, M, i_torque, i_tip = _fe_model(p, n_elements)
+    rows = np.delete(np.arange(len(K)), i_torque)
+    cols = np.delete(np.arange(len(K)), i_tip)
     omega2 = sl.eig(K[np.ix_(rows, cols)], M[np.ix_(rows, cols)], right=False)
     return omega2[np.isfinite(omega2)]
 
