@@ -169,7 +169,7 @@ __all__ = ["CMSSettings", "ModeBasis", "CacheWarning", "SettingsTypeError", "sim
            "linear_plant"]
 
 #: version of the cache file layout and of the code that builds the basis; bump on changes
-CACHE_FORMAT = 5
+CACHE_FORMAT = 6   # 6: mode signs fixed (largest component positive)
 #: rotation parametrisation of the floating frame node (stored in the cached body)
 NODE_TYPE = "NodeType.RotationRxyz"
 _INTEGRATORS = ("generalized_alpha", "trapezoidal")
@@ -825,8 +825,13 @@ def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int) -> tuple[np.ndarra
     values, vectors = sla.eigsh(A=k_ii, k=n_eig, M=m_ii, which="LM", sigma=0, mode="normal",
                                 OPinv=inverse, v0=v0)
     order = np.argsort(values, kind="stable")
+    vectors = vectors[:, order]
+    # a mode's sign is arbitrary and differs between solves of different size (a basis taken
+    # from a larger solution, or solved on its own): fix it, largest component positive
+    largest = np.abs(vectors).argmax(axis=0)
+    vectors *= np.where(vectors[largest, np.arange(n_eig)] < 0.0, -1.0, 1.0)
     modes = np.zeros((n_dof, n_eig))
-    modes[interior, :] = vectors[:, order]
+    modes[interior, :] = vectors
     return modes, np.abs(values[order])
 
 

@@ -975,3 +975,22 @@ def test_preparation_names_the_basis_to_build(tmp_path, table1):
     assert cms.preparation(table1, s) is None
     assert cms.preparation(table1, dataclasses.replace(s, use_cache=False)) is None
     assert cms.preparation(table1, dataclasses.replace(s, mesh_size=1.0)) is None
+
+
+def test_a_basis_from_a_larger_eigensolution_equals_one_solved_alone(tmp_path):
+    """A basis of few modes taken from the solid's larger eigensolution (the paper study's
+    2 modes after its 8) equals the one solved on its own, sign included: an eigenvector's
+    sign is arbitrary and differed between solves of different size (found by review: the
+    default run and --jobs 1 gave bases of opposite sign). Measured 6.7e-15."""
+    from flm_exu import cms
+
+    p = LinkParams.from_preset("paper_table1")
+
+    def settings(n, folder):
+        return cms.CMSSettings(n_modes=n, mesh_size=0.015, cache_dir=str(tmp_path / folder))
+
+    alone = np.asarray(cms.mode_basis(p, settings(2, "alone")).interface.modeBasis)
+    cms._SOLIDS.clear()                        # a fresh process: mesh and solve again
+    cms.mode_basis(p, settings(8, "reused"))
+    reused = np.asarray(cms.mode_basis(p, settings(2, "reused")).interface.modeBasis)
+    assert np.max(np.abs(alone - reused)) < 1e-10 * np.max(np.abs(alone))
