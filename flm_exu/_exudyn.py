@@ -17,9 +17,10 @@ hub body the inertia :func:`hub_body_inertia` (I_h + G² I_r) and the loads act 
 coordinate (with friction, on a massless ``Node1D`` tied to it by a ``CoordinateConstraint``, so
 that the friction torque can be read back from that node's equation, see below). Friction is
 Coulomb's law with exact stiction, switched in PostNewton (:class:`_CoulombFriction`; Coulomb
-torque = stiction torque G T_f), the bearing a ``CoordinateSpringDamper`` with damping G² c_b. A prescribed motion (``drive.prescribed``) bypasses rotor, spring and bearing (an
-ideal drive, as in the AMM): a ``CoordinateConstraint`` with an offset user function holds the
-hub on θ(t), and the torque the drive applies is −λ, the negative constraint force.
+torque = stiction torque G T_f), the bearing a ``CoordinateSpringDamper`` with damping G² c_b.
+A prescribed motion (``drive.prescribed``) bypasses rotor, spring and bearing (an ideal drive,
+as in the AMM): a ``CoordinateConstraint`` with an offset user function holds the hub on θ(t),
+and the torque the drive applies is −λ, the negative constraint force.
 
 Motor torque, sampled on the step grid
 --------------------------------------
@@ -115,6 +116,15 @@ _ERRORS_KEY = "flm_exu_pre_step_errors"
 _FRICTION_KEY = "flm_exu_coulomb_friction"     # set when the system has Coulomb friction
 
 
+#: what stops a run from outside (Ctrl-C, a study's SIGTERM, SystemExit), not a model error
+_STOPS = (KeyboardInterrupt, SystemExit)
+
+
+def _stops(errors: list) -> list:
+    """The interrupts among the errors user functions stored (:func:`_interruptible`)."""
+    return [e for e in errors if isinstance(e, _STOPS)]
+
+
 def _interruptible(function: Callable) -> Callable:
     """``function`` as an Exudyn user function that keeps an interrupt for the caller.
 
@@ -128,7 +138,7 @@ def _interruptible(function: Callable) -> Callable:
     def call(mbs, *args):
         try:
             return function(mbs, *args)
-        except (KeyboardInterrupt, SystemExit) as stop:   # a model error is an Exception
+        except _STOPS as stop:       # a model error is an Exception
             mbs.variables.setdefault(_ERRORS_KEY, []).append(stop)
             raise
 
@@ -780,11 +790,12 @@ def _add_feedback_torque(mbs, parts: DriveParts, drive, dt: float, readers: dict
     parts.load = mbs.AddLoad(LoadCoordinate(markerNumber=parts.drive_marker, load=0.0))
     parts.sensors["load"] = mbs.AddSensor(SensorLoad(loadNumber=parts.load, storeInternal=True))
     load = parts.load
-    state = {"next": 0, "load": 0.0}
+    held = []                              # G u_j of every sample so far
+    state = {"load": 0.0}                  # the value the load holds
+    parts.held_samples, parts.steps_per_sample = held, m
+    parts.load_excess = lambda: state["load"] - (held[-1] if held else 0.0)
     # run_dynamic finds the errors here even when the model does not pass drive_parts
     mbs.variables[_ERRORS_KEY] = parts.errors
-
-    state["held"] = 0.0
 
     def set_load(value):
         if value != state["load"]:
@@ -793,28 +804,22 @@ def _add_feedback_torque(mbs, parts: DriveParts, drive, dt: float, readers: dict
 
     @_interruptible
     def pre_step(mbs, t):
-        k = round(t / dt) - 1              # the step about to be solved starts at t_k
-        if k % m or k // m != state["next"]:
-            if k % m == 1 and k // m == state["next"] - 1:
-                set_load(state["held"])    # the sample's second step: the held torque
+        # the step about to be solved starts at t_k, k = j m + step: step 0 of sample j
+        j, step = divmod(round(t / dt) - 1, m)
+        if step or j != len(held):
+            if step == 1 and j == len(held) - 1:
+                set_load(held[-1])         # the sample's second step: the held torque
             return True
-        j = state["next"]
-        state["next"] = j + 1
         try:
             y = {name: float(reader(mbs)) for name, reader in chosen}
             value = G * drive.evaluate(j * T, y)
         except BaseException as error:     # noqa: BLE001 - re-raised after the solver stops
             parts.errors.append(error)
             return False
-        state["held"] = value
         held.append(value)
         # with m >= 2: the trapezoidal impulse of the sample is exactly T u_j (see above)
         set_load(value - 0.5 * (state["load"] - value) if m >= 2 else value)
         return True
-
-    held = []
-    parts.held_samples, parts.steps_per_sample = held, m
-    parts.load_excess = lambda: state["load"] - state["held"]
 
     parts.pre_step = pre_step
     parts.keep_alive.append(pre_step)
@@ -1097,17 +1102,16 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
         error = str(exc) or "SolveDynamic terminated"
     except Exception:
         # a user function's interrupt, turned into Exudyn's error: the interrupt goes on
-        stops = [e for e in interrupts if isinstance(e, (KeyboardInterrupt, SystemExit))]
-        if stops:
-            raise stops[0] from None
+        for stop in _stops(interrupts):
+            raise stop from None
         raise
     finally:
         exu_solver.solverCheckMemoryAllocationsThreshold = threshold
     wall = time.perf_counter() - start
-    errors = drive_parts.errors if drive_parts is not None else interrupts
-    stops = [e for e in interrupts if isinstance(e, (KeyboardInterrupt, SystemExit))]
-    if stops or errors:
-        raise (stops or errors)[0]
+    errors = _stops(interrupts) or (drive_parts.errors if drive_parts is not None
+                                    else interrupts)
+    if errors:
+        raise errors[0]
     it = mbs.sys["dynamicSolver"].it
     steps = int(it.currentStepIndex) - 1
     stats = {"steps": steps, "planned_steps": planned,
@@ -1262,13 +1266,17 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
         out["rotor_kinetic"] = zero.copy()
     out["rotor_angle"], out["rotor_rate"] = G * phi, G * phi_t
     bear = sensor_data(mbs, S["bearing"], 0, n_rows) if "bearing" in S else zero
-    fric = zero
+    load = sensor_data(mbs, S["load"], 0, n_rows) if "load" in S else zero      # G u
+    # Feedback: the torques are reported with the held G u_j of the step ending at each row
+    # (as the AMM reports them); the work integrals use the applied grid values, whose first
+    # in each sample corrects the impulse of the jump
+    applied = load if parts.held_samples is None else _held_rows(parts, n_rows)
+    fric = reported = zero
     if "friction" in S:
         # The friction state is switched after the solve (PostNewton), so at a switch the
         # stick constraint's force / the slip load hold the next step's values, not the force
         # the step was solved with. The rotor's own equation gives the force the integrator
         # applied: J phi'' = G u - F_f - F_b + (spring or tie torque).
-        load = sensor_data(mbs, S["load"], 0, n_rows)
         if parts.rotor_node is not None:
             acc = sensor_data(mbs, S["rotor_tt"], 0, n_rows)
             spring = sensor_data(mbs, S["spring"], 0, n_rows)
@@ -1276,7 +1284,9 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
         else:
             tie = sensor_data(mbs, S["rotor_tie"], 0, n_rows)
             fric = load - bear + _TIE_SIGN * tie
-    out["friction_torque"] = -fric / G
+        # where the rotor sticks (its rate exactly 0) friction holds a Feedback's correction
+        reported = fric - np.where(phi_t == 0.0, load - applied, 0.0)
+    out["friction_torque"] = -reported / G
     out["bearing_torque"] = -bear / G
     out["friction_dissipated"] = work_integral(fric, phi)
     out["bearing_dissipated"] = work_integral(bear, phi)
@@ -1286,22 +1296,11 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
         out["applied_torque"] = tau
         out["input_work"] = work_integral(tau, hub)
     elif parts.kind == "torque":
-        load = sensor_data(mbs, S["load"], 0, n_rows)           # G u
         out["input_work"] = work_integral(load, phi)
-        if parts.held_samples is not None:
-            # Feedback: the torques are reported with the held G u_j of the step ending at
-            # each row (as the AMM reports them); the work integrals above use the applied
-            # grid values, whose first in each sample corrects the impulse of the jump. That
-            # correction is held by friction where the rotor sticks (its rate exactly 0)
-            held = _held_rows(parts, n_rows)
-            if "friction" in S:
-                fric = fric - np.where(phi_t == 0.0, load - held, 0.0)
-                out["friction_torque"] = -fric / G
-            load = held
-        out["applied_torque"] = load / G
+        out["applied_torque"] = applied / G
         if parts.rotor_node is None:
             hub_tt = sensor_data(mbs, S["hub_tt"], c, n_rows)
-            out["hub_torque"] = load - fric - bear - p.reflected_rotor_inertia * hub_tt
+            out["hub_torque"] = applied - reported - bear - p.reflected_rotor_inertia * hub_tt
     else:
         out["applied_torque"] = zero.copy()
         out["input_work"] = zero.copy()

@@ -1072,7 +1072,7 @@ def _integrate_linear_feedback(y, knots, bounds, out_index, first, last, h, Mc, 
         a, bk = bounds[k], bounds[k + 1]
         u_k = _linear_law(y, Cm, r, z, Ac, Bc, Cc, Dc, saturation, e, z_new)
         if not math.isfinite(u_k):
-            status = 3
+            status = 1                     # a non-finite torque: the state diverged
             break
         for i in range(a, bk):
             held[i] = u_k
@@ -1592,8 +1592,6 @@ def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_f
             friction, a0, Ys, us, ss, fs, a0s, index, k4, yt, qdd, fd, y_new, y_try, fstate,
             np.zeros(len(names)), np.zeros(A.shape[0]))
         drive.controller.set_state(z)      # where the Python loop would have left it
-        if status == 3:
-            status = 1                     # a non-finite torque: the state diverged
         return (Y[:filled], u[:filled], stuck[:filled], friction[:filled], a0[:filled],
                 status, steps, events, (knots, out_index, held, zero))
     measure = _feedback_measure(system, settings, drive.outputs)
@@ -1827,7 +1825,7 @@ def _link_histories(system: AMMSystem, settings: AMMSettings, Y: np.ndarray, d: 
                     hub_terms=None, stuck=None) -> tuple[dict, dict]:
     """The link's histories at the stored states Y (δ in columns d:d+n, δ̇ in dv:dv+n):
     (energies and tip: ``kinetic`` of hub side and link, ``strain``, ``tip``,
-    ``tip_position``, ``accel`` θ̈; the shape and sensors of issue 11: ``stations``,
+    ``tip_position``; the shape and sensors of issue 11: ``stations``,
     ``deflection`` = δ · vᵢ(stations), ``root_strain`` = (thickness/2) Σ δᵢ vᵢ''(0), + in
     tension on the trailing − surface (v'' > 0 stretches y = −h/2), ``tip_acceleration``
     along the deformed normal at the tip (:func:`flm_exu.control.tip_normal_acceleration`)).
@@ -1855,7 +1853,7 @@ def _link_histories(system: AMMSystem, settings: AMMSettings, Y: np.ndarray, d: 
                    tip_position)
     stations, _ = system.station_shapes(settings.n_stations)
     link = {"kinetic": kinetic, "strain": strain, "tip": R[:, n + 4],
-            "tip_position": tip_position, "accel": accel}
+            "tip_position": tip_position}
     outputs = {"stations": stations, "deflection": R[:, n + 8:], "root_strain": R[:, n + 7],
                "tip_acceleration": tip_acc}
     return link, outputs

@@ -67,8 +67,8 @@ Shape, sensors and control (issues 11, 12)
   ``root_strain`` and ``tip_acceleration`` (:func:`link_sensors`, :data:`flm_exu.drives.OUTPUTS`).
 - A :class:`~flm_exu.drives.Feedback` drive reads all six outputs from the state at each sample
   instant (``_feedback_readers``) and holds the torque (zero-order hold, each sample's
-  impulse exact, second order in dt: :func:`flm_exu._exudyn.add_drive`); its Newton tolerance falls to the 1e-6 N
-  floor unless ``Feedback.saturation`` bounds the torque.
+  impulse exact, second order in dt: :func:`flm_exu._exudyn.add_drive`); its Newton
+  tolerance falls to the 1e-6 N floor unless ``Feedback.saturation`` bounds the torque.
 - Torque breakpoints may lie off the step grid (shaped inputs): the samples around them keep
   the torque's impulse and first moment (:func:`flm_exu._exudyn.projected_sample`).
 - :func:`linear_plant`: Exudyn's own linearisation about rest, constraints eliminated, for
