@@ -7,8 +7,10 @@ Model
 -----
 - **Mesh.** A 3D solid of the link's real rectangular section, x along the link
   (0 ≤ x ≤ L), y the bending direction (``thickness``), z the rotation axis (``width``);
-  10-node (second-order) tetrahedra from Netgen, imported with
-  ``exudyn.FEM.FEMinterface.ImportMeshFromNGsolve``. For a parameter set given by ``area``
+  by default a structured grid of 27-node (second-order) bricks, graded towards the clamped
+  root (:mod:`flm_exu._hexmesh`, numpy/scipy), or Netgen's 10-node tetrahedra imported with
+  ``exudyn.FEM.FEMinterface.ImportMeshFromNGsolve`` (``CMSSettings.mesh = "tet"``, the
+  independent cross-check). For a parameter set given by ``area``
   and ``second_moment`` the rectangle is :attr:`LinkParams.section_rectangle`, which has
   exactly that A and I, so mass and bending stiffness are those of ``params``.
 - **Material.** Isotropic linear elastic with E, ρ from ``params`` and Poisson's ratio ν from
@@ -39,10 +41,11 @@ Model
 
 Accuracy (paper's Table I link; tests/test_cms.py has the full tables)
 ---------------------------------------------------------------------
-Defaults (maxh L/90 = 0.01 m here, 6 modes, ν = 0.33): hub-frequencies +0.012 / +0.19 / +0.35 / +0.32 %
-above the beam's frequency equation, of which the Poisson clamp is +0.01 / +0.16 / +0.28 /
-+0.24 % and the mesh +0.005 / +0.04 / +0.08 / +0.10 %; with ν = 0 the solid is the beam to
-0.02 %. Bang-bang against the AMM (4 modes): hub angle 0.07 %, tip deflection 0.9 % of the
+Defaults (the brick grid, elements L/90 = 0.01 m long here, 6 modes, ν = 0.33):
+hub frequencies +0.008 / +0.145 / +0.260 / +0.234 % above the beam's frequency equation, of
+which the Poisson clamp is +0.009 / +0.134 / +0.236 / +0.205 % and the mesh +0.002 / +0.014 /
++0.033 / +0.048 %; with ν = 0 the solid is the beam to 0.02 % (Netgen's tetrahedra at
+maxh 0.01 m: +0.012 / +0.19 / +0.35 / +0.32 %, their mesh part up to 0.1 %). Bang-bang against the AMM (4 modes): hub angle 0.07 %, tip deflection 0.9 % of the
 peak (ζ₁ = 0.01, dt = 1e-4 s; 0.04 % / 0.6 % at the default dt = 5e-4 s, where part of the
 two models' time-step errors cancel). Energy balance residual, of the input work: 3e-7 at
 dt = 1e-4 s; at the default 5e-4 s 6e-6 (rigid joint) and 7e-6 (``paper_table1_full``:
@@ -87,13 +90,14 @@ Newton failure that the divergence causes), use the ``ancf`` model for them.
 
 Mode cache
 ----------
-Meshing and the reduction take seconds (the paper study's 12 bases: 6 meshes and 9
-eigensolves; Netgen's meshing is most of it, see :func:`_mesh_and_import`, and the study
-runner builds the dearest in a worker, :func:`preparation`); the reduced body (``ObjectFFRFreducedOrderInterface``
+The reduction takes a second or two (the paper study's 12 bases: 8 grids and 9
+eigensolves, about 5 s of CPU; on Netgen's meshes 13 s, mostly meshing and import, see
+:func:`_mesh_and_import`; the study runner can build them in a worker,
+:func:`preparation`); the reduced body (``ObjectFFRFreducedOrderInterface``
 data), the tip-face node list and weights and the clamped eigenvalues are kept in one ``.npz``
 file per basis in ``CMSSettings.cache_dir``. Its name is a SHA-256 of everything that
-determines the basis (geometry, E, ρ, ν, payload, mesh size, element order, n_modes, node
-type, cache format, flm_exu / exudyn / ngsolve versions). Files are written atomically
+determines the basis (geometry, E, ρ, ν, payload, mesh kind and size, element order,
+n_modes, node type, cache format, flm_exu / exudyn / ngsolve versions). Files are written atomically
 (temporary file + rename) with the permissions the umask gives. Nothing in them needs
 unpickling: plain numeric and string arrays, sparse matrices as CSR parts, the rest as JSON;
 they are read with ``allow_pickle=False`` and the reduced body is rebuilt from the arrays
@@ -103,7 +107,7 @@ verified; a stale, damaged or pickle-bearing file is reported with a warning, re
 replaced, never used. A file that cannot be opened at all (another user's, on a shared
 cache) is left alone and this user's basis is written beside it under a name of its own; a
 cache folder that cannot be written keeps the basis in memory for the process, with a
-warning. ngsolve is imported only when a basis has to be built. Within one process a basis that was
+warning. ngsolve is imported only when a basis has to be built on Netgen's mesh. Within one process a basis that was
 verified (or written) is kept in memory (up to 8) and reused while its file is byte for byte
 unchanged (a CRC of the file, ~1 ms, instead of ~20 ms to load, verify and rebuild the body).
 
@@ -169,10 +173,11 @@ __all__ = ["CMSSettings", "ModeBasis", "CacheWarning", "SettingsTypeError", "sim
            "linear_plant"]
 
 #: version of the cache file layout and of the code that builds the basis; bump on changes
-CACHE_FORMAT = 6   # 6: mode signs fixed (largest component positive)
+CACHE_FORMAT = 7   # 7: the structured brick grid (CMSSettings.mesh); 6: mode signs fixed
 #: rotation parametrisation of the floating frame node (stored in the cached body)
 NODE_TYPE = "NodeType.RotationRxyz"
 _INTEGRATORS = ("generalized_alpha", "trapezoidal")
+MESHES = ("hex", "tet")
 #: up to this many modes the linear solver is EXUdense, above EigenSparse
 _DENSE_MAX_MODES = 30
 #: default Newton relative tolerances (CMSSettings.relative_tolerance = None), see there
@@ -183,6 +188,8 @@ _MAX_MODES = 60
 #: (two elements across it) unless the thickness is larger (CMSSettings.resolved_mesh_size)
 MESH_ELEMENTS_PER_LENGTH = 90
 MESH_WIDTH_FRACTION = 0.55
+#: ``mesh="hex"``: the elements along the link number between these (CMSSettings.mesh_size)
+HEX_MIN_ELEMENTS, HEX_MAX_ELEMENTS = 8, 2000
 
 
 class CacheWarning(UserWarning):
@@ -206,19 +213,27 @@ class CMSSettings:
 
     Parameters
     ----------
+    mesh : {"hex", "tet"}
+        The solid's mesh. ``"hex"`` (default): a structured grid of Lagrange bricks,
+        27-node (``element_order`` 2) or 8-node, assembled by :mod:`flm_exu._hexmesh`
+        (numpy/scipy, 0.05-0.2 s for the paper link); ``"tet"``: Netgen's tetrahedral mesh
+        imported with ``exudyn.FEM.FEMinterface.ImportMeshFromNGsolve`` (the mesh of earlier
+        versions; 10-node or 4-node tetrahedra, about 2 s for the paper link), kept as an
+        independent cross-check of the grid.
     mesh_size : float or None
-        Netgen ``maxh`` of the tetrahedral mesh [m], between thickness/8 and the larger
-        section dimension (checked against the parameters when the basis is built). Netgen
-        puts one quadratic element across the thickness, which carries the linear bending
-        strain exactly. None (default): :meth:`resolved_mesh_size`, L/90 (elements along the
-        link in proportion to its length), at most 0.55 of the width (two elements across
-        it) unless the thickness is larger, within [s/4, s] of the larger section side s.
-        For the paper's link that is 0.01 m: 3k nodes (1.5 s to mesh and reduce) and
-        frequencies within 0.005 % (f1) … 0.10 % (f4) of the converged mesh (0.0032 m, 25k
-        nodes); 0.005 m (9.8k nodes, 6 s) halves that. For Kane, Ryan & Banerjee's 8 m beam
-        (section 2 × 36.8 mm) it is 0.0368 m: 4.6k nodes, 2.7 s, clamped f1 … f4 within
-        0.01 % of the beam's frequency equation (an absolute 0.01 m gave 43.6k nodes and
-        took 73 s).
+        Element size [m]. ``"hex"``: the length of the elements along the link, in
+        [L/2000, L/8] (towards the clamped root the grid adds layers that halve down to a
+        quarter of the section's smaller side, :func:`flm_exu._hexmesh.grid`); across the
+        section the elements are at most max(mesh_size, s/4) (s the larger section side), at
+        least two across s and one across the other side, which carries the linear bending
+        strain exactly. ``"tet"``: Netgen's ``maxh``, between thickness/8 and the larger
+        section side. None (default): :meth:`resolved_mesh_size`: for ``"hex"`` L/90 (the
+        paper link's 0.01 m: 2.8k nodes, clamped f1 … f4 within 0.02 … 0.04 % of a 4×
+        finer grid, the basis in about 0.6 s; Kane, Ryan & Banerjee's 8 m beam: 2.9k nodes,
+        f1, f2 within 3e-5 of the beam's frequency equation); for ``"tet"`` L/90 at most
+        0.55 of the width (two elements across it) unless the thickness is larger, within
+        [s/4, s] (the paper link's 0.01 m: 3k nodes, frequencies within 0.005 % (f1) …
+        0.10 % (f4) of a 0.0032 m mesh).
     n_modes : int
         In-plane bending modes kept, 1 ≤ n ≤ 60: the first n fixed-interface (clamped-root)
         eigenmodes that bend in the plane of motion. The solid's out-of-plane bending, torsion
@@ -236,8 +251,8 @@ class CMSSettings:
         removes the ≈ 0.2 % stiffening of the clamped root face and makes the solid
         Euler–Bernoulli-like (the beam models' assumption).
     element_order : int
-        1 (4-node) or 2 (10-node tetrahedra, default). Linear tetrahedra lock in bending and
-        are for tests of the machinery only.
+        2 (default: 27-node bricks or 10-node tetrahedra) or 1 (8-node bricks, 4-node
+        tetrahedra). Linear elements lock in bending and are for tests of the machinery only.
     dt : float
         Time step [s], > 0; t_end and the drive's breakpoints must be multiples of it. The
         light hub lets the torque steps excite the 35–116 Hz modes, and the trapezoidal period
@@ -335,6 +350,7 @@ class CMSSettings:
         :func:`station_operator`).
     """
 
+    mesh: str = "hex"
     mesh_size: float | None = None
     n_modes: int = 6
     poisson_ratio: float = 0.33
@@ -361,6 +377,7 @@ class CMSSettings:
                                                   optional=optional, **limits))
 
         positive = dict(low=0.0, low_open=True)
+        setv("mesh", C.choice, options=MESHES)
         setv("mesh_size", C.real, optional=True, unit="m", **positive)
         setv("n_modes", C.integer, low=1, high=_MAX_MODES)
         setv("poisson_ratio", C.real, low=0.0, high=0.5, high_open=True)
@@ -386,11 +403,14 @@ class CMSSettings:
     def resolved_mesh_size(self, params: LinkParams) -> float:
         """``mesh_size``, or when None the default for ``params`` [m].
 
-        h = min(L/90, max(0.55 w, t)) (L/90 to 4 significant digits), bounded to [s/4, s]
-        with w, t the meshed section's width and thickness and s the larger of them:
+        ``"hex"``: L/90 (to 4 significant digits), elements along the link in proportion to
+        its length, so that the modes' relative accuracy does not depend on L; the grid
+        resolves the section and the root itself (:func:`flm_exu._hexmesh.grid`).
 
-        - L/90, elements along the link in proportion to its length, so that the modes'
-          relative accuracy does not depend on L (the paper link's 0.01 m);
+        ``"tet"``: h = min(L/90, max(0.55 w, t)), bounded to [s/4, s] with w, t the meshed
+        section's width and thickness and s the larger of them:
+
+        - L/90 as above (the paper link's 0.01 m);
         - at least two elements across the width (Netgen divides a side into
           ceil(side/maxh)): with one, the Poisson clamp of the root face is not resolved and
           the paper's 19 mm strip comes out stiff (measured, clamped f1 … f4 against the
@@ -404,10 +424,12 @@ class CMSSettings:
         """
         if self.mesh_size is not None:
             return self.mesh_size
+        along = float(f"{params.length / MESH_ELEMENTS_PER_LENGTH:.4g}")
+        if self.mesh == "hex":
+            return along
         width, thickness = section(params)
         largest = max(width, thickness)
-        h = min(float(f"{params.length / MESH_ELEMENTS_PER_LENGTH:.4g}"),
-                max(MESH_WIDTH_FRACTION * width, thickness))
+        h = min(along, max(MESH_WIDTH_FRACTION * width, thickness))
         return min(max(h, 0.25 * largest), largest)
 
     def newton_relative_tolerance(self, params: LinkParams) -> float:
@@ -502,9 +524,18 @@ def section(params: LinkParams) -> tuple[float, float]:
 
 def check_mesh_size(params: LinkParams, settings: CMSSettings) -> float:
     """The mesh size of ``params`` / ``settings`` [m] (:meth:`CMSSettings.resolved_mesh_size`);
-    ValueError if it does not fit the link's section."""
+    ValueError naming the valid range if it does not fit the link."""
     width, thickness = section(params)
     h = settings.resolved_mesh_size(params)
+    if settings.mesh == "hex":
+        low, high = params.length / HEX_MAX_ELEMENTS, params.length / HEX_MIN_ELEMENTS
+        if not low <= h <= high:
+            raise ValueError(
+                f"CMSSettings.mesh_size = {h:g} m is out of range for mesh='hex': the elements "
+                f"along the link ({params.length:g} m) must number between "
+                f"{HEX_MIN_ELEMENTS} and {HEX_MAX_ELEMENTS}; valid range is "
+                f"[{low:g}, {high:g}] m (None, the default, is L/90)")
+        return h
     if h > max(width, thickness):
         raise ValueError(
             f"CMSSettings.mesh_size = {h:g} m is out of range: it is larger "
@@ -526,7 +557,7 @@ def basis_key_data(params: LinkParams, settings: CMSSettings) -> dict[str, Any]:
             "youngs_modulus": params.youngs_modulus, "density": params.density,
             "poisson_ratio": settings.poisson_ratio,
             "payload_mass": params.payload_mass, "payload_inertia": params.payload_inertia,
-            "mesh_size": settings.resolved_mesh_size(params),
+            "mesh": settings.mesh, "mesh_size": settings.resolved_mesh_size(params),
             "element_order": settings.element_order,
             "n_modes": settings.n_modes,
             "versions": {name: _version(name) for name in ("flm_exu", "exudyn", "ngsolve")}}
@@ -581,8 +612,10 @@ def _classify_in_plane(modes: np.ndarray, positions: np.ndarray, bin_width: floa
 #: h = 2 mm, 9 m × 0.1 × 0.1 m at h = 0.1 m, first 24 modes)
 _CLUSTER_GAP = 0.03
 #: a cluster is rotated only when that raises its best in-plane share by more than this
-#: (well-separated modes, e.g. all of the paper's strip, are left exactly as computed)
-_MIXED_GAIN = 0.01
+#: (well-separated modes, e.g. all of the paper's strip, are left exactly as computed); the
+#: structured grid's square pairs are degenerate to the eigensolver's accuracy, and its
+#: vectors of such a pair mix the planes by 1e-3 (9 m × 0.1 × 0.1 m link): any gain counts
+_MIXED_GAIN = 1e-9
 
 
 def _separate_planes(modes: np.ndarray, eigenvalues: np.ndarray, positions: np.ndarray,
@@ -709,8 +742,47 @@ def _solid(params: LinkParams, settings: CMSSettings) -> _Solid:
 
 
 def _mesh_and_import(params: LinkParams, settings: CMSSettings) -> _Solid:
-    """Mesh the link and import it into a ``FEMinterface`` (no payload). This is the only
-    function that imports ngsolve."""
+    """Mesh the link (``settings.mesh``) and set up its ``FEMinterface`` (no payload)."""
+    if settings.mesh == "tet":
+        return _netgen_solid(params, settings)
+    return _hex_solid(params, settings)
+
+
+def _hex_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
+    """The structured grid of Lagrange bricks (:mod:`flm_exu._hexmesh`) in a
+    ``FEMinterface``: nodes, mass and stiffness matrices and the surface triangles, as
+    ``ImportMeshFromNGsolve`` leaves them."""
+    from exudyn.FEM import FEMinterface
+
+    from . import _hexmesh
+
+    mesh_size = check_mesh_size(params, settings)
+    width, thickness = section(params)
+    start = time.perf_counter()
+    grid = _hexmesh.grid(params.length, thickness, width, mesh_size)
+    timings = {"mesh": time.perf_counter() - start}
+    start = time.perf_counter()
+    box = _hexmesh.assemble(grid, settings.element_order, params.youngs_modulus,
+                            settings.poisson_ratio, params.density)
+    fem = FEMinterface()
+    fem.nodes = {"Position": box.positions}
+    fem.elements = [{"Name": "box", ("Hex27" if settings.element_order == 2 else "Hex8"):
+                     np.zeros((0, 27 if settings.element_order == 2 else 8), dtype=int)}]
+    fem.massMatrix = box.mass
+    fem.stiffnessMatrix = box.stiffness
+    fem.surface = [{"Name": "meshSurface", "Trigs": box.triangles}]
+    if len(box.triangles6):
+        fem.surface[0]["Trigs6"] = box.triangles6
+    fem.metaData["source"] = "flm_exu._hexmesh"
+    timings["import"] = time.perf_counter() - start
+    return _Solid(fem=fem, mass=fem.massMatrix.copy(), root=box.root, tip=box.tip,
+                  weights=box.tip_weights, positions=box.positions, mesh_size=mesh_size,
+                  timings=timings)
+
+
+def _netgen_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
+    """Mesh the link with Netgen (10- or 4-node tetrahedra) and import it into a
+    ``FEMinterface`` (no payload). This is the only function that imports ngsolve."""
     import ngsolve as ngs
     from netgen.occ import Box, OCCGeometry, Pnt, X
     from exudyn.FEM import FEMinterface
@@ -1259,10 +1331,15 @@ _BUILD_SECONDS_FIXED = 0.3
 
 
 def _estimated_nodes(params: LinkParams, settings: CMSSettings) -> float:
-    """Nodes Netgen will make for the link (within about 30 % on the paper study's meshes):
-    3.5 L max(w, h) max(t, h) / h³ vertices, about 5 nodes per vertex for 10-node tetrahedra."""
+    """Nodes of the mesh: exact for ``"hex"``; Netgen's (within about 30 % on the paper
+    study's meshes) 3.5 L max(w, h) max(t, h) / h³ vertices, about 5 nodes per vertex for
+    10-node tetrahedra."""
     width, thickness = section(params)
     h = settings.resolved_mesh_size(params)
+    if settings.mesh == "hex":
+        from . import _hexmesh
+        return float(_hexmesh.grid(params.length, thickness, width, h)
+                     .n_nodes(settings.element_order))
     vertices = 3.5 * params.length * max(width, h) * max(thickness, h) / h**3
     return vertices * (5.0 if settings.element_order == 2 else 1.0)
 

@@ -4,28 +4,40 @@ Every test uses a mode cache in a temporary folder of this session (``FLM_EXU_CA
 for the whole module), except the cache tests, which use their own folders.
 
 Tolerances come from the discretisation, measured on the paper's link (Table I preset, rigid
-joint, no payload; maxh = mesh_size, 10-node tets; modes = in-plane HCB fixed-interface
-modes), errors against the beam's frequency equation 13.391 / 35.316 / 65.209 / 116.564 Hz
-(DESIGN.md):
+joint, no payload; modes = in-plane HCB fixed-interface modes), errors against the beam's
+frequency equation 13.391 / 35.316 / 65.209 / 116.564 Hz (DESIGN.md).
 
-    maxh    nu     modes   f1       f2       f3       f4
-    0.018   0.33   8       +0.221 % +0.903 % +1.956 % +2.785 %
-    0.01    0.33   8       +0.012   +0.191   +0.347   +0.321     (default)
-    0.005   0.33   8       +0.008   +0.174   +0.306   +0.256
-    0.0032  0.33   8       +0.007   +0.153   +0.267   +0.220     (25k nodes)
-    0.018   0      8       +0.018   +0.057   +0.202   +0.356
-    0.01    0      8       -0.001   +0.002   +0.009   +0.017
-    0.0032  0      8       -0.003   -0.004   -0.010   -0.020
-    0.01    0.33   3       +0.019   +0.361   +0.775
-    0.01    0.33   4       +0.013   +0.214   +0.394   +0.377
-    0.01    0.33   6       +0.012   +0.192   +0.350   +0.323
-    0.01    0.33   12, 16  +0.012   +0.191   +0.347   +0.320
+The default mesh, the structured grid of 27-node bricks (mesh = "hex", mesh_size = element
+length along the link, 4 root layers; flm_exu._hexmesh):
 
-So at the default (maxh 0.01, nu 0.33, 8 modes) the 0.01-0.35 % above the beam splits into
-the Poisson effect of the clamped root face (nu 0.33 vs 0 on the converged mesh: +0.010,
-+0.157, +0.277, +0.240 %) and the mesh (maxh 0.01 vs 0.0032: +0.005, +0.04, +0.08, +0.10 %);
-modal truncation beyond 8 modes is < 0.001 %. With nu = 0 the converged solid is the
-Euler-Bernoulli beam to 0.02 % (the rest is shear and the 5-digit reference).
+    h       nu     modes  nodes   f1       f2       f3       f4
+    0.018   0.33   8      1635    +0.017 % +0.171 % +0.343 % +0.395 %
+    0.01    0.33   8      2805    +0.008   +0.144   +0.258   +0.231     (default)
+    0.005   0.33   8      9855    +0.006   +0.130   +0.226   +0.186
+    0.0025  0.33   8      19575   +0.006   +0.129   +0.225   +0.183
+    0.018   0      8              +0.006   +0.023   +0.076   +0.144
+    0.01    0      8              -0.001   +0.001   +0.007   +0.013
+    0.0025  0      8              -0.003   -0.005   -0.011   -0.022
+    0.01    0.33   3              +0.015   +0.313   +0.682
+    0.01    0.33   4              +0.009   +0.167   +0.304   +0.287
+    0.01    0.33   6              +0.008   +0.145   +0.260   +0.234
+    0.01    0.33   12, 16         +0.008   +0.144   +0.257   +0.231
+
+So at the default the 0.01-0.26 % above the beam splits into the Poisson effect of the
+clamped root face (nu 0.33 vs 0 at 0.0025: +0.009, +0.134, +0.236, +0.205 %) and the mesh
+(0.01 vs 0.0025: +0.002, +0.014, +0.033, +0.048 %; the root face's strain singularity keeps
+the rate at h^1.5-2.6 instead of h^4); modal truncation beyond 8 modes is < 0.001 %. With
+nu = 0 the converged solid is the Euler-Bernoulli beam to 0.02 % (the rest is shear and the
+5-digit reference).
+
+Netgen's 10-node tetrahedra (mesh = "tet", mesh_size = maxh), the mesh of earlier versions:
+
+    maxh    nu     modes  nodes   f1       f2       f3       f4
+    0.018   0.33   8              +0.221 % +0.903 % +1.956 % +2.785 %
+    0.01    0.33   8      3k      +0.012   +0.191   +0.347   +0.321
+    0.005   0.33   8              +0.008   +0.174   +0.306   +0.256
+    0.0032  0.33   8      25k     +0.007   +0.153   +0.267   +0.220
+    0.01    0      8              -0.001   +0.002   +0.009   +0.017
 """
 
 import os
@@ -97,25 +109,39 @@ def test_poisson_effect_versus_discretisation(table1):
 
 
 def test_mesh_convergence_coarse(table1):
-    coarse = natural_frequencies("cms", table1, 4, CMSSettings(mesh_size=0.018))
-    fine = natural_frequencies("cms", table1, 4, CMSSettings(mesh_size=0.01))
-    # both above the beam, the finer mesh closer: conforming elements converge from above
-    assert np.all(fine < coarse)
-    assert np.all(fine > HUB_FREQUENCIES_HZ)
-    assert np.all(fine - HUB_FREQUENCIES_HZ < 0.5 * (coarse - HUB_FREQUENCIES_HZ))
+    """Conforming elements converge from above; the root face's strain singularity limits
+    the rate to h^p with p >= 1.2 (table: 1.5-2.6), so halving the error needs h / 1.8 at
+    most: from 0.018 m to 0.01 m the error against 0.005 m falls below half (measured
+    0.20-0.33)."""
+    f = np.array([natural_frequencies("cms", table1, 4, CMSSettings(mesh_size=h))
+                  for h in (0.018, 0.01, 0.005)])
+    assert np.all(np.diff(f, axis=0) < 0)
+    assert np.all(f[-1] > HUB_FREQUENCIES_HZ)          # the Poisson clamp: above the beam
+    assert np.all(f[1] - f[2] < 0.5 * (f[0] - f[2]))
+
+
+def test_tetrahedra_and_bricks_agree(table1):
+    """Netgen's tetrahedra (the independent mesh, mesh="tet") converge from above to the
+    brick grid's frequencies: at maxh 0.01 m they lie above the 0.005 m grid by their own mesh
+    error (table: 0.005-0.10 % against maxh 0.0032 m, which is itself 0.001-0.04 % above the
+    converged grid), so by less than 0.15 %."""
+    bricks = natural_frequencies("cms", table1, 4, CMSSettings(mesh_size=0.005))
+    tets = natural_frequencies("cms", table1, 4, CMSSettings(mesh="tet", mesh_size=0.01))
+    assert np.all(tets > bricks)
+    np.testing.assert_allclose(tets, bricks, rtol=1.5e-3)
 
 
 @pytest.mark.slow
 def test_mesh_convergence_fine(table1):
-    """maxh 0.01 -> 0.005 -> 0.0032 (25k nodes): the mesh part of the error is < 0.1 %."""
+    """Grid 0.01 -> 0.005 -> 0.0025 m (19.6k nodes): the mesh part of the error is < 0.05 %."""
     f = np.array([natural_frequencies("cms", table1, 4, CMSSettings(mesh_size=h))
-                  for h in (0.01, 0.005, 0.0032)])
+                  for h in (0.01, 0.005, 0.0025)])
     assert np.all(np.diff(f, axis=0) < 0)                       # monotone from above
-    np.testing.assert_allclose(f[0], f[-1], rtol=1.2e-3)        # table: <= 0.10 %
+    np.testing.assert_allclose(f[0], f[-1], rtol=6e-4)          # table: <= 0.048 %
     f0 = np.array([natural_frequencies("cms", table1, 4,
                                        CMSSettings(mesh_size=h, poisson_ratio=0.0))
-                   for h in (0.005, 0.0032)])
-    np.testing.assert_allclose(f0[-1], HUB_FREQUENCIES_HZ, rtol=3e-4)   # table: 0.02 %
+                   for h in (0.005, 0.0025)])
+    np.testing.assert_allclose(f0[-1], HUB_FREQUENCIES_HZ, rtol=3e-4)   # table: 0.022 %
     poisson = f[-1] / f0[-1] - 1                                # converged Poisson effect
     assert np.all((poisson > 0) & (poisson < 3.5e-3))
 
@@ -321,10 +347,10 @@ def test_fast_spin_beyond_the_model_limit_is_a_failure(undamped):
 def test_newton_failure_after_leaving_the_range_names_the_range(table1, capfd):
     """Issue 9, item 5: the paper link spun at 30 rad/s (past its first clamped frequency,
     20.7 rad/s) leaves the small-deformation range at t = 0.15 s, diverges and makes Newton
-    fail at t = 2.79 s. The cause is the range, so the message must name it first (with the
+    fail at t = 3.04 s (2.79 s on Netgen's mesh). The cause is the range, so the message must name it first (with the
     Newton failure after it), and the result is the finite part before the range was left.
     Exudyn's "DYNAMIC SOLVER FAILED" banner must not reach stdout (item 15)."""
-    r = simulate("cms", table1, SpinUp(omega=30.0, t_ramp=0.5), 3.0, {"dt": 1e-3})
+    r = simulate("cms", table1, SpinUp(omega=30.0, t_ramp=0.5), 5.0, {"dt": 1e-3})
     assert not r.success
     assert r.message.startswith("tip deflection") and "CMSSettings.max_deflection" in r.message
     assert "'ancf' model" in r.message
@@ -575,26 +601,27 @@ def test_damaged_cache_is_rebuilt(tmp_path, table1):
 
 
 def test_warm_cache_run_does_not_import_ngsolve(tmp_path):
-    code = textwrap.dedent(f"""
-        import sys
-        from flm_exu import LinkParams, BangBang, simulate
-        p = LinkParams.from_preset("paper_table1")
-        s = {{"cache_dir": {str(tmp_path)!r}, "mesh_size": 0.018, "dt": 1e-3}}
-        assert simulate("cms", p, BangBang(), 0.2, s).check().stats["basis_source"] == "built"
-        assert "ngsolve" in sys.modules
-    """)
-    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
-    warm = textwrap.dedent(f"""
-        import sys
-        from flm_exu import LinkParams, BangBang, simulate
-        p = LinkParams.from_preset("paper_table1")
-        s = {{"cache_dir": {str(tmp_path)!r}, "mesh_size": 0.018, "dt": 1e-3}}
-        assert simulate("cms", p, BangBang(), 0.2, s).check().stats["basis_source"] == "cache"
-        print("ngsolve" in sys.modules, "netgen" in sys.modules)
-    """)
-    out = subprocess.run([sys.executable, "-c", warm], check=True, capture_output=True,
-                         text=True)
-    assert out.stdout.strip().splitlines()[-1] == "False False"
+    """ngsolve is imported only to build a basis on Netgen's mesh (mesh="tet"): neither the
+    default brick grid nor a run from the cache imports it."""
+    def run(mesh, source):
+        code = textwrap.dedent(f"""
+            import sys
+            from flm_exu import LinkParams, BangBang, simulate
+            p = LinkParams.from_preset("paper_table1")
+            s = {{"cache_dir": {str(tmp_path)!r}, "mesh_size": 0.018, "dt": 1e-3,
+                  "mesh": {mesh!r}}}
+            r = simulate("cms", p, BangBang(), 0.2, s).check()
+            assert r.stats["basis_source"] == {source!r}, r.stats["basis_source"]
+            print("ngsolve" in sys.modules, "netgen" in sys.modules)
+        """)
+        out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                             text=True)
+        return out.stdout.strip().splitlines()[-1]
+
+    assert run("hex", "built") == "False False"
+    assert run("tet", "built") == "True True"
+    assert run("tet", "cache") == "False False"
+    assert run("hex", "cache") == "False False"
 
 
 def test_bases_with_other_mode_counts_share_one_mesh(tmp_path, table1, monkeypatch):
@@ -748,11 +775,18 @@ def test_bad_settings(changes, field):
 
 
 def test_bad_input_against_the_parameters(table1):
-    # a mesh coarser than the section: one element would span the whole link cross-section
-    with pytest.raises(ValueError, match="mesh_size.*larger than the link's section"):
-        simulate("cms", table1, BangBang(), 1.0, {"mesh_size": 0.05})
+    # the grid: between 8 and 2000 elements along the 0.9 m link
+    with pytest.raises(ValueError, match=r"mesh_size.*\[0.00045, 0.1125\] m"):
+        simulate("cms", table1, BangBang(), 1.0, {"mesh_size": 0.2})
     with pytest.raises(ValueError, match="mesh_size"):
         natural_frequencies("cms", table1, 3, {"mesh_size": 1e-4})
+    # Netgen: a mesh coarser than the section would span the whole link cross-section
+    with pytest.raises(ValueError, match="mesh_size.*larger than the link's section"):
+        simulate("cms", table1, BangBang(), 1.0, {"mesh_size": 0.05, "mesh": "tet"})
+    with pytest.raises(ValueError, match="mesh_size"):
+        natural_frequencies("cms", table1, 3, {"mesh_size": 1e-4, "mesh": "tet"})
+    with pytest.raises(ValueError, match="CMSSettings.mesh"):
+        CMSSettings(mesh="quad")
     with pytest.raises(ValueError, match="CMSSettings.dt"):
         simulate("cms", table1, BangBang(), 1.0, {"dt": 3e-4})      # misses the switches
     with pytest.raises(ValueError, match="n_modes"):
@@ -763,37 +797,37 @@ def test_bad_input_against_the_parameters(table1):
 
 # ------------------------------------------------------------------------------ issue 9
 def test_default_mesh_scales_with_the_link(table1):
-    """Issue 9, item 6: the default mesh size is min(L/90, max(0.55 w, t)) within [s/4, s]
-    (s: the larger section side). It is the paper link's 0.01 m (so its mesh, accuracy and
-    tests are unchanged), two elements across the width for a longer strip (one element
-    there stiffens the 1.5 m link's f4 by 1.2 % through the Poisson clamp, two by 0.16 %),
-    and for Kane, Ryan & Banerjee's 8 m beam (A = 7.2968e-5 m^2,
-    I = 8.2189e-9 m^4, E = 6.8952e10 Pa, rho = 2766.67 kg/m^3: a 2 x 36.8 mm section) the
-    section's 0.0368 m. Measured there: 4554 nodes, 2.7 s to mesh and reduce (an absolute
-    0.01 m gave 43,566 nodes and 73 s), clamped f1..f4 +0.010, +0.009, +0.007, +0.005 % off
-    the beam's frequency equation (the paper link at 0.01 m: +0.012 ... +0.35 %, the
-    Poisson clamp included, see the table at the top); hub (I_h = 0) f1..f3 -0.004, -0.008,
-    +0.005 %."""
+    """Issues 9 (item 6) and 10: the default element length is L/90 for every link, and the
+    grid resolves the section itself (two elements across its larger side, one across the
+    other, root layers down to a quarter of the smaller side), so the node count does not
+    depend on the length. Kane, Ryan & Banerjee's 8 m beam (A = 7.2968e-5 m^2,
+    I = 8.2189e-9 m^4, E = 6.8952e10 Pa, rho = 2766.67 kg/m^3: a 36.8 mm deep, 2 mm wide
+    section): 2925 nodes, the basis in 2.2 s (60 clamped modes solved for 6 in-plane ones:
+    the 2 mm width makes the out-of-plane modes soft), clamped f1..f4 +0.011, +0.002, -0.007,
+    -0.021 % off the beam's frequency equation (Netgen's default maxh there was the
+    section's 0.0368 m: 4554 nodes, 2.7 s; an absolute 0.01 m gave 43,566 nodes and 73 s).
+    Netgen's default (mesh="tet") keeps its rule min(L/90, max(0.55 w, t)) within [s/4, s]."""
     assert CMSSettings().resolved_mesh_size(table1) == 0.01
     A, I = 7.2968e-5, 8.2189e-9
     t = float(np.sqrt(12 * I / A))
     krb = LinkParams(length=8.0, width=A / t, thickness=t, area=A, second_moment=I,
                      youngs_modulus=6.8952e10, density=2766.67)
-    h = CMSSettings().resolved_mesh_size(krb)
-    assert h == pytest.approx(t, rel=1e-12)        # bounded by the section, not 8 m / 90
+    assert CMSSettings().resolved_mesh_size(krb) == pytest.approx(8.0 / 90, rel=1e-3)
     long = table1.replace(length=1.5)
-    width = long.section_rectangle[0]
-    assert CMSSettings().resolved_mesh_size(long) == pytest.approx(0.55 * width)
     short = table1.replace(length=0.1)
-    assert CMSSettings().resolved_mesh_size(short) == pytest.approx(0.25 * width)
+    for p in (table1, krb, long, short):
+        assert cms._estimated_nodes(p, CMSSettings()) < 6000
+    tet = CMSSettings(mesh="tet")
+    assert tet.resolved_mesh_size(krb) == pytest.approx(t, rel=1e-12)   # the section
+    width = long.section_rectangle[0]
+    assert tet.resolved_mesh_size(long) == pytest.approx(0.55 * width)
+    assert tet.resolved_mesh_size(short) == pytest.approx(0.25 * width)
     basis = cms.mode_basis(krb, CMSSettings())
-    assert basis.n_nodes < 8000                     # measured 4554-4563
-    # measured 2.7 s on a quiet machine, 7-13 s at a load of 3-4 on 2 cores (73 s before)
-    assert basis.build_time < 45.0
+    assert basis.n_nodes == cms._estimated_nodes(krb, CMSSettings()) == 2925
     clamped = solve_modes(BeamProblem.from_params(krb, "clamped"), 4).frequency_hz
     f = basis.clamped_frequencies[:4]
-    # the paper case's mesh tolerance (test_mesh_convergence_coarse and the table above:
-    # within 0.35 % at the default); measured 1e-4 here
+    # the paper case's mesh tolerance (the table at the top: within 0.05 % of the converged
+    # grid at the default, the Poisson clamp aside); measured 2.1e-4 here
     np.testing.assert_allclose(f, clamped, rtol=1e-3)
 
 
