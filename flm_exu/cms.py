@@ -865,8 +865,9 @@ def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int) -> tuple[np.ndarra
     block, ``eigsh(Kii, n_eig, Mii, sigma=0)``, zero on the root DOFs (its static modes are
     the 6 rigid-body modes and are left out). Here the interior block is factorised once
     (Exudyn factorises it a second time for the empty set of static modes: 0.07 s of the
-    paper link's 0.45 s, 0.8 s of 2.6 s at h = 0.005 m), in SuperLU's symmetric mode, and the
-    start vector is fixed (:data:`_EIGEN_SEED`). The eigenvalues agree with Exudyn's to the
+    paper link's 0.45 s, 0.8 s of 2.6 s at h = 0.005 m): by banded Cholesky where it is
+    banded (the brick grid, :func:`_banded_eigensolution`), else in SuperLU's symmetric
+    mode; the start vector is fixed (:data:`_EIGEN_SEED`). The eigenvalues agree with Exudyn's to the
     problem's round-off (paper study's bases: 1.3e-6 in f1 for the 1.5 m link, at most
     2.6e-7 for the others; Exudyn's own builds of one basis differ by up to 1.4e-6 in the
     Rayleigh quotient of mode 1, whose ω² is 1e-10 of the mesh's highest).
@@ -885,17 +886,22 @@ def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int) -> tuple[np.ndarra
     n_dof = stiffness.shape[0]
     clamped = (3 * np.asarray(root)[:, None] + np.arange(3)).ravel()
     interior = np.delete(np.arange(n_dof), clamped)
-    k_ii = stiffness[interior, :][:, interior].tocsc()
-    m_ii = mass[interior, :][:, interior]
-    # K_ii is symmetric positive definite: a symmetric ordering without pivoting (SuperLU's
-    # symmetric mode) fills less than its default COLAMD (h = 0.005 m: 4.6 M against 7.8 M
-    # entries, factor 0.38 against 0.83 s, solve 13 against 20 ms)
-    lu = sla.splu(k_ii, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                  options={"SymmetricMode": True})
-    inverse = sla.LinearOperator(k_ii.shape, matvec=lu.solve, dtype=float)
+    k_ii = stiffness[interior, :][:, interior].tocoo()
+    m_ii = mass[interior, :][:, interior].tocsr()
     v0 = np.random.default_rng(_EIGEN_SEED).uniform(-1.0, 1.0, k_ii.shape[0])
-    values, vectors = sla.eigsh(A=k_ii, k=n_eig, M=m_ii, which="LM", sigma=0, mode="normal",
-                                OPinv=inverse, v0=v0)
+    bandwidth = int(np.max(np.abs(k_ii.row - k_ii.col), initial=0))
+    if bandwidth**2 * k_ii.shape[0] <= _BANDED_MAX_WORK:
+        values, vectors = _banded_eigensolution(k_ii, m_ii, n_eig, bandwidth, v0)
+    else:
+        # K_ii is symmetric positive definite: a symmetric ordering without pivoting
+        # (SuperLU's symmetric mode) fills less than its default COLAMD (Netgen's
+        # h = 0.005 m: 4.6 M against 7.8 M entries, factor 0.38 against 0.83 s)
+        k_ii = k_ii.tocsc()
+        lu = sla.splu(k_ii, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+        inverse = sla.LinearOperator(k_ii.shape, matvec=lu.solve, dtype=float)
+        values, vectors = sla.eigsh(A=k_ii, k=n_eig, M=m_ii, which="LM", sigma=0,
+                                    mode="normal", OPinv=inverse, v0=v0)
     order = np.argsort(values, kind="stable")
     vectors = vectors[:, order]
     # a mode's sign is arbitrary and differs between solves of different size (a basis taken
@@ -905,6 +911,46 @@ def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int) -> tuple[np.ndarra
     modes = np.zeros((n_dof, n_eig))
     modes[interior, :] = vectors
     return modes, np.abs(values[order])
+
+
+#: the banded Cholesky path of :func:`_clamped_eigensolution` is taken while bandwidth² × size
+#: stays below this (the brick grid, numbered along the link: paper link 1.4e8, h = 0.005 m
+#: 1.5e9; Netgen's numbering is not banded)
+_BANDED_MAX_WORK = 4e9
+
+
+def _banded_eigensolution(k_ii, m_ii, n_eig: int, bandwidth: int, v0: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``n_eig`` lowest eigenpairs of K x = λ M x for a banded K: with K = C Cᵀ (LAPACK's
+    banded Cholesky), the largest eigenvalues 1/λ of the standard symmetric problem
+    C⁻¹ M C⁻ᵀ y = y / λ, x = C⁻ᵀ y mass-normalised. Each iteration is one product with M and
+    two banded triangular solves, without the M-inner products of the generalized
+    shift-invert mode (paper link 0.25 against 0.42 s, h = 0.005 m 1.5 against 1.9 s;
+    eigenvalues equal to 4e-7, both 1e-4 closer to each other than a dense solve is, whose
+    error is absolute in λ)."""
+    import scipy.linalg as la
+    import scipy.sparse.linalg as sla
+    from scipy.linalg.lapack import dtbtrs
+
+    lower = k_ii.row >= k_ii.col
+    band = np.zeros((bandwidth + 1, k_ii.shape[0]))
+    band[k_ii.row[lower] - k_ii.col[lower], k_ii.col[lower]] = k_ii.data[lower]
+    factor = la.cholesky_banded(band, lower=True, check_finite=False)
+
+    def solve(rhs, trans):
+        x, info = dtbtrs(factor, rhs, uplo="L", trans=trans)
+        if info != 0:  # pragma: no cover - the Cholesky factor has a positive diagonal
+            raise RuntimeError(f"banded triangular solve failed (LAPACK info {info})")
+        return x
+
+    def product(y):
+        return solve(m_ii @ solve(y.reshape(-1, 1), "T"), "N").ravel()
+
+    operator = sla.LinearOperator(m_ii.shape, matvec=product, dtype=float)
+    inverse_values, ys = sla.eigsh(operator, k=n_eig, which="LA", v0=v0)
+    vectors = solve(ys, "T")
+    vectors /= np.sqrt(np.einsum("ij,ij->j", vectors, m_ii @ vectors))
+    return 1.0 / inverse_values, vectors
 
 
 def _clamped_modes(solid: _Solid, params: LinkParams, n: int
