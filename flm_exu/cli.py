@@ -11,6 +11,7 @@ Unix tool killed by SIGPIPE.
 from __future__ import annotations
 
 import argparse
+import atexit
 import math
 import os
 import sys
@@ -333,5 +334,27 @@ def _main(argv: list[str] | None) -> int:
         return 3
 
 
+def entry() -> None:
+    """The ``flm-study`` console script: :func:`main`, then the process ends without the
+    interpreter's module teardown.
+
+    That teardown is only the finalisers of imported modules (numba's LLVM, Exudyn, scipy):
+    0.3-0.8 s after a study (measured: 0.38 s after one AMM run, 0.76 s after the paper
+    study), a twentieth of a cold run. The streams are flushed and the ``atexit`` handlers
+    (logging, multiprocessing) run first, as on a normal exit; every file the commands write
+    is closed by then."""
+    code = main()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:
+        code = _stdout_closed()
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit_handlers is None:       # pragma: no cover - not CPython: a normal exit
+        sys.exit(code)
+    run_exit_handlers()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -1370,10 +1370,11 @@ def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
 
 
 #: rough cost of building a basis from nothing, for the study runner's planning only
-#: (:func:`preparation`): about 0.4 ms per node plus 0.3 s (paper study's bases, 2-core
-#: machine: 1.7 s for the paper link's 3k nodes, 4.1 s at h = 0.005 m, 9.8k nodes)
-_BUILD_SECONDS_PER_NODE = 4e-4
-_BUILD_SECONDS_FIXED = 0.3
+#: (:func:`preparation`), by mesh: fixed [s], per node [s], per node and mode [s], per node²
+#: [s]. Measured on the 2-core machine of the paper study: the brick grid 0.41-0.65 s for the
+#: paper link's 2.8k nodes, 2.6 s for 9.9k nodes (h = 0.005 m); Netgen 1.7 s for 3k nodes,
+#: 4.1 s for 9.8k
+_BUILD_COST = {"hex": (0.05, 1.2e-4, 1e-5, 1e-8), "tet": (0.3, 4e-4, 2e-5, 0.0)}
 
 
 def _estimated_nodes(params: LinkParams, settings: CMSSettings) -> float:
@@ -1414,7 +1415,8 @@ def preparation(params: LinkParams, settings: CMSSettings) -> dict | None:
     nodes = _estimated_nodes(params, settings)
     # more modes: a longer eigensolve (and the runner builds such a basis of a group first,
     # so that the others take its eigensolution)
-    cost = _BUILD_SECONDS_FIXED + nodes * (_BUILD_SECONDS_PER_NODE + 2e-5 * settings.n_modes)
+    fixed, per_node, per_node_mode, per_node2 = _BUILD_COST[settings.mesh]
+    cost = fixed + nodes * (per_node + per_node_mode * settings.n_modes) + per_node2 * nodes**2
     return {"key": path.name, "group": _solid_key(params, settings)[:32], "cost": cost}
 
 
