@@ -1,5 +1,6 @@
 """Timings of the CMS model: mesh + reduction (cold cache), load (warm), real-time factor, and
-the paper study's bases built cold with and without the shared solid (issue 10).
+the paper study's bases built cold with and without the shared solid (issue 10), on the brick
+grid (the default) and on Netgen's tetrahedra.
 
 Run ``OPENBLAS_NUM_THREADS=1 python benchmarks/bench_cms.py [mesh_size ...]``; prints only
 (``python benchmarks/bench_cms.py bases``: the study's bases alone; ``... linearize``: the
@@ -48,10 +49,10 @@ def main(mesh_sizes=(0.01, 0.005), repeats=7) -> None:
     p = LinkParams.from_preset("paper_table1")
     with tempfile.TemporaryDirectory() as folder:
         print(f"mode basis (paper_table1, {CMSSettings().n_modes} modes, nu = 0.33)")
-        print(f"{'maxh [m]':>9} {'nodes':>7} {'cold [s]':>9} {'mesh':>6} {'import':>7} "
+        print(f"{'mesh':>5} {'h [m]':>7} {'nodes':>7} {'cold [s]':>9} {'mesh':>6} {'import':>7} "
               f"{'HCB':>6} {'body':>6} {'warm [s]':>9} {'file [MB]':>10}")
-        for h in mesh_sizes:
-            s = CMSSettings(mesh_size=h, cache_dir=folder)
+        for kind, h in [(kind, h) for kind in ("hex", "tet") for h in mesh_sizes]:
+            s = CMSSettings(mesh=kind, mesh_size=h, cache_dir=folder)
             start = time.perf_counter()
             cold = cms.mode_basis(p, s)
             t_cold = time.perf_counter() - start
@@ -62,7 +63,7 @@ def main(mesh_sizes=(0.01, 0.005), repeats=7) -> None:
             t_warm = time.perf_counter() - start
             assert warm.source == "cache"
             tm = cold.timings
-            print(f"{h:9.4g} {cold.n_nodes:7d} {t_cold:9.2f} {tm['mesh']:6.2f} "
+            print(f"{kind:>5} {h:7.4g} {cold.n_nodes:7d} {t_cold:9.2f} {tm['mesh']:6.2f} "
                   f"{tm['import']:7.2f} {tm['reduction']:6.2f} {tm['reduced_body']:6.2f} "
                   f"{t_warm:9.3f} {cold.path.stat().st_size / 1e6:10.2f}")
 
@@ -94,10 +95,11 @@ def main(mesh_sizes=(0.01, 0.005), repeats=7) -> None:
                   f"{r.relative_energy_residual:13.2e} {err:10.3f}")
 
 
-def study_bases() -> None:
+def study_bases(mesh: str = "hex") -> None:
     """The paper study's distinct CMS bases, each built from an empty cache, in the study's
-    order: every basis meshed and imported on its own (the solid store off), then with the
-    bases that differ only in n_modes or the payload sharing one mesh and FE import."""
+    order, on the mesh kind ``mesh``: every basis meshed and imported on its own (the solid
+    store off), then with the bases that differ only in n_modes or the payload sharing one
+    mesh and FE import."""
     import dataclasses
     from flm_exu.study import load_study
 
@@ -114,7 +116,7 @@ def study_bases() -> None:
                 for c in cases:
                     s = c.settings if isinstance(c.settings, CMSSettings) else \
                         CMSSettings(**dict(c.settings or ()))
-                    s = dataclasses.replace(s, cache_dir=folder)
+                    s = dataclasses.replace(s, cache_dir=folder, mesh=mesh)
                     path = cms.cache_path(c.params, s)
                     if path in seen:
                         continue
@@ -127,7 +129,7 @@ def study_bases() -> None:
                 cpu = time.process_time() - cpu_start
         finally:
             cms._SOLIDS_MAX = saved
-        print(f"paper study, {len(seen)} bases cold, {label}: {total:.1f} s wall, "
+        print(f"paper study, {len(seen)} bases cold on mesh={mesh!r}, {label}: {total:.1f} s wall, "
               f"{cpu:.1f} s CPU ({reused} from a shared solid); wall per step: "
               + ", ".join(f"{k} {v:.2f} s" for k, v in steps.items()))
 
@@ -196,11 +198,13 @@ def linearize_timing(repeats: int = 7) -> None:
 
 if __name__ == "__main__":
     if sys.argv[1:] == ["bases"]:
-        study_bases()
+        study_bases("hex")
+        study_bases("tet")
     elif sys.argv[1:] == ["linearize"]:
         linearize_timing()
     else:
         sizes = tuple(float(a) for a in sys.argv[1:]) or (0.01, 0.005)
         main(sizes)
-        study_bases()
+        study_bases("hex")
+        study_bases("tet")
         linearize_timing()

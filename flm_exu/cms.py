@@ -147,6 +147,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import importlib.util
 import json
 import math
 import os
@@ -524,9 +525,15 @@ def section(params: LinkParams) -> tuple[float, float]:
 
 def check_mesh_size(params: LinkParams, settings: CMSSettings) -> float:
     """The mesh size of ``params`` / ``settings`` [m] (:meth:`CMSSettings.resolved_mesh_size`);
-    ValueError naming the valid range if it does not fit the link."""
+    ValueError naming the valid range if it does not fit the link, or if ``mesh="tet"`` lacks
+    ngsolve (checked before any meshing)."""
     width, thickness = section(params)
     h = settings.resolved_mesh_size(params)
+    if settings.mesh == "tet" and importlib.util.find_spec("ngsolve") is None:
+        raise ValueError(
+            "CMSSettings.mesh = 'tet' (Netgen's tetrahedra) needs ngsolve, which is not "
+            "installed: pip install 'flm_exu[tet]' (or ngsolve); valid without it: "
+            "mesh = 'hex', the default")
     if settings.mesh == "hex":
         low, high = params.length / HEX_MAX_ELEMENTS, params.length / HEX_MIN_ELEMENTS
         if not low <= h <= high:
@@ -1383,6 +1390,11 @@ def _estimated_nodes(params: LinkParams, settings: CMSSettings) -> float:
     10-node tetrahedra."""
     width, thickness = section(params)
     h = settings.resolved_mesh_size(params)
+    if settings.mesh == "tet" and importlib.util.find_spec("ngsolve") is None:
+        raise ValueError(
+            "CMSSettings.mesh = 'tet' (Netgen's tetrahedra) needs ngsolve, which is not "
+            "installed: pip install 'flm_exu[tet]' (or ngsolve); valid without it: "
+            "mesh = 'hex', the default")
     if settings.mesh == "hex":
         from . import _hexmesh
         return float(_hexmesh.grid(params.length, thickness, width, h)

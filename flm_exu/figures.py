@@ -36,7 +36,11 @@ def save_figure(fig, path: str | os.PathLike, formats: Iterable[str] = ("png", "
     written = []
     for fmt in formats:
         target = path.with_name(f"{path.name}.{fmt}")   # names may contain dots
-        fig.savefig(target, dpi=150)   # layout is the caller's (fixed_layout): no second pass
+        # layout is the caller's (fixed_layout): no second pass; PNG at zlib level 1, not
+        # Pillow's 6: the encoder was 0.65 s of the paper report's 5.6 s of drawing, level 1
+        # about a quarter of that, for files 10 % larger (same pixels)
+        extra = {"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}
+        fig.savefig(target, dpi=150, **extra)
         written.append(target)
     return written
 

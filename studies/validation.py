@@ -606,9 +606,10 @@ def _mesh_order(c):
             f"{', '.join(str(k) for k, u in zip(counts, use) if u)} [-]",
             4.0, "ancf", obs, obs - 4.0, float(c["order_bound"]),
             _order_why(c, f"fit on the elements with βh ≤ 1 (β the mode's wavenumber)")))
-    # the CMS: observed only (unstructured Netgen meshes, not nested; the limit is the 3D
-    # solid, which differs from the Euler-Bernoulli frequency equation by its Poisson and
-    # shear effects, so no order against the equation can be claimed)
+    # the CMS: observed only (the limit is the 3D solid, which differs from the
+    # Euler-Bernoulli frequency equation by its Poisson and shear effects, and the clamped
+    # root face's strain singularity sets the rate, so no order against the equation can be
+    # claimed)
     cms_rows = []
     sizes = [None] + [float(s) for s in c.get("cms_mesh_sizes", [])]
     if len(sizes) > 1:
@@ -1112,10 +1113,11 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         markdown_table(dt) if not dt.empty else "",
         "",
         "Frequency errors against the mesh, Table I hub: the ANCF against its elements (the "
-        "fits above), the CMS against Netgen's mesh size (observed only: the meshes are "
-        "unstructured and not nested, and the CMS converges to the 3D solid, which differs from the "
-        "Euler–Bernoulli equation by its Poisson and shear effects, so no order against the "
-        "equation can be claimed; the ν = 0 row shows the gap is mostly Poisson's):"
+        "fits above), the CMS against the element length of its brick grid (observed only: "
+        "the CMS converges to the 3D solid, which differs from the Euler–Bernoulli equation "
+        "by its Poisson and shear effects, and the clamped root face's strain singularity "
+        "sets its rate, so no order against the equation can be claimed; the ν = 0 row shows "
+        "the gap is mostly Poisson's):"
         if (mesh["series"] != "ANCF").any() else
         "Frequency errors against the mesh, Table I hub (the CMS against its mesh size in "
         "the full, non-coarse version only):",

@@ -624,6 +624,17 @@ def test_warm_cache_run_does_not_import_ngsolve(tmp_path):
     assert run("hex", "cache") == "False False"
 
 
+def test_tetrahedra_without_ngsolve_are_refused_before_meshing(table1, monkeypatch):
+    """ngsolve is an optional dependency (``flm_exu[tet]``): without it mesh="tet" is bad
+    input with the fix in the message, and the default grid still runs."""
+    real = cms.importlib.util.find_spec
+    monkeypatch.setattr(cms.importlib.util, "find_spec",
+                        lambda name, *a: None if name == "ngsolve" else real(name, *a))
+    with pytest.raises(ValueError, match=r"CMSSettings.mesh = 'tet'.*pip install 'flm_exu\[tet\]'"):
+        natural_frequencies("cms", table1, 2, {"mesh": "tet", "use_cache": False})
+    assert natural_frequencies("cms", table1, 2, {"mesh_size": 0.018}).shape == (2,)
+
+
 def test_bases_with_other_mode_counts_share_one_mesh(tmp_path, table1, monkeypatch):
     """Issue 10: bases of one geometry and mesh size that differ only in n_modes or the
     payload mesh and import the solid once per process (the payload goes on a copy of its
