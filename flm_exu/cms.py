@@ -45,11 +45,12 @@ Defaults (the brick grid, elements L/90 = 0.01 m long here, 6 modes, ν = 0.33):
 hub frequencies +0.008 / +0.145 / +0.260 / +0.234 % above the beam's frequency equation, of
 which the Poisson clamp is +0.009 / +0.134 / +0.236 / +0.205 % and the mesh +0.002 / +0.014 /
 +0.033 / +0.048 %; with ν = 0 the solid is the beam to 0.02 % (Netgen's tetrahedra at
-maxh 0.01 m: +0.012 / +0.19 / +0.35 / +0.32 %, their mesh part up to 0.1 %). Bang-bang against the AMM (4 modes): hub angle 0.07 %, tip deflection 0.9 % of the
-peak (ζ₁ = 0.01, dt = 1e-4 s; 0.04 % / 0.6 % at the default dt = 5e-4 s, where part of the
-two models' time-step errors cancel). Energy balance residual, of the input work: 3e-7 at
-dt = 1e-4 s; at the default 5e-4 s 6e-6 (rigid joint) and 7e-6 (``paper_table1_full``:
-friction, joint spring, bearing).
+maxh 0.01 m: +0.012 / +0.19 / +0.35 / +0.32 %, their mesh part up to 0.1 %). Bang-bang
+against the AMM (4 modes): hub angle 0.05 %, tip deflection 0.7 % of the peak (ζ₁ = 0.01,
+dt = 1e-4 s; 0.03 % / 0.4 % at the default dt = 5e-4 s, where part of the two models'
+time-step errors cancel; on the tetrahedra 0.07 / 0.9 and 0.04 / 0.6 %). Energy balance
+residual, of the input work: 1.7e-6 at dt = 1e-4 s; at the default 5e-4 s 6.4e-6 (rigid
+joint and ``paper_table1_full``: friction, joint spring, bearing).
 
 The link's shape, sensors and linear plant (issues 11, 12)
 --------------------------------------------------------
@@ -60,12 +61,12 @@ All from linear maps of the modal coordinates, derived once per basis
   neutral-axis (y = z = 0) value of a quadratic least-squares fit of the mode vectors' u_y over
   the nodes of a slab one mesh size either side of each station; 0 at the clamp (the root
   face), the tip-face centre at L (exactly ``tip_deflection``). Paper case against the AMM's
-  8 hub modes: 0.6 % of the tip peak at the tip, less inward.
+  8 hub modes: 0.44 % of the tip peak at the tip, less inward.
 - ``root_strain`` (thickness/2) κ(0) with κ(0) = M(0)/EI, M(0) the moment the modes' elastic
   forces put on the clamp (−ω² of ``mXRefTildePsi``'s z row, :func:`_root_curvature`). The
   solid's own strain at the clamp is not used: the clamped root face stops the Poisson
   contraction and disturbs it over about a width. Quasi-static strain of a slow torque: the
-  rigid-body inertial load's to 1.4e-5; against the AMM (8 modes) 1.1 % of the peak.
+  rigid-body inertial load's to 1.4e-5; against the AMM (8 modes) 1.0 % of the peak.
 - ``tip_acceleration``: :func:`flm_exu.control.tip_normal_acceleration`, with θ̈ and q̈ the
   second-order central differences of the every-step rates (not the solver's accelerations,
   which oscillate after torque jumps with ρ∞ = 1) and ψ the tip face's rotation; against the
@@ -74,7 +75,8 @@ All from linear maps of the modal coordinates, derived once per basis
 - :func:`linear_plant` for :func:`flm_exu.linearize`: Exudyn's ``ComputeLinearizedSystem`` of
   the assembled body at rest, the planar frame coordinates dropped, bearing damping added,
   friction left out (2-6 ms with a cached basis). Poles = :func:`natural_frequencies` to 3e-8;
-  the endpoint channel's RHP zero 66.22 rad/s (Hermite beam 65.707: the solid's +0.8 %).
+  the endpoint channel's RHP zero 66.225 rad/s (Hermite beam 65.707: the solid's +0.8 %;
+  66.224 on the tetrahedra).
 - :func:`mode_shapes` for :func:`flm_exu.figures.plot_mode_shapes`.
 
 Known limit
