@@ -225,14 +225,19 @@ def assemble(box: BoxGrid, order: int, youngs_modulus: float, poisson_ratio: flo
     cols = np.tile(dofs, (1, n_local)).ravel()
     n_dof = 3 * len(positions)
 
-    def global_matrix(k: int):
-        values = np.stack([m[k].ravel() for m in matrices])[per_element].ravel()
-        matrix = sps.csr_matrix((values, (rows, cols)), shape=(n_dof, n_dof))
-        matrix.sum_duplicates()
-        return matrix
+    # K and M have the same pattern: one COO -> CSR conversion (sorting, summing the
+    # duplicates) for both, as the real and imaginary parts of one complex matrix
+    values = np.stack([(m[0] + 1j * m[1]).ravel() for m in matrices])[per_element].ravel()
+    both = sps.csr_matrix((values, (rows, cols)), shape=(n_dof, n_dof))
+    both.sum_duplicates()
+
+    def part(data):
+        return sps.csr_matrix((np.ascontiguousarray(data), both.indices.copy(),
+                               both.indptr.copy()), shape=(n_dof, n_dof))
 
     triangles, triangles6 = _surface(node, positions, order)
-    return BoxModel(positions=positions, stiffness=global_matrix(0), mass=global_matrix(1),
+    return BoxModel(positions=positions, stiffness=part(both.data.real),
+                    mass=part(both.data.imag),
                     triangles=triangles, triangles6=triangles6,
                     tip_weights=_face_weights(box.y_edges, box.z_edges, order),
                     tip=node[-1].ravel().copy(), root=node[0].ravel().copy())
