@@ -33,6 +33,16 @@ other engineer's process): default 20.0 / 17.9 s wall against 28.3 / 25.3 s befo
 body 0.6 s wall), against 25.2 s (7.2, 6.8, 9.1, 1.9) before, 47 % of the one-process wall
 time. The 10 s target needs a quiet machine to be checked (``--part cold --repeats 3`` at
 load < 0.5).
+
+Measured 2026-12-20, session 5 (the brick grid, its banded eigensolve, the console script's
+exit without module teardown, PNG level 1), same machine: interleaved with 448a27c from
+empty caches, 3 rounds, 29.7 / 30.4 / 38.0 s against 12.5 / 13.2 / 15.7 s (2.3-2.4x).
+``split`` (load 0.3): basis builds 6.1 s of CPU (import 1.4, reduction 3.7, reduced body
+0.7; was 13.5), numba 2.6 s, simulations 4.2 s, the report 5.0 s in one process and 3.0 s as
+run; ``cold`` 14.0-16.5 s wall at load 1.0-1.3, 21-23 s of CPU over both cores, 20 % of the
+two cores idle (/proc/stat: the start before the worker, the report's serial part); the best
+single run 9.6 s (``wall``, a quiet moment). Default against ``--jobs 1``: 9.6 / 15.0 against
+14.0 / 19.0 s from empty caches, 9.7 / 11.9 against 12.1 / 17.5 s with a warm numba cache.
 """
 
 from __future__ import annotations
