@@ -99,7 +99,6 @@ from functools import cached_property, lru_cache, wraps
 
 import numpy as np
 from numba import njit
-from scipy.integrate import solve_ivp
 from scipy.linalg import eigh, eigvals
 
 from ._checks import boolean, choice, integer, real
@@ -1352,6 +1351,9 @@ def _step_memo(system: AMMSystem, settings: AMMSettings, drive: Drive, t_end: fl
 def _integrate_adaptive(system: AMMSystem, settings: AMMSettings, y0, knots, out_index,
                         u_a, slope, breaks):
     """solve_ivp between the drive's breakpoints, restarted at every stick/slip switch."""
+    # imported here: scipy.integrate is 0.3 s of the module's import and only this path uses it
+    from scipy.integrate import solve_ivp
+
     arrays = system.kernel_arrays
     nq, Ts = system.n_coordinates, arrays[-1][5]
     scratch = (np.zeros(nq), np.zeros(system.mass.shape[0]))
@@ -1695,6 +1697,8 @@ def _prescribed_result(system, settings, drive: PrescribedMotion, t_end, grid, h
         stats = {"integrator": "rk4", "step": h, "steps": int(steps)}
         detail = ""
     else:
+        from scipy.integrate import solve_ivp   # the adaptive path only (0.3 s to import)
+
         scratch = np.zeros(3 * n + 2)
 
         def rhs(tt, yy):

@@ -31,7 +31,6 @@ from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import eigh
-from scipy.optimize import brentq
 
 __all__ = [
     "BeamProblem",
@@ -261,6 +260,8 @@ def _fe_lambdas(problem: BeamProblem, n: int, n_elements: int) -> tuple[np.ndarr
 
 def _scan_roots(problem: BeamProblem, lo: float, hi: float, step: float) -> np.ndarray:
     """All sign changes of the determinant on [lo, hi] (grid of spacing <= step), polished."""
+    from scipy.optimize import brentq    # here: scipy.optimize is 0.3 s to import
+
     grid = np.linspace(lo, hi, int(math.ceil((hi - lo) / step)) + 1)
     d = np.linalg.det(_boundary_matrix(problem, grid))
     f = lambda lam: float(np.linalg.det(_boundary_matrix(problem, lam)))  # noqa: E731
