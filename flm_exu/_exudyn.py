@@ -77,6 +77,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -143,6 +145,41 @@ def _interruptible(function: Callable) -> Callable:
             raise
 
     return call
+
+@contextlib.contextmanager
+def _signals_kept(interrupts: list):
+    """While Exudyn solves, an interrupt signal's exception is also kept in ``interrupts``.
+
+    A signal is delivered at the next Python bytecode, which may lie in Exudyn's own Python
+    code around the C++ solver rather than in one of our user functions; Exudyn catches
+    what it raises there and returns as if the run had ended (found by CI: the run one
+    step short and no KeyboardInterrupt). The handlers (SIGINT, and SIGTERM where a Python
+    handler is set, e.g. the study runner's) are wrapped to record the exception they raise
+    before it is raised; :func:`run_dynamic` raises it again. Main thread only (Python's
+    rule for signal handlers); a default or ignored SIGTERM is left alone."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {}
+
+    def keep(signum, frame):
+        try:
+            previous[signum](signum, frame)
+        except BaseException as exc:
+            interrupts.append(exc)
+            raise
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(signum)
+        if callable(handler):
+            previous[signum] = handler
+            signal.signal(signum, keep)
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
 
 #: relative time below which two instants are the same grid point
 _GRID_EPS = 1e-9
@@ -1096,7 +1133,7 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
     start = time.perf_counter()
     interrupts = mbs.variables.setdefault(_ERRORS_KEY, [])
     try:
-        with quiet():       # the failure banner goes to stdout; our message says it all
+        with quiet(), _signals_kept(interrupts):   # quiet: our message says it all
             mbs.SolveDynamic(settings, solverType=solver_type)
     except exu.SolverError as exc:
         error = str(exc) or "SolveDynamic terminated"

@@ -702,6 +702,11 @@ class _Solid:
     weights: np.ndarray
     positions: np.ndarray
     mesh_size: float
+    #: the slice width of the in-plane classification (:func:`_slice_means`): the brick
+    #: grid's nodes lie on planes x = const, and half their smallest spacing gives each plane
+    #: a slice of its own (no averaging along x: the modes of a coarse grid are classified as
+    #: well as a fine one's); Netgen's nodes are scattered, slices of one mesh size there
+    slice_width: float
     timings: dict
     #: the largest clamped eigensolution computed so far for each payload (mass, inertia):
     #: (modes, eigenvalues) as :func:`_clamped_modes` returns them; a basis with fewer
@@ -786,6 +791,7 @@ def _hex_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
     timings["import"] = time.perf_counter() - start
     return _Solid(fem=fem, mass=fem.massMatrix.copy(), root=box.root, tip=box.tip,
                   weights=box.tip_weights, positions=box.positions, mesh_size=mesh_size,
+                  slice_width=0.5 * float(np.min(np.diff(np.unique(box.positions[:, 0])))),
                   timings=timings)
 
 
@@ -834,7 +840,8 @@ def _netgen_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
         raise RuntimeError(f"mesh has {len(root)} root and {len(tip)} tip nodes")
     timings["import"] = time.perf_counter() - start
     return _Solid(fem=fem, mass=fem.massMatrix.copy(), root=root, tip=tip, weights=weights,
-                  positions=positions, mesh_size=mesh_size, timings=timings)
+                  positions=positions, mesh_size=mesh_size, slice_width=mesh_size,
+                  timings=timings)
 
 
 def _add_payload(solid: _Solid, params: LinkParams) -> None:
@@ -978,7 +985,7 @@ def _clamped_modes(solid: _Solid, params: LinkParams, n: int
     the plane, :func:`_separate_planes`), the in-plane flags, the clusters rotated and the
     number of eigenmodes computed.
     """
-    positions, mesh_size = solid.positions, solid.mesh_size
+    positions, slices = solid.positions, solid.slice_width
     payload = (params.payload_mass, params.payload_inertia)
     stored = solid.eigen.get(payload)
     if stored is not None and stored[2].sum() >= n:
@@ -988,8 +995,8 @@ def _clamped_modes(solid: _Solid, params: LinkParams, n: int
         modes, eigenvalues = _clamped_eigensolution(solid.fem, solid.root, n_eig)
         # a square section's bending pairs come out mixed: turn them to in/out of plane
         modes, eigenvalues, rotated = _separate_planes(modes, eigenvalues, positions,
-                                                       mesh_size)
-        in_plane = _classify_in_plane(modes, positions, mesh_size)
+                                                       slices)
+        in_plane = _classify_in_plane(modes, positions, slices)
         if in_plane.sum() >= n:
             break
         n_eig *= 2
@@ -997,7 +1004,7 @@ def _clamped_modes(solid: _Solid, params: LinkParams, n: int
         raise RuntimeError(
             f"only {int(in_plane.sum())} of {n_eig} clamped modes of the solid were "
             f"recognised as in-plane bending (in-plane shares "
-            f"{np.array2string(_in_plane_share(modes, positions, mesh_size)[:8], precision=2)}"
+            f"{np.array2string(_in_plane_share(modes, positions, slices)[:8], precision=2)}"
             f" …); this is a bug of the mode classification, please report it with the "
             f"LinkParams and CMSSettings")
     solution = (modes, eigenvalues, in_plane, rotated, n_eig)

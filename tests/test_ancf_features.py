@@ -264,3 +264,32 @@ def test_feedback_below_the_friction_torque_keeps_the_rotor_stuck(table1, model,
     amm = simulate("amm", p, drive, 0.2).check()
     assert np.max(np.abs(r.hub_torque)) <= 0.08 * (1 + 1e-12)
     np.testing.assert_allclose(r.hub_torque, amm.hub_torque, rtol=0, atol=1e-12)
+
+
+def test_an_interrupt_swallowed_inside_exudyn_still_reaches_the_caller():
+    """A signal delivered in Exudyn's own Python code (not in one of our user functions) is
+    caught there and the solve returns as if it had ended; run_dynamic must raise the
+    interrupt anyway, never go on to read a run one step short (found by CI: "sensor 0
+    stored 120000 rows, expected 120001"). The stand-in solver swallows everything, as
+    Exudyn's wrapper does."""
+    import os
+    import signal
+    from types import SimpleNamespace
+
+    from flm_exu import _exudyn as ex
+
+    class SwallowingSystem:
+        variables: dict = {}
+
+        def SolveDynamic(self, settings, solverType=None):
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(1000):        # the handler runs at a bytecode boundary
+                    pass
+            except BaseException:            # what Exudyn's Python wrapper does
+                pass
+
+    settings = SimpleNamespace(timeIntegration=SimpleNamespace(numberOfSteps=10, endTime=1.0))
+    with pytest.raises(KeyboardInterrupt):
+        ex.run_dynamic(SwallowingSystem(), settings, None)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
