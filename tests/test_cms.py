@@ -624,6 +624,19 @@ def test_warm_cache_run_does_not_import_ngsolve(tmp_path):
     assert run("hex", "cache") == "False False"
 
 
+def test_the_coarsest_grid_still_classifies_its_modes(table1):
+    """mesh_size = L/8, the largest allowed: the in-plane classification slices the grid per
+    node plane, so the coarse grid's modes are recognised (slices one mesh size wide
+    averaged the higher modes away: RuntimeError "bug of the mode classification"). Its
+    first clamped frequency is the converged grid's to 0.5 % (measured +0.30 % against the
+    0.0025 m grid: 8 quadratic elements resolve the first mode, the sixth is 16 % high)."""
+    basis = cms.mode_basis(table1, CMSSettings(mesh_size=table1.length / 8, use_cache=False))
+    f = basis.clamped_frequencies
+    assert len(f) == 6 and np.all(np.diff(f) > 0)
+    fine = cms.mode_basis(table1, CMSSettings(n_modes=1))          # the default grid
+    np.testing.assert_allclose(f[0], fine.clamped_frequencies[0], rtol=5e-3)
+
+
 def test_tetrahedra_without_ngsolve_are_refused_before_meshing(table1, monkeypatch):
     """ngsolve is an optional dependency (``flm_exu[tet]``): without it mesh="tet" is bad
     input with the fix in the message, and the default grid still runs."""
