@@ -51,8 +51,8 @@ the table look-up is 1 %).
 
 Energies consistent with the integrator
 ---------------------------------------
-Sensors are written every step (``solution.sensors.writePeriod = dt``; Exudyn's default is
-0.01 s). The work of a force F on its coordinate q, and so the input work and the dissipation of
+Sensors are written every step (``solution.sensors.writePeriod = dt / 2``, see
+:func:`sensor_write_period`; Exudyn's default is 0.01 s). The work of a force F on its coordinate q, and so the input work and the dissipation of
 friction and bearing, is integrated as Σ ½(F_k + F_{k+1})(q_{k+1} − q_k): the trapezoidal rule
 (Newmark γ = ½, β = ¼) satisfies exactly this discrete energy balance, so with it the residual
 of the energy balance measures the Newton tolerance and the nonlinear terms only. The friction
@@ -1040,10 +1040,18 @@ def solver_settings(dt: float, t_end: float, *, integrator: str = "generalized_a
     s.linearSolver.solverType = (exu.LinearSolverType.EigenSparse if sparse
                                  else exu.LinearSolverType.EXUdense)
     s.solution.file.write = False
-    s.solution.sensors.writePeriod = float(dt)
+    s.solution.sensors.writePeriod = sensor_write_period(dt)
     s.show.statistics = False
     s.show.computationTime = False
     return s, INTEGRATORS[integrator]
+
+
+def sensor_write_period(dt: float) -> float:
+    """Exudyn's ``solution.sensors.writePeriod`` for a row every step of ``dt`` [s]: half a
+    step. Exactly dt lost the last row of long runs to the write time's round-off (60 s at
+    dt = 5e-4 s: 120000 of 120001 rows, found by CI); a sensor is written at most once a step,
+    so any period below dt writes every step."""
+    return 0.5 * float(dt)
 
 
 def default_solver_settings(dt: float, t_end: float):
@@ -1059,7 +1067,7 @@ def default_solver_settings(dt: float, t_end: float):
     ti.endTime = float(t_end)
     ti.verboseMode = 0
     s.solution.file.write = False
-    s.solution.sensors.writePeriod = float(dt)
+    s.solution.sensors.writePeriod = sensor_write_period(dt)
     s.show.statistics = False
     s.show.computationTime = False
     return s, exu.DynamicSolverType.GeneralizedAlpha
@@ -1216,7 +1224,8 @@ def sensor_data(mbs, sensor: int, column: int | None = None, n_rows: int | None 
     if n_rows is not None:
         if len(values) < n_rows:
             raise RuntimeError(f"sensor {sensor} stored {len(values)} rows, expected {n_rows}; "
-                               f"solution.sensors.writePeriod must equal dt")
+                               f"solution.sensors.writePeriod must be below dt "
+                               f"(sensor_write_period)")
         values = values[:n_rows]
     return values[:, column] if column is not None else values
 

@@ -216,8 +216,21 @@ def test_stick_slip_balances_and_agrees_with_the_amm(stick_slip_amm):
 
 
 # ------------------------------------------------------------ interrupts during a solve
+@pytest.fixture
+def sigint_raises():
+    """SIGINT raises KeyboardInterrupt during the test, as in an interactive Python (a shell
+    that starts the tests in the background ignores SIGINT, and Python keeps that)."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 @pytest.mark.parametrize("model", ["ancf", "cms"])
-def test_ctrl_c_inside_the_solver_reaches_the_caller(table1, model, tmp_path):
+def test_ctrl_c_inside_the_solver_reaches_the_caller(table1, model, tmp_path, sigint_raises):
     """Ctrl-C (SIGINT) during a run must stop it with KeyboardInterrupt, not come back as a
     failed run: Exudyn turns an exception raised in a user function into its own error, and
     Python delivers the signal inside one (the pre-step runs every step). Found by review:
@@ -266,7 +279,7 @@ def test_feedback_below_the_friction_torque_keeps_the_rotor_stuck(table1, model,
     np.testing.assert_allclose(r.hub_torque, amm.hub_torque, rtol=0, atol=1e-12)
 
 
-def test_an_interrupt_swallowed_inside_exudyn_still_reaches_the_caller():
+def test_an_interrupt_swallowed_inside_exudyn_still_reaches_the_caller(sigint_raises):
     """A signal delivered in Exudyn's own Python code (not in one of our user functions) is
     caught there and the solve returns as if it had ended; run_dynamic must raise the
     interrupt anyway, never go on to read a run one step short (found by CI: "sensor 0
@@ -293,3 +306,12 @@ def test_an_interrupt_swallowed_inside_exudyn_still_reaches_the_caller():
     with pytest.raises(KeyboardInterrupt):
         ex.run_dynamic(SwallowingSystem(), settings, None)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+
+
+def test_a_long_run_keeps_every_step(table1, tmp_path):
+    """120000 steps (60 s at dt = 5e-4 s): every step's sensor row is there (the write
+    period exactly dt lost the last one to round-off, and the run raised RuntimeError
+    "sensor 0 stored 120000 rows, expected 120001"; found by CI)."""
+    r = simulate("cms", table1, BangBang(), 60.0, {"cache_dir": str(tmp_path)}).check()
+    assert len(r.t) == 60001 and r.t[-1] == pytest.approx(60.0)
+    np.testing.assert_allclose(np.diff(r.t), 1e-3, rtol=1e-9)
