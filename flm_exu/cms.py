@@ -92,8 +92,8 @@ Newton failure that the divergence causes), use the ``ancf`` model for them.
 
 Mode cache
 ----------
-The reduction takes a second or two (the paper study's 12 bases: 8 grids and 9
-eigensolves, about 5 s of CPU; on Netgen's meshes 13 s, mostly meshing and import, see
+A basis takes about half a second for the paper's link (the paper study's 12 bases: 8 grids
+and 9 eigensolves, about 6 s of CPU; on Netgen's meshes 13 s, mostly meshing and import, see
 :func:`_mesh_and_import`; the study runner can build them in a worker,
 :func:`preparation`); the reduced body (``ObjectFFRFreducedOrderInterface``
 data), the tip-face node list and weights and the clamped eigenvalues are kept in one ``.npz``
@@ -230,8 +230,8 @@ class CMSSettings:
         section the elements are at most max(mesh_size, s/4) (s the larger section side), at
         least two across s and one across the other side, which carries the linear bending
         strain exactly. ``"tet"``: Netgen's ``maxh``, between thickness/8 and the larger
-        section side. None (default): :meth:`resolved_mesh_size`: for ``"hex"`` L/90 (the
-        paper link's 0.01 m: 2.8k nodes, clamped f1 … f4 within 0.02 … 0.04 % of a 4×
+        section side. None (default): :meth:`resolved_mesh_size`: for ``"hex"`` L/90, at
+        least a quarter of the larger section side (the paper link's 0.01 m: 2.8k nodes, clamped f1 … f4 within 0.02 … 0.04 % of a 4×
         finer grid, the basis in about 0.6 s; Kane, Ryan & Banerjee's 8 m beam: 2.9k nodes,
         f1, f2 within 3e-5 of the beam's frequency equation); for ``"tet"`` L/90 at most
         0.55 of the width (two elements across it) unless the thickness is larger, within
@@ -406,9 +406,13 @@ class CMSSettings:
     def resolved_mesh_size(self, params: LinkParams) -> float:
         """``mesh_size``, or when None the default for ``params`` [m].
 
-        ``"hex"``: L/90 (to 4 significant digits), elements along the link in proportion to
-        its length, so that the modes' relative accuracy does not depend on L; the grid
-        resolves the section and the root itself (:func:`flm_exu._hexmesh.grid`).
+        ``"hex"``: max(L/90, s/4) with s the larger side of the section: L/90 (to 4
+        significant digits), elements along the link in proportion to its length, so that
+        the modes' relative accuracy does not depend on L, but no shorter than the elements
+        across the section (a stubby link: 0.3 m of 5 × 5 cm, 4k nodes in 4 s, f1 … f4 within
+        0.07 % of a grid 3× finer along the link; L/90 gave 15k nodes and 24 s; 0.1 m of the
+        paper's section 0.005 … 0.16 %); the grid resolves the section and the root itself
+        (:func:`flm_exu._hexmesh.grid`).
 
         ``"tet"``: h = min(L/90, max(0.55 w, t)), bounded to [s/4, s] with w, t the meshed
         section's width and thickness and s the larger of them:
@@ -428,10 +432,12 @@ class CMSSettings:
         if self.mesh_size is not None:
             return self.mesh_size
         along = float(f"{params.length / MESH_ELEMENTS_PER_LENGTH:.4g}")
-        if self.mesh == "hex":
-            return along
         width, thickness = section(params)
         largest = max(width, thickness)
+        if self.mesh == "hex":
+            # elements along the link no shorter than those across it (a stubby link: 0.3 m
+            # of 5 × 5 cm, L/90 made 15k nodes and 24 s for what s/4 gives in 2 s)
+            return max(along, 0.25 * largest)
         h = min(along, max(MESH_WIDTH_FRACTION * width, thickness))
         return min(max(h, 0.25 * largest), largest)
 

@@ -841,6 +841,8 @@ def test_default_mesh_scales_with_the_link(table1):
     short = table1.replace(length=0.1)
     for p in (table1, krb, long, short):
         assert cms._estimated_nodes(p, CMSSettings()) < 6000
+    # no shorter along the link than across it: a quarter of the larger side for short links
+    assert CMSSettings().resolved_mesh_size(short) == pytest.approx(0.25 * max(short.section_rectangle))
     tet = CMSSettings(mesh="tet")
     assert tet.resolved_mesh_size(krb) == pytest.approx(t, rel=1e-12)   # the section
     width = long.section_rectangle[0]
