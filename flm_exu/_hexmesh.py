@@ -4,16 +4,17 @@ The link is a box (0 ≤ x ≤ L, |y| ≤ t/2, |z| ≤ w/2). A structured grid o
 (27-node quadratic, or 8-node trilinear) meshes it exactly, and every element of one length
 has the same element matrices: they are computed once per distinct element length (Gauss–
 Legendre, exact for the polynomial integrands of a brick) and scattered into the global
-matrices. The paper's link (2.8k nodes) is assembled in about 0.05 s, where Netgen's mesh
-and NGsolve's assembly took 0.8 s; numpy and scipy only.
+matrices. The paper's link (2.8k nodes) is assembled in about 0.1 s, where Netgen's mesh
+and its import took about 0.9 s; numpy and scipy only.
 
 Grid (:func:`grid`):
 
 - along the link, elements of at most ``mesh_size``, and towards the clamped root a few
   layers that halve in length down to a quarter of the section's smaller side: the rigid root
   face stops the section's Poisson contraction, and the strain's boundary layer there sets
-  the mesh error of a uniform grid (paper link, 90 elements: clamped f1 … f4 +0.08 / +0.09 /
-  +0.10 / +0.11 % against a 4× finer grid; with the 4 root layers +0.015 … +0.05 %);
+  the mesh error of a uniform grid (paper link, 90 elements: clamped f1 … f4 +0.08 / +0.08 /
+  +0.09 / +0.11 % against a 4× finer grid; with the 4 root layers +0.011 / +0.018 / +0.029 /
+  +0.045 %);
 - across the section, elements of at most max(``mesh_size``, s/4) (s the section's larger
   side), and at least two across that side: with one, the Poisson clamp is not resolved.
 
