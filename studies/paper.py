@@ -72,6 +72,16 @@ def _warm_up() -> None:
         fig.savefig(io.BytesIO(), format=fmt, dpi=50)
 
 
+def _drawing_cost(fig) -> float:
+    """Rough time to draw ``fig`` to PNG and PDF [s], for splitting the drawing between two
+    processes: 0.1 s a figure and a panel, 0.15 s more a log-scaled panel (its ticks are
+    mathtext). Measured on the paper report (one process, warm): 0.16-0.46 s for 1-3 linear
+    panels, 1.1 s for the 4 log-log panels of the convergence figure, which panel counts
+    alone put with half the rest (2.3 against 1.9 s; by this estimate 2.0 against 2.2 s)."""
+    logs = sum(ax.get_xscale() == "log" or ax.get_yscale() == "log" for ax in fig.axes)
+    return 0.1 + 0.1 * len(fig.axes) + 0.15 * logs
+
+
 def _draw_all(jobs: list) -> None:
     """Draw and write the queued figures. With 2 cores or more (Linux), a forked copy of this
     process draws about half of them (by panels) meanwhile; if it fails, they are drawn here.
@@ -91,11 +101,11 @@ def _draw_all(jobs: list) -> None:
         _draw(jobs)
         return
     _warm_up()                        # once, inherited by the child
-    mine, theirs, weight = [], [], [0, 0]
-    for job in sorted(jobs, key=lambda j: -len(j[0].axes)):   # greedy by number of panels
+    mine, theirs, weight = [], [], [0.0, 0.0]
+    for job in sorted(jobs, key=lambda j: -_drawing_cost(j[0])):   # dearest first, greedy
         side = 0 if weight[0] <= weight[1] else 1
         (mine, theirs)[side].append(job)
-        weight[side] += len(job[0].axes)
+        weight[side] += _drawing_cost(job[0])
     try:
         pid = os.fork()
     except OSError:
