@@ -786,8 +786,6 @@ def _hex_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
                             settings.poisson_ratio, params.density)
     fem = FEMinterface()
     fem.nodes = {"Position": box.positions}
-    fem.elements = [{"Name": "box", ("Hex27" if settings.element_order == 2 else "Hex8"):
-                     np.zeros((0, 27 if settings.element_order == 2 else 8), dtype=int)}]
     fem.massMatrix = box.mass
     fem.stiffnessMatrix = box.stiffness
     fem.surface = [{"Name": "meshSurface", "Trigs": box.triangles}]
@@ -795,9 +793,10 @@ def _hex_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
         fem.surface[0]["Trigs6"] = box.triangles6
     fem.metaData["source"] = "flm_exu._hexmesh"
     timings["import"] = time.perf_counter() - start
+    node_spacing = float(np.min(np.diff(grid.x_edges))) / settings.element_order
     return _Solid(fem=fem, mass=fem.massMatrix.copy(), root=box.root, tip=box.tip,
                   weights=box.tip_weights, positions=box.positions, mesh_size=mesh_size,
-                  slice_width=0.5 * float(np.min(np.diff(np.unique(box.positions[:, 0])))),
+                  slice_width=0.5 * node_spacing,
                   timings=timings)
 
 
@@ -1405,11 +1404,6 @@ def _estimated_nodes(params: LinkParams, settings: CMSSettings) -> float:
     10-node tetrahedra."""
     width, thickness = section(params)
     h = settings.resolved_mesh_size(params)
-    if settings.mesh == "tet" and importlib.util.find_spec("ngsolve") is None:
-        raise ValueError(
-            "CMSSettings.mesh = 'tet' (Netgen's tetrahedra) needs ngsolve, which is not "
-            "installed: pip install 'flm_exu[tet]' (or ngsolve); valid without it: "
-            "mesh = 'hex', the default")
     if settings.mesh == "hex":
         from . import _hexmesh
         return float(_hexmesh.grid(params.length, thickness, width, h)

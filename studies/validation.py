@@ -581,11 +581,17 @@ def _order_why(c, text):
             "tolerance floor, a wrong element or integrator) shows as ≥ 1; " + text)
 
 
-def _mesh_order(c):
-    """ANCF frequency error vs number of elements (expected h^4) and the CMS vs mesh size."""
+def _table1_frequencies(c):
+    """The Table I link, the number of frequencies the convergence fits use, and their exact
+    values (the beam's frequency equation) [Hz]."""
     p = LinkParams.from_preset("paper_table1")
     n = int(c["frequency_modes"])
-    exact = solve_modes(BeamProblem.from_params(p), n).frequency_hz
+    return p, n, solve_modes(BeamProblem.from_params(p), n).frequency_hz
+
+
+def _mesh_order(c):
+    """ANCF frequency error vs number of elements (expected h^4) and the CMS vs mesh size."""
+    p, n, exact = _table1_frequencies(c)
     counts = [int(k) for k in c["ancf_mesh_elements"]]
     table, rows = [], []
     errs = np.array([natural_frequencies("ancf", p, n, {"n_elements": k}) / exact - 1
@@ -630,9 +636,7 @@ def _mesh_order(c):
 
 def _modes_order(c):
     """AMM with clamped (Ritz) modes on the free hub: frequency error vs number of modes."""
-    p = LinkParams.from_preset("paper_table1")
-    n = int(c["frequency_modes"])
-    exact = solve_modes(BeamProblem.from_params(p), n).frequency_hz
+    p, n, exact = _table1_frequencies(c)
     counts = [int(k) for k in c["amm_mode_counts"]]
     table, errs = [], []
     for k in counts:
