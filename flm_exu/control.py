@@ -389,23 +389,45 @@ class SecondOrderPlant:
         return A, B, np.array(rows), np.array(feed)[:, None]
 
 
-def _check_outputs(outputs) -> tuple:
+def _check_outputs(outputs, where: str = "linearize.outputs") -> tuple:
     if isinstance(outputs, str):
         outputs = (outputs,)
     try:
         outputs = tuple(outputs)
     except TypeError:
-        raise TypeError(f"linearize.outputs must be a sequence of output names "
+        raise TypeError(f"{where} must be a sequence of output names "
                         f"({', '.join(OUTPUTS)}), got {outputs!r}") from None
     if not outputs:
-        raise ValueError(f"linearize.outputs must name at least one of {', '.join(OUTPUTS)}")
+        raise ValueError(f"{where} must name at least one of {', '.join(OUTPUTS)}")
     for i, name in enumerate(outputs):
         if not isinstance(name, str) or name not in OUTPUTS:
-            raise ValueError(f"linearize.outputs[{i}] = {name!r} is not an output; valid: "
+            raise ValueError(f"{where}[{i}] = {name!r} is not an output; valid: "
                              f"{', '.join(OUTPUTS)}")
     if len(set(outputs)) != len(outputs):
-        raise ValueError(f"linearize.outputs has repeated names: {outputs!r}")
+        raise ValueError(f"{where} has repeated names: {outputs!r}")
     return outputs
+
+
+def _continuous_plant(owner: str, plant):
+    """``plant`` checked to be a continuous-time StateSpace with one input (the torque).
+
+    Both users of a plant treat its A as a generator (linear_response takes expm(A h),
+    lqg_controller discretises it): a discrete plant's A would be integrated as if it were
+    one, and the result be silently wrong.
+    """
+    import control as ct
+
+    if not isinstance(plant, ct.StateSpace):
+        raise TypeError(f"{owner}.plant must be a control.StateSpace (e.g. from "
+                        f"flm_exu.linearize), got {type(plant).__name__}")
+    if not plant.isctime():          # dt 0, or None (unspecified, as python-control takes it)
+        raise ValueError(f"{owner}.plant must be continuous-time (dt = 0, e.g. the plant "
+                         f"flm_exu.linearize returns), got a discrete one with dt = "
+                         f"{plant.dt!r} s; pass the continuous plant, not its c2d")
+    if plant.ninputs != 1:
+        raise ValueError(f"{owner}.plant must have one input (the motor torque [N m]), got "
+                         f"{plant.ninputs}: {list(plant.input_labels)}")
+    return plant
 
 
 def _amm_modes(params: LinkParams, settings, shapes: str):
@@ -583,6 +605,14 @@ class LinearController:
     setpoint : dict, optional
         Output name → set value (SI), subtracted from the measurement; 0 for names not given.
 
+    Attributes
+    ----------
+    outputs : tuple of str
+        The system's input labels: the outputs it reads, in order (a
+        :class:`~flm_exu.drives.Feedback` must hand over all of them).
+    system : control.StateSpace
+        The discrete (or static) system that runs.
+
     Notes
     -----
     The state starts at zero. :meth:`reset` sets it back; :meth:`flm_exu.drives.Feedback.evaluate`
@@ -676,8 +706,8 @@ def linear_response(plant, drive, t_end: float, output_step: float = 1e-3):
     Parameters
     ----------
     plant : control.StateSpace
-        From :func:`linearize`, continuous, input ``torque``; it must have every output the
-        Feedback reads.
+        From :func:`linearize`: continuous-time (dt 0; a discretised plant is refused), one
+        input (``torque``); it must have every output the Feedback reads.
     drive : TorqueDrive or Feedback
     t_end : float
         End time [s] > 0.
@@ -698,6 +728,7 @@ def linear_response(plant, drive, t_end: float, output_step: float = 1e-3):
 
     from .drives import TorqueDrive
 
+    _continuous_plant("linear_response", plant)
     t_end = _checks.real("linear_response", "t_end", t_end, low=0.0, low_open=True, high=1e100,
                          unit="s")
     output_step = _checks.real("linear_response", "output_step", output_step, low=0.0,
@@ -833,15 +864,18 @@ def lqg_controller(plant, measured, sample_time: float, weights: dict,
     Parameters
     ----------
     plant : control.StateSpace
-        From :func:`linearize`, with every output named in ``measured`` and ``weights``
-        (none of them with a feedthrough: not ``tip_acceleration``).
+        From :func:`linearize`: continuous-time (dt 0; it is discretised here), one input,
+        with every output named in ``measured`` and ``weights`` (none of them with a
+        feedthrough: not ``tip_acceleration``).
     measured : sequence of str
-        The outputs the controller reads (at least one that sees the rigid-body motion:
-        ``hub_angle`` or ``endpoint``).
+        The outputs the controller reads. With a free hub at least one must see the
+        rigid-body angle (``hub_angle`` or ``endpoint``): from rates, deflections and strains
+        alone the angle is unobservable and no predictor converges (ValueError).
     sample_time : float
         [s] > 0.
     weights : dict
-        Output name → weight wᵢ ≥ 0 [1/unit²] of the regulator's cost.
+        Output name → weight wᵢ ≥ 0 [1/unit²] of the regulator's cost; at least one > 0 (no
+        weight is K = 0, a controller that does nothing).
     torque_weight : float
         R [1/(N m)²] > 0.
     process_noise : float
@@ -860,10 +894,16 @@ def lqg_controller(plant, measured, sample_time: float, weights: dict,
     """
     import control as ct
 
+    from collections.abc import Mapping
+
     owner = "lqg_controller"
+    _continuous_plant(owner, plant)
     T = _checks.real(owner, "sample_time", sample_time, low=0.0, low_open=True, high=1e100,
                      unit="s")
-    measured = _check_outputs(measured)
+    measured = _check_outputs(measured, f"{owner}.measured")
+    if not isinstance(weights, Mapping):
+        raise TypeError(f"{owner}.weights must be a dict output name -> weight >= 0, got "
+                        f"{type(weights).__name__}")
     labels = list(plant.output_labels)
     D = np.asarray(plant.D, float)[:, 0]
     for name in list(measured) + list(weights):
@@ -881,12 +921,38 @@ def lqg_controller(plant, measured, sample_time: float, weights: dict,
         w = _checks.real(owner, f"weights[{name!r}]", w, low=0.0)
         row = C[labels.index(name)]
         Q += w * np.outer(row, row)
+    if not np.any(Q):
+        raise ValueError(f"{owner}.weights must put a weight > 0 on at least one output, got "
+                         f"{dict(weights)!r}: with no cost on the outputs the regulator is "
+                         f"K = 0, a controller that does nothing")
     noise = dict(measurement_noise or {})
     rows = np.array([C[labels.index(n)] for n in measured])
     V = np.diag([_checks.real(owner, f"measurement_noise[{n!r}]", noise.get(n, 1e-8),
                               low=0.0, low_open=True) for n in measured])
-    K, _, poles_r = ct.dlqr(Phi, Gam, Q, np.array([[R]]))
-    L, _, poles_e = ct.dlqe(Phi, Gam, rows, np.array([[W]]), V)
+    if _rigid_motion_unobserved(Phi, rows):
+        # the predictor's Riccati equation would fail with a bare LinAlgError
+        raise ValueError(f"{owner}.measured = {list(measured)}: the rigid-body (hub) angle "
+                         f"cannot be observed from these outputs (rates, deflections and "
+                         f"strains do not change when the whole link turns), so no predictor "
+                         f"converges; measure hub_angle or endpoint as well")
+    try:
+        K, _, poles_r = ct.dlqr(Phi, Gam, Q, np.array([[R]]))
+    except (np.linalg.LinAlgError, ValueError) as error:   # scipy raises either
+        raise ValueError(f"{owner}.weights = {dict(weights)!r}: the regulator's Riccati "
+                         f"equation has no solution ({error}): a mode of the plant that does "
+                         f"not decay (|z| = 1) has no cost in these weights (or the torque "
+                         f"cannot move it); weight an output that sees it (tip_deflection or "
+                         f"endpoint for the link's modes), or add damping") from error
+    try:
+        L, _, poles_e = ct.dlqe(Phi, Gam, rows, np.array([[W]]), V)
+    except (np.linalg.LinAlgError, ValueError) as error:   # scipy raises either
+        # what the check above does not catch: an undamped flexible mode none of the
+        # measured outputs sees (e.g. a strain gauge at a node of it, damping_ratio 0)
+        raise ValueError(f"{owner}.measured = {list(measured)}: the Kalman predictor's "
+                         f"Riccati equation has no solution ({error}): a mode of the plant "
+                         f"that does not decay (|z| = 1) is not seen by these outputs; measure "
+                         f"one that sees it (tip_deflection or endpoint for the link's modes), "
+                         f"or add damping") from error
     K, L = np.asarray(K), np.asarray(L)
     compensator = ct.ss(Phi - Gam @ K - L @ rows, L, -K, np.zeros((1, len(measured))), dt=T,
                         inputs=list(measured), outputs=["torque"], name="lqg")
@@ -894,3 +960,20 @@ def lqg_controller(plant, measured, sample_time: float, weights: dict,
     controller.gains = (K, L)
     controller.poles = (np.asarray(poles_r), np.asarray(poles_e))
     return controller
+
+
+def _rigid_motion_unobserved(Phi: np.ndarray, rows: np.ndarray) -> bool:
+    """Whether a motion the sampled plant keeps unchanged (Φ v = v: a free hub's rigid-body
+    angle) is invisible to the measured rows (C_m v = 0): the PBH test at z = 1.
+
+    The smallest singular value of [Φ − I; C_m] (rows scaled to unit norm, so units do not
+    matter) is then zero to round-off (~1e-16); for an observed rigid mode it is of order
+    T/(1 s) at small T (the angle moves by T θ̇ per sample): measured on Table I's AMM
+    9.5e-4 at T = 1 ms, 1.0e-5 at 10 µs (16 modes: 2.2e-4 at 1 ms). The threshold leaves
+    sample times down to ~1e-9 s.
+    """
+    n = Phi.shape[0]
+    norms = np.linalg.norm(rows, axis=1)
+    scaled = rows[norms > 0] / norms[norms > 0, None]
+    stacked = np.vstack([Phi - np.eye(n), scaled])
+    return bool(np.linalg.svd(stacked, compute_uv=False)[-1] <= 1e-12 * max(1.0, n))

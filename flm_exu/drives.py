@@ -324,7 +324,10 @@ class Feedback(TorqueDrive):
         overrides its call) in its compiled loop, with the same result and end state, at
         the cost of a plain torque; a Python controller costs a call per sample.
     outputs : tuple of str
-        The outputs the controller reads, each one of :data:`OUTPUTS`, no repeats.
+        The outputs the controller reads, each one of :data:`OUTPUTS`, no repeats. A
+        controller that declares the outputs it reads as an ``outputs`` attribute (a tuple
+        of names, as :class:`flm_exu.control.LinearController` does) must find all of them
+        here (ValueError otherwise); a plain callable declares nothing.
     sample_time : float
         Sampling period T [s], 0 < T < 1e100. A model may require it to be a whole number of
         its own time steps (:meth:`steps_per_sample`).
@@ -364,6 +367,15 @@ class Feedback(TorqueDrive):
         if len(set(outputs)) != len(outputs):
             raise ValueError(f"Feedback.outputs has repeated names: {outputs!r}")
         object.__setattr__(self, "outputs", outputs)
+        declared = getattr(self.controller, "outputs", None)
+        if isinstance(declared, (tuple, list)) and all(isinstance(n, str) for n in declared):
+            # a controller that names what it reads (a LinearController): an output not
+            # handed over would fail at the first sample, deep in a run, as a bare KeyError
+            unread = [name for name in declared if name not in outputs]
+            if unread:
+                raise ValueError(f"Feedback.outputs = {outputs!r} lacks {unread}, which the "
+                                 f"controller reads (its outputs: {tuple(declared)!r}); hand "
+                                 f"over every output it reads (controller.feedback() does)")
         object.__setattr__(self, "sample_time", _real("Feedback", "sample_time",
                                                       self.sample_time, low=0.0, unit="s"))
         designed = getattr(self.controller, "sample_time", None)

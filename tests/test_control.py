@@ -884,3 +884,128 @@ def test_lqg_controller_separates_and_settles(table1):
     with pytest.raises(ValueError, match="feedthrough"):
         lqg_controller(linearize("amm", table1, outputs=("hub_angle", "tip_acceleration")),
                        ("hub_angle", "tip_acceleration"), T, weights={"hub_angle": 1.0})
+
+
+# ------------------------------------------------------------ plants, measurements, weights
+def test_a_discrete_plant_is_refused_where_a_continuous_one_is_integrated(table1):
+    from flm_exu.control import linear_response, lqg_controller
+
+    # linear_response takes expm(A h) and lqg_controller discretises A: a c2d plant's A would
+    # be integrated once more (the tester's case: hub angle 9.3e-5 rad instead of 0.66)
+    G = linearize("amm", table1, outputs=("hub_angle", "hub_rate"))
+    Gd = ct.c2d(G, 1e-3)
+    with pytest.raises(ValueError, match=r"linear_response.plant must be continuous-time.*"
+                                         r"dt = 0.001"):
+        linear_response(Gd, BangBang(), 1.0)
+    with pytest.raises(ValueError, match=r"lqg_controller.plant must be continuous-time"):
+        lqg_controller(Gd, ["hub_angle"], 1e-3, {"hub_angle": 1.0})
+    with pytest.raises(TypeError, match=r"linear_response.plant must be a control.StateSpace"):
+        linear_response(ct.tf([1.0], [1.0, 0.0, 0.0]), BangBang(), 1.0)
+    two_inputs = ct.ss(G.A, np.hstack([G.B, G.B]), G.C, np.zeros((2, 2)),
+                       outputs=["hub_angle", "hub_rate"])
+    with pytest.raises(ValueError, match=r"linear_response.plant must have one input"):
+        linear_response(two_inputs, BangBang(), 1.0)
+    # the continuous plant: after the bang-bang (0.3 N m for 0.3 s each way, zero net
+    # impulse) the hub rests at the rigid body's G u t_a² / J, give or take the vibration
+    # left (measured ±0.6 % of it over the last 0.2 s)
+    t, y, _ = linear_response(G, BangBang(), 1.0)
+    rigid = table1.gear_ratio * 0.3 * 0.3**2 / table1.rigid_inertia
+    assert abs(y["hub_angle"][-1] - rigid) < 0.01 * rigid
+
+
+def _all_sensors(params):
+    return linearize("amm", params, outputs=("hub_angle", "hub_rate", "tip_deflection",
+                                             "endpoint", "root_strain"))
+
+
+@pytest.mark.parametrize("measured", [["hub_rate"], ["tip_deflection", "root_strain"],
+                                      ["hub_rate", "tip_deflection", "root_strain"]])
+def test_lqg_refuses_measurements_blind_to_the_rigid_angle(table1, measured):
+    from flm_exu.control import lqg_controller
+
+    # turning the whole link changes none of rate, deflection (hub frame) and strain: the
+    # rigid angle (a pole at z = 1) is undetectable and the Kalman predictor does not exist
+    # (python-control raised a bare LinAlgError "Failed to find a finite solution")
+    with pytest.raises(ValueError, match=r"lqg_controller.measured = .*rigid-body \(hub\) "
+                                         r"angle cannot be observed.*hub_angle or endpoint"):
+        lqg_controller(_all_sensors(table1), measured, 1e-3, {"hub_angle": 1.0})
+
+
+@pytest.mark.parametrize("measured", [["hub_angle"], ["endpoint"], ["hub_rate", "endpoint"]])
+@pytest.mark.parametrize("T", [1e-5, 1e-3, 1e-1])
+def test_lqg_accepts_measurements_that_see_the_rigid_angle(table1, measured, T):
+    from flm_exu.control import lqg_controller
+
+    # the check must not refuse a detectable pair, at any sample time: the predictor then
+    # converges (every error pole inside the unit circle)
+    law = lqg_controller(_all_sensors(table1), measured, T, {"endpoint": 1.0})
+    assert np.all(np.abs(law.poles[1]) < 1)
+
+
+def test_lqg_with_a_joint_spring_sees_the_rigid_angle_through_the_hub():
+    from flm_exu.control import lqg_controller
+
+    # rotor, spring and link turning together: hub_angle sees it, hub_rate does not
+    p = LinkParams.from_preset("paper_table1_full")
+    G = _all_sensors(p)
+    law = lqg_controller(G, ["hub_angle"], 1e-3, {"hub_angle": 1.0})
+    assert np.all(np.abs(law.poles[1]) < 1)
+    with pytest.raises(ValueError, match="cannot be observed"):
+        lqg_controller(G, ["hub_rate"], 1e-3, {"hub_angle": 1.0})
+
+
+@pytest.mark.parametrize("weights", [{}, {"hub_angle": 0.0}, {"hub_angle": 0, "endpoint": 0}])
+def test_lqg_refuses_weights_that_cost_nothing(table1, weights):
+    from flm_exu.control import lqg_controller
+
+    # no cost: dlqr returns K = 0, a controller that does nothing
+    with pytest.raises(ValueError, match=r"lqg_controller.weights must put a weight > 0"):
+        lqg_controller(_all_sensors(table1), ["hub_angle"], 1e-3, weights)
+    with pytest.raises(TypeError, match=r"lqg_controller.weights must be a dict"):
+        lqg_controller(_all_sensors(table1), ["hub_angle"], 1e-3, [("hub_angle", 1.0)])
+    with pytest.raises(ValueError, match=r"lqg_controller.measured\[0\] = 'hub_angel'"):
+        lqg_controller(_all_sensors(table1), ["hub_angel"], 1e-3, {"hub_angle": 1.0})
+
+
+def test_lqg_explains_an_undamped_mode_that_is_not_seen():
+    from flm_exu.control import lqg_controller
+
+    # a rigid hub beside an undamped 10 Hz oscillator that the torque drives but hub_angle
+    # does not see: (Φ, C_m) and (Φ, Q) are not detectable at |z| = 1, so neither Riccati
+    # equation has a solution; the messages name what to change
+    w = 2 * np.pi * 10.0
+    A = np.array([[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [0, 0, -w * w, 0.0]])
+    G = ct.ss(A, [[0], [1], [0], [1.0]], [[1, 0, 0, 0], [0, 0, 1, 0.0]], np.zeros((2, 1)),
+              inputs=["torque"], outputs=["hub_angle", "tip_deflection"])
+    with pytest.raises(ValueError, match=r"lqg_controller.weights = .*no cost"):
+        lqg_controller(G, ["hub_angle"], 1e-3, {"hub_angle": 1.0})
+    with pytest.raises(ValueError, match=r"lqg_controller.measured = \['hub_angle'\].*not seen"):
+        lqg_controller(G, ["hub_angle"], 1e-3, {"hub_angle": 1.0, "tip_deflection": 1.0})
+    law = lqg_controller(G, ["hub_angle", "tip_deflection"], 1e-3,
+                         {"hub_angle": 1.0, "tip_deflection": 1.0})
+    assert np.all(np.abs(np.concatenate(law.poles)) < 1)
+
+
+def test_feedback_hands_a_linear_controller_every_output_it_reads():
+    from flm_exu.control import LinearController
+
+    # the controller reads hub_angle, the Feedback would hand over hub_rate only: refused
+    # when built (it used to fail at the first sample with a bare KeyError 'hub_angle')
+    T = 2e-3
+    law = LinearController(ct.ss([], [], [], [[-1.6]], inputs=["hub_angle"]), T)
+    with pytest.raises(ValueError, match=r"Feedback.outputs = \('hub_rate',\) lacks "
+                                         r"\['hub_angle'\].*\('hub_angle',\)"):
+        Feedback(law, outputs=("hub_rate",), sample_time=T)
+    # more than it reads is fine (it takes its own); so are plain callables, which declare
+    # nothing, and an ``outputs`` attribute that is not a list of names
+    d = Feedback(law, outputs=("hub_rate", "hub_angle"), sample_time=T)
+    assert d.evaluate(0.0, {"hub_angle": 0.5, "hub_rate": 3.0}) == pytest.approx(-0.8)
+    Feedback(lambda t, y: 0.0, outputs=("hub_rate",), sample_time=T)
+
+    class Odd:
+        outputs = 3
+
+        def __call__(self, t, y):
+            return 0.0
+
+    Feedback(Odd(), outputs=("hub_rate",), sample_time=T)
