@@ -876,8 +876,60 @@ def add_user_sensor(mbs, function: Callable) -> int:
                                             sensorUserFunction=uf))
 
 
+def phase_error(f1: float, damping_ratio: float, dt: float, t_end: float) -> float:
+    """Upper estimate of the phase error [rad] a fixed step ``dt`` leaves in the first
+    flexible mode (``f1`` [Hz], ``damping_ratio`` ζ) over a run of ``t_end`` [s].
+
+    The trapezoidal rule (generalized-α with ρ∞ = 1) lengthens a period by (ω dt)²/12; the
+    phase lag ω t (ω dt)²/12 grows while the mode rings, e^{−ζωt}: the product t e^{−ζωt}
+    peaks at 1/(e ζ ω). So ε = ω τ (ω dt)²/12 with τ = t_end, or 1/(e ζ ω) if that is
+    shorter: the error of the tip in units of the mode's amplitude (an upper estimate: the
+    amplitude is at most the tip's peak; ρ∞ < 1 adds to the period error). Measured, CMS
+    against dt/20, tip error in % of the peak and ε: paper link 0.4 % (ε 0.005), undamped
+    2.3 % (0.012); 0.5 m link 0.9 % (0.03), undamped 2.7 % (0.17); a 19 mm thick section
+    (f1 = 79 Hz) 14 % (0.19), undamped 111 % (2.5).
+    """
+    omega = 2.0 * math.pi * f1
+    decay = damping_ratio * omega
+    tau = t_end if decay * t_end <= 1.0 else 1.0 / (math.e * decay)
+    return omega * tau * (omega * dt) ** 2 / 12.0
+
+
+#: Southwell coefficient of a uniform cantilever's first mode bending in the plane of its
+#: rotation, ω² = ω₀² + (α₁ − 1) Ω², α₁ = 1.193 (zero hub radius; out of the plane it is α₁:
+#: the spin's tension stiffens both, the in-plane rotation also softens by Ω²)
+_SOUTHWELL = 1.193 - 1.0
+
+
+def phase_check(params: LinkParams, drive: Drive, dt: float, t_end: float,
+                output_step: float | None, bound: float | None, setting: str) -> tuple | None:
+    """The ``phase`` argument of :func:`check_time_step` for a run of ``params``, or None.
+
+    The first flexible frequency from the frequency equation: with the hub free for a torque
+    drive; with it held (lower) for a prescribed motion, raised by the spin at the motion's
+    peak rate Ω (Southwell, in the plane of rotation: ω² = ω₀² + 0.193 Ω²). None: no
+    ``bound``, or a first mode above the Nyquist frequency of an output sampled coarser than
+    the step (its phase is not in the samples, as for the AMM's step rule, and such a stiff
+    link's vibration is tiny: static deflection ∝ 1/f1²)."""
+    if bound is None:
+        return None
+    from .beam_modes import BeamProblem, solve_modes
+
+    root = "clamped" if drive.prescribed else "hub"
+    f1 = float(solve_modes(BeamProblem.from_params(params, root), 1).frequency_hz[0])
+    if drive.prescribed:
+        times = np.concatenate([np.linspace(0.0, t_end, 2001), drive.breakpoints(t_end)])
+        spin = float(np.max(np.abs(np.asarray(drive.rate(times), dtype=float)), initial=0.0))
+        f1 = math.sqrt(f1**2 + _SOUTHWELL * (spin / (2.0 * math.pi)) ** 2)
+    if output_step is not None and output_step > dt and f1 > 0.5 / output_step:
+        # (the step itself must resolve the mode: a dt beyond it is no sampling choice)
+        return None
+    return f1, float(params.damping_ratio), float(bound), setting
+
+
 def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
-                    f_max: float | None = None, steps_per_period: float = 20.0) -> int:
+                    f_max: float | None = None, steps_per_period: float = 20.0,
+                    phase: tuple | None = None) -> int:
     """Validate a fixed time step against the run and the drive; return the number of steps.
 
     Parameters
@@ -896,6 +948,9 @@ def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
         Highest frequency the run must resolve [Hz]: dt ≤ 1 / (steps_per_period f_max).
     steps_per_period : float
         Steps per period of ``f_max`` required.
+    phase : tuple, optional
+        (f1 [Hz], damping ratio ζ, bound [rad], name of the bound's setting): dt must keep
+        :func:`phase_error` of the first flexible mode within the bound.
 
     Raises
     ------
@@ -925,6 +980,20 @@ def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
         raise ValueError(f"{owner} = {dt:g} s is too large: it must resolve the first flexible "
                          f"mode ({f_max:.4g} Hz) with at least {steps_per_period:g} steps per "
                          f"period, i.e. dt <= {1.0 / (steps_per_period * f_max):.3g} s")
+    if phase is not None:
+        f1, zeta, bound, setting = phase
+        error = phase_error(f1, zeta, dt, t_end)
+        if error > bound:
+            limit = dt * math.sqrt(bound / error)
+            largest = t_end / math.ceil(t_end / limit - 1e-9)
+            raise ValueError(
+                f"{owner} = {dt:g} s is too coarse for this run: the step lengthens the "
+                f"period of the first flexible mode ({f1:.4g} Hz, damping ratio {zeta:g}) by "
+                f"(ω dt)²/12 = {(2 * math.pi * f1 * dt) ** 2 / 12:.2g}, a phase error of up "
+                f"to {error:.3g} rad over the run's {t_end:g} s, beyond {setting} = "
+                f"{bound:g} rad (the energy balance cannot see it); use dt <= {limit:.3g} s "
+                f"(e.g. {largest:.12g} s, which divides t_end), or {setting}=None to accept "
+                f"the phase error")
     return n
 
 
@@ -1352,6 +1421,17 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
         out["input_work"] = zero.copy()
         out.setdefault("hub_torque", zero.copy())
     return out
+
+
+def applied_torque_table(mbs, parts: DriveParts, n_rows: int, dt: float
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t_k [s], u_k [N m]): the motor torque the load held at every grid point of the first
+    ``n_rows`` (the trapezoidal rule integrated their piecewise-linear interpolant, a
+    Feedback's impulse correction included), or None for a run without a torque load."""
+    if parts.kind != "torque" or "load" not in parts.sensors:
+        return None
+    load = sensor_data(mbs, parts.sensors["load"], 0, n_rows)
+    return np.arange(len(load)) * dt, load / parts.params.gear_ratio
 
 
 def _held_rows(parts: DriveParts, n_rows: int) -> np.ndarray:

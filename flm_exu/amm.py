@@ -1986,32 +1986,42 @@ def _stiffening_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
     def estimate(t, tip, threshold):
         start = time.perf_counter()
         rate = np.asarray(hub_rate[:len(t)], dtype=float)
-        first_order = _first_order_stiffening(system, t, rate)
+        coarse = len(t) > 1 and (t[-1] - t[0]) / (len(t) - 1) > stiffening.COARSEST_OUTPUT
+        # (a few samples of the rate underestimate its integral and peak: no skip then)
+        first_order = math.inf if coarse else _first_order_stiffening(system, t, rate)
         if first_order <= _STIFFENING_SKIP * threshold:
             return stiffening.StiffeningEstimate(
                 math.nan, None, time.perf_counter() - start,
                 f"skipped: first-order estimate {first_order:.3g} <= {_STIFFENING_SKIP:g} x "
                 f"max_stiffening_error")
-        if settings.n_modes > stiffening.COMPANION_MODES and not drive.feedback:
-            # two cheap 4-mode runs instead of one with all the run's modes (and its step)
+        if (settings.n_modes > stiffening.COMPANION_MODES or coarse) and not drive.feedback:
+            # two cheap 4-mode runs instead of one with all the run's modes (and its step);
+            # on their own fine grid when the run's is too coarse to give a tip's peak
             return stiffening.estimate(system.params, drive, t_end, t, threshold=threshold)
         try:
             stiff = _companion_tip(system, settings, drive, t_end, grid, h)[:len(t)]
         except Exception as exc:    # noqa: BLE001  (an estimate must never break the run)
             return stiffening.StiffeningEstimate(
                 math.nan, None, time.perf_counter() - start,
-                f"the stiffened companion cannot run ({type(exc).__name__}: {exc})")
-        if len(stiff) < len(t) or not np.all(np.isfinite(stiff)):
-            return stiffening.StiffeningEstimate(math.nan, None, time.perf_counter() - start,
-                                                 "the stiffened companion diverged")
+                f"the stiffened companion cannot run ({type(exc).__name__}: {exc})", 0.0)
+        note, valid_until = "", None
+        finite = np.isfinite(stiff)
+        if len(stiff) < len(t) or not finite.all():
+            # compare the part before the companion diverged; nothing vouches beyond it
+            n_ok = len(stiff) if finite.all() else int(np.argmin(finite))
+            note = "the stiffened companion diverged"
+            valid_until = float(t[n_ok - 1]) if n_ok else 0.0
+            t, tip, stiff = t[:n_ok], tip[:n_ok], stiff[:n_ok]
         peak = float(np.max(np.abs(stiff), initial=0.0))
         wall = time.perf_counter() - start
         if peak == 0.0:
-            return stiffening.StiffeningEstimate(0.0, None, wall)
+            return stiffening.StiffeningEstimate(0.0 if note == "" else math.nan, None, wall,
+                                                 note, valid_until)
         gap = np.abs(np.asarray(tip, dtype=float) - stiff)
         above = np.flatnonzero(~(gap <= threshold * peak))
         first = float(t[above[0]]) if above.size else None
-        return stiffening.StiffeningEstimate(float(np.max(gap)) / peak, first, wall)
+        return stiffening.StiffeningEstimate(float(np.max(gap)) / peak, first, wall, note,
+                                             valid_until)
 
     return estimate
 

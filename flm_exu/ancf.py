@@ -79,7 +79,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -91,11 +91,12 @@ from exudyn.itemInterface import (Cable2D, CoordinateConstraint, Force, GenericJ
 
 from . import _checks as C
 from . import _exudyn as X
+from . import stiffening
 from .beam_modes import BeamProblem, kelvin_voigt_coefficient, solve_modes
 from .drives import Drive
 from .params import LinkParams
 from .results import EnergyRecord, SimulationResult
-from .validity import ValidityLimits, finalize
+from .validity import CompanionEstimate, ValidityLimits, finalize
 
 __all__ = ["ANCFSettings", "ANCFModel", "LinkParts", "add_link", "build_model", "run_model",
            "link_fields", "link_history", "link_shape", "link_sensors",
@@ -216,6 +217,28 @@ class ANCFSettings:
         Number of equally spaced stations, clamp and tip included, at which the result gives
         the link's ``deflection`` (:func:`flm_exu.results.default_stations`), 2 ≤ n ≤ 1e5;
         the cable's own Hermite interpolation between the nodes.
+    max_mesh_error : float or None
+        Largest estimated mesh error of the tip deflection, as a fraction of its peak,
+        0 < value ≤ 10; None switches the check off. After each run a companion with half as
+        many elements (2 for a 1-element mesh) runs the same case, and the tip's change d(t)
+        bounds the error: e_n ≤ d/3 when the error falls at least 4-fold per halving (Hermite
+        cubics: ∝ h⁴ in the asymptotic range). A run whose estimate d/3 (4d/3 against a finer
+        companion) exceeds the bound fails from that time on, with advice to raise
+        ``n_elements``: the energy balance cannot see a coarse mesh (a coarse cable is still a
+        consistent conservative system). Measured d/3 against the error e from 64 elements,
+        8 elements, in % of the tip peak: paper case 0.40 (e 0.07), undamped 7.7 (1.8), 0.2 kg
+        payload 0.32 (0.04), 1.5 m link 2.4 (0.35), ±3 N m bang-bang 3.7 (1.3), ±10 N m 21
+        (11), 8 m link 20 (15), a 0.8 mm thin strip 37 (47: before the asymptotic range the
+        error falls only 3.4-fold; the check still fails the run). Cost: the companion run,
+        about half the run's own (``stats["mesh_time"]``).
+    max_phase_error : float or None
+        Largest phase error [rad] the fixed step may leave in the first flexible mode over
+        the run, 0 < value ≤ 10 (:func:`flm_exu._exudyn.phase_error`: the trapezoidal rule
+        lengthens the period by (ω dt)²/12, and the lag grows while the mode rings); checked
+        before anything is solved, with the largest valid dt in the message. The energy
+        balance cannot see it (the trapezoidal rule conserves energy at any step). Default
+        0.1; None switches the check off (as ``max_step_fraction=None`` does; also for a mode above the output's Nyquist
+        frequency, whose phase the samples do not show).
     """
 
     n_elements: int = 8
@@ -231,6 +254,8 @@ class ANCFSettings:
     max_energy_residual: float | None = 0.01
     reduced_integration: bool = True
     n_stations: int = 21
+    max_mesh_error: float | None = 0.1
+    max_phase_error: float | None = 0.1
 
     def __post_init__(self) -> None:
         owner = "ANCFSettings"
@@ -253,6 +278,8 @@ class ANCFSettings:
         setv("max_energy_residual", C.real, optional=True, high=1.0, **positive)
         setv("reduced_integration", C.boolean)
         setv("n_stations", C.integer, low=2, high=100_000)
+        setv("max_mesh_error", C.real, optional=True, high=10.0, **positive)
+        setv("max_phase_error", C.real, optional=True, high=10.0, **positive)
 
     def validity_limits(self) -> ValidityLimits:
         """The validity range every run of this model is checked against (no deflection
@@ -263,8 +290,14 @@ class ANCFSettings:
             residual_advice=("reduce ANCFSettings.dt, use spectral_radius=1 or "
                              "integrator='trapezoidal' (generalized-alpha with rho < 1 "
                              "dissipates the high modes numerically), or raise n_elements"),
-            divergence_advice=("reduce ANCFSettings.dt, or use full Newton (newton='full'); "
-                               "a drive this strong may be beyond the link's strength"))
+            divergence_advice=("reduce ANCFSettings.dt, use full Newton (newton='full'), or "
+                               "raise n_elements (Newton may fail on a strongly bent link "
+                               "that the mesh resolves too coarsely); a drive this strong "
+                               "may be beyond the link's strength"),
+            max_mesh_error=self.max_mesh_error,
+            mesh_advice=("raise ANCFSettings.n_elements (e.g. to "
+                         f"{min(2 * self.n_elements, _MAX_ELEMENTS)}), or set "
+                         "max_mesh_error=None to accept this mesh"))
 
     def newton_tolerance(self, params: LinkParams, drive: Drive | None, t_end: float) -> float:
         """The absolute Newton tolerance used for a run of ``params`` under ``drive`` [N]."""
@@ -766,14 +799,70 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     f1 = _first_frequency(p) if settings.max_step_fraction is not None else None
     X.check_time_step("ANCFSettings.dt", dt, drive, t_end, f_max=f1,
                       steps_per_period=(1.0 / settings.max_step_fraction
-                                        if f1 is not None else 20.0))
+                                        if f1 is not None else 20.0),
+                      phase=X.phase_check(p, drive, dt, t_end, settings.output_step,
+                                          settings.max_phase_error if f1 is not None else None,
+                                          "ANCFSettings.max_phase_error"))
     if settings.output_step is not None and settings.output_step > t_end:
         raise ValueError(f"ANCFSettings.output_step = {settings.output_step:g} s exceeds "
                          f"t_end = {t_end:g} s")
     model = build_model(p, settings, drive)
     result = run_model(model, p, settings, drive, t_end)
     result.wall_time = time.perf_counter() - start
-    return finalize(result, settings.validity_limits())
+    limits = settings.validity_limits()
+    full = result.__dict__.pop("_full_tip", None)      # every step's tip, for the mesh check
+    if settings.max_mesh_error is not None and full is not None:
+        # under feedback the companion replays the torque this run applied
+        replay = (X.applied_torque_table(model.mbs, model.drive, len(full[0]), dt)
+                  if drive.feedback else None)
+        limits = replace(limits, mesh_estimate=_mesh_estimate(
+            p, settings, stiffening.replayed_drive(drive, *(replay or (None, None))), t_end,
+            *full))
+    result = finalize(result, limits)
+    result.wall_time = time.perf_counter() - start       # the checks included
+    return result
+
+
+def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_end: float,
+                   times: np.ndarray, tip: np.ndarray):
+    """The mesh check of a run, for ``finalize``: a callable (t, tip, threshold) ->
+    :class:`flm_exu.validity.CompanionEstimate` comparing the run's tip at every step
+    (``times``, ``tip``) with a companion of half as many elements (see
+    ``ANCFSettings.max_mesh_error``)."""
+    n = settings.n_elements
+    other = n // 2 if n >= 2 else 2
+    # e_n <= d/3 for an error that falls >= 4-fold per halving; against a finer companion
+    # e_n <= d + e_2n <= d + e_n/4, i.e. e_n <= 4d/3
+    factor = 1.0 / 3.0 if other < n else 4.0 / 3.0
+
+    def estimate(t, _tip, threshold):
+        start = time.perf_counter()
+        # the tip history only: no checks of its own (a residual the run shares, e.g. of the
+        # step, is the run's own finding, not the mesh's); a solver failure still ends it
+        companion = replace(settings, n_elements=other, max_mesh_error=None, output_step=None,
+                            max_energy_residual=None, max_phase_error=None)
+        label = f"the {other}-element companion"
+        try:
+            coarse = simulate(params, drive, t_end, companion)
+        except Exception as exc:    # noqa: BLE001  (an estimate must never break the run)
+            return CompanionEstimate(math.nan, None, time.perf_counter() - start,
+                                     f"{label} cannot run ({type(exc).__name__}: {exc})", 0.0)
+        note = "" if coarse.success else f"{label} failed ({coarse.message[:160]})"
+        checked = int(np.searchsorted(times, float(t[-1]) + 1e-12, side="right"))
+        m = min(checked, len(coarse.t))
+        wall = time.perf_counter() - start
+        if m == 0:
+            return CompanionEstimate(math.nan, None, wall, note, 0.0)
+        valid_until = float(times[m - 1]) if note else None
+        peak = float(np.max(np.abs(tip[:checked]), initial=0.0))
+        if peak == 0.0:
+            return CompanionEstimate(0.0, None, wall, note, valid_until)
+        gap = factor * np.abs(tip[:m] - np.asarray(coarse.tip_deflection)[:m])
+        above = np.flatnonzero(~(gap <= threshold * peak))
+        first = float(times[above[0]]) if above.size else None
+        return CompanionEstimate(float(np.max(gap)) / peak, first, wall, note, valid_until)
+
+    return estimate
 
 
 def run_model(model: ANCFModel, params: LinkParams, settings: ANCFSettings, drive: Drive,
@@ -855,6 +944,7 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
                  dissipated_bearing=h["bearing_dissipated"], dissipated_structural=structural)
     energy = dict(kinetic=kinetic, strain=strain, joint=h["joint_energy"],
                   dissipated=dissipated, input_work=h["input_work"])
+    full_tip = (t, tip_deflection)
     pick = np.arange(rows)
     if settings.output_step is not None:
         k = max(1, int(round(settings.output_step / dt)))
@@ -873,11 +963,13 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
                  absolute_tolerance=absolute_tolerance,
                  modified_newton=settings.modified_newton(p))
     # non-finite values (a diverged state) are cut off by validity.finalize in simulate
-    return SimulationResult(model="ancf", tip_position=pos, energy=EnergyRecord(**energy),
-                            success=status.ok, message=status.message, params=p,
-                            settings=settings,
-                            drive=drive.to_dict(), stats=stats, extra=extra,
-                            stations=stations, deflection=shape, **sensors, **series)
+    result = SimulationResult(model="ancf", tip_position=pos, energy=EnergyRecord(**energy),
+                              success=status.ok, message=status.message, params=p,
+                              settings=settings,
+                              drive=drive.to_dict(), stats=stats, extra=extra,
+                              stations=stations, deflection=shape, **sensors, **series)
+    result._full_tip = full_tip      # every step's tip, for simulate's mesh check
+    return result
 
 
 def _station_weights(stations: np.ndarray, n: int, le: float) -> np.ndarray:

@@ -351,6 +351,14 @@ class CMSSettings:
         from the clamp to the tip (:func:`flm_exu.results.default_stations`); default 21.
         Does not change the basis (the station operator is derived from it,
         :func:`station_operator`).
+    max_phase_error : float or None
+        Largest phase error [rad] the fixed step may leave in the first flexible mode over
+        the run, 0 < value ≤ 10 (:func:`flm_exu._exudyn.phase_error`: the trapezoidal rule
+        lengthens the period by (ω dt)²/12, and the lag grows while the mode rings); checked
+        before anything is solved, with the largest valid dt in the message. The energy
+        balance cannot see it (the trapezoidal rule conserves energy at any step). Default
+        0.1; None switches the check off (also for a mode above the output's Nyquist
+        frequency, whose phase the samples do not show).
     """
 
     mesh: str = "hex"
@@ -371,6 +379,7 @@ class CMSSettings:
     cache_dir: str | None = None
     use_cache: bool = True
     n_stations: int = 21
+    max_phase_error: float | None = 0.1
 
     def __post_init__(self) -> None:
         owner = "CMSSettings"
@@ -397,6 +406,7 @@ class CMSSettings:
         setv("max_energy_residual", C.real, optional=True, high=1.0, **positive)
         setv("use_cache", C.boolean)
         setv("n_stations", C.integer, low=2, high=10_000)
+        setv("max_phase_error", C.real, optional=True, high=10.0, **positive)
         if self.cache_dir is not None and not isinstance(self.cache_dir, (str, os.PathLike)):
             raise SettingsTypeError(f"CMSSettings.cache_dir must be a path or None, got "
                                     f"{self.cache_dir!r} ({type(self.cache_dir).__name__})")
@@ -1988,17 +1998,24 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         Newton failure that follows) and which setting to change, and the finite, valid part
         of the run before it (:func:`flm_exu.validity.finalize`).
     """
-    from . import _exudyn as ex
+    from . import _exudyn as ex, stiffening
 
     settings = settings or CMSSettings()
     start = time.perf_counter()
-    ex.check_time_step("CMSSettings.dt", settings.dt, drive, t_end)
+    ex.check_time_step("CMSSettings.dt", settings.dt, drive, t_end,
+                       phase=ex.phase_check(params, drive, settings.dt, t_end, settings.output_step,
+                                            settings.max_phase_error,
+                                            "CMSSettings.max_phase_error"))
     model = build_model(params, settings, drive)
     status, rows = run_model(model, params, settings, drive, t_end)
     result = _collect(model, params, settings, drive, status, rows)
     result.wall_time = time.perf_counter() - start
+    # under feedback the stiffening companions replay the torque this run applied
+    replay = (ex.applied_torque_table(model.mbs, model.drive, rows, settings.dt)
+              if drive.feedback else None)
+    companion_drive = stiffening.replayed_drive(drive, *(replay or (None, None)))
     return finalize(result, _validity_limits(settings, model.basis, result.hub_rate, params,
-                                             drive, t_end))
+                                             companion_drive, t_end))
 
 
 def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: LinkParams,

@@ -61,41 +61,23 @@ import numpy as np
 
 from .drives import Drive
 from .params import LinkParams
+from .validity import CompanionEstimate
 
 __all__ = ["StiffeningEstimate", "estimate", "stiffening_error", "companion_settings",
-           "COMPANION_MODES"]
+           "replayed_drive", "COMPANION_MODES"]
 
 #: modes of the AMM companion: the stiffening acts mostly on the first mode, 4 resolve it
 #: (the stiffened 4-mode AMM is within 0.2 … 3 % of the converged ANCF, table above)
 COMPANION_MODES = 4
 #: the companion's output step is the checked history's, within these bounds [s]
 _OUTPUT_STEP_RANGE = (1e-4, 1e-3)
+#: a checked history sampled coarser than this [s] is not compared on its own samples (a few
+#: samples miss the tip's peak): the companions are compared on their own grid
+COARSEST_OUTPUT = _OUTPUT_STEP_RANGE[1]
 
 
-class StiffeningEstimate(NamedTuple):
-    """What :func:`estimate` found.
-
-    Attributes
-    ----------
-    relative_error : float
-        max|w_lin − w_stiff| / max|w_stiff| over the given times [-]; nan when unavailable.
-    first_time : float or None
-        First of the given times at which |w_lin − w_stiff| exceeds ``threshold`` ×
-        max|w_stiff| [s]; None if never (or unavailable).
-    wall_time : float
-        Cost of the companion runs [s].
-    note : str
-        Why the estimate is unavailable ("" when it is available).
-    """
-
-    relative_error: float
-    first_time: float | None
-    wall_time: float = 0.0
-    note: str = ""
-
-    @property
-    def available(self) -> bool:
-        return self.note == ""
+#: What :func:`estimate` found (see :class:`flm_exu.validity.CompanionEstimate`).
+StiffeningEstimate = CompanionEstimate
 
 
 def companion_settings(settings=None, *, geometric_stiffening: bool, output_step=None):
@@ -125,17 +107,37 @@ def _output_step(times: np.ndarray) -> float:
     return min(max(step, low), high) if math.isfinite(step) and step > 0 else high
 
 
-def _tip(params, drive, t_end, settings, times):
-    """Tip deflection of an AMM companion run on ``times`` [m], or a reason it failed."""
+def _tip(params, drive, t_end, settings):
+    """(t, tip deflection [m], note) of an AMM companion run: its valid part, and why it ends
+    early ("" if it reached ``t_end``); t is None if it could not run at all."""
     from . import amm
 
     try:
         result = amm.simulate(params, drive, t_end, settings)
     except Exception as exc:    # noqa: BLE001  (an estimate must never break the checked run)
-        return None, f"the AMM companion cannot run this case ({type(exc).__name__}: {exc})"
-    if not result.success or len(result.t) == 0 or result.t[-1] < times[-1] - 1e-9:
-        return None, f"the AMM companion failed ({result.message[:120]})"
-    return np.interp(times, result.t, result.tip_deflection), ""
+        return None, None, (f"the AMM companion cannot run this case ({type(exc).__name__}: "
+                            f"{exc})")
+    t, tip = np.asarray(result.t, dtype=float), np.asarray(result.tip_deflection, dtype=float)
+    if not result.success or len(t) == 0 or t[-1] < t_end - 1e-9:
+        return t, tip, f"the AMM companion failed ({result.message[:160]})"
+    return t, tip, ""
+
+
+def replayed_drive(drive: Drive, times, torques) -> Drive:
+    """The drive a companion runs for a checked run under ``drive``: the drive itself, or for
+    a :class:`~flm_exu.drives.Feedback` the motor torque the checked run applied, as a
+    :class:`~flm_exu.drives.TabulatedTorque` of its values ``torques`` [N m] at ``times`` [s]
+    (a companion must not call the user's controller again: a stateful controller would see
+    a second closed loop). The Exudyn models give their per-step load: its piecewise-linear
+    interpolant is exactly what their trapezoidal rule integrated."""
+    if not getattr(drive, "feedback", False) or times is None:
+        return drive
+    from .drives import TabulatedTorque
+
+    times, torques = np.asarray(times, dtype=float), np.asarray(torques, dtype=float)
+    if len(times) < 2:
+        return drive
+    return TabulatedTorque(times=tuple(times), torques=tuple(torques))
 
 
 def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_times,
@@ -167,8 +169,14 @@ def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_time
     Returns
     -------
     StiffeningEstimate
-        ``relative_error`` nan and a ``note`` if a companion cannot run the case (a drive the
-        AMM does not take, a failed companion run).
+        Without ``tip_deflection`` the two companions are compared on their own output grid
+        (``_OUTPUT_STEP_RANGE``, whatever the checked run's sampling: a history of a few
+        samples would give a peak, and so a relative error, of those samples only), the
+        peak is the stiffened companion's over that grid, and ``first_time`` is a time of
+        that grid. ``valid_until`` is set (and ``note`` says why) when a companion failed
+        or diverged: the estimate covers the part before; 0 if one could not run at all.
+        Under a :class:`~flm_exu.drives.Feedback` drive ``relative_error`` is nan with a
+        ``note`` (give the applied torque with :func:`replayed_drive`).
     """
     start = time.perf_counter()
     times = np.asarray(tip_deflection_times, dtype=float)
@@ -176,30 +184,46 @@ def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_time
         return StiffeningEstimate(0.0, None, 0.0)
     if getattr(drive, "feedback", False):
         # a companion run would call the user's controller again (a stateful controller
-        # would see a second closed loop); the amm hook replays the held torques instead
+        # would see a second closed loop): the models replay the applied torque instead
         return StiffeningEstimate(math.nan, None, 0.0,
                                   "not estimated under a Feedback drive (the companion runs "
-                                  "would call the controller again)")
+                                  "would call the controller again; replay the applied "
+                                  "torque: stiffening.replayed_drive)")
     step = _output_step(times)
-    stiff, note = _tip(params, drive, t_end,
-                       companion_settings(settings, geometric_stiffening=True,
-                                          output_step=None if settings else step), times)
-    if tip_deflection is None and stiff is not None:
-        linear, note = _tip(params, drive, t_end,
-                            companion_settings(settings, geometric_stiffening=False,
-                                               output_step=None if settings else step), times)
+
+    def companion(stiffened: bool):
+        return _tip(params, drive, t_end,
+                    companion_settings(settings, geometric_stiffening=stiffened,
+                                       output_step=None if settings else step))
+
+    grid, stiff, note = companion(True)
+    if grid is None:
+        return StiffeningEstimate(math.nan, None, time.perf_counter() - start, note, 0.0)
+    peak_grid, peak_values = grid, stiff
+    if tip_deflection is None:
+        linear_grid, linear, linear_note = companion(False)
+        if linear_grid is None:
+            return StiffeningEstimate(math.nan, None, time.perf_counter() - start,
+                                      linear_note, 0.0)
+        note = note or linear_note
+        n = min(len(grid), len(linear_grid))     # one output grid, each cut where it failed
+        grid, stiff, linear = grid[:n], stiff[:n], linear[:n]
     else:
-        linear = None if tip_deflection is None else np.asarray(tip_deflection, dtype=float)
+        linear = np.asarray(tip_deflection, dtype=float)
+        inside = times <= grid[-1] + 1e-12 if len(grid) else np.zeros(len(times), bool)
+        linear, stiff = linear[inside], np.interp(times[inside], grid, stiff)
+        grid = times[inside]
     wall = time.perf_counter() - start
-    if stiff is None or linear is None:
-        return StiffeningEstimate(math.nan, None, wall, note or "no linear history")
-    peak = float(np.max(np.abs(stiff), initial=0.0))
+    valid_until = (float(grid[-1]) if len(grid) else 0.0) if note else None
+    if len(grid) == 0:
+        return StiffeningEstimate(math.nan, None, wall, note, 0.0)
+    peak = float(np.max(np.abs(peak_values[peak_grid <= grid[-1] + 1e-12]), initial=0.0))
     if peak == 0.0:
-        return StiffeningEstimate(0.0, None, wall)
+        return StiffeningEstimate(0.0, None, wall, note, valid_until)
     gap = np.abs(linear - stiff)
     above = np.flatnonzero(~(gap <= threshold * peak))
-    first = float(times[above[0]]) if above.size else None
-    return StiffeningEstimate(float(np.max(gap) / peak), first, wall)
+    first = float(grid[above[0]]) if above.size else None
+    return StiffeningEstimate(float(np.max(gap) / peak), first, wall, note, valid_until)
 
 
 def stiffening_error(params: LinkParams, drive: Drive, t_end: float, tip_deflection_times,

@@ -8,7 +8,10 @@ fixed order and keeps the samples *before* the first of these events:
    the linear-in-deformation models ``amm`` and ``cms``; ``None`` for the nonlinear ``ancf``);
 3. a tip-deflection error from the missing centrifugal stiffening beyond
    ``max_stiffening_error`` of the peak (the linear models without geometric stiffening; the
-   estimate is :mod:`flm_exu.stiffening`'s, given as ``ValidityLimits.stiffening_estimate``);
+   estimate is :mod:`flm_exu.stiffening`'s, given as ``ValidityLimits.stiffening_estimate``),
+   or the end of that estimate where a companion run failed (nothing vouches beyond it);
+   then the same for the mesh of the ``ancf`` model (``max_mesh_error``, the estimate given
+   as ``ValidityLimits.mesh_estimate``);
 4. an energy-balance residual beyond ``max_energy_residual`` of the run's peak input work
    (the discretisation no longer resolves the dynamics: the step or the mesh is too coarse).
 
@@ -25,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -33,7 +36,40 @@ from .results import EnergyRecord, SimulationResult
 
 _ADD = np.add.reduce      # (values, None): the sum of all elements, without np.sum's wrapper
 
-__all__ = ["ValidityLimits", "finalize", "finite_rows"]
+__all__ = ["CompanionEstimate", "ValidityLimits", "finalize", "finite_rows"]
+
+
+class CompanionEstimate(NamedTuple):
+    """What a companion check found (the centrifugal stiffening's, the mesh's).
+
+    Attributes
+    ----------
+    relative_error : float
+        Estimated max |error of the tip deflection| / its peak over the checked times (up to
+        ``valid_until``) [-]; nan when unavailable.
+    first_time : float or None
+        First time at which the estimated error exceeds ``threshold`` × the peak [s]; None if
+        never (or unavailable).
+    wall_time : float
+        Cost of the companion runs [s].
+    note : str
+        Why the estimate is unavailable or ends early ("" when it covers the whole run).
+    valid_until : float or None
+        The estimate holds up to this time only [s] (a companion run failed or diverged
+        there; 0: it could not run at all): the checked run cannot be vouched for beyond it,
+        and :func:`finalize` fails it from there on. None: the whole run (also for a
+        deliberate skip, whose ``note`` says why).
+    """
+
+    relative_error: float
+    first_time: float | None
+    wall_time: float = 0.0
+    note: str = ""
+    valid_until: float | None = None
+
+    @property
+    def available(self) -> bool:
+        return self.note == ""
 
 
 @dataclass(frozen=True)
@@ -62,9 +98,18 @@ class ValidityLimits:
         ``estimate(t, tip_deflection, threshold)`` returning ``(relative_error, first_time,
         ...)`` (a :class:`flm_exu.stiffening.StiffeningEstimate`; ``first_time`` None if the
         error never exceeds ``threshold`` of the peak, ``relative_error`` nan when no estimate
-        is available), called on the finite, in-range part; or such a tuple precomputed.
+        is available; its ``valid_until``, if set, is where a companion failed: the run fails
+        from there on, since nothing vouches for it), called on the finite, in-range part;
+        or such a tuple precomputed.
     stiffening_advice : str
         What to do when the stiffening error exceeds its bound.
+    max_mesh_error : float or None
+        Largest estimated tip-deflection error of the mesh (the discretisation in space), as
+        a fraction of the tip peak [-]; None (default) skips the check.
+    mesh_estimate : callable or tuple or None
+        As ``stiffening_estimate``, for the mesh (a :class:`CompanionEstimate`).
+    mesh_advice : str
+        What to do when the mesh error exceeds its bound.
     """
 
     max_deflection: float | None
@@ -76,6 +121,9 @@ class ValidityLimits:
     max_stiffening_error: float | None = None
     stiffening_estimate: Callable[..., Any] | tuple | None = None
     stiffening_advice: str = ""
+    max_mesh_error: float | None = None
+    mesh_estimate: Callable[..., Any] | tuple | None = None
+    mesh_advice: str = ""
 
 
 def _series(result: SimulationResult) -> list[np.ndarray]:
@@ -182,6 +230,12 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
         if k is not None:
             events.append((k, text))
             cut = k
+    if cut > 0 and limits.max_mesh_error is not None and limits.mesh_estimate is not None:
+        k, text, mesh_stats = _mesh(t[:cut], tip[:cut], limits)
+        stats.update(mesh_stats)
+        if k is not None:
+            events.append((k, text))
+            cut = k
     if cut > 0 and limits.max_energy_residual is not None:
         work = np.asarray(result.energy.input_work)[:cut]
         residual = np.asarray(result.energy.residual)[:cut]
@@ -213,29 +267,59 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
     return result
 
 
-def _stiffening(t: np.ndarray, tip: np.ndarray, limits: ValidityLimits
-                ) -> tuple[int | None, str, dict]:
-    """First sample beyond the stiffening bound (None if none), the message, and stats."""
-    found = limits.stiffening_estimate
-    bound = limits.max_stiffening_error
+def _companion_check(t: np.ndarray, tip: np.ndarray, found, bound: float, name: str,
+                     beyond: str, advice: str) -> tuple[int | None, str, dict]:
+    """First sample beyond a companion check's bound (None if none), the message, and stats
+    (``<name>_error``, ``<name>_note``, ``<name>_time``). ``found``: a
+    :class:`CompanionEstimate` or a callable (t, tip, bound) giving one; ``beyond``: the
+    message's middle, after "tip deflection off by up to X of its peak ..."."""
     if callable(found):
         found = found(t, tip, bound)
     error, first = float(found[0]), found[1]
     note = getattr(found, "note", "")
-    stats = {"stiffening_error": error if np.isfinite(error) else None}
+    valid_until = getattr(found, "valid_until", None)
+    stats = {f"{name}_error": error if np.isfinite(error) else None}
     if note:
-        stats["stiffening_note"] = note
+        stats[f"{name}_note"] = note
     if hasattr(found, "wall_time"):
-        stats["stiffening_time"] = float(found.wall_time)
-    if first is None or not np.isfinite(error) or first > t[-1]:
-        return None, "", stats
-    k = max(1, int(np.searchsorted(t, first - 1e-12)))
-    text = (f"tip deflection off by up to {error:.3g} of its peak from the missing centrifugal "
-            f"stiffening (estimate: the AMM with and without geometric stiffening), beyond "
-            f"{limits.owner}.max_stiffening_error = {bound:g} from t = {t[min(k, len(t) - 1)]:.6g}"
-            f" s on: the hub's spin stiffens the link and this linear model lacks that term; "
-            f"{limits.stiffening_advice}")
-    return k, text, stats
+        stats[f"{name}_time"] = float(found.wall_time)
+    if first is not None and np.isfinite(error) and first <= t[-1]:
+        k = max(1, int(np.searchsorted(t, first - 1e-12)))
+        text = (f"tip deflection off by up to {error:.3g} of its peak {beyond} = {bound:g} "
+                f"from t = {t[min(k, len(t) - 1)]:.6g} s on; {advice}")
+        return k, text, stats
+    if valid_until is not None and valid_until < t[-1] - 1e-12:
+        # a companion failed: nothing vouches for the run beyond where it ended (for the
+        # stiffening, the same regime, e.g. a heavy payload's centrifugal softening, makes
+        # the linear model wrong)
+        k = max(1, int(np.searchsorted(t, valid_until, side="right")))
+        what = name.replace("_", " ")
+        text = (f"the {what} error cannot be estimated beyond t = {valid_until:.6g} s "
+                f"({note}): nothing vouches for this run's tip there; {advice}")
+        return k, text, stats
+    return None, "", stats
+
+
+def _stiffening(t: np.ndarray, tip: np.ndarray, limits: ValidityLimits
+                ) -> tuple[int | None, str, dict]:
+    """The stiffening check (:func:`_companion_check`)."""
+    return _companion_check(
+        t, tip, limits.stiffening_estimate, limits.max_stiffening_error, "stiffening",
+        "from the missing centrifugal stiffening (estimate: the AMM with and without "
+        f"geometric stiffening), beyond {limits.owner}.max_stiffening_error",
+        "the hub's spin stiffens the link and this linear model lacks that term; "
+        + limits.stiffening_advice)
+
+
+def _mesh(t: np.ndarray, tip: np.ndarray, limits: ValidityLimits
+          ) -> tuple[int | None, str, dict]:
+    """The mesh check (:func:`_companion_check`)."""
+    return _companion_check(
+        t, tip, limits.mesh_estimate, limits.max_mesh_error, "mesh",
+        "from the mesh (estimate: its change against a companion mesh of half as many "
+        "elements, twice as many for one element), "
+        f"beyond {limits.owner}.max_mesh_error",
+        "the mesh does not resolve this run; " + limits.mesh_advice)
 
 
 def _truncate(result: SimulationResult, n: int) -> None:

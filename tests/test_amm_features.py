@@ -341,8 +341,9 @@ def test_a_subclassed_linear_controller_keeps_its_own_call(table1):
 
 def test_compiled_loop_keeps_the_python_loops_rules(table1):
     """The compiled loop is used only where it is the same law: a controller reading an
-    output its Feedback does not hand over fails as in the Python loop (KeyError naming
-    it), and a subclass's own reset() (a warm start) is honoured."""
+    output its Feedback does not hand over is refused when the Feedback is made (naming
+    it; a LinearController declares what it reads), and a subclass's own reset() (a warm
+    start) is honoured."""
     import control as ct
 
     from flm_exu import Feedback
@@ -350,9 +351,8 @@ def test_compiled_loop_keeps_the_python_loops_rules(table1):
 
     T = 1e-3
     pd = ct.ss([], [], [], [[-1.6, -0.35]], inputs=["hub_angle", "hub_rate"])
-    with pytest.raises(KeyError, match="hub_angle"):
-        simulate("amm", table1, Feedback(LinearController(pd, T), outputs=("hub_rate",),
-                                         sample_time=T), 0.1)
+    with pytest.raises(ValueError, match="lacks .'hub_angle'"):
+        Feedback(LinearController(pd, T), outputs=("hub_rate",), sample_time=T)
 
     class WarmStart(LinearController):
         def reset(self):

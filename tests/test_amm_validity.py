@@ -138,20 +138,28 @@ def test_heavy_payload_step_is_refined_to_match_adaptive(table1):
     a-priori step rule cannot see. The default RK4 ended at 0.03669 rad with a 10 % energy
     residual, against 0.04156 rad adaptive. The residual now makes the automatic step halve
     until it is below a tenth of max_energy_residual. Tolerance: Richardson's estimate of
-    RK4's error, (16/15)|theta(h) - theta(h/2)|, doubled, plus the adaptive run's own rtol."""
+    RK4's error, (16/15)|theta(h) - theta(h/2)|, doubled, plus the adaptive run's own rtol.
+
+    The integrator only: the model itself is wrong here (the payload's centrifugal softening,
+    which the unstiffened model keeps: 173 % off the converged ANCF), and its stiffening check
+    fails the run where the stiffened companion diverges (test_failed_companion_fails_the_run),
+    so the check is off (max_stiffening_error=None)."""
     p = table1.replace(payload_mass=100.0)
-    ada = simulate("amm", p, BangBang(), 1.0, AMMSettings(integrator="adaptive")).check()
-    rk4 = simulate("amm", p, BangBang(), 1.0).check()
+    off = dict(max_stiffening_error=None)
+    ada = simulate("amm", p, BangBang(), 1.0, AMMSettings(integrator="adaptive", **off)).check()
+    rk4 = simulate("amm", p, BangBang(), 1.0, AMMSettings(**off)).check()
     assert rk4.stats["refinements"] >= 1 and rk4.relative_energy_residual < 1e-3
-    half = simulate("amm", p, BangBang(), 1.0, AMMSettings(dt=rk4.stats["step"] / 2)).check()
+    half = simulate("amm", p, BangBang(), 1.0,
+                    AMMSettings(dt=rk4.stats["step"] / 2, **off)).check()
     estimate = 16 / 15 * abs(rk4.hub_angle[-1] - half.hub_angle[-1])
     assert abs(rk4.hub_angle[-1] - ada.hub_angle[-1]) < 2 * estimate + 1e-7 * ada.hub_angle[-1]
     assert abs(rk4.hub_angle[-1] / 0.04156 - 1) < 2e-4           # the issue's converged value
 
 
 def test_forced_large_step_fails_on_the_residual(table1):
+    # (the stiffening check off: it fails this run first, see the test above)
     r = simulate("amm", table1.replace(payload_mass=100.0), BangBang(), 1.0,
-                 AMMSettings(dt=1e-3))
+                 AMMSettings(dt=1e-3, max_stiffening_error=None))
     assert not r.success
     assert "AMMSettings.max_energy_residual" in r.message and "adaptive" in r.message
     assert _all_finite(r) and len(r.t) < 1001
