@@ -25,7 +25,8 @@ import numpy as np
 from .params import LinkParams
 
 __all__ = ["EnergyRecord", "SimulationResult", "SimulationError", "ResultFileError",
-           "load_result_and_metadata", "package_versions", "default_stations"]
+           "load_result_and_metadata", "package_versions", "default_stations",
+           "result_file_path"]
 
 FORMAT_VERSION = 1
 
@@ -274,14 +275,17 @@ class SimulationResult:
                 "versions": self.versions}
 
     def save(self, path: str | os.PathLike, *, annotations: dict | None = None) -> Path:
-        """Write to one ``.npz`` file (atomically: a half-written file is never left behind).
+        """Write to one ``.npz`` file (atomically: a half-written file is never left behind);
+        returns its path.
+
+        ``.npz`` is appended unless the name ends in it: ``"sv/case_m0.05"`` writes
+        ``sv/case_m0.05.npz`` (see :func:`result_file_path`); :meth:`load` of the same name
+        reads it back. A folder is refused (``IsADirectoryError``).
 
         ``annotations`` (JSON-serialisable) are stored beside the metadata, e.g. the study
         case a cached result belongs to; :func:`load_result_and_metadata` returns them.
         """
-        path = Path(path)
-        if path.suffix != ".npz":
-            path = path.with_suffix(".npz")
+        path = result_file_path(path)
         arrays = {name: np.asarray(getattr(self, name)) for name in self.SERIES}
         arrays["tip_position"] = np.asarray(self.tip_position)
         for name in EnergyRecord.FIELDS:
@@ -301,6 +305,9 @@ class SimulationResult:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SimulationResult":
         """Read a file written by :meth:`save`, checking its content.
+
+        ``path`` is what was given to :meth:`save`: ``load("run")`` reads ``run.npz``
+        (a file of the very name given is read only if there is no such ``.npz``).
 
         Raises
         ------
@@ -333,6 +340,31 @@ class SimulationResult:
         from .figures import plot_shapes
 
         return plot_shapes(self, times, path=path, **kwargs)
+
+
+def result_file_path(path: str | os.PathLike) -> Path:
+    """The file :meth:`SimulationResult.save` writes for ``path``: ``path`` with ``.npz``
+    appended unless its name already ends in ``.npz`` (``"case_m0.05"`` ->
+    ``case_m0.05.npz``, ``"run.v2"`` -> ``run.v2.npz``; everything after a dot is kept).
+
+    Raises
+    ------
+    IsADirectoryError
+        ``path`` (or the ``.npz`` name made from it) is an existing folder, ends in a path
+        separator, or is empty: a result is one file, give its name.
+    """
+    text = os.fspath(path)
+    if isinstance(text, bytes):
+        text = os.fsdecode(text)
+    given = Path(text)
+    if not text or text.endswith(("/", os.sep)) or given.is_dir():
+        raise IsADirectoryError(f"result path {text!r} is a folder; give a file name (e.g. "
+                                f"{str(given / 'result.npz')!r})")
+    target = given if given.name.endswith(".npz") else given.with_name(given.name + ".npz")
+    if target.is_dir():
+        raise IsADirectoryError(f"result path {text!r}: {str(target)!r} is a folder; give "
+                                "another file name")
+    return target
 
 
 def save_npz_atomic(path: str | os.PathLike, arrays: dict) -> None:
@@ -384,6 +416,11 @@ def load_result_and_metadata(path: str | os.PathLike) -> tuple["SimulationResult
     :class:`ResultFileError` naming the file.
     """
     path = Path(path)
+    if path.name and not path.name.endswith(".npz"):
+        # the name given to save(), which appends .npz: read what it wrote
+        written = path.with_name(path.name + ".npz")
+        if written.is_file():
+            path = written
 
     def fail(what: str) -> ResultFileError:
         return ResultFileError(f"{path}: {what}")
@@ -393,7 +430,8 @@ def load_result_and_metadata(path: str | os.PathLike) -> tuple["SimulationResult
             head = fh.read(8)
         size = path.stat().st_size
     except FileNotFoundError:
-        raise fail("no such file") from None
+        also = "" if not path.name or path.name.endswith(".npz") else f" (nor {path.name}.npz)"
+        raise fail(f"no such file{also}") from None
     except IsADirectoryError:
         raise fail("is a folder, not a result file") from None
     except OSError as exc:
@@ -408,7 +446,7 @@ def load_result_and_metadata(path: str | os.PathLike) -> tuple["SimulationResult
                    "written by SimulationResult.save")
     try:
         with np.load(path, allow_pickle=False) as data:
-            names = set(data.files)
+            names = list(data.files)       # in the order saved (extra's columns keep it)
             if "metadata" not in names:
                 raise fail("an .npz file but not a flm_exu result: it has no 'metadata' "
                            f"entry (it holds {_listing(names)})")

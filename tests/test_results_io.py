@@ -155,3 +155,63 @@ def test_saved_file_respects_umask(saved, tmp_path):
     finally:
         os.umask(old)
     assert not list(tmp_path.glob("*.tmp"))
+
+
+# ------------------------------------------------------------------ file names (issue 13)
+@pytest.mark.parametrize("name, written", [
+    ("case_m0.05", "case_m0.05.npz"),     # was case_m0.npz: "05" taken for a suffix
+    ("run.v2", "run.v2.npz"),             # was run.npz
+    ("run", "run.npz"),
+    ("run.npz", "run.npz"),
+])
+def test_save_appends_npz_and_load_finds_it(saved, tmp_path, name, written):
+    result, _, _ = saved
+    path = result.save(tmp_path / "sv" / name)
+    assert path == tmp_path / "sv" / written and path.is_file()
+    assert sorted(p.name for p in (tmp_path / "sv").iterdir()) == [written]
+    back = SimulationResult.load(tmp_path / "sv" / name)     # the name given to save
+    np.testing.assert_array_equal(back.hub_angle, result.hub_angle)
+
+
+def test_two_payload_names_do_not_overwrite_each_other(saved, tmp_path):
+    """The data loss: case_m0.05 and case_m0.2 both went to case_m0.npz."""
+    result, _, _ = saved
+    a = result.save(tmp_path / "case_m0.05")
+    b = result.save(tmp_path / "case_m0.2")
+    assert a != b and a.is_file() and b.is_file()
+
+
+def test_load_prefers_what_save_wrote(saved, tmp_path):
+    """``load("c")`` reads ``c.npz`` (what ``save("c")`` wrote) even beside a file ``c``."""
+    result, _, _ = saved
+    (tmp_path / "c").write_text("not a result")
+    result.save(tmp_path / "c")
+    assert SimulationResult.load(tmp_path / "c").success
+    message = _error(tmp_path / "nothing")
+    assert "no such file (nor nothing.npz)" in message
+
+
+def test_save_refuses_a_folder(saved, tmp_path):
+    result, _, _ = saved
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "taken.npz").mkdir()
+    for bad in (tmp_path / "folder", f"{tmp_path}/new/", tmp_path / "taken", ""):
+        with pytest.raises(IsADirectoryError, match="folder"):
+            result.save(bad)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder", "taken.npz"]
+    assert not list((tmp_path / "folder").iterdir())
+
+
+def test_dataframe_columns_keep_their_order_after_load(saved, tmp_path):
+    """The extra histories' columns come back in the order they were saved (they came from
+    a set: any order)."""
+    result, _, _ = saved
+    n = len(result.t)
+    names = ["zeta", "alpha", "mu", "beta", "omega", "kappa", "delta"]
+    extra = {name: np.full(n, float(i)) for i, name in enumerate(names)}
+    shuffled = SimulationResult(**{**{f.name: getattr(result, f.name)
+                                      for f in __import__("dataclasses").fields(result)},
+                                   "extra": {**result.extra, **extra}})
+    back = SimulationResult.load(shuffled.save(tmp_path / "order"))
+    assert list(back.extra) == list(shuffled.extra)
+    assert list(back.to_dataframe().columns) == list(shuffled.to_dataframe().columns)
