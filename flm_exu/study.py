@@ -75,8 +75,11 @@ class StudyInterrupted(KeyboardInterrupt):
 
 
 def default_cache_dir() -> Path:
-    """``$FLM_EXU_CACHE`` or ``~/.cache/flm_exu`` (outside git)."""
-    return Path(os.environ.get("FLM_EXU_CACHE", Path.home() / ".cache" / "flm_exu"))
+    """``$FLM_EXU_CACHE`` (``~`` expanded) if set and not empty, else ``~/.cache/flm_exu``
+    (outside git): the same rule as the CMS basis cache, :func:`flm_exu.cms.default_cache_dir`,
+    so that results and bases share one folder."""
+    env = os.environ.get("FLM_EXU_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "flm_exu"
 
 
 @dataclass(frozen=True)
@@ -347,8 +350,9 @@ def run_cases(cases: Iterable[Case], *, jobs: int | None = None, scheduler: str 
     scheduler : str, optional
         Address of a Dask distributed scheduler (``tcp://host:8786``) to run the cases on
         instead of local processes.
-    cache : ResultCache, optional
-        Where results are stored (default under :func:`default_cache_dir`).
+    cache : ResultCache, str or path-like, optional
+        Where results are stored: a cache, or a folder (``ResultCache(folder)``); default
+        ``default_cache_dir() / "results"``.
     fresh : bool
         Recompute every case, ignoring (and replacing) cached results.
     progress : bool
@@ -374,7 +378,13 @@ def run_cases(cases: Iterable[Case], *, jobs: int | None = None, scheduler: str 
     for name, value in (("connect_timeout", connect_timeout), ("worker_timeout", worker_timeout)):
         _checks.real("run_cases", name, value, low=0.0, low_open=True, unit="s")
     cases = list(cases)
-    cache = cache or ResultCache()
+    if cache is None:
+        cache = ResultCache()
+    elif isinstance(cache, (str, os.PathLike)):
+        cache = ResultCache(cache)           # a folder of results
+    elif not isinstance(cache, ResultCache):
+        raise TypeError(f"run_cases: cache must be a ResultCache, a folder path or None, got "
+                        f"{type(cache).__name__}")
     report = RunReport(cases=cases, results={})
     todo: dict[str, Case] = {}
     for case in cases:
@@ -517,14 +527,24 @@ def _worker_main(conn) -> None:
             conn.send((key, None, f"the result could not be sent back: {exc}"))
 
 
+def _parent_death_signal(signum: int = signal.SIGKILL) -> bool:
+    """Ask the kernel to send ``signum`` to this process when its parent dies, even inside
+    compiled code (Linux ``prctl(PR_SET_PDEATHSIG)``); False where that is not available.
+    The caller checks ``os.getppid()`` afterwards: a parent that died before the call is
+    not caught by it. Used by the runner's workers and by the paper report's forked
+    drawing process."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(1, int(signum), 0, 0, 0) == 0        # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return False
+
+
 def _die_with_parent() -> None:
     parent = multiprocessing.parent_process()
-    if sys.platform.startswith("linux"):
-        try:    # the kernel kills us when the parent dies, even inside compiled code
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGKILL, 0, 0, 0)        # 1 = PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
+    _parent_death_signal(signal.SIGKILL)
     if parent is None:
         return
     if os.getppid() != parent.pid:     # the parent died before we got here
@@ -1032,6 +1052,38 @@ class Study:
     name: str
     definition: dict
     script_path: Path
+    _script: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def script(self):
+        """The report script as a module (loaded once)."""
+        if self._script is None:
+            spec = importlib.util.spec_from_file_location(f"flm_exu_study_{self.name}",
+                                                          self.script_path)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            self._script = module
+        return self._script
+
+    def report_models(self) -> tuple[str, ...]:
+        """The models the report cannot do without (the script's ``REPORT_MODELS``, empty if
+        it draws whatever models were run): a run restricted to other models is refused
+        before any case runs."""
+        return tuple(getattr(self.script(), "REPORT_MODELS", ()))
+
+    def check_models(self, models: Iterable[str] | None) -> None:
+        """Raise :class:`StudyError` if ``models`` (None: all) lacks a model the report
+        needs; the message names them."""
+        if models is None:
+            return
+        models = list(models)
+        missing = [m for m in self.report_models() if m not in models]
+        if missing:
+            needed = self.report_models()
+            raise StudyError(
+                f"the {self.name} study's report needs the model{'s' if len(needed) > 1 else ''}"
+                f" {', '.join(needed)}; models {', '.join(models) or '(none)'} lack "
+                f"{', '.join(missing)}: add {'them' if len(missing) > 1 else 'it'}, or run all "
+                "models")
 
     def cases(self, coarse: bool = False, models: Iterable[str] | None = None) -> list[Case]:
         """Expand the definition's groups into cases.
@@ -1039,10 +1091,13 @@ class Study:
         ``coarse`` applies the definition's ``[coarse]`` table (cheaper settings and shorter
         sweeps) for CI. A ``[checks]`` table (per model, like ``[settings]``) holds validity
         settings merged into every case of that model, apart from the numerical settings
-        a report may reuse (e.g. for natural frequencies). ``models`` restricts ``models = "all"`` to these registry names.
+        a report may reuse (e.g. for natural frequencies). ``models`` restricts the cases to
+        these registry names (each once; see :meth:`report_models` for those the report
+        needs).
         """
         d = self.definition
-        all_models = list(models) if models is not None else list(MODELS)
+        # each model once, in the order given ("amm,amm" is amm)
+        all_models = list(dict.fromkeys(models)) if models is not None else list(MODELS)
         coarse_table = d.get("coarse", {}) if coarse else {}
         out = []
         for group in d.get("groups", []):
@@ -1077,12 +1132,12 @@ class Study:
         return out
 
     def report(self, run: RunReport, out_dir: Path, coarse: bool = False) -> list[Path]:
-        """Run the study's script: figures, CSV and REPORT.md into ``out_dir``."""
-        spec = importlib.util.spec_from_file_location(f"flm_exu_study_{self.name}",
-                                                      self.script_path)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        return module.report(self, run, Path(out_dir), coarse=coarse)
+        """Run the study's script: figures, CSV and REPORT.md into ``out_dir``.
+
+        Raises :class:`StudyError` (before drawing anything) if the run lacks a model the
+        report needs (:meth:`report_models`)."""
+        self.check_models(dict.fromkeys(case.model for case in run.cases))
+        return self.script().report(self, run, Path(out_dir), coarse=coarse)
 
 
 def load_study(name: str) -> Study:

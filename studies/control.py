@@ -23,6 +23,9 @@ from flm_exu.figures import fixed_layout, new_figure, save_figure, style
 from flm_exu.study import markdown_table
 
 SHAPERS = {"bang_bang": "bang-bang", "zv": "ZV-shaped", "zvd": "ZVD-shaped"}
+#: models the report needs among the run's (``flm-study run control --models`` must include
+#: them, checked before any case runs): the inputs are compared on the nonlinear ANCF runs
+REPORT_MODELS = ("ancf",)
 
 
 def _settings(study, model: str, coarse: bool) -> dict:

@@ -30,6 +30,10 @@ from flm_exu.figures import fixed_layout, new_figure, save_figure, style
 from flm_exu.registry import get_model
 from flm_exu.study import markdown_table
 
+#: models the report needs among the run's (``flm-study run validation --models`` must include
+#: them, checked before any case runs): its tables index the ANCF spin-up runs and the AMM's
+#: series (a subset without either ended the report in a KeyError)
+REPORT_MODELS = ("amm", "ancf")
 DESIGN = "DESIGN.md Reference values"
 FREQ_EQ = "frequency equation (flm_exu.beam_modes.solve_modes)"
 FE_SRC = "independent Euler-Bernoulli Hermite FE (studies/validation.py)"

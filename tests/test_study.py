@@ -5,6 +5,7 @@ import logging
 import os
 import shutil
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -422,3 +423,62 @@ def test_a_killed_preparing_worker_leaves_its_bases_to_the_runner(tmp_path, monk
     assert killed and run.workers_started == 1
     assert not run.failures and len(run.computed) == 2, run.summary()
     assert run.prepared_in_workers == 0
+
+
+# ------------------------------------------------------------------ issue 13 (tester)
+@pytest.mark.parametrize("value, expected", [
+    ("", lambda home: home / ".cache" / "flm_exu"),       # empty is unset (was ./results)
+    ("~/x", lambda home: home / "x"),                     # ~ expanded (was a folder "~")
+    ("~", lambda home: home),
+    ("/abs/cache", lambda home: Path("/abs/cache")),
+    (None, lambda home: home / ".cache" / "flm_exu"),
+])
+def test_default_cache_dir_reads_the_variable_as_the_cms_cache_does(value, expected,
+                                                                    monkeypatch):
+    from flm_exu import cms
+
+    if value is None:
+        monkeypatch.delenv("FLM_EXU_CACHE", raising=False)
+    else:
+        monkeypatch.setenv("FLM_EXU_CACHE", value)
+    home = Path.home()
+    assert study_mod.default_cache_dir() == expected(home)
+    assert study_mod.default_cache_dir() == cms.default_cache_dir()   # one cache, one rule
+    assert ResultCache().folder == expected(home) / "results"
+
+
+def test_run_cases_takes_a_cache_folder(cases, tmp_path):
+    """``cache="/path"`` raised AttributeError ('str' object has no attribute 'lookup')."""
+    first = run_cases(cases[:1], jobs=1, cache=str(tmp_path / "c"), progress=False)
+    assert len(first.computed) == 1 and len(list((tmp_path / "c").glob("*.npz"))) == 1
+    again = run_cases(cases[:1], jobs=1, cache=tmp_path / "c", progress=False)
+    assert len(again.cached) == 1
+    with pytest.raises(TypeError, match="cache must be a ResultCache"):
+        run_cases(cases, jobs=1, cache=42, progress=False)
+
+
+def test_repeated_models_give_each_case_once():
+    paper = load_study("paper")
+    assert paper.cases(coarse=True, models=["amm", "amm"]) == paper.cases(coarse=True,
+                                                                         models=["amm"])
+
+
+@pytest.mark.parametrize("name, needed", [("control", ("ancf",)),
+                                          ("validation", ("amm", "ancf")), ("paper", ())])
+def test_report_models_are_checked_before_the_report_draws(name, needed, tmp_path):
+    """A run without a model the report needs: StudyError naming it, before anything is
+    written (was a KeyError half-way through the report)."""
+    s = load_study(name)
+    assert s.report_models() == needed
+    s.check_models(None)
+    s.check_models(list(MODELS))
+    if not needed:
+        return
+    other = [m for m in MODELS if m not in needed]
+    with pytest.raises(study_mod.StudyError, match=f"needs the models? {', '.join(needed)}"):
+        s.check_models(other)
+    p = LinkParams.from_preset("paper_table1")
+    run = study_mod.RunReport(cases=[Case(other[0], p, BangBang(), 0.1)], results={})
+    with pytest.raises(study_mod.StudyError, match="report needs"):
+        s.report(run, tmp_path / "rep")
+    assert not (tmp_path / "rep").exists()
