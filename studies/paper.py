@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import datetime
 import os
+import signal
 import sys
-import traceback
 from pathlib import Path
 
 from matplotlib.ticker import NullFormatter, ScalarFormatter
@@ -53,8 +53,11 @@ def _save(fig, out: Path, name: str, data: dict[str, np.ndarray] | pd.DataFrame,
 
 def _draw(jobs) -> None:
     for fig, out, name, csv in jobs:
+        # the CSV goes first and comes back last: a figure counts once all 3 are there, so
+        # one whose drawing was stopped half-way (Ctrl-C, SIGTERM) is drawn again next time
+        (out / f"{name}.csv").unlink(missing_ok=True)
         save_figure(fig, out / name)
-        (out / f"{name}.csv").write_text(csv)     # last: a figure counts once all 3 are there
+        (out / f"{name}.csv").write_text(csv)
 
 
 def _warm_up() -> None:
@@ -84,7 +87,9 @@ def _drawing_cost(fig) -> float:
 
 def _draw_all(jobs: list) -> None:
     """Draw and write the queued figures. With 2 cores or more (Linux), a forked copy of this
-    process draws about half of them (by panels) meanwhile; if it fails, they are drawn here.
+    process draws about half of them (by estimated cost) meanwhile. An error there is raised
+    here as one line (RuntimeError); if it dies without one (killed), its figures are drawn
+    here. It dies with this process, and an interrupt here (Ctrl-C, SIGTERM) stops it first.
 
     Drawing is Python (text layout, ticks) and holds the GIL, so threads would not help; a
     forked child needs no imports and no pickling. Measured on the paper report (11 figures,
@@ -106,26 +111,77 @@ def _draw_all(jobs: list) -> None:
         side = 0 if weight[0] <= weight[1] else 1
         (mine, theirs)[side].append(job)
         weight[side] += _drawing_cost(job[0])
+    parent = os.getpid()
+    reader, writer = os.pipe()        # the child's error, as one line
     try:
         pid = os.fork()
     except OSError:
+        os.close(reader)
+        os.close(writer)
         _draw(jobs)
         return
     if pid == 0:                      # the child: draw its share, never return into the caller
-        code = 1
-        try:
-            _draw(theirs)
-            code = 0
-        except BaseException:
-            traceback.print_exc()
-        finally:
-            os._exit(code)
+        os.close(reader)
+        _child_draws(theirs, writer, parent)
+    os.close(writer)
     try:
         _draw(mine)
-    finally:
         _, status = os.waitpid(pid, 0)
-    if status != 0:
+    except BaseException:             # Ctrl-C, SIGTERM (StudyInterrupted), an error here
+        _stop_child(pid)
+        os.close(reader)
+        raise
+    with os.fdopen(reader, "rb") as fh:
+        error = fh.read().decode("utf-8", "replace").strip()
+    if error:
+        names = ", ".join(name for _, _, name, _ in theirs)
+        raise RuntimeError(f"the paper report's drawing process failed on {names}: {error} "
+                           f"(FLM_EXU_REPORT_FORK=0 draws every figure in one process)")
+    if status != 0:                   # killed without a word (out of memory, by hand)
         _draw(theirs)
+
+
+def _child_draws(jobs, writer: int, parent: int) -> None:
+    """The forked child of :func:`_draw_all`: draw ``jobs``, then ``os._exit`` (0, or 1 with
+    the error as one line on the pipe ``writer``); it never returns into the caller.
+
+    It dies with the parent (PR_SET_PDEATHSIG, as the study runner's workers do), ignores
+    Ctrl-C (the terminal sends it to the whole process group: the parent decides and stops
+    it) and ends at once on SIGTERM (not through the parent's handler, which it inherited)."""
+    from flm_exu.study import _parent_death_signal
+
+    code = 1
+    try:
+        try:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        except ValueError:            # not the main thread: the parent's dispositions stay
+            pass
+        _parent_death_signal(signal.SIGKILL)
+        if os.getppid() != parent:    # the parent died before the line above
+            os._exit(1)
+        _draw(jobs)
+        code = 0
+    except BaseException as exc:      # one line for the parent; no traceback on stderr
+        try:
+            text = " ".join(str(exc).split()) or "(no message)"
+            os.write(writer, f"{type(exc).__name__}: {text}"[:2000].encode("utf-8", "replace"))
+        except BaseException:
+            pass
+    finally:
+        os._exit(code)
+
+
+def _stop_child(pid: int) -> None:
+    """Kill the drawing child and reap it (it may have ended already)."""
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except OSError:
+        pass
+    try:
+        os.waitpid(pid, 0)
+    except ChildProcessError:         # already reaped
+        pass
 
 
 def _frequency_table(study, coarse, models):
@@ -147,8 +203,12 @@ def _frequency_table(study, coarse, models):
 
 
 def _convergence(run, group, model, setting, finest_first=False):
-    """Max |hub angle| and |tip| differences against the finest run, per setting value."""
-    pairs = sorted(run.select(group=group, model=model), key=lambda cr: dict(cr[0].tags)[setting])
+    """Max |hub angle| and |tip| differences against the finest run, per setting value.
+
+    Only successful runs: a failed one holds its valid part only (listed under "Failed runs"),
+    whose histories cannot be compared sample by sample."""
+    pairs = sorted(((c, r) for c, r in run.select(group=group, model=model) if r.success),
+                   key=lambda cr: dict(cr[0].tags)[setting])
     if len(pairs) < 2:
         return None
     ref_case, ref = pairs[-1] if not finest_first else pairs[0]

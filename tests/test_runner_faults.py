@@ -287,3 +287,188 @@ def test_default_a_killed_worker_fails_only_its_case(driver):
     assert "SIGKILL" in out["failures"][0][1] and str(victim) in out["failures"][0][1]
     assert len(out["computed"]) == 6 and len(run.cached()) == 6
 
+
+
+# --------------------------------------------------------------------------------------------
+# The paper report's forked drawing process (studies/paper.py, _draw_all), issue 13 item 3:
+# it outlived a SIGTERM of the report and kept writing figures, printed a KeyboardInterrupt
+# traceback on Ctrl-C and a full traceback for an error of its own.
+# --------------------------------------------------------------------------------------------
+REPORT_DRIVER = '''
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import flm_exu.study
+from flm_exu.study import _sigterm_raises, load_study
+
+flm_exu.study.usable_cores = lambda: 2          # the fork, whatever this machine has
+paper = load_study("paper").script()
+HERE = os.getpid()
+
+
+class Figure:
+    """Stands in for a matplotlib figure: marks who draws it, then sleeps or fails."""
+
+    axes = []
+
+    def __init__(self, marks, sleep_here, sleep_child, fail):
+        self.marks, self.sleep_here, self.sleep_child, self.fail = (marks, sleep_here,
+                                                                    sleep_child, fail)
+
+    def savefig(self, target, **kwargs):
+        Path(self.marks, f"drawing_{os.getpid()}").touch()
+        if self.fail and os.getpid() != HERE:
+            raise RuntimeError("boom in savefig\\n  second line")
+        time.sleep(self.sleep_here if os.getpid() == HERE else self.sleep_child)
+        Path(target).write_bytes(b"figure")
+
+
+def main():
+    spec = json.loads(sys.argv[1])
+    out = Path(spec["out"])
+    # equal costs: the first figure is drawn here, the second in the child
+    jobs = [(Figure(spec["marks"], *f), out, f"fig{i}", "data\\n")
+            for i, f in enumerate(spec["figures"])]
+    try:
+        with _sigterm_raises():                 # as the CLI runs a study and its report
+            paper._draw_all(jobs)
+    except KeyboardInterrupt as exc:
+        sys.stderr.write(f"stopped {getattr(exc, 'signum', 2)}\\n")
+        sys.exit(128 + getattr(exc, "signum", 2))
+    except RuntimeError as exc:
+        sys.stderr.write(f"error: {exc}\\n")
+        sys.exit(3)
+
+
+if __name__ == "__main__":
+    main()
+'''
+
+
+class ReportDriver:
+    def __init__(self, folder: Path, figures, new_session=True):
+        self.folder = folder
+        (folder / "report_driver.py").write_text(textwrap.dedent(REPORT_DRIVER))
+        self.marks = folder / "marks"
+        self.marks.mkdir()
+        self.out = folder / "out"
+        self.out.mkdir()
+        spec = {"marks": str(self.marks), "out": str(self.out), "figures": figures}
+        env = {**os.environ, "FLM_EXU_REPORT_FORK": "1", "MPLBACKEND": "Agg"}
+        self.stderr = open(folder / "stderr.txt", "wb")
+        self.proc = subprocess.Popen([sys.executable, str(folder / "report_driver.py"),
+                                      json.dumps(spec)], cwd=folder, env=env,
+                                     stdout=subprocess.DEVNULL, stderr=self.stderr,
+                                     start_new_session=new_session)
+
+    def drawers(self) -> set:
+        return {int(p.name.split("_")[1]) for p in self.marks.glob("drawing_*")}
+
+    def child(self, timeout: float = 60.0) -> psutil.Process:
+        """The forked drawing process, once it draws."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            others = self.drawers() - {self.proc.pid}
+            if others and self.proc.pid in self.drawers():
+                return psutil.Process(others.pop())
+            if self.proc.poll() is not None:
+                pytest.fail(f"driver exited ({self.proc.returncode}):\n{self.errors()}")
+            time.sleep(0.05)
+        pytest.fail("the two processes did not both start drawing:\n" + self.errors())
+
+    def errors(self) -> str:
+        self.stderr.flush()
+        return (self.folder / "stderr.txt").read_text()
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        for pid in self.drawers() - {self.proc.pid}:     # a child left behind (a failure)
+            try:
+                child = psutil.Process(pid)
+                if "report_driver.py" in " ".join(child.cmdline()):
+                    child.kill()
+            except psutil.Error:
+                pass
+        self.stderr.close()
+
+
+@pytest.fixture
+def report_driver(tmp_path):
+    made = []
+
+    def start(*args, **kwargs):
+        made.append(ReportDriver(tmp_path, *args, **kwargs))
+        return made[-1]
+
+    yield start
+    for d in made:
+        d.close()
+
+
+pytestmark_linux = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                      reason="the report forks on Linux only")
+SLOW = [[60.0, 60.0, False], [60.0, 60.0, False]]
+
+
+@pytestmark_linux
+def test_report_child_dies_with_a_killed_parent(report_driver):
+    run = report_driver(SLOW)
+    child = run.child()
+    run.proc.kill()                             # kill -9: no clean-up code runs
+    run.proc.wait(timeout=10)
+    assert _all_gone([child], timeout=1.0) == []     # PR_SET_PDEATHSIG
+
+
+@pytestmark_linux
+def test_report_sigterm_stops_both_cleanly(report_driver):
+    run = report_driver(SLOW)
+    (run.out / "fig1.csv").write_text("data\n")      # as a previous report left it
+    child = run.child()
+    run.proc.send_signal(signal.SIGTERM)            # the parent only, as `kill PID` does
+    run.proc.wait(timeout=10)
+    assert run.proc.returncode == 128 + signal.SIGTERM, run.errors()
+    assert run.errors() == f"stopped {int(signal.SIGTERM)}\n"
+    assert _all_gone([child], timeout=1.0) == []
+    # the figure it was drawing is not taken as drawn next time: its CSV went first
+    assert not (run.out / "fig1.csv").exists() and not (run.out / "fig1.png").exists()
+
+
+@pytestmark_linux
+def test_report_ctrl_c_is_quiet_in_the_child(report_driver):
+    run = report_driver(SLOW)
+    child = run.child()
+    os.killpg(run.proc.pid, signal.SIGINT)          # a terminal's Ctrl-C: the whole group
+    run.proc.wait(timeout=10)
+    assert run.proc.returncode == 128 + signal.SIGINT
+    assert run.errors() == f"stopped {int(signal.SIGINT)}\n"     # no child traceback
+    assert _all_gone([child], timeout=1.0) == []
+
+
+@pytestmark_linux
+def test_report_child_error_is_one_line(report_driver):
+    run = report_driver([[0.2, 0.2, False], [0.0, 0.0, True]])
+    run.proc.wait(timeout=60)
+    err = run.errors()
+    assert run.proc.returncode == 3, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "drawing process failed on fig1: RuntimeError: boom in savefig second line" in err
+    assert "FLM_EXU_REPORT_FORK=0" in err
+
+
+@pytestmark_linux
+def test_report_child_killed_alone_its_figures_drawn_here(report_driver):
+    """A child that dies without a word (out of memory, killed by hand): the parent draws
+    its share itself, as before."""
+    run = report_driver([[1.0, 1.0, False], [0.0, 60.0, False]])
+    child = run.child()
+    child.send_signal(signal.SIGTERM)
+    run.proc.wait(timeout=60)
+    assert run.proc.returncode == 0, run.errors()
+    assert run.errors() == ""
+    assert (run.out / "fig1.png").read_bytes() == b"figure"
+    assert (run.out / "fig1.csv").read_text() == "data\n"

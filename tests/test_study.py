@@ -482,3 +482,34 @@ def test_report_models_are_checked_before_the_report_draws(name, needed, tmp_pat
     with pytest.raises(study_mod.StudyError, match="report needs"):
         s.report(run, tmp_path / "rep")
     assert not (tmp_path / "rep").exists()
+
+
+def _synthetic(n, success=True, scale=1.0):
+    """A result of n samples whose hub angle and tip are ``scale`` x a fixed history."""
+    from flm_exu.results import EnergyRecord
+
+    t = np.linspace(0.0, 1.0, 1001)[:n]
+    z = np.zeros(n)
+    return SimulationResult("amm", t, scale * np.sin(t), z, z, scale * t, np.zeros((n, 2)), z,
+                            EnergyRecord(z, z, z, z, z), success=success,
+                            message="" if success else "truncation check failed at t=0.2 s")
+
+
+def test_paper_convergence_leaves_out_failed_runs():
+    """A failed run holds only its valid part (here 207 of 1001 samples): the convergence
+    table compared it sample by sample with the finest run and the report ended in
+    'operands could not be broadcast' (seen once the AMM's truncation check failed
+    n_modes=1)."""
+    paper = load_study("paper")
+    p = LinkParams.from_preset("paper_table1")
+    cases = [Case("amm", p, BangBang(), 1.0, {"n_modes": n}, group="conv_amm",
+                  tags={"n_modes": n}) for n in (1, 2, 4)]
+    results = {cases[0].key(): _synthetic(207, success=False),
+               cases[1].key(): _synthetic(1001, scale=1.1),
+               cases[2].key(): _synthetic(1001)}
+    run = study_mod.RunReport(cases=cases, results=results)
+    table = paper.script()._convergence(run, "conv_amm", "amm", "n_modes")
+    assert list(table["n_modes"]) == [2, 4]
+    # 0.1 x the finest run's peaks (sin 1, and 1 for the tip)
+    assert table["hub_angle_error"].iloc[0] == pytest.approx(0.1 * np.sin(1.0))
+    assert table["tip_error"].iloc[0] == pytest.approx(0.1)
