@@ -4,8 +4,10 @@ Exit status: 0 done; 1 a simulation or study case failed (the result says why); 
 or an unusable environment (a path that cannot be written, a scheduler that cannot be reached,
 a run that would not fit in memory), always as one line on stderr and checked before any
 simulation starts; 3 an internal error (a bug: one line, and ``FLM_EXU_DEBUG=1`` shows the
-traceback); 130 interrupted; 141 stdout closed early (``flm-study list | head``), as for any
-Unix tool killed by SIGPIPE.
+traceback), which is what any unexpected exception after the input checks is, whatever its
+type; 128 + the signal's number when stopped by a signal, finished cases kept (130 Ctrl-C,
+143 SIGTERM, in a study's run phase and in its report alike); 141 stdout closed early
+(``flm-study list | head``), as for any Unix tool killed by SIGPIPE.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import argparse
 import atexit
 import math
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -24,10 +27,17 @@ class UsageError(Exception):
     """A problem with what the user asked for (reported as one line, exit 2)."""
 
 
-#: exceptions that mean "the input (or the environment it names) is unusable": exit 2
+#: exceptions that mean "the input (or the environment it names) is unusable" (exit 2) when
+#: raised by the input checks, before the work starts; after it they are bugs (exit 3)
 _INPUT_ERRORS = (UsageError, ValueError, TypeError, OverflowError, OSError)
 #: environment variable: show the traceback of an internal error instead of one line
 DEBUG_ENV = "FLM_EXU_DEBUG"
+
+
+class _Phase:
+    """Where a command is: checking its input, or working (see :data:`_INPUT_ERRORS`)."""
+
+    working = False
 
 
 class _Parser(argparse.ArgumentParser):
@@ -35,6 +45,16 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _given(what: str):
+    """argparse type: the text as given, refused if empty (``--out ""`` would be the current
+    folder, ``--cache ""`` the default one, ``--plot ""`` nothing at all)."""
+    def parse(text: str) -> str:
+        if not text.strip():
+            raise argparse.ArgumentTypeError(f"empty value; give {what}")
+        return text
+    return parse
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -51,24 +71,32 @@ def _parser() -> argparse.ArgumentParser:
                          "CSV files and REPORT.md.")
     run.add_argument("study", help="study name (see `flm-study list`)")
     run.add_argument("--jobs", type=int, default=None,
-                     help="local worker processes (default: number of cores)")
+                     help="local worker processes, at most the cores; 1 runs every case in "
+                     "this process (default: this process runs the cheap cases and starts "
+                     "workers on idle cores only for dear ones)")
     run.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     type=_given("a scheduler address, e.g. tcp://host:8786"),
                      help="run the cases on a Dask distributed scheduler, e.g. tcp://host:8786")
     run.add_argument("--fresh", action="store_true", help="ignore the result cache")
-    run.add_argument("--out", default="reports", help="output folder (default: reports)")
-    run.add_argument("--cache", default=None,
-                     help="result cache folder (default: $FLM_EXU_CACHE or ~/.cache/flm_exu)")
+    run.add_argument("--out", default="reports", type=_given("a folder, e.g. reports"),
+                     help="output folder (default: reports)")
+    run.add_argument("--cache", default=None, type=_given("a folder"),
+                     help="result cache folder (default: $FLM_EXU_CACHE or ~/.cache/flm_exu); "
+                     "may be read-only when every result is in it")
     run.add_argument("--coarse", action="store_true",
                      help="cheap settings and short sweeps (what CI runs)")
-    run.add_argument("--models", default=None,
-                     help="comma-separated subset of the models (default: all registered)")
+    run.add_argument("--models", default=None, type=_given("models, e.g. amm,ancf"),
+                     help="comma-separated subset of the models (default: all registered); "
+                     "a study's report may need some of them")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
 
     sim = sub.add_parser("simulate", help="simulate one model",
                          description="Simulate one model from a preset under the bang-bang "
                          "torque; print a summary, optionally plot or save it.")
-    sim.add_argument("--model", required=True, help="amm, cms or ancf")
-    sim.add_argument("--preset", default="paper_table1", help="preset name or TOML path")
+    sim.add_argument("--model", required=True, type=_given("a model: amm, cms or ancf"),
+                     help="amm, cms or ancf")
+    sim.add_argument("--preset", default="paper_table1",
+                     type=_given("a preset name or TOML path"), help="preset name or TOML path")
     sim.add_argument("--t-end", type=float, default=1.0, help="end time [s] (default 1.0)")
     sim.add_argument("--amplitude", type=float, default=0.3, help="bang-bang torque [N m]")
     from .params import LinkParams
@@ -78,8 +106,11 @@ def _parser() -> argparse.ArgumentParser:
                          help=f"override LinkParams.{f.name} (SI units)")
     sim.add_argument("--setting", action="append", default=[], metavar="NAME=VALUE",
                      help="a model setting, e.g. --setting n_modes=4 (repeatable)")
-    sim.add_argument("--plot", default=None, help="write a figure (PNG or PDF)")
-    sim.add_argument("--save", default=None, help="write the result (.npz)")
+    sim.add_argument("--plot", default=None, type=_given("a file name, e.g. run.png"),
+                     help="write a figure, its format by the suffix (PNG, PDF, SVG, ...; "
+                     "none: .png is appended)")
+    sim.add_argument("--save", default=None, type=_given("a file name, e.g. run.npz"),
+                     help="write the result (.npz, appended unless the name ends in it)")
     return parser
 
 
@@ -156,8 +187,31 @@ def _study_errors() -> tuple:
                  if isinstance(getattr(study, name, None), type))
 
 
-def _cmd_run(args) -> int:
+def _models_option(text: str) -> list[str]:
+    """``--models``: the names, each once, in the order given; UsageError naming the option
+    and the valid names for anything else."""
     from .registry import MODELS
+
+    valid = ", ".join(MODELS)
+    names = list(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
+    if not names:
+        raise UsageError(f"--models {text!r}: no model named; give a comma-separated list "
+                         f"of {valid}")
+    unknown = [m for m in names if m not in MODELS]
+    if unknown:
+        raise UsageError(f"--models {text!r}: unknown model(s) {', '.join(unknown)}; "
+                         f"valid: {valid}")
+    return names
+
+
+def _all_cached(cases, cache) -> bool:
+    """Whether every case has a file in the cache (whether it is valid, the runner decides:
+    if not, it needs a writable cache and says so before running anything)."""
+    return all(cache.path(case.key()).is_file() for case in cases)
+
+
+def _cmd_run(args, phase: _Phase) -> int:
+    from . import study as study_mod
     from .study import ResultCache, load_study, run_cases
 
     # every input check comes before the first case runs
@@ -168,28 +222,36 @@ def _cmd_run(args) -> int:
         print(f"note: --jobs {jobs} capped at {_cores()} (cores)", file=sys.stderr)
         jobs = _cores()
     study = load_study(args.study)
-    models = None
-    if args.models:
-        models = [m.strip() for m in args.models.split(",")]
-        unknown = [m for m in models if m not in MODELS]
-        if unknown:
-            raise UsageError(f"unknown model(s) {', '.join(unknown)}; valid: {', '.join(MODELS)}")
+    models = _models_option(args.models) if args.models is not None else None
+    try:
+        study.check_models(models)        # what the report needs, before any case runs
+    except study_mod.StudyError as exc:
+        raise UsageError(f"--models {args.models}: {_one_line(exc)}") from None
     out = _writable(Path(args.out))
-    if args.cache:
-        cache_dir = _writable(Path(args.cache).expanduser(), "cache folder --cache")
-        _writable(cache_dir / "results", "cache folder --cache")
+    if args.cache is not None:
+        cache_dir = Path(args.cache).expanduser()
+        cache = ResultCache(cache_dir / "results")
+        what = "cache folder --cache"
+    else:
+        cache_dir, cache = None, ResultCache()
+        what = "result cache folder (set --cache or $FLM_EXU_CACHE)"
+    cases = study.cases(coarse=args.coarse, models=models)
+    # a read-only cache serves a run whose results are all in it (nothing is written there);
+    # anything to compute needs it writable, checked now rather than after the first case
+    if args.fresh or not _all_cached(cases, cache):
+        if cache_dir is not None:
+            _writable(cache_dir, what)
+        _writable(cache.folder, what)
+    if cache_dir is not None:
         # the whole cache moves, the CMS mode bases included (cms.default_cache_dir reads
         # $FLM_EXU_CACHE; spawned workers inherit the environment)
         os.environ["FLM_EXU_CACHE"] = str(cache_dir)
-        cache = ResultCache(cache_dir / "results")
-    else:
-        cache = ResultCache()
-        _writable(cache.folder, "result cache folder (set --cache or $FLM_EXU_CACHE)")
-    cases = study.cases(coarse=args.coarse, models=models)
+    phase.working = True
     try:
         run = run_cases(cases, jobs=jobs, scheduler=args.scheduler, cache=cache,
                         fresh=args.fresh, progress=not args.quiet)
     except (OSError, *_study_errors()) as exc:
+        # raised before any case ran: the cache cannot be written, the scheduler is not there
         if args.scheduler and args.scheduler not in str(exc):
             raise UsageError(f"scheduler {args.scheduler}: {_one_line(exc)}") from None
         raise UsageError(_one_line(exc)) from None
@@ -236,15 +298,40 @@ def _summary(model: str, result) -> list[str]:
     return lines
 
 
-def _cmd_simulate(args) -> int:
+def _figure_formats() -> list[str]:
+    """File formats the figure can be written in: matplotlib's savefig formats (Agg's PNG,
+    JPEG, TIFF, WebP, raw; PDF; SVG; PS, EPS) but PGF, which needs a LaTeX installation."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return sorted(f for f in FigureCanvasBase.get_supported_filetypes() if f != "pgf")
+
+
+def _plot_path(text: str) -> Path:
+    """The file ``--plot`` writes: ``text``, ``.png`` appended without a suffix (as
+    :meth:`SimulationResult.plot` does); UsageError for a suffix no figure format has."""
+    target = Path(text).expanduser()
+    if not target.suffix:
+        target = target.with_suffix(".png")
+    fmt = target.suffix[1:].lower()
+    formats = _figure_formats()
+    if fmt not in formats:
+        raise UsageError(f"--plot {text!r}: figure format {fmt!r} is not supported; end the "
+                         f"name in one of {', '.join('.' + f for f in formats)} (or give no "
+                         f"suffix for .png)")
+    return target
+
+
+def _cmd_simulate(args, phase: _Phase) -> int:
     import dataclasses
 
     from .drives import BangBang
     from .params import LinkParams
     from .registry import get_model, simulate
+    from .results import result_file_path
 
     # every input check comes before the simulation: model, parameters, drive, settings, the
-    # output paths (and, in simulate before it runs, the memory estimate)
+    # output paths (and, in simulate before it runs, the memory estimate and the model's own
+    # checks of its settings against the run)
     entry = get_model(args.model)
     params = LinkParams.from_preset(args.preset)
     changes = {f.name: getattr(args, f.name) for f in dataclasses.fields(LinkParams)
@@ -253,20 +340,30 @@ def _cmd_simulate(args) -> int:
     drive = BangBang(amplitude=args.amplitude)
     settings = _settings_from_args(args.setting)
     entry.make_settings(settings or None)
-    if args.plot:
-        _writable_file(args.plot, "--plot")
-    if args.save:
-        _writable_file(args.save, "--save")
+    plot = save = None
+    if args.plot is not None:
+        plot = _plot_path(args.plot)
+        _writable_file(str(plot), "--plot")
+    if args.save is not None:
+        try:
+            save = result_file_path(Path(args.save).expanduser())
+        except IsADirectoryError:
+            raise UsageError(f"--save {args.save!r} is a folder; give a file name") from None
+        _writable_file(str(save), "--save")
+    # The models check their settings against the run (step, step count, hub inertia) as
+    # simulate starts and report a failed solve in the result, never by an exception: so a
+    # ValueError or TypeError out of it is the input's; after it, anything is a bug.
     result = simulate(args.model, params, drive, args.t_end, settings or None)
+    phase.working = True
     for line in _summary(args.model, result):
         print(line)
-    if args.plot and len(result.t):
-        result.plot(args.plot)
-        print(f"  figure written to {args.plot}")
-    elif args.plot:
-        print(f"  no figure written to {args.plot}: the run has no valid samples")
-    if args.save:
-        print(f"  result written to {result.save(args.save)}")
+    if plot is not None and len(result.t):
+        result.plot(plot)
+        print(f"  figure written to {plot}")
+    elif plot is not None:
+        print(f"  no figure written to {plot}: the run has no valid samples")
+    if save is not None:
+        print(f"  result written to {result.save(save)}")
     return 0 if result.success else 1
 
 
@@ -306,32 +403,62 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
+    phase = _Phase()
     try:
         args = _parser().parse_args(argv)
         if args.command == "list":
             code = _cmd_list()
         elif args.command == "run":
-            code = _cmd_run(args)
+            from .study import _sigterm_raises
+
+            # SIGTERM raises StudyInterrupted in the run and in the report alike
+            with _sigterm_raises():
+                code = _cmd_run(args, phase)
         else:
-            code = _cmd_simulate(args)
+            code = _cmd_simulate(args, phase)
         sys.stdout.flush()              # a closed pipe shows here, inside the handler below
         return code
     except BrokenPipeError:
         return _stdout_closed()
-    except _INPUT_ERRORS as exc:
+    except UsageError as exc:
         print(f"flm-study: error: {_one_line(exc)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except _INPUT_ERRORS as exc:
+        if phase.working:               # not the input: the work went wrong
+            if _debug():
+                raise
+            return _internal_error(exc)
+        print(f"flm-study: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:    # Ctrl-C, or StudyInterrupted (SIGTERM)
+        signum = int(getattr(exc, "signum", signal.SIGINT))
+        how = ("interrupted" if signum == signal.SIGINT
+               else f"stopped by {signal.Signals(signum).name}")
         command = sys.argv[1:2] if argv is None else argv[:1]
         tail = "; finished cases are cached, run again to resume" if command == ["run"] else ""
-        print(f"flm-study: interrupted{tail}", file=sys.stderr)
-        return 130
+        print(f"flm-study: {how}{tail}", file=sys.stderr)
+        return 128 + signum
     except Exception as exc:  # a bug, not the input: say so in one line, traceback on request
-        if os.environ.get(DEBUG_ENV, "") not in ("", "0"):
+        if _debug():
             raise
-        print(f"flm-study: internal error: {type(exc).__name__}: {_one_line(exc)} (run with "
-              f"{DEBUG_ENV}=1 for the traceback, and please report it)", file=sys.stderr)
-        return 3
+        return _internal_error(exc)
+
+
+def _debug() -> bool:
+    return os.environ.get(DEBUG_ENV, "") not in ("", "0")
+
+
+def _internal_error(exc: BaseException) -> int:
+    """One line for an exception after the input checks (exit 3). An OSError there (a full
+    disk, a folder removed meanwhile) is the environment's, not a bug: said without asking
+    for a report."""
+    hint = f"run with {DEBUG_ENV}=1 for the traceback"
+    if isinstance(exc, OSError):
+        print(f"flm-study: error: {_one_line(exc)} ({hint})", file=sys.stderr)
+    else:
+        print(f"flm-study: internal error: {type(exc).__name__}: {_one_line(exc)} ({hint}, "
+              f"and please report it)", file=sys.stderr)
+    return 3
 
 
 def entry() -> None:

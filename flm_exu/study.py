@@ -1081,9 +1081,9 @@ class Study:
             needed = self.report_models()
             raise StudyError(
                 f"the {self.name} study's report needs the model{'s' if len(needed) > 1 else ''}"
-                f" {', '.join(needed)}; models {', '.join(models) or '(none)'} lack "
-                f"{', '.join(missing)}: add {'them' if len(missing) > 1 else 'it'}, or run all "
-                "models")
+                f" {', '.join(needed)}, and the models asked for ({', '.join(models) or 'none'})"
+                f" lack {', '.join(missing)}: add {'them' if len(missing) > 1 else 'it'}, or "
+                "run all models")
 
     def cases(self, coarse: bool = False, models: Iterable[str] | None = None) -> list[Case]:
         """Expand the definition's groups into cases.

@@ -1,5 +1,6 @@
 """The flm-study command line: each command and each bad-input case."""
 
+import signal
 import subprocess
 import sys
 
@@ -208,7 +209,8 @@ def test_unwritable_save_or_plot_refused_before_the_run(option, where, tmp_path,
     else:
         (tmp_path / "file").write_text("")
         folder = tmp_path / "file"
-    code, _, err = call(capsys, "simulate", "--model", "amm", option, str(folder / "run.npz"))
+    name = "run.npz" if option == "--save" else "run.png"
+    code, _, err = call(capsys, "simulate", "--model", "amm", option, str(folder / name))
     assert_one_line(code, err, words=[option, "not writable"])
 
 
@@ -515,3 +517,245 @@ def test_natural_frequencies_count(table1):
         natural_frequencies("amm", table1, 0)
     with pytest.raises(TypeError, match="natural_frequencies.n"):
         natural_frequencies("amm", table1, 2.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Issue 13 (tester's defects): file names, report models, figure formats, read-only caches,
+# empty values, input errors against bugs, signals
+# --------------------------------------------------------------------------------------------
+def test_save_keeps_the_dotted_name(tmp_path, capsys):
+    """``--save sv/case_m0.05`` wrote sv/case_m0.npz (everything after the dot replaced)."""
+    target = tmp_path / "sv" / "case_m0.05"
+    code, out, err = call(capsys, "simulate", "--model", "amm", "--t-end", "0.05",
+                          "--save", str(target))
+    assert code == 0, err
+    assert sorted(p.name for p in (tmp_path / "sv").iterdir()) == ["case_m0.05.npz"]
+    assert f"result written to {target}.npz" in out
+    assert SimulationResult.load(target).t[-1] == pytest.approx(0.05)
+
+
+def test_save_onto_a_folder_of_the_npz_name_refused(tmp_path, capsys, no_simulation):
+    (tmp_path / "run.npz").mkdir()
+    code, _, err = call(capsys, "simulate", "--model", "amm", "--save", str(tmp_path / "run"))
+    assert_one_line(code, err, words=["--save", "folder"])
+
+
+@pytest.mark.parametrize("name", ["x.txt", "x.npz", "sv/case_m0.05", "x.pgf"])
+def test_plot_format_checked_before_the_run(name, tmp_path, capsys, no_simulation):
+    """Before: the run, then matplotlib's "Format 'txt' is not supported" (no --plot)."""
+    code, _, err = call(capsys, "simulate", "--model", "amm", "--plot", str(tmp_path / name))
+    assert_one_line(code, err, words=["--plot", "not supported", ".png", ".pdf", ".svg"])
+
+
+def test_plot_without_suffix_prints_the_file_written(tmp_path, capsys):
+    code, out, err = call(capsys, "simulate", "--model", "amm", "--t-end", "0.05",
+                          "--plot", str(tmp_path / "x"))
+    assert code == 0, err
+    assert f"figure written to {tmp_path / 'x.png'}" in out
+    assert [p.name for p in tmp_path.iterdir()] == ["x.png"]
+
+
+def test_plot_svg_is_accepted(tmp_path, capsys):
+    code, out, err = call(capsys, "simulate", "--model", "amm", "--t-end", "0.05",
+                          "--plot", str(tmp_path / "x.svg"))
+    assert code == 0, err
+    assert (tmp_path / "x.svg").read_text().lstrip().startswith("<?xml")
+
+
+@pytest.mark.parametrize("name, models, missing", [
+    ("control", "amm", "ancf"), ("control", "cms", "ancf"), ("control", "amm,cms", "ancf"),
+    ("validation", "cms", "amm, ancf"), ("validation", "amm", "ancf"),
+    ("validation", "ancf", "amm"), ("validation", "amm,cms", "ancf"),
+    ("validation", "cms,ancf", "amm")])
+def test_models_the_report_needs_checked_before_any_case(name, models, missing, tmp_path,
+                                                         capsys, no_simulation):
+    """Before: every case ran, then the report ended in a KeyError (exit 3)."""
+    code, _, err = call(capsys, "run", name, "--coarse", "--models", models, "--quiet",
+                        "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "c"))
+    assert_one_line(code, err, words=["--models", f"lack {missing}:", "report needs"])
+    assert not (tmp_path / "rep").exists() and not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("name, models", [("control", "ancf"), ("control", "cms,ancf"),
+                                          ("validation", "ancf,amm"), ("paper", "cms")])
+def test_subsets_with_the_report_models_pass(name, models, fake_run, tmp_path, capsys):
+    code, _, err = call(capsys, "run", name, "--coarse", "--models", models, "--quiet",
+                        "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "c"))
+    assert code == 0, err
+
+
+@pytest.fixture
+def cases_seen(monkeypatch):
+    """run_cases replaced: the cases the CLI passed (an empty report comes back)."""
+    seen = []
+
+    def run_cases(cases, **kwargs):
+        seen.append(list(cases))
+        return study.RunReport(cases=[], results={})
+    monkeypatch.setattr(study, "run_cases", run_cases)
+    monkeypatch.setattr(study.Study, "report", lambda self, run, out, coarse=False: [])
+    return seen
+
+
+def _read_only_cache(monkeypatch, cache_dir):
+    """The CLI's writability probe fails for ``cache_dir`` and below, as on a read-only
+    mount (file modes do not stop root, so the probe itself is replaced)."""
+    import flm_exu.cli as cli
+
+    real = cli._writable
+
+    def probe(folder, what="output folder", prefix=""):
+        folder = Path(folder)
+        if folder == cache_dir or cache_dir in folder.parents:
+            raise cli.UsageError(f"{prefix}{what} {str(folder)!r} is not writable "
+                                 "(Read-only file system)")
+        return real(folder, what, prefix)
+    monkeypatch.setattr(cli, "_writable", probe)
+
+
+def test_read_only_cache_with_every_result_is_accepted(tmp_path, capsys, cases_seen,
+                                                       monkeypatch):
+    """Before: refused (exit 2) although nothing had to be computed."""
+    cache_dir = tmp_path / "c"
+    cases = study.load_study("paper").cases(coarse=True, models=["amm"])
+    cache = study.ResultCache(cache_dir / "results")
+    cache.folder.mkdir(parents=True)
+    for case in cases:
+        cache.path(case.key()).write_bytes(b"")       # the CLI looks only for the files
+    _read_only_cache(monkeypatch, cache_dir)
+    args = ["run", "paper", "--coarse", "--models", "amm", "--quiet",
+            "--out", str(tmp_path / "rep"), "--cache", str(cache_dir)]
+    code, _, err = call(capsys, *args)
+    assert code == 0, err
+    assert len(cases_seen) == 1 and len(cases_seen[0]) == len(cases)
+    # --fresh computes everything, and one missing result is work: refused before running
+    for extra, remove in ((["--fresh"], False), ([], True)):
+        if remove:
+            cache.path(cases[0].key()).unlink()
+        code, _, err = call(capsys, *args, *extra)
+        assert_one_line(code, err, words=["--cache", "not writable"])
+        assert len(cases_seen) == 1
+
+
+@pytest.mark.parametrize("args, option", [
+    (["run", "paper", "--out", ""], "--out"),
+    (["run", "paper", "--cache", ""], "--cache"),
+    (["run", "paper", "--models", ""], "--models"),
+    (["run", "paper", "--scheduler", ""], "--scheduler"),
+    (["run", "paper", "--out", "  "], "--out"),
+    (["simulate", "--model", "amm", "--plot", ""], "--plot"),
+    (["simulate", "--model", "amm", "--save", ""], "--save"),
+    (["simulate", "--model", ""], "--model"),
+    (["simulate", "--model", "amm", "--preset", ""], "--preset"),
+])
+def test_empty_values_refused(args, option, tmp_path, capsys, monkeypatch, no_simulation):
+    """Before: --out "" wrote into the current folder, --cache "" used the default, --plot ""
+    and --save "" were ignored, --models "" meant all models."""
+    monkeypatch.chdir(tmp_path)
+    code, _, err = call(capsys, *args)
+    assert_one_line(code, err, words=[option, "empty"])
+    assert not list(tmp_path.iterdir())               # nothing written here
+
+
+@pytest.mark.parametrize("models", [",", " , ", ",,"])
+def test_models_without_a_name_refused(models, tmp_path, capsys, no_simulation):
+    code, _, err = call(capsys, "run", "paper", "--models", models,
+                        "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "c"))
+    assert_one_line(code, err, words=["--models", "no model named", "amm, cms, ancf"])
+
+
+def test_repeated_models_run_once(tmp_path, capsys, cases_seen):
+    """``--models amm,amm`` duplicated every case."""
+    code, _, err = call(capsys, "run", "paper", "--coarse", "--models", "amm, amm,", "--quiet",
+                        "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "c"))
+    assert code == 0, err
+    # the same cases as --models amm (groups of the paper study share some cases: that the
+    # runner computes once)
+    once = study.load_study("paper").cases(coarse=True, models=["amm"])
+    assert cases_seen[0] == once
+
+
+@pytest.mark.parametrize("error", [ValueError("a bug"), TypeError("a bug"),
+                                   KeyError("n_modes"), OverflowError("a bug")])
+def test_a_bug_in_the_report_is_an_internal_error(error, tmp_path, capsys, monkeypatch,
+                                                  cases_seen):
+    """Before: a ValueError or TypeError raised in the report came out as bad input
+    (exit 2); only the input checks, before the work, give exit 2."""
+    def report(self, run, out, coarse=False):
+        raise error
+    monkeypatch.setattr(study.Study, "report", report)
+    monkeypatch.delenv("FLM_EXU_DEBUG", raising=False)
+    code, _, err = call(capsys, "run", "paper", "--models", "amm", "--quiet",
+                        "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "c"))
+    assert_one_line(code, err, status=3, words=["internal error", type(error).__name__,
+                                                  "FLM_EXU_DEBUG=1"])
+    monkeypatch.setenv("FLM_EXU_DEBUG", "1")
+    with pytest.raises(type(error)):
+        main(["run", "paper", "--models", "amm", "--quiet", "--out", str(tmp_path / "rep"),
+              "--cache", str(tmp_path / "c")])
+
+
+def test_an_os_error_in_the_report_is_exit_3_without_blaming_a_bug(tmp_path, capsys,
+                                                                   monkeypatch, cases_seen):
+    def report(self, run, out, coarse=False):
+        raise OSError(28, "No space left on device", str(out / "fig4.png"))
+    monkeypatch.setattr(study.Study, "report", report)
+    monkeypatch.delenv("FLM_EXU_DEBUG", raising=False)
+    code, _, err = call(capsys, "run", "paper", "--models", "amm", "--quiet",
+                        "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "c"))
+    assert_one_line(code, err, status=3, words=["No space left", "fig4.png", "FLM_EXU_DEBUG"])
+    assert "internal error" not in err
+
+
+def test_a_bug_after_the_simulation_is_an_internal_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(registry, "simulate", lambda *a, **k: _empty_failed_result("amm"))
+    monkeypatch.setattr(SimulationResult, "save",
+                        lambda self, path: (_ for _ in ()).throw(ValueError("a bug")))
+    monkeypatch.delenv("FLM_EXU_DEBUG", raising=False)
+    code, _, err = call(capsys, "simulate", "--model", "amm", "--save", str(tmp_path / "r"))
+    assert_one_line(code, err, status=3, words=["internal error", "ValueError"])
+
+
+@pytest.mark.parametrize("where", ["run_cases", "report"])
+@pytest.mark.parametrize("signum, status, words", [
+    (signal.SIGTERM, 143, "stopped by SIGTERM; finished cases are cached"),
+    (signal.SIGINT, 130, "interrupted; finished cases are cached")])
+def test_stopped_by_a_signal_exit_128_plus_signum(where, signum, status, words, tmp_path,
+                                                  capsys, monkeypatch, cases_seen):
+    """SIGTERM gave 130 in the run phase (as Ctrl-C) and in the report killed the process
+    outright; now 128 + signum and one line in both."""
+    def stop(*args, **kwargs):
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise study.StudyInterrupted(signum)
+    if where == "run_cases":
+        monkeypatch.setattr(study, "run_cases", stop)
+    else:
+        monkeypatch.setattr(study.Study, "report", lambda *a, **k: stop())
+    code, _, err = call(capsys, "run", "paper", "--models", "amm", "--quiet",
+                        "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "c"))
+    assert_one_line(code, err, status=status, words=[words])
+
+
+def test_sigterm_during_the_report_raises_study_interrupted(tmp_path, capsys, monkeypatch,
+                                                            cases_seen):
+    """A real SIGTERM while the report runs: the CLI's handler turns it into
+    StudyInterrupted (before, the default action killed the process mid-report)."""
+    def report(self, run, out, coarse=False):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)                     # the handler raises at once
+        raise AssertionError("SIGTERM was not raised")
+    monkeypatch.setattr(study.Study, "report", report)
+    previous = signal.getsignal(signal.SIGTERM)
+    code, _, err = call(capsys, "run", "paper", "--models", "amm", "--quiet",
+                        "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "c"))
+    assert_one_line(code, err, status=143, words=["stopped by SIGTERM"])
+    assert signal.getsignal(signal.SIGTERM) == previous      # restored afterwards
+
+
+def test_run_help_says_what_jobs_does(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "number of cores" not in text
+    assert "1 runs every case in this process" in text and "idle cores" in text
