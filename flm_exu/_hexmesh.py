@@ -19,7 +19,9 @@ Grid (:func:`grid`):
   side), and at least two across that side: with one, the Poisson clamp is not resolved.
 
 The DOFs are x, y, z per node (Exudyn's ``FEMinterface`` order), nodes numbered with x
-slowest, so the matrices are banded along the link.
+slowest, so the matrices are banded along the link. Beside the assembled K, the model
+carries K's product from the element strains (:class:`StiffnessOperator`), which keeps the
+accuracy that the rounding of the assembled K loses on slender links.
 """
 
 from __future__ import annotations
@@ -63,6 +65,70 @@ class BoxModel:
     tip_weights: np.ndarray     # weights of the tip face's nodes (ascending numbers), sum 1
     tip: np.ndarray             # the tip face's node numbers, ascending
     root: np.ndarray            # the root face's node numbers, ascending
+    #: K u from the elements' strains, accurate for slender links (:class:`StiffnessOperator`)
+    stiffness_operator: "StiffnessOperator | None" = None
+
+
+class StiffnessOperator:
+    r"""The product K u of the assembled stiffness, element by element from the strains.
+
+    Why: the assembled K (float64) holds each entry to a rounding of ε |K_ij| (ε = 2.2e-16),
+    and that breaks its null space of rigid rotations. A slender link's first modes are
+    nearly rigid rotations of its sections (strains ~ t/L² against displacements ~ 1), so
+    the rounding of K shifts their Rayleigh quotient by about ε (L/t)⁴ of itself, whatever
+    solver uses K: for L = 8 m, t = 3.2 mm (ν = 0) clamped f1 came out +0.83 % by banded
+    Cholesky, +0.61 % by SuperLU shift-invert, +0.84 % as the Rayleigh quotient uᵀ K u of
+    either's vector (+2.3e-5 with this operator), and at t = 1 mm K is numerically
+    indefinite. Here the element displacements less their mean (an exact null direction of
+    every element, so the same product in exact arithmetic) give the displacement gradients
+    at the Gauss points, the stresses σ = λ tr ε I + 2 μ ε, and the nodal forces ∫ σ ∇N:
+    rounding enters the strains as ε |∇u| and the energy uᵀ K u relatively as
+    ε |∇u| / |strain|, at most ~ ε (L/t)² (tests/test_hexmesh.py: pure bending with a rigid
+    motion, 3e-14 of the energy at L/t = 8000 where uᵀ K u is off by 150 times it).
+    Cost: one pass over the elements (paper link, 18 vectors: about 20 ms).
+    """
+
+    def __init__(self, connectivity: np.ndarray, element_type: np.ndarray,
+                 gradients: list, weights: list, lam: float, mu: float, n_nodes: int):
+        import scipy.sparse as sps
+
+        self.n_nodes = n_nodes
+        self.lam, self.mu = lam, mu
+        # per element length: (elements, their node numbers, (3 q, n) gradient rows, weights)
+        self.groups = []
+        for k, (gradient, w) in enumerate(zip(gradients, weights)):
+            elements = np.flatnonzero(element_type == k)
+            if len(elements) == 0:
+                continue
+            rows = np.ascontiguousarray(gradient.transpose(0, 2, 1).reshape(-1,
+                                                                            gradient.shape[1]))
+            self.groups.append((connectivity[elements], rows, w))
+        nodes = np.concatenate([g[0].ravel() for g in self.groups])
+        # the scatter of the element forces onto the nodes (sums, as the assembly does)
+        self.scatter = sps.csr_matrix((np.ones(len(nodes)), (nodes, np.arange(len(nodes)))),
+                                      shape=(n_nodes, len(nodes)))
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        """K u for u of shape (3 n_nodes,) or (3 n_nodes, m) (x, y, z per node)."""
+        u = np.asarray(u, dtype=float)
+        columns = u.reshape(self.n_nodes, 3, -1)
+        m = columns.shape[2]
+        forces = []
+        for nodes, rows, w in self.groups:
+            ue = columns[nodes]                                  # (e, n, 3, m)
+            ue = ue - ue.mean(axis=1, keepdims=True)             # rigid translation: exact 0
+            e, n = nodes.shape
+            grad = (rows @ ue.reshape(e, n, 3 * m)).reshape(e, len(w), 3, 3, m)  # [k, j]
+            strain = 0.5 * (grad + grad.transpose(0, 1, 3, 2, 4))
+            stress = (2 * self.mu) * strain
+            trace = strain[:, :, 0, 0] + strain[:, :, 1, 1] + strain[:, :, 2, 2]
+            for i in range(3):
+                stress[:, :, i, i] += self.lam * trace
+            stress *= w[None, :, None, None, None]
+            # f[n, j] = Σ_q Σ_k ∂_k N_n σ_kj
+            forces.append((rows.T @ stress.reshape(e, 3 * len(w), 3 * m)).reshape(e * n, 3 * m))
+        out = self.scatter @ np.concatenate(forces)
+        return out.reshape(u.shape)
 
 
 def grid(length: float, thickness: float, width: float, mesh_size: float) -> BoxGrid:
@@ -97,12 +163,10 @@ def _lagrange(order: int, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             np.stack([xi - 0.5, -2 * xi, xi + 0.5], axis=-1))
 
 
-def element_matrices(sizes: tuple[float, float, float], order: int, youngs_modulus: float,
-                     poisson_ratio: float, density: float) -> tuple[np.ndarray, np.ndarray]:
-    """Stiffness [N/m] and consistent mass [kg] of one brick of edge lengths ``sizes`` [m]:
-    (3 n, 3 n) with n = (order + 1)³ nodes, x fastest within a node's 3 DOFs, nodes in
-    (a, b, c) order (a along x slowest). Gauss–Legendre with order + 1 points per direction
-    integrates both exactly (polynomials of degree ≤ 2 order per direction)."""
+def _quadrature(sizes: tuple[float, float, float], order: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shape functions (q, n), their gradients (q, n, 3) [1/m] and the weights (q,) [m³] at
+    the (order + 1)³ Gauss–Legendre points of a brick of edge lengths ``sizes`` [m]."""
     points, gauss_weights = np.polynomial.legendre.leggauss(order + 1)
     n, d = _lagrange(order, points)
     hx, hy, hz = sizes
@@ -117,8 +181,23 @@ def element_matrices(sizes: tuple[float, float, float], order: int, youngs_modul
                          product(n, n, d * 2 / hz)], axis=-1)            # (q, node, k)
     weights = (np.einsum("p,q,r->pqr", gauss_weights, gauss_weights, gauss_weights).ravel()
                * hx * hy * hz / 8)
+    return shape, gradient, weights
+
+
+def _lame(youngs_modulus: float, poisson_ratio: float) -> tuple[float, float]:
     lam = youngs_modulus * poisson_ratio / ((1 + poisson_ratio) * (1 - 2 * poisson_ratio))
-    mu = youngs_modulus / (2 * (1 + poisson_ratio))
+    return lam, youngs_modulus / (2 * (1 + poisson_ratio))
+
+
+def element_matrices(sizes: tuple[float, float, float], order: int, youngs_modulus: float,
+                     poisson_ratio: float, density: float) -> tuple[np.ndarray, np.ndarray]:
+    """Stiffness [N/m] and consistent mass [kg] of one brick of edge lengths ``sizes`` [m]:
+    (3 n, 3 n) with n = (order + 1)³ nodes, x fastest within a node's 3 DOFs, nodes in
+    (a, b, c) order (a along x slowest). Gauss–Legendre with order + 1 points per direction
+    integrates both exactly (polynomials of degree ≤ 2 order per direction)."""
+    shape, gradient, weights = _quadrature(sizes, order)
+    n_nodes = (order + 1) ** 3
+    lam, mu = _lame(youngs_modulus, poisson_ratio)
     # K[n,i,m,j] = ∫ λ ∂_i N_n ∂_j N_m + μ (δ_ij ∇N_n·∇N_m + ∂_j N_n ∂_i N_m)
     weighted = gradient * weights[:, None, None]
     stiffness = lam * np.einsum("qni,qmj->nimj", weighted, gradient)
@@ -237,8 +316,13 @@ def assemble(box: BoxGrid, order: int, youngs_modulus: float, poisson_ratio: flo
                                both.indptr.copy()), shape=(n_dof, n_dof))
 
     triangles, triangles6 = _surface(node, positions, order)
+    quadrature = [_quadrature((float(h),) + sizes_yz, order) for h in lengths]
+    operator = StiffnessOperator(connectivity.reshape(len(ex), -1), per_element,
+                                 [g for _, g, _ in quadrature], [w for _, _, w in quadrature],
+                                 *_lame(youngs_modulus, poisson_ratio), len(positions))
     return BoxModel(positions=positions, stiffness=part(both.data.real),
                     mass=part(both.data.imag),
                     triangles=triangles, triangles6=triangles6,
                     tip_weights=_face_weights(box.y_edges, box.z_edges, order),
-                    tip=node[-1].ravel().copy(), root=node[0].ravel().copy())
+                    tip=node[-1].ravel().copy(), root=node[0].ravel().copy(),
+                    stiffness_operator=operator)

@@ -90,6 +90,13 @@ K − θ̇² M̃ vanishes and the deflection diverges: such runs are reported as
 (``CMSSettings.max_deflection``, checked by :func:`flm_exu.validity.finalize` before the
 Newton failure that the divergence causes), use the ``ancf`` model for them.
 
+Slender links: the assembled stiffness matrix holds its entries to their rounding, which
+moves a slender link's first frequencies by about ε (L/t)⁴ of themselves (L = 8 m, t = 3.2 mm:
++2 % clamped f1). On the brick grid the eigenpairs are refined with K applied from the
+element strains (:func:`_clamped_eigensolution`), accurate up to L/t = 1e4
+(:data:`MAX_SLENDERNESS`; Netgen's tetrahedra, assembled K only: 1e3); beyond, the link is
+refused with a ValueError.
+
 Mode cache
 ----------
 A basis takes about half a second for the paper's link (the paper study's 12 bases: 8 grids
@@ -176,7 +183,7 @@ __all__ = ["CMSSettings", "ModeBasis", "CacheWarning", "SettingsTypeError", "sim
            "linear_plant"]
 
 #: version of the cache file layout and of the code that builds the basis; bump on changes
-CACHE_FORMAT = 7   # 7: the structured brick grid (CMSSettings.mesh); 6: mode signs fixed
+CACHE_FORMAT = 8   # 8: eigenpairs refined with the element-strain K product; 7: the brick grid
 #: rotation parametrisation of the floating frame node (stored in the cached body)
 NODE_TYPE = "NodeType.RotationRxyz"
 _INTEGRATORS = ("generalized_alpha", "trapezoidal")
@@ -541,9 +548,21 @@ def section(params: LinkParams) -> tuple[float, float]:
     return params.section_rectangle
 
 
+#: the most slender link (length over the section's smaller side) each mesh is solved for.
+#: ``"hex"``: the eigenpairs are refined with the element-strain product of K
+#: (:func:`_clamped_eigensolution`); measured at L/t = 1e4 for L = 0.5 … 20 m, ν = 0 and
+#: 0.33, grids L/90 … L/1000: converged (ν = 0: f1 … f4 the same to 1e-8 for every L, the
+#: grid's own +2.3e-5 … +7.1e-4 against the beam); at 2e4 and 3e4 with ν = 0.33 the
+#: refinement stalls at its rounding floor (ValueError). ``"tet"``: the assembled K only,
+#: whose rounding moves f1 by about 2.7e-4 (L/t / 2000)⁴ (measured +2.7e-4 at L/t = 2000,
+#: 1e-5 at 1000 where the tetrahedra's mesh error dominates)
+MAX_SLENDERNESS = {"hex": 1e4, "tet": 1e3}
+
+
 def check_mesh_size(params: LinkParams, settings: CMSSettings) -> float:
     """The mesh size of ``params`` / ``settings`` [m] (:meth:`CMSSettings.resolved_mesh_size`);
-    ValueError naming the valid range if it does not fit the link, or if ``mesh="tet"`` lacks
+    ValueError naming the valid range if it does not fit the link, if the link is more
+    slender than :data:`MAX_SLENDERNESS` allows for the mesh, or if ``mesh="tet"`` lacks
     ngsolve (checked before any meshing)."""
     width, thickness = section(params)
     h = settings.resolved_mesh_size(params)
@@ -552,6 +571,10 @@ def check_mesh_size(params: LinkParams, settings: CMSSettings) -> float:
             "CMSSettings.mesh = 'tet' (Netgen's tetrahedra) needs ngsolve, which is not "
             "installed: pip install 'flm_exu[tet]' (or ngsolve); valid without it: "
             "mesh = 'hex', the default")
+    slenderness = params.length / min(width, thickness)
+    if slenderness > MAX_SLENDERNESS[settings.mesh]:
+        raise ValueError(_slenderness_message(params.length, width, thickness, settings.mesh,
+                                              "too slender for the mesh's eigensolver"))
     if settings.mesh == "hex":
         low, high = params.length / HEX_MAX_ELEMENTS, params.length / HEX_MIN_ELEMENTS
         if not low <= h <= high:
@@ -728,6 +751,12 @@ class _Solid:
     #: (modes, eigenvalues) as :func:`_clamped_modes` returns them; a basis with fewer
     #: in-plane modes takes its first ones instead of solving again
     eigen: dict = field(default_factory=dict)
+    #: K u from the elements' strains (:class:`flm_exu._hexmesh.StiffnessOperator`, the brick
+    #: grid), accurate where the assembled K's rounding is not (slender links); None for
+    #: Netgen's mesh, whose element data stay inside Exudyn's import
+    stiffness_product: Any = None
+    #: (length, width, thickness) of the meshed box [m], for the eigensolver's errors
+    geometry: tuple = (0.0, 0.0, 0.0)
 
 
 #: solids meshed and imported in this process, by :func:`_solid_key` (most recent last);
@@ -807,7 +836,8 @@ def _hex_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
     return _Solid(fem=fem, mass=fem.massMatrix.copy(), root=box.root, tip=box.tip,
                   weights=box.tip_weights, positions=box.positions, mesh_size=mesh_size,
                   slice_width=0.5 * node_spacing,
-                  timings=timings)
+                  timings=timings, stiffness_product=box.stiffness_operator,
+                  geometry=(params.length, width, thickness))
 
 
 def _netgen_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
@@ -856,6 +886,7 @@ def _netgen_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
     timings["import"] = time.perf_counter() - start
     return _Solid(fem=fem, mass=fem.massMatrix.copy(), root=root, tip=tip, weights=weights,
                   positions=positions, mesh_size=mesh_size, slice_width=mesh_size,
+                  geometry=(length, width, thickness),
                   timings=timings)
 
 
@@ -888,77 +919,132 @@ def _add_payload(solid: _Solid, params: LinkParams) -> None:
 _EIGEN_SEED = 20261220
 
 
-def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int) -> tuple[np.ndarray, np.ndarray]:
+class _EigenFailure(Exception):
+    """The clamped eigenproblem could not be solved (the message says why);
+    :func:`_clamped_modes` turns it into a ValueError that names the link's slenderness."""
+
+
+def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int, stiffness_product=None
+                           ) -> tuple[np.ndarray, np.ndarray]:
     """The ``n_eig`` lowest fixed-interface (root face clamped) eigenmodes of the FE model.
 
     What ``FEMinterface.ComputeHurtyCraigBamptonModes`` (RBE2, sparse, one boundary, its
     rigid-body motion excluded) computes for this case: the eigenmodes of the interior
     block, ``eigsh(Kii, n_eig, Mii, sigma=0)``, zero on the root DOFs (its static modes are
     the 6 rigid-body modes and are left out). Here the interior block is factorised once
-    (Exudyn factorises it a second time for the empty set of static modes: 0.07 s of the
-    paper link's 0.45 s, 0.8 s of 2.6 s at h = 0.005 m): by banded Cholesky where it is
-    banded (the brick grid, :func:`_banded_eigensolution`), else in SuperLU's symmetric
-    mode; the start vector is fixed (:data:`_EIGEN_SEED`). The eigenvalues agree with Exudyn's to the
-    problem's round-off (paper study's bases: 1.3e-6 in f1 for the 1.5 m link, at most
-    2.6e-7 for the others; Exudyn's own builds of one basis differ by up to 1.4e-6 in the
-    Rayleigh quotient of mode 1, whose ω² is 1e-10 of the mesh's highest).
+    (:func:`_factorise`: banded Cholesky where it is banded, the brick grid; else SuperLU's
+    symmetric mode), and the start vector is fixed (:data:`_EIGEN_SEED`).
+
+    The assembled K is exact only to its rounding, ε |K| (ε = 2.2e-16), which breaks its
+    null space of rigid rotations; a slender link's low modes are nearly rigid rotations of
+    its sections, and their eigenvalues move by about ε (L/t)⁴ of themselves whatever solver
+    works on K (L = 8 m, t = 3.2 mm: clamped f1 +0.6 … +2 %; at t = 1 mm K is numerically
+    indefinite and its Cholesky factorisation fails). With ``stiffness_product`` (K u from
+    the element strains, :class:`flm_exu._hexmesh.StiffnessOperator`, accurate to about
+    ε (L/t)²) the factorisation is only the preconditioner: its eigenpairs are refined
+    (:func:`_refined_eigenpairs`) to the eigenpairs of the accurate operator; where the
+    factorisation fails it is taken of K + σ M with a small shift σ. Without it (Netgen's
+    mesh) the factorisation's eigenpairs are the result, and an indefinite K is an error
+    (:data:`MAX_SLENDERNESS` keeps the tetrahedra where the rounding is small). Measured,
+    refined against K's own eigenpairs (the code before, and Exudyn's HCB): paper link f1
+    −1.0e-7 (h = 0.018 m: −4.5e-6), f2 … f6 < 1.3e-7; L = 8 m: f1 −2.1 %, f2 −0.05 %.
+    Cost (in one process): paper link 0.10 of the basis' 0.36 s, h = 0.005 m 0.9 of 2.5 s.
 
     Returns
     -------
     modes : ndarray, shape (3 n_nodes, n_eig)
         Mass-normalised mode vectors (x, y, z per node).
     eigenvalues : ndarray
-        |ω²| [1/s²], ascending.
-    """
-    import scipy.sparse.linalg as sla
+        ω² [1/s²], ascending.
 
+    Raises
+    ------
+    _EigenFailure
+        When K (or K + σ M for every tried σ) cannot be factorised, the refinement does not
+        converge, or an eigenvalue comes out ≤ 0.
+    """
     stiffness = fem.GetStiffnessMatrix(sparse=True)
     mass = fem.GetMassMatrix(sparse=True)
     n_dof = stiffness.shape[0]
     clamped = (3 * np.asarray(root)[:, None] + np.arange(3)).ravel()
     interior = np.delete(np.arange(n_dof), clamped)
-    k_ii = stiffness[interior, :][:, interior].tocoo()
+    k_ii = stiffness[interior, :][:, interior].tocsr()
     m_ii = mass[interior, :][:, interior].tocsr()
     v0 = np.random.default_rng(_EIGEN_SEED).uniform(-1.0, 1.0, k_ii.shape[0])
-    bandwidth = int(np.max(np.abs(k_ii.row - k_ii.col), initial=0))
-    if bandwidth**2 * k_ii.shape[0] <= _BANDED_MAX_WORK:
-        values, vectors = _banded_eigensolution(k_ii, m_ii, n_eig, bandwidth, v0)
-    else:
-        # K_ii is symmetric positive definite: a symmetric ordering without pivoting
-        # (SuperLU's symmetric mode) fills less than its default COLAMD (Netgen's
-        # h = 0.005 m: 4.6 M against 7.8 M entries, factor 0.38 against 0.83 s)
-        k_ii = k_ii.tocsc()
-        lu = sla.splu(k_ii, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
-        inverse = sla.LinearOperator(k_ii.shape, matvec=lu.solve, dtype=float)
-        values, vectors = sla.eigsh(A=k_ii, k=n_eig, M=m_ii, which="LM", sigma=0,
-                                    mode="normal", OPinv=inverse, v0=v0)
-    order = np.argsort(values, kind="stable")
-    vectors = vectors[:, order]
+    refine = stiffness_product is not None
+    factor = _factorise(k_ii, m_ii, shifts=refine)
+    values, vectors = factor.eigenpairs(n_eig, v0)
+    if refine:
+        def product(v):
+            full = np.zeros((n_dof, v.shape[1]))
+            full[interior] = v
+            return stiffness_product(full)[interior]
+
+        values, vectors = _refined_eigenpairs(product, m_ii, factor.solve, vectors, n_eig)
+    order = np.argsort(values, kind="stable")[:n_eig]
+    values, vectors = values[order], vectors[:, order]
+    if not np.all(values > 0):
+        raise _EigenFailure(f"the stiffness matrix has eigenvalues <= 0 (lowest ω² = "
+                            f"{values[0]:.3g} 1/s²) at its rounding")
     # a mode's sign is arbitrary and differs between solves of different size (a basis taken
     # from a larger solution, or solved on its own): fix it, largest component positive
     largest = np.abs(vectors).argmax(axis=0)
-    vectors *= np.where(vectors[largest, np.arange(n_eig)] < 0.0, -1.0, 1.0)
+    vectors = vectors * np.where(vectors[largest, np.arange(n_eig)] < 0.0, -1.0, 1.0)
     modes = np.zeros((n_dof, n_eig))
     modes[interior, :] = vectors
-    return modes, np.abs(values[order])
+    return modes, values
 
 
-#: the banded Cholesky path of :func:`_clamped_eigensolution` is taken while bandwidth² × size
-#: stays below this (the brick grid, numbered along the link: paper link 1.4e8, h = 0.005 m
-#: 1.5e9; Netgen's numbering is not banded)
+#: the banded Cholesky path of :func:`_factorise` is taken while bandwidth² × size stays below
+#: this (the brick grid, numbered along the link: paper link 1.4e8, h = 0.005 m 1.5e9;
+#: Netgen's numbering is not banded)
 _BANDED_MAX_WORK = 4e9
+#: shifts σ / λ̂ tried when K does not factorise (λ̂ = max Kᵢᵢ/Mᵢᵢ, about the mesh's highest
+#: ω²): the rounding of K perturbs its eigenvalues by about ε λ̂, so a few ε λ̂ make
+#: K + σ M positive definite (measured: the first, 1e-16 λ̂, for every link up to
+#: L/t = 1e4 that needed one); beyond 1e-9 λ̂ K is not merely rounded
+_SHIFTS = tuple(10.0 ** k for k in range(-16, -8))
 
 
-def _banded_eigensolution(k_ii, m_ii, n_eig: int, bandwidth: int, v0: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray]:
-    """The ``n_eig`` lowest eigenpairs of K x = λ M x for a banded K: with K = C Cᵀ (LAPACK's
-    banded Cholesky), the largest eigenvalues 1/λ of the standard symmetric problem
+@dataclass
+class _Factor:
+    """K + ``shift`` M factorised: ``solve(r)`` applies its inverse to r (n,) or (n, m);
+    ``eigenpairs(k, v0)`` the k lowest eigenpairs of K x = λ M x through it (λ with the shift
+    taken off, ascending; x mass-normalised)."""
+
+    solve: Any
+    eigenpairs: Any
+    shift: float
+
+
+def _factorise(k_ii, m_ii, shifts: bool) -> _Factor:
+    """Factorise K (``k_ii``), or when it is not numerically positive definite and
+    ``shifts``, K + σ M for the first σ of :data:`_SHIFTS` that is; _EigenFailure if none
+    (or, without ``shifts``, K itself) is."""
+    import scipy.sparse as sps
+
+    bandwidth = max(int(np.max(np.abs(c.row - c.col), initial=0))
+                    for c in (k_ii.tocoo(), m_ii.tocoo()))
+    banded = bandwidth**2 * k_ii.shape[0] <= _BANDED_MAX_WORK
+    scale = float(np.max(k_ii.diagonal() / m_ii.diagonal()))
+    candidates = (0.0,) + (tuple(s * scale for s in _SHIFTS) if shifts else ())
+    for shift in candidates:
+        matrix = k_ii + shift * m_ii if shift else k_ii
+        factor = (_banded_factor(sps.coo_matrix(matrix), m_ii, bandwidth, shift) if banded
+                  else _sparse_factor(sps.csc_matrix(matrix), m_ii, shift))
+        if factor is not None:
+            return factor
+    tried = (f"neither K nor K + σ M for σ up to {candidates[-1]:.2g} 1/s²" if shifts
+             else "K")
+    raise _EigenFailure(f"{tried} is numerically positive definite")
+
+
+def _banded_factor(k_ii, m_ii, bandwidth: int, shift: float) -> _Factor | None:
+    """K (or K + σ M) = C Cᵀ by LAPACK's banded Cholesky (None if not positive definite). Its
+    eigenpairs: the largest eigenvalues 1/λ of the standard symmetric problem
     C⁻¹ M C⁻ᵀ y = y / λ, x = C⁻ᵀ y mass-normalised. Each iteration is one product with M and
     two banded triangular solves, without the M-inner products of the generalized
-    shift-invert mode (paper link 0.25 against 0.42 s, h = 0.005 m 1.5 against 1.9 s;
-    eigenvalues equal to 4e-7, both 1e-4 closer to each other than a dense solve is, whose
-    error is absolute in λ)."""
+    shift-invert mode (paper link 0.25 against 0.42 s, h = 0.005 m 1.5 against 1.9 s)."""
     import scipy.linalg as la
     import scipy.sparse.linalg as sla
     from scipy.linalg.lapack import dtbtrs
@@ -966,22 +1052,162 @@ def _banded_eigensolution(k_ii, m_ii, n_eig: int, bandwidth: int, v0: np.ndarray
     lower = k_ii.row >= k_ii.col
     band = np.zeros((bandwidth + 1, k_ii.shape[0]))
     band[k_ii.row[lower] - k_ii.col[lower], k_ii.col[lower]] = k_ii.data[lower]
-    factor = la.cholesky_banded(band, lower=True, check_finite=False)
+    try:
+        factor = la.cholesky_banded(band, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
 
-    def solve(rhs, trans):
+    def triangular(rhs, trans):
         x, info = dtbtrs(factor, rhs, uplo="L", trans=trans)
         if info != 0:  # pragma: no cover - the Cholesky factor has a positive diagonal
-            raise RuntimeError(f"banded triangular solve failed (LAPACK info {info})")
+            raise _EigenFailure(f"banded triangular solve failed (LAPACK info {info})")
         return x
 
-    def product(y):
-        return solve(m_ii @ solve(y.reshape(-1, 1), "T"), "N").ravel()
+    def solve(rhs):
+        columns = rhs.reshape(rhs.shape[0], -1)
+        return triangular(triangular(columns, "N"), "T").reshape(rhs.shape)
 
-    operator = sla.LinearOperator(m_ii.shape, matvec=product, dtype=float)
-    inverse_values, ys = sla.eigsh(operator, k=n_eig, which="LA", v0=v0)
-    vectors = solve(ys, "T")
-    vectors /= np.sqrt(np.einsum("ij,ij->j", vectors, m_ii @ vectors))
-    return 1.0 / inverse_values, vectors
+    def eigenpairs(k, v0):
+        def product(y):
+            return triangular(m_ii @ triangular(y.reshape(-1, 1), "T"), "N").ravel()
+
+        operator = sla.LinearOperator(m_ii.shape, matvec=product, dtype=float)
+        inverse_values, ys = sla.eigsh(operator, k=k, which="LA", v0=v0)
+        vectors = triangular(ys, "T")
+        vectors /= np.sqrt(np.einsum("ij,ij->j", vectors, m_ii @ vectors))
+        values = 1.0 / inverse_values - shift
+        order = np.argsort(values, kind="stable")
+        return values[order], vectors[:, order]
+
+    return _Factor(solve=solve, eigenpairs=eigenpairs, shift=shift)
+
+
+def _sparse_factor(k_ii, m_ii, shift: float) -> _Factor | None:
+    """K by SuperLU (None if it is not positive definite), its eigenpairs by ARPACK's
+    shift-invert mode about 0. K is symmetric positive definite: a symmetric ordering
+    without pivoting (SuperLU's symmetric mode) fills less than its default COLAMD
+    (Netgen's h = 0.005 m: 4.6 M against 7.8 M entries, factor 0.38 against 0.83 s), and
+    then the pivots are those of K's LDLᵀ: all positive exactly when K is positive definite
+    (Sylvester's law of inertia)."""
+    import scipy.sparse.linalg as sla
+
+    try:
+        lu = sla.splu(k_ii, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+    except RuntimeError:                    # exactly singular
+        return None
+    if not (np.all(lu.perm_r == lu.perm_c) and np.all(lu.U.diagonal() > 0)):
+        return None
+
+    def solve(rhs):
+        return lu.solve(np.asarray(rhs, dtype=float))
+
+    def eigenpairs(k, v0):
+        inverse = sla.LinearOperator(k_ii.shape, matvec=lu.solve, dtype=float)
+        values, vectors = sla.eigsh(A=k_ii, k=k, M=m_ii, which="LM", sigma=0, mode="normal",
+                                    OPinv=inverse, v0=v0)
+        order = np.argsort(values, kind="stable")
+        return values[order] - shift, vectors[:, order]
+
+    return _Factor(solve=solve, eigenpairs=eigenpairs, shift=shift)
+
+
+#: :func:`_refined_eigenpairs` stops when every wanted pair's relative residual r (see
+#: there) is below the first bound (its ω² is then right to about r² ω² / (the distance to
+#: the next ω²), 1e-12); where the residual's own rounding keeps it above that, at the
+#: smallest residual reached once it stops falling, if that is below the second bound (ω²
+#: right to ~1e-6 ω² / distance). That rounding grows with the slenderness (the shear
+#: strain of a nearly rigid section rotation is the difference of two gradients ~ v/L, whose
+#: rounding ε v/L acts against the small modal inertia force); measured for mode 1: paper
+#: link 3e-6, L/t = 2500 1.4e-6, 8000 1.9e-4, 1e4 4e-5 … 3e-4, 3e4 1.5e-2 (not converged)
+_REFINE_RESIDUAL, _REFINE_FLOOR = 1e-6, 1e-3
+#: steps below the second bound that do not halve the residual before the refinement
+#: stops, and at most this many steps in all (measured: paper link 2; L = 8 m: t = 3.2 mm 2,
+#: t = 1 mm 3, L/t = 1e4 at L = 0.5 … 20 m 2-3)
+_REFINE_PATIENCE, _REFINE_MAX_STEPS = 1, 60
+
+
+def _refined_eigenpairs(product, m_ii, solve, vectors: np.ndarray, n_keep: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """The lowest eigenpairs of A x = λ M x (A applied by ``product``) from approximate
+    ones, ``vectors``, by LOBPCG (Knyazev 2001) with ``solve`` ≈ A⁻¹ as the preconditioner:
+    each step the Rayleigh–Ritz pairs (θ, x) of the span of the current vectors, their
+    preconditioned residuals solve(A x − θ M x) and the previous step's directions. The
+    preconditioner is the factorised K (or K + σ M), whose error is its rounding: measured,
+    the residual falls by 1e-2 … 1e-5 a step down to its own rounding floor.
+
+    Converged when every one of the first ``n_keep`` pairs has a relative residual
+    ‖A x − θ M x‖ / ‖θ M x‖ (norms weighted by the inverse of M's diagonal) below
+    :data:`_REFINE_RESIDUAL`; else the pairs of the smallest residual reached, once it is
+    below :data:`_REFINE_FLOOR` and a step has not halved it (:data:`_REFINE_PATIENCE`):
+    beyond its rounding floor (paper link: 3e-6 for mode 1) LOBPCG's directions turn into
+    noise and can even find "negative energies" of the rounding. Returns all the pairs (as
+    many as ``vectors`` has columns), Ritz values ascending, vectors mass-orthonormal;
+    _EigenFailure if the residual never gets below :data:`_REFINE_FLOOR`.
+    """
+    import scipy.linalg as la
+
+    def symmetric(a):
+        return 0.5 * (a + a.T)
+
+    weight = 1.0 / m_ii.diagonal()[:, None]
+
+    def m_orthonormal(block, m_block, a_block):
+        """M-orthonormal combinations of a block M-orthogonal to v (tiny directions
+        dropped: corrections at the rounding of a unit vector)."""
+        gram, basis = la.eigh(symmetric(block.T @ m_block))
+        keep = gram > 1e-24 * max(1.0, gram.max())
+        basis = basis[:, keep] / np.sqrt(gram[keep])
+        return block @ basis, m_block @ basis, a_block @ basis
+
+    # mass-orthonormal start, then the Ritz pairs of its span
+    mv = m_ii @ vectors
+    chol = np.linalg.cholesky(symmetric(vectors.T @ mv))
+    v = la.solve_triangular(chol, vectors.T, lower=True).T
+    mv, av = m_ii @ v, product(v)
+    theta, c = la.eigh(symmetric(v.T @ av), symmetric(v.T @ mv))
+    v, mv, av = v @ c, mv @ c, av @ c
+    k = v.shape[1]
+    previous = None                                 # (p, M p, A p) of the last step
+    best = (np.inf, theta, v)
+    stalled = 0
+    for _ in range(_REFINE_MAX_STEPS + 1):
+        if theta[0] <= 0:                           # the rounding of A: noise, stop
+            break
+        r = av - mv * theta
+        scale = np.sqrt(np.sum(weight * (mv * theta) ** 2, axis=0))
+        residual = float(np.max(np.sqrt(np.sum(weight * r[:, :n_keep] ** 2, axis=0))
+                                / scale[:n_keep]))
+        if residual < _REFINE_FLOOR and residual > 0.5 * best[0]:
+            stalled += 1                    # at the rounding floor: no more to gain
+        if residual < best[0]:
+            best = (residual, theta, v)
+        if residual < _REFINE_RESIDUAL or stalled >= _REFINE_PATIENCE:
+            break
+        w = solve(r)
+        block, a_block = w, product(w)
+        if previous is not None:
+            block = np.hstack([w, previous[0]])
+            a_block = np.hstack([a_block, previous[2]])
+        for _ in range(2):                  # M-orthogonal to v (twice: to the rounding)
+            coefficients = mv.T @ block
+            block = block - v @ coefficients
+            a_block = a_block - av @ coefficients
+        m_block = m_ii @ block
+        block, m_block, a_block = m_orthonormal(block, m_block, a_block)
+        if block.shape[1] == 0:
+            break
+        s, a_s, m_s = np.hstack([v, block]), np.hstack([av, a_block]), np.hstack([mv, m_block])
+        new, c = la.eigh(symmetric(s.T @ a_s), symmetric(s.T @ m_s))
+        theta, c = new[:k], c[:, :k]
+        previous = (block @ c[k:], m_block @ c[k:], a_block @ c[k:])
+        v, av, mv = s @ c, a_s @ c, m_s @ c
+    residual, theta, v = best
+    if residual >= _REFINE_FLOOR:
+        raise _EigenFailure(f"the eigenpairs of the accurate stiffness product did not "
+                            f"converge (relative residual {residual:.1e}): the rounding of "
+                            f"the stiffness decides the first modes")
+    return theta, v
 
 
 def _clamped_modes(solid: _Solid, params: LinkParams, n: int
@@ -1007,7 +1233,14 @@ def _clamped_modes(solid: _Solid, params: LinkParams, n: int
         return stored
     n_eig = int(math.ceil(1.7 * n)) + 4
     for _ in range(4):
-        modes, eigenvalues = _clamped_eigensolution(solid.fem, solid.root, n_eig)
+        try:
+            modes, eigenvalues = _clamped_eigensolution(solid.fem, solid.root, n_eig,
+                                                        solid.stiffness_product)
+        except _EigenFailure as failure:
+            length, width, thickness = solid.geometry
+            raise ValueError(_slenderness_message(
+                length, width, thickness, "hex" if solid.stiffness_product else "tet",
+                str(failure))) from None
         # a square section's bending pairs come out mixed: turn them to in/out of plane
         modes, eigenvalues, rotated = _separate_planes(modes, eigenvalues, positions,
                                                        slices)
@@ -1028,6 +1261,25 @@ def _clamped_modes(solid: _Solid, params: LinkParams, n: int
     return solution
 
 
+def _slenderness_message(length: float, width: float, thickness: float, mesh: str,
+                         why: str) -> str:
+    """The ValueError text for a link the cms model cannot solve for its slenderness."""
+    side = min(width, thickness)
+    name = "thickness" if thickness <= width else "width"
+    if mesh == "tet":
+        advice = (f"Netgen's tetrahedra (CMSSettings.mesh = 'tet') hold the stiffness only as "
+                  f"the assembled matrix, whose rounding moves the first frequencies of a "
+                  f"slender link: valid range for mesh = 'tet' is L / {name} <= "
+                  f"{MAX_SLENDERNESS['tet']:g}; use mesh = 'hex' (the default, valid up to "
+                  f"{MAX_SLENDERNESS['hex']:g})")
+    else:
+        advice = (f"valid range for mesh = 'hex' is L / {name} <= {MAX_SLENDERNESS['hex']:g} "
+                  f"(LinkParams.length, or a thicker section); the 'amm' and 'ancf' beam "
+                  f"models have no such limit")
+    return (f"the cms model cannot solve this link: LinkParams.length / {name} = {length:g} m "
+            f"/ {side:g} m = {length / side:.4g} ({why}); {advice}")
+
+
 def _skew_rows(v: np.ndarray) -> np.ndarray:
     """Exudyn's ``ComputeSkewMatrix`` without its Python loop over the nodes: for a vector of
     3 n components (or each column of a (3 n, m) matrix) the (3 n, 3) (or (3 n, 3 m)) stack of
@@ -1043,19 +1295,28 @@ def _skew_rows(v: np.ndarray) -> np.ndarray:
     return blocks.reshape(3 * n_nodes, 3 * n_cols)
 
 
-def _reduced_body(fem, modes: np.ndarray):
+def _reduced_body(fem, modes: np.ndarray, stiffness_product=None):
     """``ObjectFFRFreducedOrderInterface(fem, rigidBodyNodeType=NODE_TYPE)`` for the mode
     basis ``modes``: the same formulas and operations as Exudyn's constructor (so the same
     numbers), with the skew matrices of the reference positions and of the modes built by
     :func:`_skew_rows` instead of a Python loop over nodes and modes (0.27 of the paper link's
-    0.45 s, 0.7 s at h = 0.005 m). tests/test_cms.py compares it with the constructor."""
+    0.45 s, 0.7 s at h = 0.005 m). tests/test_cms.py compares it with the constructor.
+
+    With ``stiffness_product`` (K u from the element strains, the brick grid) the reduced
+    stiffness is Ψᵀ (K Ψ) from it, not from the assembled K, whose rounding shifts a slender
+    link's first modal stiffness by about ε (L/t)⁴ of itself (:func:`_clamped_eigensolution`;
+    the reduced stiffness is then diagonal, the refined ω², to round-off)."""
     from exudyn.advancedUtilities import RoundMatrix
 
     stiffness = fem.GetStiffnessMatrix(sparse=True)
     mass = fem.GetMassMatrix(sparse=True)
     nodes = fem.GetNodePositionsAsArray()
     mass_reduced = modes.T @ mass @ modes
-    stiffness_reduced = modes.T @ stiffness @ modes
+    if stiffness_product is None:
+        stiffness_reduced = modes.T @ stiffness @ modes
+    else:
+        stiffness_reduced = modes.T @ stiffness_product(modes)
+        stiffness_reduced = 0.5 * (stiffness_reduced + stiffness_reduced.T)
     RoundMatrix(mass_reduced, 1e-13 * abs(mass_reduced).max())
     RoundMatrix(stiffness_reduced, 1e-13 * abs(stiffness_reduced).max())
     n_modes, n_nodes, dim = modes.shape[1], len(nodes), len(nodes[0])
@@ -1127,7 +1388,7 @@ def _build_basis(params: LinkParams, settings: CMSSettings) -> tuple[Any, dict]:
     dropped = np.sqrt(eigenvalues[~in_plane]) / (2 * np.pi)
 
     start = time.perf_counter()
-    body = _reduced_body(solid.fem, kept_modes)
+    body = _reduced_body(solid.fem, kept_modes, solid.stiffness_product)
     timings["reduced_body"] = time.perf_counter() - start
     extra = {"tip_nodes": tip.astype(np.int64), "tip_weights": weights,
              "clamped_frequencies": np.sqrt(kept_eigenvalues) / (2 * np.pi),
@@ -1587,13 +1848,24 @@ def _section_value_weights(positions: np.ndarray, x_k: float, half_width: float
 
     The linear and quadratic terms in y, z take out the section's Poisson (anticlastic) and
     any torsion-like variation, so c₀ is the value on the neutral axis; dx, dx² the slope and
-    curvature across the slab.
+    curvature across the slab. A term is used only where the slab's nodes resolve it (three
+    distinct coordinates for a square, two for a linear term): 8-node bricks have two node
+    planes across the thickness (y² dropped: c₀ is the mean of the two faces, the exact
+    mid-plane value of the elements' linear variation) and a slab of one element length
+    may hold two node planes along x (dx² dropped).
     """
     x = positions[:, 0]
     for grow in (1.0, 1.5, 2.0, 3.0, 5.0):        # a slab with too few nodes is widened
         sel = np.flatnonzero(np.abs(x - x_k) <= grow * half_width)
         dx, y, z = x[sel] - x_k, positions[sel, 1], positions[sel, 2]
-        A = np.column_stack([np.ones_like(dx), dx, dx**2, y, z, y**2, z**2])
+        columns = [np.ones_like(dx)]
+        for values in (dx, y, z):
+            levels = len(np.unique(np.round(values, 12)))
+            if levels >= 2:
+                columns.append(values)
+            if levels >= 3:
+                columns.append(values**2)
+        A = np.column_stack(columns)
         if len(sel) >= 3 * A.shape[1] and np.linalg.matrix_rank(A) == A.shape[1]:
             return sel, np.linalg.pinv(A)[0]
     raise RuntimeError(f"no usable mesh slab at x = {x_k:g} m")  # pragma: no cover

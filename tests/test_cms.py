@@ -1054,3 +1054,162 @@ def test_a_basis_from_a_larger_eigensolution_equals_one_solved_alone(tmp_path):
     cms.mode_basis(p, settings(8, "reused"))
     reused = np.asarray(cms.mode_basis(p, settings(2, "reused")).interface.modeBasis)
     assert np.max(np.abs(alone - reused)) < 1e-10 * np.max(np.abs(alone))
+
+
+# ------------------------------------------------------------- slender links, linear bricks
+#: the paper's section on an 8 m link (L/t = 2500), the tester's case; ν = 0, so that the
+#: solid is the Euler-Bernoulli beam up to shear and 3D effects of order (t/L)² ~ 1e-7
+def _slender(table1, thickness=0.0032):
+    return table1.replace(length=8.0, thickness=thickness, second_moment=None)
+
+
+def _clamped_beam(p, n=4):
+    """Clamped-free roots of the beam's frequency equation (flm_exu.beam_modes) [Hz] and the
+    wavenumbers beta_i = (omega_i^2 rho A / EI)^(1/4) [1/m]."""
+    f = solve_modes(BeamProblem.from_params(p, "clamped"), n).frequency_hz
+    return f, ((2 * np.pi * f) ** 2 * p.mass_per_length / p.bending_stiffness) ** 0.25
+
+
+def _slender_grid_bound(beta, h):
+    """Discretisation bound of the brick grid on a slender link: once the elements are much
+    longer than thick (h/t = 28 here), shear is a constraint and each 27-node brick bends with
+    a linear slope, a constant curvature; the best piecewise-constant fit of a mode's
+    curvature misses (beta h)^2 / 12 of its energy, so f is high by about (beta h)^2 / 24.
+    Measured 1.1-1.4 times that for f1..f4 (+2.3e-5, +1.6e-4, +3.8e-4, +7.0e-4 at L/90):
+    the bound is twice the estimate."""
+    return (beta * h) ** 2 / 12
+
+
+def test_slender_link_matches_the_beam(table1):
+    """The tester's case: L = 8 m, paper section (L/t = 2500). The assembled K holds its
+    entries to their rounding, which moved the old code's clamped f1 by +2.1 % and the hub
+    f1 by +0.37 … 0.88 % (f2 +0.05 %); the eigenpairs are now refined with the element-strain
+    product of K (cms._clamped_eigensolution). Clamped f1 … f4 +2.30e-5, +1.59e-4, +3.77e-4,
+    +6.96e-4 off the beam (the grid's own error, _slender_grid_bound); with ν = 0.33 the
+    Poisson clamp adds +1.9e-4 (converged, all four modes)."""
+    p = _slender(table1)
+    settings = CMSSettings(poisson_ratio=0.0, n_modes=4)
+    basis = cms.mode_basis(p, settings)
+    exact, beta = _clamped_beam(p)
+    error = basis.clamped_frequencies / exact - 1
+    h = settings.resolved_mesh_size(p)
+    assert np.all(error > -1e-6)                     # conforming: from above (shear ~1e-7)
+    assert np.all(error < _slender_grid_bound(beta, h))
+    # the hub frequency, against the AMM (exact for the beam's frequency equation, test_amm):
+    # measured +5.7e-5 (ν = 0.33: +8.3e-5; the old code +0.88 %); the hub mode's beta from
+    # its frequency
+    f_amm = natural_frequencies("amm", p, 2)
+    f = natural_frequencies("cms", p, 2, CMSSettings(poisson_ratio=0.0))
+    beta_hub = ((2 * np.pi * f_amm) ** 2 * p.mass_per_length / p.bending_stiffness) ** 0.25
+    assert np.all(f / f_amm - 1 > -1e-6)
+    assert np.all(f / f_amm - 1 < _slender_grid_bound(beta_hub, h))
+
+
+def _slender_f1_errors(table1, divisions):
+    """Clamped f1 of the slender link (ν = 0) on grids of L/division, relative to the beam's
+    root, with the element lengths and the bound of :func:`_slender_grid_bound`."""
+    p = _slender(table1)
+    exact, beta = _clamped_beam(p, 1)
+    sizes = p.length / np.asarray(divisions, dtype=float)
+    errors = np.array([cms.mode_basis(p, CMSSettings(poisson_ratio=0.0, n_modes=1,
+                                                     mesh_size=h)).clamped_frequencies[0]
+                       for h in sizes]) / exact[0] - 1
+    rates = np.log(errors[:-1] / errors[1:]) / np.log(sizes[:-1] / sizes[1:])
+    return errors, rates, _slender_grid_bound(beta[0], sizes)
+
+
+def test_slender_link_converges_coarse(table1):
+    """The tester's "finer is worse" (+0.70 % at L/200) is gone: clamped f1 converges to the
+    beam's root from above at the rate h^2 of constant-curvature bricks
+    (_slender_grid_bound): measured +2.30e-5, +5.53e-6 at L/90, L/180 (rate 2.06)."""
+    errors, rates, bound = _slender_f1_errors(table1, [90, 180])
+    assert np.all(errors > 0) and np.all(errors < bound)
+    assert np.all(rates > 1.8)
+
+
+@pytest.mark.slow
+def test_slender_link_converges_to_the_beam(table1):
+    """As above on to L/400 (12k nodes): measured +2.30e-5, +4.41e-6, +8.65e-7 at L/90,
+    L/200, L/400 (rates 2.07, 2.35), to < 2e-6 (the rest: shear and the 3D solid,
+    ~(t/L)^2 = 1.6e-7)."""
+    errors, rates, bound = _slender_f1_errors(table1, [90, 200, 400])
+    assert np.all(errors > 0) and np.all(np.diff(errors) < 0)
+    assert np.all(rates > 1.8)
+    assert np.all(errors < bound)
+    assert errors[-1] < 2e-6
+
+
+def test_very_slender_link_is_solved_not_a_linalg_error(table1, monkeypatch):
+    """L = 8 m, t = 1 mm (L/t = 8000): the assembled K is numerically indefinite there (its
+    banded Cholesky failed: a bare LinAlgError); K + σ M (σ = 1e-16 of the largest Kii/Mii)
+    is the preconditioner and the refined modes are the beam's as at L/t = 2500 (measured
+    +2.32e-5, +1.60e-4, scale-invariant). SuperLU's factorisation (the path of large
+    bandwidths), shifted as well, gives the same modes: the preconditioner does not decide
+    the result (measured 2e-12). Beyond cms.MAX_SLENDERNESS (1e4) the link is refused
+    before meshing, naming length / thickness and the valid range; the tetrahedra
+    (assembled K only) from 1e3."""
+    p = _slender(table1, 0.001)
+    settings = CMSSettings(poisson_ratio=0.0, n_modes=2, use_cache=False)
+    basis = cms.mode_basis(p, settings)
+    exact, beta = _clamped_beam(p, 2)
+    error = basis.clamped_frequencies / exact - 1
+    assert np.all(error > -1e-6)
+    assert np.all(error < _slender_grid_bound(beta, p.length / 90))
+    with monkeypatch.context() as mp:
+        mp.setattr(cms, "_BANDED_MAX_WORK", 0.0)
+        sparse = cms.mode_basis(p, settings)
+    np.testing.assert_allclose(sparse.clamped_frequencies, basis.clamped_frequencies,
+                               rtol=1e-9)
+    thin = _slender(table1, 0.0005)
+    with pytest.raises(ValueError, match=r"length / thickness = 8 m / 0.0005 m = 1.6e\+04.*"
+                                         r"valid range for mesh = 'hex' is L / thickness <= "
+                                         r"10000"):
+        natural_frequencies("cms", thin, 2)
+    long = table1.replace(length=3.5)
+    with pytest.raises(ValueError, match=r"valid range for mesh = 'tet' is L / thickness <= "
+                                         r"1000.*use mesh = 'hex'"):
+        simulate("cms", long, BangBang(), 1.0, {"mesh": "tet"})
+
+
+def test_a_failed_eigensolve_is_a_value_error(table1, monkeypatch):
+    """Where even the shifted factorisation fails (here: no shifts allowed, t = 1 mm, whose K
+    is numerically indefinite) the user sees a ValueError naming the slenderness, not
+    LAPACK's LinAlgError."""
+    monkeypatch.setattr(cms, "_SHIFTS", ())
+    with pytest.raises(ValueError, match=r"LinkParams.length / thickness = 8 m / 0.001 m = "
+                                         r"8000 \(neither K nor K \+ σ M"):
+        cms.mode_basis(_slender(table1, 0.001), CMSSettings(n_modes=2, use_cache=False))
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_section_values_are_exact_for_the_elements_fields(order):
+    """The stations' neutral-axis weights (cms._section_value_weights) reproduce the value at
+    (x_k, 0, 0) of a field a + b x (+ c x^2 for 27-node bricks: their space) plus any part odd
+    in y or z, at every station, to round-off. 8-node bricks have two node planes across the
+    thickness (the quadratic y term dropped; with it the fit had no solution: RuntimeError
+    "no usable mesh slab" for element_order = 1)."""
+    from flm_exu import _hexmesh as hm
+
+    L, h = 0.9, 0.01
+    grid = hm.grid(L, 0.0032, 0.019, h)
+    x, y, z = hm.assemble(grid, order, 71e9, 0.33, 2710.0).positions.T
+    c = 3.0 if order == 2 else 0.0
+    u = 1.0 + 2.0 * x + c * x**2 + 5 * y + 7 * z + 11 * x * y + 13 * y * z - 17 * x * z**3
+    for x_k in np.linspace(0.0, L, 21)[1:-1]:
+        sel, weights = cms._section_value_weights(np.column_stack([x, y, z]), x_k, h)
+        assert weights @ u[sel] == pytest.approx(1.0 + 2.0 * x_k + c * x_k**2, rel=1e-10)
+
+
+def test_linear_bricks_simulate(table1):
+    """element_order = 1 (8-node bricks), a documented option: the run succeeds (its station
+    operator raised RuntimeError "no usable mesh slab"). Linear bricks lock in bending
+    (h/t = 3: the shear of a linear slope field), and as conforming elements they lie above
+    the quadratic ones: measured f1 … f4 29.8 / 76.5 / 139 / 251 Hz against 13.39 / 35.37 /
+    65.38 / 116.8."""
+    result = simulate("cms", table1, BangBang(), 1.0, {"element_order": 1}).check()
+    assert result.success
+    np.testing.assert_allclose(result.deflection[:, -1], result.tip_deflection, rtol=1e-12,
+                               atol=1e-15)
+    f1 = natural_frequencies("cms", table1, 2, {"element_order": 1})
+    f2 = natural_frequencies("cms", table1, 2)
+    assert np.all(f1 > f2)

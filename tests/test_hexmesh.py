@@ -137,3 +137,41 @@ def test_tip_weights_give_the_face_mean(box):
         assert w @ (y * y) == pytest.approx(T**2 / 12, rel=1e-12)
         assert w @ (z * z) == pytest.approx(W**2 / 12, rel=1e-12)
     assert np.all(model.positions[model.root, 0] == 0.0)
+
+
+def test_stiffness_operator_is_the_assembled_product(box):
+    """StiffnessOperator (K u from the element strains) is the assembled K applied to u: the
+    same bilinear form, so equal to round-off for any u (measured 5.6e-16 of the largest
+    force), for one vector and for a block."""
+    _, _, model = box
+    u = np.random.default_rng(1).standard_normal((model.stiffness.shape[0], 3))
+    expected = model.stiffness @ u
+    scale = np.abs(expected).max()
+    assert np.abs(model.stiffness_operator(u) - expected).max() < 1e-13 * scale
+    assert np.abs(model.stiffness_operator(u[:, 0]) - expected[:, 0]).max() < 1e-13 * scale
+
+
+@pytest.mark.parametrize("length, thickness", [(0.9, 0.0032), (8.0, 0.0032), (8.0, 0.001)])
+def test_stiffness_operator_keeps_the_bending_energy_of_slender_links(length, thickness):
+    """Why the CMS eigensolver refines with the operator: Saint-Venant's pure bending (exact
+    for 27-node bricks, above) with a rigid translation and rotation of the size of a slender
+    link's first mode added (tip deflection ~ 1, slope ~ 1/L). The rigid part stores no
+    energy, but the assembled K holds each entry only to ε |K_ij|, and that rounding breaks
+    the null space of rotations: uᵀ K u misses ½ E I κ² L by about ε (L/t)⁴ of it (measured
+    +2e-4 at L/t = 281, +0.75 at 2500, -150 at 8000). The operator takes the element's mean
+    translation out and works on the strains: the rounding enters as ε |∇u| / |strain|,
+    ~ ε (L/t)² (measured 3e-14 … 2e-14)."""
+    width, nu = W, NU
+    grid = hm.grid(length, thickness, width, length / 90)
+    model = hm.assemble(grid, 2, E, nu, RHO)
+    kappa, slope = 1.0 / length**2, 1.0 / length
+    u = _field(model.positions,
+               lambda x, y, z: (-kappa * x * y - slope * y,
+                                0.5 * kappa * (x * x + nu * (y * y - z * z)) + slope * x + 1.0,
+                                nu * kappa * y * z))
+    exact = 0.5 * E * width * thickness**3 / 12 * kappa**2 * length
+    operator = 0.5 * u @ model.stiffness_operator(u)
+    assembled = 0.5 * u @ (model.stiffness @ u)
+    assert abs(operator / exact - 1) < 1e-11
+    if length / thickness > 1000:
+        assert abs(assembled / exact - 1) > 1e-2          # the defect the operator avoids
