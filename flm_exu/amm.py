@@ -225,6 +225,16 @@ class AMMSettings:
         hub held; measured 1.0 … 5.5 x the companion's value on the cases above, 0.8 x with
         a 1.5 m link): the stiffening cannot matter there. ``stats["stiffening_error"]``
         (None when skipped) and ``stats["stiffening_time"]`` record it.
+    max_truncation_error : float or None
+        Largest estimated tip-deflection error of the mode truncation, as a fraction of the
+        tip's peak, 0 < value ≤ 10; None switches the check off. A companion with twice the
+        modes (at most 40; the same basis kind, stiffening and drive, its own step, a 1 ms
+        output) runs the case, and e_n ≤ 4d/3 with d its tip's change (for an error that
+        falls at least 4-fold when the modes double). Measured against 24 stiffened modes,
+        2 modes: the paper case 0.060 (estimate 0.080, passes), a 2 m link 0.21 (0.25, fails:
+        its hub angle was 22 % off as a success); 4 modes 8e-4 and 0.055. The default 2
+        modes are the paper's: the check says where they stop being enough.
+        ``stats["truncation_error"]`` and ``stats["truncation_time"]`` record it.
     """
 
     n_modes: int = 2
@@ -243,6 +253,7 @@ class AMMSettings:
     max_energy_residual: float = 0.01
     max_stiffening_error: float | None = 0.1
     n_stations: int = 21
+    max_truncation_error: float | None = 0.1
 
     def __post_init__(self) -> None:
         # the class defaults themselves are valid: the registry builds AMMSettings() for
@@ -282,6 +293,10 @@ class AMMSettings:
             setv("max_stiffening_error", real(owner, "max_stiffening_error",
                                               self.max_stiffening_error, low=0.0,
                                               low_open=True, high=1.0))
+        if self.max_truncation_error is not None:
+            setv("max_truncation_error", real(owner, "max_truncation_error",
+                                              self.max_truncation_error, low=0.0,
+                                              low_open=True, high=10.0))
 
 
 #: (field, default) of AMMSettings: an instance holding exactly these objects needs no checks
@@ -1935,14 +1950,23 @@ def _first_order_stiffening(system: AMMSystem, t: np.ndarray, rate: np.ndarray) 
 
 
 def _companion_tip(system: AMMSystem, settings: AMMSettings, drive: Drive, t_end: float,
-                   grid: tuple, h: float | None) -> np.ndarray:
-    """Tip deflection [m] of the stiffened companion of a run: the same basis, modes, grid and
-    step, ``geometric_stiffening=True`` (its system is cached like the run's own)."""
-    companion = system.stiffened_companion
+                   grid: tuple, h: float | None, companion: AMMSystem | None = None
+                   ) -> np.ndarray:
+    """Tip deflection [m] at the run's samples of a companion of a run on the run's grid: by
+    default the stiffened one (the same basis, modes and step, ``geometric_stiffening=True``;
+    its system is cached like the run's own); a given ``companion`` (more modes) takes the
+    smaller of the run's step and its stability limit."""
+    if companion is None:
+        companion = system.stiffened_companion
+        if h is not None and settings.dt is None and drive.prescribed:
+            # the spin stiffens the companion's modes: its spectrum at the peak rate is its own
+            h = min(h, _step_memo(companion, companion.settings, drive, t_end, grid[0])[0])
+    elif h is not None:
+        # stable for the companion's spectrum (its higher modes' phase need not be exact:
+        # they only carry the part of the tip the run lacks)
+        lam_max = float(np.max(np.abs(_spectrum(companion, drive, grid[0]))))
+        h = min(h, settings.step_safety / lam_max) if lam_max > 0 else h
     csettings = companion.settings
-    if h is not None and settings.dt is None and drive.prescribed:
-        # the spin stiffens the companion's modes: its spectrum at the peak rate is its own
-        h = min(h, _step_memo(companion, csettings, drive, t_end, grid[0])[0])
     if (h is not None and not drive.prescribed
             and system.params.friction_torque == 0.0):
         # the default path: the kernel alone, no energies or result assembled
@@ -2022,6 +2046,66 @@ def _stiffening_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
         first = float(t[above[0]]) if above.size else None
         return stiffening.StiffeningEstimate(float(np.max(gap)) / peak, first, wall, note,
                                              valid_until)
+
+    return estimate
+
+
+def _truncation_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
+                         t_end: float, grid: tuple, replay: tuple | None, h: float | None):
+    """The mode-truncation check of a run, for ``finalize``: a callable (t, tip, threshold)
+    -> :class:`flm_exu.validity.CompanionEstimate` (see ``AMMSettings.max_truncation_error``).
+    """
+    from .validity import CompanionEstimate
+
+    more = min(2 * settings.n_modes, _MAX_MODES)
+    companion = replace(settings, n_modes=more, dt=None, max_truncation_error=None,
+                        max_stiffening_error=None, max_deflection=None,
+                        output_step=min(settings.output_step, 1e-3))
+
+    def estimate(t, tip, threshold):
+        start = time.perf_counter()
+        if more == settings.n_modes:
+            return CompanionEstimate(math.nan, None, 0.0,
+                                     f"skipped: {more} modes, the most the model takes")
+        label = f"the {more}-mode companion"
+        coarse = len(t) > 1 and (t[-1] - t[0]) / (len(t) - 1) > 1e-3
+        try:
+            if coarse and replay is None:
+                # on its own 1 ms grid: a few samples would miss the tip's peak
+                run = simulate(system.params, drive, t_end, companion)
+                times, values = np.asarray(run.t, dtype=float), np.asarray(run.tip_deflection)
+                failed = "" if run.success else run.message[:160]
+            else:
+                # the run's own grid (or, under feedback, its held torques open loop)
+                richer = build_system(system.params, companion, system.shapes)
+                grid_used = replay if replay is not None else grid
+                values = _companion_tip(system, settings, _Replay() if replay is not None
+                                        else drive, t_end, grid_used, h, richer)[:len(t)]
+                times, failed = np.asarray(t, dtype=float)[:len(values)], ""
+        except Exception as exc:    # noqa: BLE001  (an estimate must never break the run)
+            return CompanionEstimate(math.nan, None, time.perf_counter() - start,
+                                     f"{label} cannot run ({type(exc).__name__}: {exc})", 0.0)
+        finite = np.isfinite(values)
+        n_ok = len(values) if finite.all() else int(np.argmin(finite))
+        if not failed and (n_ok < len(values) or times[n_ok - 1 if n_ok else 0] < t[-1] - 1e-12
+                           or n_ok == 0):
+            failed = "diverged"
+        note = f"{label} failed ({failed})" if failed else ""
+        times, values = times[:n_ok], values[:n_ok]
+        wall = time.perf_counter() - start
+        if n_ok == 0:
+            return CompanionEstimate(math.nan, None, wall, note, 0.0)
+        inside = t <= times[-1] + 1e-12
+        peak = float(np.max(np.abs(values[times <= t[-1] + 1e-12]), initial=0.0))
+        valid_until = (float(t[inside][-1]) if inside.any() else 0.0) if note else None
+        if peak == 0.0:
+            return CompanionEstimate(0.0, None, wall, note, valid_until)
+        # e_n <= d + e_2n <= d + e_n/4 for an error that falls >= 4-fold per doubling
+        gap = 4.0 / 3.0 * np.abs(np.asarray(tip)[inside] - np.interp(t[inside], times, values))
+        above = np.flatnonzero(~(gap <= threshold * peak))
+        first = float(t[inside][above[0]]) if above.size else None
+        return CompanionEstimate(float(np.max(gap, initial=0.0)) / peak, first, wall, note,
+                                 valid_until)
 
     return estimate
 
@@ -2176,6 +2260,19 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
                                      grid if replay is None else replay,
                                      result.stats.get("step", h), result.hub_rate)
     limits = _validity_limits(system, settings, drive, result, check)
+    if settings.max_truncation_error is not None:
+        from .validity import CompanionCheck
+
+        limits = replace(limits, companions=(CompanionCheck(
+            "truncation", settings.max_truncation_error,
+            _truncation_estimate(system, settings, drive, t_end, grid, replay,
+                                 result.stats.get("step", h)),
+            f"from the mode truncation (estimate: its change against "
+            f"{min(2 * settings.n_modes, _MAX_MODES)} modes)",
+            "AMMSettings.max_truncation_error",
+            f"{settings.n_modes} modes do not resolve this run; raise AMMSettings.n_modes "
+            f"(e.g. to {min(2 * settings.n_modes, _MAX_MODES)}), or set "
+            f"max_truncation_error=None to accept the truncation"),))
     if not result.success and result.message.startswith("integration failed"):
         result.message += "; " + limits.divergence_advice
     result = finalize(result, limits)

@@ -96,7 +96,7 @@ from .beam_modes import BeamProblem, kelvin_voigt_coefficient, solve_modes
 from .drives import Drive
 from .params import LinkParams
 from .results import EnergyRecord, SimulationResult
-from .validity import CompanionEstimate, ValidityLimits, finalize
+from .validity import CompanionCheck, CompanionEstimate, ValidityLimits, finalize
 
 __all__ = ["ANCFSettings", "ANCFModel", "LinkParts", "add_link", "build_model", "run_model",
            "link_fields", "link_history", "link_shape", "link_sensors",
@@ -293,11 +293,7 @@ class ANCFSettings:
             divergence_advice=("reduce ANCFSettings.dt, use full Newton (newton='full'), or "
                                "raise n_elements (Newton may fail on a strongly bent link "
                                "that the mesh resolves too coarsely); a drive this strong "
-                               "may be beyond the link's strength"),
-            max_mesh_error=self.max_mesh_error,
-            mesh_advice=("raise ANCFSettings.n_elements (e.g. to "
-                         f"{min(2 * self.n_elements, _MAX_ELEMENTS)}), or set "
-                         "max_mesh_error=None to accept this mesh"))
+                               "may be beyond the link's strength"))
 
     def newton_tolerance(self, params: LinkParams, drive: Drive | None, t_end: float) -> float:
         """The absolute Newton tolerance used for a run of ``params`` under ``drive`` [N]."""
@@ -815,9 +811,17 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         # under feedback the companion replays the torque this run applied
         replay = (X.applied_torque_table(model.mbs, model.drive, len(full[0]), dt)
                   if drive.feedback else None)
-        limits = replace(limits, mesh_estimate=_mesh_estimate(
-            p, settings, stiffening.replayed_drive(drive, *(replay or (None, None))), t_end,
-            *full))
+        mesh = CompanionCheck(
+            "mesh", settings.max_mesh_error,
+            _mesh_estimate(p, settings,
+                           stiffening.replayed_drive(drive, *(replay or (None, None))),
+                           t_end, *full),
+            "from the mesh (estimate: its change against a companion mesh of half as many "
+            "elements, twice as many for one element)", "ANCFSettings.max_mesh_error",
+            "the mesh does not resolve this run; raise ANCFSettings.n_elements (e.g. to "
+            f"{min(2 * settings.n_elements, _MAX_ELEMENTS)}), or set max_mesh_error=None to "
+            "accept this mesh")
+        limits = replace(limits, companions=(mesh,))
     result = finalize(result, limits)
     result.wall_time = time.perf_counter() - start       # the checks included
     return result

@@ -2275,8 +2275,8 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     settings = settings or CMSSettings()
     start = time.perf_counter()
     ex.check_time_step("CMSSettings.dt", settings.dt, drive, t_end,
-                       phase=ex.phase_check(params, drive, settings.dt, t_end, settings.output_step,
-                                            settings.max_phase_error,
+                       phase=ex.phase_check(params, drive, settings.dt, t_end,
+                                            settings.output_step, settings.max_phase_error,
                                             "CMSSettings.max_phase_error"))
     model = build_model(params, settings, drive)
     status, rows = run_model(model, params, settings, drive, t_end)

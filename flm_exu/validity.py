@@ -10,8 +10,8 @@ fixed order and keeps the samples *before* the first of these events:
    ``max_stiffening_error`` of the peak (the linear models without geometric stiffening; the
    estimate is :mod:`flm_exu.stiffening`'s, given as ``ValidityLimits.stiffening_estimate``),
    or the end of that estimate where a companion run failed (nothing vouches beyond it);
-   then the same for the mesh of the ``ancf`` model (``max_mesh_error``, the estimate given
-   as ``ValidityLimits.mesh_estimate``);
+   then the same for each further companion check (``ValidityLimits.companions``: the
+   ``ancf`` model's mesh, the ``amm`` model's mode truncation);
 4. an energy-balance residual beyond ``max_energy_residual`` of the run's peak input work
    (the discretisation no longer resolves the dynamics: the step or the mesh is too coarse).
 
@@ -36,7 +36,7 @@ from .results import EnergyRecord, SimulationResult
 
 _ADD = np.add.reduce      # (values, None): the sum of all elements, without np.sum's wrapper
 
-__all__ = ["CompanionEstimate", "ValidityLimits", "finalize", "finite_rows"]
+__all__ = ["CompanionCheck", "CompanionEstimate", "ValidityLimits", "finalize", "finite_rows"]
 
 
 class CompanionEstimate(NamedTuple):
@@ -73,6 +73,36 @@ class CompanionEstimate(NamedTuple):
 
 
 @dataclass(frozen=True)
+class CompanionCheck:
+    """A check of a run against a companion run of a finer discretisation or fuller model.
+
+    Parameters
+    ----------
+    name : str
+        Short name, for ``stats["<name>_error"]``, ``"<name>_note"``, ``"<name>_time"``.
+    bound : float
+        Largest estimated tip-deflection error accepted, as a fraction of the tip's peak [-].
+    estimate : callable or tuple
+        ``estimate(t, tip_deflection, bound)`` returning a :class:`CompanionEstimate`,
+        called on the valid part so far; or such a tuple precomputed.
+    source : str
+        What the error comes from and how it is estimated, for the message ("from the mesh
+        (estimate: ...)").
+    setting : str
+        The bound's setting, for the message (``"ANCFSettings.max_mesh_error"``).
+    advice : str
+        What to do when the estimate exceeds the bound.
+    """
+
+    name: str
+    bound: float
+    estimate: Any
+    source: str
+    setting: str
+    advice: str
+
+
+@dataclass(frozen=True)
 class ValidityLimits:
     """A model's validity range, checked on every result.
 
@@ -103,13 +133,9 @@ class ValidityLimits:
         or such a tuple precomputed.
     stiffening_advice : str
         What to do when the stiffening error exceeds its bound.
-    max_mesh_error : float or None
-        Largest estimated tip-deflection error of the mesh (the discretisation in space), as
-        a fraction of the tip peak [-]; None (default) skips the check.
-    mesh_estimate : callable or tuple or None
-        As ``stiffening_estimate``, for the mesh (a :class:`CompanionEstimate`).
-    mesh_advice : str
-        What to do when the mesh error exceeds its bound.
+    companions : tuple of CompanionCheck
+        Further checks against companion runs (the ANCF's mesh, the AMM's mode truncation),
+        checked in this order after the stiffening.
     """
 
     max_deflection: float | None
@@ -121,9 +147,7 @@ class ValidityLimits:
     max_stiffening_error: float | None = None
     stiffening_estimate: Callable[..., Any] | tuple | None = None
     stiffening_advice: str = ""
-    max_mesh_error: float | None = None
-    mesh_estimate: Callable[..., Any] | tuple | None = None
-    mesh_advice: str = ""
+    companions: tuple = ()
 
 
 def _series(result: SimulationResult) -> list[np.ndarray]:
@@ -224,15 +248,25 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
                 f"linear-in-deformation model; {limits.range_advice}")))
             cut = k
     stats = {}
+    if cut > 0 and _negligible_tip(result, tip[:cut], cut):
+        # a (near-)rigid link: a tip error of any fraction of a tip this small is below
+        # 1e-4 of the endpoint's travel, so the companion checks have nothing to decide
+        stats["companion_note"] = (f"skipped: the tip's peak is below {_NEGLIGIBLE_TIP:g} of "
+                                   f"the endpoint's travel L max|θ|")
+        limits = _without_companions(limits)
     if cut > 0 and limits.max_stiffening_error is not None \
             and limits.stiffening_estimate is not None:
         k, text, stats = _stiffening(t[:cut], tip[:cut], limits)
         if k is not None:
             events.append((k, text))
             cut = k
-    if cut > 0 and limits.max_mesh_error is not None and limits.mesh_estimate is not None:
-        k, text, mesh_stats = _mesh(t[:cut], tip[:cut], limits)
-        stats.update(mesh_stats)
+    for check in limits.companions:
+        if cut == 0:
+            break
+        k, text, more = _companion_check(t[:cut], tip[:cut], check.estimate, check.bound,
+                                         check.name, f"{check.source}, beyond {check.setting}",
+                                         check.advice)
+        stats.update(more)
         if k is not None:
             events.append((k, text))
             cut = k
@@ -265,6 +299,26 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
         result.success = False
         result.message = text
     return result
+
+
+#: a tip whose peak is below this fraction of the endpoint's travel L max|θ| is negligible
+#: for the companion checks (its error, whatever its fraction of that peak, is below 1e-4 of
+#: the endpoint's travel at their bound of 0.1)
+_NEGLIGIBLE_TIP = 1e-3
+
+
+def _negligible_tip(result: SimulationResult, tip: np.ndarray, cut: int) -> bool:
+    if result.params is None:
+        return False
+    theta = np.asarray(result.hub_angle)[:cut]
+    travel = result.params.length * float(np.max(np.abs(theta - theta[0]), initial=0.0))
+    return float(np.max(np.abs(tip), initial=0.0)) <= _NEGLIGIBLE_TIP * travel
+
+
+def _without_companions(limits: ValidityLimits) -> ValidityLimits:
+    from dataclasses import replace
+
+    return replace(limits, max_stiffening_error=None, companions=())
 
 
 def _companion_check(t: np.ndarray, tip: np.ndarray, found, bound: float, name: str,
@@ -309,17 +363,6 @@ def _stiffening(t: np.ndarray, tip: np.ndarray, limits: ValidityLimits
         f"geometric stiffening), beyond {limits.owner}.max_stiffening_error",
         "the hub's spin stiffens the link and this linear model lacks that term; "
         + limits.stiffening_advice)
-
-
-def _mesh(t: np.ndarray, tip: np.ndarray, limits: ValidityLimits
-          ) -> tuple[int | None, str, dict]:
-    """The mesh check (:func:`_companion_check`)."""
-    return _companion_check(
-        t, tip, limits.mesh_estimate, limits.max_mesh_error, "mesh",
-        "from the mesh (estimate: its change against a companion mesh of half as many "
-        "elements, twice as many for one element), "
-        f"beyond {limits.owner}.max_mesh_error",
-        "the mesh does not resolve this run; " + limits.mesh_advice)
 
 
 def _truncate(result: SimulationResult, n: int) -> None:

@@ -7,6 +7,7 @@ Every figure draws each model in its own colour and line style (flm_exu.figures.
 from __future__ import annotations
 
 import datetime
+import math
 import os
 import signal
 import sys
@@ -448,25 +449,33 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
 #: (AMMSettings/CMSSettings.max_stiffening_error); the study relaxes it in [checks] to keep
 #: the paper's curves, and lists here every run that the default would have failed
 _DEFAULT_STIFFENING_BOUND = 0.1
+#: AMMSettings.max_truncation_error's default, likewise
+_DEFAULT_TRUNCATION_BOUND = 0.1
 
 
 def _validity_lines(run) -> list[str]:
-    """Markdown: the linear models' runs outside their default validity range."""
+    """Markdown: the linear models' runs outside their default validity range (the missing
+    stiffening, and for the AMM the truncation of its modes)."""
     from flm_exu import stiffening
 
     rows = []
     for case in run.cases:
         result = run.result(case)
         settings = case.settings_dict
-        if result is None or case.model not in ("amm", "cms") \
-                or settings.get("geometric_stiffening"):
+        if result is None or case.model not in ("amm", "cms"):
             continue
-        # the estimate itself, not the run's stats: a run checked against a relaxed bound
-        # may skip its companion when a cheap first-order bound says it cannot reach it
-        error = stiffening.estimate(case.params, case.drive, case.t_end,
-                                    result.t).relative_error
-        if error > _DEFAULT_STIFFENING_BOUND:
-            rows.append(f"| {case.label()} | {error:.3f} |")
+        error = math.nan
+        if not settings.get("geometric_stiffening"):
+            # the estimate itself, not the run's stats: a run checked against a relaxed
+            # bound may skip its companion when a cheap first-order bound says it cannot
+            # reach it
+            error = stiffening.estimate(case.params, case.drive, case.t_end,
+                                        result.t).relative_error
+        truncation = result.stats.get("truncation_error")
+        truncation = math.nan if truncation is None else float(truncation)
+        if error > _DEFAULT_STIFFENING_BOUND or truncation > _DEFAULT_TRUNCATION_BOUND:
+            cell = lambda x: "–" if math.isnan(x) else f"{x:.3f}"  # noqa: E731
+            rows.append(f"| {case.label()} | {cell(error)} | {cell(truncation)} |")
     if not rows:
         return []
     return ["## Linear models outside their validity range", "",
@@ -474,12 +483,15 @@ def _validity_lines(run) -> list[str]:
             "of the spinning link. Each run estimates the tip-history error this leaves (the "
             "AMM with and without its stiffening term, `flm_exu.stiffening`: on the safe side, "
             "within 1.0–1.33× of the true error against the converged ANCF where it decides). "
+            "The AMM also estimates the error of its truncation to `n_modes` modes (4/3 of "
+            "the tip's change with twice the modes, `AMMSettings.max_truncation_error`). "
             f"Above {_DEFAULT_STIFFENING_BOUND:g} of the tip's peak the models fail such a run "
             "by default; this study keeps them (`[checks]` in `studies/paper.toml`) so that "
             "the paper's figures are complete, and lists them here: their tip deflections are "
             "not to be trusted, their hub angles are (to about 1 %, except with the 0.2 kg "
             "payload: about 10 %).", "",
-            "| run | estimated tip error / peak |", "|---|---|", *rows, ""]
+            "| run | estimated stiffening error / tip peak | estimated truncation error / "
+            "tip peak |", "|---|---|---|", *rows, ""]
 
 
 def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, freq_errors,

@@ -106,7 +106,12 @@ def test_kane_spin_up_clamped_basis_against_ancf_coarse():
     assert _relative_history_error(auto, t, tip) < 5e-3 + 1.1e-3
     two = _kane_amm()                                    # the paper's 2 modes
     assert abs(np.max(np.abs(two.tip_deflection)) / np.max(np.abs(tip)) - 1) < 3e-3 + 1.1e-3
-    hub = _kane_amm(n_modes=4, shapes="hub")
+    hub = simulate("amm", KANE, KANE_MOTION, KANE_T_END,
+                   {"geometric_stiffening": True, "output_step": 1e-2, "n_modes": 4,
+                    "shapes": "hub"})
+    # the mode-truncation check sees that 4 such modes are not enough (against 8)
+    assert not hub.success and "AMMSettings.max_truncation_error" in hub.message
+    hub = _kane_amm(n_modes=4, shapes="hub", max_truncation_error=None)
     assert _relative_history_error(hub, t, tip) > 0.1
 
 
@@ -145,7 +150,7 @@ def test_heavy_payload_step_is_refined_to_match_adaptive(table1):
     fails the run where the stiffened companion diverges (test_failed_companion_fails_the_run),
     so the check is off (max_stiffening_error=None)."""
     p = table1.replace(payload_mass=100.0)
-    off = dict(max_stiffening_error=None)
+    off = dict(max_stiffening_error=None, max_truncation_error=None)
     ada = simulate("amm", p, BangBang(), 1.0, AMMSettings(integrator="adaptive", **off)).check()
     rk4 = simulate("amm", p, BangBang(), 1.0, AMMSettings(**off)).check()
     assert rk4.stats["refinements"] >= 1 and rk4.relative_energy_residual < 1e-3
@@ -159,7 +164,7 @@ def test_heavy_payload_step_is_refined_to_match_adaptive(table1):
 def test_forced_large_step_fails_on_the_residual(table1):
     # (the stiffening check off: it fails this run first, see the test above)
     r = simulate("amm", table1.replace(payload_mass=100.0), BangBang(), 1.0,
-                 AMMSettings(dt=1e-3, max_stiffening_error=None))
+                 AMMSettings(dt=1e-3, max_stiffening_error=None, max_truncation_error=None))
     assert not r.success
     assert "AMMSettings.max_energy_residual" in r.message and "adaptive" in r.message
     assert _all_finite(r) and len(r.t) < 1001
@@ -172,18 +177,18 @@ def test_long_undamped_run_step_bounds_the_phase_error(table1):
     rad, so the tip error is at most ~0.01 rad times the sum of the two modes' amplitudes
     (bounded by 2 x the peak here)."""
     p = table1.replace(damping_ratio=0.0)
-    # the stiffening check is off: undamped, the missing stiffening's phase drift reaches
-    # 0.7 of the peak over 20 s (the check fails it), and this test is about the step alone
+    # the stiffening and truncation checks are off: undamped, the missing stiffening's phase
+    # drift reaches 0.7 of the peak over 20 s and the 2 modes miss the ringing higher ones
+    # (both checks fail it), and this test is about the step alone
+    off = dict(max_stiffening_error=None, max_truncation_error=None)
     ref = simulate("amm", p, BangBang(), 20.0,
-                   AMMSettings(integrator="adaptive", rtol=1e-11, atol=1e-14,
-                               max_stiffening_error=None)).check()
-    auto = simulate("amm", p, BangBang(), 20.0, AMMSettings(max_stiffening_error=None)).check()
+                   AMMSettings(integrator="adaptive", rtol=1e-11, atol=1e-14, **off)).check()
+    auto = simulate("amm", p, BangBang(), 20.0, AMMSettings(**off)).check()
     assert auto.stats["step_rule"] == "accuracy"
     peak = np.max(np.abs(ref.tip_deflection))
     error = np.max(np.abs(auto.tip_deflection - ref.tip_deflection)) / peak
     assert error < 2 * 0.01
-    old = simulate("amm", p, BangBang(), 20.0, AMMSettings(dt=1e-3,
-                                                          max_stiffening_error=None)).check()
+    old = simulate("amm", p, BangBang(), 20.0, AMMSettings(dt=1e-3, **off)).check()
     assert np.max(np.abs(old.tip_deflection - ref.tip_deflection)) / peak > 2 * 0.01
 
 

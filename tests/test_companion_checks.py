@@ -40,7 +40,8 @@ def test_failed_stiffening_companion_fails_the_run():
     assert not amm.success and "stiffening" in amm.message
     assert amm.stats["stiffening_note"] == "the stiffened companion diverged"
     ancf = simulate("ancf", heavy, BangBang(), 1.0).check()
-    full = simulate("amm", heavy, BangBang(), 1.0, {"max_stiffening_error": None}).check()
+    full = simulate("amm", heavy, BangBang(), 1.0, {"max_stiffening_error": None,
+                                                    "max_truncation_error": None}).check()
     assert _tip_error(full, ancf) > 0.5              # the check was right to refuse it
     cms = simulate("cms", P.replace(payload_mass=1.0), BangBang(), 1.0)
     assert not cms.success and "stiffening" in cms.message
@@ -149,3 +150,30 @@ def test_phase_check_leaves_the_paper_cases_and_a_stiff_link_alone():
             simulate("cms", P, BangBang(), 1.0, {"dt": dt, "output_step": output})
     simulate("cms", P, BangBang(), 1.0, {"dt": 1e-2, "output_step": 1e-2,
                                          "max_phase_error": None})
+
+
+# ------------------------------------------------------------- AMM mode truncation check
+def test_amm_truncation_check_fails_too_few_modes():
+    """A 2 m link under a gentle ±0.05 N m bang-bang (tip 1.5 % of L, far inside the linear
+    range): the paper's 2 modes were 22 % off in the hub angle and 21 % in the tip (against
+    the ANCF; against 24 modes, measured here) and the run a success. Against twice the modes
+    the check now fails it; 8 modes pass and agree with 24 within the bound."""
+    long, gentle = P.replace(length=2.0), BangBang(amplitude=0.05)
+    reference = simulate("amm", long, gentle, 1.0, {"n_modes": 24,
+                                                    "max_truncation_error": None}).check()
+    two = simulate("amm", long, gentle, 1.0)
+    assert not two.success and "AMMSettings.max_truncation_error" in two.message
+    unchecked = simulate("amm", long, gentle, 1.0, {"max_truncation_error": None}).check()
+    assert _tip_error(unchecked, reference) > 0.15          # the check was right
+    eight = simulate("amm", long, gentle, 1.0, {"n_modes": 8}).check()
+    assert _tip_error(eight, reference) < eight.stats["truncation_error"] < 0.1
+
+
+def test_amm_truncation_estimate_bounds_the_paper_case():
+    """The paper case passes: its 2-mode tip is 6.0 % of the peak off 24 modes, the estimate
+    (4/3 of the change against 4 modes) is 0.079; the companion costs one kernel run on the
+    run's own grid."""
+    run = simulate("amm", P, BangBang(), 1.0).check()
+    reference = simulate("amm", P, BangBang(), 1.0, {"n_modes": 24,
+                                                     "max_truncation_error": None})
+    assert _tip_error(run, reference) < run.stats["truncation_error"] < 0.1
