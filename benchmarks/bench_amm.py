@@ -66,6 +66,10 @@ print(json.dumps(out))
 """
 
 
+#: both companion checks off (the stiffening's and the mode truncation's)
+NO_CHECKS = {"max_stiffening_error": None, "max_truncation_error": None}
+
+
 def cases():
     table1 = LinkParams.from_preset("paper_table1")
     full = LinkParams.from_preset("paper_table1_full")
@@ -85,15 +89,20 @@ def cases():
         ("full", lambda: simulate("amm", full, BangBang(), 1.5), 1.5, 31),
         ("prescribed", lambda: simulate("amm", table1, SpinUp(omega=2.0, t_ramp=0.5), 1.0),
          1.0, 51),
+        # (the integrator's refinement only: the model is wrong there, both checks fail it)
         ("payload 100 kg", lambda: simulate("amm", table1.replace(payload_mass=100.0),
-                                            BangBang(), 1.0), 1.0, 11),
+                                            BangBang(), 1.0, AMMSettings(**NO_CHECKS)), 1.0, 11),
         ("adaptive", lambda: simulate("amm", table1, BangBang(), 1.0,
                                       AMMSettings(integrator="adaptive")), 1.0, 3),
         ("paper no stiffening check", lambda: simulate(
             "amm", table1, BangBang(), 1.0, AMMSettings(max_stiffening_error=None)), 1.0, 101),
+        ("paper no truncation check", lambda: simulate(
+            "amm", table1, BangBang(), 1.0, AMMSettings(max_truncation_error=None)), 1.0, 101),
+        ("paper no companion checks", lambda: simulate(
+            "amm", table1, BangBang(), 1.0, AMMSettings(**NO_CHECKS)), 1.0, 101),
         ("feedback PD", lambda: simulate("amm", table1, PD, 1.0), 1.0, 31),
-        ("feedback PD no stiffening check", lambda: simulate(
-            "amm", table1, PD, 1.0, AMMSettings(max_stiffening_error=None)), 1.0, 101),
+        ("feedback PD no companion checks", lambda: simulate(
+            "amm", table1, PD, 1.0, AMMSettings(**NO_CHECKS)), 1.0, 101),
         ("feedback PD friction", lambda: simulate("amm", friction, PD, 1.5), 1.5, 31),
         ("feedback Python PD", lambda: simulate("amm", table1, PYTHON_PD, 1.0), 1.0, 11),
     ]
@@ -135,13 +144,14 @@ def main(quick: bool = False):
         print(f"{name:<26} {1e3 * wall:>10.3f} {t_end / wall:>8.0f}  "
               f"{r.stats.get('steps', r.stats.get('rhs_evaluations')):>5}  "
               f"{r.stats.get('refinements', '-'):>11}  {r.stats['validity']}")
-    print(f"\nstiffening check / no check (paper): "
-          f"{walls['paper'] / walls['paper no stiffening check']:.2f}")
+    print(f"\npaper case against no companion checks: both {walls['paper'] / walls['paper no companion checks']:.2f}, "
+          f"stiffening only {walls['paper no truncation check'] / walls['paper no companion checks']:.2f}, "
+          f"truncation only {walls['paper no stiffening check'] / walls['paper no companion checks']:.2f}")
     print(f"feedback / plain torque (paper link, 1 s): "
           f"{walls['feedback PD'] / walls['paper']:.2f} (LinearController), "
           f"{walls['feedback Python PD'] / walls['paper']:.1f} (Python function)")
-    print(f"feedback / plain torque, both without the stiffening check: "
-          f"{walls['feedback PD no stiffening check'] / walls['paper no stiffening check']:.2f}")
+    print(f"feedback / plain torque, both without the companion checks: "
+          f"{walls['feedback PD no companion checks'] / walls['paper no companion checks']:.2f}")
     print(f"feedback / plain torque with friction: "
           f"{walls['feedback PD friction'] / walls['friction']:.2f} (LinearController)")
 

@@ -228,9 +228,10 @@ class AMMSettings:
     max_truncation_error : float or None
         Largest estimated tip-deflection error of the mode truncation, as a fraction of the
         tip's peak, 0 < value ≤ 10; None switches the check off. A companion with twice the
-        modes (at most 40; the same basis kind, stiffening and drive, its own step, a 1 ms
-        output) runs the case, and e_n ≤ 4d/3 with d its tip's change (for an error that
-        falls at least 4-fold when the modes double). Measured against 24 stiffened modes,
+        modes up to 4, then 4 more (at most 40; the same basis kind, stiffening and drive, on
+        the run's grid with the run's step or its own stability limit) runs the case, and
+        e_n ≤ 4d/3 with d its tip's change (for an error that falls at least 4-fold with the
+        added modes). Measured against 24 stiffened modes,
         2 modes: the paper case 0.060 (estimate 0.080, passes), a 2 m link 0.21 (0.25, fails:
         its hub angle was 22 % off as a success); 4 modes 8e-4 and 0.055. The default 2
         modes are the paper's: the check says where they stop being enough.
@@ -2050,6 +2051,14 @@ def _stiffening_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
     return estimate
 
 
+def _truncation_modes(n: int) -> int:
+    """Modes of the truncation check's companion: twice the run's up to 4, then 4 more (the
+    tip's truncation error falls as about n⁻⁷ beyond 4 modes: 8e-4 → 6e-6 from 4 to 8 on
+    the paper case, so 4 more modes cut it well over 4-fold; 2n modes would need an RK4 step
+    for a mode (2n/n)² = 4x faster, 16 modes 25x the 8-mode run's cost), at most 40."""
+    return min(n + min(n, 4), _MAX_MODES)
+
+
 def _truncation_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
                          t_end: float, grid: tuple, replay: tuple | None, h: float | None):
     """The mode-truncation check of a run, for ``finalize``: a callable (t, tip, threshold)
@@ -2057,7 +2066,7 @@ def _truncation_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
     """
     from .validity import CompanionEstimate
 
-    more = min(2 * settings.n_modes, _MAX_MODES)
+    more = _truncation_modes(settings.n_modes)
     companion = replace(settings, n_modes=more, dt=None, max_truncation_error=None,
                         max_stiffening_error=None, max_deflection=None,
                         output_step=min(settings.output_step, 1e-3))
@@ -2268,10 +2277,10 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
             _truncation_estimate(system, settings, drive, t_end, grid, replay,
                                  result.stats.get("step", h)),
             f"from the mode truncation (estimate: its change against "
-            f"{min(2 * settings.n_modes, _MAX_MODES)} modes)",
+            f"{_truncation_modes(settings.n_modes)} modes)",
             "AMMSettings.max_truncation_error",
             f"{settings.n_modes} modes do not resolve this run; raise AMMSettings.n_modes "
-            f"(e.g. to {min(2 * settings.n_modes, _MAX_MODES)}), or set "
+            f"(e.g. to {_truncation_modes(settings.n_modes)}), or set "
             f"max_truncation_error=None to accept the truncation"),))
     if not result.success and result.message.startswith("integration failed"):
         result.message += "; " + limits.divergence_advice

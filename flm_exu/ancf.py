@@ -843,7 +843,10 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
         start = time.perf_counter()
         # the tip history only: no checks of its own (a residual the run shares, e.g. of the
         # step, is the run's own finding, not the mesh's); a solver failure still ends it
-        companion = replace(settings, n_elements=other, max_mesh_error=None, output_step=None,
+        # sampled as the run, but at least every 1 ms (a coarse output would miss the peak)
+        step = settings.output_step
+        companion = replace(settings, n_elements=other, max_mesh_error=None,
+                            output_step=None if step is None else min(step, 1e-3),
                             max_energy_residual=None, max_phase_error=None)
         label = f"the {other}-element companion"
         try:
@@ -852,18 +855,21 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
             return CompanionEstimate(math.nan, None, time.perf_counter() - start,
                                      f"{label} cannot run ({type(exc).__name__}: {exc})", 0.0)
         note = "" if coarse.success else f"{label} failed ({coarse.message[:160]})"
-        checked = int(np.searchsorted(times, float(t[-1]) + 1e-12, side="right"))
-        m = min(checked, len(coarse.t))
+        grid = np.asarray(coarse.t, dtype=float)
+        m = int(np.searchsorted(grid, float(t[-1]) + 1e-12, side="right"))
         wall = time.perf_counter() - start
         if m == 0:
             return CompanionEstimate(math.nan, None, wall, note, 0.0)
-        valid_until = float(times[m - 1]) if note else None
+        valid_until = float(grid[m - 1]) if note else None
+        checked = int(np.searchsorted(times, float(t[-1]) + 1e-12, side="right"))
         peak = float(np.max(np.abs(tip[:checked]), initial=0.0))
         if peak == 0.0:
             return CompanionEstimate(0.0, None, wall, note, valid_until)
-        gap = factor * np.abs(tip[:m] - np.asarray(coarse.tip_deflection)[:m])
+        # both on the step grid: the run's every-step tip at the companion's samples
+        gap = factor * np.abs(np.interp(grid[:m], times, tip)
+                              - np.asarray(coarse.tip_deflection)[:m])
         above = np.flatnonzero(~(gap <= threshold * peak))
-        first = float(times[above[0]]) if above.size else None
+        first = float(grid[above[0]]) if above.size else None
         return CompanionEstimate(float(np.max(gap)) / peak, first, wall, note, valid_until)
 
     return estimate
