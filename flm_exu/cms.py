@@ -2487,6 +2487,12 @@ def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
                                   f"rest, friction left out")
 
 
+#: what the registry's memory refusal advises (Exudyn keeps every step's sensor rows until
+#: the run ends, whatever the output step)
+MEMORY_ADVICE = ("shorten t_end or enlarge dt (Exudyn keeps every step until the run ends: "
+                 "a coarser output step does not help)")
+
+
 def memory_estimate(params: LinkParams, drive: Drive, t_end: float,
                     settings: CMSSettings | dict | None = None) -> int:
     """Peak memory of the time histories of a run [bytes], without building anything.

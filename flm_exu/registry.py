@@ -157,7 +157,8 @@ def check_memory(module, params, drive, t_end, settings) -> int | None:
     Estimates up to 32 MiB pass without reading the available memory (unless
     ``$FLM_EXU_MAX_MEMORY`` is set). Uses the model module's
     ``memory_estimate(params, drive, t_end, settings) -> int``
-    [bytes] if it has one (a module without it is not checked).
+    [bytes] if it has one (a module without it is not checked), and its ``MEMORY_ADVICE``
+    (what to change) for the message.
 
     Returns
     -------
@@ -179,9 +180,9 @@ def check_memory(module, params, drive, t_end, settings) -> int | None:
     if limit is not None and estimate > limit:
         source = f"set by ${MEMORY_ENV}" if os.environ.get(MEMORY_ENV, "").strip() \
             else f"half the available memory; set ${MEMORY_ENV} to change it"
+        advice = getattr(module, "MEMORY_ADVICE", "shorten t_end or coarsen the output step")
         raise ValueError(f"t_end = {t_end:g} s needs an estimated {_gib(estimate)} of memory, "
-                         f"more than the limit of {_gib(limit)} ({source}): shorten "
-                         f"t_end or coarsen the output step")
+                         f"more than the limit of {_gib(limit)} ({source}): {advice}")
     return estimate
 
 

@@ -315,3 +315,12 @@ def test_a_long_run_keeps_every_step(table1, tmp_path):
     r = simulate("cms", table1, BangBang(), 60.0, {"cache_dir": str(tmp_path)}).check()
     assert len(r.t) == 60001 and r.t[-1] == pytest.approx(60.0)
     np.testing.assert_allclose(np.diff(r.t), 1e-3, rtol=1e-9)
+
+
+@pytest.mark.parametrize("model", ["ancf", "cms"])
+def test_memory_refusal_advises_what_helps(model, table1):
+    """Exudyn keeps every step's sensor rows until the run ends: a coarser output step does
+    not shrink a run (ancf at t_end = 1e5 s: 1.5 TB with output_step = 10 s as without),
+    so the refusal names dt, not the output step."""
+    with pytest.raises(ValueError, match="enlarge dt .*does not help"):
+        simulate(model, table1, BangBang(), 1e5, {"output_step": 10.0})
