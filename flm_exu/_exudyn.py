@@ -927,6 +927,18 @@ def phase_check(params: LinkParams, drive: Drive, dt: float, t_end: float,
     return f1, float(params.damping_ratio), float(bound), setting
 
 
+def _grid_step_below(limit: float, t_end: float, drive: Drive) -> float:
+    """The largest t_end / k ≤ ``limit`` that also puts a prescribed motion's breakpoints on
+    the grid (what :func:`check_time_step` asks of a dt)."""
+    k = max(1, math.ceil(t_end / limit - 1e-9))
+    points = np.asarray(drive.breakpoints(t_end), dtype=float) if drive.prescribed else ()
+    for k in range(k, 1000 * k + 1):
+        dt = t_end / k
+        if all(abs(round(b / dt) * dt - b) <= _OFF_GRID * dt for b in points):
+            return dt
+    return t_end / max(1, math.ceil(t_end / limit - 1e-9))
+
+
 def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
                     f_max: float | None = None, steps_per_period: float = 20.0,
                     phase: tuple | None = None) -> int:
@@ -985,15 +997,16 @@ def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
         error = phase_error(f1, zeta, dt, t_end)
         if error > bound:
             limit = dt * math.sqrt(bound / error)
-            largest = t_end / math.ceil(t_end / limit - 1e-9)
+            largest = _grid_step_below(limit, t_end, drive)
+            on_grid = " and the motion's breakpoints" if drive.prescribed else ""
             raise ValueError(
                 f"{owner} = {dt:g} s is too coarse for this run: the step lengthens the "
                 f"period of the first flexible mode ({f1:.4g} Hz, damping ratio {zeta:g}) by "
                 f"(ω dt)²/12 = {(2 * math.pi * f1 * dt) ** 2 / 12:.2g}, a phase error of up "
                 f"to {error:.3g} rad over the run's {t_end:g} s, beyond {setting} = "
                 f"{bound:g} rad (the energy balance cannot see it); use dt <= {limit:.3g} s "
-                f"(e.g. {largest:.12g} s, which divides t_end), or {setting}=None to accept "
-                f"the phase error")
+                f"(e.g. {largest:.12g} s, which divides t_end{on_grid}), or {setting}=None "
+                f"to accept the phase error")
     return n
 
 

@@ -132,8 +132,9 @@ def test_kane_spin_up_clamped_basis_against_converged_ancf():
     assert _relative_history_error(auto, t, finest) < 3e-3 + 1e-4
     two = _kane_amm()
     assert abs(np.max(np.abs(two.tip_deflection)) / peak - 1) < 3e-3 + 1e-4
-    for n in (2, 4):
-        assert _relative_history_error(_kane_amm(n_modes=n, shapes="hub"), t, finest) > 0.15
+    for n in (2, 4):      # (the truncation check fails these: it is off to measure them)
+        hub = _kane_amm(n_modes=n, shapes="hub", max_truncation_error=None)
+        assert _relative_history_error(hub, t, finest) > 0.15
 
 
 # ----------------------------------------------------------------------------- step accuracy

@@ -177,3 +177,16 @@ def test_amm_truncation_estimate_bounds_the_paper_case():
     reference = simulate("amm", P, BangBang(), 1.0, {"n_modes": 24,
                                                      "max_truncation_error": None})
     assert _tip_error(run, reference) < run.stats["truncation_error"] < 0.1
+
+
+def test_suggested_step_puts_a_prescribed_motions_breakpoints_on_the_grid():
+    """The refusal's dt must be one the model takes: under a prescribed motion it also divides
+    the motion's breakpoints (found by the property tests: 0.3 s / 602 missed the ramp's end
+    at 0.1 s, and the suggested dt was refused in turn). The thick link held by its hub:
+    clamped f1 = 18 Hz, undamped for 4 s."""
+    link, drive = THICK.replace(damping_ratio=0.0), SpinUp(omega=1.0, t_ramp=0.3)
+    with pytest.raises(ValueError, match="breakpoints") as info:
+        simulate("cms", link, drive, 4.0)
+    dt = float(info.value.args[0].split("(e.g. ")[1].split(" s")[0])
+    assert dt < 5e-4 and abs(round(0.3 / dt) * dt - 0.3) < 1e-9
+    simulate("cms", link, drive, 4.0, {"dt": dt}).check()

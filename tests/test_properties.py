@@ -21,6 +21,7 @@ versions draw more examples over longer runs.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -182,7 +183,17 @@ def ancf_settings(params: LinkParams) -> dict:
 
 
 def run_and_check(model: str, params: LinkParams, drive, t_end: float, options=None):
-    result = simulate(model, params, drive, t_end, options)
+    try:
+        result = simulate(model, params, drive, t_end, options)
+    except ValueError as refusal:
+        # a fixed step too coarse for the link is refused before solving, with a dt that
+        # divides t_end: the advice must work (and the run stay affordable to test)
+        text = str(refusal)
+        if "max_phase_error" not in text or model not in ("cms", "ancf"):
+            raise
+        dt = float(re.search(r"\(e\.g\. ([0-9.e+-]+) s, which divides t_end", text).group(1))
+        assume(t_end / dt <= 20_000)
+        result = simulate(model, params, drive, t_end, dict(options or {}, dt=dt))
     check_result(model, result, t_end)
     return result
 
