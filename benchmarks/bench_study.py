@@ -21,7 +21,13 @@ own numba cache in ``flm_exu/__pycache__`` is neither used nor touched):
     worker only with an idle core, load < 0.5 on 2 cores; a wall time is a claim only at
     load < 1: ``uptime``). The CMS basis builds' share of the work is ``split``'s.
 
-    python benchmarks/bench_study.py [--part split|wall|cold|all] [--coarse] [--repeats N]
+``cores``
+    What two processes at once get from this machine's two cores: the same work (a pure
+    Python loop, and three CMS basis builds) in one process alone and in two started
+    together; the throughput of two against one. The runner's second process (``--jobs``
+    default) can save at most what this allows.
+
+    python benchmarks/bench_study.py [--part split|wall|cold|cores|all] [--coarse] [--repeats N]
 
 The machine is shared: compare numbers of the same round only; ``wall`` interleaves the
 variants (round-robin) and prints the best of ``--repeats``.
@@ -43,6 +49,15 @@ run; ``cold`` 14.0-16.5 s wall at load 1.0-1.3, 21-23 s of CPU over both cores, 
 two cores idle (/proc/stat: the start before the worker, the report's serial part); the best
 single run 9.6 s (``wall``, a quiet moment). Default against ``--jobs 1``: 9.6 / 15.0 against
 14.0 / 19.0 s from empty caches, 9.7 / 11.9 against 12.1 / 17.5 s with a warm numba cache.
+
+Measured 2026-12-20, session 6 (0.2.0: the ANCF mesh check, the AMM truncation check, the
+CMS eigenpairs from the element-strain operator): ``cold`` 14.8 / 14.8 / 15.5 s at load
+0.9 (16.0-16.7 s of CPU; 14.0-19.3 s before the session's changes, same machine, earlier in
+the day); the README's main command from a clean clone in a new venv, empty caches: 46 s
+with the install, the 48 cases 12.8 s. ``cores``: a pure Python loop 1.82-2.08x the
+throughput of one process; three CMS basis builds 1.86x with one BLAS thread each, but
+0.67-0.79x with OpenBLAS's default threads (two per process on two cores: the BLAS
+threads of the two processes wait on each other).
 """
 
 from __future__ import annotations
@@ -340,9 +355,52 @@ def wall(coarse: bool, repeats: int) -> dict:
     return best
 
 
+CORE_WORK = """
+import os, sys, tempfile, time
+os.environ["FLM_EXU_CACHE"] = tempfile.mkdtemp()
+kind = sys.argv[1]
+if kind == "python":      # interpreter-bound: what imports, the report and the runner do
+    start = time.process_time()
+    total = 0
+    for i in range(6_000_000):
+        total += i % 7
+else:                     # numpy/scipy-bound: a CMS basis (FE assembly, banded eigensolve)
+    from flm_exu import LinkParams, cms
+    p = LinkParams.from_preset("paper_table1")
+    start = time.process_time()
+    for k in range(3):
+        cms.mode_basis(p.replace(length=0.9 + 0.01 * k), cms.CMSSettings())
+print(time.process_time() - start)
+"""
+
+
+def cores(repeats: int) -> None:
+    """How much two processes at once get from the two cores: the same work (pure Python, and
+    a CMS basis build) alone and as two processes started together, best of ``repeats``;
+    throughput = 2 x (time alone) / (time of the pair)."""
+    def run(kind: str, n: int, env: dict) -> float:
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, "-c", CORE_WORK, kind], env=env,
+                                  stdout=subprocess.DEVNULL) for _ in range(n)]
+        for proc in procs:
+            proc.wait()
+        return time.perf_counter() - t0
+
+    one_thread = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    default = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    for kind, env, label in (("python", one_thread, ""),
+                             ("basis", one_thread, ", 1 BLAS thread each"),
+                             ("basis", default, ", OpenBLAS's default threads")):
+        alone = min(run(kind, 1, env) for _ in range(repeats))
+        pair = min(run(kind, 2, env) for _ in range(repeats))
+        print(f"  {kind}{label}: one process {alone:5.2f} s, two at once {pair:5.2f} s: two "
+              f"cores give {2 * alone / pair:.2f}x the throughput of one (load before "
+              f"{os.getloadavg()[0]:.2f})")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=("split", "wall", "cold", "all"), default="all")
+    parser.add_argument("--part", choices=("split", "wall", "cold", "cores", "all"), default="all")
     parser.add_argument("--coarse", action="store_true", help="the CI version of the study")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--child-split", help=argparse.SUPPRESS)
@@ -356,6 +414,8 @@ def main():
         wall(args.coarse, args.repeats)
     if args.part in ("cold", "all"):
         cold(args.coarse, args.repeats)
+    if args.part in ("cores", "all"):
+        cores(max(args.repeats, 2))
 
 
 if __name__ == "__main__":
