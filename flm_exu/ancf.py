@@ -1204,10 +1204,50 @@ def linear_plant(params: LinkParams, settings: ANCFSettings | None = None):
                "endpoint": (tip_y, zero, zero), "tip_acceleration": (zero, zero, tip_y),
                "root_strain": (0.5 * p.thickness * curvature, zero, zero)}
     b = row(parts.drive_node, parts.drive_coordinate, p.gear_ratio)
-    return SecondOrderPlant.from_constrained(
+    plant = SecondOrderPlant.from_constrained(
         M, Cd, K, G, b, outputs, model="ancf",
         notes=f"ancf, {settings.n_elements} elements, Exudyn's linearisation about rest, "
               f"friction left out")
+    return _rigid_mode_first(plant)
+
+
+def _rigid_mode_first(plant):
+    """The plant on coordinates whose first is the rigid rotation about the pivot, with its
+    stiffness row and column exactly zero.
+
+    The assembled K holds the rigid rotation's zero stiffness only to round-off (‖K r‖ ~
+    1e-12 ‖K‖, axial modes up to 1e6 rad/s), and the state matrix's double eigenvalue at 0 is
+    defective: its round-off split it into a real pair ±8e-5 1/s on the paper case (±9e-3
+    with a 0.2 kg payload), so the plant looked unstable. In coordinates (rigid rotation r,
+    an M-orthogonal complement) the first row and column of K are round-off and set to
+    zero: the poles at 0 are exact, as for the AMM and the CMS (whose hub angle is such a
+    coordinate); every other pole, the damping (a bearing's G² c_b acts on r) and all
+    transfer functions are unchanged.
+    """
+    import scipy.linalg as sl
+
+    from .control import SecondOrderPlant
+
+    M, Cd, K = plant.mass, plant.damping, plant.stiffness
+    values, vectors = sl.eigh(K, M)
+    k = int(np.argmin(np.abs(values)))
+    scale = float(np.max(np.abs(values)))
+    if abs(values[k]) > 1e-9 * scale:            # no rigid mode (e.g. a clamped hub)
+        return plant
+    rigid = vectors[:, k]
+    # an M-orthogonal complement of r: the other eigenvectors (M-orthonormal already)
+    T = np.column_stack([rigid, np.delete(vectors, k, axis=1)])
+    K2, M2, C2 = T.T @ K @ T, T.T @ M @ T, T.T @ Cd @ T
+    K2[0, :] = K2[:, 0] = 0.0
+    # C = β K + bearing: the rigid row's β K part is K's round-off too (the bearing's is not)
+    noise = np.abs(C2[0]) <= 1e-10 * float(np.max(np.abs(C2), initial=0.0))
+    C2[0, noise] = C2[noise, 0] = 0.0
+    M2, K2, C2 = (0.5 * (a + a.T) for a in (M2, K2, C2))
+    rows = {name: tuple(c @ T for c in triple) for name, triple in plant.outputs.items()}
+    names = ("rigid_rotation",) + tuple(f"r_{i + 2}" for i in range(T.shape[1] - 1))
+    return SecondOrderPlant(mass=M2, damping=C2, stiffness=K2, input=T.T @ plant.input,
+                            outputs=rows, coordinates=names, model=plant.model,
+                            notes=plant.notes)
 
 
 #: what the registry's memory refusal advises (Exudyn keeps every step's sensor rows until

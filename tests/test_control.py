@@ -1009,3 +1009,23 @@ def test_feedback_hands_a_linear_controller_every_output_it_reads():
             return 0.0
 
     Feedback(Odd(), outputs=("hub_rate",), sample_time=T)
+
+
+def test_ancf_plant_rigid_poles_are_exactly_at_rest():
+    """The ANCF plant's rigid rotation: its zero stiffness is exact only to the assembled K's
+    round-off, and the defective double eigenvalue at 0 had split into a real pair ±8e-5
+    1/s (±9e-3 with a 0.2 kg payload): the plant looked unstable. In its rigid-mode
+    coordinate the poles are exactly 0, as the AMM's; with bearing damping one moves to the
+    AMM's −G² c_b / J, and the flexible poles stay those of natural_frequencies."""
+    p = LinkParams.from_preset("paper_table1")
+    for q in (p, p.replace(payload_mass=0.2, payload_inertia=1e-4)):
+        poles = linearize("ancf", q).poles()
+        assert np.sum(np.abs(poles) < 1e-9) == 2 and poles.real.max() <= 1e-9
+        flexible = np.sort(np.abs(poles[np.abs(poles) > 1e-3]))[::2][:4] / (2 * np.pi)
+        # (the first-order eigensolve's round-off: |A| ~ 1e12 with the axial modes)
+        np.testing.assert_allclose(flexible, natural_frequencies("ancf", q, 4), rtol=1e-8)
+    damped = LinkParams.from_preset("paper_table1_full").replace(friction_torque=0.0)
+    slow = lambda G: np.sort(G.poles()[np.abs(G.poles()) < 1.0].real)  # noqa: E731
+    ancf, amm = slow(linearize("ancf", damped)), slow(linearize("amm", damped))
+    assert ancf[1] == 0.0 and abs(amm[1]) < 1e-8         # (the AMM's own: -1.6e-9)
+    assert ancf[0] == pytest.approx(amm[0], rel=1e-3)     # the bearing's -G² c_b / J
