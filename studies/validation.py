@@ -1167,13 +1167,12 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "The ANCF plant's endpoint zero against its number of elements (Table I), against "
         "the Hermite FE of the same mesh and the 100-element one. The plant itself is exact: "
         "the zero of its own M, K, b, c (the second-order pencil, as for the FE) is the "
-        "same-mesh FE's to ~1e-9 at every mesh (the same bending element). But "
-        "python-control's `zeros` of the StateSpace `linearize` returns loses accuracy as the "
-        "plant grows (68, 132, 260 states, axial modes up to ~1e6 rad/s, so ‖A‖ ~ 1e12): "
-        "beyond the default 8 elements it moves away from the converged value (16, 32 "
-        "elements: 2e-4, 1e-4), while the poles stay within 1e-9 of `natural_frequencies`. "
-        "Irrelevant for control design, but the zero of a refined ANCF plant should be taken "
-        "from its second-order form.",
+        "same-mesh FE's to ~1e-9 at every mesh (the same bending element). "
+        "python-control's `zeros` of the StateSpace `linearize` returns agrees with it to "
+        "about 1e-6 at every mesh (68, 132, 260 states, axial modes up to ~1e6 rad/s, so "
+        "‖A‖ ~ 1e12), now that the plant's first coordinate is the rigid rotation with its "
+        "round-off stiffness removed; on the assembled coordinates the defective double "
+        "pole at 0 had cost it up to 2e-4 of the zero at 16 elements.",
         "",
         markdown_table(ancf_zero, floatfmt=".7g"),
         "",
