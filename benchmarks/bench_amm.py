@@ -144,9 +144,10 @@ def main(quick: bool = False):
         print(f"{name:<26} {1e3 * wall:>10.3f} {t_end / wall:>8.0f}  "
               f"{r.stats.get('steps', r.stats.get('rhs_evaluations')):>5}  "
               f"{r.stats.get('refinements', '-'):>11}  {r.stats['validity']}")
-    print(f"\npaper case against no companion checks: both {walls['paper'] / walls['paper no companion checks']:.2f}, "
-          f"stiffening only {walls['paper no truncation check'] / walls['paper no companion checks']:.2f}, "
-          f"truncation only {walls['paper no stiffening check'] / walls['paper no companion checks']:.2f}")
+    bare = walls["paper no companion checks"]
+    print(f"\npaper case against no companion checks: both {walls['paper'] / bare:.2f}, "
+          f"stiffening only {walls['paper no truncation check'] / bare:.2f}, "
+          f"truncation only {walls['paper no stiffening check'] / bare:.2f}")
     print(f"feedback / plain torque (paper link, 1 s): "
           f"{walls['feedback PD'] / walls['paper']:.2f} (LinearController), "
           f"{walls['feedback Python PD'] / walls['paper']:.1f} (Python function)")
