@@ -106,7 +106,8 @@ from .beam_modes import BeamProblem, kelvin_voigt_coefficient, modal_integrals, 
 from .drives import Drive, PrescribedMotion, TorqueDrive
 from .params import LinkParams
 from .results import EnergyRecord, SimulationResult
-from .validity import ValidityLimits, finalize
+from .validity import (CompanionCheck, CompanionEstimate, ValidityLimits, compare_tips,
+                       finalize, finite_length)
 
 __all__ = ["AMMSettings", "AMMSystem", "simulate", "natural_frequencies", "memory_estimate",
            "step_size", "mode_shapes"]
@@ -2011,7 +2012,7 @@ def _stiffening_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
     def estimate(t, tip, threshold):
         start = time.perf_counter()
         rate = np.asarray(hub_rate[:len(t)], dtype=float)
-        coarse = len(t) > 1 and (t[-1] - t[0]) / (len(t) - 1) > stiffening.COARSEST_OUTPUT
+        coarse = stiffening.coarse_output(t)
         # (a few samples of the rate underestimate its integral and peak: no skip then)
         first_order = math.inf if coarse else _first_order_stiffening(system, t, rate)
         if first_order <= _STIFFENING_SKIP * threshold:
@@ -2030,23 +2031,18 @@ def _stiffening_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
                 math.nan, None, time.perf_counter() - start,
                 f"the stiffened companion cannot run ({type(exc).__name__}: {exc})", 0.0)
         note, valid_until = "", None
-        finite = np.isfinite(stiff)
-        if len(stiff) < len(t) or not finite.all():
+        n_ok = finite_length(stiff)
+        if len(stiff) < len(t) or n_ok < len(stiff):
             # compare the part before the companion diverged; nothing vouches beyond it
-            n_ok = len(stiff) if finite.all() else int(np.argmin(finite))
             note = "the stiffened companion diverged"
             valid_until = float(t[n_ok - 1]) if n_ok else 0.0
             t, tip, stiff = t[:n_ok], tip[:n_ok], stiff[:n_ok]
         peak = float(np.max(np.abs(stiff), initial=0.0))
         wall = time.perf_counter() - start
-        if peak == 0.0:
-            return stiffening.StiffeningEstimate(0.0 if note == "" else math.nan, None, wall,
-                                                 note, valid_until)
-        gap = np.abs(np.asarray(tip, dtype=float) - stiff)
-        above = np.flatnonzero(~(gap <= threshold * peak))
-        first = float(t[above[0]]) if above.size else None
-        return stiffening.StiffeningEstimate(float(np.max(gap)) / peak, first, wall, note,
-                                             valid_until)
+        if peak == 0.0 and note:
+            return stiffening.StiffeningEstimate(math.nan, None, wall, note, valid_until)
+        return compare_tips(t, tip, stiff, peak, threshold, wall_time=wall, note=note,
+                            valid_until=valid_until)
 
     return estimate
 
@@ -2064,12 +2060,12 @@ def _truncation_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
     """The mode-truncation check of a run, for ``finalize``: a callable (t, tip, threshold)
     -> :class:`flm_exu.validity.CompanionEstimate` (see ``AMMSettings.max_truncation_error``).
     """
-    from .validity import CompanionEstimate
+    from .stiffening import COARSEST_OUTPUT, coarse_output
 
     more = _truncation_modes(settings.n_modes)
     companion = replace(settings, n_modes=more, dt=None, max_truncation_error=None,
                         max_stiffening_error=None, max_deflection=None,
-                        output_step=min(settings.output_step, 1e-3))
+                        output_step=min(settings.output_step, COARSEST_OUTPUT))
 
     def estimate(t, tip, threshold):
         start = time.perf_counter()
@@ -2077,9 +2073,8 @@ def _truncation_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
             return CompanionEstimate(math.nan, None, 0.0,
                                      f"skipped: {more} modes, the most the model takes")
         label = f"the {more}-mode companion"
-        coarse = len(t) > 1 and (t[-1] - t[0]) / (len(t) - 1) > 1e-3
         try:
-            if coarse and replay is None:
+            if coarse_output(t) and replay is None:
                 # on its own 1 ms grid: a few samples would miss the tip's peak
                 run = simulate(system.params, drive, t_end, companion)
                 times, values = np.asarray(run.t, dtype=float), np.asarray(run.tip_deflection)
@@ -2094,8 +2089,7 @@ def _truncation_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
         except Exception as exc:    # noqa: BLE001  (an estimate must never break the run)
             return CompanionEstimate(math.nan, None, time.perf_counter() - start,
                                      f"{label} cannot run ({type(exc).__name__}: {exc})", 0.0)
-        finite = np.isfinite(values)
-        n_ok = len(values) if finite.all() else int(np.argmin(finite))
+        n_ok = finite_length(values)
         if not failed and (n_ok < len(values) or times[n_ok - 1 if n_ok else 0] < t[-1] - 1e-12
                            or n_ok == 0):
             failed = "diverged"
@@ -2107,14 +2101,11 @@ def _truncation_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
         inside = t <= times[-1] + 1e-12
         peak = float(np.max(np.abs(values[times <= t[-1] + 1e-12]), initial=0.0))
         valid_until = (float(t[inside][-1]) if inside.any() else 0.0) if note else None
-        if peak == 0.0:
-            return CompanionEstimate(0.0, None, wall, note, valid_until)
         # e_n <= d + e_2n <= d + e_n/4 for an error that falls >= 4-fold per doubling
-        gap = 4.0 / 3.0 * np.abs(np.asarray(tip)[inside] - np.interp(t[inside], times, values))
-        above = np.flatnonzero(~(gap <= threshold * peak))
-        first = float(t[inside][above[0]]) if above.size else None
-        return CompanionEstimate(float(np.max(gap, initial=0.0)) / peak, first, wall, note,
-                                 valid_until)
+        return compare_tips(t[inside], np.asarray(tip)[inside],
+                            np.interp(t[inside], times, values), peak, threshold,
+                            factor=4.0 / 3.0, wall_time=wall, note=note,
+                            valid_until=valid_until)
 
     return estimate
 
@@ -2270,8 +2261,6 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
                                      result.stats.get("step", h), result.hub_rate)
     limits = _validity_limits(system, settings, drive, result, check)
     if settings.max_truncation_error is not None:
-        from .validity import CompanionCheck
-
         limits = replace(limits, companions=(CompanionCheck(
             "truncation", settings.max_truncation_error,
             _truncation_estimate(system, settings, drive, t_end, grid, replay,

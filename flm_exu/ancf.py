@@ -96,7 +96,8 @@ from .beam_modes import BeamProblem, kelvin_voigt_coefficient, solve_modes
 from .drives import Drive
 from .params import LinkParams
 from .results import EnergyRecord, SimulationResult
-from .validity import CompanionCheck, CompanionEstimate, ValidityLimits, finalize
+from .validity import (CompanionCheck, CompanionEstimate, ValidityLimits, compare_tips,
+                       finalize)
 
 __all__ = ["ANCFSettings", "ANCFModel", "LinkParts", "add_link", "build_model", "run_model",
            "link_fields", "link_history", "link_shape", "link_sensors",
@@ -237,8 +238,9 @@ class ANCFSettings:
         lengthens the period by (ω dt)²/12, and the lag grows while the mode rings); checked
         before anything is solved, with the largest valid dt in the message. The energy
         balance cannot see it (the trapezoidal rule conserves energy at any step). Default
-        0.1; None switches the check off (as ``max_step_fraction=None`` does; also for a mode above the output's Nyquist
-        frequency, whose phase the samples do not show).
+        0.1; None switches the check off (as ``max_step_fraction=None`` does; also for a
+        mode above the output's Nyquist frequency, whose phase the samples do not show). The
+        same check as ``CMSSettings.max_phase_error``.
     """
 
     n_elements: int = 8
@@ -846,7 +848,8 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
         # sampled as the run, but at least every 1 ms (a coarse output would miss the peak)
         step = settings.output_step
         companion = replace(settings, n_elements=other, max_mesh_error=None,
-                            output_step=None if step is None else min(step, 1e-3),
+                            output_step=None if step is None
+                            else min(step, stiffening.COARSEST_OUTPUT),
                             max_energy_residual=None, max_phase_error=None)
         label = f"the {other}-element companion"
         try:
@@ -863,14 +866,10 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
         valid_until = float(grid[m - 1]) if note else None
         checked = int(np.searchsorted(times, float(t[-1]) + 1e-12, side="right"))
         peak = float(np.max(np.abs(tip[:checked]), initial=0.0))
-        if peak == 0.0:
-            return CompanionEstimate(0.0, None, wall, note, valid_until)
         # both on the step grid: the run's every-step tip at the companion's samples
-        gap = factor * np.abs(np.interp(grid[:m], times, tip)
-                              - np.asarray(coarse.tip_deflection)[:m])
-        above = np.flatnonzero(~(gap <= threshold * peak))
-        first = float(grid[above[0]]) if above.size else None
-        return CompanionEstimate(float(np.max(gap)) / peak, first, wall, note, valid_until)
+        return compare_tips(grid[:m], np.interp(grid[:m], times, tip),
+                            np.asarray(coarse.tip_deflection)[:m], peak, threshold,
+                            factor=factor, wall_time=wall, note=note, valid_until=valid_until)
 
     return estimate
 

@@ -55,13 +55,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import NamedTuple
 
 import numpy as np
 
 from .drives import Drive
 from .params import LinkParams
-from .validity import CompanionEstimate
+from .validity import CompanionEstimate, compare_tips
 
 __all__ = ["StiffeningEstimate", "estimate", "stiffening_error", "companion_settings",
            "replayed_drive", "COMPANION_MODES"]
@@ -74,6 +73,11 @@ _OUTPUT_STEP_RANGE = (1e-4, 1e-3)
 #: a checked history sampled coarser than this [s] is not compared on its own samples (a few
 #: samples miss the tip's peak): the companions are compared on their own grid
 COARSEST_OUTPUT = _OUTPUT_STEP_RANGE[1]
+
+
+def coarse_output(times: np.ndarray) -> bool:
+    """Whether a history at ``times`` [s] is sampled coarser than :data:`COARSEST_OUTPUT`."""
+    return len(times) > 1 and (times[-1] - times[0]) / (len(times) - 1) > COARSEST_OUTPUT
 
 
 #: What :func:`estimate` found (see :class:`flm_exu.validity.CompanionEstimate`).
@@ -218,12 +222,8 @@ def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_time
     if len(grid) == 0:
         return StiffeningEstimate(math.nan, None, wall, note, 0.0)
     peak = float(np.max(np.abs(peak_values[peak_grid <= grid[-1] + 1e-12]), initial=0.0))
-    if peak == 0.0:
-        return StiffeningEstimate(0.0, None, wall, note, valid_until)
-    gap = np.abs(linear - stiff)
-    above = np.flatnonzero(~(gap <= threshold * peak))
-    first = float(grid[above[0]]) if above.size else None
-    return StiffeningEstimate(float(np.max(gap) / peak), first, wall, note, valid_until)
+    return compare_tips(grid, linear, stiff, peak, threshold, wall_time=wall, note=note,
+                        valid_until=valid_until)
 
 
 def stiffening_error(params: LinkParams, drive: Drive, t_end: float, tip_deflection_times,

@@ -36,7 +36,8 @@ from .results import EnergyRecord, SimulationResult
 
 _ADD = np.add.reduce      # (values, None): the sum of all elements, without np.sum's wrapper
 
-__all__ = ["CompanionCheck", "CompanionEstimate", "ValidityLimits", "finalize", "finite_rows"]
+__all__ = ["CompanionCheck", "CompanionEstimate", "ValidityLimits", "compare_tips", "finalize",
+           "finite_length", "finite_rows"]
 
 
 class CompanionEstimate(NamedTuple):
@@ -70,6 +71,28 @@ class CompanionEstimate(NamedTuple):
     @property
     def available(self) -> bool:
         return self.note == ""
+
+
+def compare_tips(times: np.ndarray, tip, companion, peak: float, threshold: float, *,
+                 factor: float = 1.0, wall_time: float = 0.0, note: str = "",
+                 valid_until: float | None = None) -> CompanionEstimate:
+    """The estimate of a companion check: factor · |tip − companion| at ``times`` over
+    ``peak`` [-], and the first of ``times`` where it exceeds ``threshold`` (0 and None for
+    a zero ``peak``); ``wall_time``, ``note`` and ``valid_until`` as in
+    :class:`CompanionEstimate`."""
+    if peak == 0.0:
+        return CompanionEstimate(0.0, None, wall_time, note, valid_until)
+    gap = factor * np.abs(np.asarray(tip, dtype=float) - np.asarray(companion, dtype=float))
+    above = np.flatnonzero(~(gap <= threshold * peak))
+    first = float(times[above[0]]) if above.size else None
+    return CompanionEstimate(float(np.max(gap, initial=0.0)) / peak, first, wall_time, note,
+                             valid_until)
+
+
+def finite_length(values: np.ndarray) -> int:
+    """Number of leading finite entries of ``values``."""
+    finite = np.isfinite(values)
+    return len(values) if finite.all() else int(np.argmin(finite))
 
 
 @dataclass(frozen=True)
@@ -248,19 +271,14 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
                 f"linear-in-deformation model; {limits.range_advice}")))
             cut = k
     stats = {}
+    checks = _companion_checks(limits)
     if cut > 0 and _negligible_tip(result, tip[:cut], cut):
         # a (near-)rigid link: a tip error of any fraction of a tip this small is below
         # 1e-4 of the endpoint's travel, so the companion checks have nothing to decide
         stats["companion_note"] = (f"skipped: the tip's peak is below {_NEGLIGIBLE_TIP:g} of "
                                    f"the endpoint's travel L max|θ|")
-        limits = _without_companions(limits)
-    if cut > 0 and limits.max_stiffening_error is not None \
-            and limits.stiffening_estimate is not None:
-        k, text, stats = _stiffening(t[:cut], tip[:cut], limits)
-        if k is not None:
-            events.append((k, text))
-            cut = k
-    for check in limits.companions:
+        checks = ()
+    for check in checks:
         if cut == 0:
             break
         k, text, more = _companion_check(t[:cut], tip[:cut], check.estimate, check.bound,
@@ -315,12 +333,6 @@ def _negligible_tip(result: SimulationResult, tip: np.ndarray, cut: int) -> bool
     return float(np.max(np.abs(tip), initial=0.0)) <= _NEGLIGIBLE_TIP * travel
 
 
-def _without_companions(limits: ValidityLimits) -> ValidityLimits:
-    from dataclasses import replace
-
-    return replace(limits, max_stiffening_error=None, companions=())
-
-
 def _companion_check(t: np.ndarray, tip: np.ndarray, found, bound: float, name: str,
                      beyond: str, advice: str) -> tuple[int | None, str, dict]:
     """First sample beyond a companion check's bound (None if none), the message, and stats
@@ -354,15 +366,17 @@ def _companion_check(t: np.ndarray, tip: np.ndarray, found, bound: float, name: 
     return None, "", stats
 
 
-def _stiffening(t: np.ndarray, tip: np.ndarray, limits: ValidityLimits
-                ) -> tuple[int | None, str, dict]:
-    """The stiffening check (:func:`_companion_check`)."""
-    return _companion_check(
-        t, tip, limits.stiffening_estimate, limits.max_stiffening_error, "stiffening",
+def _companion_checks(limits: ValidityLimits) -> tuple:
+    """The stiffening check (when set) and ``limits.companions``, in the order checked."""
+    if limits.max_stiffening_error is None or limits.stiffening_estimate is None:
+        return tuple(limits.companions)
+    stiffening = CompanionCheck(
+        "stiffening", limits.max_stiffening_error, limits.stiffening_estimate,
         "from the missing centrifugal stiffening (estimate: the AMM with and without "
-        f"geometric stiffening), beyond {limits.owner}.max_stiffening_error",
+        "geometric stiffening)", f"{limits.owner}.max_stiffening_error",
         "the hub's spin stiffens the link and this linear model lacks that term; "
         + limits.stiffening_advice)
+    return (stiffening,) + tuple(limits.companions)
 
 
 def _truncate(result: SimulationResult, n: int) -> None:
