@@ -935,24 +935,44 @@ def lqg_controller(plant, measured, sample_time: float, weights: dict,
                          f"cannot be observed from these outputs (rates, deflections and "
                          f"strains do not change when the whole link turns), so no predictor "
                          f"converges; measure hub_angle or endpoint as well")
+    # Both Riccati equations have a stabilising solution only if no mode on the unit circle
+    # (|z| = 1: an undamped flexible mode, the rigid angle) is invisible to their cost or
+    # measurement rows, or out of reach of the torque. That is tested here (PBH) and not left
+    # to the solver: scipy's solvers fail in a different order from version to version, and
+    # scipy 1.17's dlqr returned a gain without error on such a plant.
+    weighted = np.array([C[labels.index(n)] for n, w in weights.items() if w > 0])
+    unseen = _unit_circle_modes_unseen(Phi, weighted)
+    unreached = _unit_circle_modes_unseen(Phi.T, Gam.T)
+    if unseen or unreached:
+        which = unseen or unreached
+        raise ValueError(f"{owner}.weights = {dict(weights)!r}: the regulator's Riccati "
+                         f"equation has no stabilising solution: a mode of the plant that does "
+                         f"not decay (|z| = {_format_modes(which, T)}) has no cost in these "
+                         f"weights{'' if unseen else ' (the torque cannot move it)'}; weight an "
+                         f"output that sees it ({_seeing_outputs(which)}), or add damping")
+    unseen = _unit_circle_modes_unseen(Phi, rows)
+    if unseen:
+        # what the rigid-angle check above does not catch: an undamped flexible mode none of
+        # the measured outputs sees (e.g. a strain gauge at a node of it, damping_ratio 0)
+        raise ValueError(f"{owner}.measured = {list(measured)}: the Kalman predictor's "
+                         f"Riccati equation has no stabilising solution: a mode of the plant "
+                         f"that does not decay (|z| = {_format_modes(unseen, T)}) is not seen "
+                         f"by these outputs; measure one that sees it "
+                         f"({_seeing_outputs(unseen)}), or add damping")
     try:
         K, _, poles_r = ct.dlqr(Phi, Gam, Q, np.array([[R]]))
-    except (np.linalg.LinAlgError, ValueError) as error:   # scipy raises either
-        raise ValueError(f"{owner}.weights = {dict(weights)!r}: the regulator's Riccati "
-                         f"equation has no solution ({error}): a mode of the plant that does "
-                         f"not decay (|z| = 1) has no cost in these weights (or the torque "
-                         f"cannot move it); weight an output that sees it (tip_deflection or "
-                         f"endpoint for the link's modes), or add damping") from error
-    try:
         L, _, poles_e = ct.dlqe(Phi, Gam, rows, np.array([[W]]), V)
     except (np.linalg.LinAlgError, ValueError) as error:   # scipy raises either
-        # what the check above does not catch: an undamped flexible mode none of the
-        # measured outputs sees (e.g. a strain gauge at a node of it, damping_ratio 0)
-        raise ValueError(f"{owner}.measured = {list(measured)}: the Kalman predictor's "
-                         f"Riccati equation has no solution ({error}): a mode of the plant "
-                         f"that does not decay (|z| = 1) is not seen by these outputs; measure "
-                         f"one that sees it (tip_deflection or endpoint for the link's modes), "
-                         f"or add damping") from error
+        raise ValueError(f"{owner}: a Riccati equation failed on a plant that passed the "
+                         f"detectability tests ({error}); its modes may be too ill-conditioned "
+                         f"at sample_time = {T:g} s: try a longer sample_time or fewer "
+                         f"modes") from error
+    for what, poles in (("regulator", poles_r), ("predictor", poles_e)):
+        worst = float(np.max(np.abs(poles)))
+        if not np.isfinite(worst) or worst >= 1.0:
+            raise ValueError(f"{owner}: the {what}'s Riccati solution is not stabilising "
+                             f"(largest |z| = {worst:.6g}); the solver lost accuracy on this "
+                             f"plant: try a longer sample_time or fewer modes")
     K, L = np.asarray(K), np.asarray(L)
     compensator = ct.ss(Phi - Gam @ K - L @ rows, L, -K, np.zeros((1, len(measured))), dt=T,
                         inputs=list(measured), outputs=["torque"], name="lqg")
@@ -960,6 +980,65 @@ def lqg_controller(plant, measured, sample_time: float, weights: dict,
     controller.gains = (K, L)
     controller.poles = (np.asarray(poles_r), np.asarray(poles_e))
     return controller
+
+
+def _unit_circle_modes_unseen(Phi: np.ndarray, rows: np.ndarray,
+                              circle_tolerance: float = 1e-9) -> list:
+    """The eigenvalues z of Φ on the unit circle whose modes the rows do not see (PBH test).
+
+    A mode with eigenvalue z is unobservable from the rows C when [Φ − zI; C] loses rank;
+    with C's rows scaled to unit norm the smallest singular value is then zero to round-off,
+    while a mode the rows see gives at least the size of its eigenvector's component along
+    them (1.6e-2 for a 10 Hz oscillator's deflection). Pass (Φᵀ, Γᵀ) for the dual test:
+    modes the input cannot reach. Only modes with ||z| − 1| ≤ ``circle_tolerance`` count (an
+    undamped mode after the zero-order hold has |z| = 1 to ~1e-15; a damping ratio of 1e-4
+    at 1 Hz and 1 ms is 6e-7 inside): damped modes never stop a Riccati equation.
+
+    Returns
+    -------
+    list of complex
+        The unseen eigenvalues, each once (empty when every mode on the circle is seen).
+    """
+    n = Phi.shape[0]
+    rows = np.atleast_2d(np.asarray(rows, float)) if np.size(rows) else np.zeros((0, n))
+    norms = np.linalg.norm(rows, axis=1)
+    scaled = rows[norms > 0] / norms[norms > 0, None]
+    unseen = []
+    for z in np.linalg.eigvals(Phi):
+        if abs(z - 1.0) < 1e-6:
+            # the rigid angle's double eigenvalue is defective: eigvals splits it by
+            # ~sqrt(eps) around 1, so test z = 1 itself
+            z = 1.0 + 0j
+        if abs(abs(z) - 1.0) > circle_tolerance:
+            continue
+        if any(abs(z - u) < 1e-6 for u in unseen):
+            continue
+        stacked = np.vstack([Phi - z * np.eye(n), scaled.astype(complex)])
+        if np.linalg.svd(stacked, compute_uv=False)[-1] <= 1e-9:
+            unseen.append(complex(z))
+    return unseen
+
+
+def _format_modes(eigenvalues: list, sample_time: float) -> str:
+    """Unit-circle eigenvalues as 'z = 1 (rigid)' or '1 at 10 Hz' for messages."""
+    parts = []
+    for z in eigenvalues:
+        f = abs(np.angle(z)) / (2 * np.pi * sample_time)
+        if f < 1e-9 / sample_time:
+            parts.append("1: the rigid angle")
+        elif np.angle(z) > 0:
+            parts.append(f"1 at {f:.4g} Hz")
+    return ", ".join(parts) or "1"
+
+
+def _seeing_outputs(eigenvalues: list) -> str:
+    """Which outputs see the unseen modes, for the advice of a message."""
+    names = []
+    if any(abs(z - 1.0) < 1e-12 for z in eigenvalues):
+        names.append("hub_angle or endpoint for the rigid angle")
+    if any(abs(z - 1.0) >= 1e-12 for z in eigenvalues):
+        names.append("tip_deflection or endpoint for the link's modes")
+    return "; ".join(names)
 
 
 def _rigid_motion_unobserved(Phi: np.ndarray, rows: np.ndarray) -> bool:

@@ -972,7 +972,8 @@ def test_lqg_explains_an_undamped_mode_that_is_not_seen():
 
     # a rigid hub beside an undamped 10 Hz oscillator that the torque drives but hub_angle
     # does not see: (Φ, C_m) and (Φ, Q) are not detectable at |z| = 1, so neither Riccati
-    # equation has a solution; the messages name what to change
+    # equation has a stabilising solution; the messages name what to change, whichever the
+    # installed scipy's solvers would have failed on first (1.17's dlqr returned a gain)
     w = 2 * np.pi * 10.0
     A = np.array([[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [0, 0, -w * w, 0.0]])
     G = ct.ss(A, [[0], [1], [0], [1.0]], [[1, 0, 0, 0], [0, 0, 1, 0.0]], np.zeros((2, 1)),
@@ -981,6 +982,10 @@ def test_lqg_explains_an_undamped_mode_that_is_not_seen():
         lqg_controller(G, ["hub_angle"], 1e-3, {"hub_angle": 1.0})
     with pytest.raises(ValueError, match=r"lqg_controller.measured = \['hub_angle'\].*not seen"):
         lqg_controller(G, ["hub_angle"], 1e-3, {"hub_angle": 1.0, "tip_deflection": 1.0})
+    # no weight on the rigid angle: the regulator cannot be stabilising either (its
+    # double pole at z = 1 is tested at z = 1 itself, not where eigvals splits it)
+    with pytest.raises(ValueError, match=r"weights = .*the rigid angle.*hub_angle or endpoint"):
+        lqg_controller(G, ["hub_angle", "tip_deflection"], 1e-3, {"tip_deflection": 1.0})
     law = lqg_controller(G, ["hub_angle", "tip_deflection"], 1e-3,
                          {"hub_angle": 1.0, "tip_deflection": 1.0})
     assert np.all(np.abs(np.concatenate(law.poles)) < 1)
