@@ -17,7 +17,8 @@ from .drives import (BangBang, CallableMotion, Drive, Feedback, PrescribedMotion
                      SpinUp, TabulatedTorque, TorqueDrive)
 from .params import LinkParams, available_presets
 from .registry import MODELS, natural_frequencies, simulate
-from .results import EnergyRecord, SimulationError, SimulationResult, default_stations
+from .results import (EnergyRecord, SimulationError, SimulationResult, ValidityWarning,
+                      default_stations)
 
 try:
     __version__ = _metadata.version("flm_exu")
@@ -29,4 +30,4 @@ __all__ = ["LinkParams", "available_presets", "BangBang", "TabulatedTorque", "Sp
            "PrescribedMotion", "simulate", "linearize", "shape_input", "compare", "Comparison",
            "default_stations",
            "natural_frequencies", "MODELS", "SimulationResult", "EnergyRecord",
-           "SimulationError", "__version__"]
+           "SimulationError", "ValidityWarning", "__version__"]

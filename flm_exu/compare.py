@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import html
 import os
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,13 +22,13 @@ import numpy as np
 from .drives import Drive
 from .params import LinkParams
 from .registry import get_model, simulate
-from .results import SimulationResult
+from .results import SimulationResult, ValidityWarning
 
 __all__ = ["compare", "Comparison", "TABLE_COLUMNS"]
 
 #: Columns of :meth:`Comparison.table`, in order (the index is the run's label)
-TABLE_COLUMNS = ("model", "success", "hub_angle_error", "tip_error", "energy_residual",
-                 "wall_time", "message")
+TABLE_COLUMNS = ("model", "success", "valid_until", "hub_angle_error", "tip_error",
+                 "energy_residual", "wall_time", "message")
 
 
 @dataclass
@@ -64,10 +65,15 @@ class Comparison:
             The model's registry name.
         success : bool
             The run succeeded (a failed run keeps its valid part in ``results``).
+        valid_until : float
+            The last time the run vouches for [s]: the end asked for when it succeeded,
+            where its checks stopped it when it failed (NaN without a result).
         hub_angle_error : float
-            max |θ − θ_ref| / max |θ_ref| [-] over the reference's output times (the run
-            interpolated linearly onto them); 0 for the reference itself. NaN for a failed
-            run, or when the reference failed, or when the reference's θ is 0 throughout.
+            max |θ − θ_ref| / max |θ_ref| [-] over the reference's output times that both
+            runs vouch for (up to the smaller ``valid_until``; the run interpolated linearly
+            onto them); 0 for the reference itself. For a failed run (or reference) it covers
+            only that valid part: read it with ``valid_until``. NaN when the two valid parts
+            do not overlap or the reference's θ is 0 throughout.
         tip_error : float
             max |v(L) − v_ref(L)| / max |v_ref(L)| [-] for the tip deflection, likewise.
         energy_residual : float
@@ -89,19 +95,22 @@ class Comparison:
             result = self.results.get(label, ref if label == self.reference else None)
             model = self.models.get(label, ref.model)
             if result is None:
-                rows[label] = dict(model=model, success=False, hub_angle_error=np.nan,
+                rows[label] = dict(model=model, success=False, valid_until=np.nan,
+                                   hub_angle_error=np.nan,
                                    tip_error=np.nan, energy_residual=np.nan,
                                    wall_time=np.nan, message=self.failures.get(label, ""))
                 continue
             d_theta, d_tip = _errors(result, ref, label == self.reference)
             rows[label] = dict(model=model, success=bool(result.success),
+                               valid_until=result.valid_until,
                                hub_angle_error=d_theta, tip_error=d_tip,
                                energy_residual=_relative_residual(result),
                                wall_time=float(result.wall_time),
                                message="" if result.success else result.message)
         frame = pd.DataFrame.from_dict(rows, orient="index", columns=list(TABLE_COLUMNS))
         frame.index.name = "run"
-        return frame.astype({"success": bool, "hub_angle_error": float, "tip_error": float,
+        return frame.astype({"success": bool, "valid_until": float,
+                             "hub_angle_error": float, "tip_error": float,
                              "energy_residual": float, "wall_time": float})
 
     def plot(self, path: str | os.PathLike | None = None):
@@ -139,10 +148,11 @@ def _relative_residual(result: SimulationResult) -> float:
 
 
 def _errors(result: SimulationResult, ref: SimulationResult, same: bool) -> tuple[float, float]:
-    """(max |Δθ|, max |Δtip|) relative to the reference's peaks; NaN when undefined."""
+    """(max |Δθ|, max |Δtip|) relative to the reference's peaks, over the times both runs
+    vouch for (a failed run's arrays end where its checks stopped it); NaN when undefined."""
     if same:
-        return (0.0, 0.0) if ref.success else (np.nan, np.nan)
-    if not (result.success and ref.success) or len(result.t) < 2 or len(ref.t) < 2:
+        return (0.0, 0.0) if len(ref.t) else (np.nan, np.nan)
+    if len(result.t) < 2 or len(ref.t) < 2:
         return np.nan, np.nan
     t_ref = np.asarray(ref.t, float)
     inside = (t_ref >= result.t[0]) & (t_ref <= result.t[-1])   # no extrapolation
@@ -233,7 +243,9 @@ def compare(models, params: LinkParams, drive: Drive, t_end: float,
     failures: dict[str, str] = {}
     for label, name in labels.items():
         try:
-            results[label] = simulate(name, params, drive, t_end, checked.get(label))
+            with warnings.catch_warnings():     # the table reports a failed run itself
+                warnings.simplefilter("ignore", ValidityWarning)
+                results[label] = simulate(name, params, drive, t_end, checked.get(label))
         except Exception as exc:    # a model that cannot run is one row of the table
             failures[label] = f"{type(exc).__name__}: {exc}"
     if given is None:

@@ -12,6 +12,7 @@ import importlib
 import math
 import os
 import re
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,7 +21,7 @@ import numpy as np
 from . import _checks
 from .drives import Drive
 from .params import LinkParams
-from .results import SimulationResult
+from .results import SimulationResult, ValidityWarning
 
 __all__ = ["ModelEntry", "MODELS", "simulate", "natural_frequencies", "get_model",
            "memory_limit", "check_memory"]
@@ -222,14 +223,28 @@ def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
     Returns
     -------
     SimulationResult
-        With ``success`` False and a ``message`` saying what to change when the solver failed.
+        Always look at ``success``: when a validity check fails it is False, ``message`` says
+        which limit the run left and what to change, and the arrays end where the model
+        stops vouching for them (``valid_until``, before ``t_end``). ``r.check()`` raises
+        :class:`~flm_exu.SimulationError` instead.
+
+    Warns
+    -----
+    ValidityWarning
+        When the result failed (see :class:`~flm_exu.results.ValidityWarning` to silence it
+        where failures are expected).
     """
     entry = get_model(model_name)
     t_end = _check_common(params, t_end)
     if not isinstance(drive, Drive):
         raise TypeError(f"drive must be a Drive (BangBang(), SpinUp(...), ...), got "
                         f"{type(drive).__name__}")
-    return entry.simulate(params, drive, t_end, settings)
+    result = entry.simulate(params, drive, t_end, settings)
+    if not result.success:
+        warnings.warn(f"{model_name} run failed its checks; it is valid until "
+                      f"t = {result.valid_until:g} s of the {t_end:g} s asked for (the "
+                      f"arrays end there): {result.message}", ValidityWarning, stacklevel=2)
+    return result
 
 
 def natural_frequencies(model_name: str, params: LinkParams, n: int = 4,

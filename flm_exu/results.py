@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import textwrap
 import tempfile
 import zipfile
 import zlib
@@ -24,7 +25,8 @@ import numpy as np
 
 from .params import LinkParams
 
-__all__ = ["EnergyRecord", "SimulationResult", "SimulationError", "ResultFileError",
+__all__ = ["EnergyRecord", "SimulationResult", "SimulationError", "ValidityWarning",
+           "ResultFileError",
            "load_result_and_metadata", "package_versions", "default_stations",
            "result_file_path"]
 
@@ -44,6 +46,16 @@ def default_stations(length: float, n: int = 21) -> np.ndarray:
                           unit="m")
     n = _checks.integer("default_stations", "n", n, low=2)
     return np.linspace(0.0, length, n)
+
+
+class ValidityWarning(UserWarning):
+    """Issued by :func:`flm_exu.simulate` when a run fails its validity checks.
+
+    The result is still returned (``success`` False, the arrays cut where the model stops
+    vouching for them), so that a failed run cannot pass unnoticed in a notebook or a script
+    that does not look at ``success``. Silence it where failures are expected and handled:
+    ``warnings.simplefilter("ignore", flm_exu.ValidityWarning)``.
+    """
 
 
 class SimulationError(RuntimeError):
@@ -231,9 +243,20 @@ class SimulationResult:
             raise SimulationError(f"{self.model}: {self.message}")
         return self
 
+    @property
+    def valid_until(self) -> float:
+        """The last time the model vouches for [s]: ``t[-1]``, which for a failed run is
+        where its checks stopped (before the end asked for); NaN for an empty result."""
+        return float(self.t[-1]) if len(self.t) else float("nan")
+
     def __repr__(self) -> str:
-        status = "ok" if self.success else "FAILED"
         span = f"{self.t[0]:g}..{self.t[-1]:g} s" if len(self.t) else "empty"
+        if self.success:
+            status = "ok"
+        else:
+            first = self.message.split(";")[0].split(". ")[0]
+            status = (f"FAILED, valid until {self.valid_until:g} s: "
+                      f"{textwrap.shorten(first, 120)}")
         return (f"SimulationResult(model={self.model!r}, {status}, t={span}, "
                 f"{len(self.t)} samples, wall_time={self.wall_time:.3g} s)")
 

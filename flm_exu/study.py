@@ -35,6 +35,7 @@ import tempfile
 import threading
 import time
 import tomllib
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,8 +45,8 @@ from . import _checks
 from .drives import BangBang, Drive, drive_from_dict
 from .params import LinkParams, package_data_dir
 from .registry import MODELS, get_model, simulate
-from .results import (ResultFileError, SimulationResult, load_result_and_metadata,
-                      package_versions)
+from .results import (ResultFileError, SimulationResult, ValidityWarning,
+                      load_result_and_metadata, package_versions)
 
 __all__ = ["Case", "ResultCache", "RunReport", "run_cases", "Study", "load_study",
            "available_studies", "default_cache_dir", "usable_cores", "StudyError",
@@ -148,7 +149,11 @@ class Case:
         return f"{self.group}:{self.model}" + (f"[{tags}]" if tags else "")
 
     def run(self) -> SimulationResult:
-        return simulate(self.model, self.params, self.drive, self.t_end, self.settings_dict)
+        # the runner reports failed cases itself (and a study may expect them)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ValidityWarning)
+            return simulate(self.model, self.params, self.drive, self.t_end,
+                            self.settings_dict)
 
 
 def _check_drive(drive: Any) -> None:

@@ -63,15 +63,19 @@ def test_one_model_with_two_settings_interpolated_onto_the_reference():
 
 
 def test_a_failed_run_shows_as_failed(amm_vs_ancf):
-    """A run outside its validity range: success False, its message, NaN errors; in the
-    notebook view a line says so."""
+    """A run outside its validity range: success False, its message, where it stops being
+    valid, and its errors over that valid part only; in the notebook view a line says so."""
     c = compare({"amm": "amm", "narrow": "amm"}, P, BangBang(), 1.0,
                 settings={"narrow": {"max_deflection": 0.01}}, reference="amm")
     table = c.table()
     assert not table.loc["narrow", "success"]
     assert "max_deflection" in table.loc["narrow", "message"]
-    assert np.isnan(table.loc["narrow", "hub_angle_error"])
-    assert np.isnan(table.loc["narrow", "tip_error"])
+    valid = c.results["narrow"].t[-1]
+    assert table.loc["narrow", "valid_until"] == valid < 1.0
+    assert table.loc["amm", "valid_until"] == 1.0
+    # the same model and numerics (the limit only checks): identical up to where it stops
+    assert table.loc["narrow", "hub_angle_error"] == pytest.approx(0.0, abs=1e-12)
+    assert table.loc["narrow", "tip_error"] == pytest.approx(0.0, abs=1e-12)
     assert not np.isnan(table.loc["narrow", "energy_residual"])   # of its valid part
     html = c._repr_html_()
     assert "<table" in html and "narrow failed:" in html and "max_deflection" in html

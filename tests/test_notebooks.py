@@ -63,3 +63,12 @@ def test_notebook_runs_top_to_bottom(path, kernel_path, tmp_path, monkeypatch):
         if cell.cell_type == "code":
             errors = [o for o in cell.outputs if o.output_type == "error"]
             assert not errors, f"{path.name} cell {i}: {errors}"
+            # an example succeeds: a run that fails its checks (simulate's ValidityWarning)
+            # appears only where the notebook shows a failure on purpose, tagged so
+            warned = any("ValidityWarning" in str(o.get("text", "")) for o in cell.outputs
+                         if o.output_type == "stream")
+            expected = "expects-validity-warning" in cell.metadata.get("tags", [])
+            assert warned == expected, (
+                f"{path.name} cell {i}: "
+                + ("a run failed its checks: " + str(cell.outputs)[:600] if warned else
+                   "tagged expects-validity-warning, but no run failed"))
