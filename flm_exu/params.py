@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import sys
 import tomllib
 from collections.abc import Mapping
@@ -363,14 +364,38 @@ class LinkParams:
                 data = tomllib.load(fh)
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"preset {path}: not a valid TOML file ({exc})") from None
+        except RecursionError:
+            # tomllib recurses into nested arrays and inline tables: a crafted file of
+            # thousands of '[' is bad input, not an internal error
+            raise ValueError(f"preset {path}: nested too deeply to be a parameter file") \
+                from None
         except (OSError, UnicodeDecodeError) as exc:
             raise ValueError(f"preset {path}: cannot be read "
                              f"({getattr(exc, 'strerror', None) or exc})") from None
-        values = data.get("params", data)
-        if not isinstance(values, dict):
-            raise ValueError(f"preset {path}: 'params' must be a table of LinkParams fields, "
-                             f"got {type(values).__name__}")
-        values = {k: v for k, v in values.items() if not isinstance(v, dict)}
+        field_names = {f.name for f in fields(cls)}
+        if "params" in data:
+            values = data["params"]
+            if not isinstance(values, dict):
+                raise ValueError(f"preset {path}: 'params' must be a table of LinkParams "
+                                 f"fields, got {type(values).__name__}")
+            stray = sorted(k for k in data if k in field_names)
+            if stray:
+                raise ValueError(f"preset {path}: field(s) {stray} stand outside the [params] "
+                                 f"table; put every LinkParams field in it")
+        else:
+            # fields at top level: tables beside them ([notes], [sources]) are documentation
+            values = {k: v for k, v in data.items()
+                      if not (isinstance(v, dict) and k not in field_names)}
+        for key, value in values.items():
+            if isinstance(value, (dict, list)):
+                kind = "table" if isinstance(value, dict) else "array"
+                if key in field_names:
+                    unit = f" [{_UNITS[key]}]" if key in _UNITS else ""
+                    raise ValueError(f"preset {path}: LinkParams.{key} must be a "
+                                     f"number{unit}, got a {kind}")
+                raise ValueError(f"preset {path}: [params] has a nested {kind} {key!r}; it "
+                                 f"holds LinkParams fields only (valid fields: "
+                                 f"{', '.join(sorted(field_names))})")
         # TOML has no null: a rigid joint is written as joint_stiffness = "rigid"
         if isinstance(values.get("joint_stiffness"), str):
             if values["joint_stiffness"].lower() not in ("rigid", "none"):
@@ -458,6 +483,9 @@ def package_data_dir(name: str) -> Path:
     return Path(__file__).resolve().parent.parent / name
 
 
+_PRESET_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]*")
+
+
 def _preset_dir() -> Path:
     return package_data_dir("models")
 
@@ -474,6 +502,11 @@ def preset_path(name: str | Path) -> Path:
         if not candidate.is_file():
             raise ValueError(f"preset file {str(candidate)!r} does not exist")
         return candidate
+    if not _PRESET_NAME.fullmatch(str(name)):
+        # a name is a name: '../models/x' must not resolve inside (or outside) the folder
+        raise ValueError(f"preset {str(name)!r} is neither a preset name (letters, digits, "
+                         f"'_', '-'; available: {', '.join(available_presets())}) nor an "
+                         f"existing .toml file")
     path = _preset_dir() / f"{name}.toml"
     if not path.is_file():
         raise ValueError(f"unknown preset {str(name)!r}; available presets: "

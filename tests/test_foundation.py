@@ -52,6 +52,35 @@ def test_preset_from_user_file(tmp_path):
     assert p.length == 0.5 and p.joint_stiffness is None
 
 
+@pytest.mark.parametrize("text, words", [
+    ("length = " + "[" * 5000 + "]" * 5000 + "\n", "nested too deeply"),   # RecursionError
+    ("[params]\nlength = 0.9\n[params.x]\na = 1\n", "nested table 'x'"),   # was ignored
+    ("length = {a = 1}\n", r"LinkParams.length must be a number \[m\], got a table"),
+    ("[params]\nlength = [1, 2]\n", "got a array"),
+    ("width = 0.02\n[params]\nlength = 0.9\n", r"\['width'\] stand outside"),
+])
+def test_a_crafted_preset_file_is_bad_input(tmp_path, text, words):
+    """Every preset file is untrusted input: what it holds is refused as ValueError naming
+    the file and the field, never an internal error or a silently dropped value."""
+    path = tmp_path / "crafted.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=words) as info:
+        LinkParams.from_preset(path)
+    assert "crafted.toml" in str(info.value)
+
+
+def test_a_preset_name_is_a_name(tmp_path, monkeypatch):
+    """'../models/paper_table1' resolved inside the preset folder (to a shipped preset); a name
+    with a path in it is a path, and only an existing .toml file is one."""
+    monkeypatch.chdir(tmp_path)
+    for name in ("../models/paper_table1", "models/paper_table1", "a/../b", "~/x"):
+        with pytest.raises(ValueError, match="neither a preset name"):
+            LinkParams.from_preset(name)
+    with pytest.raises(ValueError, match="not a valid TOML"):   # a file given is read as one
+        LinkParams.from_preset("/etc/passwd")
+    assert LinkParams.from_preset("paper_table1").length == 0.9
+
+
 @pytest.mark.parametrize("field, value, words", [
     ("length", 0.0, "length"), ("length", -1.0, "(0, inf)"), ("payload_mass", -0.1, "payload_mass"),
     ("damping_ratio", 1.0, "[0, 1)"), ("youngs_modulus", float("nan"), "youngs_modulus"),
