@@ -1080,7 +1080,8 @@ def _integrate_linear_feedback(y, knots, bounds, out_index, first, last, h, Mc, 
     """:func:`_integrate_feedback`'s sample loop compiled, for a linear controller (the
     Python call of a controller costs ~4 µs a sample, 8 x the RK4 work between two samples
     of the paper case). ``law`` = (saturation, friction-free flag); the controller's state z
-    is advanced in place. Returns (outputs filled, status, steps, events)."""
+    is advanced in place. Returns (outputs filled, status (0 ok, 1 non-finite state, 2 too
+    many friction switches, 3 non-finite controller torque: held[a] holds it), steps, events)."""
     m = y.shape[0]
     saturation, friction_free = law[0], law[1] > 0.5
     filled, status, steps, events = 1, 0, 0, 0
@@ -1088,7 +1089,8 @@ def _integrate_linear_feedback(y, knots, bounds, out_index, first, last, h, Mc, 
         a, bk = bounds[k], bounds[k + 1]
         u_k = _linear_law(y, Cm, r, z, Ac, Bc, Cc, Dc, saturation, e, z_new)
         if not math.isfinite(u_k):
-            status = 1                     # a non-finite torque: the state diverged
+            held[a] = u_k                  # a non-finite torque: said as such by the caller
+            status = 3
             break
         for i in range(a, bk):
             held[i] = u_k
@@ -1611,6 +1613,13 @@ def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_f
             friction, a0, Ys, us, ss, fs, a0s, index, k4, yt, qdd, fd, y_new, y_try, fstate,
             np.zeros(len(names)), np.zeros(A.shape[0]))
         drive.controller.set_state(z)      # where the Python loop would have left it
+        bad = np.flatnonzero(~np.isfinite(held))
+        if status == 3:
+            # the controller's torque is not finite: say so as the Python path and the
+            # Exudyn models do (not as a diverging plant)
+            raise ValueError(f"Feedback controller returned torque {float(held[bad[0]])!r} at "
+                             f"t = {float(knots[bad[0]]):.9g} s: it must be a finite real "
+                             f"scalar [N m]")
         return (Y[:filled], u[:filled], stuck[:filled], friction[:filled], a0[:filled],
                 status, steps, events, (knots, out_index, held, zero))
     measure = _feedback_measure(system, settings, drive.outputs)

@@ -639,6 +639,13 @@ class LinearController:
             if name not in OUTPUTS:
                 raise ValueError(f"{owner}.system input {i} is labelled {name!r}; label the "
                                  f"inputs with output names: {', '.join(OUTPUTS)}")
+        for name in "ABCD":
+            matrix = np.asarray(getattr(system, name), float)
+            if not np.all(np.isfinite(matrix)):
+                # refused here, not diagnosed after a run as a diverging plant
+                raise ValueError(f"{owner}.system: its {name} matrix has non-finite entries "
+                                 f"{matrix[~np.isfinite(matrix)][:3].tolist()}; every entry "
+                                 f"must be a finite real number")
         if system.nstates and system.dt == 0:
             system = ct.c2d(system, self.sample_time, "tustin")
         elif system.nstates and system.dt not in (None, True) and \
@@ -656,6 +663,10 @@ class LinearController:
         self._r = np.array([float(setpoint.get(n, 0.0)) for n in names])
         self._A, self._B = np.asarray(system.A, float), np.asarray(system.B, float)
         self._C, self._D = np.asarray(system.C, float)[0], np.asarray(system.D, float)[0]
+        if not all(np.all(np.isfinite(m)) for m in (self._A, self._B, self._C, self._D)):
+            raise ValueError(f"{owner}.system: its discretisation at sample_time = "
+                             f"{self.sample_time:g} s is not finite; discretise it yourself "
+                             f"or give a longer sample_time")
         self.reset()
 
     def reset(self) -> None:
@@ -674,6 +685,9 @@ class LinearController:
         """Set the controller's state z [its own units] (a model that ran :meth:`law` in its
         own loop leaves the state where the calls would have left it)."""
         z = np.array(z, dtype=float)
+        if not np.all(np.isfinite(z)):
+            raise ValueError(f"LinearController.set_state: the state must be finite, got "
+                             f"{z.tolist()}")
         if z.shape != self._z.shape:
             raise ValueError(f"LinearController.set_state: state of shape {z.shape}, expected "
                              f"{self._z.shape}")

@@ -1034,3 +1034,32 @@ def test_ancf_plant_rigid_poles_are_exactly_at_rest():
     ancf, amm = slow(linearize("ancf", damped)), slow(linearize("amm", damped))
     assert ancf[1] == 0.0 and abs(amm[1]) < 1e-8         # (the AMM's own: -1.6e-9)
     assert ancf[0] == pytest.approx(amm[0], rel=1e-3)     # the bearing's -G² c_b / J
+
+
+@pytest.mark.parametrize("system", [
+    ct.ss([], [], [], [[np.nan]], inputs=["hub_angle"]),                    # a NaN gain
+    ct.ss([[np.nan]], [[1.0]], [[1.0]], [[0.0]], inputs=["hub_angle"]),      # continuous
+    ct.ss([[1.0]], [[np.inf]], [[1.0]], [[0.0]], inputs=["hub_angle"], dt=1e-3),
+])
+def test_a_controller_with_non_finite_matrices_is_refused_when_built(system):
+    """A NaN gain used to run, and the compiled AMM loop then blamed the plant ('integration
+    failed (non-finite state) ... try a smaller step_safety')."""
+    from flm_exu.control import LinearController
+
+    with pytest.raises(ValueError, match=r"LinearController.system: its [ABCD] matrix has "
+                                         r"non-finite entries"):
+        LinearController(system, 1e-3)
+
+
+def test_the_compiled_amm_loop_names_a_non_finite_controller_torque(table1):
+    """Every path says what the Python path says when the controller's torque is not finite
+    (the compiled AMM loop used to report a diverging plant with advice on step_safety)."""
+    from flm_exu.control import LinearController
+
+    law = LinearController(ct.ss([], [], [], [[-1.0]], inputs=["hub_angle"]), 1e-3,
+                           setpoint={"hub_angle": 0.5})
+    law._D[:] = np.nan          # corrupted after it was built (the constructor refuses NaN)
+    for drive in (law.feedback(), Feedback(lambda t, y: law(t, y), ("hub_angle",), 1e-3)):
+        with pytest.raises(ValueError, match=r"Feedback controller returned torque nan at "
+                                             r"t = 0 s"):
+            simulate("amm", table1, drive, 0.05)
