@@ -468,21 +468,82 @@ def load_result_and_metadata(path: str | os.PathLike) -> tuple["SimulationResult
         raise fail(f"not an .npz file (it starts with {head[:8]!r}); result files are "
                    "written by SimulationResult.save")
     try:
+        _check_sizes(path, size, fail)     # before anything is decompressed
         with np.load(path, allow_pickle=False) as data:
             names = list(data.files)       # in the order saved (extra's columns keep it)
             if "metadata" not in names:
                 raise fail("an .npz file but not a flm_exu result: it has no 'metadata' "
                            f"entry (it holds {_listing(names)})")
             arrays = {name: data[name] for name in names}
+        meta = _checked_metadata(arrays.pop("metadata"), fail)
+        result = _result_from_arrays(arrays, meta, fail)
+        _check_contract(result, meta, fail)
     except ResultFileError:
         raise
     except (zipfile.BadZipFile, EOFError, zlib.error, OSError) as exc:
         raise fail(f"truncated or damaged .npz file ({type(exc).__name__}: {exc})") from None
-    except ValueError as exc:   # e.g. an entry that would need pickle (object arrays)
-        raise fail(f"an entry cannot be read without unpickling, which is refused ({exc})"
-                   ) from None
-    meta = _checked_metadata(arrays.pop("metadata"), fail)
-    return _result_from_arrays(arrays, meta, fail), meta
+    except MemoryError:
+        raise fail("too large to load into memory") from None
+    except Exception as exc:    # noqa: BLE001 - a crafted file must never be an internal error
+        # an entry that would need pickle (object arrays), raw bytes where a text belongs,
+        # nesting deep enough for a RecursionError, numbers beyond a double, ...
+        raise fail(f"not a usable result file ({type(exc).__name__}: "
+                   f"{textwrap.shorten(str(exc), 200)})") from None
+    return result, meta
+
+
+#: Limits of a result file, checked from the zip directory before anything is decompressed:
+#: a file may hold at most this many bytes of arrays in all, or, beyond SMALL_FILE_BYTES of
+#: them, a compression ratio no real result reaches (float histories compress about 1.1-3x;
+#: a history of zeros about 1000x: a "zip bomb" of 1 GB in 1.2 MB was accepted before).
+MAX_RESULT_BYTES = 8 << 30
+SMALL_FILE_BYTES = 64 << 20
+MAX_COMPRESSION_RATIO = 50.0
+
+
+def _check_sizes(path: Path, size: int, fail) -> None:
+    """Refuse an .npz whose entries would decompress to more than a result can hold."""
+    with zipfile.ZipFile(path) as archive:
+        total = sum(info.file_size for info in archive.infolist())
+    if total > MAX_RESULT_BYTES:
+        raise fail(f"its arrays would take {total / 2**30:.3g} GiB, beyond the "
+                   f"{MAX_RESULT_BYTES / 2**30:g} GiB a result file may hold")
+    if total > SMALL_FILE_BYTES and total > MAX_COMPRESSION_RATIO * max(size, 1):
+        raise fail(f"its arrays would take {total / 2**20:.4g} MiB from {size / 2**20:.3g} MiB "
+                   f"on disk (ratio {total / max(size, 1):.0f}, beyond "
+                   f"{MAX_COMPRESSION_RATIO:g}): not a result this package wrote")
+
+
+def _check_contract(result: "SimulationResult", meta: dict, fail) -> None:
+    """A loaded result passes what a computed one passed: every value finite, the energy
+    balance and the deflection limit of its own settings (when it says it succeeded)."""
+    named = {name: getattr(result, name) for name in SimulationResult.SERIES}
+    named["tip_position"] = result.tip_position
+    named.update({f"energy.{k}": getattr(result.energy, k) for k in EnergyRecord.FIELDS})
+    named.update({n: getattr(result, n) for n in SimulationResult.OPTIONAL
+                  if getattr(result, n) is not None})
+    named.update({f"extra.{k}": v for k, v in result.extra.items()})
+    for name, values in named.items():
+        values = np.asarray(values)
+        if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+            # the models return only the finite part of a run, failed or not
+            raise fail(f"array {name!r} holds non-finite values: no model returns those")
+    if not result.success:
+        return
+    settings = meta.get("settings") or {}
+    limit = settings.get("max_energy_residual") if isinstance(settings, dict) else None
+    if isinstance(limit, (int, float)) and not isinstance(limit, bool) and \
+            result.relative_energy_residual > limit:
+        raise fail(f"it says success, but its energy residual "
+                   f"{result.relative_energy_residual:.3g} exceeds its own "
+                   f"max_energy_residual = {limit:g}")
+    bound = settings.get("max_deflection") if isinstance(settings, dict) else None
+    if isinstance(bound, (int, float)) and not isinstance(bound, bool) and \
+            result.params is not None and len(result.t):
+        peak = float(np.max(np.abs(result.tip_deflection)))
+        if peak > bound * result.params.length * (1 + 1e-9):
+            raise fail(f"it says success, but its tip deflection {peak:.4g} m exceeds its own "
+                       f"max_deflection = {bound:g} L")
 
 
 def _listing(names) -> str:
@@ -532,7 +593,9 @@ def _result_from_arrays(arrays: dict, meta: dict, fail) -> "SimulationResult":
     if unknown:
         raise fail(f"unexpected entries {_listing(unknown)}: not a result of this format")
     for name, values in arrays.items():
-        if values.dtype.kind not in "fiub":
+        # booleans only where a model writes flags (an extra history such as 'stuck')
+        kinds = "fiub" if name.startswith("extra.") else "fiu"
+        if values.dtype.kind not in kinds:
             raise fail(f"array {name!r} is not numeric (dtype {values.dtype})")
     t = arrays["t"]
     if t.ndim != 1:

@@ -7,6 +7,7 @@ names the file and says what is wrong; nothing is ever unpickled.
 import json
 import os
 import pickle
+import re
 import stat
 
 import numpy as np
@@ -215,3 +216,48 @@ def test_dataframe_columns_keep_their_order_after_load(saved, tmp_path):
     back = SimulationResult.load(shuffled.save(tmp_path / "order"))
     assert list(back.extra) == list(shuffled.extra)
     assert list(back.to_dataframe().columns) == list(shuffled.to_dataframe().columns)
+
+
+def _crafted(saved, **entries):
+    """The saved result's arrays with some entries replaced (metadata changes via _with_meta)."""
+    return {**saved[2], **entries}
+
+
+@pytest.mark.parametrize("make, words", [
+    # raw bytes where the metadata text belongs (was AttributeError)
+    (lambda a: _crafted(a, metadata=np.frombuffer(b"\x00\x01garbage", dtype=np.uint8)),
+     "not a text"),
+    (lambda a: _crafted(a, metadata=np.array("[" * 100_000)), "not a usable result"),  # Recursion
+    (lambda a: _with_meta(a[2], params={**_meta(a[2])["params"], "length": 10**400}),
+     "not a usable result|invalid parameters"),                                    # Overflow
+])
+def test_crafted_metadata_is_a_result_file_error(saved, tmp_path, make, words):
+    """What a crafted file holds is ResultFileError (a cache recomputes it), never an internal
+    error that ends a study."""
+    assert re.search(words, _error(_write(tmp_path / "c.npz", make(saved))))
+
+
+@pytest.mark.parametrize("name, values, words", [
+    ("hub_angle", lambda v: np.full_like(v, np.nan), "non-finite"),
+    ("energy.kinetic", lambda v: np.full_like(v, np.inf), "non-finite"),
+    ("t", lambda v: np.ones(v.shape, dtype=bool), "not numeric"),
+    ("energy.input_work", lambda v: 10 * v + 1.0, "energy residual .* exceeds its own"),
+    ("tip_deflection", lambda v: v + 0.5, "tip deflection .* exceeds its own max_deflection"),
+])
+def test_a_loaded_result_passes_the_contract_of_a_computed_one(saved, tmp_path, name, values,
+                                                               words):
+    """A result file with its case's own metadata but impossible content (NaN angles, infinite
+    energies, a boolean time, a broken energy balance, a deflection beyond the model's own
+    limit) loaded as success=True and went into a report."""
+    arrays = _crafted(saved, **{name: values(saved[2][name])})
+    assert re.search(words, _error(_write(tmp_path / "c.npz", arrays)))
+
+
+def test_a_decompression_bomb_is_refused_before_it_is_read(saved, tmp_path):
+    """1 GB of zeros in an extra history of valid shape compresses to ~1 MB; it was loaded."""
+    n = saved[2]["t"].shape[0]
+    arrays = _crafted(saved, **{"extra.bomb": np.zeros((n, 125_000 * 1001 // n))})
+    path = tmp_path / "bomb.npz"
+    np.savez_compressed(path, **arrays)
+    assert path.stat().st_size < 5 << 20
+    assert "ratio" in _error(path)
