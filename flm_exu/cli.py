@@ -18,6 +18,7 @@ import math
 import os
 import signal
 import sys
+import tempfile
 from pathlib import Path
 
 __all__ = ["main"]
@@ -146,9 +147,12 @@ def _writable(folder: Path, what: str = "output folder", prefix: str = "") -> Pa
         folder.mkdir(parents=True, exist_ok=True)
         if not folder.is_dir():
             raise NotADirectoryError(20, "not a directory", str(folder))
-        probe = folder / f".write_test.{os.getpid()}"
-        probe.write_text("")
-        probe.unlink()
+        # a name no one can predict, created exclusively (O_EXCL): a link planted in the
+        # folder is never followed (a predictable probe written with write_text truncated
+        # the file a planted symlink pointed to)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".write_test.", suffix=".tmp")
+        os.close(fd)
+        os.unlink(probe)
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
         if isinstance(exc, FileExistsError):

@@ -29,6 +29,7 @@ import math
 import multiprocessing
 import multiprocessing.connection
 import os
+import re
 import signal
 import sys
 import tempfile
@@ -49,6 +50,7 @@ from .results import (ResultFileError, SimulationResult, ValidityWarning,
                       load_result_and_metadata, package_versions)
 
 __all__ = ["Case", "ResultCache", "RunReport", "run_cases", "Study", "load_study",
+           "load_study_file",
            "available_studies", "default_cache_dir", "usable_cores", "StudyError",
            "StudyInterrupted", "markdown_table"]
 
@@ -1145,19 +1147,43 @@ class Study:
         return self.script().report(self, run, Path(out_dir), coarse=coarse)
 
 
+_STUDY_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]*")
+
+
 def load_study(name: str) -> Study:
-    """The study ``studies/NAME.toml`` with its script ``studies/NAME.py``."""
-    folder = _studies_dir()
-    path = folder / f"{name}.toml"
-    if not path.is_file():
+    """The shipped study ``NAME``: its definition ``NAME.toml`` and script ``NAME.py`` in the
+    package's studies folder.
+
+    A name is a name: one with a path in it (``../x/s``) is refused, since loading a study
+    runs its script. A study of your own is loaded with :func:`load_study_file`, which says
+    so explicitly.
+    """
+    if not isinstance(name, str) or not _STUDY_NAME.fullmatch(name) \
+            or name not in available_studies():
         raise ValueError(f"unknown study {name!r}; available studies: "
-                         f"{', '.join(available_studies()) or 'none'}")
-    with open(path, "rb") as fh:
-        definition = tomllib.load(fh)
-    script = folder / f"{name}.py"
+                         f"{', '.join(available_studies()) or 'none'} (a study of your own: "
+                         f"flm_exu.study.load_study_file(path))")
+    return load_study_file(_studies_dir() / f"{name}.toml")
+
+
+def load_study_file(path: str | os.PathLike) -> Study:
+    """A study from a definition file of your own, ``path`` (``.toml``), and the script of the
+    same name beside it (``.py``), which is executed when the study runs: load only studies
+    you trust."""
+    path = Path(path)
+    if path.suffix != ".toml" or not path.is_file():
+        raise ValueError(f"study definition {str(path)!r}: not an existing .toml file")
+    try:
+        with open(path, "rb") as fh:
+            definition = tomllib.load(fh)
+    except (tomllib.TOMLDecodeError, RecursionError, UnicodeDecodeError) as exc:
+        raise ValueError(f"study definition {str(path)!r}: not a valid TOML file "
+                         f"({type(exc).__name__})") from None
+    script = path.with_suffix(".py")
     if not script.is_file():
-        raise ValueError(f"study {name!r} has no script {script.name} beside its definition")
-    return Study(name=name, definition=definition, script_path=script)
+        raise ValueError(f"study {path.stem!r} has no script {script.name} beside its "
+                         f"definition")
+    return Study(name=path.stem, definition=definition, script_path=script)
 
 
 def markdown_table(frame, floatfmt: str = ".4g", index: bool = False) -> str:
