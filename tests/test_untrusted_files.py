@@ -54,3 +54,43 @@ def test_a_crafted_study_definition_is_bad_input(tmp_path):
     (tmp_path / "deep.py").write_text("")
     with pytest.raises(ValueError, match="not a valid TOML"):
         load_study_file(tmp_path / "deep.toml")
+
+
+def test_a_killed_writer_leaves_nothing_a_later_run_keeps(tmp_path):
+    """kill -9 during a cache write left *.tmp files (0 and 8191 bytes) that no run removed.
+    A writer's temporary file names its process: the next cache that opens the folder removes
+    those of dead processes at once, and unattributed ones once they are an hour old."""
+    import time
+
+    from flm_exu._files import atomic_path, remove_stale_temporaries
+
+    child = subprocess.run(
+        [sys.executable, "-c", "import os, sys\nfrom flm_exu._files import atomic_path\n"
+         f"cm = atomic_path({str(tmp_path / 'r.npz')!r})\np = cm.__enter__()\n"
+         "p.write_bytes(b'x' * 8191)\nos._exit(9)   # killed mid-write: no rename, no clean-up"],
+        capture_output=True, text=True, timeout=60)
+    assert child.returncode == 9, child.stderr
+    left = list(tmp_path.glob("*.tmp"))
+    assert len(left) == 1 and left[0].stat().st_size == 8191
+    old_style = tmp_path / "run.abc123.tmp"          # a writer before names held the pid
+    old_style.write_bytes(b"")
+    mine = tmp_path / "live.npz"
+    with atomic_path(mine) as p:                     # a live writer's file is never removed
+        p.write_bytes(b"y")
+        assert remove_stale_temporaries(tmp_path) == 1
+        assert p.exists() and old_style.exists() and not left[0].exists()
+    assert mine.read_bytes() == b"y"
+    assert remove_stale_temporaries(tmp_path, now=time.time() + 7200) == 1
+    assert not old_style.exists() and list(tmp_path.glob("*.tmp")) == []
+
+
+def test_a_failed_write_leaves_the_old_file_whole(tmp_path):
+    from flm_exu._files import atomic_path
+
+    target = tmp_path / "f.csv"
+    target.write_text("old,whole\n")
+    with pytest.raises(OSError, match="No space"):
+        with atomic_path(target) as p:
+            p.write_text("new,half")
+            raise OSError(28, "No space left on device")     # ENOSPC mid-write
+    assert target.read_text() == "old,whole\n" and list(tmp_path.glob("*.tmp")) == []

@@ -1,0 +1,110 @@
+"""Files written whole: a temporary file in the same folder, then a rename.
+
+A reader never sees a half-written file, a full disk or a kill leaves the old file (or none)
+in place, and a temporary file left by a killed writer is removed by the next writer to the
+same folder (its name holds the writer's process id).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import socket
+import tempfile
+import time
+from pathlib import Path
+
+__all__ = ["atomic_path", "remove_stale_temporaries", "TEMPORARY_SUFFIX"]
+
+TEMPORARY_SUFFIX = ".tmp"
+#: a temporary file of a writer that is still alive is never removed; one whose writer is gone
+#: (or that cannot be attributed) is removed once it is this old [s]
+STALE_AFTER = 3600.0
+_TEMPORARY = re.compile(r".*\.pid(\d+)@([A-Za-z0-9_-]*)\.[^.]*\.tmp")
+
+
+def _host() -> str:
+    """This machine's name as it appears in temporary names (a shared folder may be written
+    from several machines, whose process ids say nothing here)."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())[:40]
+
+
+def _umask() -> int:
+    """The process's umask (read from /proc where possible: setting it to read it back is a
+    race with other threads creating files)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike):
+    """Yield a temporary path beside ``path``; on success it is renamed to ``path``.
+
+    Created exclusively (no link planted under its name is followed) with the permissions an
+    ordinary ``open()`` gives (0o666 less the umask, not mkstemp's 0o600). On any error, a
+    full disk or an interrupt the temporary file is removed and ``path`` is untouched.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{path.name}.pid{os.getpid()}@{_host()}.",
+                               suffix=TEMPORARY_SUFFIX)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+        os.close(fd)
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:      # another user's process: alive
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, now: float | None = None) -> int:
+    """Remove the temporary files that killed writers left in ``folder``; return how many.
+
+    A file named by :func:`atomic_path` on this machine whose process is gone is removed at
+    once; any other ``*.tmp`` file (another machine's, an older writer's) once it is
+    :data:`STALE_AFTER` seconds old. Errors
+    (a file another process removes first, a read-only folder) are ignored.
+    """
+    now = time.time() if now is None else now
+    removed = 0
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return 0
+    for entry in entries:
+        if not entry.name.endswith(TEMPORARY_SUFFIX):
+            continue
+        try:
+            if not entry.is_file(follow_symlinks=False):
+                continue
+            match = _TEMPORARY.fullmatch(entry.name)
+            if match is not None and match.group(2) == _host():
+                pid = int(match.group(1))
+                stale = pid != os.getpid() and not _alive(pid)
+            else:        # another machine's, or an older writer's: once clearly abandoned
+                stale = now - entry.stat(follow_symlinks=False).st_mtime > STALE_AFTER
+            if stale:
+                os.unlink(entry.path)
+                removed += 1
+        except OSError:
+            continue
+    return removed
