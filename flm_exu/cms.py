@@ -171,10 +171,10 @@ from typing import Any
 import numpy as np
 
 from . import _checks as C
+from ._files import remove_stale_temporaries
 from .beam_modes import kelvin_voigt_coefficient
 from .drives import Drive
 from .params import LinkParams
-from ._files import remove_stale_temporaries
 from .results import EnergyRecord, SimulationResult, save_npz_atomic
 from .validity import ValidityLimits, finalize
 
