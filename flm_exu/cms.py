@@ -1368,7 +1368,20 @@ def _build_basis(params: LinkParams, settings: CMSSettings) -> tuple[Any, dict]:
     build the reduced body.
 
     Returns the ``ObjectFFRFreducedOrderInterface`` and the model's extra arrays.
+
+    Built on one BLAS thread: the order of a multithreaded BLAS's sums depends on its thread
+    count, which moved the frequencies by ~1e-13 between the study's main process and its
+    workers (one thread each), so that a resumed or Dask run differed from a fresh one. One
+    thread is also what the small dense eigenproblems here run fastest on.
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _build_basis_here(params, settings)
+
+
+def _build_basis_here(params: LinkParams, settings: CMSSettings) -> tuple[Any, dict]:
+    """:func:`_build_basis` in the calling thread pool's setting."""
     solid = _solid(params, settings)
     _add_payload(solid, params)
     tip, weights, positions = solid.tip, solid.weights, solid.positions
