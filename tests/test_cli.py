@@ -234,9 +234,13 @@ class _FakeModule:
         assert isinstance(settings, self.AMMSettings)      # settings already made
         return self.estimate
 
+    class Ran:
+        """What the fake simulate returns: a successful result, as far as simulate looks."""
+        success = True
+
     def simulate(self, params, drive, t_end, settings):
         self.ran = True
-        return "ran"
+        return self.Ran()
 
 
 @pytest.fixture
@@ -282,7 +286,8 @@ def test_run_over_the_memory_limit_refused_before_it_starts(fake_amm, monkeypatc
         registry.simulate("amm", p, BangBang(), 1e6)
     assert not fake.ran
     monkeypatch.setenv("FLM_EXU_MAX_MEMORY", "4G")
-    assert registry.simulate("amm", p, BangBang(), 1e6) == "ran" and fake.ran
+    assert isinstance(registry.simulate("amm", p, BangBang(), 1e6), _FakeModule.Ran)
+    assert fake.ran
 
 
 def test_cli_t_end_over_the_memory_limit_is_one_line(fake_amm, monkeypatch, capsys):

@@ -1,0 +1,86 @@
+"""The three models' costs on the paper case, as ratios measured in one process.
+
+Absolute times do not hold on a shared machine whose CPU changes (the same AMM kernel took
+0.09 ms on one of this project's machines and 0.29 ms on the next): what holds is the ratio of
+two costs measured in the same process, interleaved, under the same load. This script prints,
+for the paper case (Table I, ±0.3 N m bang-bang, 1 s, each model at its defaults, warm: numba
+compiled and the CMS basis cached), each model's wall time over the AMM's, each model's cost
+with its validity checks over the same run without them, and the one-off costs (the AMM's
+compilation in a fresh interpreter, the CMS basis build) over the AMM's checked run, together
+with the load average it was measured at.
+
+    python benchmarks/bench_models.py [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+sys.path.insert(0, os.path.dirname(__file__))
+
+from _timing import cold_start_seconds  # noqa: E402
+
+from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
+
+UNCHECKED = {"amm": {"max_stiffening_error": None, "max_truncation_error": None},
+             "cms": {"max_stiffening_error": None},
+             "ancf": {"max_mesh_error": None}}
+
+COLD_AMM = """
+import json, time
+start = time.perf_counter()
+from flm_exu import BangBang, LinkParams, simulate
+simulate("amm", LinkParams.from_preset("paper_table1"), BangBang(), 1.0)
+print(json.dumps({"first call": time.perf_counter() - start}))
+"""
+
+
+def wall(call) -> float:
+    start = time.perf_counter()
+    call()
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    p = LinkParams.from_preset("paper_table1")
+    runs = {}
+    for model in ("amm", "cms", "ancf"):
+        runs[f"{model} checked"] = (model, None)
+        runs[f"{model} unchecked"] = (model, UNCHECKED[model])
+    with tempfile.TemporaryDirectory() as cache:
+        os.environ["FLM_EXU_CACHE"] = cache
+        basis = wall(lambda: simulate("cms", p, BangBang(), 1.0))     # builds and caches
+        for model, settings in runs.values():                          # warm-up
+            simulate(model, p, BangBang(), 1.0, settings)
+        load_before = os.getloadavg()[0]
+        times = {name: [] for name in runs}
+        for _ in range(args.repeats):                                  # interleaved rounds
+            for name, (model, settings) in runs.items():
+                times[name].append(wall(lambda: simulate(model, p, BangBang(), 1.0, settings)))
+        load_after = os.getloadavg()[0]
+    cold = cold_start_seconds(COLD_AMM)["first call"]
+    median = {name: statistics.median(v) for name, v in times.items()}
+    base = median["amm checked"]
+    print(f"paper case, 1 s simulated; medians of {args.repeats} interleaved rounds; "
+          f"load average {load_before:.1f} before, {load_after:.1f} after; "
+          f"{os.cpu_count()} cores")
+    print(f"{'run':16s} {'÷ amm checked':>14s} {'checked ÷ unchecked':>20s}")
+    for model in ("amm", "cms", "ancf"):
+        checked, unchecked = median[f"{model} checked"], median[f"{model} unchecked"]
+        print(f"{model:16s} {checked / base:14.3g} {checked / unchecked:20.3g}")
+    print(f"one-off costs ÷ amm checked run: AMM compilation (first call in a fresh "
+          f"interpreter) {cold / base:.3g}, CMS basis build {basis / base:.3g}")
+    print(f"(for scale only, this machine now: amm checked {1e3 * base:.3g} ms)")
+
+
+if __name__ == "__main__":
+    main()
