@@ -97,7 +97,8 @@ from .params import LinkParams
 
 __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "RunStatus", "new_system", "quiet",
            "stored_rows", "sensor_row_bytes",
-           "hub_body_inertia", "add_drive", "check_time_step", "solver_settings",
+           "hub_body_inertia", "add_drive", "check_time_step", "time_steps", "step_times",
+           "step_lengths", "suggested_step", "solver_settings",
            "default_solver_settings", "run_dynamic", "sampled_torque", "grid_torque_samples",
            "projected_sample", "feedback_readers",
            "torque_scale", "newton_absolute_tolerance",
@@ -289,6 +290,13 @@ class DriveParts:
     post_newton : callable or None
         The installed ``postNewtonUserFunction`` (Coulomb friction's stick/slip switch,
         ``post_newton(mbs, t) -> [error, -1]``); a model that needs its own must call it.
+    last_step : callable or None
+        ``last_step(n) -> pre_step``: the pre-step function of a last, shorter step after n
+        whole steps (:func:`time_steps`), which :func:`run_dynamic` installs for that step:
+        a torque drive's load is then its sample at t_end itself (``sampled_torque``), a
+        Feedback's the value the whole step n → n+1 would end with (the same sample
+        instants and held torques as a run to t_{n+1}). None: nothing to change (a
+        prescribed motion is imposed at the solver's own times).
     load_excess, held_samples, steps_per_sample
         Feedback only: ``load_excess()`` [N m at the drive coordinate] the impulse
         correction in the load of the step being solved (the load minus the held G u_j),
@@ -319,6 +327,7 @@ class DriveParts:
     dt: float = 0.0
     pre_step: Callable | None = None
     post_newton: Callable | None = None
+    last_step: Callable | None = None
     load_excess: Callable | None = None
     held_samples: list | None = None
     steps_per_sample: int = 1
@@ -771,7 +780,18 @@ def _add_grid_torque(mbs, parts: DriveParts, drive: TorqueDrive, dt: float) -> N
             state["load"] = value
         return True
 
-    parts.pre_step = pre_step
+    def last_step(n):
+        @_interruptible
+        def pre_step_last(mbs, t):
+            # a last, shorter step ends at t_end, off the grid: the drive's sample there
+            value = G * sampled_torque(drive, t, dt)
+            if value != state["load"]:
+                mbs.SetLoadParameter(load, "load", value)
+                state["load"] = value
+            return True
+        return pre_step_last
+
+    parts.pre_step, parts.last_step = pre_step, last_step
     parts.keep_alive.append(pre_step)
     mbs.SetPreStepUserFunction(pre_step)
 
@@ -858,7 +878,16 @@ def _add_feedback_torque(mbs, parts: DriveParts, drive, dt: float, readers: dict
         set_load(value - 0.5 * (state["load"] - value) if m >= 2 else value)
         return True
 
-    parts.pre_step = pre_step
+    def last_step(n):
+        grid_end = (n + 1) * dt
+
+        def pre_step_last(mbs, t):
+            # the last, shorter step from t_n: what the whole step n -> n+1 would set (a
+            # sample at t_n < t_end is taken, as the AMM samples every instant before t_end)
+            return pre_step(mbs, grid_end)
+        return pre_step_last
+
+    parts.pre_step, parts.last_step = pre_step, last_step
     parts.keep_alive.append(pre_step)
     mbs.SetPreStepUserFunction(pre_step)
 
@@ -927,16 +956,67 @@ def phase_check(params: LinkParams, drive: Drive, dt: float, t_end: float,
     return f1, float(params.damping_ratio), float(bound), setting
 
 
-def _grid_step_below(limit: float, t_end: float, drive: Drive) -> float:
-    """The largest t_end / k ≤ ``limit`` that also puts a prescribed motion's breakpoints on
-    the grid (what :func:`check_time_step` asks of a dt)."""
-    k = max(1, math.ceil(t_end / limit - 1e-9))
+def time_steps(dt: float, t_end: float) -> tuple[int, float]:
+    """How a fixed step ``dt`` reaches ``t_end``: (n, last), n whole steps of dt and then one
+    last, shorter step of ``last`` [s] (0.0 when t_end lies on the step grid, to
+    ``_GRID_EPS`` of t_end or 1e-6 dt: the run then takes n steps of t_end / n, as before).
+
+    0 < last < dt: the run is the one to the next grid point t_{n+1}, with the same steps,
+    torque samples and sample instants, stopped at t_end (:func:`run_dynamic`)."""
+    n = int(round(t_end / dt))
+    if n >= 1 and abs(n * dt - t_end) <= _GRID_EPS * max(1.0, t_end) + 1e-6 * dt:
+        return n, 0.0
+    n = int(math.floor(t_end / dt))
+    return n, float(t_end - n * dt)
+
+
+def step_times(dt: float, t_end: float, rows: int) -> np.ndarray:
+    """Times [s] of the first ``rows`` stored steps of a run to ``t_end``: k dt, and t_end
+    itself for the row of a last, shorter step (:func:`time_steps`)."""
+    t = np.arange(rows) * dt
+    n, last = time_steps(dt, t_end)
+    if last and rows == n + 2:
+        t[-1] = t_end
+    return t
+
+
+def step_lengths(dt: float, t_end: float, rows: int) -> np.ndarray:
+    """Lengths [s] of the steps between the first ``rows`` stored rows: dt, and the last,
+    shorter step's where the rows reach it (:func:`time_steps`)."""
+    h = np.full(max(rows - 1, 0), float(dt))
+    n, last = time_steps(dt, t_end)
+    if last and rows == n + 2:
+        h[-1] = last
+    return h
+
+
+def _round_down(x: float, digits: int = 2) -> float:
+    """``x`` > 0 rounded down to ``digits`` significant digits (an advised step never rounds
+    up to the refused one: 4.996e-4 gives 4.9e-4, not 5e-4)."""
+    scale = 10.0 ** (math.floor(math.log10(x)) - digits + 1)
+    value = math.floor(x / scale * (1 + 1e-12)) * scale
+    return float(f"{value:.{digits}g}") if value <= x else float(f"{value - scale:.{digits}g}")
+
+
+def suggested_step(limit: float, drive: Drive, t_end: float) -> tuple[float, str]:
+    """A step ≤ ``limit`` [s] the model takes for this drive, for advice: (dt, what it keeps).
+
+    A prescribed motion's breakpoints and a Feedback's sample instants must lie on the step
+    grid (:func:`check_time_step`): dt = b / k for the first breakpoint b (all others checked),
+    or T / k for the sample time T, k the least that reaches ``limit``. Otherwise ``limit``
+    rounded down to two significant digits (t_end need not be a multiple: a run ends with a
+    shorter step). The result is always below a refused step that ``limit`` lies below."""
+    if drive.feedback:
+        T = float(drive.sample_time)
+        return T / max(1, math.ceil(T / limit - 1e-9)), "keeps the sample instants on the grid"
     points = np.asarray(drive.breakpoints(t_end), dtype=float) if drive.prescribed else ()
-    for k in range(k, 1000 * k + 1):
-        dt = t_end / k
-        if all(abs(round(b / dt) * dt - b) <= _OFF_GRID * dt for b in points):
-            return dt
-    return t_end / max(1, math.ceil(t_end / limit - 1e-9))
+    if len(points):
+        k0 = max(1, math.ceil(points[0] / limit - 1e-9))
+        for k in range(k0, 1000 * k0 + 1):
+            dt = points[0] / k
+            if all(abs(round(b / dt) * dt - b) <= _OFF_GRID * dt for b in points):
+                return dt, "puts the motion's breakpoints on the grid"
+    return _round_down(limit), ""
 
 
 def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
@@ -955,7 +1035,8 @@ def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
         lie anywhere (:func:`grid_torque_samples`); a :class:`~flm_exu.drives.Feedback`'s
         sample time must be a multiple of ``dt`` (``drive.steps_per_sample``).
     t_end : float
-        End time [s]; must be a multiple of ``dt``.
+        End time [s], > 0: any, a multiple of ``dt`` or not (a run to a t_end off the step
+        grid ends with one shorter step, :func:`time_steps`).
     f_max : float, optional
         Highest frequency the run must resolve [Hz]: dt ≤ 1 / (steps_per_period f_max).
     steps_per_period : float
@@ -964,18 +1045,22 @@ def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
         (f1 [Hz], damping ratio ζ, bound [rad], name of the bound's setting): dt must keep
         :func:`phase_error` of the first flexible mode within the bound.
 
+    Returns
+    -------
+    int
+        The number of steps, a last shorter one included.
+
     Raises
     ------
     ValueError
-        Naming the step, the limit it broke, and a valid value.
+        Naming the step, the limit it broke, and a valid value (never the refused one).
     """
     if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) \
             or dt <= 0:
         raise ValueError(f"{owner} = {dt!r} is out of range: valid range is (0, inf) s")
-    n = int(round(t_end / dt))
-    if n < 1 or abs(n * dt - t_end) > _GRID_EPS * max(1.0, t_end) + 1e-6 * dt:
-        raise ValueError(f"{owner} = {dt:g} s does not divide t_end = {t_end:g} s into whole "
-                         f"steps; use e.g. dt = {t_end / max(1, math.ceil(t_end / dt)):.6g} s")
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"t_end = {t_end!r} is out of range: valid range is (0, inf) s")
+    n, last = time_steps(dt, t_end)
     if drive.feedback:
         drive.steps_per_sample(dt, owner)        # the sample instants on the step grid
     elif drive.prescribed:
@@ -984,30 +1069,34 @@ def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
         for b in drive.breakpoints(t_end):
             k = round(b / dt)
             if abs(k * dt - b) > _OFF_GRID * dt:
+                fit, _ = suggested_step(dt * (1 - 1e-9), drive, t_end)
                 raise ValueError(
                     f"{owner} = {dt:g} s does not resolve the drive: its breakpoint at t = "
                     f"{b:g} s is not on the step grid; use a dt that divides all breakpoints "
-                    f"{list(np.round(drive.breakpoints(t_end), 12))} s")
+                    f"{list(np.round(drive.breakpoints(t_end), 12))} s (e.g. {fit:.12g} s)")
     if f_max is not None and dt > 1.0 / (steps_per_period * f_max):
+        limit = 1.0 / (steps_per_period * f_max)
+        fit, keeps = suggested_step(limit, drive, t_end)
         raise ValueError(f"{owner} = {dt:g} s is too large: it must resolve the first flexible "
                          f"mode ({f_max:.4g} Hz) with at least {steps_per_period:g} steps per "
-                         f"period, i.e. dt <= {1.0 / (steps_per_period * f_max):.3g} s")
+                         f"period, i.e. dt <= {_round_down(limit, 3):.3g} s (e.g. {fit:.12g} s"
+                         f"{', which ' + keeps if keeps else ''})")
     if phase is not None:
         f1, zeta, bound, setting = phase
         error = phase_error(f1, zeta, dt, t_end)
         if error > bound:
             limit = dt * math.sqrt(bound / error)
-            largest = _grid_step_below(limit, t_end, drive)
-            on_grid = " and the motion's breakpoints" if drive.prescribed else ""
+            largest, keeps = suggested_step(limit, drive, t_end)
             raise ValueError(
                 f"{owner} = {dt:g} s is too coarse for this run: the step lengthens the "
                 f"period of the first flexible mode ({f1:.4g} Hz, damping ratio {zeta:g}) by "
                 f"(ω dt)²/12 = {(2 * math.pi * f1 * dt) ** 2 / 12:.2g}, a phase error of up "
                 f"to {error:.3g} rad over the run's {t_end:g} s, beyond {setting} = "
-                f"{bound:g} rad (the energy balance cannot see it); use dt <= {limit:.3g} s "
-                f"(e.g. {largest:.12g} s, which divides t_end{on_grid}), or {setting}=None "
-                f"to accept the phase error")
-    return n
+                f"{bound:g} rad (the energy balance cannot see it); use dt <= "
+                f"{_round_down(limit, 3):.3g} s (e.g. {largest:.12g} s"
+                f"{', which ' + keeps if keeps else ''}), or {setting}=None to accept the "
+                f"phase error")
+    return n + (1 if last else 0)
 
 
 #: Newton absolute tolerance as a fraction of the run's force scale (see newton_absolute_tolerance)
@@ -1078,7 +1167,10 @@ def solver_settings(dt: float, t_end: float, *, integrator: str = "generalized_a
     Parameters
     ----------
     dt, t_end : float
-        Step and end time [s]; the run has round(t_end/dt) steps.
+        Step and end time [s]; the run has round(t_end/dt) steps of t_end / round(t_end/dt),
+        or, for a t_end off the step grid, floor(t_end/dt) steps of dt and a last shorter one
+        (:func:`time_steps`; ``numberOfSteps`` counts it, and :func:`run_dynamic`, given
+        ``dt``, takes it).
     integrator : {"generalized_alpha", "trapezoidal"}
         Generalized-α (with ``spectral_radius`` ρ∞ ∈ [0, 1]; 1 is the trapezoidal rule) or
         Exudyn's ``TrapezoidalIndex2`` (energy-conserving, index-2 constraints).
@@ -1106,7 +1198,8 @@ def solver_settings(dt: float, t_end: float, *, integrator: str = "generalized_a
         raise ValueError(f"integrator = {integrator!r}; valid: {', '.join(INTEGRATORS)}")
     s = exu.SimulationSettings()
     ti = s.timeIntegration
-    ti.numberOfSteps = int(round(t_end / dt))
+    n, last = time_steps(dt, t_end)
+    ti.numberOfSteps = n + (1 if last else 0)
     ti.endTime = float(t_end)
     ti.startTime = 0.0
     ti.verboseMode = 0
@@ -1182,7 +1275,7 @@ class RunStatus:
 
 def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
                 max_newton_per_step: float = 12.0, check: Callable | None = None,
-                drive_parts: DriveParts | None = None) -> RunStatus:
+                drive_parts: DriveParts | None = None, dt: float | None = None) -> RunStatus:
     """Run ``SolveDynamic`` and check that it really did what was asked.
 
     A run fails when Exudyn raises ``exudyn.SolverError``, when fewer (or more: silent step
@@ -1206,14 +1299,23 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
         The drive's parts: an exception raised in its pre-step function (a Feedback
         controller's error, which stopped the run) is re-raised here. Without it the
         errors are found in ``mbs.variables`` (where :func:`add_drive` also puts them).
+    dt : float, optional
+        The model's step [s]. For an end time off its grid (:func:`time_steps`) the run
+        takes the whole steps of dt and then one last, shorter step to t_end
+        (:func:`_solve_with_last_step`); on the grid, or without ``dt``, one
+        ``SolveDynamic`` of numberOfSteps equal steps, as always.
 
     Returns
     -------
     RunStatus
+        ``stats["last_step"]``: the last step's length [s] where it is shorter than dt
+        (0.0 otherwise), also named in the message.
     """
     ti = settings.timeIntegration
     planned = int(ti.numberOfSteps)
     t_end = float(ti.endTime)
+    whole, last = time_steps(dt, t_end) if dt is not None else (planned, 0.0)
+    steps_taken = None
     error = ""
     # Exudyn warns of "memory allocations in every time step" when Python functions run per
     # step: ours do by design (the pre-step torque), so the warning is only noise in studies
@@ -1224,7 +1326,11 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
     interrupts = mbs.variables.setdefault(_ERRORS_KEY, [])
     try:
         with quiet(), _signals_kept(interrupts):   # quiet: our message says it all
-            mbs.SolveDynamic(settings, solverType=solver_type)
+            if last:
+                steps_taken = _solve_with_last_step(mbs, settings, solver_type, float(dt),
+                                                    whole, drive_parts)
+            else:
+                mbs.SolveDynamic(settings, solverType=solver_type)
     except exu.SolverError as exc:
         error = str(exc) or "SolveDynamic terminated"
     except Exception:
@@ -1240,16 +1346,16 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
     if errors:
         raise errors[0]
     it = mbs.sys["dynamicSolver"].it
-    steps = int(it.currentStepIndex) - 1
+    steps = int(it.currentStepIndex) - 1 if steps_taken is None else steps_taken
     stats = {"steps": steps, "planned_steps": planned,
              "newton_iterations": int(it.newtonStepsCount),
              "jacobian_updates": int(it.newtonJacobiCount),
              "discontinuous_iterations": int(it.discontinuousIterationsCount),
-             "reached_time": float(it.currentTime)}
+             "reached_time": float(it.currentTime), "last_step": last}
     advice = (f"reduce {owner}.dt, or loosen the Newton tolerances (absolute_tolerance must lie "
               f"above the residual's round-off floor), or use full Newton "
               f"({owner}.newton='full')")
-    dt = t_end / planned
+    dt = t_end / planned if dt is None else dt
     if error:
         return RunStatus(False, f"Newton did not converge at t = {it.currentTime:.6g} s "
                                 f"(Exudyn: {error}); {advice}", wall, stats)
@@ -1277,8 +1383,74 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
     # name them only where friction switches stick and slip
     switched = (f", {it.discontinuousIterationsCount} stick/slip iterations"
                 if mbs.variables.get(_FRICTION_KEY) else "")
-    return RunStatus(True, f"ok ({steps} steps, {per_step:.2f} Newton iterations/step, "
+    shorter = f", the last one {last:.3g} s to end at t_end" if last else ""
+    return RunStatus(True, f"ok ({steps} steps{shorter}, {per_step:.2f} Newton iterations/step, "
                            f"{it.newtonJacobiCount} Jacobians{switched})", wall, stats)
+
+
+def _solve_with_last_step(mbs, settings, solver_type, dt: float, whole: int,
+                          drive_parts: DriveParts | None) -> int:
+    """Solve to ``settings.timeIntegration.endTime`` = t_end off the step grid: ``whole``
+    steps of ``dt``, then one shorter step to t_end; return the number of steps taken.
+
+    One implicit solver runs both parts (Exudyn's ``InitializeSolver``, ``SolveSteps``
+    twice, ``FinalizeSolver``, the pattern of ``exudyn.interactive``): it is initialised as
+    the run to the next grid point t_{n+1} (step size (n+1) dt / (n+1), bit-identical to
+    that run's), stopped at t_n = n h; then its start time and step size are set to t_n and
+    t_end − t_n, and ``SolveSteps`` takes the one last step from the state it holds:
+    generalized-α's algorithmic accelerations, Coulomb friction's stick/slip state and a
+    Feedback's held torque carry over, the Jacobian is updated for the new step (modified
+    Newton), and the sensors store t_end as their last row (the row of t_n is not stored
+    twice). The drive's pre-step for that step is :attr:`DriveParts.last_step`. As
+    ``exudyn.solver.SolveDynamic``, a solver failure raises ``exudyn.SolverError`` and the
+    solver is kept as ``mbs.sys["dynamicSolver"]``.
+    """
+    ti = settings.timeIntegration
+    ga = ti.generalizedAlpha
+    t_end, planned = float(ti.endTime), int(ti.numberOfSteps)
+    kept = (ti.solverType, ga.useNewmark, ga.useIndex2Constraints)
+    ti.solverType = solver_type
+    if solver_type == exu.DynamicSolverType.TrapezoidalIndex2:
+        ga.useNewmark = ga.useIndex2Constraints = True      # as SolveDynamic sets them
+    solver = exu.MainSolverImplicitSecondOrder()
+    mbs.sys["dynamicSolver"], mbs.sys["simulationSettings"] = solver, settings
+    try:
+        ti.numberOfSteps, ti.endTime = whole + 1, (whole + 1) * dt
+        if not solver.InitializeSolver(mbs, settings):
+            raise exu.SolverError("InitializeSolver failed")
+        try:
+            it = solver.it
+            if whole:
+                ti.endTime = it.endTime = whole * it.maxStepSize
+                if not solver.SolveSteps(mbs, settings):
+                    raise exu.SolverError("SolveSteps terminated")
+                reached = float(it.currentTime)
+                if reached < ti.endTime - 1e-10 or (drive_parts is not None
+                                                    and drive_parts.errors):
+                    return int(it.currentStepIndex) - 1        # stopped early
+            reached = float(it.currentTime)
+            step = t_end - reached
+            last_step = (drive_parts.last_step(whole)
+                         if drive_parts is not None and drive_parts.last_step else None)
+            if last_step is not None:
+                drive_parts.keep_alive.append(last_step)
+                mbs.SetPreStepUserFunction(last_step)
+            it.startTime, it.maxStepSize = reached, step
+            ti.endTime = it.endTime = t_end
+            if whole:
+                solver.output.lastSensorsWritten = reached + 0.5 * step   # t_n is stored
+            try:
+                if not solver.SolveSteps(mbs, settings):
+                    raise exu.SolverError("SolveSteps terminated in the last step")
+            finally:
+                if last_step is not None and drive_parts.pre_step is not None:
+                    mbs.SetPreStepUserFunction(drive_parts.pre_step)
+            return whole + int(it.currentStepIndex) - 1
+        finally:
+            solver.FinalizeSolver(mbs, settings)
+    finally:
+        ti.solverType, ga.useNewmark, ga.useIndex2Constraints = kept
+        ti.numberOfSteps, ti.endTime = planned, t_end
 
 
 def sensor_data(mbs, sensor: int, column: int | None = None, n_rows: int | None = None
@@ -1436,15 +1608,17 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
     return out
 
 
-def applied_torque_table(mbs, parts: DriveParts, n_rows: int, dt: float
+def applied_torque_table(mbs, parts: DriveParts, times: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray] | None:
-    """(t_k [s], u_k [N m]): the motor torque the load held at every grid point of the first
-    ``n_rows`` (the trapezoidal rule integrated their piecewise-linear interpolant, a
-    Feedback's impulse correction included), or None for a run without a torque load."""
+    """(t_k [s], u_k [N m]): the motor torque the load held at the stored rows' ``times``
+    (:func:`step_times`; the trapezoidal rule integrated their piecewise-linear
+    interpolant, a Feedback's impulse correction included), or None for a run without a
+    torque load."""
     if parts.kind != "torque" or "load" not in parts.sensors:
         return None
-    load = sensor_data(mbs, parts.sensors["load"], 0, n_rows)
-    return np.arange(len(load)) * dt, load / parts.params.gear_ratio
+    times = np.asarray(times, dtype=float)
+    load = sensor_data(mbs, parts.sensors["load"], 0, len(times))
+    return times, load / parts.params.gear_ratio
 
 
 def _held_rows(parts: DriveParts, n_rows: int) -> np.ndarray:

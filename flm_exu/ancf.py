@@ -811,7 +811,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     full = result.__dict__.pop("_full_tip", None)      # every step's tip, for the mesh check
     if settings.max_mesh_error is not None and full is not None:
         # under feedback the companion replays the torque this run applied
-        replay = (X.applied_torque_table(model.mbs, model.drive, len(full[0]), dt)
+        replay = (X.applied_torque_table(model.mbs, model.drive, full[0])
                   if drive.feedback else None)
         mesh = CompanionCheck(
             "mesh", settings.max_mesh_error,
@@ -884,7 +884,8 @@ def run_model(model: ANCFModel, params: LinkParams, settings: ANCFSettings, driv
     ``success`` False and the solver's message.
     """
     p, dt = params, settings.dt
-    steps = int(round(t_end / dt))
+    whole, last = X.time_steps(dt, t_end)          # a t_end off the grid: one shorter step
+    steps = whole + (1 if last else 0)
     atol = settings.newton_tolerance(p, drive, t_end)
     sim, solver = X.solver_settings(
         dt, t_end, integrator=settings.integrator, spectral_radius=settings.resolved_spectral_radius(p, drive),
@@ -892,14 +893,14 @@ def run_model(model: ANCFModel, params: LinkParams, settings: ANCFSettings, driv
         modified_newton=settings.modified_newton(p),
         discontinuous_tolerance=1e-4 * max(p.gear_ratio * p.friction_torque, 1e-2))
     status = X.run_dynamic(model.mbs, sim, solver, owner="ANCFSettings",
-                           drive_parts=model.drive)
+                           drive_parts=model.drive, dt=dt)
     rows = steps + 1
     if not status.ok:       # the converged steps before the failure
         rows = min(rows, X.stored_rows(model.mbs, _all_sensors(model)))
     if rows == 0:
         return _empty_result(p, settings, drive, status.message, status.wall_time,
                              status.stats)
-    result = _collect(model, p, settings, drive, rows, status, atol)
+    result = _collect(model, p, settings, drive, rows, status, atol, t_end)
     result.wall_time = status.wall_time
     result.stats["solve_time"] = status.wall_time
     return result
@@ -914,11 +915,12 @@ def _all_sensors(model: ANCFModel) -> list:
 
 
 def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Drive, rows: int,
-             status: X.RunStatus, absolute_tolerance: float) -> SimulationResult:
-    """The result from the first ``rows`` stored sensor rows (steps + 1 for a full run)."""
+             status: X.RunStatus, absolute_tolerance: float, t_end: float) -> SimulationResult:
+    """The result from the first ``rows`` stored sensor rows (steps + 1 for a full run; its
+    last row at t_end, after a shorter step where t_end is off the grid)."""
     mbs, dt = model.mbs, settings.dt
     h = X.drive_histories(mbs, model.drive, rows)
-    t = np.arange(rows) * dt
+    t = X.step_times(dt, t_end, rows)
     S = model.sensors
     q, qd = link_history(model, rows)
     pos = q[:, -1, :2].copy()
@@ -943,7 +945,7 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
         d_eps = (np.diff(fields["eps"], axis=0) ** 2 @ fields["eps_w"]).sum(axis=1)
         d_kap = (np.diff(fields["kappa"], axis=0) ** 2 @ fields["kappa_w"]).sum(axis=1)
         structural = np.concatenate([[0.0], np.cumsum(model.beta * (EA * d_eps + EI * d_kap)
-                                                      / dt)])
+                                                      / X.step_lengths(dt, t_end, rows))])
     dissipated = h["friction_dissipated"] + h["bearing_dissipated"] + structural
     series = dict(t=t, hub_angle=theta, hub_rate=h["hub_rate"], rotor_angle=h["rotor_angle"],
                   tip_deflection=tip_deflection, hub_torque=h["hub_torque"])
@@ -958,6 +960,8 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
     if settings.output_step is not None:
         k = max(1, int(round(settings.output_step / dt)))
         pick = np.arange(0, rows, k)
+        if status.ok and pick[-1] != rows - 1:
+            pick = np.append(pick, rows - 1)          # the run's end, t_end, as the AMM's
         series = {key: v[pick] for key, v in series.items()}
         energy = {key: v[pick] for key, v in energy.items()}
         extra = {key: v[pick] for key, v in extra.items()}

@@ -2000,9 +2000,10 @@ def station_operator(basis: ModeBasis, params: LinkParams, settings: CMSSettings
     return found
 
 
-def _time_derivative(values: np.ndarray, dt: float) -> np.ndarray:
+def _time_derivative(values: np.ndarray, dt) -> np.ndarray:
     """d/dt of every-step histories (rows = steps): second-order central differences inside,
-    second-order one-sided at the ends (first order with 2 rows, 0 with 1)."""
+    second-order one-sided at the ends (first order with 2 rows, 0 with 1); ``dt`` the step
+    [s] or the rows' times (a last, shorter step)."""
     if len(values) < 2:
         return np.zeros_like(values)
     return np.gradient(values, dt, axis=0, edge_order=2 if len(values) > 2 else 1)
@@ -2150,9 +2151,11 @@ def run_model(model: CMSModel, params: LinkParams, settings: CMSSettings, drive:
         # 6 + n_modes + (rotor, tie) + 5-6 constraint coordinates: with the dense FFRF
         # block, EXUdense is faster (paper case: -10 % solve time, identical results)
         sparse=settings.n_modes > _DENSE_MAX_MODES)
-    status = ex.run_dynamic(model.mbs, sim, solver_type, owner="CMSSettings")
+    status = ex.run_dynamic(model.mbs, sim, solver_type, owner="CMSSettings",
+                            drive_parts=model.drive, dt=dt)
     status.stats = dict(status.stats, relative_tolerance=rtol, absolute_tolerance=atol)
-    rows = int(round(t_end / dt)) + 1
+    whole, last = ex.time_steps(dt, t_end)          # a t_end off the grid: one shorter step
+    rows = whole + (2 if last else 1)
     if not status.ok:   # keep the valid part of the run: the rows stored before it
         rows = max(1, ex.stored_rows(model.mbs, [*model.sensors.values(),
                                                  *model.drive.sensors.values()]))
@@ -2168,11 +2171,16 @@ def _output_rows(rows: int, settings: CMSSettings, complete: bool) -> np.ndarray
 
 
 def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: Drive,
-             status, rows: int) -> SimulationResult:
-    """The result from the first ``rows`` stored sensor rows (steps + 1 for a full run)."""
+             status, rows: int, t_end: float | None = None) -> SimulationResult:
+    """The result from the first ``rows`` stored sensor rows (steps + 1 for a full run; its
+    last row at t_end, after a shorter step where t_end is off the grid; None: on it)."""
     from . import _exudyn as ex
 
     mbs, b, S, basis = model.mbs, model.body, model.sensors, model.basis
+    t_end = (rows - 1) * settings.dt if t_end is None else t_end
+    times = ex.step_times(settings.dt, t_end, rows)
+    # a last shorter step: differences on the actual times (numpy's non-uniform formula)
+    spacing = settings.dt if not ex.time_steps(settings.dt, t_end)[1] else times
     hist = ex.drive_histories(mbs, model.drive, rows)
     q_all = ex.sensor_data(mbs, S["q"], None, rows)
     qt_all = ex.sensor_data(mbs, S["q_t"], None, rows)
@@ -2184,8 +2192,8 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
     pick = _output_rows(rows, settings, status.ok)
     # accelerations for the tip accelerometer: differences of the every-step rates
     # (second-order central; see _sensors)
-    qtt = _time_derivative(qt_all, settings.dt)[pick]
-    hub_acceleration = _time_derivative(hist["hub_rate"], settings.dt)[pick]
+    qtt = _time_derivative(qt_all, spacing)[pick]
+    hub_acceleration = _time_derivative(hist["hub_rate"], spacing)[pick]
     hist = {k: v[pick] for k, v in hist.items()}
     q, qt = q_all[pick], qt_all[pick]
     theta = hist["hub_angle"]
@@ -2207,7 +2215,7 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
     if basis.source == "built":
         message += f"; mode basis built in {basis.build_time:.2f} s"
     return SimulationResult(
-        model="cms", t=settings.dt * pick, hub_angle=theta, hub_rate=hist["hub_rate"],
+        model="cms", t=times[pick], hub_angle=theta, hub_rate=hist["hub_rate"],
         rotor_angle=hist["rotor_angle"], tip_deflection=deflection,
         tip_position=tip[:, :2], hub_torque=hist["hub_torque"], energy=energy,
         success=status.ok, message=message, params=params, settings=settings,
@@ -2280,10 +2288,11 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
                                             "CMSSettings.max_phase_error"))
     model = build_model(params, settings, drive)
     status, rows = run_model(model, params, settings, drive, t_end)
-    result = _collect(model, params, settings, drive, status, rows)
+    result = _collect(model, params, settings, drive, status, rows, t_end)
     result.wall_time = time.perf_counter() - start
     # under feedback the stiffening companions replay the torque this run applied
-    replay = (ex.applied_torque_table(model.mbs, model.drive, rows, settings.dt)
+    replay = (ex.applied_torque_table(model.mbs, model.drive,
+                                      ex.step_times(settings.dt, t_end, rows))
               if drive.feedback else None)
     companion_drive = stiffening.replayed_drive(drive, *(replay or (None, None)))
     return finalize(result, _validity_limits(settings, model.basis, result.hub_rate, params,

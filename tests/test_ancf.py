@@ -364,11 +364,12 @@ def test_output_step_samples_whole_steps(table1):
     # a prescribed motion's kink must be on the grid: 3e-4 divides t_end, not the 0.2 s ramp
     (3e-4, 0.9, "breakpoint", SpinUp(omega=1.0, t_ramp=0.2)),
     (4e-3, 1.0, "first flexible", BangBang()),  # on the grid, but 1/(20 * 13.39 Hz) = 3.7e-3 s
-    (3e-4, 1.0, "t_end", BangBang()),
 ])
 def test_absurd_time_step_is_rejected_before_solving(table1, dt, t_end, match, drive):
     """Issue 12 changed the first two cases: a torque drive's breakpoints off the step grid
-    are now accepted (integrated exactly, see test_off_grid_breakpoints_*)."""
+    are now accepted (integrated exactly, see test_off_grid_breakpoints_*). Issue 19 removed
+    a fourth, dt = 3e-4 s for t_end = 1 s: any t_end is accepted, a run off the step grid
+    ends with one shorter step (tests/test_exudyn_t_end.py)."""
     with pytest.raises(ValueError, match=match):
         simulate("ancf", table1, drive, t_end, {"dt": dt})
 

@@ -186,12 +186,12 @@ def run_and_check(model: str, params: LinkParams, drive, t_end: float, options=N
     try:
         result = simulate(model, params, drive, t_end, options)
     except ValueError as refusal:
-        # a fixed step too coarse for the link is refused before solving, with a dt that
-        # divides t_end: the advice must work (and the run stay affordable to test)
+        # a fixed step too coarse for the link is refused before solving, with a dt the
+        # model takes: the advice must work (and the run stay affordable to test)
         text = str(refusal)
         if "max_phase_error" not in text or model not in ("cms", "ancf"):
             raise
-        dt = float(re.search(r"\(e\.g\. ([0-9.e+-]+) s, which divides t_end", text).group(1))
+        dt = float(re.search(r"\(e\.g\. ([0-9.e+-]+) s", text).group(1))
         assume(t_end / dt <= 20_000)
         result = simulate(model, params, drive, t_end, dict(options or {}, dt=dt))
     check_result(model, result, t_end)
