@@ -49,6 +49,25 @@ the load is only re-set when its value changes (measured: the per-step call with
 ``torque`` evaluations and ``SetLoadParameter`` was 19 % of the ANCF paper case's solve time,
 the table look-up is 1 %).
 
+Any end time
+------------
+t_end need not be a multiple of dt (:func:`time_steps`): a t_end off the grid ends with one
+shorter step, h = t_end − n dt. The run is then the one to the next grid point t_{n+1},
+stopped at t_end: the same whole steps (one solver, initialised as for t_{n+1}, so the
+histories agree with that run's to round-off at every common time), the same torque samples
+and sample instants, and :func:`run_dynamic` takes the last step from the state the solver
+holds (:func:`_solve_with_last_step`: generalized-α's algorithmic accelerations, the
+friction's stick/slip state and a Feedback's held torque carry over). In that step a torque
+drive's load is its sample at t_end (:func:`last_step_sample`: the step's impulse is exact
+for a torque linear over [t_{n−1}, t_end], and, within the torque's range, with a
+breakpoint inside the step), a Feedback's the value the whole step would end with
+(a sample instant t_n < t_end is sampled, as the AMM samples every instant before t_end).
+The trapezoidal work sums and the discrete structural dissipation take the step's own length,
+so the energy balance holds as on the grid; the result's times end at t_end and
+``stats["last_step"]`` (0 on the grid) and the message name the shorter step. Why not
+t_end / ceil(t_end / dt): that grid would move a Feedback's sample instants, a motion's
+breakpoints and the 1 ms output grid off their places, and change every step of the run.
+
 Energies consistent with the integrator
 ---------------------------------------
 Sensors are written every step (``solution.sensors.writePeriod = dt / 2``, see
@@ -434,6 +453,33 @@ def projected_sample(drive: TorqueDrive, dt: float, k: int,
     return 2.0 * value if k == 0 else value
 
 
+def last_step_sample(drive: TorqueDrive, t_n: float, t_end: float, u_n: float,
+                     dt: float) -> float:
+    """The load value u_e [N m] at t_end of a last, shorter step from t_n (load u_n there).
+
+    The drive's sample at t_end (:func:`sampled_torque`), with which the trapezoidal impulse
+    ½ h (u_n + u_e) is exact for a torque linear over the step. With a breakpoint inside
+    (t_n, t_end) the value that makes the impulse exact, 2/h ∫ u dt − u_n (∫ by 3-point Gauss
+    between the breakpoints, exact for a piecewise-linear drive), clipped to the range of the
+    torque over the step: never farther from it than the sample at t_end, and never a torque
+    the drive does not reach there (measured, paper case, a switch of ±0.3 N m 0.28 ms into a
+    0.3 ms last step: the hub rate at t_end 5.5 % of its peak off a dt/5 run with the point
+    sample, 0.02 % (ancf) and 0.09 % (cms) with this value; 0.6 % at the steps before)."""
+    h = t_end - t_n
+    inner = np.asarray(drive.breakpoints(t_end), dtype=float)
+    inner = inner[(inner > t_n + _OFF_GRID * dt) & (inner < t_end - _OFF_GRID * dt)]
+    if not inner.size:
+        return sampled_torque(drive, t_end, dt)
+    nodes = np.concatenate([[t_n], inner, [t_end]])
+    a, b = nodes[:-1], nodes[1:]
+    x = (a[:, None] + (b - a)[:, None] * _GAUSS_X[None, :]).ravel()
+    w = ((b - a)[:, None] * _GAUSS_W[None, :]).ravel()
+    eps = 1e-6 * dt
+    reach = _on_grid(drive.torque, np.concatenate([x, a + eps, b - eps]))
+    value = 2.0 / h * float(np.sum(w * _on_grid(drive.torque, x))) - u_n
+    return float(np.clip(value, np.min(reach), np.max(reach)))
+
+
 class _TorqueSamples:
     """The grid samples G u_k = G :func:`sampled_torque` (drive, k dt, dt), tabulated in blocks.
 
@@ -784,7 +830,8 @@ def _add_grid_torque(mbs, parts: DriveParts, drive: TorqueDrive, dt: float) -> N
         @_interruptible
         def pre_step_last(mbs, t):
             # a last, shorter step ends at t_end, off the grid: the drive's sample there
-            value = G * sampled_torque(drive, t, dt)
+            # (last_step_sample: with a breakpoint inside the step, its impulse)
+            value = G * last_step_sample(drive, n * dt, t, state["load"] / G, dt)
             if value != state["load"]:
                 mbs.SetLoadParameter(load, "load", value)
                 state["load"] = value

@@ -134,9 +134,12 @@ class ANCFSettings:
         the default ``dt``, so more elements buy nothing there (16 elements: 2.3e-6 and
         3.5e-5; undamped, 8 elements: 1.0e-3 and 1.5e-2, use 16 with a small dt).
     dt : float
-        Fixed time step [s], > 0. Must divide t_end, a prescribed motion's breakpoints and a
+        Fixed time step [s], > 0. Must divide a prescribed motion's breakpoints and a
         Feedback's sample time, and resolve the first flexible mode (see
-        ``max_step_fraction``); a torque's breakpoints may lie anywhere (the samples around
+        ``max_step_fraction``); t_end may be any (a t_end off the step grid ends with one
+        shorter step, named in ``stats["last_step"]`` and the message: the run is the one to
+        the next grid point stopped at t_end, :func:`flm_exu._exudyn.time_steps`); a torque's
+        breakpoints may lie anywhere (the samples around
         them keep its impulse and first moment, :func:`flm_exu._exudyn.projected_sample`). The light hub lets the torque steps
         ring the 35–116 Hz modes, whose phase drifts by (ωΔt)²/12 per period, so the step sets
         the accuracy of the tip history. Paper case, 1 s bang-bang, 8 elements, largest error
@@ -190,7 +193,8 @@ class ANCFSettings:
         wrong solution without any error (rigid limit E × 1e4: 3e-3 rad off).
     output_step : float or None
         Sampling interval of the result [s]: every max(1, round(output_step/dt))-th step (the
-        same 1 ms grid as the other models by default); None: every step.
+        same 1 ms grid as the other models by default), and the run's last step, at t_end;
+        None: every step.
     max_step_fraction : float or None
         dt must not exceed this fraction of the first flexible period (from the beam's
         frequency equation), 0 < value ≤ 1; None switches the check off (e.g. a rigid-limit run
@@ -767,7 +771,8 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     drive : Drive
         Motor torque (any ``TorqueDrive``) or prescribed hub motion.
     t_end : float
-        End time [s], a multiple of ``settings.dt``.
+        End time [s], > 0; a t_end off the step grid ends with one shorter step
+        (``ANCFSettings.dt``). The result's last time is t_end.
     settings : ANCFSettings, optional
 
     Returns
@@ -784,7 +789,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     Raises
     ------
     ValueError
-        When dt does not divide t_end, a prescribed motion's breakpoints or a Feedback's
+        When dt does not divide a prescribed motion's breakpoints or a Feedback's
         sample time, does not resolve the first flexible mode, or a Feedback asks for an
         output the model cannot give (checked before anything is solved). A Feedback
         controller's error (a non-finite or non-scalar torque) is raised from the run.

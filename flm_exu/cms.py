@@ -264,7 +264,10 @@ class CMSSettings:
         2 (default: 27-node bricks or 10-node tetrahedra) or 1 (8-node bricks, 4-node
         tetrahedra). Linear elements lock in bending and are for tests of the machinery only.
     dt : float
-        Time step [s], > 0; t_end and the drive's breakpoints must be multiples of it. The
+        Time step [s], > 0; a prescribed motion's breakpoints and a Feedback's sample time
+        must be multiples of it (a torque's breakpoints may lie anywhere, and t_end may be any:
+        a t_end off the step grid ends with one shorter step, named in
+        ``stats["last_step"]`` and the message, :func:`flm_exu._exudyn.time_steps`). The
         light hub lets the torque steps excite the 35–116 Hz modes, and the trapezoidal period
         error then dominates. Paper case, 1 s bang-bang, error against dt = 2.5e-5 s in % of
         the peak:
@@ -287,7 +290,7 @@ class CMSSettings:
         1e-4 s (2.5e-4 s for ≈ 2 %); 1e-3 s is for hub angles only.
     output_step : float or None
         Sampling interval of the result [s], > 0: every round(output_step/dt)-th step (at
-        least every step); None = every step.
+        least every step), and the run's last step, at t_end; None = every step.
     integrator : {"generalized_alpha", "trapezoidal"}
         Exudyn's implicit generalized-α, or its ``TrapezoidalIndex2`` (energy conserving).
     spectral_radius : float
@@ -2259,9 +2262,11 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     params : LinkParams
         The physical system.
     drive : Drive
-        Motor torque or prescribed hub motion; its breakpoints must lie on the step grid.
+        Motor torque or prescribed hub motion; a motion's breakpoints must lie on the step
+        grid.
     t_end : float
-        End time [s], a multiple of ``settings.dt``.
+        End time [s], > 0; a t_end off the step grid ends with one shorter step
+        (``CMSSettings.dt``). The result's last time is t_end.
     settings : CMSSettings, optional
 
     Returns

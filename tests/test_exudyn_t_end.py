@@ -66,13 +66,18 @@ def _envelope_check(run, reference, t_end, names=("hub_angle", "tip_deflection")
             f"{name}: error {err[-1]:.3g} at t_end, {np.max(err[before]):.3g} before"
 
 
+@pytest.mark.parametrize("switch", [0.15, 0.30028])
 @pytest.mark.parametrize("model", ["ancf", "cms"])
-def test_off_grid_run_is_the_run_to_the_next_grid_point_stopped_at_t_end(model, table1):
+def test_off_grid_run_is_the_run_to_the_next_grid_point_stopped_at_t_end(model, switch,
+                                                                          table1):
     """t_end = 0.3003 s against the run to 0.3005 s: the same values at every common time
     (the same steps: to round-off, 1e-12 of the peaks), and at t_end an error against a
     dt/5 run within the error envelope of the grid times before it (the shorter step adds
-    only its local error). The torque is constant over the end (its switch at 0.15 s)."""
-    drive = BangBang(t_on=0.0, t_switch=0.15, t_off=0.35)
+    only its local error): for a torque constant over the end (switch at 0.15 s), and for a
+    ±0.3 N m switch 0.28 ms into the 0.3 ms last step (its impulse kept by
+    last_step_sample: the hub rate was 5.5 % of its peak off with the torque's value at
+    t_end, 9 times the 0.6 % before; now 0.02 % (ancf), 0.09 % (cms))."""
+    drive = BangBang(t_on=0.0, t_switch=switch, t_off=0.35)
     t_end, t_next = 0.3003, 0.3005
     off = simulate(model, table1, drive, t_end, QUIET[model]).check()
     nxt = simulate(model, table1, drive, t_next, QUIET[model]).check()
@@ -84,7 +89,7 @@ def test_off_grid_run_is_the_run_to_the_next_grid_point_stopped_at_t_end(model, 
     np.testing.assert_allclose(off.energy.input_work[:-1], nxt.energy.input_work[:-1],
                                rtol=0, atol=1e-12 * np.max(nxt.energy.input_work))
     reference = simulate(model, table1, drive, t_end, dict(QUIET[model], dt=DT / 5)).check()
-    _envelope_check(off, reference, t_end)
+    _envelope_check(off, reference, t_end, names=("hub_angle", "hub_rate", "tip_deflection"))
     # the energy balance of the shorter step is the trapezoidal rule's as for any step
     scale = float(np.max(np.abs(nxt.energy.input_work)))
     assert abs(off.energy_residual[-1]) <= 2 * np.max(np.abs(nxt.energy_residual)) + 1e-9 * scale
