@@ -78,7 +78,8 @@ def link_params(draw, geometry=None):
 
 def _time(draw, low: float, high: float, grid: bool) -> float:
     """A time in [low, high] s; on the 1 ms output grid if ``grid`` (the Exudyn models'
-    fixed steps must divide t_end and every breakpoint of the drive)."""
+    fixed steps must divide a prescribed motion's breakpoints; t_end may be any since issue
+    19, a run off the step grid ending with one shorter step)."""
     if grid:
         return draw(st.integers(round(low / OUTPUT_STEP), round(high / OUTPUT_STEP))) \
             * OUTPUT_STEP
@@ -242,14 +243,14 @@ def _ancf_case(data, t_end):
 
 
 @settings(max_examples=12, **PROPERTY)
-@given(data=st.data(), t_end=end_times(0.3, 0.5, grid=True))
+@given(data=st.data(), t_end=end_times(0.3, 0.5))
 def test_ancf_success_is_valid_or_failure_says_why(data, t_end):
     _ancf_case(data, t_end)
 
 
 @pytest.mark.slow
 @settings(max_examples=60, **PROPERTY)
-@given(data=st.data(), t_end=end_times(0.3, 1.0, grid=True))
+@given(data=st.data(), t_end=end_times(0.3, 1.0))
 def test_ancf_property_slow(data, t_end):
     _ancf_case(data, t_end)
 
@@ -279,7 +280,7 @@ def _cms_case(data, t_end, random_solid=False):
 @example(data=_Fixed((0.5, 0.002, 0.002, 71e9, 2710.0, 0.0),
                      LinkParams(length=0.5, width=0.002, thickness=0.002, youngs_modulus=71e9,
                                 density=2710.0), BangBang()), t_end=0.3)
-@given(data=st.data(), t_end=end_times(0.3, 0.5, grid=True))
+@given(data=st.data(), t_end=end_times(0.3, 0.5))
 def test_cms_success_is_valid_or_failure_says_why(data, t_end):
     """The explicit example: a square section, 0.5 m x 2 x 2 mm (found by the random-solid
     test: RuntimeError "only 3 in-plane modes among 240 clamped modes"; its degenerate
@@ -289,7 +290,7 @@ def test_cms_success_is_valid_or_failure_says_why(data, t_end):
 
 @pytest.mark.slow
 @settings(max_examples=40, **PROPERTY)
-@given(data=st.data(), t_end=end_times(0.3, 1.0, grid=True))
+@given(data=st.data(), t_end=end_times(0.3, 1.0))
 def test_cms_property_slow(data, t_end):
     _cms_case(data, t_end)
 
@@ -298,7 +299,7 @@ def test_cms_property_slow(data, t_end):
 @settings(max_examples=20, **PROPERTY)
 @example(data=_Fixed(LinkParams(length=9.0, width=0.1, thickness=0.1, youngs_modulus=71e9,
                                 density=2710.0), BangBang()), t_end=0.3)
-@given(data=st.data(), t_end=end_times(0.3, 0.5, grid=True))
+@given(data=st.data(), t_end=end_times(0.3, 0.5))
 def test_cms_property_random_solids_slow(data, t_end):
     """Random solids too. The explicit example: a 9 m link of 0.1 x 0.1 m section, whose
     default mesh size L/90 equals the section (found by this test: RuntimeError "only 0
