@@ -1394,6 +1394,8 @@ def run_dynamic(mbs, settings, solver_type, *, owner: str = "settings",
         raise errors[0]
     it = mbs.sys["dynamicSolver"].it
     steps = int(it.currentStepIndex) - 1 if steps_taken is None else steps_taken
+    if last and steps_taken is None and it.startTime > 0:
+        steps += whole                   # failed in the last step, after the whole ones
     stats = {"steps": steps, "planned_steps": planned,
              "newton_iterations": int(it.newtonStepsCount),
              "jacobian_updates": int(it.newtonJacobiCount),

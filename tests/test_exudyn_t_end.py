@@ -215,3 +215,20 @@ def test_time_steps_split_any_t_end():
     t = X.step_times(DT, 1.0003, 2002)
     assert t[-1] == 1.0003 and t[-2] == pytest.approx(1.0, abs=1e-15)
     np.testing.assert_allclose(X.step_lengths(DT, 1.0003, 2002)[-2:], [DT, 3e-4], rtol=1e-9)
+
+
+@pytest.mark.parametrize("model", ["ancf", "cms"])
+def test_failures_off_the_grid_say_why(model, table1):
+    """The failure paths are those of a run on the grid: a controller's bad torque at the
+    sample taken in the last, shorter step (t_n = 0.2 s < t_end = 0.2003 s) is raised with
+    its time, and a Newton failure (ancf: tolerances below its round-off floor; the small
+    dense CMS system meets them) gives success=False, its message and the valid part."""
+    bad = Feedback(lambda t, y: float("inf") if t >= 0.2 else 0.0, sample_time=1e-3)
+    with pytest.raises(ValueError, match=r"torque inf at t = 0.2 s"):
+        simulate(model, table1, bad, 0.2003, QUIET[model])
+    if model == "cms":
+        return
+    r = simulate(model, table1, BangBang(t_on=0.0), 0.1003,
+                 dict(QUIET[model], absolute_tolerance=1e-14, relative_tolerance=1e-14))
+    assert not r.success and "Newton did not converge" in r.message
+    assert len(r.t) < 0.1003 / DT and np.all(np.isfinite(r.hub_angle))
