@@ -812,7 +812,8 @@ def test_bad_input_against_the_parameters(table1):
     with pytest.raises(ValueError, match="CMSSettings.mesh"):
         CMSSettings(mesh="quad")
     with pytest.raises(ValueError, match="CMSSettings.dt"):
-        simulate("cms", table1, BangBang(), 1.0, {"dt": 3e-4})      # misses the switches
+        # misses the spin-up's ramp end (a torque's switches and t_end may lie anywhere)
+        simulate("cms", table1, SpinUp(omega=1.0, t_ramp=0.2), 1.0, {"dt": 3e-4})
     with pytest.raises(ValueError, match="n_modes"):
         natural_frequencies("cms", table1, 5, {"n_modes": 4})
     with pytest.raises(TypeError, match="CMSSettings has no field"):
