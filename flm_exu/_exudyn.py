@@ -1444,8 +1444,8 @@ def _solve_with_last_step(mbs, settings, solver_type, dt: float, whole: int,
 
     One implicit solver runs both parts (Exudyn's ``InitializeSolver``, ``SolveSteps``
     twice, ``FinalizeSolver``, the pattern of ``exudyn.interactive``): it is initialised as
-    the run to the next grid point t_{n+1} (step size (n+1) dt / (n+1), bit-identical to
-    that run's), stopped at t_n = n h; then its start time and step size are set to t_n and
+    the run to the next grid point t_{n+1} (step size h = (n+1) dt / (n+1), that run's to
+    round-off), stopped at t_n = n h; then its start time and step size are set to t_n and
     t_end − t_n, and ``SolveSteps`` takes the one last step from the state it holds:
     generalized-α's algorithmic accelerations, Coulomb friction's stick/slip state and a
     Feedback's held torque carry over, the Jacobian is updated for the new step (modified

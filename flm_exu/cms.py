@@ -2209,7 +2209,8 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
                           dissipated=(hist["friction_dissipated"] + hist["bearing_dissipated"]
                                       + structural[pick]),
                           input_work=hist["input_work"])
-    stats = dict(status.stats, basis_source=basis.source, basis_time=basis.build_time,
+    stats = dict(status.stats, dt=settings.dt, basis_source=basis.source,
+                 basis_time=basis.build_time,
                  mesh_nodes=basis.n_nodes, n_modes=settings.n_modes,
                  kelvin_voigt_beta=model.beta, solve_time=status.wall_time)
     shape = station_operator(basis, params, settings)

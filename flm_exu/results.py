@@ -147,7 +147,10 @@ class SimulationResult:
     drive : dict
         The drive as ``Drive.to_dict()``.
     stats : dict
-        Solver counters (steps, Newton iterations, …).
+        Solver counters (steps, Newton iterations, …). The Exudyn models' ``dt`` [s] is their
+        fixed step and ``last_step`` [s] the length of a last, shorter step that ends a run
+        at a t_end off that step's grid (0.0 when t_end is a whole number of steps; the
+        message then says "the last one … s to end at t_end").
     extra : dict of ndarray
         Model-specific histories (modal coordinates, …), same length as ``t``.
     stations : ndarray or None
