@@ -134,9 +134,12 @@ class ANCFSettings:
         the default ``dt``, so more elements buy nothing there (16 elements: 2.3e-6 and
         3.5e-5; undamped, 8 elements: 1.0e-3 and 1.5e-2, use 16 with a small dt).
     dt : float
-        Fixed time step [s], > 0. Must divide t_end, a prescribed motion's breakpoints and a
+        Fixed time step [s], > 0. Must divide a prescribed motion's breakpoints and a
         Feedback's sample time, and resolve the first flexible mode (see
-        ``max_step_fraction``); a torque's breakpoints may lie anywhere (the samples around
+        ``max_step_fraction``); t_end may be any (a t_end off the step grid ends with one
+        shorter step, named in ``stats["last_step"]`` and the message: the run is the one to
+        the next grid point stopped at t_end, :func:`flm_exu._exudyn.time_steps`); a torque's
+        breakpoints may lie anywhere (the samples around
         them keep its impulse and first moment, :func:`flm_exu._exudyn.projected_sample`). The light hub lets the torque steps
         ring the 35–116 Hz modes, whose phase drifts by (ωΔt)²/12 per period, so the step sets
         the accuracy of the tip history. Paper case, 1 s bang-bang, 8 elements, largest error
@@ -190,7 +193,8 @@ class ANCFSettings:
         wrong solution without any error (rigid limit E × 1e4: 3e-3 rad off).
     output_step : float or None
         Sampling interval of the result [s]: every max(1, round(output_step/dt))-th step (the
-        same 1 ms grid as the other models by default); None: every step.
+        same 1 ms grid as the other models by default), and the run's last step, at t_end;
+        None: every step.
     max_step_fraction : float or None
         dt must not exceed this fraction of the first flexible period (from the beam's
         frequency equation), 0 < value ≤ 1; None switches the check off (e.g. a rigid-limit run
@@ -767,7 +771,8 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     drive : Drive
         Motor torque (any ``TorqueDrive``) or prescribed hub motion.
     t_end : float
-        End time [s], a multiple of ``settings.dt``.
+        End time [s], > 0; a t_end off the step grid ends with one shorter step
+        (``ANCFSettings.dt``). The result's last time is t_end.
     settings : ANCFSettings, optional
 
     Returns
@@ -784,7 +789,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     Raises
     ------
     ValueError
-        When dt does not divide t_end, a prescribed motion's breakpoints or a Feedback's
+        When dt does not divide a prescribed motion's breakpoints or a Feedback's
         sample time, does not resolve the first flexible mode, or a Feedback asks for an
         output the model cannot give (checked before anything is solved). A Feedback
         controller's error (a non-finite or non-scalar torque) is raised from the run.
@@ -811,7 +816,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     full = result.__dict__.pop("_full_tip", None)      # every step's tip, for the mesh check
     if settings.max_mesh_error is not None and full is not None:
         # under feedback the companion replays the torque this run applied
-        replay = (X.applied_torque_table(model.mbs, model.drive, len(full[0]), dt)
+        replay = (X.applied_torque_table(model.mbs, model.drive, full[0])
                   if drive.feedback else None)
         mesh = CompanionCheck(
             "mesh", settings.max_mesh_error,
@@ -884,7 +889,8 @@ def run_model(model: ANCFModel, params: LinkParams, settings: ANCFSettings, driv
     ``success`` False and the solver's message.
     """
     p, dt = params, settings.dt
-    steps = int(round(t_end / dt))
+    whole, last = X.time_steps(dt, t_end)          # a t_end off the grid: one shorter step
+    steps = whole + (1 if last else 0)
     atol = settings.newton_tolerance(p, drive, t_end)
     sim, solver = X.solver_settings(
         dt, t_end, integrator=settings.integrator, spectral_radius=settings.resolved_spectral_radius(p, drive),
@@ -892,14 +898,14 @@ def run_model(model: ANCFModel, params: LinkParams, settings: ANCFSettings, driv
         modified_newton=settings.modified_newton(p),
         discontinuous_tolerance=1e-4 * max(p.gear_ratio * p.friction_torque, 1e-2))
     status = X.run_dynamic(model.mbs, sim, solver, owner="ANCFSettings",
-                           drive_parts=model.drive)
+                           drive_parts=model.drive, dt=dt)
     rows = steps + 1
     if not status.ok:       # the converged steps before the failure
         rows = min(rows, X.stored_rows(model.mbs, _all_sensors(model)))
     if rows == 0:
         return _empty_result(p, settings, drive, status.message, status.wall_time,
                              status.stats)
-    result = _collect(model, p, settings, drive, rows, status, atol)
+    result = _collect(model, p, settings, drive, rows, status, atol, t_end)
     result.wall_time = status.wall_time
     result.stats["solve_time"] = status.wall_time
     return result
@@ -914,11 +920,12 @@ def _all_sensors(model: ANCFModel) -> list:
 
 
 def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Drive, rows: int,
-             status: X.RunStatus, absolute_tolerance: float) -> SimulationResult:
-    """The result from the first ``rows`` stored sensor rows (steps + 1 for a full run)."""
+             status: X.RunStatus, absolute_tolerance: float, t_end: float) -> SimulationResult:
+    """The result from the first ``rows`` stored sensor rows (steps + 1 for a full run; its
+    last row at t_end, after a shorter step where t_end is off the grid)."""
     mbs, dt = model.mbs, settings.dt
     h = X.drive_histories(mbs, model.drive, rows)
-    t = np.arange(rows) * dt
+    t = X.step_times(dt, t_end, rows)
     S = model.sensors
     q, qd = link_history(model, rows)
     pos = q[:, -1, :2].copy()
@@ -943,7 +950,7 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
         d_eps = (np.diff(fields["eps"], axis=0) ** 2 @ fields["eps_w"]).sum(axis=1)
         d_kap = (np.diff(fields["kappa"], axis=0) ** 2 @ fields["kappa_w"]).sum(axis=1)
         structural = np.concatenate([[0.0], np.cumsum(model.beta * (EA * d_eps + EI * d_kap)
-                                                      / dt)])
+                                                      / X.step_lengths(dt, t_end, rows))])
     dissipated = h["friction_dissipated"] + h["bearing_dissipated"] + structural
     series = dict(t=t, hub_angle=theta, hub_rate=h["hub_rate"], rotor_angle=h["rotor_angle"],
                   tip_deflection=tip_deflection, hub_torque=h["hub_torque"])
@@ -958,6 +965,8 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
     if settings.output_step is not None:
         k = max(1, int(round(settings.output_step / dt)))
         pick = np.arange(0, rows, k)
+        if status.ok and pick[-1] != rows - 1:
+            pick = np.append(pick, rows - 1)          # the run's end, t_end, as the AMM's
         series = {key: v[pick] for key, v in series.items()}
         energy = {key: v[pick] for key, v in energy.items()}
         extra = {key: v[pick] for key, v in extra.items()}

@@ -265,7 +265,10 @@ class CMSSettings:
         2 (default: 27-node bricks or 10-node tetrahedra) or 1 (8-node bricks, 4-node
         tetrahedra). Linear elements lock in bending and are for tests of the machinery only.
     dt : float
-        Time step [s], > 0; t_end and the drive's breakpoints must be multiples of it. The
+        Time step [s], > 0; a prescribed motion's breakpoints and a Feedback's sample time
+        must be multiples of it (a torque's breakpoints may lie anywhere, and t_end may be any:
+        a t_end off the step grid ends with one shorter step, named in
+        ``stats["last_step"]`` and the message, :func:`flm_exu._exudyn.time_steps`). The
         light hub lets the torque steps excite the 35–116 Hz modes, and the trapezoidal period
         error then dominates. Paper case, 1 s bang-bang, error against dt = 2.5e-5 s in % of
         the peak:
@@ -288,7 +291,7 @@ class CMSSettings:
         1e-4 s (2.5e-4 s for ≈ 2 %); 1e-3 s is for hub angles only.
     output_step : float or None
         Sampling interval of the result [s], > 0: every round(output_step/dt)-th step (at
-        least every step); None = every step.
+        least every step), and the run's last step, at t_end; None = every step.
     integrator : {"generalized_alpha", "trapezoidal"}
         Exudyn's implicit generalized-α, or its ``TrapezoidalIndex2`` (energy conserving).
     spectral_radius : float
@@ -2015,9 +2018,10 @@ def station_operator(basis: ModeBasis, params: LinkParams, settings: CMSSettings
     return found
 
 
-def _time_derivative(values: np.ndarray, dt: float) -> np.ndarray:
+def _time_derivative(values: np.ndarray, dt) -> np.ndarray:
     """d/dt of every-step histories (rows = steps): second-order central differences inside,
-    second-order one-sided at the ends (first order with 2 rows, 0 with 1)."""
+    second-order one-sided at the ends (first order with 2 rows, 0 with 1); ``dt`` the step
+    [s] or the rows' times (a last, shorter step)."""
     if len(values) < 2:
         return np.zeros_like(values)
     return np.gradient(values, dt, axis=0, edge_order=2 if len(values) > 2 else 1)
@@ -2165,9 +2169,11 @@ def run_model(model: CMSModel, params: LinkParams, settings: CMSSettings, drive:
         # 6 + n_modes + (rotor, tie) + 5-6 constraint coordinates: with the dense FFRF
         # block, EXUdense is faster (paper case: -10 % solve time, identical results)
         sparse=settings.n_modes > _DENSE_MAX_MODES)
-    status = ex.run_dynamic(model.mbs, sim, solver_type, owner="CMSSettings")
+    status = ex.run_dynamic(model.mbs, sim, solver_type, owner="CMSSettings",
+                            drive_parts=model.drive, dt=dt)
     status.stats = dict(status.stats, relative_tolerance=rtol, absolute_tolerance=atol)
-    rows = int(round(t_end / dt)) + 1
+    whole, last = ex.time_steps(dt, t_end)          # a t_end off the grid: one shorter step
+    rows = whole + (2 if last else 1)
     if not status.ok:   # keep the valid part of the run: the rows stored before it
         rows = max(1, ex.stored_rows(model.mbs, [*model.sensors.values(),
                                                  *model.drive.sensors.values()]))
@@ -2183,11 +2189,16 @@ def _output_rows(rows: int, settings: CMSSettings, complete: bool) -> np.ndarray
 
 
 def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: Drive,
-             status, rows: int) -> SimulationResult:
-    """The result from the first ``rows`` stored sensor rows (steps + 1 for a full run)."""
+             status, rows: int, t_end: float | None = None) -> SimulationResult:
+    """The result from the first ``rows`` stored sensor rows (steps + 1 for a full run; its
+    last row at t_end, after a shorter step where t_end is off the grid; None: on it)."""
     from . import _exudyn as ex
 
     mbs, b, S, basis = model.mbs, model.body, model.sensors, model.basis
+    t_end = (rows - 1) * settings.dt if t_end is None else t_end
+    times = ex.step_times(settings.dt, t_end, rows)
+    # a last shorter step: differences on the actual times (numpy's non-uniform formula)
+    spacing = settings.dt if not ex.time_steps(settings.dt, t_end)[1] else times
     hist = ex.drive_histories(mbs, model.drive, rows)
     q_all = ex.sensor_data(mbs, S["q"], None, rows)
     qt_all = ex.sensor_data(mbs, S["q_t"], None, rows)
@@ -2199,8 +2210,8 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
     pick = _output_rows(rows, settings, status.ok)
     # accelerations for the tip accelerometer: differences of the every-step rates
     # (second-order central; see _sensors)
-    qtt = _time_derivative(qt_all, settings.dt)[pick]
-    hub_acceleration = _time_derivative(hist["hub_rate"], settings.dt)[pick]
+    qtt = _time_derivative(qt_all, spacing)[pick]
+    hub_acceleration = _time_derivative(hist["hub_rate"], spacing)[pick]
     hist = {k: v[pick] for k, v in hist.items()}
     q, qt = q_all[pick], qt_all[pick]
     theta = hist["hub_angle"]
@@ -2213,7 +2224,8 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
                           dissipated=(hist["friction_dissipated"] + hist["bearing_dissipated"]
                                       + structural[pick]),
                           input_work=hist["input_work"])
-    stats = dict(status.stats, basis_source=basis.source, basis_time=basis.build_time,
+    stats = dict(status.stats, dt=settings.dt, basis_source=basis.source,
+                 basis_time=basis.build_time,
                  mesh_nodes=basis.n_nodes, n_modes=settings.n_modes,
                  kelvin_voigt_beta=model.beta, solve_time=status.wall_time)
     shape = station_operator(basis, params, settings)
@@ -2222,7 +2234,7 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
     if basis.source == "built":
         message += f"; mode basis built in {basis.build_time:.2f} s"
     return SimulationResult(
-        model="cms", t=settings.dt * pick, hub_angle=theta, hub_rate=hist["hub_rate"],
+        model="cms", t=times[pick], hub_angle=theta, hub_rate=hist["hub_rate"],
         rotor_angle=hist["rotor_angle"], tip_deflection=deflection,
         tip_position=tip[:, :2], hub_torque=hist["hub_torque"], energy=energy,
         success=status.ok, message=message, params=params, settings=settings,
@@ -2266,9 +2278,11 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     params : LinkParams
         The physical system.
     drive : Drive
-        Motor torque or prescribed hub motion; its breakpoints must lie on the step grid.
+        Motor torque or prescribed hub motion; a motion's breakpoints must lie on the step
+        grid.
     t_end : float
-        End time [s], a multiple of ``settings.dt``.
+        End time [s], > 0; a t_end off the step grid ends with one shorter step
+        (``CMSSettings.dt``). The result's last time is t_end.
     settings : CMSSettings, optional
 
     Returns
@@ -2295,10 +2309,11 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
                                             "CMSSettings.max_phase_error"))
     model = build_model(params, settings, drive)
     status, rows = run_model(model, params, settings, drive, t_end)
-    result = _collect(model, params, settings, drive, status, rows)
+    result = _collect(model, params, settings, drive, status, rows, t_end)
     result.wall_time = time.perf_counter() - start
     # under feedback the stiffening companions replay the torque this run applied
-    replay = (ex.applied_torque_table(model.mbs, model.drive, rows, settings.dt)
+    replay = (ex.applied_torque_table(model.mbs, model.drive,
+                                      ex.step_times(settings.dt, t_end, rows))
               if drive.feedback else None)
     companion_drive = stiffening.replayed_drive(drive, *(replay or (None, None)))
     return finalize(result, _validity_limits(settings, model.basis, result.hub_rate, params,
