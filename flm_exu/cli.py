@@ -5,7 +5,8 @@ or an unusable environment (a path that cannot be written, a scheduler that cann
 a run that would not fit in memory), always as one line on stderr and checked before any
 simulation starts; 3 an internal error (a bug: one line, and ``FLM_EXU_DEBUG=1`` shows the
 traceback), which is what any unexpected exception after the input checks is, whatever its
-type; 128 + the signal's number when stopped by a signal, finished cases kept (130 Ctrl-C,
+type; 4 the Dask scheduler was lost during a run (said once; finished cases cached, no report
+drawn from the part); 128 + the signal's number when stopped by a signal, finished cases kept (130 Ctrl-C,
 143 SIGTERM, in a study's run phase and in its report alike); 141 stdout closed early
 (``flm-study list | head``), as for any Unix tool killed by SIGPIPE.
 """
@@ -33,6 +34,8 @@ class UsageError(Exception):
 _INPUT_ERRORS = (UsageError, ValueError, TypeError, OverflowError, OSError)
 #: environment variable: show the traceback of an internal error instead of one line
 DEBUG_ENV = "FLM_EXU_DEBUG"
+#: exit status when the Dask scheduler is lost during a run (finished results are cached)
+EXIT_SCHEDULER_LOST = 4
 
 
 class _Phase:
@@ -254,6 +257,10 @@ def _cmd_run(args, phase: _Phase) -> int:
     try:
         run = run_cases(cases, jobs=jobs, scheduler=args.scheduler, cache=cache,
                         fresh=args.fresh, progress=not args.quiet)
+    except study_mod.SchedulerLost as exc:
+        # mid-run: the finished results are cached, the report is not drawn from a part
+        print(f"flm-study: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_SCHEDULER_LOST
     except (OSError, *_study_errors()) as exc:
         # raised before any case ran: the cache cannot be written, the scheduler is not there
         if args.scheduler and args.scheduler not in str(exc):

@@ -53,6 +53,7 @@ from .results import (ResultFileError, SimulationResult, ValidityWarning,
 __all__ = ["Case", "ResultCache", "RunReport", "run_cases", "Study", "load_study",
            "load_study_file",
            "available_studies", "default_cache_dir", "usable_cores", "StudyError",
+           "SchedulerLost",
            "StudyInterrupted", "markdown_table"]
 
 _log = logging.getLogger(__name__)
@@ -492,19 +493,67 @@ def _run_dask(todo, finish, bar, address, connect_timeout, worker_timeout) -> No
                              f"{worker_timeout:g} s); start one with `dask worker {address}`"
                              ) from exc
         futures = {client.submit(_run_one, case, pure=False): key for key, case in todo.items()}
+        done = 0
         try:
-            for future in as_completed(futures):
-                try:
-                    result, message = future.result()
-                except Exception as exc:   # e.g. KilledWorker: the case fails, not the study
-                    result, message = None, f"Dask: {type(exc).__name__}: {exc}"
-                finish(futures[future], result, message)
-                bar.update(1)
+            # a lost scheduler is said once, below: not as distributed's tracebacks
+            with _quiet_distributed():
+                for future in as_completed(futures):
+                    try:
+                        result, message = future.result()
+                    except Exception as exc:   # e.g. KilledWorker: the case fails, not the study
+                        if _scheduler_lost(client, exc):
+                            raise SchedulerLost(
+                                f"the Dask scheduler at {address!r} was lost at "
+                                f"{time.strftime('%H:%M:%S')}, after {done} of {len(futures)} "
+                                f"cases ({type(exc).__name__}); the finished ones are cached: "
+                                f"run again to compute the rest") from None
+                        result, message = None, f"Dask: {type(exc).__name__}: {exc}"
+                    finish(futures[future], result, message)
+                    done += 1
+                    bar.update(1)
         except BaseException:
-            client.cancel(list(futures))
+            with _quiet_distributed():
+                try:
+                    client.cancel(list(futures))
+                except Exception:   # noqa: BLE001 - the scheduler may be gone
+                    pass
             raise
     finally:
-        client.close(timeout=2)
+        with _quiet_distributed():
+            client.close(timeout=2)
+
+
+class SchedulerLost(StudyError):
+    """The Dask scheduler went away during a run: the finished results are kept (cached),
+    the report is not drawn from a partial run, and the CLI exits with status 4."""
+
+
+@contextmanager
+def _quiet_distributed():
+    """distributed's loggers say nothing below CRITICAL for the duration (a lost scheduler
+    printed 86 lines of connection tracebacks)."""
+    # distributed's configuration gives its sub-loggers levels of their own
+    names = [name for name in list(logging.root.manager.loggerDict)
+             if name.split(".")[0] in ("distributed", "tornado", "asyncio")]
+    loggers = [logging.getLogger(name) for name in {"distributed", "tornado", "asyncio",
+                                                     *names}]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for logger, level in zip(loggers, levels):
+            logger.setLevel(level)
+
+
+def _scheduler_lost(client, exc: BaseException) -> bool:
+    """Whether a future's error means the scheduler is gone, not that its case failed."""
+    if "scheduler-connection-lost" in str(exc) or "connection-lost" in repr(exc):
+        return True
+    if type(exc).__name__ in ("FutureCancelledError", "CancelledError"):
+        return getattr(client, "status", "running") != "running"
+    return False
 
 
 # ------------------------------------------------------------------- local process pool

@@ -94,3 +94,52 @@ def test_a_failed_write_leaves_the_old_file_whole(tmp_path):
             p.write_text("new,half")
             raise OSError(28, "No space left on device")     # ENOSPC mid-write
     assert target.read_text() == "old,whole\n" and list(tmp_path.glob("*.tmp")) == []
+
+
+def test_a_lost_dask_scheduler_is_said_once(tmp_path):
+    """Losing the scheduler was 25 case failures ('FutureCancelledError ... scheduler-
+    connection-lost'), 86 lines of distributed tracebacks and a report redrawn with a 25-item
+    'Failed runs' list. Now: one line, exit 4, the finished results cached, no report."""
+    import signal
+    import time
+
+    pytest.importorskip("dask.distributed")
+    scheduler = subprocess.Popen(
+        [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+         "--port", "0", "--no-dashboard", "--scheduler-file", str(tmp_path / "s.json")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(200):
+            if (tmp_path / "s.json").is_file() and (tmp_path / "s.json").stat().st_size:
+                break
+            time.sleep(0.1)
+        import json
+
+        address = json.loads((tmp_path / "s.json").read_text())["address"]
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "1",
+             "--nthreads", "1", "--no-dashboard"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        run = subprocess.Popen(
+            [sys.executable, "-m", "flm_exu.cli", "run", "paper", "--coarse", "--models", "amm",
+             "--quiet", "--scheduler", address, "--out", str(tmp_path / "rep"), "--cache",
+             str(tmp_path / "c")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        results = tmp_path / "c" / "results"
+        for _ in range(1200):          # wait for the first finished case, then kill
+            if results.is_dir() and any(results.glob("*.npz")):
+                break
+            if run.poll() is not None:
+                break
+            time.sleep(0.05)
+        scheduler.send_signal(signal.SIGKILL)
+        out, err = run.communicate(timeout=120)
+        worker.kill()
+    finally:
+        scheduler.kill()
+    if run.returncode == 0:
+        pytest.skip("the study finished before the scheduler was killed")
+    assert run.returncode == 4, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "scheduler" in lines[0] and "was lost" in lines[0], err
+    assert any(results.glob("*.npz"))                       # finished results kept
+    assert not (tmp_path / "rep" / "REPORT.md").exists()    # no report from a part
