@@ -343,7 +343,7 @@ def _write_mp4(anim: LinkAnimation, path: Path) -> None:
     command = [exe, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgba",
                "-s", f"{width}x{height}", "-r", f"{anim.fps:g}", "-i", "-",
                "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2",   # yuv420p needs even sizes
-               "-vcodec", "libx264", "-pix_fmt", "yuv420p", str(path)]
+               "-vcodec", "libx264", "-pix_fmt", "yuv420p", "-f", "mp4", str(path)]
     with subprocess.Popen(command, stdin=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
         try:
             for rgba in anim.frames():
@@ -358,23 +358,52 @@ def _write_mp4(anim: LinkAnimation, path: Path) -> None:
         raise RuntimeError(f"ffmpeg ({exe}) failed writing {path}: {err.strip()[:400]}")
 
 
+ANIMATION_SUFFIXES = (".gif", ".mp4", ".html", ".htm")
+
+
+def check_output_path(path: str | os.PathLike, owner: str,
+                      suffixes: tuple | None = None) -> Path:
+    """``path`` as a Path if a file can be written there, else the error a user needs, raised
+    before any work is spent on it (an animation took 7-11 s to render before PIL's OSError).
+
+    The folder must exist and be writable (no folder the user did not ask for is created),
+    the path must not be a folder, and its suffix one of ``suffixes`` (when given).
+    """
+    path = Path(path)
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        raise ValueError(f"{owner}: unknown format {path.suffix!r} of {str(path)!r}; valid "
+                         f"suffixes: {', '.join(suffixes)}")
+    folder = path.parent
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        raise FileNotFoundError(2, f"{owner}: the folder {str(folder)!r} of {str(path)!r} "
+                                   f"{what}; make it first")
+    if path.is_dir():
+        raise IsADirectoryError(21, f"{owner}: {str(path)!r} is a folder; give a file name")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(13, f"{owner}: the folder {str(folder)!r} cannot be written")
+    return path
+
+
 def _write_animation(anim: LinkAnimation, path: Path) -> Path:
+    from ._files import atomic_path
+
+    path = check_output_path(path, "animate", ANIMATION_SUFFIXES)
     suffix = path.suffix.lower()
-    if suffix not in (".gif", ".mp4", ".html", ".htm"):
-        raise ValueError(f"animate: unknown format {path.suffix!r} of {str(path)!r}; valid "
-                         "suffixes: .gif (pillow), .mp4 (ffmpeg), .html (JavaScript player)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if suffix in (".html", ".htm"):
-        path.write_text("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\">"
-                        "<title>flm_exu animation</title></head><body>\n"
-                        + anim.to_jshtml() + "\n</body></html>\n", encoding="utf-8")
-    elif suffix == ".gif":
-        first, *rest = anim._images()
-        # GIF delays are in 1/100 s: fps is rounded to that
-        first.save(path, save_all=True, append_images=rest, loop=0,
-                   duration=max(2, round(100.0 / anim.fps)) * 10, disposal=1)
-    else:
-        _write_mp4(anim, path)
+    # written whole: a full disk or an interrupt leaves no truncated file (the temporary's
+    # name ends in .tmp, so every writer is told the format)
+    with atomic_path(path) as tmp:
+        if suffix in (".html", ".htm"):
+            tmp.write_text("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\">"
+                           "<title>flm_exu animation</title></head><body>\n"
+                           + anim.to_jshtml() + "\n</body></html>\n", encoding="utf-8")
+        elif suffix == ".gif":
+            first, *rest = anim._images()
+            # GIF delays are in 1/100 s: fps is rounded to that
+            first.save(tmp, format="GIF", save_all=True, append_images=rest, loop=0,
+                       duration=max(2, round(100.0 / anim.fps)) * 10, disposal=1)
+        else:
+            _write_mp4(anim, tmp)
     return path
 
 
@@ -425,6 +454,8 @@ def animate_result(result, path: str | os.PathLike | None = None, *, scale: floa
 
     from . import _checks
 
+    if path is not None:        # before the frames are drawn, not after
+        path = check_output_path(path, "animate", ANIMATION_SUFFIXES)
     fps = _checks.real("animate", "fps", fps, low=0.0, low_open=True, high=1000.0)
     max_frames = _checks.integer("animate", "max_frames", max_frames, low=2)
     trace = _checks.boolean("animate", "trace", trace)

@@ -143,3 +143,60 @@ def test_a_lost_dask_scheduler_is_said_once(tmp_path):
     assert len(lines) == 1 and "scheduler" in lines[0] and "was lost" in lines[0], err
     assert any(results.glob("*.npz"))                       # finished results kept
     assert not (tmp_path / "rep" / "REPORT.md").exists()    # no report from a part
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    from flm_exu import BangBang, LinkParams, simulate
+
+    return simulate("amm", LinkParams.from_preset("paper_table1"), BangBang(), 0.1)
+
+
+@pytest.mark.parametrize("where, error", [
+    ("missing/x.gif", FileNotFoundError),       # was created silently
+    ("/dev/full/x.gif", FileNotFoundError),     # was FileExistsError after rendering
+    ("folder.gif", IsADirectoryError),
+    ("x.avi", ValueError),
+])
+def test_animate_checks_its_path_before_drawing_a_frame(short_run, tmp_path, monkeypatch,
+                                                        where, error):
+    """r.animate checked its path only after rendering every frame (7-11 s, then an OSError
+    from PIL) and created missing parent folders silently."""
+    import flm_exu.figures as figures
+
+    (tmp_path / "folder.gif").mkdir()
+    monkeypatch.setattr(figures.LinkAnimation, "_images",
+                        lambda self: pytest.fail("a frame was drawn before the path check"))
+    path = where if where.startswith("/") else tmp_path / where
+    with pytest.raises(error):
+        short_run.animate(path, max_frames=2, dpi=20)
+    assert not (tmp_path / "missing").exists()
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 16 KiB tmpfs (as root), else None: a real full file system, not a mocked error."""
+    mount = tmp_path / "small"
+    mount.mkdir()
+    if os.geteuid() != 0:
+        yield None
+        return
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16k", "tmpfs", str(mount)],
+                          capture_output=True)
+    if done.returncode:
+        yield None
+        return
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".html"])
+def test_an_animation_on_a_full_disk_leaves_no_truncated_file(short_run, full_disk, suffix):
+    if full_disk is None:
+        pytest.skip("needs root to mount a small tmpfs")
+    (full_disk / "before").write_bytes(b"x" * 1024)
+    with pytest.raises(OSError):
+        short_run.animate(full_disk / f"x{suffix}", max_frames=60, dpi=100)
+    assert sorted(p.name for p in full_disk.iterdir()) == ["before"]   # nothing half-written
