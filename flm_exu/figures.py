@@ -14,7 +14,8 @@ import matplotlib
 if not os.environ.get("DISPLAY") and not os.environ.get("MPLBACKEND"):
     matplotlib.use("Agg")  # headless: study scripts and CI write files, never open windows
 
-__all__ = ["MODEL_STYLE", "style", "plot_result", "save_figure", "new_figure", "fixed_layout"]
+__all__ = ["MODEL_STYLE", "style", "plot_result", "save_figure", "savefig_reproducible",
+           "new_figure", "fixed_layout", "RESULT_FIGSIZE"]
 
 MODEL_STYLE = {
     "amm": {"color": "#1f77b4", "linestyle": "-", "label": "AMM (assumed modes)"},
@@ -29,19 +30,64 @@ def style(model: str) -> dict:
     return dict(MODEL_STYLE.get(model, {"color": "0.3", "linestyle": "--", "label": model}))
 
 
+#: Metadata that would make two saves of the same figure differ (PDF: the creation date;
+#: all: the writer's name and version), left out so that a figure drawn again from the same
+#: data is the same file byte for byte (a re-run of a study leaves unchanged figures alone)
+_REPRODUCIBLE_METADATA = {
+    "png": {"Software": None},
+    "pdf": {"Creator": None, "Producer": None, "CreationDate": None},
+    "svg": {"Creator": None, "Date": None},
+    "ps": {"Creator": "flm_exu"},
+    "eps": {"Creator": "flm_exu"},
+}
+
+
+def savefig_reproducible(fig, target: str | os.PathLike, *, dpi: float = 150,
+                         **kwargs) -> Path:
+    """``fig.savefig(target)``, the same bytes every time for the same figure.
+
+    The format comes from the suffix (``format=`` overrides it). PNG, PDF, SVG and PS/EPS
+    are written without a creation date or writer name; SVG with a fixed ``svg.hashsalt``
+    (its element ids are otherwise random); PNG at zlib level 1 (Pillow's default 6 was
+    0.65 s of the paper report's 5.6 s of drawing; level 1 takes about a quarter of that,
+    for files 10 % larger, same pixels). Returns the path written.
+    """
+    import matplotlib as mpl
+
+    target = Path(target)
+    fmt = (kwargs.pop("format", None) or target.suffix.lstrip(".") or "png").lower()
+    metadata = {**_REPRODUCIBLE_METADATA.get(fmt, {}), **kwargs.pop("metadata", {})}
+    if metadata:
+        kwargs["metadata"] = metadata
+    if fmt == "png":
+        kwargs.setdefault("pil_kwargs", {"compress_level": 1})
+    # PS takes its date from SOURCE_DATE_EPOCH only
+    env = {"SOURCE_DATE_EPOCH": "0"} if fmt in ("ps", "eps") else {}
+    saved = {k: os.environ.get(k) for k in env}
+    try:
+        os.environ.update(env)
+        with mpl.rc_context({"svg.hashsalt": "flm_exu"}):
+            fig.savefig(target, dpi=dpi, format=fmt, **kwargs)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return target
+
+
 def save_figure(fig, path: str | os.PathLike, formats: Iterable[str] = ("png", "pdf")) -> list[Path]:
-    """Save ``fig`` as ``path`` + ``.png``, ``.pdf``, …; returns the written paths."""
+    """Save ``fig`` as ``path`` + ``.png``, ``.pdf``, …; returns the written paths.
+
+    Reproducible (:func:`savefig_reproducible`): the same figure gives the same bytes. The
+    layout is the caller's (:func:`fixed_layout`): no second drawing pass."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     written = []
     for fmt in formats:
         target = path.with_name(f"{path.name}.{fmt}")   # names may contain dots
-        # layout is the caller's (fixed_layout): no second pass; PNG at zlib level 1, not
-        # Pillow's 6: the encoder was 0.65 s of the paper report's 5.6 s of drawing, level 1
-        # about a quarter of that, for files 10 % larger (same pixels)
-        extra = {"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}
-        fig.savefig(target, dpi=150, **extra)
-        written.append(target)
+        written.append(savefig_reproducible(fig, target, dpi=150, format=fmt))
     return written
 
 
@@ -91,30 +137,67 @@ def fixed_layout(fig, *, left: float = 0.75, right: float = 0.15, bottom: float 
                         wspace=wspace / panel_w, hspace=hspace / panel_h)
 
 
+#: size of :func:`plot_result`'s figure [in]; a failed run's is the same (its reason wrapped
+#: inside, never growing the canvas)
+RESULT_FIGSIZE = (7.0, 8.0)
+
+
+def first_sentence(message: str) -> str:
+    """The first clause of a result's message: up to its first "; " or ". " (the event
+    and its limit; advice follows them)."""
+    text = " ".join(str(message).split())
+    cuts = [k for k in (text.find("; "), text.find(". ")) if k > 0]
+    return text[:min(cuts)] if cuts else text
+
+
+def wrap_to_width(text: str, width_in: float, fontsize: float, max_lines: int | None = None,
+                  bold: bool = False) -> str:
+    """``text`` wrapped (textwrap) to lines that fit ``width_in`` inches at ``fontsize``
+    points (an average glyph of 0.55 em in DejaVu Sans, 0.62 em bold), at most ``max_lines``
+    lines (the last then ends in "…")."""
+    import textwrap
+
+    chars = max(20, int(width_in * 72.0 / ((0.62 if bold else 0.55) * fontsize)))
+    lines = textwrap.wrap(" ".join(str(text).split()), chars) or [""]
+    if max_lines is not None and len(lines) > max_lines:
+        lines = lines[:max_lines]
+        lines[-1] = textwrap.shorten(lines[-1] + " …", chars, placeholder=" …")
+        if not lines[-1].endswith("…"):
+            lines[-1] += " …"
+    return "\n".join(lines)
+
+
 def plot_result(result, path: str | os.PathLike | None = None, axes=None):
     """Hub angle, tip deflection and energies of one result in three stacked panels.
+
+    A failed run (``success`` False) is drawn as what it is: a red title "FAILED: " and the
+    message's first clause, the whole message wrapped below the panels, and a red line where
+    the valid part ends (the arrays hold the run up to the event). The figure keeps its size
+    (7 × 8 in, 1050 × 1200 px saved) whatever the message's length.
 
     Parameters
     ----------
     result : SimulationResult
     path : path-like, optional
-        Where to save the figure (PNG/PDF chosen by its suffix; default PNG).
+        Where to save the figure (the format by its suffix, PNG without one), reproducibly
+        (:func:`savefig_reproducible`).
     axes : sequence of 3 matplotlib Axes, optional
-        Draw into these instead of a new figure (to overlay several results).
+        Draw into these instead of a new figure (to overlay several results); their figure's
+        layout is then left as it is.
 
     Returns
     -------
     matplotlib.figure.Figure
     """
-    if axes is None:   # outside pyplot: nothing left open, shown once in a notebook
-        fig = _figure((7, 8))
+    own = axes is None
+    if own:   # outside pyplot: nothing left open, shown once in a notebook
+        fig = _figure(RESULT_FIGSIZE)
         axes = fig.subplots(3, 1, sharex=True)
     else:
         fig = axes[0].figure
     st = style(result.model)
     axes[0].plot(result.t, result.hub_angle, **st)
     axes[0].set_ylabel("hub angle θ [rad]")
-    axes[0].legend(loc="best")
     axes[1].plot(result.t, 1e3 * result.tip_deflection, **st)
     axes[1].set_ylabel("tip deflection [mm]")
     e = result.energy
@@ -124,21 +207,35 @@ def plot_result(result, path: str | os.PathLike | None = None, axes=None):
                  label="dissipated")
     axes[2].set_ylabel("energy [mJ]")
     axes[2].set_xlabel("time t [s]")
-    axes[2].legend(loc="best")
+    width = fig.get_size_inches()[0]
+    failed = not result.success
+    if failed:
+        t = np.asarray(result.t, float)
+        if t.size:    # where the valid part ends
+            for k, ax in enumerate(axes):
+                ax.axvline(t[-1], color="red", linewidth=1.2, linestyle="-",
+                           label=f"failed: valid to t = {t[-1]:.4g} s" if k == 0 else None)
+        head = wrap_to_width(f"FAILED: {first_sentence(result.message)}", width - 0.4, 10,
+                             max_lines=3, bold=True)
+        fig.suptitle(head, color="red", fontsize=10, fontweight="bold", y=0.995, va="top")
+        body = wrap_to_width(result.message, width - 0.4, 7, max_lines=6)
+        fig.text(0.5, 0.005, body, color="red", fontsize=7, ha="center", va="bottom")
+    axes[0].legend(loc="best", fontsize=8)
+    axes[2].legend(loc="best", fontsize=8)
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    if not result.success:
-        fig.suptitle(f"FAILED: {result.message}", color="red", fontsize=8)
+    if own:       # fixed margins [in]: a failure's title (3 lines) and text (6) fit inside
+        fixed_layout(fig, left=0.85, right=0.2, bottom=1.3 if failed else 0.55,
+                     top=0.75 if failed else 0.2, hspace=0.15)
     if path is not None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path if path.suffix else path.with_suffix(".png"), dpi=150,
-                    bbox_inches="tight")
+        savefig_reproducible(fig, path if path.suffix else path.with_suffix(".png"), dpi=150)
     return fig
 
 
 # ----------------------------------------------------------------------- the link's shape
-# (issue 11: animation, shapes, mode shapes, comparison). Built on matplotlib's object API
+# (animation, shapes, mode shapes, comparison). Built on matplotlib's object API
 # (Figure, not pyplot), so nothing is left in pyplot's list of figures and no rcParams change.
 import numpy as np  # noqa: E402
 
@@ -157,8 +254,7 @@ def _save_png(fig, path, dpi=150) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     target = path if path.suffix else path.with_suffix(".png")
-    fig.savefig(target, dpi=dpi)
-    return target
+    return savefig_reproducible(fig, target, dpi=dpi)
 
 
 def _shape_of(result):
