@@ -1846,7 +1846,7 @@ def _link_histories(system: AMMSystem, settings: AMMSettings, Y: np.ndarray, d: 
                     hub_terms=None, stuck=None) -> tuple[dict, dict]:
     """The link's histories at the stored states Y (δ in columns d:d+n, δ̇ in dv:dv+n):
     (energies and tip: ``kinetic`` of hub side and link, ``strain``, ``tip``,
-    ``tip_position``; the shape and sensors of issue 11: ``stations``,
+    ``tip_position``; the shape and sensors: ``stations``,
     ``deflection`` = δ · vᵢ(stations), ``root_strain`` = (thickness/2) Σ δᵢ vᵢ''(0), + in
     tension on the trailing − surface (v'' > 0 stretches y = −h/2), ``tip_acceleration``
     along the deformed normal at the tip (:func:`flm_exu.control.tip_normal_acceleration`)).

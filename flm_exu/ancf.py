@@ -53,14 +53,14 @@ state, the residual) returns ``success=False``, a message with what to change, a
 part recorded before the failure.
 
 Speed (``benchmarks/bench_ancf.py``): paper case at the defaults about 14 times real time on
-one core; the cost grows about linearly with the number of elements. The defaults (issue 10:
-ρ∞ = 1 for a torque drive, 0.8 for a prescribed motion; the cable's
+one core; the cost grows about linearly with the number of elements. The defaults
+(ρ∞ = 1 for a torque drive, 0.8 for a prescribed motion; the cable's
 reduced integration, Newton tolerance 3e-3 of the force scale) solve 1.14–1.18 times faster
 than the previous ones (ρ∞ = 0.8, full integration, 1e-3) at equal or better accuracy against
 a converged run; the accuracy tables of :class:`ANCFSettings` were measured with the previous
 ones.
 
-Shape, sensors and control (issues 11, 12)
+Shape, sensors and control
 ------------------------------------------
 - ``result.stations`` / ``deflection``: the cable's Hermite interpolation at
   ``ANCFSettings.n_stations`` stations, transverse in the hub frame (:func:`link_shape`);

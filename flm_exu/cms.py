@@ -52,7 +52,7 @@ time-step errors cancel; on the tetrahedra 0.07 / 0.9 and 0.04 / 0.6 %). Energy 
 residual, of the input work: 1.7e-6 at dt = 1e-4 s; at the default 5e-4 s 6.4e-6 (rigid
 joint and ``paper_table1_full``: friction, joint spring, bearing).
 
-The link's shape, sensors and linear plant (issues 11, 12)
+The link's shape, sensors and linear plant
 --------------------------------------------------------
 All from linear maps of the modal coordinates, derived once per basis
 (:func:`station_operator`, 2 ms; 0.1 ms a run to apply):
@@ -128,7 +128,7 @@ dt = 1e-4 s 3.3 (former code, then the default: 2.1); dt = 1e-3 s 29 (former: 19
 step costs is Exudyn's Newton loop (FFRF mass matrix and right-hand side ≈ 75 % of the solve,
 ≈ 28 µs per step); what was cut around it:
 
-- one recording path for every drive (issue 10): C++ sensors written every step (tip marker,
+- one recording path for every drive: C++ sensors written every step (tip marker,
   modal coordinates and rates, the drive train's), no Python in the time loop but the torque
   sample of the pre-step function; the every-step work integrals (input work, friction,
   bearing and structural dissipation) are the trapezoidal rule's discrete work, so the
@@ -760,8 +760,8 @@ class _Solid:
 
 
 #: solids meshed and imported in this process, by :func:`_solid_key` (most recent last);
-#: a basis with another mode count or payload reuses its solid instead of meshing it again (issue 10:
-#: the paper study's 7 bases of one geometry, 12.2 s -> 2.7 s, reduced matrices equal to 1e-14)
+#: a basis with another mode count or payload reuses its solid instead of meshing it again
+#: (the paper study's 7 bases of one geometry, 12.2 s -> 2.7 s, reduced matrices equal to 1e-14)
 _SOLIDS: dict[str, _Solid] = {}
 #: how many solids :data:`_SOLIDS` keeps: the paper study meshes 8 solids and comes back to
 #: its main one after 3 others; FE matrices of the paper's link 20 MB at h = 0.01 m (3k
@@ -1799,7 +1799,7 @@ def _tip_positions(basis: ModeBasis, q: np.ndarray, theta: np.ndarray) -> np.nda
 
 
 # ------------------------------------------------------------------------------------------
-# The link's shape and the sensors from the modal coordinates (issue 11)
+# The link's shape and the sensors from the modal coordinates
 # ------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ShapeOperator:
@@ -2409,7 +2409,7 @@ def mode_shapes(params: LinkParams, n: int = 4, settings=None, stations=None):
 
 
 def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
-    """The CMS model linearised about rest, for :func:`flm_exu.linearize` (issue 12).
+    """The CMS model linearised about rest, for :func:`flm_exu.linearize`.
 
     The assembled system of a run (reduced body with its stiffness-proportional β, hub and
     the rotor G²I_r in the hub body or, with a joint spring, on its own node; bearing damping

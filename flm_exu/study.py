@@ -338,12 +338,12 @@ def run_cases(cases: Iterable[Case], *, jobs: int | None = None, scheduler: str 
         load average of 3.5-9, best of 2 interleaved rounds, wall [CPU] s: from empty result,
         basis and numba caches ``--jobs 1`` 25.0 [22.6], ``--jobs 2`` 27.8 [29.4], default
         28.4 [25.1] (it started no worker: the same work as ``--jobs 1``); with a warm numba
-        cache 21.9 [21.5], 25.5 [30.7] and 24.7 [20.4]. Before this rule (issue 10, same
+        cache 21.9 [21.5], 25.5 [30.7] and 24.7 [20.4]. Before this rule (same
         rounds) ``--jobs 1`` took 33.6 [32.1] and ``--jobs 2`` 39.5 [49.4]: each worker
         compiled numba again. A worker forced on the paper study under that load made it
         1.5-1.7x slower, hence the idle-core rule (see the comment above ``_run_adaptive``).
-        With the CMS bases prepared in a worker and built 26-34 % cheaper (issue 10,
-        2026-12-20, load average 1.6-1.9, 2 interleaved rounds, the CLI from empty caches):
+        With the CMS bases prepared in a worker and built 26-34 % cheaper
+        (2026-12-20, load average 1.6-1.9, 2 interleaved rounds, the CLI from empty caches):
         default 20.0 and 17.9 s [28.3, 26.6 s CPU] against 28.3 and 25.3 s [30.4, 26.8] at
         448a27c; at load 2-4.3 (no idle core, so no worker) 24.3 and 28.0 s against
         27.6 and 33.4 s with ``--jobs 1``.

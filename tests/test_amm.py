@@ -7,13 +7,13 @@ from flm_exu import BangBang, LinkParams, SpinUp, TabulatedTorque, natural_frequ
 from flm_exu.amm import AMMSettings
 from flm_exu.beam_modes import BeamProblem, solve_modes
 
-# DESIGN.md "Reference values": Table I hub (I_h = 5.8598e-4 kg m^2, I = 5.253e-11 m^4), rigid
+# docs/design.md "Reference values": Table I hub (I_h = 5.8598e-4 kg m^2, I = 5.253e-11 m^4), rigid
 # joint, free pivot, no payload; roots of the frequency equation
 # (I_h b^3/rhoA)(1 + cos bL cosh bL) + (sin bL cosh bL - cos bL sinh bL) = 0, w = b^2 sqrt(EI/rhoA),
 # confirmed there by a 200-element Hermite beam model.
 HUB_FREQUENCIES_HZ = np.array([13.391, 35.316, 65.209, 116.564])
 # Rigid body of Table I (I_total = 0.04062 kg m^2) under the +-0.3 N m bang-bang: the final angle
-# is 0.3 N m * (0.3 s)^2 / I_total and the peak rate 0.3 N m * 0.3 s / I_total (DESIGN.md).
+# is 0.3 N m * (0.3 s)^2 / I_total and the peak rate 0.3 N m * 0.3 s / I_total (docs/design.md).
 RIGID_FINAL_ANGLE = 0.664622
 RIGID_PEAK_RATE = 2.21541
 
@@ -254,7 +254,7 @@ def test_default_run_compiles_only_its_own_kernel():
 @pytest.mark.parametrize("payload_mass", [0.0, 0.05, 100.0])
 def test_first_mode_has_the_given_damping_ratio(table1, payload_mass):
     """Kelvin-Voigt damping is parametrised by the first flexible mode's damping ratio
-    (DESIGN.md): in the hub basis the linearised AMM (rigid joint, no bearing damping) has
+    (docs/design.md): in the hub basis the linearised AMM (rigid joint, no bearing damping) has
     the exact first frequency, so its first oscillating eigenvalue
     lambda = -zeta w +- i w sqrt(1 - zeta^2) must carry zeta = LinkParams.damping_ratio, to
     the root finder's tolerance, whatever the payload."""

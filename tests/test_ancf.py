@@ -14,17 +14,17 @@ from flm_exu.ancf import (ANCFSettings, build_model, exudyn_link_energies, run_m
                           static_tip_displacement)
 from flm_exu.beam_modes import BeamProblem, solve_modes
 
-# DESIGN.md "Reference values": Table I hub (I_h = 5.8598e-4 kg m^2, I = 5.253e-11 m^4), rigid
+# docs/design.md "Reference values": Table I hub (I_h = 5.8598e-4 kg m^2, I = 5.253e-11 m^4), rigid
 # joint, free pivot, no payload, roots of the frequency equation
 # (I_h b^3/rhoA)(1 + cos bL cosh bL) + (sin bL cosh bL - cos bL sinh bL) = 0 [Hz].
 HUB_FREQUENCIES_HZ = np.array([13.391, 35.316, 65.209])
-# DESIGN.md: rigid body of Table I (I_total = 0.04062 kg m^2) under the +-0.3 N m bang-bang:
+# docs/design.md: rigid body of Table I (I_total = 0.04062 kg m^2) under the +-0.3 N m bang-bang:
 # final angle 0.3 (0.3 s)^2 / I_total, peak rate 0.3 * 0.3 s / I_total.
 RIGID_FINAL_ANGLE = 0.664622
 RIGID_PEAK_RATE = 2.21541
-# Exudyn Examples/ANCFcantileverTest.py (DESIGN.md): L = 2 m, E = 2.07e11 Pa, rho = 7800 kg/m^3,
-# b = h = 0.1 m, tip force 3EI/L^2 downwards; converged tip displacement, agreeing with the
-# extensible elastica.
+# Exudyn Examples/ANCFcantileverTest.py (docs/design.md): L = 2 m, E = 2.07e11 Pa,
+# rho = 7800 kg/m^3, b = h = 0.1 m, tip force 3EI/L^2 downwards; converged tip displacement,
+# agreeing with the extensible elastica.
 CANTILEVER_TIP = np.array([-0.508537304, -1.207239855])
 # Hermite-cubic beam elements: eigenvalue error O(h^(2(p+1-m))) = O(h^4) for p = 3, m = 2
 # (Strang & Fix, An Analysis of the Finite Element Method, ch. 6); the same for displacements.

@@ -22,7 +22,7 @@ from flm_exu.drives import OUTPUTS, ShapedTorque, drive_from_dict
 
 ct = pytest.importorskip("control")
 
-F0 = 13.39        # Hz, first mode of paper_table1 (DESIGN.md reference values)
+F0 = 13.39        # Hz, first mode of paper_table1 (docs/design.md reference values)
 
 
 def _unit(method, zeta, tolerance=0.05):
@@ -359,7 +359,7 @@ def test_plant_is_labelled(table1):
 def test_plant_poles_are_the_natural_frequencies(table1, shapes):
     # rigid joint, Kelvin-Voigt damping on the modes only: C = βK in every coordinate, so the
     # poles' |s| are the undamped frequencies exactly; those of the frequency equation are
-    # 13.391, 35.316, 65.209, 116.564 Hz (DESIGN.md, 200-element Hermite beam), which the
+    # 13.391, 35.316, 65.209, 116.564 Hz (docs/design.md, 200-element Hermite beam), which the
     # hub basis gives exactly and the clamped (Ritz) basis from above (0.05 % at mode 4)
     settings = {"n_modes": 4, "shapes": shapes}
     G = linearize("amm", table1, settings=settings)

@@ -50,7 +50,7 @@ def test_zvd_cuts_residual_vibration(report_dir):
     ratio = table["residual / bang-bang [-]"]
     assert ratio["ZVD-shaped"] < 0.2
     assert ratio["ZV-shaped"] < 0.5
-    # the shaped inputs keep the rigid final angle (same net impulse): DESIGN.md 0.664622 rad
+    # the shaped inputs keep the rigid final angle (same net impulse): docs/design.md 0.664622 rad
     assert table.loc["ZVD-shaped", "final hub angle [rad]"] == pytest.approx(0.664622, rel=2e-3)
 
 

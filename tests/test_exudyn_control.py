@@ -90,7 +90,7 @@ def test_off_grid_breakpoints_as_accurate_as_on_grid(table1):
 
 # -------------------------------------------------------------------------------- Feedback
 def _pd(sample_time=1e-3, outputs=("hub_angle", "hub_rate")):
-    # DESIGN.md's example: a PD on the hub angle to 0.5 rad
+    # docs/design.md's example: a PD on the hub angle to 0.5 rad
     return Feedback(lambda t, y: 6.4 * (0.5 - y["hub_angle"]) - 0.7 * y["hub_rate"],
                     outputs=outputs, sample_time=sample_time)
 
@@ -327,7 +327,7 @@ def test_shaped_bang_bang_on_ancf(table1, method, bound):
     step grid; the shaped bang-bang runs at the default dt and cuts the residual tip vibration
     (measured ZV 6.4 %, ZVD 1.6 % of the plain bang-bang's: the nonlinear terms ring the link
     too, cf. tests/test_control.py on the AMM), with the rigid final angle 0.664622 rad
-    (DESIGN.md) kept."""
+    (docs/design.md) kept."""
     from flm_exu import shape_input
     f = natural_frequencies("ancf", table1, 2)
     shaped = shape_input(BangBang(), f, table1.damping_ratio * f / f[0], method)

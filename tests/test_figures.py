@@ -241,7 +241,7 @@ def test_plot_shapes_writes_a_png(shaped, tmp_path):
 
 
 def test_mode_shapes_of_the_amm(tmp_path):
-    """Table I hub, no payload: first modes 13.391 and 35.316 Hz (DESIGN.md reference); in the
+    """Table I hub, no payload: first modes 13.391 and 35.316 Hz (docs/design.md reference); in the
     hub frame the clamp does not move, and each shape peaks at 1 with the tip >= 0."""
     from flm_exu.figures import mode_shapes, plot_mode_shapes
 

@@ -17,7 +17,7 @@ from flm_exu.drives import drive_from_dict
 def test_presets_and_derived_quantities():
     assert {"paper_table1", "paper_table1_full", "paper_lsdyna"} <= set(available_presets())
     t1 = LinkParams.from_preset("paper_table1")
-    # DESIGN.md: rigid link of Table I I_total = 0.04062 kg m^2, the 32 mm link 0.06802 kg m^2
+    # docs/design.md: rigid link of Table I I_total = 0.04062 kg m^2, the 32 mm link 0.06802 kg m^2
     assert t1.rigid_inertia == pytest.approx(0.04062, abs=5e-6)
     assert LinkParams.from_preset("paper_lsdyna").rigid_inertia == pytest.approx(0.06802, abs=5e-6)
     # Table I gives I directly (its own rectangle would give 5.188e-11 m^4)

@@ -24,7 +24,7 @@ E, RHO, L, J_HUB = 71e9, 2710.0, 0.9, 5.8598e-4
 def f1_frequency_equation(area: float, second_moment: float) -> float:
     """First flexible frequency [Hz] of the hub-beam, independent of the package.
 
-    DESIGN.md's frequency equation for a beam clamped to a free hub of inertia I_h:
+    docs/design.md's frequency equation for a beam clamped to a free hub of inertia I_h:
     (I_h b^3/rho A)(1 + cos bL cosh bL) + (sin bL cosh bL - cos bL sinh bL) = 0,
     omega = b^2 sqrt(EI/rho A). Root bracketed on a fine grid, then brentq to 1e-14.
     """
@@ -106,7 +106,7 @@ def test_area_and_second_moment_without_dimensions(table1):
                    second_moment=table1.second_moment, hub_inertia=J_HUB)
     assert (p.width, p.thickness) == pytest.approx(table1.section_rectangle, rel=1e-12)
     assert p.area == table1.area and p.second_moment == table1.second_moment and p.is_rectangle
-    # the beam models see the same A and I: DESIGN.md's 13.391 Hz (Table I's I)
+    # the beam models see the same A and I: docs/design.md's 13.391 Hz (Table I's I)
     assert flm_exu.natural_frequencies("amm", p, n=1)[0] == pytest.approx(13.391, abs=5e-4)
     # its section is now a rectangle: a new thickness re-derives A and I
     q = p.replace(thickness=0.004)
