@@ -1,4 +1,4 @@
-"""Report of the validation study (issue 13): reports/VALIDATION.md.
+"""Report of the validation study: reports/VALIDATION.md.
 
 Called by the runner as ``report(study, run, out_dir, coarse)`` with the finished cases (the
 damped bang-bang rest-angle runs, Kane-Ryan-Banerjee's and Simo-Vu-Quoc's spin-ups, the
@@ -34,7 +34,15 @@ from flm_exu.study import markdown_table
 #: them, checked before any case runs): its tables index the ANCF spin-up runs and the AMM's
 #: series (a subset without either ended the report in a KeyError)
 REPORT_MODELS = ("amm", "ancf")
-DESIGN = "DESIGN.md Reference values"
+#: the reference values the project quotes (and its tests hold the models to), rounded roots
+#: of the frequency equation: held against the roots themselves
+QUOTED = "docs/design.md, reference values (frequency-equation roots to 1 mHz)"
+#: Blevins, Formulas for Natural Frequency and Mode Shape (1979), Table 8-1, uniform beams:
+#: the eigenvalues λᵢ = βᵢL of the two limits of the hub (J_h → ∞: clamped-free; J_h = 0:
+#: pinned-free, tan λ = tanh λ), to the 9 digits printed there
+BLEVINS = "Blevins (1979), Formulas for Natural Frequency and Mode Shape, Table 8-1"
+BLEVINS_LAMBDA = {"clamped": (1.87510407, 4.69409113, 7.85475744),
+                  "pinned": (3.92660231, 7.06858275, 10.21017612)}
 FREQ_EQ = "frequency equation (flm_exu.beam_modes.solve_modes)"
 FE_SRC = "independent Euler-Bernoulli Hermite FE (studies/validation.py)"
 SECTIONS = ("## 1. Natural frequencies", "## 2. Independent FE check",
@@ -135,27 +143,32 @@ def _model_bound(model, p, f_ref, c, settings, limit=0.0):
 
 # ----------------------------------------------------------------------------- frequencies
 def _quoted_rows(c):
-    """DESIGN.md's quoted values against the frequency equation's roots."""
+    """The frequency equation against a textbook (Blevins' eigenvalues of its two limits) and
+    the project's quoted reference values against the equation's roots."""
     p0 = LinkParams.from_preset("paper_table1")
+    rows = []
+    for root, problem in (("clamped", BeamProblem.from_params(p0, root="clamped")),
+                          ("pinned", BeamProblem.from_params(p0.replace(hub_inertia=0.0)))):
+        lam = solve_modes(problem, len(BLEVINS_LAMBDA[root])).beta * p0.length
+        name = "clamped-free" if root == "clamped" else "pinned-free (J_h = 0)"
+        for k, ref in enumerate(BLEVINS_LAMBDA[root]):
+            rows.append(_row("quoted", BLEVINS, f"{name}: λ{k + 1} = β{k + 1}L [-]", float(ref),
+                             "frequency equation", float(lam[k]), float(lam[k] - ref), 5e-9,
+                             "Blevins prints λ to 8 decimals: a correctly rounded value is "
+                             "within half a unit in its last digit, 5e-9 absolute, of the "
+                             "root (flm_exu.beam_modes solves the equation to ~1e-12)"))
     decimals = int(c["quoted_decimals"])
     half = 0.5 * 10.0 ** -decimals
-    rows = []
     for name, problem, quoted in (
             ("Table I hub", BeamProblem.from_params(p0), c["table1_hub_hz"]),
             ("clamped-free (clamped root)", BeamProblem.from_params(p0, root="clamped"),
              c["clamped_free_hz"])):
         exact = solve_modes(problem, len(quoted)).frequency_hz
         for k, q in enumerate(quoted):
-            rounded = round(float(exact[k]), decimals)
-            why = (f"DESIGN.md quotes {q:.{decimals}f} Hz, i.e. to {decimals} decimals "
-                   f"(1 mHz): a correctly rounded value is within half a unit in its last "
-                   f"digit, {half:g} Hz absolute ({half / q:.2g} relative), of the root")
-            if abs(rounded - q) > 0.5 * half:
-                why += (f". NOT MET: the root {exact[k]:.5f} Hz rounds to {rounded:.{decimals}f}; "
-                        f"DESIGN.md's {q:.{decimals}f} is one unit off in the last digit "
-                        "(a rounding slip in DESIGN.md, which should read "
-                        f"{rounded:.{decimals}f})")
-            rows.append(_row("quoted", DESIGN, f"{name}: f{k + 1} [Hz]", float(q),
+            why = (f"quoted to {decimals} decimals (1 mHz): a correctly rounded value is "
+                   f"within half a unit in its last digit, {half:g} Hz absolute "
+                   f"({half / q:.2g} relative), of the root")
+            rows.append(_row("quoted", QUOTED, f"{name}: f{k + 1} [Hz]", float(q),
                              "frequency equation", float(exact[k]), float(exact[k] - q),
                              half, why))
     return rows
@@ -185,23 +198,62 @@ def _frequencies(c, cases):
     return rows, pd.DataFrame(fig_rows), computed
 
 
+#: where the frequency figures draw an error that is exactly 0 (log axis)
+ZERO_FLOOR = 1e-17
+
+
 def _frequency_figure(frame, out, name, title, ylabel):
-    fig, ax = new_figure(1, 1, figsize=(9, 4))
+    """|relative error| of every model's frequencies, grouped by case, one column of points
+    per mode (f1 … f4 labelled under the axis, the case below them); an error that is exactly
+    0 (round-off cancelled) is drawn as an open triangle at :data:`ZERO_FLOOR`."""
+    fig, ax = new_figure(1, 1, figsize=(9, 3.6))
     cases = list(dict.fromkeys(frame["case"]))
     models = list(dict.fromkeys(frame["model"]))
+    modes = sorted(set(frame["mode"]))
+    spacing = 0.8 / len(modes)
+
+    def column(case, mode):
+        return cases.index(case) + spacing * (mode - (len(modes) + 1) / 2)
+
+    zeros_drawn = False
     for j, model in enumerate(models):
         sel = frame[frame["model"] == model]
-        x = [cases.index(cs) + 0.15 * (m - 2.5) + 0.03 * j
-             for cs, m in zip(sel["case"], sel["mode"])]
-        st = style(model)
-        ax.semilogy(x, np.maximum(np.abs(sel["relative error"]), 1e-16), "o",
-                    color=st["color"], label=st.get("label", model))
-    ax.set_xticks(range(len(cases)), [cs.split(" (")[0] for cs in cases], fontsize=7)
-    ax.set(ylabel=ylabel, title=title)
+        x = np.array([column(cs, m) for cs, m in zip(sel["case"], sel["mode"])])
+        x = x + 0.35 * spacing * (j - (len(models) - 1) / 2) / max(len(models) - 1, 1)
+        err = np.abs(np.asarray(sel["relative error"], float))
+        st = style(model) if model in MODELS else {"color": "k", "label": model}
+        zero = err == 0.0
+        ax.semilogy(x[~zero], err[~zero], "o", color=st["color"], markersize=5,
+                    label=st.get("label", model))
+        if zero.any():
+            ax.semilogy(x[zero], np.full(zero.sum(), ZERO_FLOOR), "v", color=st["color"],
+                        markerfacecolor="none", markersize=5)
+            zeros_drawn = True
+    if zeros_drawn:
+        ax.semilogy([], [], "v", color="0.3", markerfacecolor="none",
+                    label=f"exactly 0 (drawn at {ZERO_FLOOR:g})")
+    positions = [column(cs, m) for cs in cases for m in modes]
+    ax.set_xticks(positions, [f"f{m}" for _ in cases for m in modes], fontsize=6)
+    ax.set_xticks(range(len(cases)), [cs.split(" (")[0] for cs in cases], minor=True,
+                  fontsize=8)
+    ax.tick_params(axis="x", which="minor", length=0, pad=13)
+    ax.tick_params(axis="x", which="major", length=2, pad=2)
+    ax.set_xlim(-0.5, len(cases) - 0.5)
+    for k in range(1, len(cases)):
+        ax.axvline(k - 0.5, color="0.85", linewidth=0.8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, pad=18)
     _plain_log(ax)
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    return _save(fig, out, name, frame, bottom=0.7)
+    nonzero = np.abs(np.asarray(frame["relative error"], float))
+    nonzero = nonzero[nonzero > 0]
+    low = ZERO_FLOOR if zeros_drawn else 10.0 ** np.floor(np.log10(nonzero.min()))
+    ax.set_ylim(low / 3, 0.1)
+    ax.grid(alpha=0.3, which="major", axis="y")
+    # one row between the title and the axes: never over a point
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles, labels, fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0),
+              ncol=len(labels), frameon=False, handletextpad=0.3, columnspacing=1.2)
+    return _save(fig, out, name, frame, left=0.8, right=0.1, bottom=0.5, top=0.55)
 
 
 # ---------------------------------------------------------------------- independent FE
@@ -351,7 +403,8 @@ def _rest_angle(run, c, out):
         bound = (2 * p.mass_per_length * p.length / i_total
                  * float(np.sum(0.5 * (swing[1:] + swing[:-1]) * np.diff(r.t))))
         rows.append(_row(
-            "rest angle", f"{DESIGN} (rigid body; exact {exact:.6f} rad from I_total)",
+            "rest angle", "rigid body after the bang-bang: θ = u (t_switch − t_on)² / "
+            f"I_total, I_total = I_h + ρAL³/3 (exact {exact:.6f} rad)",
             f"final hub angle after {case.t_end:g} s, ζ = {p.damping_ratio:g} [rad]",
             float(c["rigid_angle"]), case.model, float(r.hub_angle[-1]), err,
             max(bound, 1e-6),
@@ -373,7 +426,8 @@ def _rest_angle(run, c, out):
 # ------------------------------------------------------------------------------ cantilever
 def _cantilever(c):
     # Exudyn Examples/ANCFcantileverTest.py: L = 2 m, E = 2.07e11 Pa, rho = 7800 kg/m^3,
-    # b = h = 0.1 m, tip force 3EI/L^2 downwards; converged tip displacement (DESIGN.md)
+    # b = h = 0.1 m, tip force 3EI/L^2 downwards; its converged tip displacement, which
+    # agrees with the extensible elastica
     ref = np.array([-0.508537304, -1.207239855])
     L, E, rho, b, h = 2.0, 2.07e11, 7800.0, 0.1, 0.1
     A, I = b * h, b * h**3 / 12
@@ -383,8 +437,8 @@ def _cantilever(c):
     bound = 5e-9 * (64 / n) ** 4
     rows = []
     for k, axis in enumerate("xy"):
-        rows.append(_row("cantilever", "Exudyn Examples/ANCFcantileverTest.py, extensible "
-                         "elastica (DESIGN.md)", f"tip displacement {axis} [m]",
+        rows.append(_row("cantilever", "Exudyn Examples/ANCFcantileverTest.py (converged "
+                         "tip; the extensible elastica)", f"tip displacement {axis} [m]",
                          float(ref[k]), f"ancf ({n} elements)", float(tip[k]),
                          float(tip[k] - ref[k]), bound,
                          "h^4 convergence from 5e-9 m at 64 elements (measured 1.0e-9, "
@@ -481,8 +535,8 @@ def _spin_up(run, c, beam, out):
                 rows.append(_row(
                     beam, f"{source} beam; reference: ANCF converged in mesh and step "
                     "(this study)",
-                    f"tip deflection history, Ω = {tag} rad/s, 0-{r.t[-1]:g} s: "
-                    "max |Δ| / peak [-]",
+                    f"peak |tip deflection|, Ω = {tag} rad/s, 0-{r.t[-1]:g} s [m] "
+                    "(error: the history's max |Δ tip| / the reference's peak [-])",
                     peak, f"amm stiffened ({r.stats.get('shapes')} basis, "
                     f"{cs.settings_dict.get('n_modes')} modes)", float(np.max(np.abs(tip))),
                     err, coef * (peak / length) ** 2 + ref_error,
@@ -934,10 +988,10 @@ def _energy_figure(frame, out):
     return _save(fig, out, "validation_energy", frame)
 
 
-def _table(rows) -> str:
+def _table(rows, floatfmt: str = ".6g") -> str:
     frame = pd.DataFrame(rows)[["source", "quantity", "reference", "model", "value", "error",
                                 "bound", "within", "why this bound"]]
-    return markdown_table(frame, floatfmt=".6g")     # enough digits to see a quoted value
+    return markdown_table(frame, floatfmt=floatfmt)   # enough digits to see a quoted value
 
 
 def report(study, run, out: Path, coarse: bool = False) -> list[str]:
@@ -1000,13 +1054,11 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         f"Written by `flm-study run validation{' --coarse' if coarse else ''}` on "
         f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
-        f"{' (coarse CI settings)' if coarse else ''} (issue 13).",
+        f"{' (coarse CI settings)' if coarse else ''}.",
         "",
         f"**{len(table) - len(outside)} of {len(table)} rows within their bound.**"
         + ("" if outside.empty else " Outside: " + "; ".join(
-            (f"DESIGN.md's quoted {r.quantity} = {r.reference:g} (the root is {r.value:.5f}: "
-             "a rounding slip in DESIGN.md, section 1)" if r.section == "quoted" else
-             f"{r.model}, {r.quantity} (source {r.source})") for r in outside.itertuples())),
+            f"{r.model}, {r.quantity} (source {r.source})" for r in outside.itertuples())),
         "",
         "Each row: source, quantity, reference value, the model's value, its error, the "
         "bound and why that bound (relative errors for frequencies, zeros and histories, "
@@ -1020,7 +1072,9 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "- the AMM and the CMS for the large-deflection cantilever of section 4 (0.6 L, linear "
         "in the deformation, valid to 0.15 L): only the ANCF is compared there;",
         "- the AMM with few modes for the tip: the paper's 2 hub modes leave the bang-bang's "
-        "tip history " + _pct(tip_modes, 2, "max |Δ tip| / peak [-]") + " off (hub angle "
+        "tip history " + _pct(tip_modes, 2, "max |Δ tip| / peak [-]") + " off against "
+        + (f"{int(tip_modes['reference modes'].iloc[0])} modes" if not tip_modes.empty
+           else "the most modes") + " (hub angle "
         + _pct(tip_modes, 2, "max |Δ hub angle| / peak [-]") + "), 4 modes "
         + _pct(tip_modes, 4, "max |Δ tip| / peak [-]") + " (section 7); with the clamped basis "
         "on a free hub 2 modes leave f2 "
@@ -1033,10 +1087,13 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         SECTIONS[0] + " vs the frequency equation",
         "",
         "`natural_frequencies(model, p, n)` against the roots of the frequency equation "
-        "(`BeamProblem.from_params`, `solve_modes`). Error: f / f_exact − 1. First, "
-        "DESIGN.md's quoted values against the roots (error: root − quoted, absolute, Hz):",
+        "(`BeamProblem.from_params`, `solve_modes`). Error: f / f_exact − 1. First the "
+        "equation itself: its roots in the hub's two limits against the eigenvalues λ = βL "
+        "a textbook prints (Blevins 1979, Table 8-1), and the reference values the project "
+        "quotes (docs/design.md; the tests hold the models to them) against its roots "
+        "(error: root − quoted, absolute):",
         "",
-        _table(quoted_rows),
+        _table(quoted_rows, ".10g"),
         "",
         "![frequencies](validation_frequencies.png)",
         "",

@@ -9,7 +9,7 @@ from scipy.optimize import brentq
 from flm_exu.beam_modes import (BeamProblem, frequency_determinant, kelvin_voigt_coefficient,
                                 modal_integrals, solve_modes)
 
-# Paper Table I link (DESIGN.md, "Reference values"): L, E, I, rho, A and the hub inertia.
+# Paper Table I link (docs/design.md, "Reference values"): L, E, I, rho, A and the hub inertia.
 L = 0.9
 EI = 71e9 * 5.253e-11
 RHO_A = 2710.0 * 0.0032 * 0.019
@@ -64,7 +64,7 @@ def gauss(n_panels=200, order=10):
 # --- frequencies ------------------------------------------------------------------------------
 
 def test_hub_reference_frequencies():
-    # DESIGN.md "Reference values": 13.391, 35.316, 65.209, 116.564 Hz (quoted to 5 digits).
+    # docs/design.md "Reference values": 13.391, 35.316, 65.209, 116.564 Hz (quoted to 5 digits).
     f = solve_modes(HUB, 4).frequency_hz
     assert f == pytest.approx([13.391, 35.316, 65.209, 116.564], abs=5e-4)
 
@@ -80,11 +80,11 @@ def test_hub_frequency_equation():
 
 def test_clamped_free():
     modes = solve_modes(CLAMPED, 3)
-    # DESIGN.md: 3.287, 20.599, 57.676 Hz (exact 2nd: 20.59845 Hz from beta L below, so the
-    # quoted 20.599 is 2.7e-5 high; hence rel=1e-4);
+    # docs/design.md: 3.287, 20.598, 57.676 Hz, the roots 3.28687, 20.59845, 57.67626 Hz
+    # rounded to 1 mHz (from beta L below);
     # Blevins, Formulas for Natural Frequency and Mode Shape, Table 8-1 (clamped-free):
     # beta L = 1.8751, 4.6941, 7.8548.
-    assert modes.frequency_hz == pytest.approx([3.287, 20.599, 57.676], rel=1e-4)
+    assert modes.frequency_hz == pytest.approx([3.287, 20.598, 57.676], abs=5e-4)
     assert modes.beta * L == pytest.approx([1.87510, 4.69409, 7.85476], abs=5e-6)
 
 

@@ -5,7 +5,7 @@ for the whole module), except the cache tests, which use their own folders.
 
 Tolerances come from the discretisation, measured on the paper's link (Table I preset, rigid
 joint, no payload; modes = in-plane HCB fixed-interface modes), errors against the beam's
-frequency equation 13.391 / 35.316 / 65.209 / 116.564 Hz (DESIGN.md).
+frequency equation 13.391 / 35.316 / 65.209 / 116.564 Hz (docs/design.md).
 
 The default mesh, the structured grid of 27-node bricks (mesh = "hex", mesh_size = element
 length along the link, 4 root layers; flm_exu._hexmesh):
@@ -59,7 +59,7 @@ from flm_exu import cms
 from flm_exu.beam_modes import BeamProblem, solve_modes
 from flm_exu.cms import CacheWarning, CMSSettings
 
-# DESIGN.md "Reference values": Table I hub, I = 5.253e-11 m^4, rigid joint, free pivot, no
+# docs/design.md "Reference values": Table I hub, I = 5.253e-11 m^4, rigid joint, free pivot, no
 # payload; roots of the beam's frequency equation (confirmed there by 200 Hermite elements).
 HUB_FREQUENCIES_HZ = np.array([13.391, 35.316, 65.209, 116.564])
 
@@ -192,9 +192,10 @@ def test_basis_holds_in_plane_bending_modes_only(table1):
     121 (z), 187 (y), 280 (y), 287 Hz (torsion) ...; only the y bending modes are kept."""
     basis = cms.mode_basis(table1, CMSSettings())
     assert basis.in_plane.all() and len(basis.clamped_frequencies) == CMSSettings().n_modes
-    # DESIGN.md clamped-free limit for I = 5.253e-11: 3.287, 20.599, 57.676 Hz; the solid is
-    # +0.1..0.3 % stiffer (Poisson clamp and mesh, as for the hub frequencies)
-    rel = basis.clamped_frequencies[:3] / np.array([3.287, 20.599, 57.676]) - 1
+    # clamped-free limit for I = 5.253e-11 (frequency equation, docs/design.md): 3.287,
+    # 20.598, 57.676 Hz; the solid is +0.1..0.3 % stiffer (Poisson clamp and mesh, as for the
+    # hub frequencies)
+    rel = basis.clamped_frequencies[:3] / np.array([3.287, 20.598, 57.676]) - 1
     assert np.all((rel > 0) & (rel < 4e-3))
     assert np.all(np.diff(basis.clamped_frequencies) > 0)
     dropped = basis.dropped_frequencies
@@ -239,7 +240,7 @@ def test_agreement_with_amm_paper_case(bangbang_default, table1):
     np.testing.assert_allclose(r.t, a.t, atol=1e-12)
     assert relative_peak_error(r.hub_angle, a.hub_angle) < 0.01
     assert relative_peak_error(r.tip_deflection, a.tip_deflection) < 0.05
-    # and the rigid-body limit of the motion (DESIGN.md: 0.664622 rad) within 0.5 %
+    # and the rigid-body limit of the motion (docs/design.md: 0.664622 rad) within 0.5 %
     assert abs(r.hub_angle[-1] - 0.664622) < 5e-3 * 0.664622
 
 

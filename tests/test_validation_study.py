@@ -1,9 +1,9 @@
-"""Issue 13: the validation study, coarse (CI) version, into a temporary folder.
+"""The validation study, coarse (CI) version, into a temporary folder.
 
 Every row of VALIDATION.md holds a reference, each model's error and a bound derived from the
 discretisation (the bounds and their reasons are in studies/validation.py and the report);
-here every reported error must lie within its bound (the one exception allowed: a value
-DESIGN.md quotes may be off by one unit in its last digit, which the report names), the
+here every reported error must lie within its bound, the references it quotes must be what
+they are quoted as (the frequency equation's roots, a textbook's eigenvalues), the
 observed convergence orders must match the expected ones, and the linear floating-frame
 models must be flagged, in both spin-up beams, no later than the prescribed rate passes the
 beam's first clamped frequency (past it they soften without bound).
@@ -15,6 +15,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from flm_exu import LinkParams
+from flm_exu.beam_modes import BeamProblem, solve_modes
 from flm_exu.study import ResultCache, load_study, run_cases
 
 SECTIONS = ("## 1. Natural frequencies", "## 2. Independent FE check",
@@ -65,13 +67,26 @@ def test_every_error_within_its_bound(table):
         assert MODELS <= set(table[table["section"] == section]["model"]), section
     assert np.all(np.isfinite(table["error"])) and np.all(table["bound"] > 0)
     outside = table[np.abs(table["error"]) > table["bound"]]
-    # a value quoted in DESIGN.md may be one unit off in its last digit (a rounding slip the
-    # report names: 20.599 Hz for the root 20.59845 Hz); nothing else may be outside
-    slips = outside[(outside["section"] == "quoted")
-                    & (np.abs(outside["error"]) <= 2 * outside["bound"])]
-    rest = outside.drop(slips.index)
-    assert rest.empty, rest[["model", "quantity", "error", "bound"]].to_string()
+    assert outside.empty, outside[["model", "quantity", "error", "bound"]].to_string()
     assert (table["within"] == (np.abs(table["error"]) <= table["bound"])).all()
+    # the report cites what ships with the package or is published, nothing else
+    assert not table["source"].str.contains("DESIGN.md|shared/").any()
+    quoted = table[table["section"] == "quoted"]
+    assert quoted["source"].str.contains("Blevins").sum() == 6
+    assert quoted["source"].str.contains("docs/design.md").sum() == 7
+
+
+def test_quoted_frequencies_are_the_rounded_roots():
+    """The reference frequencies the study (and docs/design.md, and the tests) quote are the
+    frequency equation's roots to 1 mHz, computed here by flm_exu.beam_modes: Table I's hub
+    13.39091, 35.31585, 65.20904, 116.5642 Hz; clamped-free 3.28687, 20.59845, 57.67626 Hz
+    (20.598, not 20.599 as once quoted)."""
+    c = load_study("validation").definition["validation"]
+    p = LinkParams.from_preset("paper_table1")
+    for root, quoted in (("hub", c["table1_hub_hz"]), ("clamped", c["clamped_free_hz"])):
+        roots = solve_modes(BeamProblem.from_params(p, root=root), len(quoted)).frequency_hz
+        assert list(quoted) == [round(float(f), 3) for f in roots], root
+    assert c["clamped_free_hz"][1] == 20.598
 
 
 def test_fe_confirms_the_frequency_equation(table):
