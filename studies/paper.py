@@ -213,15 +213,28 @@ def _convergence(run, group, model, setting, finest_first=False):
     if len(pairs) < 2:
         return None
     ref_case, ref = pairs[-1] if not finest_first else pairs[0]
+    hub_peak = max(float(np.max(np.abs(ref.hub_angle))), 1e-300)
+    tip_peak = max(float(np.max(np.abs(ref.tip_deflection))), 1e-300)
     rows = []
     for case, r in pairs:
         value = dict(case.tags)[setting]
+        hub = float(np.max(np.abs(r.hub_angle - ref.hub_angle)))
+        tip = float(np.max(np.abs(r.tip_deflection - ref.tip_deflection)))
         rows.append({setting: value,
-                     "hub_angle_error": float(np.max(np.abs(r.hub_angle - ref.hub_angle))),
-                     "tip_error": float(np.max(np.abs(r.tip_deflection - ref.tip_deflection))),
+                     "hub_angle_error": hub, "hub_angle_relative": hub / hub_peak,
+                     "tip_error": tip, "tip_relative": tip / tip_peak,
                      "final_hub_angle": float(r.hub_angle[-1]),
                      "wall_time": r.wall_time})
     return pd.DataFrame(rows)
+
+
+#: the convergence tables' columns as the report and its CSV name them (with units)
+CONVERGENCE_COLUMNS = {
+    "n_modes": "modes", "n_elements": "elements", "mesh_size": "mesh size [m]",
+    "hub_angle_error": "max |Δθ| [rad]", "hub_angle_relative": "max |Δθ| / max |θ| [-]",
+    "tip_error": "max |Δ tip| [m]", "tip_relative": "max |Δ tip| / max |tip| [-]",
+    "final_hub_angle": "θ(t_end) [rad]", "wall_time": "wall time [s]",
+}
 
 
 def _agreement(run):
@@ -322,17 +335,25 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     ax.grid(alpha=0.3)
     written.append(_save(fig, out, "energy_residual", data, top=0.5))   # the 1e-5 offset
 
-    def sweep_figure(group, tag, panel_title, title, name, sharey=True):
-        """Hub angle of every model, one panel per value of the swept parameter."""
+    def sweep_figure(group, tag, panel_title, title, name, sharey=True, rigid=False):
+        """Hub angle of every model, one panel per value of the swept parameter (``rigid``:
+        with the rigid body's, the angle the damped link settles at)."""
         values = sorted({dict(c.tags)[tag] for c, _ in run.select(group=group)})
         fig, axes = new_figure(1, len(values), figsize=(4 * len(values), 3.8), sharey=sharey)
         axes = np.atleast_1d(axes)
         data = {}
         for ax, value in zip(axes, values):
-            for case, r in run.select(group=group, **{tag: value}):
+            selected = run.select(group=group, **{tag: value})
+            for case, r in selected:
                 ax.plot(r.t, r.hub_angle, **style(case.model))
                 data[f"t_{case.model}_{value:g}"] = r.t
                 data[f"hub_angle_{case.model}_{value:g}"] = r.hub_angle
+            if rigid and selected:
+                case = selected[0][0]
+                tr = np.linspace(0.0, case.t_end, 2001)
+                angle, _ = drive.rigid_body_motion(case.params.rigid_inertia, tr)
+                ax.plot(tr, angle, **style("rigid"))
+                data[f"t_rigid_{value:g}"], data[f"hub_angle_rigid_{value:g}"] = tr, angle
             ax.set(title=panel_title.format(value), xlabel="time t [s]")
             ax.grid(alpha=0.3)
         axes[0].set_ylabel("hub angle θ [rad]")
@@ -349,7 +370,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
                                          f"fig{fig_no}_energy_payload"))
     written.append(sweep_figure("length", "length", "link length {:g} m",
                                 "Fig. 9: hub angle for three link lengths (own scales)",
-                                "fig9_length_hub_angle", sharey=False))
+                                "fig9_length_hub_angle", sharey=False, rigid=True))
 
     # geometry reconciliation: Table I (19 mm) against Section III (32 mm)
     presets = ["paper_table1", "paper_lsdyna"]
@@ -405,19 +426,22 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
                 default = getattr(defaults, f"resolved_{setting}")(
                     LinkParams.from_preset(study.definition.get("preset", "paper_table1")))
             body = table.iloc[:-1] if setting != "mesh_size" else table.iloc[1:]
-            ax.loglog(body[setting], body["hub_angle_error"], "o-", color=style(model)["color"],
-                      label="hub angle")
-            ax.loglog(body[setting], body["tip_error"], "s--", color=style(model)["color"],
+            # one quantity on the axis: each history's largest difference from the finest
+            # run's, relative to that run's peak (the table has them in rad and m too)
+            ax.loglog(body[setting], body["hub_angle_relative"], "o-",
+                      color=style(model)["color"], label="hub angle θ")
+            ax.loglog(body[setting], body["tip_relative"], "s--", color=style(model)["color"],
                       label="tip deflection", alpha=0.6)
             ax.axvline(default, color="0.5", linestyle=":", label=f"default {default:g}")
-            ax.set(xlabel=label, ylabel="max difference to finest [rad, m]")
+            ax.set(xlabel=label, ylabel="max |Δ| / peak of the finest run [-]")
             ax.set_xticks(list(body[setting]))
             ax.xaxis.set_major_formatter(ScalarFormatter())
             ax.xaxis.set_minor_formatter(NullFormatter())
             ax.grid(alpha=0.3, which="both")
             ax.legend(fontsize=7)
-            frames.append(table.assign(group=group, model=model))
-        fig.suptitle("Convergence against the finest run of each sweep")
+            frames.append(table.assign(group=group, model=model)
+                          .rename(columns=CONVERGENCE_COLUMNS))
+        fig.suptitle("Convergence: each history against the finest run of its sweep")
         # log-axis tick labels such as 4.8×10⁻³ (few decades) are 0.75 in wide
         written.append(_save(fig, out, "convergence", pd.concat(frames), left=1.15,
                              top=0.1, suptitle=True, wspace=1.25, hspace=0.7))
@@ -553,7 +577,8 @@ def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, f
                           ("fig6_payload_hub_angle", "Fig. 6: payload study"),
                           ("fig7_energy_payload", "Fig. 7: energies, 0.05 kg payload"),
                           ("fig8_energy_payload", "Fig. 8: energies, 0.2 kg payload"),
-                          ("fig9_length_hub_angle", "Fig. 9: link-length study"),
+                          ("fig9_length_hub_angle", "Fig. 9: link-length study, run until "
+                           "the longest link has settled"),
                           ("tip_deflection", "Ours: tip deflection in the hub frame")):
         if name in written:
             lines += [f"### {caption}", "", f"![{name}]({name}.png)", ""]
@@ -570,8 +595,12 @@ def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, f
               "the mesh (see the CMS docstring and tests/test_cms.py).", ""]
     if convergence:
         lines += ["## Convergence", "", "![convergence](convergence.png)", ""]
+        lines += ["Each run's hub angle θ and tip deflection against the finest run of its "
+                  "sweep (the last row; for the mesh size the first): the largest difference "
+                  "over the run, absolute and relative to the finest run's peak.", ""]
         for (group, model, setting, label), table in convergence.items():
-            lines += [f"### {label}", "", markdown_table(table), ""]
+            lines += [f"### {label}", "",
+                      markdown_table(table.rename(columns=CONVERGENCE_COLUMNS)), ""]
     lines += ["## Energy balance and run times", "",
               "![residual](energy_residual.png)", "",
               "Largest relative residual of each model over all its runs:", ""]
