@@ -513,7 +513,8 @@ def _validity_lines(run) -> list[str]:
             "by default; this study keeps them (`[checks]` in `studies/paper.toml`) so that "
             "the paper's figures are complete, and lists them here: their tip deflections are "
             "not to be trusted, their hub angles are (to about 1 %, except with the 0.2 kg "
-            "payload: about 10 %).", "",
+            "payload and for the 1.5 m link over its 10 s, where the missing stiffening "
+            "shifts the phase of the slow ringing: 7–10 %).", "",
             "| run | estimated stiffening error / tip peak | estimated truncation error / "
             "tip peak |", "|---|---|---|", *rows, ""]
 
