@@ -15,7 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["atomic_path", "remove_stale_temporaries", "TEMPORARY_SUFFIX"]
+__all__ = ["atomic_path", "write_bytes", "write_text", "write_csv",
+           "remove_stale_temporaries", "TEMPORARY_SUFFIX"]
 
 TEMPORARY_SUFFIX = ".tmp"
 #: a temporary file of a writer that is still alive is never removed; one whose writer is gone
@@ -108,3 +109,26 @@ def remove_stale_temporaries(folder: str | os.PathLike, now: float | None = None
         except OSError:
             continue
     return removed
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` whole (:func:`atomic_path`); returns the path. On a full
+    disk the OSError (ENOSPC) is the one raised, and ``path`` keeps what it held."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())     # a full disk shows here, not after the rename
+    return path
+
+
+def write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> Path:
+    """:func:`write_bytes` of ``text`` encoded (UTF-8 by default)."""
+    return write_bytes(path, text.encode(encoding))
+
+
+def write_csv(frame, path: str | os.PathLike, **kwargs) -> Path:
+    """``frame.to_csv(path, **kwargs)`` written whole (a kill or a full disk mid-row left a
+    CSV cut in the middle of a line)."""
+    return write_text(path, frame.to_csv(**kwargs))

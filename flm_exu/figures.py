@@ -5,11 +5,14 @@ One colour and line style per model, used in every figure of the package.
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 from typing import Iterable
 
 import matplotlib
+
+from ._files import write_bytes
 
 if not os.environ.get("DISPLAY") and not os.environ.get("MPLBACKEND"):
     matplotlib.use("Agg")  # headless: study scripts and CI write files, never open windows
@@ -64,17 +67,21 @@ def savefig_reproducible(fig, target: str | os.PathLike, *, dpi: float = 150,
     # PS takes its date from SOURCE_DATE_EPOCH only
     env = {"SOURCE_DATE_EPOCH": "0"} if fmt in ("ps", "eps") else {}
     saved = {k: os.environ.get(k) for k in env}
+    buffer = io.BytesIO()
     try:
         os.environ.update(env)
         with mpl.rc_context({"svg.hashsalt": "flm_exu"}):
-            fig.savefig(target, dpi=dpi, format=fmt, **kwargs)
+            # drawn in memory, then written whole: a full disk or a kill leaves no 0-byte
+            # PDF, and the error is the disk's (matplotlib's own file writer raised zlib's
+            # "Error -2 while flushing" over it)
+            fig.savefig(buffer, dpi=dpi, format=fmt, **kwargs)
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-    return target
+    return write_bytes(target, buffer.getvalue())
 
 
 def save_figure(fig, path: str | os.PathLike, formats: Iterable[str] = ("png", "pdf")) -> list[Path]:

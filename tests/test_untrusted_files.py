@@ -200,3 +200,32 @@ def test_an_animation_on_a_full_disk_leaves_no_truncated_file(short_run, full_di
     with pytest.raises(OSError):
         short_run.animate(full_disk / f"x{suffix}", max_frames=60, dpi=100)
     assert sorted(p.name for p in full_disk.iterdir()) == ["before"]   # nothing half-written
+
+
+def test_a_plot_on_a_full_disk_says_so_and_leaves_no_truncated_file(short_run, full_disk):
+    """r.plot("y.pdf") on a full disk left a truncated PDF, and its error ('Error -2 while
+    flushing: inconsistent stream state') hid the cause."""
+    if full_disk is None:
+        pytest.skip("needs root to mount a small tmpfs")
+    (full_disk / "before").write_bytes(b"x" * 1024)
+    for name in ("y.pdf", "y.png"):
+        with pytest.raises(OSError, match="No space left"):
+            short_run.plot(full_disk / name)
+    assert sorted(p.name for p in full_disk.iterdir()) == ["before"]
+
+
+def test_text_and_csv_are_written_whole(tmp_path, full_disk):
+    import pandas as pd
+
+    from flm_exu._files import write_csv, write_text
+
+    frame = pd.DataFrame({"a": range(2000), "b": [0.5] * 2000})
+    assert write_csv(frame, tmp_path / "f.csv", index=False).read_text() == \
+        frame.to_csv(index=False)
+    if full_disk is None:
+        pytest.skip("needs root to mount a small tmpfs")
+    with pytest.raises(OSError, match="No space left"):
+        write_csv(frame, full_disk / "f.csv", index=False)
+    with pytest.raises(OSError, match="No space left"):
+        write_text(full_disk / "R.md", "x" * 40_000)
+    assert list(full_disk.iterdir()) == []
