@@ -101,6 +101,7 @@ import numpy as np
 from numba import njit
 from scipy.linalg import eigh, eigvals
 
+from . import _oneoff
 from ._checks import boolean, choice, integer, real
 from .beam_modes import BeamProblem, kelvin_voigt_coefficient, modal_integrals, solve_modes
 from .drives import Drive, PrescribedMotion, TorqueDrive
@@ -108,6 +109,8 @@ from .params import LinkParams
 from .results import EnergyRecord, SimulationResult
 from .validity import (CompanionCheck, CompanionEstimate, ValidityLimits, compare_tips,
                        finalize, finite_length)
+
+_oneoff.watch_numba()   # the kernels' compilation is a one-off cost (result.setup_time)
 
 __all__ = ["AMMSettings", "AMMSystem", "simulate", "natural_frequencies", "memory_estimate",
            "step_size", "mode_shapes"]
@@ -2210,7 +2213,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         friction torque at the rotor [N m] and a stick flag.
     """
     settings = settings or AMMSettings()
-    start = time.perf_counter()
+    start, one_off = time.perf_counter(), _oneoff.mark()
     prescribed = bool(drive.prescribed)
     shapes = resolve_shapes(settings, prescribed)
     system = build_system(params, settings, shapes)
@@ -2275,7 +2278,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         result.message += "; " + limits.divergence_advice
     result = finalize(result, limits)
     result.wall_time = time.perf_counter() - start      # the checks included
-    return result
+    return _oneoff.split(result, one_off)   # numba's compilation apart, in setup_time
 
 
 def natural_frequencies(params: LinkParams, n: int = 4,

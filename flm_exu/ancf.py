@@ -89,7 +89,7 @@ from exudyn.itemInterface import (Cable2D, CoordinateConstraint, Force, GenericJ
                                   MarkerNodePosition, MassPoint2D, NodeRigidBody2D,
                                   ObjectRigidBody2D, RevoluteJoint2D, VCable2D, VGenericJoint)
 
-from . import _checks as C
+from . import _checks as C, _oneoff
 from . import _exudyn as X
 from . import stiffening
 from .beam_modes import BeamProblem, kelvin_voigt_coefficient, solve_modes
@@ -792,7 +792,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     settings = settings or ANCFSettings()
     if not isinstance(settings, ANCFSettings):
         raise TypeError(f"settings must be ANCFSettings, got {type(settings).__name__}")
-    start = time.perf_counter()
+    start, one_off = time.perf_counter(), _oneoff.mark()
     p, dt = params, settings.dt
     f1 = _first_frequency(p) if settings.max_step_fraction is not None else None
     X.check_time_step("ANCFSettings.dt", dt, drive, t_end, f_max=f1,
@@ -826,7 +826,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         limits = replace(limits, companions=(mesh,))
     result = finalize(result, limits)
     result.wall_time = time.perf_counter() - start       # the checks included
-    return result
+    return _oneoff.split(result, one_off)       # none of its own; numba if a hook used it
 
 
 def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_end: float,

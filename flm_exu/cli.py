@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import dataclasses
 import math
 import os
 import signal
@@ -32,6 +33,8 @@ class UsageError(Exception):
 _INPUT_ERRORS = (UsageError, ValueError, TypeError, OverflowError, OSError)
 #: environment variable: show the traceback of an internal error instead of one line
 DEBUG_ENV = "FLM_EXU_DEBUG"
+#: ``run``'s log of the full failure messages, in the output folder (not tracked by git)
+FAILURE_LOG = "failures_{study}.log"
 
 
 class _Phase:
@@ -57,18 +60,55 @@ def _given(what: str):
     return parse
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Help with each option's default, unless it says its own or has none (None, off)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("default" in text or not action.option_strings
+                or action.default in (None, False, [], argparse.SUPPRESS)):
+            return text
+        return text + " (default: %(default)s)"
+
+
+def _drives() -> dict:
+    """``--drive`` names: (drive class or None, unit of each of its fields)."""
+    from .drives import BangBang, SpinUp
+
+    return {"bang-bang": (BangBang, {"amplitude": "N m", "t_on": "s", "t_switch": "s",
+                                     "t_off": "s"}),
+            "spin-up": (SpinUp, {"omega": "rad/s", "t_ramp": "s"}),
+            "table": (None, {})}
+
+
+_DRIVES: dict = {}
+
+
 def _parser() -> argparse.ArgumentParser:
+    import dataclasses
+
+    _DRIVES.update(_drives())
     parser = _Parser(
         prog="flm-study", description="Flexible-link manipulator studies with three models "
         "(amm, cms, ancf). `flm-study run paper` writes the paper study to reports/.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     sub.add_parser("list", help="list the studies, models and presets",
+                   formatter_class=_HelpFormatter,
                    description="List the studies, models and parameter presets.")
 
+    from .study import available_reports
+
+    written = "; ".join(f"{name}: {report}" for name, report in available_reports().items())
     run = sub.add_parser("run", help="run a study and write its report",
-                         description="Run a study (cached, in parallel) and write its figures, "
-                         "CSV files and REPORT.md.")
+                         formatter_class=_HelpFormatter,
+                         description="Run a study (cached, in parallel) and write its figures "
+                         "(PNG, PDF), their data (CSV) and its report into --out; each study "
+                         f"writes its own report ({written}). The run times go to "
+                         "timings_STUDY.csv there (not tracked by git: they change from run to "
+                         "run), the full text of any failure to failures_STUDY.log. Exit 0 when "
+                         "every run is as the study expects (its declared expected failures "
+                         "occur, nothing else fails), 1 otherwise.")
     run.add_argument("study", help="study name (see `flm-study list`)")
     run.add_argument("--jobs", type=int, default=None,
                      help="local worker processes, at most the cores; 1 runs every case in "
@@ -79,7 +119,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="run the cases on a Dask distributed scheduler, e.g. tcp://host:8786")
     run.add_argument("--fresh", action="store_true", help="ignore the result cache")
     run.add_argument("--out", default="reports", type=_given("a folder, e.g. reports"),
-                     help="output folder (default: reports)")
+                     help="output folder")
     run.add_argument("--cache", default=None, type=_given("a folder"),
                      help="result cache folder (default: $FLM_EXU_CACHE or ~/.cache/flm_exu); "
                      "may be read-only when every result is in it")
@@ -88,29 +128,57 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--models", default=None, type=_given("models, e.g. amm,ancf"),
                      help="comma-separated subset of the models (default: all registered); "
                      "a study's report may need some of them")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--quiet", action="store_true",
+                     help="no progress (the run's bar and the report's steps, on stderr)")
 
     sim = sub.add_parser("simulate", help="simulate one model",
-                         description="Simulate one model from a preset under the bang-bang "
-                         "torque; print a summary, optionally plot or save it.")
+                         formatter_class=_HelpFormatter,
+                         description="Simulate one model from a preset under a drive (the "
+                         "paper's bang-bang torque, a spin-up of the hub, or a torque table "
+                         "from a CSV file); print a summary, optionally plot or save it. "
+                         "CMS mode bases come from the cache the studies use ($FLM_EXU_CACHE "
+                         "or ~/.cache/flm_exu; --cache moves it).")
     sim.add_argument("--model", required=True, type=_given("a model: amm, cms or ancf"),
                      help="amm, cms or ancf")
     sim.add_argument("--preset", default="paper_table1",
                      type=_given("a preset name or TOML path"), help="preset name or TOML path")
-    sim.add_argument("--t-end", type=float, default=1.0, help="end time [s] (default 1.0)")
-    sim.add_argument("--amplitude", type=float, default=0.3, help="bang-bang torque [N m]")
+    sim.add_argument("--t-end", type=float, default=1.0, help="end time [s]")
+    drive = sim.add_argument_group(
+        "drive", "--drive chooses it; each option below applies to one drive only")
+    drive.add_argument("--drive", choices=tuple(_DRIVES), default="bang-bang",
+                       help="bang-bang: the motor torque +A on [t_on, t_switch), -A on "
+                       "[t_switch, t_off); spin-up: the hub's rate prescribed, a smooth "
+                       "ramp to omega over t_ramp; table: a motor torque interpolated "
+                       "linearly in --torque-file")
+    for drive_name, (cls, unit_of) in _DRIVES.items():
+        if cls is None:
+            continue
+        for f in dataclasses.fields(cls):
+            drive.add_argument("--" + f.name.replace("_", "-"), type=float, default=None,
+                               help=f"{drive_name}: {cls.__name__}.{f.name} [{unit_of[f.name]}] "
+                               f"(default: {f.default:g})")
+    drive.add_argument("--torque-file", default=None, metavar="CSV",
+                       type=_given("a CSV file of time [s], torque [N m] rows"),
+                       help="table: a CSV file of rows 'time [s], torque [N m]' (strictly "
+                       "increasing times, at least two rows; a header row and lines starting "
+                       "with # are skipped); the end values hold outside it")
     from .params import LinkParams
-    import dataclasses
     for f in dataclasses.fields(LinkParams):
         sim.add_argument("--" + f.name.replace("_", "-"), type=float, default=None,
-                         help=f"override LinkParams.{f.name} (SI units)")
+                         help=f"override LinkParams.{f.name} (SI units; default: the "
+                         "preset's)")
     sim.add_argument("--setting", action="append", default=[], metavar="NAME=VALUE",
-                     help="a model setting, e.g. --setting n_modes=4 (repeatable)")
+                     help="a model setting, e.g. --setting n_modes=4 (repeatable; default: "
+                     "the model's settings)")
+    sim.add_argument("--cache", default=None, type=_given("a folder"),
+                     help="cache folder for the CMS mode bases (default: $FLM_EXU_CACHE or "
+                     "~/.cache/flm_exu, as for the studies)")
     sim.add_argument("--plot", default=None, type=_given("a file name, e.g. run.png"),
                      help="write a figure, its format by the suffix (PNG, PDF, SVG, ...; "
-                     "none: .png is appended)")
+                     "none: .png is appended; default: no figure)")
     sim.add_argument("--save", default=None, type=_given("a file name, e.g. run.npz"),
-                     help="write the result (.npz, appended unless the name ends in it)")
+                     help="write the result (.npz, appended unless the name ends in it; "
+                     "default: not saved)")
     return parser
 
 
@@ -255,12 +323,24 @@ def _cmd_run(args, phase: _Phase) -> int:
         if args.scheduler and args.scheduler not in str(exc):
             raise UsageError(f"scheduler {args.scheduler}: {_one_line(exc)}") from None
         raise UsageError(_one_line(exc)) from None
-    print(run.summary())
-    written = study.report(run, out, coarse=args.coarse) or []
+    # the full text of every failure goes to a log beside the report (not tracked: it is
+    # the console's, the report lists the failures itself); the console gets a line each
+    log = out / FAILURE_LOG.format(study=args.study)
+    if run.failures:
+        log.write_text(run.failure_text())
+    else:
+        log.unlink(missing_ok=True)
+    print(run.summary(failure_log=log if run.unexpected_failures else None))
+    with study_mod.report_progress(args.study, enabled=not args.quiet):
+        written = study.report(run, out, coarse=args.coarse) or []
+    timings = study_mod.write_timings(run, out, args.study)
     # each study names its own report (REPORT.md, CONTROL.md, ...)
     reports = [Path(name).name for name in written if str(name).endswith(".md")] or ["REPORT.md"]
-    print(f"report written to {', '.join(str(out / name) for name in reports)}")
-    return 1 if run.failures else 0
+    print(f"report written to {', '.join(str(out / name) for name in reports)}; run times "
+          f"in {timings}")
+    # a study succeeds when every run is as it expects: its expected failures occurred (by
+    # the checks it names), nothing else failed
+    return 0 if run.ok else 1
 
 
 def _settings_from_args(items: list[str]) -> dict:
@@ -292,10 +372,28 @@ def _summary(model: str, result) -> list[str]:
     lines.append(f"  {'final' if result.success else f'last valid (t = {t_last:.6g} s)'} hub "
                  f"angle {result.hub_angle[-1]:.6f} rad, max {result.hub_angle.max():.6f} rad, "
                  f"max |tip deflection| {1e3 * abs(result.tip_deflection).max():.3f} mm")
+    setup = result.setup_time
     lines.append(f"  energy residual {result.relative_energy_residual:.2e} of max input work, "
                  f"wall time {result.wall_time:.3f} s (real-time factor "
-                 f"{result.real_time_factor:.1f})")
+                 f"{result.real_time_factor:.1f})"
+                 + (f" + one-off setup {setup:.3f} s (numba compilation, CMS basis build)"
+                    if setup > 0 else ""))
+    source = result.stats.get("basis_source")
+    if source is not None:
+        lines.append(f"  CMS mode basis: {source}"
+                     + (f" (cache folder {_basis_folder(result)})"
+                        if source in ("built", "cache") else ""))
     return lines
+
+
+def _basis_folder(result) -> Path:
+    """Where the run's CMS basis cache is (its settings' folder)."""
+    resolved = getattr(result.settings, "resolved_cache_dir", None)
+    if callable(resolved):
+        return resolved()
+    from .cms import default_cache_dir
+
+    return default_cache_dir() / "cms"
 
 
 def _figure_formats() -> list[str]:
@@ -321,10 +419,84 @@ def _plot_path(text: str) -> Path:
     return target
 
 
+#: largest --torque-file read [bytes] (a table of 10^5 rows is about 3 MB)
+_TORQUE_FILE_MAX = 16 * 2**20
+
+
+def _torque_table(text: str):
+    """``--torque-file``: a TabulatedTorque from a CSV file of rows ``time, torque``; plain
+    numbers only (nothing is evaluated or unpickled), a first row of column names and lines
+    starting with # skipped. UsageError naming the option, the file and the line otherwise."""
+    import csv
+
+    from .drives import TabulatedTorque
+
+    path = Path(text).expanduser()
+    where = f"--torque-file {text!r}"
+    try:
+        size = path.stat().st_size
+        if not path.is_file():
+            raise UsageError(f"{where}: not a file")
+        if size > _TORQUE_FILE_MAX:
+            raise UsageError(f"{where}: {size} bytes, more than the {_TORQUE_FILE_MAX} a "
+                             "torque table may have")
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except UnicodeDecodeError:
+        raise UsageError(f"{where}: not a text file") from None
+    except OSError as exc:
+        raise UsageError(f"{where}: cannot be read ({exc.strerror or exc})") from None
+    times, torques = [], []
+    for number, row in enumerate(rows, 1):
+        cells = [cell.strip() for cell in row]
+        if not any(cells) or cells[0].startswith("#"):
+            continue
+        try:
+            if len(cells) != 2:
+                raise ValueError
+            t, u = float(cells[0]), float(cells[1])
+        except ValueError:
+            if not times and not any(ch.isdigit() for ch in "".join(cells)):
+                continue                       # the header row
+            raise UsageError(f"{where}: line {number} is not 'time, torque' (two numbers): "
+                             f"{','.join(row)[:80]!r}") from None
+        times.append(t)
+        torques.append(u)
+    if len(times) < 2:
+        raise UsageError(f"{where}: needs at least two rows 'time [s], torque [N m]', found "
+                         f"{len(times)}")
+    try:
+        return TabulatedTorque(times=tuple(times), torques=tuple(torques))
+    except ValueError as exc:
+        raise UsageError(f"{where}: {_one_line(exc)}") from None
+
+
+def _drive_from_args(args):
+    """The drive ``--drive`` names, with its options; an option of another drive refused
+    (it would be ignored), naming it."""
+    chosen = args.drive
+    for name, (cls, _) in _DRIVES.items():
+        options = [f.name for f in dataclasses.fields(cls)] if cls is not None else []
+        if name == "table":
+            options = ["torque_file"]
+        for option in options:
+            if name != chosen and getattr(args, option, None) is not None:
+                raise UsageError(f"--{option.replace('_', '-')} applies to --drive {name}, "
+                                 f"not to --drive {chosen}")
+    cls = _DRIVES[chosen][0]
+    if cls is None:
+        if args.torque_file is None:
+            raise UsageError("--drive table needs --torque-file CSV (rows 'time [s], "
+                             "torque [N m]')")
+        return _torque_table(args.torque_file)
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
+              if getattr(args, f.name, None) is not None}
+    return cls(**values)
+
+
 def _cmd_simulate(args, phase: _Phase) -> int:
     import dataclasses
 
-    from .drives import BangBang
     from .params import LinkParams
     from .registry import get_model, simulate
     from .results import result_file_path
@@ -337,7 +509,7 @@ def _cmd_simulate(args, phase: _Phase) -> int:
     changes = {f.name: getattr(args, f.name) for f in dataclasses.fields(LinkParams)
                if getattr(args, f.name, None) is not None}
     params = params.replace(**changes)
-    drive = BangBang(amplitude=args.amplitude)
+    drive = _drive_from_args(args)
     settings = _settings_from_args(args.setting)
     entry.make_settings(settings or None)
     plot = save = None
@@ -350,6 +522,9 @@ def _cmd_simulate(args, phase: _Phase) -> int:
         except IsADirectoryError:
             raise UsageError(f"--save {args.save!r} is a folder; give a file name") from None
         _writable_file(str(save), "--save")
+    if args.cache is not None:
+        # the folder the studies' --cache names: the CMS bases in its cms/ (as for `run`)
+        os.environ["FLM_EXU_CACHE"] = str(Path(args.cache).expanduser())
     # The models check their settings against the run (step, step count, hub inertia) as
     # simulate starts and report a failed solve in the result, never by an exception: so a
     # ValueError or TypeError out of it is the input's; after it, anything is a bug.

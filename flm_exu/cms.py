@@ -170,7 +170,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _checks as C
+from . import _checks as C, _oneoff
 from .beam_modes import kelvin_voigt_coefficient
 from .drives import Drive
 from .params import LinkParams
@@ -1652,6 +1652,7 @@ def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
             written = None
     basis = _basis_from(body, extra, key, "built", time.perf_counter() - start, written,
                         json.loads(str(extra["timings"])))
+    _oneoff.add(basis.build_time)      # a one-off cost of the run that needs it
     if written is not None:
         _remember(basis)
     elif path is not None:
@@ -2273,7 +2274,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     from . import _exudyn as ex, stiffening
 
     settings = settings or CMSSettings()
-    start = time.perf_counter()
+    start, one_off = time.perf_counter(), _oneoff.mark()
     ex.check_time_step("CMSSettings.dt", settings.dt, drive, t_end,
                        phase=ex.phase_check(params, drive, settings.dt, t_end,
                                             settings.output_step, settings.max_phase_error,
@@ -2281,13 +2282,15 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     model = build_model(params, settings, drive)
     status, rows = run_model(model, params, settings, drive, t_end)
     result = _collect(model, params, settings, drive, status, rows)
-    result.wall_time = time.perf_counter() - start
     # under feedback the stiffening companions replay the torque this run applied
     replay = (ex.applied_torque_table(model.mbs, model.drive, rows, settings.dt)
               if drive.feedback else None)
     companion_drive = stiffening.replayed_drive(drive, *(replay or (None, None)))
-    return finalize(result, _validity_limits(settings, model.basis, result.hub_rate, params,
-                                             companion_drive, t_end))
+    result = finalize(result, _validity_limits(settings, model.basis, result.hub_rate, params,
+                                               companion_drive, t_end))
+    result.wall_time = time.perf_counter() - start       # the checks included (as amm, ancf)
+    # one-off: a basis built for this run (mode_basis counts it), the AMM companion's numba
+    return _oneoff.split(result, one_off)
 
 
 def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: LinkParams,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -139,7 +140,13 @@ class SimulationResult:
     message : str
         Solver summary or failure reason.
     wall_time : float
-        Wall-clock time of the solve [s].
+        Wall-clock time of the run itself [s]: the solve and the model's checks, without
+        the one-off costs in ``setup_time`` (numba compilation or loading its cache, a CMS
+        mode basis built for this run), which a second identical run does not pay.
+    setup_time : float
+        Wall-clock time of those one-off costs within the call [s] (0 when there were none;
+        nan for a result file written before it was recorded, whose ``wall_time`` may
+        include them).
     params : LinkParams
         The physical parameters.
     settings : object
@@ -190,6 +197,7 @@ class SimulationResult:
     deflection: np.ndarray | None = None
     root_strain: np.ndarray | None = None
     tip_acceleration: np.ndarray | None = None
+    setup_time: float = 0.0
 
     SERIES = ("t", "hub_angle", "hub_rate", "rotor_angle", "tip_deflection", "hub_torque")
     #: Optional (n_t,) sensor histories (None when a model does not give them)
@@ -270,6 +278,7 @@ class SimulationResult:
             settings = dataclasses.asdict(settings)
         return {"format": FORMAT_VERSION, "model": self.model, "success": self.success,
                 "message": self.message, "wall_time": self.wall_time,
+                "setup_time": self.setup_time,
                 "params": self.params.to_dict() if self.params is not None else None,
                 "settings": settings, "drive": self.drive, "stats": self.stats,
                 "versions": self.versions}
@@ -544,9 +553,23 @@ def _result_from_arrays(arrays: dict, meta: dict, fail) -> "SimulationResult":
     return SimulationResult(model=meta["model"], tip_position=arrays["tip_position"],
                             energy=energy, success=meta["success"], message=meta["message"],
                             wall_time=float(meta["wall_time"]), params=params,
+                            setup_time=_setup_time(meta, fail),
                             settings=meta["settings"], drive=meta["drive"],
                             stats=meta["stats"], extra=extra, versions=meta["versions"],
                             **optional, **series)
+
+
+def _setup_time(meta: dict, fail) -> float:
+    """``setup_time`` of the metadata: nan if the file predates it (its ``wall_time`` may
+    include the one-off costs), refused if not a number."""
+    if "setup_time" not in meta:
+        return math.nan
+    value = meta["setup_time"]
+    if value is None:                        # a nan written as JSON null
+        return math.nan
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise fail(f"metadata field 'setup_time' has the wrong type ({type(value).__name__})")
+    return float(value)
 
 
 def _optional_shape_problem(values: dict, n: int) -> str:

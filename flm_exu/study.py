@@ -46,10 +46,12 @@ from .params import LinkParams, package_data_dir
 from .registry import MODELS, get_model, simulate
 from .results import (ResultFileError, SimulationResult, load_result_and_metadata,
                       package_versions)
+from .validity import CHECK_NAMES
 
 __all__ = ["Case", "ResultCache", "RunReport", "run_cases", "Study", "load_study",
            "available_studies", "default_cache_dir", "usable_cores", "StudyError",
-           "StudyInterrupted", "markdown_table"]
+           "StudyInterrupted", "markdown_table", "report_progress", "report_step",
+           "record_timing", "record_result_timing", "timings_frame", "write_timings"]
 
 _log = logging.getLogger(__name__)
 
@@ -101,6 +103,11 @@ class Case:
         The figure or table the case belongs to.
     tags : tuple of (name, value)
         What varies within the group (e.g. ``(("payload_mass", 0.05),)``), for labels.
+    expected_failure : str
+        The check the study expects to fail this run (``stats["failed_check"]``, see
+        :func:`flm_exu.validity.finalize`: "stiffening", "divergence", ...), empty if it
+        should succeed. Not part of the key: it is what the study expects, not what
+        determines the result. See :class:`RunReport` for how it is judged.
     """
 
     model: str
@@ -110,6 +117,7 @@ class Case:
     settings: tuple = ()
     group: str = ""
     tags: tuple = ()
+    expected_failure: str = ""
 
     def __post_init__(self) -> None:
         get_model(self.model)
@@ -119,6 +127,9 @@ class Case:
             object.__setattr__(self, "settings", tuple(sorted(self.settings.items())))
         if isinstance(self.tags, dict):
             object.__setattr__(self, "tags", tuple(self.tags.items()))
+        if self.expected_failure and self.expected_failure not in CHECK_NAMES:
+            raise ValueError(f"Case.expected_failure {self.expected_failure!r} is not a "
+                             f"check; valid: {', '.join(CHECK_NAMES)}")
 
     @property
     def settings_dict(self) -> dict:
@@ -280,19 +291,134 @@ class RunReport:
                 out.append((case, result))
         return out
 
-    def summary(self) -> str:
-        lines = [f"{len(self.cases)} cases: {len(self.computed)} computed, "
-                 f"{len(self.cached)} from cache, {len(self.failures)} failed "
-                 f"({self.wall_time:.1f} s)"]
+    # ------------------------------------------------------------- expected failures
+    def _expected_check(self, case: Case) -> str:
+        """The check a case's key is expected to fail ("" if none): any of the cases that
+        share the key may declare it."""
+        key = case.key()
+        return next((c.expected_failure for c in self.cases
+                     if c.expected_failure and c.key() == key), "")
+
+    def _failed_check(self, case: Case) -> str | None:
+        result = self.results.get(case.key())
+        if result is None:
+            return None          # an exception or a dead worker: no check decided
+        return result.stats.get("failed_check") or "solver"
+
+    @property
+    def expected_failures(self) -> list:
+        """(case, check, message) of each failure the study expects, by the check it expects
+        (:attr:`Case.expected_failure`): these leave the study successful."""
+        out = []
+        for case, message in self.failures:
+            check = self._expected_check(case)
+            if check and self._failed_check(case) == check:
+                out.append((case, check, message))
+        return out
+
+    @property
+    def unexpected_failures(self) -> list:
+        """(case, message) of each failure the study does not expect (or expects from
+        another check): these fail the study."""
+        expected = {case.key() for case, _, _ in self.expected_failures}
+        return [(case, message) for case, message in self.failures
+                if case.key() not in expected]
+
+    @property
+    def missing_failures(self) -> list:
+        """(case, check) of each run expected to fail that succeeded: the model's checks
+        changed, or the study's declaration is out of date; these fail the study."""
+        out, seen = [], set()
+        for case in self.cases:
+            key = case.key()
+            if key in seen or not case.expected_failure:
+                continue
+            seen.add(key)
+            result = self.results.get(key)
+            if result is not None and result.success:
+                out.append((case, case.expected_failure))
+        return out
+
+    @property
+    def ok(self) -> bool:
+        """Every run as the study expects: no unexpected failure, no expected one missing."""
+        return not self.unexpected_failures and not self.missing_failures
+
+    @property
+    def distinct(self) -> int:
+        """Distinct runs among :attr:`cases` (several figures may share one)."""
+        return len({case.key() for case in self.cases})
+
+    def summary(self, failure_log: str | os.PathLike | None = None) -> str:
+        """What was run, one line, then one line per failure: an expected one as
+        ``expected: LABEL: its CHECK check failed ...``, an unexpected one as ``FAILED
+        LABEL: ...`` with the message's first clause (``failure_log``: where the full
+        messages are), an expected failure that did not occur as ``NOT FAILED ...``."""
+        shared = len(self.cases) - self.distinct
+        failed = len(self.failures)
+        expected = self.expected_failures
+        head = f"{len(self.cases)} cases"
+        if shared:
+            head += (f" ({shared} shared by several figures or tables), {self.distinct} "
+                     f"distinct")
+        head += (f": {len(self.computed)} computed, {len(self.cached)} from cache, "
+                 f"{failed} failed")
+        if expected:
+            head += (" as expected" if len(expected) == failed
+                     else f" ({len(expected)} as expected)")
+        lines = [head + f" ({self.wall_time:.1f} s)"]
         if self.workers_started:
             lines[0] += (f"; {len(self.in_workers)} of them computed in "
                          f"{self.workers_started} worker process"
                          f"{'es' if self.workers_started > 1 else ''}")
         if self.prepared_in_workers:
             lines[0] += f"; {self.prepared_in_workers} one-off preparations made there"
-        lines += [f"  FAILED {case.label()}: {message}" for case, message in self.failures]
+        for case, check, message in expected:
+            lines.append(f"  expected: {case.label()}: {_check_phrase(check, message)}")
+        for case, message in self.unexpected_failures:
+            want = self._expected_check(case)
+            why = (f" (expected to fail its {want} check, failed "
+                   f"{_check_phrase(self._failed_check(case), '') or 'by an error'})"
+                   if want else "")
+            lines.append(f"  FAILED {case.label()}{why}: {_first_clause(message)}")
+        for case, check in self.missing_failures:
+            lines.append(f"  NOT FAILED {case.label()}: expected to fail its {check} check, "
+                         "it passed (the model's checks changed, or the study's "
+                         "[[expected_failures]] are out of date)")
+        if self.unexpected_failures and failure_log is not None:
+            lines.append(f"  full messages: {failure_log}")
         lines += [f"  note: {note}" for note in self.notes]
         return "\n".join(lines)
+
+    def failure_text(self) -> str:
+        """Every failure with its full message, one paragraph each (expected ones marked)."""
+        expected = {case.key() for case, _, _ in self.expected_failures}
+        return "\n\n".join(f"{'expected' if case.key() in expected else 'FAILED'} "
+                            f"{case.label()}:\n{message}" for case, message in self.failures
+                            ) + ("\n" if self.failures else "")
+
+
+#: longest first clause of a failure's message in :meth:`RunReport.summary` [characters]
+_CLAUSE = 240
+
+
+def _first_clause(message: str) -> str:
+    """A failure's message up to its first "; " (what failed, not the advice), at most
+    ``_CLAUSE`` characters."""
+    text = " ".join(str(message).split()).split("; ")[0]
+    return text if len(text) <= _CLAUSE else text[:_CLAUSE - 1].rstrip() + "…"
+
+
+def _check_phrase(check: str | None, message: str) -> str:
+    """'its stiffening check failed from t = 5.36 s' (the time from the message, if any)."""
+    if not check:
+        return ""
+    import re
+
+    when = re.search(r"from t = ([0-9.eE+-]+) s on", message) or re.search(
+        r"at t = ([0-9.eE+-]+) s", message)
+    what = "the solver failed" if check == "solver" else f"its {check} check failed"
+    return what + (f" from t = {when.group(1)} s" if when else "")
 
 
 def _run_one(case: Case) -> tuple[SimulationResult | None, str]:
@@ -387,6 +513,17 @@ def run_cases(cases: Iterable[Case], *, jobs: int | None = None, scheduler: str 
                         f"{type(cache).__name__}")
     report = RunReport(cases=cases, results={})
     todo: dict[str, Case] = {}
+    # the check each key is expected to fail: such a failure is cached like a success
+    # (a failure that may not recur, a solver's or another check's, is not)
+    expect = {}
+    for case in cases:
+        if case.expected_failure:
+            expect.setdefault(case.key(), case.expected_failure)
+
+    def as_expected(key: str, result: SimulationResult) -> bool:
+        return (not result.success and key in expect
+                and result.stats.get("failed_check") == expect[key])
+
     for case in cases:
         key = case.key()
         if key in report.results or key in todo:
@@ -394,9 +531,11 @@ def run_cases(cases: Iterable[Case], *, jobs: int | None = None, scheduler: str 
         stored, reason = (None, "") if fresh else cache.lookup(key, case)
         if reason:
             report.notes.append(f"cache file not used, recomputed: {reason}")
-        if stored is not None and stored.success:
+        if stored is not None and (stored.success or as_expected(key, stored)):
             report.results[key] = stored
             report.cached.append(key)
+            if not stored.success:
+                report.failures.append((case, stored.message))
         else:
             todo[key] = case
     if not todo:
@@ -413,7 +552,8 @@ def run_cases(cases: Iterable[Case], *, jobs: int | None = None, scheduler: str 
         report.computed.append(key)
         if not result.success:
             report.failures.append((todo[key], result.message))
-            return                     # a failed run is not cached: it is retried next time
+            if not as_expected(key, result):
+                return                 # a failed run is not cached: it is retried next time
         try:
             cache.save(key, result, todo[key])
         except OSError as exc:         # e.g. disk full: keep the result, say it is not cached
@@ -1031,6 +1171,102 @@ def _progress_bar(total: int, enabled: bool):
                 desc="simulating", dynamic_ncols=True)
 
 
+# ------------------------------------------------------------------ report progress
+#: the report phase's progress: None (quiet) or (study name, start [perf_counter s])
+_REPORT_PROGRESS: list = [None]
+
+
+@contextmanager
+def report_progress(study: str, enabled: bool = True):
+    """While a study's report is written, :func:`report_step` prints its steps (one line
+    each on stderr, like the run's progress bar; ``enabled`` False: nothing, as ``--quiet``)
+    and a last line with the report's time. A forked drawing process inherits the setting."""
+    previous = _REPORT_PROGRESS[0]
+    _REPORT_PROGRESS[0] = (study, time.perf_counter()) if enabled else None
+    try:
+        yield
+        report_step("done")
+    finally:
+        _REPORT_PROGRESS[0] = previous
+
+
+def report_step(what: str) -> None:
+    """One line on stderr, ``report paper [  3.2 s]: drawing 3/11 fig5_energy``, while
+    :func:`report_progress` is on (else nothing): a report script calls it before each step
+    that may take more than a moment."""
+    state = _REPORT_PROGRESS[0]
+    if state is None:
+        return
+    name, start = state
+    try:
+        print(f"report {name} [{time.perf_counter() - start:5.1f} s]: {what}",
+              file=sys.stderr, flush=True)
+    except (OSError, ValueError):        # stderr closed: progress is not worth a failure
+        pass
+
+
+# ------------------------------------------------------------------------- timings
+#: file name of a study's run times in its output folder; not tracked by git (.gitignore):
+#: they change from run to run, and the tracked report files must not
+TIMINGS_FILE = "timings_{study}.csv"
+_EXTRA_TIMINGS: list = []       # rows a report script adds (runs that are not cases)
+
+
+def record_timing(label: str, what: str, wall_time: float, setup_time: float = 0.0,
+                  simulated: float | None = None) -> None:
+    """A timing the report script measured itself (a run that is no case, a linear plant),
+    for :func:`write_timings`; ``simulated`` [s] gives a real-time factor."""
+    _EXTRA_TIMINGS.append({"case": label, "model": what, "source": "report",
+                           "wall time [s]": float(wall_time),
+                           "setup time [s]": float(setup_time),
+                           "real-time factor [-]": (float(simulated) / wall_time
+                                                    if simulated and wall_time > 0
+                                                    else float("nan"))})
+
+
+def record_result_timing(label: str, result: SimulationResult) -> None:
+    """:func:`record_timing` of a result the report script ran itself."""
+    span = float(result.t[-1] - result.t[0]) if len(result.t) else None
+    record_timing(label, result.model, result.wall_time, result.setup_time, span)
+
+
+def timings_frame(run: "RunReport"):
+    """One row per distinct case of ``run`` (in case order) and per :func:`record_timing`:
+    case, model, source (computed, cache: the time is the run's that cached it), the run's
+    own wall time [s] (solve and checks), its one-off setup time [s] (numba compilation,
+    a CMS basis built; nan for results cached before it was recorded), real-time factor."""
+    import pandas as pd
+
+    rows, seen = [], set()
+    computed = set(run.computed)
+    for case in run.cases:
+        key = case.key()
+        result = run.results.get(key)
+        if key in seen or result is None:
+            continue
+        seen.add(key)
+        rows.append({"case": case.label(), "model": case.model,
+                     "source": "computed" if key in computed else "cache",
+                     "wall time [s]": float(result.wall_time),
+                     "setup time [s]": float(result.setup_time),
+                     "real-time factor [-]": float(result.real_time_factor)})
+    rows += _EXTRA_TIMINGS
+    columns = ["case", "model", "source", "wall time [s]", "setup time [s]",
+               "real-time factor [-]"]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def write_timings(run: "RunReport", out: str | os.PathLike, study: str) -> Path:
+    """Write :func:`timings_frame` to ``out/timings_STUDY.csv`` (not tracked by git) and
+    forget the recorded extra timings; returns the path."""
+    path = Path(out) / TIMINGS_FILE.format(study=study)
+    try:
+        timings_frame(run).to_csv(path, index=False, float_format="%.6g")
+    finally:
+        _EXTRA_TIMINGS.clear()
+    return path
+
+
 # --------------------------------------------------------------------------------- studies
 def _studies_dir() -> Path:
     return package_data_dir("studies")
@@ -1042,6 +1278,16 @@ def available_studies() -> dict[str, str]:
     for path in sorted(_studies_dir().glob("*.toml")):
         with open(path, "rb") as fh:
             out[path.stem] = tomllib.load(fh).get("description", "")
+    return out
+
+
+def available_reports() -> dict[str, str]:
+    """Study names and the report file each writes (its definition's ``report``, default
+    REPORT.md)."""
+    out = {}
+    for path in sorted(_studies_dir().glob("*.toml")):
+        with open(path, "rb") as fh:
+            out[path.stem] = str(tomllib.load(fh).get("report", "REPORT.md"))
     return out
 
 
@@ -1127,9 +1373,61 @@ class Study:
                                      **{k: v for k, v in changes.items() if k in own_vary}}
                     tags = (("preset", preset),) if len(presets) > 1 else ()
                     tags += tuple(changes.items())
-                    out.append(Case(model=model, params=params, drive=drive, t_end=t_end,
-                                    settings=case_settings, group=name, tags=tags))
+                    case = Case(model=model, params=params, drive=drive, t_end=t_end,
+                                settings=case_settings, group=name, tags=tags)
+                    check = self._expected_failure(case)
+                    out.append(dataclasses.replace(case, expected_failure=check)
+                               if check else case)
         return out
+
+    def expected_failures(self) -> list[dict]:
+        """The definition's ``[[expected_failures]]``, checked: each a table of ``groups``
+        (names or shell patterns, e.g. "kane_models_*"), optional ``models`` (default all),
+        optional ``tags`` (values a case's tags must have, e.g. ``{ geometric_stiffening =
+        false }``), the ``check`` expected to fail the run (a name of
+        :data:`flm_exu.validity.CHECK_NAMES`) and ``why`` (for the reader). Raises
+        :class:`StudyError` naming the entry and the field for anything else."""
+        entries = self.definition.get("expected_failures", [])
+        where = f"studies/{self.name}.toml [[expected_failures]]"
+        if not isinstance(entries, list):
+            raise StudyError(f"{where}: must be an array of tables")
+        known = {"groups", "models", "tags", "check", "why"}
+        for i, entry in enumerate(entries, 1):
+            at = f"{where} entry {i}"
+            if not isinstance(entry, dict):
+                raise StudyError(f"{at}: must be a table")
+            unknown = sorted(set(entry) - known)
+            if unknown:
+                raise StudyError(f"{at}: unknown field(s) {', '.join(unknown)}; valid: "
+                                 f"{', '.join(sorted(known))}")
+            groups = entry.get("groups")
+            if (not isinstance(groups, list) or not groups
+                    or not all(isinstance(g, str) and g for g in groups)):
+                raise StudyError(f"{at}: groups must be a non-empty list of group names or "
+                                 "patterns")
+            models = entry.get("models", list(MODELS))
+            if not isinstance(models, list) or any(m not in MODELS for m in models):
+                raise StudyError(f"{at}: models must be a list of {', '.join(MODELS)}, got "
+                                 f"{models!r}")
+            if not isinstance(entry.get("tags", {}), dict):
+                raise StudyError(f"{at}: tags must be a table of tag values")
+            if entry.get("check") not in CHECK_NAMES:
+                raise StudyError(f"{at}: check {entry.get('check')!r} is not a check's "
+                                 f"name; valid: {', '.join(CHECK_NAMES)}")
+        return entries
+
+    def _expected_failure(self, case: Case) -> str:
+        """The check the definition expects to fail ``case`` ("" if none)."""
+        import fnmatch
+
+        tags = dict(case.tags)
+        for entry in self.expected_failures():
+            if (any(fnmatch.fnmatchcase(case.group, g) for g in entry["groups"])
+                    and case.model in entry.get("models", list(MODELS))
+                    and all(k in tags and tags[k] == v
+                            for k, v in entry.get("tags", {}).items())):
+                return entry["check"]
+        return ""
 
     def report(self, run: RunReport, out_dir: Path, coarse: bool = False) -> list[Path]:
         """Run the study's script: figures, CSV and REPORT.md into ``out_dir``.

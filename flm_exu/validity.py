@@ -230,6 +230,11 @@ def _first_exceeding(values: np.ndarray, bound: float) -> int | None:
     return int(bad[0]) if bad.size else None
 
 
+#: the names :func:`finalize` gives the check that failed a run (``stats["failed_check"]``)
+CHECK_NAMES = ("divergence", "max_deflection", "stiffening", "truncation", "mesh",
+               "energy_residual", "solver")
+
+
 def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResult:
     """Cut ``result`` to its valid part and mark it failed if it left the model's range.
 
@@ -244,7 +249,10 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
     -------
     SimulationResult
         The same object, possibly shortened, with ``success`` and ``message`` updated and
-        ``stats["validity"]`` saying which check decided.
+        ``stats["validity"]`` saying which check decided; a failed one also names it in
+        ``stats["failed_check"]``: "divergence", "max_deflection", a companion check's name
+        ("stiffening", "truncation", "mesh"), "energy_residual", or "solver" (the solver
+        failed and no check did).
     """
     n_all = len(result.t)
     n = finite_rows(result)
@@ -252,11 +260,11 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
     # (sample index, text) of each event found; every later check looks only at the part
     # before the events found so far, and the message names them earliest first (the run
     # is cut at the earliest)
-    events: list[tuple[int, str]] = []
+    events: list[tuple[int, str, str]] = []     # (sample, text, check name)
     if n < n_all:
         when = f"t = {t[n]:.6g} s" if n < len(t) else "the end"
         events.append((n, f"the state is not finite from {when} on (it diverged); "
-                          f"{limits.divergence_advice}"))
+                          f"{limits.divergence_advice}", "divergence"))
     cut = n
     length = result.params.length if result.params is not None else None
     tip = np.asarray(result.tip_deflection)[:cut]
@@ -268,7 +276,7 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
                 f"tip deflection {abs(tip[k]):.3g} m at t = {t[k]:.6g} s (peak {peak:.3g} m) "
                 f"exceeds {limits.owner}.max_deflection = {limits.max_deflection:g} of the "
                 f"length L = {length:g} m: beyond the small-deformation range of this "
-                f"linear-in-deformation model; {limits.range_advice}")))
+                f"linear-in-deformation model; {limits.range_advice}"), "max_deflection"))
             cut = k
     stats = {}
     checks = _companion_checks(limits)
@@ -286,7 +294,7 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
                                          check.advice)
         stats.update(more)
         if k is not None:
-            events.append((k, text))
+            events.append((k, text, check.name))
             cut = k
     if cut > 0 and limits.max_energy_residual is not None:
         work = np.asarray(result.energy.input_work)[:cut]
@@ -302,12 +310,16 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
                     f"energy balance violated: |residual| exceeds {limits.owner}."
                     f"max_energy_residual = {limits.max_energy_residual:g} of the peak input "
                     f"work from t = {t[k]:.6g} s on (worst {worst:.3g}): the discretisation "
-                    f"does not resolve this run; {limits.residual_advice}"))
+                    f"does not resolve this run; {limits.residual_advice}", "energy_residual"))
                 cut = k
-    problems = [text for _, text in sorted(events, key=lambda event: event[0])]
+    events.sort(key=lambda event: event[0])
+    problems = [text for _, text, _ in events]
     result.stats = dict(result.stats, **stats,
                         validity="ok" if not problems else problems[0][:60])
     if problems or not result.success:
+        # which check decided (the earliest event), by name: what a study's expected
+        # failures are matched against ("solver": the solver failed, no check did)
+        result.stats["failed_check"] = events[0][2] if events else "solver"
         if cut < n_all:
             _truncate(result, cut)
         solver = result.message if not result.success else ""

@@ -8,7 +8,6 @@ cases (bang-bang, ZV, ZVD over the payload). The linear plants are built here
 
 from __future__ import annotations
 
-import datetime
 import time
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from flm_exu import (MODELS, BangBang, Feedback, LinkParams, linearize,
 from flm_exu.control import lqg_controller
 from flm_exu.drives import drive_from_dict
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
-from flm_exu.study import markdown_table
+from flm_exu.study import markdown_table, record_result_timing, record_timing, report_step
 
 SHAPERS = {"bang_bang": "bang-bang", "zv": "ZV-shaped", "zvd": "ZVD-shaped"}
 #: models the report needs among the run's (``flm-study run control --models`` must include
@@ -74,6 +73,9 @@ def _plants(study, coarse: bool, payloads):
             G = linearize(model, p, outputs=("hub_angle", "endpoint"),
                           settings=_settings(study, model, coarse) or None)
             plants[model, float(mass)] = (G, time.perf_counter() - start)
+            # its time to the study's timings file (not tracked), not to plants.csv
+            record_timing(f"linearize {model}, payload {float(mass):g} kg", model,
+                          plants[model, float(mass)][1])
     return plants
 
 
@@ -154,8 +156,7 @@ def _pole_zero(plants, payloads, out):
                          "f1 [Hz]": flexible[0], "f2 [Hz]": flexible[1],
                          "poles at 0": int(np.sum(rigid)),
                          "RHP zero, endpoint [rad/s]": _rhp_zero(G[1, 0]),
-                         "max Re zero, hub angle [1/s]": float(hub_zeros.real.max()),
-                         "linearize [s]": wall})
+                         "max Re zero, hub angle [1/s]": float(hub_zeros.real.max())})
     return name, pd.DataFrame(rows)
 
 
@@ -243,12 +244,10 @@ def _row(name, r, c, last=0.5):
             "peak |tip deflection| [mm]": 1e3 * float(np.max(np.abs(r.tip_deflection))),
             "peak |torque| [N m]": float(np.max(np.abs(r.extra.get("applied_torque",
                                                                  r.hub_torque)))),
-            f"residual RMS tip {window[0]:g}-{window[1]:g} s [mm]": 1e3 * residual_rms(r, window),
-            "wall time [s]": float(r.wall_time)}
+            f"residual RMS tip {window[0]:g}-{window[1]:g} s [mm]": 1e3 * residual_rms(r, window)}
 
 
 def report(study, run, out: Path, coarse: bool = False) -> list[str]:
-    start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     d = study.definition
@@ -258,6 +257,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     written = []
 
     # 1. linear plants: Bode, pole-zero, RHP zero
+    report_step("linear plants of " + ", ".join(MODELS))
     plants = _plants(study, coarse, payloads)
     written += _bode(plants, payloads, c["bode_range"], out)
     name, pz = _pole_zero(plants, payloads, out)
@@ -285,9 +285,13 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         if hits:
             torque_runs[group] = hits[0][1]
     t_fb = float(c["feedback_t_end"])
+    report_step("PD on the ANCF model")
     pd_run = simulate("ancf", p, _pd_drive(c), t_fb, ancf_settings or None)
+    record_result_timing("feedback: PD", pd_run)
+    report_step("LQR (LQG) on the ANCF model")
     lqr_drive, law = _lqr_drive(p, c, _settings(study, "amm", coarse))
     lqr_run = simulate("ancf", p, lqr_drive, t_fb, ancf_settings or None)
+    record_result_timing("feedback: LQR", lqr_run)
     rows = [_row(SHAPERS[g], r, c) for g, r in torque_runs.items()]
     rows.append(_row(f"PD on the hub angle (kp {c['pd_gains'][0]:g}, kd {c['pd_gains'][1]:g})",
                      pd_run, c))
@@ -366,8 +370,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     lines = [
         "# Control study: linear plants, input shaping, PD and LQR",
         "",
-        f"Written by `flm-study run control{' --coarse' if coarse else ''}` on "
-        f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
+        f"Written by `flm-study run control{' --coarse' if coarse else ''}`"
         f"{' (coarse CI settings)' if coarse else ''}. Table I link (`paper_table1`), "
         f"structural damping ratio {p.damping_ratio:g}. "
         f"{len(run.cases)} torque cases (study runner, cached); the two Feedback runs (PD, LQR) "
@@ -443,14 +446,13 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         "## Runs",
         "",
-        f"Torque cases: {len(run.cases)}, {len(run.cached)} from the cache, "
-        f"{len(run.computed)} computed, {len(run.failures)} failed"
-        f"; runner wall time {run.wall_time:.2f} s. Feedback runs: PD {pd_run.wall_time:.2f} s, "
-        f"LQR {lqr_run.wall_time:.2f} s.",
+        f"Torque cases: {len(run.cases)} ({run.distinct} distinct runs), "
+        f"{len(run.failures)} failed. Run times (the cases, the Feedback runs, the linear "
+        "plants) are in `timings_control.csv` (not tracked: they change from run to run).",
     ]
     if failures:
         lines += ["", "Failed cases:", ""] + failures
-    lines += ["", f"Report script wall time: {time.perf_counter() - start:.1f} s.", ""]
+    lines += [""]
     (out / "CONTROL.md").write_text("\n".join(lines))
     written.append("CONTROL.md")
     return written

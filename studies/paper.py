@@ -6,7 +6,6 @@ Every figure draws each model in its own colour and line style (flm_exu.figures.
 
 from __future__ import annotations
 
-import datetime
 import math
 import os
 import signal
@@ -20,7 +19,7 @@ import pandas as pd
 from flm_exu import MODELS, BangBang, LinkParams, natural_frequencies
 from flm_exu.beam_modes import BeamProblem, solve_modes
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
-from flm_exu.study import markdown_table
+from flm_exu.study import markdown_table, report_step
 
 PAPER_MAX_HUB_ANGLE = {"AMM / linear FEM (Table I)": 0.68, "LS-DYNA (Section III link)": 0.42}
 
@@ -52,8 +51,11 @@ def _save(fig, out: Path, name: str, data: dict[str, np.ndarray] | pd.DataFrame,
     return name
 
 
-def _draw(jobs) -> None:
+def _draw(jobs, numbers: dict | None = None, where: str = "") -> None:
+    """Draw ``jobs``; ``numbers`` (name -> (k, n)) numbers the progress lines."""
     for fig, out, name, csv in jobs:
+        k, n = (numbers or {}).get(name, (0, 0))
+        report_step(f"drawing {k}/{n} {name}{where}" if n else f"drawing {name}{where}")
         # the CSV goes first and comes back last: a figure counts once all 3 are there, so
         # one whose drawing was stopped half-way (Ctrl-C, SIGTERM) is drawn again next time
         (out / f"{name}.csv").unlink(missing_ok=True)
@@ -102,9 +104,10 @@ def _draw_all(jobs: list) -> None:
     """
     from flm_exu.study import usable_cores
 
+    numbers = {name: (k, len(jobs)) for k, (_, _, name, _) in enumerate(jobs, 1)}
     if (len(jobs) < 2 or not sys.platform.startswith("linux")
             or os.environ.get("FLM_EXU_REPORT_FORK", "1") == "0" or usable_cores() < 2):
-        _draw(jobs)
+        _draw(jobs, numbers)
         return
     _warm_up()                        # once, inherited by the child
     mine, theirs, weight = [], [], [0.0, 0.0]
@@ -119,14 +122,14 @@ def _draw_all(jobs: list) -> None:
     except OSError:
         os.close(reader)
         os.close(writer)
-        _draw(jobs)
+        _draw(jobs, numbers)
         return
     if pid == 0:                      # the child: draw its share, never return into the caller
         os.close(reader)
-        _child_draws(theirs, writer, parent)
+        _child_draws(theirs, writer, parent, numbers)
     os.close(writer)
     try:
-        _draw(mine)
+        _draw(mine, numbers)
         _, status = os.waitpid(pid, 0)
     except BaseException:             # Ctrl-C, SIGTERM (StudyInterrupted), an error here
         _stop_child(pid)
@@ -139,10 +142,10 @@ def _draw_all(jobs: list) -> None:
         raise RuntimeError(f"the paper report's drawing process failed on {names}: {error} "
                            f"(FLM_EXU_REPORT_FORK=0 draws every figure in one process)")
     if status != 0:                   # killed without a word (out of memory, by hand)
-        _draw(theirs)
+        _draw(theirs, numbers)
 
 
-def _child_draws(jobs, writer: int, parent: int) -> None:
+def _child_draws(jobs, writer: int, parent: int, numbers: dict | None = None) -> None:
     """The forked child of :func:`_draw_all`: draw ``jobs``, then ``os._exit`` (0, or 1 with
     the error as one line on the pipe ``writer``); it never returns into the caller.
 
@@ -161,7 +164,7 @@ def _child_draws(jobs, writer: int, parent: int) -> None:
         _parent_death_signal(signal.SIGKILL)
         if os.getppid() != parent:    # the parent died before the line above
             os._exit(1)
-        _draw(jobs)
+        _draw(jobs, numbers, " (second process)")
         code = 0
     except BaseException as exc:      # one line for the parent; no traceback on stderr
         try:
@@ -216,11 +219,12 @@ def _convergence(run, group, model, setting, finest_first=False):
     rows = []
     for case, r in pairs:
         value = dict(case.tags)[setting]
+        # no run times here (a tracked file): each run's wall and setup time are in
+        # timings_paper.csv (flm_exu.study.write_timings)
         rows.append({setting: value,
                      "hub_angle_error": float(np.max(np.abs(r.hub_angle - ref.hub_angle))),
                      "tip_error": float(np.max(np.abs(r.tip_deflection - ref.tip_deflection))),
-                     "final_hub_angle": float(r.hub_angle[-1]),
-                     "wall_time": r.wall_time})
+                     "final_hub_angle": float(r.hub_angle[-1])})
     return pd.DataFrame(rows)
 
 
@@ -253,6 +257,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
     _TO_DRAW.clear()
+    report_step("the figures' data")
     drive = BangBang(**{k: v for k, v in study.definition["drive"].items() if k != "type"})
 
     # Fig. 3: the input
@@ -426,18 +431,19 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     if agreement is not None:
         agreement.to_csv(out / "agreement_with_ancf.csv", index=False)
 
+    report_step("natural frequencies of " + ", ".join(models))
     freq_table, exact, freq_errors = _frequency_table(study, coarse, models)
     freq_table.to_csv(out / "natural_frequencies.csv")
 
-    # energy balance of every run
+    # energy balance of every run (its run times: timings_paper.csv, not tracked)
     balance = pd.DataFrame([{"case": c.label(), "model": c.model,
-                             "max |residual| / max input work": r.relative_energy_residual,
-                             "wall time [s]": r.wall_time,
-                             "real-time factor": r.real_time_factor}
+                             "max |residual| / max input work": r.relative_energy_residual}
                             for c in run.cases for r in [run.result(c)] if r is not None])
     balance = balance.drop_duplicates("case")
     balance.to_csv(out / "runs.csv", index=False)
 
+    report_step(f"{len(_TO_DRAW)} figures to draw (the others unchanged)" if _TO_DRAW
+                else "no figure to draw (their data unchanged)")
     _draw_all(_TO_DRAW)
     _TO_DRAW.clear()
     _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, freq_errors,
@@ -458,6 +464,7 @@ def _validity_lines(run) -> list[str]:
     stiffening, and for the AMM the truncation of its modes)."""
     from flm_exu import stiffening
 
+    report_step("validity estimates of the linear models' runs")
     rows = []
     for case in run.cases:
         result = run.result(case)
@@ -503,11 +510,11 @@ def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, f
     lines = [
         "# flm_exu: the flexible-link manipulator of Reddy & Jacob, three models",
         "",
-        f"Generated by `flm-study run {study.name}`{' --coarse (CI settings)' if coarse else ''} "
-        f"on {datetime.date.today().isoformat()}: {len(run.cases)} cases, "
-        f"{len(run.computed)} computed and {len(run.cached)} from the cache in "
-        f"{run.wall_time:.1f} s. Models: {', '.join(table1)}. Figures are PNG and PDF with "
-        f"their data as CSV beside them.",
+        f"Generated by `flm-study run {study.name}`{' --coarse (CI settings)' if coarse else ''}"
+        f": {len(run.cases)} cases ({run.distinct} distinct runs). Models: "
+        f"{', '.join(table1)}. Figures are PNG and PDF with their data as CSV beside them; "
+        f"the run times are in `timings_{study.name}.csv` (not tracked: they change from run "
+        f"to run).",
         "",
         "## The paper's numbers against ours",
         "",
@@ -572,13 +579,15 @@ def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, f
         lines += ["## Convergence", "", "![convergence](convergence.png)", ""]
         for (group, model, setting, label), table in convergence.items():
             lines += [f"### {label}", "", markdown_table(table), ""]
-    lines += ["## Energy balance and run times", "",
+    lines += ["## Energy balance", "",
               "![residual](energy_residual.png)", "",
               "Largest relative residual of each model over all its runs:", ""]
-    worst = balance.groupby("model")[["max |residual| / max input work", "wall time [s]"]].max()
+    worst = balance.groupby("model")[["max |residual| / max input work"]].max()
     lines += [markdown_table(worst, ".3g", index=True), "",
-              "Every run is listed in `runs.csv` with its residual, wall time and real-time "
-              "factor.", ""]
+              "Every run is listed in `runs.csv` with its residual. Run times (not in the "
+              f"tracked files: they change from run to run) are in `timings_{study.name}.csv`: "
+              "each run's own wall time (solve and checks) and, apart, its one-off setup "
+              "(numba compilation, a CMS mode basis built) [s], and its real-time factor.", ""]
     if run.failures:
         lines += ["## Failed runs", ""]
         lines += [f"- {c.label()}: {msg}" for c, msg in run.failures]

@@ -13,7 +13,6 @@ the model's value, its error, the bound and why that bound; ``validation.csv`` h
 
 from __future__ import annotations
 
-import datetime
 import re
 import time
 from pathlib import Path
@@ -28,7 +27,7 @@ from flm_exu.ancf import static_tip_displacement
 from flm_exu.beam_modes import BeamProblem, solve_modes
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
 from flm_exu.registry import get_model
-from flm_exu.study import markdown_table
+from flm_exu.study import markdown_table, record_timing, report_step
 
 #: models the report needs among the run's (``flm-study run validation --models`` must include
 #: them, checked before any case runs): its tables index the ANCF spin-up runs and the AMM's
@@ -173,6 +172,7 @@ def _frequencies(c, cases):
         limit = p.mass_per_length * p.length**3 / (3 * p.hub_inertia) if clamped else 0.0
         for model in MODELS:
             settings = cms_settings if model == "cms" else None
+            report_step(f"frequencies: {name}, {model}")
             f = natural_frequencies(model, p, n, settings)
             computed[(name, model)] = f
             for k in range(n):
@@ -625,6 +625,7 @@ def _mesh_order(c):
     if len(sizes) > 1:
         for s in sizes:
             settings = {"mesh_size": s} if s is not None else None
+            report_step(f"mesh orders: cms, mesh size {s if s is not None else 'default'}")
             f = natural_frequencies("cms", p, n, settings)
             h = get_model("cms").make_settings(settings or {}).resolved_mesh_size(p)
             cms_rows.append({"series": "CMS", "elements": float("nan"),
@@ -794,6 +795,7 @@ def _plants(c):
         sigma_fe = _fe_endpoint_zero(p, n_fe)
         fe_err = 2 * abs(sigma_fe - _fe_endpoint_zero(p, n_fe // 2))
         for model in MODELS:
+            report_step(f"plants: {case}, {model}")
             settings = {"amm": {"n_modes": n_amm}, "cms": cms_settings, "ancf": None}[model]
             G = linearize(model, p, outputs=("hub_angle", "endpoint"), settings=settings)
             f = _oscillatory_hz(G.poles(), n)
@@ -942,45 +944,49 @@ def _table(rows) -> str:
 
 def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     """Write VALIDATION.md, validation.csv and the figures into ``out``; returns the names."""
-    start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     c = _config(study, coarse)
     written = []
-    timings = {}
 
     def timed(label, fn, *args):
+        """Run a step of the report, with a progress line; its time goes to the study's
+        timings file (not tracked), not to the report."""
+        report_step(label)
         t0 = time.perf_counter()
         value = fn(*args)
-        timings[label] = time.perf_counter() - t0
+        record_timing(f"report: {label}", "report", time.perf_counter() - t0)
         return value
 
     cases = _frequency_cases(c)
     quoted_rows = _quoted_rows(c)
     freq_rows, freq_frame, computed = timed("frequencies", _frequencies, c, cases)
-    written.append(_frequency_figure(freq_frame, out, "validation_frequencies",
-                                     "natural frequencies vs the frequency equation",
-                                     "|f / f_exact − 1| [-]"))
+    written.append(timed("figure validation_frequencies", _frequency_figure, freq_frame, out,
+                         "validation_frequencies",
+                         "natural frequencies vs the frequency equation",
+                         "|f / f_exact − 1| [-]"))
     fe_rows, fe_frame = timed("FE check", _fe_check, c, cases, computed)
-    written.append(_frequency_figure(fe_frame, out, "validation_fe",
-                                     "frequencies vs the independent Hermite FE",
-                                     "|f / f_FE − 1| [-]"))
-    rest_rows, name = _rest_angle(run, c, out)
+    written.append(timed("figure validation_fe", _frequency_figure, fe_frame, out,
+                         "validation_fe", "frequencies vs the independent Hermite FE",
+                         "|f / f_FE − 1| [-]"))
+    rest_rows, name = timed("rest angle", _rest_angle, run, c, out)
     written.append(name)
     cant_rows = timed("cantilever", _cantilever, c)
     spin = {}
     for beam in ("kane", "simo"):
-        spin[beam] = _spin_up(run, c, beam, out)
+        spin[beam] = timed(f"spin-up beam {beam}", _spin_up, run, c, beam, out)
         written.append(spin[beam][3])
     mesh_rows, mesh = timed("mesh orders", _mesh_order, c)
     mode_rows, modes = timed("mode orders", _modes_order, c)
     tip_modes = _modes_tip(run)
-    dt_rows, dt = _dt_order(run, c)
-    written.append(_convergence_figure(mesh, modes, dt, out))
+    dt_rows, dt = timed("time-step orders", _dt_order, run, c)
+    written.append(timed("figure validation_convergence", _convergence_figure, mesh, modes,
+                         dt, out))
     plant_rows, plants, ancf_zero = timed("plants", _plants, c)
-    written.append(_plants_figure(plant_rows, out))
-    energy_rows, energy_frame = _energy(run)
-    written.append(_energy_figure(energy_frame, out))
+    written.append(timed("figure validation_plants", _plants_figure, plant_rows, out))
+    energy_rows, energy_frame = timed("energy balance", _energy, run)
+    written.append(timed("figure validation_energy", _energy_figure, energy_frame, out))
+    report_step("tables and VALIDATION.md")
 
     conv_rows = mesh_rows + mode_rows + dt_rows
     all_rows = (quoted_rows + freq_rows + fe_rows + rest_rows + cant_rows + spin["kane"][0]
@@ -993,14 +999,17 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     ancf_zero.to_csv(out / "validation_ancf_zero.csv", index=False)
     written += ["validation.csv", "validation_spin_up_validity.csv", "validation_ancf_zero.csv"]
     outside = table[~table["within"]]
-    failures = [f"- {case.label()}: {msg.split(';')[0]}" for case, msg in run.failures]
+    expected = {case.key(): check for case, check, _ in run.expected_failures}
+    failures = [f"- {case.label()}: {msg.split(';')[0]}"
+                + (f" (expected: its {expected[case.key()]} check)" if case.key() in expected
+                   else "") for case, msg in run.failures]
 
     lines = [
         "# Validation: every external reference in one report",
         "",
-        f"Written by `flm-study run validation{' --coarse' if coarse else ''}` on "
-        f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
-        f"{' (coarse CI settings)' if coarse else ''} (issue 13).",
+        f"Written by `flm-study run validation{' --coarse' if coarse else ''}`"
+        f"{' (coarse CI settings)' if coarse else ''} (issue 13); its run times are in "
+        "`timings_validation.csv` (not tracked: they change from run to run).",
         "",
         f"**{len(table) - len(outside)} of {len(table)} rows within their bound.**"
         + ("" if outside.empty else " Outside: " + "; ".join(
@@ -1187,14 +1196,15 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         "## Runs",
         "",
-        f"{len(run.cases)} cases, {len(run.cached)} from the cache, {len(run.computed)} "
-        f"computed, {len(run.failures)} failed (the linear models' spin-ups, expected: "
-        f"sections 5 and 6); runner wall time {run.wall_time:.2f} s.",
+        f"{len(run.cases)} cases ({run.distinct} distinct runs), {len(run.failures)} failed: "
+        f"{len(expected)} as the study expects (`[[expected_failures]]` in "
+        "studies/validation.toml: the linear models' spin-ups, sections 5 and 6)"
+        + (f", {len(run.failures) - len(expected)} not" if len(run.failures) > len(expected)
+           else "") + ".",
     ]
     if failures:
         lines += ["", "Failed cases:", ""] + failures
-    lines += ["", f"Report script wall time: {time.perf_counter() - start:.1f} s ("
-              + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()) + ").", ""]
+    lines += [""]
     (out / "VALIDATION.md").write_text("\n".join(lines))
     written.append("VALIDATION.md")
     return written
