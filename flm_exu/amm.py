@@ -2278,7 +2278,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         result.message += "; " + limits.divergence_advice
     result = finalize(result, limits)
     result.wall_time = time.perf_counter() - start      # the checks included
-    return _oneoff.split(result, one_off)   # numba's compilation apart, in setup_time
+    return _oneoff.split(result, one_off)   # numba's compilation, first imports apart
 
 
 def natural_frequencies(params: LinkParams, n: int = 4,

@@ -826,7 +826,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         limits = replace(limits, companions=(mesh,))
     result = finalize(result, limits)
     result.wall_time = time.perf_counter() - start       # the checks included
-    return _oneoff.split(result, one_off)       # none of its own; numba if a hook used it
+    return _oneoff.split(result, one_off)       # first imports (Exudyn's) apart
 
 
 def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_end: float,

@@ -1,6 +1,8 @@
 """Command line: ``flm-study list | run STUDY | simulate``.
 
-Exit status: 0 done; 1 a simulation or study case failed (the result says why); 2 bad input
+Exit status: 0 done (a study: every run as it expects, its declared expected failures
+included); 1 a simulation failed, or a study's run failed that it does not expect, or one it
+expects to fail passed (the result says why); 2 bad input
 or an unusable environment (a path that cannot be written, a scheduler that cannot be reached,
 a run that would not fit in memory), always as one line on stderr and checked before any
 simulation starts; 3 an internal error (a bug: one line, and ``FLM_EXU_DEBUG=1`` shows the
@@ -523,8 +525,12 @@ def _cmd_simulate(args, phase: _Phase) -> int:
             raise UsageError(f"--save {args.save!r} is a folder; give a file name") from None
         _writable_file(str(save), "--save")
     if args.cache is not None:
-        # the folder the studies' --cache names: the CMS bases in its cms/ (as for `run`)
-        os.environ["FLM_EXU_CACHE"] = str(Path(args.cache).expanduser())
+        # the folder the studies' --cache names: the CMS bases in its cms/ (as for `run`;
+        # one that cannot be written only keeps a new basis in memory, with a warning)
+        cache_dir = Path(args.cache).expanduser()
+        if cache_dir.exists() and not cache_dir.is_dir():
+            raise UsageError(f"--cache {args.cache!r} is a file, not a folder")
+        os.environ["FLM_EXU_CACHE"] = str(cache_dir)
     # The models check their settings against the run (step, step count, hub inertia) as
     # simulate starts and report a failed solve in the result, never by an exception: so a
     # ValueError or TypeError out of it is the input's; after it, anything is a bug.

@@ -1638,21 +1638,21 @@ def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
                                      load=time.perf_counter() - start))
             _remember(basis)
             return basis
-    start = time.perf_counter()
-    body, extra = _build_basis(params, settings)
-    written = path
-    if path is not None:
-        try:
-            _write_cache(path, body.GetDictionary(), extra, key_data)
-        except (OSError, ValueError) as exc:   # a read-only or full cache must not stop a run
-            warnings.warn(f"could not write the CMS mode cache {path} ({exc}); the basis is "
-                          f"kept in memory for this process only (set CMSSettings.cache_dir "
-                          f"or FLM_EXU_CACHE to a writable folder)", CacheWarning,
-                          stacklevel=2)
-            written = None
-    basis = _basis_from(body, extra, key, "built", time.perf_counter() - start, written,
-                        json.loads(str(extra["timings"])))
-    _oneoff.add(basis.build_time)      # a one-off cost of the run that needs it
+    with _oneoff.counted():            # built and stored: a one-off cost of the run
+        start = time.perf_counter()
+        body, extra = _build_basis(params, settings)
+        written = path
+        if path is not None:
+            try:
+                _write_cache(path, body.GetDictionary(), extra, key_data)
+            except (OSError, ValueError) as exc:   # a read-only or full cache must not stop
+                warnings.warn(f"could not write the CMS mode cache {path} ({exc}); the basis "
+                              f"is kept in memory for this process only (set "
+                              f"CMSSettings.cache_dir or FLM_EXU_CACHE to a writable folder)",
+                              CacheWarning, stacklevel=2)
+                written = None
+        basis = _basis_from(body, extra, key, "built", time.perf_counter() - start, written,
+                            json.loads(str(extra["timings"])))
     if written is not None:
         _remember(basis)
     elif path is not None:
@@ -2289,7 +2289,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     result = finalize(result, _validity_limits(settings, model.basis, result.hub_rate, params,
                                                companion_drive, t_end))
     result.wall_time = time.perf_counter() - start       # the checks included (as amm, ancf)
-    # one-off: a basis built for this run (mode_basis counts it), the AMM companion's numba
+    # one-off: a basis built for this run (mode_basis counts it), first imports, numba
     return _oneoff.split(result, one_off)
 
 

@@ -27,7 +27,7 @@ __all__ = ["compare", "Comparison", "TABLE_COLUMNS"]
 
 #: Columns of :meth:`Comparison.table`, in order (the index is the run's label)
 TABLE_COLUMNS = ("model", "success", "hub_angle_error", "tip_error", "energy_residual",
-                 "wall_time", "message")
+                 "wall_time", "setup_time", "message")
 
 
 @dataclass
@@ -74,7 +74,11 @@ class Comparison:
             The run's relative energy residual, max |residual| / max |input work| [-]
             (:attr:`SimulationResult.relative_energy_residual`; NaN without a result).
         wall_time : float
-            Wall-clock time of the run [s] (NaN without a result).
+            Wall-clock time of the run itself [s] (NaN without a result), without its
+            one-off setup.
+        setup_time : float
+            One-off setup within the run [s]: numba compilation, a CMS basis built (NaN
+            without a result).
         message : str
             "" for a successful run, else why it failed (the model's message, or the exception
             it raised).
@@ -91,18 +95,21 @@ class Comparison:
             if result is None:
                 rows[label] = dict(model=model, success=False, hub_angle_error=np.nan,
                                    tip_error=np.nan, energy_residual=np.nan,
-                                   wall_time=np.nan, message=self.failures.get(label, ""))
+                                   wall_time=np.nan, setup_time=np.nan,
+                                   message=self.failures.get(label, ""))
                 continue
             d_theta, d_tip = _errors(result, ref, label == self.reference)
             rows[label] = dict(model=model, success=bool(result.success),
                                hub_angle_error=d_theta, tip_error=d_tip,
                                energy_residual=_relative_residual(result),
                                wall_time=float(result.wall_time),
+                               setup_time=float(result.setup_time),
                                message="" if result.success else result.message)
         frame = pd.DataFrame.from_dict(rows, orient="index", columns=list(TABLE_COLUMNS))
         frame.index.name = "run"
         return frame.astype({"success": bool, "hub_angle_error": float, "tip_error": float,
-                             "energy_residual": float, "wall_time": float})
+                             "energy_residual": float, "wall_time": float,
+                             "setup_time": float})
 
     def plot(self, path: str | os.PathLike | None = None):
         """Overlaid hub angle, tip deflection and mechanical energy of every run (see

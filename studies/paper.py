@@ -55,7 +55,8 @@ def _draw(jobs, numbers: dict | None = None, where: str = "") -> None:
     """Draw ``jobs``; ``numbers`` (name -> (k, n)) numbers the progress lines."""
     for fig, out, name, csv in jobs:
         k, n = (numbers or {}).get(name, (0, 0))
-        report_step(f"drawing {k}/{n} {name}{where}" if n else f"drawing {name}{where}")
+        report_step(f"drawing {name} (figure {k} of {n}){where}" if n
+                    else f"drawing {name}{where}")
         # the CSV goes first and comes back last: a figure counts once all 3 are there, so
         # one whose drawing was stopped half-way (Ctrl-C, SIGTERM) is drawn again next time
         (out / f"{name}.csv").unlink(missing_ok=True)

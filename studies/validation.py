@@ -645,6 +645,7 @@ def _modes_order(c):
     counts = [int(k) for k in c["amm_mode_counts"]]
     table, errs = [], []
     for k in counts:
+        report_step(f"mode orders: amm, {k} clamped modes")
         f = natural_frequencies("amm", p, min(k, n), {"n_modes": k, "shapes": "clamped"})
         e = np.full(n, np.nan)
         e[:len(f)] = f / exact[:len(f)] - 1

@@ -263,6 +263,19 @@ def test_numba_compilation_is_setup_not_wall_time(tmp_path):
     assert setup_a > 2 * wall_a, (wall_a, setup_a)
 
 
+def test_a_cms_basis_built_for_the_run_is_setup_time(tmp_path):
+    settings = {"mesh_size": 0.02, "n_modes": 2, "cache_dir": str(tmp_path),
+                "max_stiffening_error": None}
+    built = simulate("cms", P, BangBang(), 0.3, settings)
+    assert built.success and built.stats["basis_source"] == "built"
+    # the build, and the AMM companion's numba if this process had not loaded it yet
+    assert built.setup_time >= built.stats["basis_time"] > 0
+    cached = simulate("cms", P, BangBang(), 0.3, settings)
+    assert cached.stats["basis_source"] == "cache" and cached.setup_time == 0.0
+    # the run's own time: about the same once its one-off part is out
+    assert built.wall_time < 3 * cached.wall_time + 0.5
+
+
 def test_timings_file_has_both_columns(tmp_path):
     cases = _fake_run(DEFLECTION, FINE)
     run = run_cases(cases, jobs=1, cache=ResultCache(tmp_path / "c"), progress=False)
@@ -307,7 +320,7 @@ def test_paper_report_draws_with_progress_from_both_processes(tmp_path, capfd):
         paper._draw_all(jobs)
     err = capfd.readouterr().err
     for k in range(4):
-        assert f"drawing {k + 1}/4 f{k}" in err
+        assert f"drawing f{k} (figure {k + 1} of 4)" in err
         assert (tmp_path / f"f{k}.png").is_file()
     if sys.platform.startswith("linux") and study_mod.usable_cores() > 1:
         assert "(second process)" in err
@@ -367,6 +380,7 @@ def test_simulate_torque_table(tmp_path, capsys):
     (["--t-on", "0.9"], "t_on"),
     (["--drive", "spin-up", "--t-ramp", "-1"], "t_ramp"),
     (["--drive", "jump"], "--drive"),
+    (["--cache", __file__], "is a file, not a folder"),
 ])
 def test_bad_drive_input_refused_before_the_run(args, words, capsys, monkeypatch):
     import flm_exu.registry as registry
