@@ -1345,6 +1345,7 @@ class Study:
         # each model once, in the order given ("amm,amm" is amm)
         all_models = list(dict.fromkeys(models)) if models is not None else list(MODELS)
         coarse_table = d.get("coarse", {}) if coarse else {}
+        expected = self.expected_failures()        # checked, before any case is made
         out = []
         for group in d.get("groups", []):
             name = group["name"]
@@ -1373,11 +1374,10 @@ class Study:
                                      **{k: v for k, v in changes.items() if k in own_vary}}
                     tags = (("preset", preset),) if len(presets) > 1 else ()
                     tags += tuple(changes.items())
-                    case = Case(model=model, params=params, drive=drive, t_end=t_end,
-                                settings=case_settings, group=name, tags=tags)
-                    check = self._expected_failure(case)
-                    out.append(dataclasses.replace(case, expected_failure=check)
-                               if check else case)
+                    out.append(Case(model=model, params=params, drive=drive, t_end=t_end,
+                                    settings=case_settings, group=name, tags=tags,
+                                    expected_failure=self._expected_failure(
+                                        expected, name, model, dict(tags))))
         return out
 
     def expected_failures(self) -> list[dict]:
@@ -1416,14 +1416,15 @@ class Study:
                                  f"name; valid: {', '.join(CHECK_NAMES)}")
         return entries
 
-    def _expected_failure(self, case: Case) -> str:
-        """The check the definition expects to fail ``case`` ("" if none)."""
+    @staticmethod
+    def _expected_failure(entries: list, group: str, model: str, tags: dict) -> str:
+        """The check ``entries`` (:meth:`expected_failures`) expect to fail the case of
+        ``group``, ``model`` and ``tags`` ("" if none)."""
         import fnmatch
 
-        tags = dict(case.tags)
-        for entry in self.expected_failures():
-            if (any(fnmatch.fnmatchcase(case.group, g) for g in entry["groups"])
-                    and case.model in entry.get("models", list(MODELS))
+        for entry in entries:
+            if (any(fnmatch.fnmatchcase(group, g) for g in entry["groups"])
+                    and model in entry.get("models", list(MODELS))
                     and all(k in tags and tags[k] == v
                             for k, v in entry.get("tags", {}).items())):
                 return entry["check"]
