@@ -69,6 +69,7 @@ def _plants(study, coarse: bool, payloads):
         for mass in payloads:
             p = LinkParams.from_preset(study.definition.get("preset", "paper_table1")
                                        ).replace(payload_mass=float(mass))
+            report_step(f"linear plant: {model}, payload {float(mass):g} kg")
             start = time.perf_counter()
             G = linearize(model, p, outputs=("hub_angle", "endpoint"),
                           settings=_settings(study, model, coarse) or None)
@@ -87,6 +88,7 @@ def _bode(plants, payloads, f_range, out):
     w = 2 * np.pi * f
     names = []
     for k, channel in enumerate(("hub_angle", "endpoint")):
+        report_step(f"figure bode_{channel}: frequency responses")
         unit = "rad" if channel == "hub_angle" else "m"
         fig, axes = new_figure(2, len(payloads), figsize=(4.2 * len(payloads), 6.0),
                                sharex=True, squeeze=False)
@@ -110,6 +112,7 @@ def _bode(plants, payloads, f_range, out):
                 ax.grid(alpha=0.3, which="both")
         axes[0, 0].legend(fontsize=8)
         fig.suptitle(f"Bode plot: torque → {channel.replace('_', ' ')}")
+        report_step(f"figure bode_{channel}: drawing")
         names.append(_save(fig, out, f"bode_{channel}", data, left=0.9, wspace=0.8,
                            hspace=0.4, suptitle=True))
     return names
@@ -260,11 +263,13 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     report_step("linear plants of " + ", ".join(MODELS))
     plants = _plants(study, coarse, payloads)
     written += _bode(plants, payloads, c["bode_range"], out)
+    report_step("figure pole_zero, plants.csv")
     name, pz = _pole_zero(plants, payloads, out)
     written.append(name)
     pz.to_csv(out / "plants.csv", index=False)
 
     # the shapers of the TOML against a fresh design (for 0 kg on the AMM's two modes)
+    report_step("the shapers of the TOML against a fresh design")
     freqs = natural_frequencies("amm", p, 2, _settings(study, "amm", coarse) or None)
     design_ok = {}
     for group, method in (("zv", "ZV"), ("zvd", "ZVD")):
@@ -303,6 +308,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "residual RMS tip %g-%g s [mm]" % tuple(c["residual_window"])] / base
     comparison.to_csv(out / "comparison.csv", index=False)
 
+    report_step("figure inputs_on_ancf")
     fig, axes = new_figure(3, 1, figsize=(8, 8), sharex=True)
     data = {}
     named = [(SHAPERS[g], r) for g, r in torque_runs.items()] + [("PD", pd_run), ("LQR", lqr_run)]
@@ -325,6 +331,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     written.append(_save(fig, out, "inputs_on_ancf", data, left=0.9, hspace=0.3))
 
     # 3. robustness: residual against payload, shapers designed for 0 kg
+    report_step("figure shaper_robustness, CONTROL.md")
     rob = []
     for group in SHAPERS:
         for model in MODELS:
