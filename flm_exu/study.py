@@ -377,8 +377,8 @@ class RunReport:
             lines.append(f"  expected: {case.label()}: {_check_phrase(check, message)}")
         for case, message in self.unexpected_failures:
             want = self._expected_check(case)
-            why = (f" (expected to fail its {want} check, failed "
-                   f"{_check_phrase(self._failed_check(case), '') or 'by an error'})"
+            why = (f" (expected to fail its {want} check; "
+                   f"{_check_phrase(self._failed_check(case), '') or 'an error stopped it'})"
                    if want else "")
             lines.append(f"  FAILED {case.label()}{why}: {_first_clause(message)}")
         for case, check in self.missing_failures:

@@ -100,7 +100,7 @@ def test_failure_by_another_check_than_expected_is_unexpected(tmp_path):
     run = run_cases(cases, jobs=1, cache=ResultCache(tmp_path), progress=False)
     assert not run.ok and not run.expected_failures
     line = run.summary().splitlines()[1]
-    assert "expected to fail its stiffening check, failed its max_deflection check" in line
+    assert "(expected to fail its stiffening check; its max_deflection check failed)" in line
 
 
 def test_expected_failure_that_does_not_occur_fails_the_study(tmp_path):
