@@ -258,7 +258,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
     _TO_DRAW.clear()
-    report_step("the figures' data")
+    report_step("the figures' data: Fig. 3 (the input)")
     drive = BangBang(**{k: v for k, v in study.definition["drive"].items() if k != "type"})
 
     # Fig. 3: the input
@@ -270,6 +270,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     written.append(_save(fig, out, "fig3_torque", {"t": t, "torque": drive.torque(t)}))
 
     # Fig. 4 hub angle, tip deflection, Fig. 5 energies, residual: Table I
+    report_step("the figures' data: Table I (Fig. 4, 5, tip, energy residual)")
     models = _models(run, "table1")
     table1 = {m: run.select(group="table1", model=m)[0][1] for m in models}
     p1 = LinkParams.from_preset("paper_table1")
@@ -346,6 +347,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
         fig.suptitle(title)
         return _save(fig, out, name, data, suptitle=True, wspace=0.15 if sharey else 0.55)
 
+    report_step("the figures' data: payload and length studies (Fig. 6-9)")
     written.append(sweep_figure("payload", "payload_mass", "payload {:g} kg",
                                 "Fig. 6: hub angle for three payloads", "fig6_payload_hub_angle"))
     for fig_no, mass in ((7, 0.05), (8, 0.2)):
@@ -358,6 +360,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
                                 "fig9_length_hub_angle", sharey=False))
 
     # geometry reconciliation: Table I (19 mm) against Section III (32 mm)
+    report_step("the figures' data: geometry reconciliation, convergence")
     presets = ["paper_table1", "paper_lsdyna"]
     fig, axes = new_figure(1, 2, figsize=(11, 4), sharey=True)
     data, recon = {}, []
@@ -465,13 +468,14 @@ def _validity_lines(run) -> list[str]:
     stiffening, and for the AMM the truncation of its modes)."""
     from flm_exu import stiffening
 
-    report_step("validity estimates of the linear models' runs")
     rows = []
-    for case in run.cases:
+    linear = [case for case in run.cases
+              if case.model in ("amm", "cms") and run.result(case) is not None]
+    for k, case in enumerate(linear, 1):
+        report_step(f"validity estimates of the linear models' runs: {k}/{len(linear)} "
+                    f"{case.label()}")
         result = run.result(case)
         settings = case.settings_dict
-        if result is None or case.model not in ("amm", "cms"):
-            continue
         error = math.nan
         if not settings.get("geometric_stiffening"):
             # the estimate itself, not the run's stats: a run checked against a relaxed
