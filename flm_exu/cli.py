@@ -196,11 +196,12 @@ def _parse_value(text: str):
 def _cmd_list() -> int:
     from .params import available_presets
     from .registry import MODELS
-    from .study import available_studies
+    from .study import available_reports, available_studies
 
+    reports = available_reports()
     print("studies:")
     for name, text in available_studies().items():
-        print(f"  {name:<12} {text}")
+        print(f"  {name:<12} writes {reports.get(name, 'REPORT.md')}: {text}")
     print("models:")
     for name, entry in MODELS.items():
         print(f"  {name:<12} {entry.description}")
