@@ -170,7 +170,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _checks as C
+from . import _checks as C, _oneoff
 from ._files import remove_stale_temporaries
 from .beam_modes import kelvin_voigt_coefficient
 from .drives import Drive
@@ -1656,20 +1656,21 @@ def mode_basis(params: LinkParams, settings: CMSSettings) -> ModeBasis:
                                      load=time.perf_counter() - start))
             _remember(basis)
             return basis
-    start = time.perf_counter()
-    body, extra = _build_basis(params, settings)
-    written = path
-    if path is not None:
-        try:
-            _write_cache(path, body.GetDictionary(), extra, key_data)
-        except (OSError, ValueError) as exc:   # a read-only or full cache must not stop a run
-            warnings.warn(f"could not write the CMS mode cache {path} ({exc}); the basis is "
-                          f"kept in memory for this process only (set CMSSettings.cache_dir "
-                          f"or FLM_EXU_CACHE to a writable folder)", CacheWarning,
-                          stacklevel=2)
-            written = None
-    basis = _basis_from(body, extra, key, "built", time.perf_counter() - start, written,
-                        json.loads(str(extra["timings"])))
+    with _oneoff.counted():            # built and stored: a one-off cost of the run
+        start = time.perf_counter()
+        body, extra = _build_basis(params, settings)
+        written = path
+        if path is not None:
+            try:
+                _write_cache(path, body.GetDictionary(), extra, key_data)
+            except (OSError, ValueError) as exc:   # a read-only or full cache must not stop
+                warnings.warn(f"could not write the CMS mode cache {path} ({exc}); the basis "
+                              f"is kept in memory for this process only (set "
+                              f"CMSSettings.cache_dir or FLM_EXU_CACHE to a writable folder)",
+                              CacheWarning, stacklevel=2)
+                written = None
+        basis = _basis_from(body, extra, key, "built", time.perf_counter() - start, written,
+                            json.loads(str(extra["timings"])))
     if written is not None:
         _remember(basis)
     elif path is not None:
@@ -2302,7 +2303,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     from . import _exudyn as ex, stiffening
 
     settings = settings or CMSSettings()
-    start = time.perf_counter()
+    start, one_off = time.perf_counter(), _oneoff.mark()
     ex.check_time_step("CMSSettings.dt", settings.dt, drive, t_end,
                        phase=ex.phase_check(params, drive, settings.dt, t_end,
                                             settings.output_step, settings.max_phase_error,
@@ -2310,14 +2311,16 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     model = build_model(params, settings, drive)
     status, rows = run_model(model, params, settings, drive, t_end)
     result = _collect(model, params, settings, drive, status, rows, t_end)
-    result.wall_time = time.perf_counter() - start
     # under feedback the stiffening companions replay the torque this run applied
     replay = (ex.applied_torque_table(model.mbs, model.drive,
                                       ex.step_times(settings.dt, t_end, rows))
               if drive.feedback else None)
     companion_drive = stiffening.replayed_drive(drive, *(replay or (None, None)))
-    return finalize(result, _validity_limits(settings, model.basis, result.hub_rate, params,
-                                             companion_drive, t_end))
+    result = finalize(result, _validity_limits(settings, model.basis, result.hub_rate, params,
+                                               companion_drive, t_end))
+    result.wall_time = time.perf_counter() - start       # the checks included (as amm, ancf)
+    # one-off: a basis built for this run (mode_basis counts it), first imports, numba
+    return _oneoff.split(result, one_off)
 
 
 def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: LinkParams,

@@ -28,7 +28,7 @@ __all__ = ["compare", "Comparison", "TABLE_COLUMNS"]
 
 #: Columns of :meth:`Comparison.table`, in order (the index is the run's label)
 TABLE_COLUMNS = ("model", "success", "valid_until", "hub_angle_error", "tip_error",
-                 "energy_residual", "wall_time", "message")
+                 "energy_residual", "wall_time", "setup_time", "message")
 
 
 @dataclass
@@ -80,7 +80,11 @@ class Comparison:
             The run's relative energy residual, max |residual| / max |input work| [-]
             (:attr:`SimulationResult.relative_energy_residual`; NaN without a result).
         wall_time : float
-            Wall-clock time of the run [s] (NaN without a result).
+            Wall-clock time of the run itself [s] (NaN without a result), without its
+            one-off setup.
+        setup_time : float
+            One-off setup within the run [s]: numba compilation, a CMS basis built (NaN
+            without a result).
         message : str
             "" for a successful run, else why it failed (the model's message, or the exception
             it raised).
@@ -98,7 +102,8 @@ class Comparison:
                 rows[label] = dict(model=model, success=False, valid_until=np.nan,
                                    hub_angle_error=np.nan,
                                    tip_error=np.nan, energy_residual=np.nan,
-                                   wall_time=np.nan, message=self.failures.get(label, ""))
+                                   wall_time=np.nan, setup_time=np.nan,
+                                   message=self.failures.get(label, ""))
                 continue
             d_theta, d_tip = _errors(result, ref, label == self.reference)
             rows[label] = dict(model=model, success=bool(result.success),
@@ -106,12 +111,14 @@ class Comparison:
                                hub_angle_error=d_theta, tip_error=d_tip,
                                energy_residual=_relative_residual(result),
                                wall_time=float(result.wall_time),
+                               setup_time=float(result.setup_time),
                                message="" if result.success else result.message)
         frame = pd.DataFrame.from_dict(rows, orient="index", columns=list(TABLE_COLUMNS))
         frame.index.name = "run"
         return frame.astype({"success": bool, "valid_until": float,
                              "hub_angle_error": float, "tip_error": float,
-                             "energy_residual": float, "wall_time": float})
+                             "energy_residual": float, "wall_time": float,
+                             "setup_time": float})
 
     def plot(self, path: str | os.PathLike | None = None):
         """Overlaid hub angle, tip deflection and mechanical energy of every run (see

@@ -8,7 +8,6 @@ cases (bang-bang, ZV, ZVD over the payload). The linear plants are built here
 
 from __future__ import annotations
 
-import datetime
 import time
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from flm_exu import (MODELS, BangBang, Feedback, LinkParams, linearize,
 from flm_exu.control import lqg_controller
 from flm_exu.drives import drive_from_dict
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
-from flm_exu.study import markdown_table
+from flm_exu.study import markdown_table, record_result_timing, record_timing, report_step
 
 SHAPERS = {"bang_bang": "bang-bang", "zv": "ZV-shaped", "zvd": "ZVD-shaped"}
 #: models the report needs among the run's (``flm-study run control --models`` must include
@@ -70,10 +69,14 @@ def _plants(study, coarse: bool, payloads):
         for mass in payloads:
             p = LinkParams.from_preset(study.definition.get("preset", "paper_table1")
                                        ).replace(payload_mass=float(mass))
+            report_step(f"linear plant: {model}, payload {float(mass):g} kg")
             start = time.perf_counter()
             G = linearize(model, p, outputs=("hub_angle", "endpoint"),
                           settings=_settings(study, model, coarse) or None)
             plants[model, float(mass)] = (G, time.perf_counter() - start)
+            # its time to the study's timings file (not tracked), not to plants.csv
+            record_timing(f"linearize {model}, payload {float(mass):g} kg", model,
+                          plants[model, float(mass)][1])
     return plants
 
 
@@ -85,6 +88,7 @@ def _bode(plants, payloads, f_range, out):
     w = 2 * np.pi * f
     names = []
     for k, channel in enumerate(("hub_angle", "endpoint")):
+        report_step(f"figure bode_{channel}: frequency responses")
         unit = "rad" if channel == "hub_angle" else "m"
         fig, axes = new_figure(2, len(payloads), figsize=(4.2 * len(payloads), 6.0),
                                sharex=True, squeeze=False)
@@ -108,6 +112,7 @@ def _bode(plants, payloads, f_range, out):
                 ax.grid(alpha=0.3, which="both")
         axes[0, 0].legend(fontsize=8)
         fig.suptitle(f"Bode plot: torque → {channel.replace('_', ' ')}")
+        report_step(f"figure bode_{channel}: drawing")
         names.append(_save(fig, out, f"bode_{channel}", data, left=0.9, wspace=0.8,
                            hspace=0.4, suptitle=True))
     return names
@@ -154,8 +159,7 @@ def _pole_zero(plants, payloads, out):
                          "f1 [Hz]": flexible[0], "f2 [Hz]": flexible[1],
                          "poles at 0": int(np.sum(rigid)),
                          "RHP zero, endpoint [rad/s]": _rhp_zero(G[1, 0]),
-                         "max Re zero, hub angle [1/s]": float(hub_zeros.real.max()),
-                         "linearize [s]": wall})
+                         "max Re zero, hub angle [1/s]": float(hub_zeros.real.max())})
     return name, pd.DataFrame(rows)
 
 
@@ -243,12 +247,10 @@ def _row(name, r, c, last=0.5):
             "peak |tip deflection| [mm]": 1e3 * float(np.max(np.abs(r.tip_deflection))),
             "peak |torque| [N m]": float(np.max(np.abs(r.extra.get("applied_torque",
                                                                  r.hub_torque)))),
-            f"residual RMS tip {window[0]:g}-{window[1]:g} s [mm]": 1e3 * residual_rms(r, window),
-            "wall time [s]": float(r.wall_time)}
+            f"residual RMS tip {window[0]:g}-{window[1]:g} s [mm]": 1e3 * residual_rms(r, window)}
 
 
 def report(study, run, out: Path, coarse: bool = False) -> list[str]:
-    start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     d = study.definition
@@ -258,13 +260,16 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     written = []
 
     # 1. linear plants: Bode, pole-zero, RHP zero
+    report_step("linear plants of " + ", ".join(MODELS))
     plants = _plants(study, coarse, payloads)
     written += _bode(plants, payloads, c["bode_range"], out)
+    report_step("figure pole_zero, plants.csv")
     name, pz = _pole_zero(plants, payloads, out)
     written.append(name)
     pz.to_csv(out / "plants.csv", index=False)
 
     # the shapers of the TOML against a fresh design (for 0 kg on the AMM's two modes)
+    report_step("the shapers of the TOML against a fresh design")
     freqs = natural_frequencies("amm", p, 2, _settings(study, "amm", coarse) or None)
     design_ok = {}
     for group, method in (("zv", "ZV"), ("zvd", "ZVD")):
@@ -285,9 +290,13 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         if hits:
             torque_runs[group] = hits[0][1]
     t_fb = float(c["feedback_t_end"])
+    report_step("PD on the ANCF model")
     pd_run = simulate("ancf", p, _pd_drive(c), t_fb, ancf_settings or None)
+    record_result_timing("feedback: PD", pd_run)
+    report_step("LQR (LQG) on the ANCF model")
     lqr_drive, law = _lqr_drive(p, c, _settings(study, "amm", coarse))
     lqr_run = simulate("ancf", p, lqr_drive, t_fb, ancf_settings or None)
+    record_result_timing("feedback: LQR", lqr_run)
     rows = [_row(SHAPERS[g], r, c) for g, r in torque_runs.items()]
     rows.append(_row(f"PD on the hub angle (kp {c['pd_gains'][0]:g}, kd {c['pd_gains'][1]:g})",
                      pd_run, c))
@@ -299,6 +308,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "residual RMS tip %g-%g s [mm]" % tuple(c["residual_window"])] / base
     comparison.to_csv(out / "comparison.csv", index=False)
 
+    report_step("figure inputs_on_ancf")
     fig, axes = new_figure(3, 1, figsize=(8, 8), sharex=True)
     data = {}
     named = [(SHAPERS[g], r) for g, r in torque_runs.items()] + [("PD", pd_run), ("LQR", lqr_run)]
@@ -321,6 +331,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     written.append(_save(fig, out, "inputs_on_ancf", data, left=0.9, hspace=0.3))
 
     # 3. robustness: residual against payload, shapers designed for 0 kg
+    report_step("figure shaper_robustness, CONTROL.md")
     rob = []
     for group in SHAPERS:
         for model in MODELS:
@@ -366,8 +377,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     lines = [
         "# Control study: linear plants, input shaping, PD and LQR",
         "",
-        f"Written by `flm-study run control{' --coarse' if coarse else ''}` on "
-        f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
+        f"Written by `flm-study run control{' --coarse' if coarse else ''}`"
         f"{' (coarse CI settings)' if coarse else ''}. Table I link (`paper_table1`), "
         f"structural damping ratio {p.damping_ratio:g}. "
         f"{len(run.cases)} torque cases (study runner, cached); the two Feedback runs (PD, LQR) "
@@ -443,14 +453,13 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         "",
         "## Runs",
         "",
-        f"Torque cases: {len(run.cases)}, {len(run.cached)} from the cache, "
-        f"{len(run.computed)} computed, {len(run.failures)} failed"
-        f"; runner wall time {run.wall_time:.2f} s. Feedback runs: PD {pd_run.wall_time:.2f} s, "
-        f"LQR {lqr_run.wall_time:.2f} s.",
+        f"Torque cases: {len(run.cases)} ({run.distinct} distinct runs), "
+        f"{len(run.failures)} failed. Run times (the cases, the Feedback runs, the linear "
+        "plants) are in `timings_control.csv` (not tracked: they change from run to run).",
     ]
     if failures:
         lines += ["", "Failed cases:", ""] + failures
-    lines += ["", f"Report script wall time: {time.perf_counter() - start:.1f} s.", ""]
+    lines += [""]
     (out / "CONTROL.md").write_text("\n".join(lines))
     written.append("CONTROL.md")
     return written
