@@ -486,7 +486,8 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         axes[0].plot(r.t, r.hub_angle, label=label)
         axes[1].plot(r.t, 1e3 * r.tip_deflection, label=label)
         axes[2].plot(r.t, u, label=label)
-        key = label.split(" ")[0].replace("-shaped", "")
+        # one column set per run (the two 2-DOF runs differ in their limit: "2-DOF-LQG_0.5Nm")
+        key = label.replace("-shaped", "").replace(" ±", "_").replace(" ", "")
         data.update({f"t_{key}": r.t, f"hub_angle_{key}": r.hub_angle,
                      f"tip_deflection_{key}": r.tip_deflection, f"torque_{key}": u})
     axes[0].axhline(c["setpoint"], color="0.5", lw=0.8, ls=":")

@@ -51,6 +51,9 @@ def test_report_has_its_tables_and_figures(report_dir):
     assert "LQR" not in text                            # it runs LQGs (README says so too)
     # what the runner did, not "cached" whatever it did (the fixture's cache starts empty)
     assert "(0 from its cache, " in text
+    runs = pd.read_csv(report_dir / "inputs_on_ancf.csv", nrows=1).columns
+    for key in ("bang-bang", "ZV", "ZVD", "PD", "step-LQG", "2-DOF-LQG_0.5Nm", "2-DOF-LQG_0.3Nm"):
+        assert f"tip_deflection_{key}" in runs, key        # each run its own columns
     for name in FIGURES:
         for ext in ("png", "pdf", "csv"):
             path = report_dir / f"{name}.{ext}"
