@@ -240,9 +240,14 @@ def _findings(pz, comparison, rob, margins, c) -> list[str]:
                    f"another link): {cases}. The LQG controls the design plant's modes 2 to "
                    f"{int(c['lqg_n_modes'])} by its model of them; a link whose higher modes "
                    "sit elsewhere (a length off by 10 %, a payload of 50 g) can be "
-                   "destabilised (the table below gives where max|S| peaks). Robustness to "
-                   "such errors needs a roll-off of the compensator above the first mode or a "
-                   "collocated law (strain-rate feedback), not a sharper model.")
+                   "destabilised (the table below gives where max|S| peaks). A design on 2 "
+                   "modes (process noise 0.3, torque weight 2) keeps the loop stable at ±10 % "
+                   "length, +20 % length and 50 g (max|S| ≤ 2.7; GM 8.3 dB, PM 63°, ζ₁ 0.16 "
+                   "on the ANCF plant) but leaves 0.66 of the bang-bang's residual on the "
+                   "nonlinear run, its strain model 46 % low (measured outside the study): "
+                   "robustness to such errors needs a roll-off of the compensator above the "
+                   "first mode or a collocated law (strain-rate feedback), not a sharper "
+                   "model.")
     table = _robustness_table(rob)
     heavy = table[table["payload [kg]"] == table["payload [kg]"].max()]
     for _, row in heavy.iterrows():
