@@ -25,6 +25,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from ._files import write_text
+
 __all__ = ["main"]
 
 
@@ -341,7 +343,7 @@ def _cmd_run(args, phase: _Phase) -> int:
     # the console's, the report lists the failures itself); the console gets a line each
     log = out / FAILURE_LOG.format(study=args.study)
     if run.failures:
-        log.write_text(run.failure_text())
+        write_text(log, run.failure_text())
     else:
         log.unlink(missing_ok=True)
     print(run.summary(failure_log=log if run.unexpected_failures else None))

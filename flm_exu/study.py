@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from . import _checks
-from ._files import remove_stale_temporaries
+from ._files import remove_stale_temporaries, write_csv, write_text
 from .drives import BangBang, Drive, drive_from_dict
 from .params import LinkParams, package_data_dir
 from .registry import MODELS, get_model, simulate
@@ -56,7 +56,8 @@ __all__ = ["Case", "ResultCache", "RunReport", "run_cases", "Study", "load_study
            "available_studies", "default_cache_dir", "usable_cores", "StudyError",
            "SchedulerLost",
            "StudyInterrupted", "markdown_table", "report_progress", "report_step",
-           "record_timing", "record_result_timing", "timings_frame", "write_timings"]
+           "record_timing", "record_result_timing", "timings_frame", "write_timings",
+           "write_csv", "write_text"]
 
 _log = logging.getLogger(__name__)
 
@@ -1319,7 +1320,7 @@ def write_timings(run: "RunReport", out: str | os.PathLike, study: str) -> Path:
     forget the recorded extra timings; returns the path."""
     path = Path(out) / TIMINGS_FILE.format(study=study)
     try:
-        timings_frame(run).to_csv(path, index=False, float_format="%.6g")
+        write_csv(timings_frame(run), path, index=False, float_format="%.6g")
     finally:
         _EXTRA_TIMINGS.clear()
     return path

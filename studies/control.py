@@ -22,7 +22,8 @@ from flm_exu import (MODELS, BangBang, Feedback, LinkParams, linearize,
 from flm_exu.control import lqg_controller
 from flm_exu.drives import drive_from_dict
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
-from flm_exu.study import markdown_table, record_result_timing, record_timing, report_step
+from flm_exu.study import (markdown_table, record_result_timing, record_timing, report_step,
+                           write_csv, write_text)
 
 SHAPERS = {"bang_bang": "bang-bang", "zv": "ZV-shaped", "zvd": "ZVD-shaped"}
 #: models the report needs among the run's (``flm-study run control --models`` must include
@@ -45,7 +46,7 @@ def _save(fig, out: Path, name: str, data, **layout) -> str:
         {k: pd.Series(np.asarray(v)) for k, v in data.items()})
     fixed_layout(fig, **layout)
     save_figure(fig, out / name)
-    frame.to_csv(out / f"{name}.csv", index=False)
+    write_csv(frame, out / f"{name}.csv", index=False)
     return name
 
 
@@ -439,7 +440,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     report_step("figure pole_zero, plants.csv")
     name, pz = _pole_zero(plants, payloads, out)
     written.append(name)
-    pz.to_csv(out / "plants.csv", index=False)
+    write_csv(pz, out / "plants.csv", index=False)
 
     # the shapers of the TOML against a fresh design (for 0 kg on the AMM's two modes)
     report_step("the shapers of the TOML against a fresh design")
@@ -486,11 +487,11 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         rows.append(_row(f"2-DOF LQG (bang-bang + hub angle, root strain), ±{limit:g} N m",
                          dof_runs[limit], c))
     comparison = pd.DataFrame(rows)
-    comparison.to_csv(out / "comparison.csv", index=False)
+    write_csv(comparison, out / "comparison.csv", index=False)
     base = comparison["residual RMS tip %g-%g s [mm]" % tuple(c["residual_window"])].iloc[0]
     comparison["residual / bang-bang [-]"] = comparison[
         "residual RMS tip %g-%g s [mm]" % tuple(c["residual_window"])] / base
-    comparison.to_csv(out / "comparison.csv", index=False)
+    write_csv(comparison, out / "comparison.csv", index=False)
 
     report_step("figure inputs_on_ancf")
     fig, axes = new_figure(3, 1, figsize=(8, 8), sharex=True)
@@ -544,7 +545,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
                             "phase margin [deg]": a["pm"], "PM at [Hz]": a["f_pm [Hz]"],
                             "max|S| [-]": a["s_max"], "max|S| at [Hz]": a["f_s_max [Hz]"]})
     margins = pd.DataFrame(margin_rows)
-    margins.to_csv(out / "margins.csv", index=False)
+    write_csv(margins, out / "margins.csv", index=False)
     fig, axes = new_figure(1, 2, figsize=(11, 4.2))
     data = {}
     for name, a in loops.items():
@@ -607,7 +608,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
     written.append(_save(fig, out, "shaper_robustness", rob, wspace=0.9))
-    rob.to_csv(out / "robustness.csv", index=False)
+    write_csv(rob, out / "robustness.csv", index=False)
 
     # 4. CONTROL.md
     zvd_drive = drive_from_dict(next(g for g in d["groups"] if g["name"] == "zvd")["drive"])
@@ -735,6 +736,6 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     if failures:
         lines += ["", "Failed cases:", ""] + failures
     lines += [""]
-    (out / "CONTROL.md").write_text("\n".join(lines))
+    write_text(out / "CONTROL.md", "\n".join(lines))
     written.append("CONTROL.md")
     return written

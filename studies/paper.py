@@ -19,7 +19,7 @@ import pandas as pd
 from flm_exu import MODELS, BangBang, LinkParams, natural_frequencies
 from flm_exu.beam_modes import BeamProblem, solve_modes
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
-from flm_exu.study import markdown_table, report_step
+from flm_exu.study import markdown_table, report_step, write_csv, write_text
 
 PAPER_MAX_HUB_ANGLE = {"AMM / linear FEM (Table I)": 0.68, "LS-DYNA (Section III link)": 0.42}
 
@@ -61,7 +61,7 @@ def _draw(jobs, numbers: dict | None = None, where: str = "") -> None:
         # one whose drawing was stopped half-way (Ctrl-C, SIGTERM) is drawn again next time
         (out / f"{name}.csv").unlink(missing_ok=True)
         save_figure(fig, out / name)
-        (out / f"{name}.csv").write_text(csv)
+        write_text(out / f"{name}.csv", csv)
 
 
 def _warm_up() -> None:
@@ -408,7 +408,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     written.append(_save(fig, out, "geometry_reconciliation", data, suptitle=True,
                          wspace=0.15))
     recon = pd.DataFrame(recon)
-    recon.to_csv(out / "geometry_reconciliation_table.csv", index=False)
+    write_csv(recon, out / "geometry_reconciliation_table.csv", index=False)
 
     # convergence
     conv_specs = [("conv_amm", "amm", "n_modes", "AMM: number of modes"),
@@ -457,18 +457,18 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
 
     agreement = _agreement(run)
     if agreement is not None:
-        agreement.to_csv(out / "agreement_with_ancf.csv", index=False)
+        write_csv(agreement, out / "agreement_with_ancf.csv", index=False)
 
     report_step("natural frequencies of " + ", ".join(models))
     freq_table, exact, freq_errors = _frequency_table(study, coarse, models)
-    freq_table.to_csv(out / "natural_frequencies.csv")
+    write_csv(freq_table, out / "natural_frequencies.csv")
 
     # energy balance of every run (its run times: timings_paper.csv, not tracked)
     balance = pd.DataFrame([{"case": c.label(), "model": c.model,
                              "max |residual| / max input work": r.relative_energy_residual}
                             for c in run.cases for r in [run.result(c)] if r is not None])
     balance = balance.drop_duplicates("case")
-    balance.to_csv(out / "runs.csv", index=False)
+    write_csv(balance, out / "runs.csv", index=False)
 
     report_step(f"{len(_TO_DRAW)} figures to draw (the others unchanged)" if _TO_DRAW
                 else "no figure to draw (their data unchanged)")
@@ -658,4 +658,4 @@ def _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, f
         "nonlinear one included. What smoothed the paper's curve (output filtering of the "
         "explicit solver, a different hub) cannot be told from the paper; it is not the "
         "nonlinearity.", ""]
-    (out / "REPORT.md").write_text("\n".join(lines))
+    write_text(out / "REPORT.md", "\n".join(lines))

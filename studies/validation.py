@@ -27,7 +27,8 @@ from flm_exu.ancf import static_tip_displacement
 from flm_exu.beam_modes import BeamProblem, solve_modes
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
 from flm_exu.registry import get_model
-from flm_exu.study import markdown_table, record_timing, report_step
+from flm_exu.study import (markdown_table, record_timing, report_step, write_csv,
+                           write_text)
 
 #: models the report needs among the run's (``flm-study run validation --models`` must include
 #: them, checked before any case runs): its tables index the ANCF spin-up runs and the AMM's
@@ -65,7 +66,7 @@ def _save(fig, out: Path, name: str, data, **layout) -> str:
         {k: pd.Series(np.asarray(v)) for k, v in data.items()})
     fixed_layout(fig, **layout)
     save_figure(fig, out / name)
-    frame.to_csv(out / f"{name}.csv", index=False)
+    write_csv(frame, out / f"{name}.csv", index=False)
     return name
 
 
@@ -1047,11 +1048,11 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     all_rows = (quoted_rows + freq_rows + fe_rows + rest_rows + cant_rows + spin["kane"][0]
                 + spin["simo"][0] + conv_rows + plant_rows + energy_rows)
     table = pd.DataFrame(all_rows)
-    table.to_csv(out / "validation.csv", index=False)
+    write_csv(table, out / "validation.csv", index=False)
     validity = pd.concat([v.assign(beam=b) for b, (_, v, _, _) in spin.items()],
                          ignore_index=True)
-    validity.to_csv(out / "validation_spin_up_validity.csv", index=False)
-    ancf_zero.to_csv(out / "validation_ancf_zero.csv", index=False)
+    write_csv(validity, out / "validation_spin_up_validity.csv", index=False)
+    write_csv(ancf_zero, out / "validation_ancf_zero.csv", index=False)
     written += ["validation.csv", "validation_spin_up_validity.csv", "validation_ancf_zero.csv"]
     outside = table[~table["within"]]
     expected = {case.key(): check for case, check, _ in run.expected_failures}
@@ -1263,6 +1264,6 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     if failures:
         lines += ["", "Failed cases:", ""] + failures
     lines += [""]
-    (out / "VALIDATION.md").write_text("\n".join(lines))
+    write_text(out / "VALIDATION.md", "\n".join(lines))
     written.append("VALIDATION.md")
     return written
