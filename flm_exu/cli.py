@@ -23,6 +23,7 @@ import os
 import signal
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 from ._files import write_text
@@ -378,8 +379,13 @@ def _settings_from_args(items: list[str]) -> dict:
 
 def _summary(model: str, result) -> list[str]:
     """The printed summary; any length of result, zero samples included (a failed run)."""
-    status = "ok" if result.success else "FAILED"
-    lines = [f"{model}: {status}, {result.message}"]
+    # an ok message starts with "ok" itself
+    if result.success:
+        lines = [f"{model}: {result.message}"]
+    elif len(result.t):
+        lines = [f"{model}: FAILED, valid until t = {result.valid_until:g} s: {result.message}"]
+    else:
+        lines = [f"{model}: FAILED, {result.message}"]
     n = len(result.t)
     if n == 0:
         lines.append("  no valid samples")
@@ -392,8 +398,8 @@ def _summary(model: str, result) -> list[str]:
     lines.append(f"  energy residual {result.relative_energy_residual:.2e} of max input work, "
                  f"wall time {result.wall_time:.3f} s (real-time factor "
                  f"{result.real_time_factor:.1f})"
-                 + (f" + one-off setup {setup:.3f} s (numba compilation, CMS basis build)"
-                    if setup > 0 else ""))
+                 + (f" + one-off setup {setup:.3f} s (first imports, numba compilation or "
+                    f"its cache, a CMS basis built or loaded)" if setup > 0 else ""))
     source = result.stats.get("basis_source")
     if source is not None:
         lines.append(f"  CMS mode basis: {source}"
@@ -548,7 +554,11 @@ def _cmd_simulate(args, phase: _Phase) -> int:
     # The models check their settings against the run (step, step count, hub inertia) as
     # simulate starts and report a failed solve in the result, never by an exception: so a
     # ValueError or TypeError out of it is the input's; after it, anything is a bug.
-    result = simulate(args.model, params, drive, args.t_end, settings or None)
+    from .results import ValidityWarning
+
+    with warnings.catch_warnings():     # the summary below says FAILED and why
+        warnings.simplefilter("ignore", ValidityWarning)
+        result = simulate(args.model, params, drive, args.t_end, settings or None)
     phase.working = True
     for line in _summary(args.model, result):
         print(line)
