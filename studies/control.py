@@ -624,8 +624,8 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         f"Written by `flm-study run control{' --coarse' if coarse else ''}`"
         f"{' (coarse CI settings)' if coarse else ''}. Table I link (`paper_table1`), "
         f"structural damping ratio {p.damping_ratio:g}. "
-        f"{len(run.cases)} torque cases run by the study runner ({len(run.cached)} from its "
-        f"cache, {len(run.computed)} computed); the {2 + len(dof_runs)} Feedback runs (PD, step "
+        f"{len(run.cases)} torque cases run by the study runner (cached: how many came from "
+        f"the cache is in `timings_control.csv`); the {2 + len(dof_runs)} Feedback runs (PD, step "
         "LQG, two-degree-of-freedom LQG) are not study cases: a Feedback drive holds code, so "
         "the runner refuses it (not rebuildable from `to_dict()`) and this script runs them "
         "with `flm_exu.simulate` (uncached).",

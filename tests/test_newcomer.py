@@ -447,6 +447,5 @@ def test_paper_report_is_byte_identical_when_rerun(tmp_path):
     assert second.returncode == 0 and "0 computed" in second.stdout, second.stdout
     after = {p.name: p.read_bytes() for p in rep.iterdir() if p.is_file()}
     assert set(before) == set(after)
-    changed = sorted(n for n in before if before[n] != after[n]
-                     and not n.endswith((".png", ".pdf")))   # figure metadata: figures.py's
+    changed = sorted(n for n in before if before[n] != after[n])   # the figures too
     assert changed == ["timings_paper.csv"], changed
