@@ -33,7 +33,7 @@ def _relative_gaps(result, reference):
 
 @pytest.mark.parametrize("model", ["cms", "amm"])
 def test_linear_models_agree_with_the_nonlinear_reference(runs, model):
-    """Hub angle within 1 % of its peak, tip deflection within 5 % of its peak (issues #3, #4).
+    """Hub angle within 1 % of its peak, tip deflection within 5 % of its peak.
 
     What remains is physics, not discretisation: the linear models lack the centrifugal
     stiffening of the modes (about 1 % in frequency at the peak rate of 2.2 rad/s), and the 3D

@@ -234,7 +234,7 @@ def test_vanishing_friction_joins_the_frictionless_run(full, joint_stiffness):
 def test_default_run_compiles_only_its_own_kernel():
     """The paper case (no friction, torque drive, RK4) compiles, or loads from numba's cache,
     the frictionless kernel alone: the stick/slip, prescribed-motion and adaptive kernels wait
-    for a run that needs them (issue 10: the first call's compile time)."""
+    for a run that needs them (the first call's compile time)."""
     import subprocess
     import sys
 

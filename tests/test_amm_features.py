@@ -115,7 +115,7 @@ def test_stiffening_setting_is_validated():
         AMMSettings(max_stiffening_error="0.1")
 
 
-# ------------------------------------------------------------- issue 11: shape and sensors
+# ---------------------------------------------------------------------- shape and sensors
 def test_shape_fields_follow_the_modes(table1):
     """deflection = modal coordinates @ frame shapes at the stations: the clamp column is 0,
     the last is tip_deflection; n_stations sets the grid; mode_shapes gives the model's own
@@ -221,7 +221,7 @@ def test_tip_acceleration_is_the_normal_component_of_the_tips_acceleration(table
     assert np.all(np.abs(model - a1)[away] <= np.abs(a2 - a1)[away] + 1e-6 * scale)
 
 
-# ------------------------------------------------------------------- issue 12: Feedback
+# ------------------------------------------------------------------------------ Feedback
 def _pd(setpoint, kp, kd, log=None):
     def controller(t, y):
         u = kp * (setpoint - y["hub_angle"]) - kd * y["hub_rate"]
@@ -270,7 +270,7 @@ def test_feedback_with_friction_stops_within_the_dead_band(full):
 
 @pytest.mark.parametrize("case", ["pd", "observer with friction", "saturated with spring"])
 def test_linear_controller_runs_compiled_exactly_as_its_python_call(table1, full, case):
-    """A LinearController runs in the AMM's compiled sample loop (issue 12's speed target:
+    """A LinearController runs in the AMM's compiled sample loop (the speed target:
     the Python call costs ~8 x the RK4 work between two samples). The loop must be the same
     sampled law: the same run with the controller hidden behind a plain Python callable (the
     generic path, one call a sample) gives the same history to round-off, and leaves the

@@ -307,7 +307,7 @@ def test_rigid_limit(table1):
 
 
 # ------------------------------------------------------------------------------ long heavy link
-# issue 9 (property tests): a 9 m aluminium link of 0.1 m square section (244 kg, EA = 7.1e8 N)
+# found by the property tests: a 9 m aluminium link of 0.1 m square section (244 kg, EA = 7.1e8 N)
 # failed in Newton's first step with no input at all. Newton's residual there stalls at its
 # round-off plateau, 2.4e-6 to 3.6e-6 N (measured, full Newton without tolerance), above the
 # old floor 10 EA eps n / L = 1.4e-6 N; the floor now follows the plateau (EA eps sqrt(sum
@@ -379,7 +379,7 @@ def test_impossible_solver_setting_fails_clearly(table1):
                  {"absolute_tolerance": 1e-14, "relative_tolerance": 1e-14})
     assert not r.success
     assert "Newton did not converge" in r.message and "ANCFSettings" in r.message
-    # the valid part before the failure (issue 9, item 13): here only the initial state,
+    # the valid part before the failure: here only the initial state,
     # Newton fails in the first step (this asserted 0 samples before the one failure rule)
     assert r.t.size == 1 and r.t[0] == 0.0 and r.hub_angle[0] == 0.0
     with pytest.raises(SimulationError):
@@ -487,7 +487,7 @@ def test_tip_position_is_the_last_node_position(table1):
     np.testing.assert_array_equal(r.tip_position[-1], tip[:2])
 
 
-# ------------------------------------------------------------------------------ issue 9
+# ------------------------------------------------------------------- inputs off the paper case
 def _finite(result):
     arrays = [result.t, result.hub_angle, result.hub_rate, result.rotor_angle,
               result.tip_deflection, result.tip_position, result.hub_torque,
@@ -570,7 +570,7 @@ def test_memory_estimate(params_name, drive, request):
 
 
 def test_prescribed_motion_defaults_to_damped_generalized_alpha():
-    """Regression of the issue-10 defaults: with rho_inf = 1 a prescribed hub motion (an
+    """Regression of the defaults: with rho_inf = 1 a prescribed hub motion (an
     index-3 constraint whose multiplier is the drive torque) lost its energy balance on Kane,
     Ryan & Banerjee's spin-up beam (8 m, SpinUp(6, 15), 8 elements, dt 1e-2 s) at t = 10.5 s
     (residual 177 x the input work). The default is now 0.8 for prescribed motions, 1 for a

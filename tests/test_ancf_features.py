@@ -1,4 +1,4 @@
-"""The ANCF model's link shape and sensor outputs (issue 11): physics checks.
+"""The ANCF model's link shape and sensor outputs: physics checks.
 
 References: the quasi-static cantilever under its own rigid-body inertial load (closed form,
 as in tests/test_cms_features.py), the strain-curvature relation eps = (h/2) v''(0) against a
@@ -66,7 +66,7 @@ def test_shape_and_sensors_agree_with_the_stiffened_amm(paper_pair, name, measur
     assert np.max(np.abs(b - a)) <= 1.5 * measured * np.max(np.abs(a))
 
 
-# --- mode shapes (issue 11 item 3) ---------------------------------------------------------
+# --- mode shapes --------------------------------------------------------------------------
 
 
 def test_mode_shape_frequencies_are_the_natural_frequencies():

@@ -1,4 +1,4 @@
-"""The CMS model's link shape, sensors, mode shapes (issue 11) and linear plant (issue 12).
+"""The CMS model's link shape, sensors, mode shapes and linear plant.
 
 Reference values and where they come from:
 
@@ -187,7 +187,7 @@ def test_plot_mode_shapes_of_the_cms(cache, tmp_path):
     assert len(fig.axes[0].get_legend().get_texts()) == 3
 
 
-# ------------------------------------------------------------------ linear plant (issue 12)
+# ------------------------------------------------------------------ linear plant
 ALL = ("hub_angle", "hub_rate", "tip_deflection", "endpoint", "tip_acceleration",
        "root_strain")
 

@@ -1,4 +1,4 @@
-"""compare(): several models on one input, measured against a reference (issue 11, item 4)."""
+"""compare(): several models on one input, measured against a reference."""
 
 import importlib
 

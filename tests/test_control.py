@@ -1,4 +1,4 @@
-"""Control design: input shapers, the Feedback drive, the AMM's linear plant (issue 12).
+"""Control design: input shapers, the Feedback drive, the AMM's linear plant.
 
 Reference values and their sources are beside each test. Closed forms of the undamped
 shapers' residual vibration, with r = ω/ω₀ (Singer & Seering 1990; Singhose, Seering &

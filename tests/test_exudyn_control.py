@@ -1,4 +1,4 @@
-"""Control inputs on the Exudyn models (issue 12): torque breakpoints off the step grid, the
+"""Control inputs on the Exudyn models: torque breakpoints off the step grid, the
 sampled-data Feedback drive, and the ANCF model's linear plant.
 
 Reference values carry their sources; tolerances follow from the discretisation.

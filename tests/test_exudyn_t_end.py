@@ -1,4 +1,4 @@
-"""Any t_end in the Exudyn models (issue 19, item 4).
+"""Any t_end in the Exudyn models.
 
 A t_end off the fixed step grid ends with one shorter step (flm_exu._exudyn.time_steps,
 run_dynamic): the run is the one to the next grid point, with the same steps, torque
@@ -33,7 +33,7 @@ def _residual(r):
 
 @pytest.mark.parametrize("model", ["ancf", "cms"])
 def test_off_grid_t_end_runs_to_it_at_the_default_dt(model, table1):
-    """The paper case to 0.903 + 0.1003 s at the default dt (refused before issue 19): it ends
+    """The paper case to 0.903 + 0.1003 s at the default dt (it used to be refused): it ends
     at t_end exactly, the output grid is the 1 ms one up to 1.003 s and then t_end, the
     result names the shorter last step (stats, message), and the energy balance holds as on
     the grid (measured 1.0e-5 (ancf), 6.4e-6 (cms) of the input work; the defaults leave

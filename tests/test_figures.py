@@ -1,4 +1,4 @@
-"""The link's shape and the sensors in the result; animation and shape figures (issue 11).
+"""The link's shape and the sensors in the result; animation and shape figures.
 
 The models fill ``stations``/``deflection``/``root_strain``/``tip_acceleration`` themselves
 (later); here a 2-mode AMM result gets its shape from its own modal coordinates and mode

@@ -37,7 +37,7 @@ def test_replace_recomputes_rectangle_and_is_a_copy():
     assert p.thickness == 0.0032
     t1 = LinkParams.from_preset("paper_table1")   # a pinned I stays only when given again
     assert t1.replace(width=0.02, second_moment=5.253e-11).second_moment == 5.253e-11
-    with pytest.raises(ValueError, match="second_moment"):   # (issue 9 item 1)
+    with pytest.raises(ValueError, match="second_moment"):
         t1.replace(width=0.02)
     with pytest.raises(AttributeError):
         p.length = 1.0

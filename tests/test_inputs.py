@@ -1,4 +1,4 @@
-"""User input of LinkParams and the drives (issue 9, items 1, 11 and 12).
+"""User input of LinkParams and the drives.
 
 The section rule (derived vs pinned A and I), the A/I-only constructor, numpy scalars, every
 drive field named in its error, and values that would overflow or underflow the derived
@@ -51,7 +51,7 @@ def test_thicker_rectangle_rederives_pinned_moment_on_request(table1):
     assert q.second_moment == pytest.approx(0.019 * 0.0064**3 / 12, rel=1e-12)
     f1 = flm_exu.natural_frequencies("amm", q, n=1)[0]
     reference = f1_frequency_equation(0.019 * 0.0064, 0.019 * 0.0064**3 / 12)
-    assert reference == pytest.approx(27.6265, abs=1e-4)       # the issue's "about 27.6 Hz"
+    assert reference == pytest.approx(27.6265, abs=1e-4)       # "about 27.6 Hz", a user said
     # the AMM's shapes are the exact modes of this boundary-value problem: only root-finding
     # round-off separates them (measured 1e-10 relative)
     assert f1 == pytest.approx(reference, rel=1e-7)
@@ -59,7 +59,7 @@ def test_thicker_rectangle_rederives_pinned_moment_on_request(table1):
     # f1 of the 3.2 mm rectangle (more, since the hub is relatively lighter: 2.076)
     f1_thin = f1_frequency_equation(0.019 * 0.0032, 0.019 * 0.0032**3 / 12)
     assert 2.0 < f1 / f1_thin < 2.1
-    # what the stale I gave (issue 9: 9.83 Hz): far off
+    # what the stale I gave (9.83 Hz): far off
     assert f1_frequency_equation(0.019 * 0.0064, 5.253e-11) == pytest.approx(9.83, abs=0.01)
 
 
@@ -91,7 +91,7 @@ def test_rectangular_links_follow_their_dimensions():
 
 def test_section_rectangle_of_replaced_links(table1):
     # CMS meshes section_rectangle: after the re-derivation it is the 19 x 6.4 mm rectangle,
-    # not the 53 x 2.3 mm strip of the stale I (issue 9)
+    # not the 53 x 2.3 mm strip of the stale I
     q = table1.replace(thickness=0.0064, second_moment=None)
     assert q.section_rectangle == pytest.approx((0.019, 0.0064), rel=1e-12)
     # with A and I given, it is the rectangle that has them (one rule for every model)
@@ -194,7 +194,7 @@ def test_drive_bound_is_1e100():
 
 # ------------------------------------------------------------------ item 11: overflow
 @pytest.mark.parametrize("preset, changes, named", [
-    ("paper_table1", {"length": 1e300}, ["length"]),            # L^3 overflowed (issue 9)
+    ("paper_table1", {"length": 1e300}, ["length"]),            # L^3 overflowed
     ("paper_table1", {"length": 1e-300}, ["length"]),           # L^4 underflows
     ("paper_lsdyna", {"thickness": 1e-300}, ["thickness"]),     # w t^3/12 underflows to 0
     ("paper_lsdyna", {"width": 1e200, "thickness": 1e200}, ["width", "thickness"]),

@@ -1,4 +1,4 @@
-"""Property-based tests: every model, over random valid parameters and drives (issue 9).
+"""Property-based tests: every model, over random valid parameters and drives.
 
 Whatever valid system and drive it is given, a model returns one of two things:
 
@@ -31,7 +31,7 @@ from flm_exu import BangBang, LinkParams, SpinUp, simulate
 from flm_exu.results import EnergyRecord, SimulationResult
 from flm_exu.validity import roundoff_energy
 
-#: bounds when a model's settings do not carry them (the issue's 1 % rule; CMS's default range)
+#: bounds when a model's settings do not carry them (the 1 % rule; CMS's default range)
 DEFAULT_RESIDUAL = 0.01
 DEFAULT_DEFLECTION = 0.15
 OUTPUT_STEP = 1e-3          # s, the models' common output grid
@@ -78,8 +78,8 @@ def link_params(draw, geometry=None):
 
 def _time(draw, low: float, high: float, grid: bool) -> float:
     """A time in [low, high] s; on the 1 ms output grid if ``grid`` (the Exudyn models'
-    fixed steps must divide a prescribed motion's breakpoints; t_end may be any since issue
-    19, a run off the step grid ending with one shorter step)."""
+    fixed steps must divide a prescribed motion's breakpoints; t_end may be any:
+    a run off the step grid ends with one shorter step)."""
     if grid:
         return draw(st.integers(round(low / OUTPUT_STEP), round(high / OUTPUT_STEP))) \
             * OUTPUT_STEP

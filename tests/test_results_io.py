@@ -1,4 +1,4 @@
-"""Result files: atomic, shareable writes and checked loading (issue 9, items 10 and 14).
+"""Result files: atomic, shareable writes and checked loading.
 
 Every damaged or foreign file must raise one exception type, ResultFileError, whose message
 names the file and says what is wrong; nothing is ever unpickled.
@@ -158,7 +158,7 @@ def test_saved_file_respects_umask(saved, tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
-# ------------------------------------------------------------------ file names (issue 13)
+# ------------------------------------------------------------------ file names
 @pytest.mark.parametrize("name, written", [
     ("case_m0.05", "case_m0.05.npz"),     # was case_m0.npz: "05" taken for a suffix
     ("run.v2", "run.v2.npz"),             # was run.npz

@@ -1,4 +1,4 @@
-"""The local worker pool under faults, with real processes and signals (issue 9, item 9).
+"""The local worker pool under faults, with real processes and signals.
 
 Each test starts a small study in a child Python process (a driver script) whose cases are a
 test-only model ``sleepy``: it sleeps for a given time (standing in for a long simulation),
@@ -254,7 +254,7 @@ def test_workers_die_with_a_killed_runner(driver):
 def test_default_warms_up_here_and_sends_only_dear_cases_to_a_worker(driver):
     """jobs=None: each model's first two cases run in the runner (imports, numba compile,
     the cost per case), then a worker takes the dear cases from the back of the list while
-    the runner works from the front (issue 10: workers only where they pay)."""
+    the runner works from the front (workers only where they pay)."""
     run = driver(sleeps=[0.8] * 8, jobs=None, idle_cores=1)
     out = run.finish()
     assert not out["failures"] and len(out["computed"]) == 8, out
@@ -290,7 +290,7 @@ def test_default_a_killed_worker_fails_only_its_case(driver):
 
 
 # --------------------------------------------------------------------------------------------
-# The paper report's forked drawing process (studies/paper.py, _draw_all), issue 13 item 3:
+# The paper report's forked drawing process (studies/paper.py, _draw_all):
 # it outlived a SIGTERM of the report and kept writing figures, printed a KeyboardInterrupt
 # traceback on Ctrl-C and a full traceback for an error of its own.
 # --------------------------------------------------------------------------------------------

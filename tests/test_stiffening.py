@@ -172,7 +172,7 @@ def test_prescribed_motion_and_unavailable_cases():
     spin = stiffening.estimate(p, SpinUp(omega=2.0, t_ramp=0.5), 1.0, t)
     assert spin.available and 0.0 < spin.relative_error < 0.1
 
-    class Unrunnable(TorqueDrive):     # (the AMM now takes Feedback drives: issue 12)
+    class Unrunnable(TorqueDrive):     # (the AMM now takes Feedback drives)
         def torque(self, t):
             raise RuntimeError("no torque here")
 

@@ -161,10 +161,10 @@ def test_paper_study_coarse_all_models(tmp_path):
         assert ratio == pytest.approx(ls.rigid_inertia / t1.rigid_inertia, rel=0.03)
 
 
-# ----------------------------------------------------------------- issue 9: cache trust
+# ----------------------------------------------------------------------------- cache trust
 def test_drives_that_are_code_are_refused_in_a_case(cases):
     """A CallableMotion is keyed on its label only: two different motions would share one
-    cached result (issue 9, item 7). A Case refuses it and says what to use instead."""
+    cached result. A Case refuses it and says what to use instead."""
     from flm_exu.drives import CallableMotion, SpinUp, TabulatedTorque
 
     p = cases[0].params
@@ -191,7 +191,7 @@ def test_drives_that_are_code_are_refused_in_a_case(cases):
 
 def test_file_copied_over_another_key_is_not_used(cases, tmp_path, counting):
     """A result file renamed or copied over another case's key is a miss: the case is
-    recomputed and the file replaced (issue 9, item 7)."""
+    recomputed and the file replaced."""
     cache = ResultCache(tmp_path)
     a, b = cases[0], cases[2]                           # payload 0 kg and 0.2 kg
     first = run_cases([a, b], jobs=1, cache=cache, progress=False)
@@ -213,7 +213,7 @@ def test_file_copied_over_another_key_is_not_used(cases, tmp_path, counting):
 
 def test_unreadable_cache_file_is_never_deleted(cases, tmp_path):
     """On a shared cache, a file this user cannot read (or a damaged one) is a miss; it is
-    not deleted, and the next save replaces it atomically (issue 9, item 10)."""
+    not deleted, and the next save replaces it atomically."""
     cache = ResultCache(tmp_path)
     path = cache.path(cases[0].key())
     path.write_bytes(b"PK\x03\x04 truncated")
@@ -227,7 +227,7 @@ def test_unreadable_cache_file_is_never_deleted(cases, tmp_path):
 
 def test_unusable_cache_folder_is_refused_before_simulating(cases, tmp_path, counting):
     """A cache path that is a file (or under a file, or read-only) is a clear StudyError
-    before any case runs, not a traceback after the work is done (issue 9, item 10)."""
+    before any case runs, not a traceback after the work is done."""
     from flm_exu.study import StudyError
 
     afile = tmp_path / "plain_file"
@@ -246,7 +246,7 @@ def test_unusable_cache_folder_is_refused_before_simulating(cases, tmp_path, cou
 
 
 def test_jobs_are_capped_at_the_cores(cases, tmp_path, monkeypatch, caplog):
-    """--jobs 1000 spawned 35 workers on 2 cores (issue 9, item 11): at most one worker per
+    """--jobs 1000 spawned 35 workers on 2 cores: at most one worker per
     core and per missing case, and the cap is noted."""
     monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
     with caplog.at_level(logging.DEBUG, logger="flm_exu.study"):
@@ -261,7 +261,7 @@ def test_jobs_are_capped_at_the_cores(cases, tmp_path, monkeypatch, caplog):
 
 def test_dask_scheduler_unreachable_is_a_clear_error(cases, tmp_path):
     """Nothing listens on port 1: a StudyError naming the address after the connect
-    timeout, not a 30 s wait and a traceback (issue 9, item 11)."""
+    timeout, not a 30 s wait and a traceback."""
     pytest.importorskip("dask.distributed")
     from flm_exu.study import StudyError
 
@@ -388,7 +388,7 @@ def test_default_prepares_nothing_when_the_cores_are_busy(tmp_path, monkeypatch)
 
 def test_a_killed_preparing_worker_leaves_its_bases_to_the_runner(tmp_path, monkeypatch):
     """The worker that prepares the CMS bases dies (SIGKILL): no case fails, the runner builds
-    what the worker did not (issue 10's preparations, study._PREPARE)."""
+    what the worker did not (the preparations, study._PREPARE)."""
     import signal
     import threading
 
@@ -425,7 +425,7 @@ def test_a_killed_preparing_worker_leaves_its_bases_to_the_runner(tmp_path, monk
     assert run.prepared_in_workers == 0
 
 
-# ------------------------------------------------------------------ issue 13 (tester)
+# --------------------------------------------------------- found by an independent tester
 @pytest.mark.parametrize("value, expected", [
     ("", lambda home: home / ".cache" / "flm_exu"),       # empty is unset (was ./results)
     ("~/x", lambda home: home / "x"),                     # ~ expanded (was a folder "~")
