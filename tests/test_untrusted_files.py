@@ -229,3 +229,36 @@ def test_text_and_csv_are_written_whole(tmp_path, full_disk):
     with pytest.raises(OSError, match="No space left"):
         write_text(full_disk / "R.md", "x" * 40_000)
     assert list(full_disk.iterdir()) == []
+
+
+def test_a_crafted_cache_file_is_recomputed_not_believed(tmp_path):
+    """A cached result with its case's own metadata and hub_angle all NaN loaded as
+    success=True and went into a report; raw-byte metadata ended the study (exit 3). Both are
+    now cache misses: recomputed, with a note naming the file."""
+    import json
+
+    import numpy as np
+
+    from flm_exu import BangBang, LinkParams
+    from flm_exu.study import Case, ResultCache, run_cases
+
+    p = LinkParams.from_preset("paper_table1")
+    cases = [Case("amm", p.replace(payload_mass=m), BangBang(), 0.3, {"n_modes": 2})
+             for m in (0.0, 0.01)]
+    cache = ResultCache(tmp_path / "results")
+    first = run_cases(cases, jobs=1, cache=cache, progress=False)
+    assert len(first.computed) == 2
+    paths = [cache.path(c.key()) for c in cases]
+    with np.load(paths[0], allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    np.savez(paths[0], **{**arrays, "hub_angle": np.full_like(arrays["hub_angle"], np.nan)})
+    with np.load(paths[1], allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    np.savez(paths[1], **{**arrays, "metadata": np.frombuffer(b"\x00raw", dtype=np.uint8)})
+    again = run_cases(cases, jobs=1, cache=cache, progress=False)
+    assert len(again.computed) == 2 and not again.cached and not again.failures
+    assert len([n for n in again.notes if "recomputed" in n]) == 2, again.notes
+    for case in cases:
+        np.testing.assert_array_equal(again.result(case).hub_angle,
+                                      first.result(case).hub_angle)
+    json.dumps(again.notes)     # plain text
