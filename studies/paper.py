@@ -28,7 +28,7 @@ def _models(run, group):
     return [m for m in MODELS if run.select(group=group, model=m)]
 
 
-_TO_DRAW: list = []       # (figure, out, name, csv) of this report, drawn at its end
+_TO_DRAW: list = []       # (figure, out, name, csv, stamp) of this report, drawn at its end
 
 
 def _save(fig, out: Path, name: str, data: dict[str, np.ndarray] | pd.DataFrame,
@@ -44,16 +44,53 @@ def _save(fig, out: Path, name: str, data: dict[str, np.ndarray] | pd.DataFrame,
     csv = frame.to_csv(index=False)
     target = out / f"{name}.csv"
     unchanged = (target.is_file() and target.read_text() == csv
-                 and all((out / f"{name}.{fmt}").is_file() for fmt in ("png", "pdf")))
+                 and all((out / f"{name}.{fmt}").is_file() for fmt in ("png", "pdf"))
+                 and _drawn_stamps(out).get(name) == _drawing_stamp(name, csv, layout))
     if not unchanged:
         fixed_layout(fig, **layout)
-        _TO_DRAW.append((fig, out, name, csv))
+        _TO_DRAW.append((fig, out, name, csv, _drawing_stamp(name, csv, layout)))
     return name
+
+
+#: which drawing made each figure in a folder (not tracked: a fresh clone draws every figure
+#: once): a figure is skipped only when its data *and* the code that draws it are unchanged
+#: (a figure whose data stayed the same while figures.py changed was left as it was drawn)
+STAMPS = ".figures_paper.json"
+
+
+def _drawing_stamp(name: str, csv: str, layout: dict) -> str:
+    import hashlib
+
+    import matplotlib
+
+    import flm_exu.figures
+
+    code = "".join(Path(f).read_text() for f in (flm_exu.figures.__file__, __file__))
+    text = "\n".join([name, csv, repr(sorted(layout.items())), matplotlib.__version__, code])
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _drawn_stamps(out: Path) -> dict:
+    import json
+
+    try:
+        stamps = json.loads((out / STAMPS).read_text())
+        return stamps if isinstance(stamps, dict) else {}
+    except (OSError, ValueError, RecursionError):
+        return {}
+
+
+def _record_stamps(out: Path, jobs: list) -> None:
+    import json
+
+    stamps = _drawn_stamps(out)
+    stamps.update({name: stamp for _, folder, name, _, stamp in jobs if folder == out})
+    write_text(out / STAMPS, json.dumps(stamps, sort_keys=True, indent=0))
 
 
 def _draw(jobs, numbers: dict | None = None, where: str = "") -> None:
     """Draw ``jobs``; ``numbers`` (name -> (k, n)) numbers the progress lines."""
-    for fig, out, name, csv in jobs:
+    for fig, out, name, csv, _ in jobs:
         k, n = (numbers or {}).get(name, (0, 0))
         report_step(f"drawing {name} (figure {k} of {n}){where}" if n
                     else f"drawing {name}{where}")
@@ -105,7 +142,7 @@ def _draw_all(jobs: list) -> None:
     """
     from flm_exu.study import usable_cores
 
-    numbers = {name: (k, len(jobs)) for k, (_, _, name, _) in enumerate(jobs, 1)}
+    numbers = {name: (k, len(jobs)) for k, (_, _, name, _, _) in enumerate(jobs, 1)}
     if (len(jobs) < 2 or not sys.platform.startswith("linux")
             or os.environ.get("FLM_EXU_REPORT_FORK", "1") == "0" or usable_cores() < 2):
         _draw(jobs, numbers)
@@ -139,7 +176,7 @@ def _draw_all(jobs: list) -> None:
     with os.fdopen(reader, "rb") as fh:
         error = fh.read().decode("utf-8", "replace").strip()
     if error:
-        names = ", ".join(name for _, _, name, _ in theirs)
+        names = ", ".join(name for _, _, name, _, _ in theirs)
         raise RuntimeError(f"the paper report's drawing process failed on {names}: {error} "
                            f"(FLM_EXU_REPORT_FORK=0 draws every figure in one process)")
     if status != 0:                   # killed without a word (out of memory, by hand)
@@ -473,6 +510,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[Path]:
     report_step(f"{len(_TO_DRAW)} figures to draw (the others unchanged)" if _TO_DRAW
                 else "no figure to draw (their data unchanged)")
     _draw_all(_TO_DRAW)
+    _record_stamps(out, _TO_DRAW)
     _TO_DRAW.clear()
     _write_markdown(out, study, run, coarse, table1, recon, freq_table, exact, freq_errors,
                     convergence, balance, written, agreement)

@@ -449,3 +449,26 @@ def test_paper_report_is_byte_identical_when_rerun(tmp_path):
     assert set(before) == set(after)
     changed = sorted(n for n in before if before[n] != after[n])   # the figures too
     assert changed == ["timings_paper.csv"], changed
+
+
+def test_a_figure_is_redrawn_when_its_drawing_code_changed(tmp_path):
+    """A figure whose data had not changed was never drawn again, so a change of the drawing
+    code left the committed figure as an old version drew it (fig3_torque from a fresh clone
+    differed from the committed one). The skip now needs the drawing's stamp to match too."""
+    env = dict(os.environ, FLM_EXU_CACHE=str(tmp_path / "cache"), FLM_EXU_REPORT_FORK="0")
+    rep = tmp_path / "rep"
+    args = [sys.executable, "-m", "flm_exu.cli", "run", "paper", "--coarse", "--models",
+            "amm", "--jobs", "1", "--out", str(rep)]
+    first = subprocess.run(args, capture_output=True, text=True, env=env, timeout=900)
+    assert first.returncode == 0, first.stderr
+    stamps = json.loads((rep / ".figures_paper.json").read_text())
+    assert "fig3_torque" in stamps
+    before = (rep / "fig3_torque.png").read_bytes()
+    second = subprocess.run(args, capture_output=True, text=True, env=env, timeout=900)
+    assert "no figure to draw" in second.stderr
+    # as if figures.py had changed since fig3 was drawn: its stamp no longer matches
+    (rep / ".figures_paper.json").write_text(json.dumps({**stamps, "fig3_torque": "old"}))
+    third = subprocess.run(args, capture_output=True, text=True, env=env, timeout=900)
+    assert "1 figures to draw" in third.stderr and "drawing fig3_torque" in third.stderr
+    assert (rep / "fig3_torque.png").read_bytes() == before       # same code: same bytes
+    assert json.loads((rep / ".figures_paper.json").read_text()) == stamps
