@@ -363,8 +363,13 @@ def _companion_check(t: np.ndarray, tip: np.ndarray, found, bound: float, name: 
         stats[f"{name}_time"] = float(found.wall_time)
     if first is not None and np.isfinite(error) and first <= t[-1]:
         k = max(1, int(np.searchsorted(t, first - 1e-12)))
-        text = (f"tip deflection off by up to {error:.3g} of its peak {beyond} = {bound:g} "
-                f"from t = {t[min(k, len(t) - 1)]:.6g} s on; {advice}")
+        # beyond 10 peaks the number only says how fast the two runs part (a linear model
+        # diverging in a spin-up gave "off by up to 7.37e+48 of its peak")
+        size = (f"off by up to {error:.3g} of its peak" if error <= 10.0 else
+                "off by more than 10 times its peak (the two runs part ways)")
+        text = (f"tip deflection {size} {beyond} = {bound:g} from t = "
+                f"{t[min(k, len(t) - 1)]:.6g} s on (valid until t = "
+                f"{t[max(k - 1, 0)]:.6g} s); {advice}")
         return k, text, stats
     if valid_until is not None and valid_until < t[-1] - 1e-12:
         # a companion failed: nothing vouches for the run beyond where it ended (for the

@@ -192,9 +192,9 @@ def _findings(pz, comparison, rob, margins, c) -> list[str]:
                + f" over the payloads (first flexible mode {f1.min():.2f}–{f1.max():.2f} Hz, "
                f"{2 * np.pi * f1.min():.0f}–{2 * np.pi * f1.max():.0f} rad/s); the hub-angle "
                "channel is minimum phase in all. The FE plants agree on the zero; the AMM "
-               f"with its {amm_modes} modes puts it higher (measured outside the study: 74.2, "
-               "66.44, 66.23, 66.22 rad/s with 2, 4, 8, 16 modes at 0 kg: it converges from "
-               "above to the FE plants' 66.22).")
+               f"with its {amm_modes} modes puts it higher: a modal plant approaches the zero "
+               "from above as modes are added (VALIDATION.md holds the plants' zeros against "
+               "each other).")
     by = comparison.set_index("input")
     ratio = by["residual / bang-bang [-]"]
     out.append(f"- On the nonlinear ANCF model the ZV shaper leaves {ratio['ZV-shaped']:.3g} "
@@ -245,14 +245,10 @@ def _findings(pz, comparison, rob, margins, c) -> list[str]:
                    f"another link): {cases}. The LQG controls the design plant's modes 2 to "
                    f"{int(c['lqg_n_modes'])} by its model of them; a link whose higher modes "
                    "sit elsewhere (a length off by 10 %, a payload of 50 g) can be "
-                   "destabilised (the table below gives where max|S| peaks). A design on 2 "
-                   "modes (process noise 0.3, torque weight 2) keeps the loop stable at ±10 % "
-                   "length, +20 % length and 50 g (max|S| ≤ 2.7; GM 8.3 dB, PM 63°, ζ₁ 0.16 "
-                   "on the ANCF plant) but leaves 0.66 of the bang-bang's residual on the "
-                   "nonlinear run, its strain model 46 % low (measured outside the study): "
-                   "robustness to such errors needs a roll-off of the compensator above the "
-                   "first mode or a collocated law (strain-rate feedback), not a sharper "
-                   "model.")
+                   "destabilised (the table below gives where max|S| peaks). This design is "
+                   "not robust to such errors; robustness needs a roll-off of the compensator "
+                   "above the first mode or a collocated law (strain-rate feedback), not a "
+                   "sharper model, and is not what this study shows.")
     table = _robustness_table(rob)
     heavy = table[table["payload [kg]"] == table["payload [kg]"].max()]
     for _, row in heavy.iterrows():
@@ -626,7 +622,8 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         f"structural damping ratio {p.damping_ratio:g}. "
         f"{len(run.cases)} torque cases run by the study runner (cached: how many came from "
         f"the cache is in `timings_control.csv`); the {2 + len(dof_runs)} Feedback runs (PD, step "
-        "LQG, two-degree-of-freedom LQG) are not study cases: a Feedback drive holds code, so "
+        f"LQG, and the two-degree-of-freedom LQG at {len(dof_runs)} torque limits) are not "
+        "study cases: a Feedback drive holds code, so "
         "the runner refuses it (not rebuildable from `to_dict()`) and this script runs them "
         "with `flm_exu.simulate` (uncached).",
         "",
@@ -682,7 +679,10 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
         f"{limits[0]:g} N m assumed, and the paper's ±{limits[1]:g} N m in a second run); "
         "x_r the bang-bang's rigid-body motion (θ_r, θ̇_r, flexible states 0), K and the "
         "stationary Kalman predictor x̂ from `lqg_controller` on the AMM plant with "
-        f"{int(c['lqg_n_modes'])} modes, measuring what a rig has: the hub encoder and a root "
+        f"{int(c['lqg_n_modes'])} modes (a root strain from few hub modes is approximate: its "
+        "quasi-static part is 5.5 % low with 4 modes and 46 % with 2, which the predictor "
+        "takes as model error; VALIDATION.md's converged strain needs 8 or more), measuring "
+        "what a rig has: the hub encoder and a root "
         f"strain gauge ({', '.join(c['lqg_measured'])}; noise variances "
         f"{dict(c['lqg_measurement_noise'])}), weights {dict(c['lqg_weights'])}, torque weight "
         f"{c['lqg_torque_weight']:g}, process noise {c['lqg_process_noise']:g} (N m)²; the "
