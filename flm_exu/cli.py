@@ -100,6 +100,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="flm-study", description="Flexible-link manipulator studies with three models "
         "(amm, cms, ancf). `flm-study run paper` writes the paper study to reports/.")
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"flm-study {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     sub.add_parser("list", help="list the studies, models and presets",
@@ -171,11 +174,17 @@ def _parser() -> argparse.ArgumentParser:
                        help="table: a CSV file of rows 'time [s], torque [N m]' (strictly "
                        "increasing times, at least two rows; a header row and lines starting "
                        "with # are skipped); the end values hold outside it")
-    from .params import LinkParams
+    from .params import _UNITS, LinkParams
+
+    paper = LinkParams.from_preset("paper_table1")
+    units = {**_UNITS, "damping_ratio": "-", "joint_stiffness": "N m/rad"}
     for f in dataclasses.fields(LinkParams):
+        value = getattr(paper, f.name)
+        shown = "rigid" if value is None else f"{value:g}"
         sim.add_argument("--" + f.name.replace("_", "-"), type=float, default=None,
-                         help=f"override LinkParams.{f.name} (SI units; default: the "
-                         "preset's)")
+                         metavar=f.name.upper(),
+                         help=f"override LinkParams.{f.name} [{units.get(f.name, '-')}] "
+                         f"(default: the preset's; paper_table1: {shown})")
     sim.add_argument("--setting", action="append", default=[], metavar="NAME=VALUE",
                      help="a model setting, e.g. --setting n_modes=4 (repeatable; default: "
                      "the model's settings)")

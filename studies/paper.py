@@ -533,9 +533,11 @@ def _validity_lines(run) -> list[str]:
     rows = []
     linear = [case for case in run.cases
               if case.model in ("amm", "cms") and run.result(case) is not None]
+    every = max(1, len(linear) // 4)       # a few lines, not one per run
     for k, case in enumerate(linear, 1):
-        report_step(f"validity estimates of the linear models' runs: {k}/{len(linear)} "
-                    f"{case.label()}")
+        if k == 1 or k % every == 0 or k == len(linear):
+            report_step(f"validity estimates of the linear models' runs: {k}/{len(linear)} "
+                        f"{case.label()}")
         result = run.result(case)
         settings = case.settings_dict
         error = math.nan
