@@ -8,6 +8,7 @@ same folder (its name holds the writer's process id).
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import re
 import socket
@@ -15,12 +16,12 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_bytes", "write_text", "write_csv",
+__all__ = ["atomic_file", "atomic_path", "write_bytes", "write_text", "write_csv",
            "remove_stale_temporaries", "TEMPORARY_SUFFIX"]
 
 TEMPORARY_SUFFIX = ".tmp"
-#: a temporary file of a writer that is still alive is never removed; one whose writer is gone
-#: (or that cannot be attributed) is removed once it is this old [s]
+#: a temporary of another machine's writer is removed once it is this old [s] (this machine's
+#: as soon as its writer is gone)
 STALE_AFTER = 3600.0
 _TEMPORARY = re.compile(r".*\.pid(\d+)@([A-Za-z0-9_-]*)\.[^.]*\.tmp")
 
@@ -47,24 +48,65 @@ def _umask() -> int:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike):
-    """Yield a temporary path beside ``path``; on success it is renamed to ``path``.
+def atomic_file(path: str | os.PathLike):
+    """Yield a binary file object open on a new temporary file beside ``path``; on success
+    it is renamed to ``path``.
 
-    Created exclusively (no link planted under its name is followed) with the permissions an
-    ordinary ``open()`` gives (0o666 less the umask, not mkstemp's 0o600). On any error, a
-    full disk or an interrupt the temporary file is removed and ``path`` is untouched.
+    Everything is written through the descriptor that created the file (O_EXCL, never by
+    its name again), and the rename happens only if the name still holds that same file: in
+    a folder others can write to, a link swapped in under the temporary's name is neither
+    written through nor moved into place. The file gets the permissions an ordinary
+    ``open()`` gives (0o666 less the umask, not mkstemp's 0o600). On any error, a full disk
+    or an interrupt the temporary file is removed and ``path`` keeps what it held.
     """
     path = Path(path)
+    remove_stale_temporaries(path.parent)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{path.name}.pid{os.getpid()}@{_host()}.",
                                suffix=TEMPORARY_SUFFIX)
     try:
         os.fchmod(fd, 0o666 & ~_umask())
-        os.close(fd)
-        yield Path(tmp)
+        with os.fdopen(fd, "wb") as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())     # a full disk shows here, not after the rename
+            mine = os.fstat(fh.fileno())
+        now = os.lstat(tmp)
+        if (now.st_ino, now.st_dev) != (mine.st_ino, mine.st_dev):
+            raise OSError(errno.EEXIST, f"the temporary file {tmp} was replaced while it was "
+                                        f"written (another user in this folder?); {path} was "
+                                        f"not written")
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except OSError as exc:
+        _unlink_own(tmp)
+        if exc.filename is None and path.name not in str(exc):
+            # say which file could not be written (a full disk named none)
+            raise OSError(exc.errno, f"{exc.strerror or exc}: writing {path}") from exc
         raise
+    except BaseException:
+        _unlink_own(tmp)
+        raise
+
+
+def _unlink_own(tmp: str) -> None:
+    """Remove our temporary file (not a link someone put under its name: that is theirs)."""
+    try:
+        if not os.path.islink(tmp):
+            os.unlink(tmp)
+    except OSError:
+        pass
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike):
+    """For writers that need a file name (ffmpeg): yield a path in a new private folder
+    (mode 0o700: no other user can put anything there), whose bytes are then written to
+    ``path`` whole by :func:`atomic_file`."""
+    path = Path(path)
+    with tempfile.TemporaryDirectory(prefix=".flm_exu_private.") as private:
+        inner = Path(private) / path.name
+        yield inner
+        data = inner.read_bytes()
+    write_bytes(path, data)
 
 
 def _alive(pid: int) -> bool:
@@ -80,10 +122,10 @@ def _alive(pid: int) -> bool:
 def remove_stale_temporaries(folder: str | os.PathLike, now: float | None = None) -> int:
     """Remove the temporary files that killed writers left in ``folder``; return how many.
 
-    A file named by :func:`atomic_path` on this machine whose process is gone is removed at
-    once; any other ``*.tmp`` file (another machine's, an older writer's) once it is
-    :data:`STALE_AFTER` seconds old. Errors
-    (a file another process removes first, a read-only folder) are ignored.
+    Only names that :func:`atomic_file` makes are considered (``NAME.pidPID@HOST.x.tmp``):
+    one of this machine whose process is gone is removed at once, another machine's once it
+    is :data:`STALE_AFTER` seconds old; any other file, ``*.tmp`` or not, is never touched.
+    Errors (a file another process removes first, a read-only folder) are ignored.
     """
     now = time.time() if now is None else now
     removed = 0
@@ -98,10 +140,12 @@ def remove_stale_temporaries(folder: str | os.PathLike, now: float | None = None
             if not entry.is_file(follow_symlinks=False):
                 continue
             match = _TEMPORARY.fullmatch(entry.name)
-            if match is not None and match.group(2) == _host():
+            if match is None:
+                continue             # not ours: never removed, whatever its age
+            if match.group(2) == _host():
                 pid = int(match.group(1))
                 stale = pid != os.getpid() and not _alive(pid)
-            else:        # another machine's, or an older writer's: once clearly abandoned
+            else:        # another machine's: only once clearly abandoned
                 stale = now - entry.stat(follow_symlinks=False).st_mtime > STALE_AFTER
             if stale:
                 os.unlink(entry.path)
@@ -112,14 +156,12 @@ def remove_stale_temporaries(folder: str | os.PathLike, now: float | None = None
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` whole (:func:`atomic_path`); returns the path. On a full
-    disk the OSError (ENOSPC) is the one raised, and ``path`` keeps what it held."""
+    """Write ``data`` to ``path`` whole (:func:`atomic_file`); returns the path. On a full
+    disk the OSError (ENOSPC, naming the file) is the one raised, and ``path`` keeps what it
+    held."""
     path = Path(path)
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())     # a full disk shows here, not after the rename
+    with atomic_file(path) as fh:
+        fh.write(data)
     return path
 
 

@@ -489,24 +489,27 @@ def check_output_path(path: str | os.PathLike, owner: str,
 
 
 def _write_animation(anim: LinkAnimation, path: Path) -> Path:
-    from ._files import atomic_path
+    from ._files import atomic_file, atomic_path
 
     path = check_output_path(path, "animate", ANIMATION_SUFFIXES)
     suffix = path.suffix.lower()
-    # written whole: a full disk or an interrupt leaves no truncated file (the temporary's
-    # name ends in .tmp, so every writer is told the format)
-    with atomic_path(path) as tmp:
-        if suffix in (".html", ".htm"):
-            tmp.write_text("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\">"
-                           "<title>flm_exu animation</title></head><body>\n"
-                           + anim.to_jshtml() + "\n</body></html>\n", encoding="utf-8")
-        elif suffix == ".gif":
-            first, *rest = anim._images()
+    # written whole, through the descriptor that made the temporary file (a full disk or an
+    # interrupt leaves no truncated file, a link swapped in under its name is not followed)
+    if suffix in (".html", ".htm"):
+        page = ("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\">"
+                "<title>flm_exu animation</title></head><body>\n"
+                + anim.to_jshtml() + "\n</body></html>\n")
+        with atomic_file(path) as fh:
+            fh.write(page.encode("utf-8"))
+    elif suffix == ".gif":
+        first, *rest = anim._images()
+        with atomic_file(path) as fh:
             # GIF delays are in 1/100 s: fps is rounded to that
-            first.save(tmp, format="GIF", save_all=True, append_images=rest, loop=0,
+            first.save(fh, format="GIF", save_all=True, append_images=rest, loop=0,
                        duration=max(2, round(100.0 / anim.fps)) * 10, disposal=1)
-        else:
-            _write_mp4(anim, tmp)
+    else:
+        with atomic_path(path) as private:      # ffmpeg needs a name: a private folder's
+            _write_mp4(anim, private)
     return path
 
 

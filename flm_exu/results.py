@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ._files import atomic_path
+from ._files import atomic_file
 from .params import LinkParams
 
 __all__ = ["EnergyRecord", "SimulationResult", "SimulationError", "ValidityWarning",
@@ -412,9 +412,8 @@ def save_npz_atomic(path: str | os.PathLike, arrays: dict) -> None:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+    with atomic_file(path) as fh:
+        np.savez(fh, **arrays)
 
 
 # ------------------------------------------------------------------------- checked loading

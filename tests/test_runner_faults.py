@@ -323,14 +323,17 @@ class Figure:
         if self.fail and os.getpid() != HERE:
             raise RuntimeError("boom in savefig\\n  second line")
         time.sleep(self.sleep_here if os.getpid() == HERE else self.sleep_child)
-        Path(target).write_bytes(b"figure")
+        if hasattr(target, "write"):        # drawn into memory, then written whole
+            target.write(b"figure")
+        else:
+            Path(target).write_bytes(b"figure")
 
 
 def main():
     spec = json.loads(sys.argv[1])
     out = Path(spec["out"])
     # equal costs: the first figure is drawn here, the second in the child
-    jobs = [(Figure(spec["marks"], *f), out, f"fig{i}", "data\\n")
+    jobs = [(Figure(spec["marks"], *f), out, f"fig{i}", "data\\n", f"stamp{i}")
             for i, f in enumerate(spec["figures"])]
     try:
         with _sigterm_raises():                 # as the CLI runs a study and its report

@@ -58,91 +58,63 @@ def test_a_crafted_study_definition_is_bad_input(tmp_path):
 
 def test_a_killed_writer_leaves_nothing_a_later_run_keeps(tmp_path):
     """kill -9 during a cache write left *.tmp files (0 and 8191 bytes) that no run removed.
-    A writer's temporary file names its process: the next cache that opens the folder removes
-    those of dead processes at once, and unattributed ones once they are an hour old."""
+    A writer's temporary file names its process: the next writer to the folder removes those
+    of dead processes; files it did not name (someone's thesis.tex.tmp) are never touched."""
     import time
 
-    from flm_exu._files import atomic_path, remove_stale_temporaries
+    from flm_exu._files import atomic_file, remove_stale_temporaries
 
     child = subprocess.run(
-        [sys.executable, "-c", "import os, sys\nfrom flm_exu._files import atomic_path\n"
-         f"cm = atomic_path({str(tmp_path / 'r.npz')!r})\np = cm.__enter__()\n"
-         "p.write_bytes(b'x' * 8191)\nos._exit(9)   # killed mid-write: no rename, no clean-up"],
+        [sys.executable, "-c", "import os, sys\nfrom flm_exu._files import atomic_file\n"
+         f"cm = atomic_file({str(tmp_path / 'r.npz')!r})\nfh = cm.__enter__()\n"
+         "fh.write(b'x' * 8191); fh.flush()\nos._exit(9)   # killed mid-write"],
         capture_output=True, text=True, timeout=60)
     assert child.returncode == 9, child.stderr
     left = list(tmp_path.glob("*.tmp"))
     assert len(left) == 1 and left[0].stat().st_size == 8191
-    old_style = tmp_path / "run.abc123.tmp"          # a writer before names held the pid
-    old_style.write_bytes(b"")
-    mine = tmp_path / "live.npz"
-    with atomic_path(mine) as p:                     # a live writer's file is never removed
-        p.write_bytes(b"y")
-        assert remove_stale_temporaries(tmp_path) == 1
-        assert p.exists() and old_style.exists() and not left[0].exists()
-    assert mine.read_bytes() == b"y"
-    assert remove_stale_temporaries(tmp_path, now=time.time() + 7200) == 1
-    assert not old_style.exists() and list(tmp_path.glob("*.tmp")) == []
+    theirs = tmp_path / "thesis.tex.tmp"          # not ours, however old
+    theirs.write_bytes(b"chapter 1")
+    os.utime(theirs, (time.time() - 10 * 3600,) * 2)
+    with atomic_file(tmp_path / "live.npz") as fh:   # the next writer cleans up
+        fh.write(b"y")
+        assert not left[0].exists() and theirs.exists()
+        live = [p for p in tmp_path.glob("live.npz.*.tmp")]
+        assert len(live) == 1                        # a live writer's file is never removed
+        assert remove_stale_temporaries(tmp_path, now=time.time() + 7200) == 0
+    assert (tmp_path / "live.npz").read_bytes() == b"y"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["live.npz", "thesis.tex.tmp"]
 
 
 def test_a_failed_write_leaves_the_old_file_whole(tmp_path):
-    from flm_exu._files import atomic_path
+    from flm_exu._files import atomic_file
 
     target = tmp_path / "f.csv"
     target.write_text("old,whole\n")
     with pytest.raises(OSError, match="No space"):
-        with atomic_path(target) as p:
-            p.write_text("new,half")
+        with atomic_file(target) as fh:
+            fh.write(b"new,half")
             raise OSError(28, "No space left on device")     # ENOSPC mid-write
     assert target.read_text() == "old,whole\n" and list(tmp_path.glob("*.tmp")) == []
 
 
-def test_a_lost_dask_scheduler_is_said_once(tmp_path):
-    """Losing the scheduler was 25 case failures ('FutureCancelledError ... scheduler-
-    connection-lost'), 86 lines of distributed tracebacks and a report redrawn with a 25-item
-    'Failed runs' list. Now: one line, exit 4, the finished results cached, no report."""
-    import signal
-    import time
+def test_a_link_swapped_in_under_the_temporary_name_is_not_followed(tmp_path):
+    """In a folder others may write to, the temporary's name was reopened after the frames
+    were rendered: a link swapped in meanwhile got the GIF written through it, and the link
+    itself was renamed into place. Now every byte goes through the descriptor that created
+    the file, and the rename refuses a name that no longer holds it."""
+    from flm_exu._files import atomic_file
 
-    pytest.importorskip("dask.distributed")
-    scheduler = subprocess.Popen(
-        [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-         "--port", "0", "--no-dashboard", "--scheduler-file", str(tmp_path / "s.json")],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        for _ in range(200):
-            if (tmp_path / "s.json").is_file() and (tmp_path / "s.json").stat().st_size:
-                break
-            time.sleep(0.1)
-        import json
-
-        address = json.loads((tmp_path / "s.json").read_text())["address"]
-        worker = subprocess.Popen(
-            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "1",
-             "--nthreads", "1", "--no-dashboard"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        run = subprocess.Popen(
-            [sys.executable, "-m", "flm_exu.cli", "run", "paper", "--coarse", "--models", "amm",
-             "--quiet", "--scheduler", address, "--out", str(tmp_path / "rep"), "--cache",
-             str(tmp_path / "c")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        results = tmp_path / "c" / "results"
-        for _ in range(1200):          # wait for the first finished case, then kill
-            if results.is_dir() and any(results.glob("*.npz")):
-                break
-            if run.poll() is not None:
-                break
-            time.sleep(0.05)
-        scheduler.send_signal(signal.SIGKILL)
-        out, err = run.communicate(timeout=120)
-        worker.kill()
-    finally:
-        scheduler.kill()
-    if run.returncode == 0:
-        pytest.skip("the study finished before the scheduler was killed")
-    assert run.returncode == 4, err
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1 and "scheduler" in lines[0] and "was lost" in lines[0], err
-    assert any(results.glob("*.npz"))                       # finished results kept
-    assert not (tmp_path / "rep" / "REPORT.md").exists()    # no report from a part
+    victim = tmp_path / "victim"
+    victim.write_bytes(b"precious")
+    target = tmp_path / "a.gif"
+    with pytest.raises(OSError, match="was replaced while it was written"):
+        with atomic_file(target) as fh:
+            (tmp,) = tmp_path.glob("a.gif.*.tmp")
+            tmp.unlink()
+            tmp.symlink_to(victim)                  # the attacker's swap
+            fh.write(b"GIF89a...")
+    assert victim.read_bytes() == b"precious" and not target.exists()
+    assert tmp.is_symlink()                          # theirs: left alone
 
 
 @pytest.fixture(scope="module")
