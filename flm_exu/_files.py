@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["atomic_file", "atomic_path", "write_bytes", "write_text", "write_csv",
+__all__ = ["default_cache_dir", "CACHE_ENV", "atomic_file", "atomic_path", "write_bytes", "write_text", "write_csv",
            "remove_stale_temporaries", "TEMPORARY_SUFFIX"]
 
 TEMPORARY_SUFFIX = ".tmp"
@@ -30,6 +30,37 @@ def _host() -> str:
     """This machine's name as it appears in temporary names (a shared folder may be written
     from several machines, whose process ids say nothing here)."""
     return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())[:40]
+
+
+CACHE_ENV = "FLM_EXU_CACHE"
+
+
+def default_cache_dir() -> Path:
+    """The folder of every cache (results, CMS bases): ``$FLM_EXU_CACHE`` (``~`` expanded)
+    if set and not blank, else ``~/.cache/flm_exu``.
+
+    Raises
+    ------
+    ValueError
+        When ``$FLM_EXU_CACHE`` names an unknown user's home (``~nouser/x``), or when it is
+        unset and there is no usable home folder (``HOME`` empty or relative): the message
+        says what to set, rather than caching in ``/.cache`` or the current folder.
+    """
+    env = os.environ.get(CACHE_ENV, "").strip()
+    if env:
+        try:
+            return Path(env).expanduser()
+        except RuntimeError as exc:       # ~nouser: no such user
+            raise ValueError(f"${CACHE_ENV} = {env!r}: {exc}; give a folder path") from None
+    home = os.environ.get("HOME")
+    try:
+        folder = Path.home() if home is None else Path(home)
+    except (RuntimeError, KeyError):
+        folder = Path("")
+    if not folder.is_absolute():
+        raise ValueError(f"no home folder to cache in (HOME = {home!r}); set ${CACHE_ENV} "
+                         f"to a folder")
+    return folder / ".cache" / "flm_exu"
 
 
 def _umask() -> int:

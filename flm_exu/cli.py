@@ -475,6 +475,8 @@ def _torque_table(text: str):
             rows = list(csv.reader(fh))
     except UnicodeDecodeError:
         raise UsageError(f"{where}: not a text file") from None
+    except csv.Error as exc:          # e.g. a cell over the csv module's field limit
+        raise UsageError(f"{where}: not a CSV table of numbers ({exc})") from None
     except OSError as exc:
         raise UsageError(f"{where}: cannot be read ({exc.strerror or exc})") from None
     times, torques = [], []

@@ -209,8 +209,9 @@ class CacheWarning(UserWarning):
 
 def default_cache_dir() -> Path:
     """``$FLM_EXU_CACHE`` if set, else ``~/.cache/flm_exu`` (the CMS basis goes in ``cms/``)."""
-    env = os.environ.get("FLM_EXU_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "flm_exu"
+    from ._files import default_cache_dir as folder
+
+    return folder()
 
 
 #: the settings' wrong-type error (a TypeError and a ValueError), shared with the other models
@@ -1500,8 +1501,22 @@ def _read_cache(path: Path, key_data: dict, n_modes: int) -> tuple[Any, dict]:
     instead of running code, and the reduced body is rebuilt from the plain arrays
     (``SetWithDictionary``), not with Exudyn's ``LoadFromFile``, which unpickles.
     """
+    import stat
+    import zipfile
+
     import scipy.sparse as sps
 
+    if not stat.S_ISREG(path.stat().st_mode):       # a FIFO would block the read for ever
+        raise ValueError("not a regular file")
+    with zipfile.ZipFile(path) as archive:          # sizes before anything is decompressed
+        infos = archive.infolist()
+    names = [info.filename for info in infos]
+    inflated = sum(info.file_size for info in infos)
+    if len(set(names)) != len(names):
+        raise ValueError("an entry is held twice")
+    if inflated > 1 << 30 or inflated > 50 * max(path.stat().st_size, 1) + (16 << 20):
+        raise ValueError(f"its arrays would take {inflated / 2**20:.4g} MiB: not a basis this "
+                         f"package wrote")
     with np.load(path, allow_pickle=False) as npz:
         data = {name: npz[name] for name in npz.files}     # reads (and CRC-checks) every array
     stored_key = json.loads(str(data["flm_key"]))
@@ -1591,8 +1606,14 @@ _UNWRITTEN: dict[str, ModeBasis] = {}
 
 
 def _readable(path: Path) -> bool:
-    """Whether ``path`` can be opened for reading (another user's file may not be)."""
+    """Whether ``path`` can be opened for reading (another user's file may not be). Not a
+    regular file (a FIFO, whose open would block): True, so that :func:`_read_cache` refuses
+    it and the basis is rebuilt into its place."""
+    import stat
+
     try:
+        if not stat.S_ISREG(path.stat().st_mode):
+            return True
         with open(path, "rb"):
             return True
     except OSError:

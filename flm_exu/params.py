@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import stat
 import sys
 import tomllib
 from collections.abc import Mapping
@@ -360,6 +361,11 @@ class LinkParams:
         """
         path = preset_path(name)
         try:
+            if not stat.S_ISREG(path.stat().st_mode):      # a FIFO would block for ever
+                raise ValueError(f"preset {path}: not a regular file")
+            if path.stat().st_size > MAX_PRESET_BYTES:      # a 1 GB file took 2 GB to parse
+                raise ValueError(f"preset {path}: {path.stat().st_size} bytes, more than a "
+                                 f"parameter file holds ({MAX_PRESET_BYTES} at most)")
             with open(path, "rb") as fh:
                 data = tomllib.load(fh)
         except tomllib.TOMLDecodeError as exc:
@@ -483,6 +489,8 @@ def package_data_dir(name: str) -> Path:
     return Path(__file__).resolve().parent.parent / name
 
 
+#: a preset file's largest size [bytes] (the shipped ones are about 2 KB)
+MAX_PRESET_BYTES = 1 << 20
 _PRESET_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]*")
 
 

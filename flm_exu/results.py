@@ -12,6 +12,7 @@ import dataclasses
 import json
 import math
 import os
+import stat
 import textwrap
 import zipfile
 import zlib
@@ -428,17 +429,23 @@ def load_result_and_metadata(path: str | os.PathLike) -> tuple["SimulationResult
     Nothing is unpickled (``allow_pickle=False``). Every problem raises
     :class:`ResultFileError` naming the file.
     """
-    path = Path(path)
-    if path.name and not path.name.endswith(".npz"):
-        # the name given to save(), which appends .npz: read what it wrote
-        written = path.with_name(path.name + ".npz")
-        if written.is_file():
-            path = written
+    try:
+        path = Path(path)
+        if path.name and not path.name.endswith(".npz"):
+            # the name given to save(), which appends .npz: read what it wrote
+            written = path.with_name(path.name + ".npz")
+            if written.is_file():
+                path = written
+    except (TypeError, ValueError, OSError) as exc:    # bytes, NUL, a name too long
+        raise ResultFileError(f"{path!r}: not a usable result file path ({exc})") from None
 
     def fail(what: str) -> ResultFileError:
         return ResultFileError(f"{path}: {what}")
 
     try:
+        if path.exists() and not stat.S_ISREG(path.stat().st_mode) and not path.is_dir():
+            # a FIFO or a device would block the read for ever
+            raise fail("not a regular file (a FIFO, socket or device): not a result file")
         with open(path, "rb") as fh:
             head = fh.read(8)
         size = path.stat().st_size
@@ -447,8 +454,10 @@ def load_result_and_metadata(path: str | os.PathLike) -> tuple["SimulationResult
         raise fail(f"no such file{also}") from None
     except IsADirectoryError:
         raise fail("is a folder, not a result file") from None
-    except OSError as exc:
-        raise fail(f"cannot be read ({exc.strerror or exc})") from None
+    except ResultFileError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise fail(f"cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
     if size == 0:
         raise fail("empty file (0 bytes): not a result file; an interrupted copy?")
     if head.startswith(_NPY_MAGIC):
@@ -486,15 +495,21 @@ def load_result_and_metadata(path: str | os.PathLike) -> tuple["SimulationResult
 #: a file may hold at most this many bytes of arrays in all, or, beyond SMALL_FILE_BYTES of
 #: them, a compression ratio no real result reaches (float histories compress about 1.1-3x;
 #: a history of zeros about 1000x: a "zip bomb" of 1 GB in 1.2 MB was accepted before).
-MAX_RESULT_BYTES = 8 << 30
+MAX_RESULT_BYTES = 2 << 30
 SMALL_FILE_BYTES = 64 << 20
 MAX_COMPRESSION_RATIO = 50.0
 
 
 def _check_sizes(path: Path, size: int, fail) -> None:
-    """Refuse an .npz whose entries would decompress to more than a result can hold."""
+    """Refuse an .npz whose entries would decompress to more than a result can hold, or that
+    holds an entry twice (a reader takes one of them: which one, it does not say)."""
     with zipfile.ZipFile(path) as archive:
-        total = sum(info.file_size for info in archive.infolist())
+        infos = archive.infolist()
+        total = sum(info.file_size for info in infos)
+    names = [info.filename for info in infos]
+    if len(set(names)) != len(names):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise fail(f"holds the entries {twice} more than once: not a file save() wrote")
     if total > MAX_RESULT_BYTES:
         raise fail(f"its arrays would take {total / 2**30:.3g} GiB, beyond the "
                    f"{MAX_RESULT_BYTES / 2**30:g} GiB a result file may hold")
@@ -552,7 +567,7 @@ def _checked_metadata(raw: np.ndarray, fail) -> dict:
         raise fail(f"its 'metadata' entry is not a text (dtype {raw.dtype}, shape {raw.shape}):"
                    " not a flm_exu result file")
     try:
-        meta = json.loads(str(raw))
+        meta = json.loads(str(raw), object_pairs_hook=_unique_keys)
     except ValueError as exc:
         raise fail(f"its 'metadata' entry is not JSON ({exc}): not a flm_exu result file"
                    ) from None
@@ -569,7 +584,18 @@ def _checked_metadata(raw: np.ndarray, fail) -> dict:
                                                 and isinstance(meta[key], bool)):
             raise fail(f"metadata field {key!r} has the wrong type "
                        f"({type(meta[key]).__name__})")
+    if not (math.isfinite(meta["wall_time"]) and 0.0 <= meta["wall_time"] < 1e9):
+        raise fail(f"metadata field 'wall_time' = {meta['wall_time']!r} is not a duration "
+                   f"[s] (finite, >= 0)")
     return meta
+
+
+def _unique_keys(pairs: list) -> dict:
+    keys = [k for k, _ in pairs]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"a key given twice: {sorted({k for k in keys if keys.count(k) > 1})}")
+    return dict(pairs)
+
 
 
 def _result_from_arrays(arrays: dict, meta: dict, fail) -> "SimulationResult":
@@ -583,16 +609,22 @@ def _result_from_arrays(arrays: dict, meta: dict, fail) -> "SimulationResult":
     if unknown:
         raise fail(f"unexpected entries {_listing(unknown)}: not a result of this format")
     for name, values in arrays.items():
-        # booleans only where a model writes flags (an extra history such as 'stuck')
-        kinds = "fiub" if name.startswith("extra.") else "fiu"
-        if values.dtype.kind not in kinds:
-            raise fail(f"array {name!r} is not numeric (dtype {values.dtype})")
+        # the models write native float64 histories (an extra may hold flags or counts):
+        # anything else is not theirs, and a narrow type would be upcast 8x in memory
+        if name.startswith("extra."):
+            ok = values.dtype.kind in "biu" or values.dtype == np.float64
+        else:
+            ok = values.dtype == np.float64
+        if not ok:
+            raise fail(f"array {name!r} has dtype {values.dtype}; a result's histories are "
+                       f"native float64 (not numeric as this package writes them)")
     t = arrays["t"]
     if t.ndim != 1:
         raise fail(f"'t' must be 1-D, has shape {t.shape}")
     n = t.shape[0]
-    if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
-        raise fail("'t' must be finite and increasing")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0) or (n and t[0] != 0.0):
+        raise fail("'t' must be finite, start at 0 and increase strictly (every run starts "
+                   "at rest at t = 0)")
     for name in required:
         values = arrays[name]
         want = (n, 2) if name == "tip_position" else (n,)

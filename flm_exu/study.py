@@ -86,8 +86,9 @@ def default_cache_dir() -> Path:
     """``$FLM_EXU_CACHE`` (``~`` expanded) if set and not empty, else ``~/.cache/flm_exu``
     (outside git): the same rule as the CMS basis cache, :func:`flm_exu.cms.default_cache_dir`,
     so that results and bases share one folder."""
-    env = os.environ.get("FLM_EXU_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "flm_exu"
+    from ._files import default_cache_dir as folder
+
+    return folder()
 
 
 @dataclass(frozen=True)
@@ -242,6 +243,11 @@ class ResultCache:
             if differ:
                 return None, (f"{path}: its result does not match its stored case "
                               f"({', '.join(differ)} differ)")
+            end = float(result.t[-1]) if len(result.t) else -1.0
+            if result.success and abs(end - case.t_end) > 1e-9 * max(1.0, case.t_end):
+                # a run that succeeded reached its end time: this one says success but stops
+                return None, (f"{path}: says success but ends at t = {end:g} s, not at its "
+                              f"case's t_end = {case.t_end:g} s")
         return result, ""
 
     def save(self, key: str, result: SimulationResult, case: Case | None = None) -> Path:

@@ -317,7 +317,7 @@ def test_paper_report_draws_with_progress_from_both_processes(tmp_path, capfd):
     for k in range(4):
         fig, ax = new_figure(figsize=(2, 1))
         ax.plot([0, 1], [0, k])
-        jobs.append((fig, tmp_path, f"f{k}", "x\n"))
+        jobs.append((fig, tmp_path, f"f{k}", "x\n", f"stamp{k}"))
     with study_mod.report_progress("paper"):
         paper._draw_all(jobs)
     err = capfd.readouterr().err

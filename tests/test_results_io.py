@@ -128,7 +128,7 @@ def test_mismatched_lengths_and_shapes(saved, tmp_path):
         message = _error(_write(tmp_path / f"bad_{name}.npz", {**arrays, name: values}))
         assert repr(name) in message and "shape" in message, message
     backwards = {**arrays, "t": arrays["t"][::-1].copy()}
-    assert "increasing" in _error(_write(tmp_path / "backwards.npz", backwards))
+    assert "increase strictly" in _error(_write(tmp_path / "backwards.npz", backwards))
 
 
 def test_invalid_metadata_content(saved, tmp_path):
@@ -261,3 +261,45 @@ def test_a_decompression_bomb_is_refused_before_it_is_read(saved, tmp_path):
     np.savez_compressed(path, **arrays)
     assert path.stat().st_size < 5 << 20
     assert "ratio" in _error(path)
+
+
+def _zip_with_duplicate(arrays, tmp_path):
+    import zipfile
+
+    path = tmp_path / "dup.npz"
+    _write(path, arrays)
+    with zipfile.ZipFile(path, "a") as archive, pytest.warns(UserWarning):
+        archive.writestr("hub_angle.npy", archive.read("hub_angle.npy"))   # a second copy
+    return path
+
+
+@pytest.mark.parametrize("craft, words", [
+    (lambda a, d: _write(d / "c.npz", {**a, "t": a["t"] + 10.0}), "start at 0"),
+    (lambda a, d: _write(d / "c.npz", {**a, "t": np.zeros_like(a["t"])}), "increase strictly"),
+    (lambda a, d: _write(d / "c.npz", {**a, "hub_angle": a["hub_angle"].astype(np.float16)}),
+     "dtype float16"),
+    (lambda a, d: _write(d / "c.npz", {**a, "hub_angle": (a["hub_angle"] * 0).astype(np.int8)}),
+     "dtype int8"),                                  # upcast 8x in memory
+    (lambda a, d: _write(d / "c.npz", {**a, "hub_angle": a["hub_angle"].astype(">f8")}),
+     "dtype >f8"),
+    (lambda a, d: _write(d / "c.npz", _with_meta(a, wall_time=float("nan"))), "wall_time"),
+    (lambda a, d: _write(d / "c.npz", _with_meta(a, wall_time=-1e300)), "wall_time"),
+    (lambda a, d: _write(d / "c.npz", {**a, "metadata": np.array(
+        str(a["metadata"]).replace('"success": true', '"success": false, "success": true'))}),
+     "twice"),
+    (_zip_with_duplicate, "more than once"),
+])
+def test_a_crafted_file_that_looked_good_is_refused(saved, tmp_path, craft, words):
+    """Each of these loaded as a good result and went into a study's report (an
+    adversarial tester's list): time not from rest, a frozen clock, narrow or foreign dtypes,
+    a wall time that is not a duration, a key or an entry given twice."""
+    assert re.search(words, _error(craft(saved[2], tmp_path)))
+
+
+def test_a_fifo_or_odd_path_is_refused_without_hanging(tmp_path):
+    fifo = tmp_path / "r.npz"
+    os.mkfifo(fifo)
+    assert "not a regular file" in _error(fifo)       # was a read blocked for ever
+    for odd in ("a" * 5000, "x\0y", b"run.npz"):
+        with pytest.raises(ResultFileError):
+            SimulationResult.load(odd)

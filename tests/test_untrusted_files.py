@@ -234,3 +234,71 @@ def test_a_crafted_cache_file_is_recomputed_not_believed(tmp_path):
         np.testing.assert_array_equal(again.result(case).hub_angle,
                                       first.result(case).hub_angle)
     json.dumps(again.notes)     # plain text
+
+
+def test_fifos_and_giant_files_never_hang_or_eat_memory(tmp_path, monkeypatch, capsys):
+    """A FIFO at a CMS basis's cache name hung `simulate --model cms` for ever; a 1 GB preset
+    took 2 GB to parse; a torque-table cell over the csv module's limit was an internal
+    error."""
+    import warnings
+
+    from flm_exu import BangBang, LinkParams, simulate
+    from flm_exu.cli import main
+    from flm_exu.cms import CMSSettings, cache_path
+
+    monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "cache"))
+    p = LinkParams.from_preset("paper_table1").replace(length=0.5)
+    settings = CMSSettings(mesh_size=0.025)
+    path = cache_path(p, settings)
+    path.parent.mkdir(parents=True)
+    os.mkfifo(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = simulate("cms", p, BangBang(), 0.01, settings)     # rebuilt, not blocked
+    assert r.success and path.is_file()
+    big = tmp_path / "big.toml"
+    with open(big, "wb") as fh:
+        fh.truncate((1 << 20) + 1)
+    with pytest.raises(ValueError, match="more than a parameter file holds"):
+        LinkParams.from_preset(big)
+    table = tmp_path / "u.csv"
+    table.write_text("0," + "1" * 200_000 + "\n1,0\n")
+    assert main(["simulate", "--model", "amm", "--drive", "table", "--torque-file",
+                 str(table)]) == 2
+    assert "not a CSV table" in capsys.readouterr().err
+
+
+def test_odd_cache_locations_are_said(monkeypatch):
+    """FLM_EXU_CACHE='~nouser/x' was an internal error; HOME='' cached under /.cache."""
+    from flm_exu.study import default_cache_dir
+
+    monkeypatch.setenv("FLM_EXU_CACHE", "~nosuchuser_flm/x")
+    with pytest.raises(ValueError, match="FLM_EXU_CACHE"):
+        default_cache_dir()
+    monkeypatch.setenv("FLM_EXU_CACHE", "  ")        # blank: unset
+    monkeypatch.setenv("HOME", "")
+    with pytest.raises(ValueError, match="set \\$FLM_EXU_CACHE"):
+        default_cache_dir()
+
+
+def test_a_cached_success_that_stops_short_is_recomputed(tmp_path):
+    """A result cut at 0.15 of its 0.3 s but saying success=True was used as the case."""
+    import numpy as np
+
+    from flm_exu import BangBang, LinkParams
+    from flm_exu.study import Case, ResultCache, run_cases
+
+    case = Case("amm", LinkParams.from_preset("paper_table1"), BangBang(), 0.3, {"n_modes": 2})
+    cache = ResultCache(tmp_path / "results")
+    run_cases([case], jobs=1, cache=cache, progress=False)
+    path = cache.path(case.key())
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    n = len(arrays["t"]) // 2
+    cut = {k: (v[:n] if v.ndim and v.shape[0] == len(arrays["t"]) else v)
+           for k, v in arrays.items()}
+    np.savez(path, **cut)
+    again = run_cases([case], jobs=1, cache=cache, progress=False)
+    assert again.computed and any("says success but ends at t = 0.149 s" in note
+                                  for note in again.notes)
+    assert again.result(case).t[-1] == 0.3
