@@ -238,12 +238,20 @@ def test_numpy_scalars_are_accepted(table1):
 @pytest.mark.parametrize("drive, settings, payload", [
     (BangBang(), AMMSettings(), 0.0),
     (BangBang(), AMMSettings(), 100.0),        # the automatic step is refined: reruns
-    (BangBang(), AMMSettings(integrator="adaptive", n_modes=4), 0.0),
+    # slow: the adaptive integrator's Python steps under tracemalloc take 19 s of CPU for
+    # the 10 s run (the RK4 ones 0.3 s); a shorter run does not test the bound, the
+    # one-time allocations of the first traced run outweigh its samples (measured at 1 s:
+    # traced peak 3.6 MB, estimate 1.4 MB; at 2 s and 10 s the estimate is 1.2x the peak)
+    pytest.param(BangBang(), AMMSettings(integrator="adaptive", n_modes=4), 0.0,
+                 marks=pytest.mark.slow),
     (SpinUp(omega=4.0, t_ramp=1.0), AMMSettings(), 0.0),
 ])
 def test_memory_estimate_bounds_the_run(full, drive, settings, payload):
     """The estimate is an upper bound of the traced peak (measured 1.7-2.9 x) and grows
-    linearly with t_end; for t_end = 1e6 s it is far beyond a machine (hundreds of GiB)."""
+    linearly with t_end; for t_end = 1e6 s it is far beyond a machine (hundreds of GiB).
+    The estimate is one formula for both integrators; the default run checks it on RK4 runs
+    (one with the reruns of a refined step, one prescribed motion), ``-m slow`` on the
+    adaptive integrator too."""
     full = full.replace(payload_mass=payload, friction_torque=0.0 if payload else
                         full.friction_torque)
     simulate("amm", full, drive, 0.1, settings)           # compile and cache outside the trace

@@ -371,6 +371,14 @@ def test_study_error_is_one_line(monkeypatch, tmp_path, capsys):
     assert_one_line(code, err, words=["not writable"])
 
 
+# The two real-scheduler runs of the command line wait out the runner's fixed timeouts
+# (connect 5 s, worker 10 s: 10-16 s of wall time each, the CLI has no option to shorten
+# them), so they run under ``-m slow``. The default run keeps both halves of what they
+# check: the runner's StudyError naming the address or the missing worker, on a real
+# scheduler with short timeouts (test_study.py::test_dask_scheduler_unreachable_is_a_clear_error,
+# ::test_dask_scheduler_without_workers_is_a_clear_error), and the command line's one line
+# and exit 2 for it (test_scheduler_error_is_one_line, test_study_error_is_one_line).
+@pytest.mark.slow
 def test_unreachable_scheduler_real(tmp_path):
     start = time.perf_counter()
     out = run_cli("run", "paper", "--coarse", "--models", "amm", "--quiet",
@@ -380,6 +388,7 @@ def test_unreachable_scheduler_real(tmp_path):
     assert time.perf_counter() - start < 20     # was a 30 s wait, then a traceback
 
 
+@pytest.mark.slow
 def test_scheduler_without_workers_real(tmp_path):
     """Before: hung silently. Now one line, exit 2, once the runner's worker wait is over."""
     from dask.distributed import LocalCluster

@@ -602,26 +602,28 @@ def test_damaged_cache_is_rebuilt(tmp_path, table1):
 
 def test_warm_cache_run_does_not_import_ngsolve(tmp_path):
     """ngsolve is imported only to build a basis on Netgen's mesh (mesh="tet"): neither the
-    default brick grid nor a run from the cache imports it."""
-    def run(mesh, source):
+    default brick grid nor a run from the cache imports it. Each process runs the given
+    (mesh, expected basis source) pairs in turn and reports whether either module was
+    imported by then (the two runs from the cache share one process: neither may import it)."""
+    def run(*runs):
         code = textwrap.dedent(f"""
             import sys
             from flm_exu import LinkParams, BangBang, simulate
             p = LinkParams.from_preset("paper_table1")
-            s = {{"cache_dir": {str(tmp_path)!r}, "mesh_size": 0.018, "dt": 1e-3,
-                  "mesh": {mesh!r}}}
-            r = simulate("cms", p, BangBang(), 0.2, s).check()
-            assert r.stats["basis_source"] == {source!r}, r.stats["basis_source"]
+            for mesh, source in {list(runs)!r}:
+                s = {{"cache_dir": {str(tmp_path)!r}, "mesh_size": 0.018, "dt": 1e-3,
+                      "mesh": mesh}}
+                r = simulate("cms", p, BangBang(), 0.2, s).check()
+                assert r.stats["basis_source"] == source, (mesh, r.stats["basis_source"])
             print("ngsolve" in sys.modules, "netgen" in sys.modules)
         """)
         out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                              text=True)
         return out.stdout.strip().splitlines()[-1]
 
-    assert run("hex", "built") == "False False"
-    assert run("tet", "built") == "True True"
-    assert run("tet", "cache") == "False False"
-    assert run("hex", "cache") == "False False"
+    assert run(("hex", "built")) == "False False"
+    assert run(("tet", "built")) == "True True"
+    assert run(("tet", "cache"), ("hex", "cache")) == "False False"
 
 
 def test_the_coarsest_grid_still_classifies_its_modes(table1):

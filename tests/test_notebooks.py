@@ -4,6 +4,8 @@ Each notebook is executed with nbclient in a temporary working directory, on a k
 this interpreter (a kernelspec written to a temporary Jupyter path, so that a user-level
 ``python3`` kernel elsewhere cannot be picked up instead). The notebooks use coarse settings:
 each runs in a few seconds on the 2-core CI machine; the per-cell timeout only catches a hang.
+The default run executes the tour (DEFAULT_NOTEBOOK); ``pytest -m slow`` the others, and
+every notebook is checked to be stored without outputs.
 """
 
 import json
@@ -24,7 +26,7 @@ CELL_TIMEOUT = 120.0          # s per cell: a hang, not a benchmark
 
 def test_there_are_notebooks():
     names = {path.stem for path in NOTEBOOKS}
-    assert {"tour", "parameter_exploration"} <= names, names
+    assert {"tour", "parameter_exploration", DEFAULT_NOTEBOOK} <= names, names
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -49,7 +51,17 @@ def kernel_path(tmp_path_factory):
     return root
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+#: the notebook run by default: the tour uses all three models, compare, the animation and
+#: the validity messages. Each of the others runs in 5-6 s of CPU and 7-15 s of wall time
+#: (a kernel of its own, every model's first call), so they run under ``-m slow``; what they
+#: call is tested in the default run by its own tests (run_cases: test_study.py; linearize,
+#: shape_input, Feedback: test_control.py, test_amm_features.py).
+DEFAULT_NOTEBOOK = "tour"
+
+
+@pytest.mark.parametrize("path", [
+    path if path.stem == DEFAULT_NOTEBOOK else pytest.param(path, marks=pytest.mark.slow)
+    for path in NOTEBOOKS], ids=lambda p: p.stem)
 def test_notebook_runs_top_to_bottom(path, kernel_path, tmp_path, monkeypatch):
     monkeypatch.setenv("JUPYTER_PATH", str(kernel_path))     # searched first for kernelspecs
     nb = nbformat.read(path, as_version=4)
