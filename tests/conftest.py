@@ -25,3 +25,18 @@ def full():
     """Table I with joint spring, rotor, Coulomb friction with stiction, bearing and structural
     damping all on."""
     return LinkParams.from_preset("paper_table1_full")
+
+
+#: the modules that take longest (wall time: study runs, subprocesses and their sleeps),
+#: collected first: pytest-xdist (pyproject's `-n 2 --dist loadfile`) hands out whole files in
+#: collection order, so the long ones start at once and the two processes finish together on
+#: the many short ones (alphabetical order ended on test_study.py and test_validation_study.py,
+#: leaving one core idle for their last 20-40 s). Order only: no test depends on another.
+LONGEST_FIRST = ("test_runner_faults.py", "test_study.py", "test_cms.py",
+                 "test_validation_study.py", "test_cli.py", "test_amm_validity.py",
+                 "test_amm.py", "test_companion_checks.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))     # stable
