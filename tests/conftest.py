@@ -14,6 +14,18 @@ import pytest  # noqa: E402
 from flm_exu import LinkParams  # noqa: E402
 
 
+@pytest.fixture(scope="session", autouse=True)
+def amm_kernel_compiled():
+    """The AMM's default kernel (the paper case's: torque drive, no friction, RK4) compiled
+    into numba's on-disk cache before the first test, in each test process. The tests that
+    start Python processes (the command line, the runner's workers and fault drivers, the
+    notebooks' kernels) then load it instead of each compiling it at once from a cold cache
+    (measured: ~30 s more CPU in a cold default run when test_runner_faults.py ran first)."""
+    from flm_exu import BangBang, simulate
+
+    simulate("amm", LinkParams.from_preset("paper_table1"), BangBang(), 0.05)
+
+
 @pytest.fixture(scope="session")
 def table1():
     """Table I of the paper: rigid joint, no rotor, no friction, zeta_1 = 0.01."""
