@@ -14,6 +14,18 @@ import pytest  # noqa: E402
 from flm_exu import LinkParams  # noqa: E402
 
 
+@pytest.fixture(scope="session", autouse=True)
+def amm_kernel_compiled():
+    """The AMM's default kernel (the paper case's: torque drive, no friction, RK4) compiled
+    into numba's on-disk cache before the first test, in each test process. The tests that
+    start Python processes (the command line, the runner's workers and fault drivers, the
+    notebooks' kernels) then load it instead of each compiling it at once from a cold cache
+    (measured: ~30 s more CPU in a cold default run when test_runner_faults.py ran first)."""
+    from flm_exu import BangBang, simulate
+
+    simulate("amm", LinkParams.from_preset("paper_table1"), BangBang(), 0.05)
+
+
 @pytest.fixture(scope="session")
 def table1():
     """Table I of the paper: rigid joint, no rotor, no friction, zeta_1 = 0.01."""
@@ -25,3 +37,18 @@ def full():
     """Table I with joint spring, rotor, Coulomb friction with stiction, bearing and structural
     damping all on."""
     return LinkParams.from_preset("paper_table1_full")
+
+
+#: the modules that take longest (wall time: study runs, subprocesses and their sleeps),
+#: collected first: pytest-xdist (pyproject's `-n 2 --dist loadfile`) hands out whole files in
+#: collection order, so the long ones start at once and the two processes finish together on
+#: the many short ones (alphabetical order ended on test_study.py and test_validation_study.py,
+#: leaving one core idle for their last 20-40 s). Order only: no test depends on another.
+LONGEST_FIRST = ("test_runner_faults.py", "test_study.py", "test_cms.py",
+                 "test_validation_study.py", "test_cli.py", "test_amm_validity.py",
+                 "test_amm.py", "test_companion_checks.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))     # stable
