@@ -45,8 +45,9 @@ def full():
 #: the many short ones (alphabetical order ended on test_study.py and test_validation_study.py,
 #: leaving one core idle for their last 20-40 s). Order only: no test depends on another.
 LONGEST_FIRST = ("test_runner_faults.py", "test_study.py", "test_cms.py",
-                 "test_validation_study.py", "test_cli.py", "test_amm_validity.py",
-                 "test_amm.py", "test_companion_checks.py")
+                 "test_validation_study.py", "test_newcomer.py", "test_cli.py",
+                 "test_amm_validity.py", "test_control.py", "test_amm.py",
+                 "test_companion_checks.py", "test_untrusted_files.py")
 
 
 def pytest_collection_modifyitems(config, items):

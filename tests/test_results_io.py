@@ -254,9 +254,10 @@ def test_a_loaded_result_passes_the_contract_of_a_computed_one(saved, tmp_path, 
 
 
 def test_a_decompression_bomb_is_refused_before_it_is_read(saved, tmp_path):
-    """1 GB of zeros in an extra history of valid shape compresses to ~1 MB; it was loaded."""
+    """1 GB of zeros in an extra history of valid shape compresses to ~1 MB and was loaded;
+    96 MB of them (beyond the 64 MiB a file may inflate to at any ratio) show the rule."""
     n = saved[2]["t"].shape[0]
-    arrays = _crafted(saved, **{"extra.bomb": np.zeros((n, 125_000 * 1001 // n))})
+    arrays = _crafted(saved, **{"extra.bomb": np.zeros((n, (96 << 20) // (8 * n)))})
     path = tmp_path / "bomb.npz"
     np.savez_compressed(path, **arrays)
     assert path.stat().st_size < 5 << 20
