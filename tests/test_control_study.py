@@ -49,8 +49,9 @@ def test_report_has_its_tables_and_figures(report_dir):
     assert "designed again now they agree" in text      # the TOML's impulses are current
     assert "not study cases" in text                    # the Feedback runs are said to be
     assert "LQR" not in text                            # it runs LQGs (README says so too)
-    # what the runner did, not "cached" whatever it did (the fixture's cache starts empty)
-    assert "(0 from its cache, " in text
+    # no claim of what the runner took from its cache ("(study runner, cached)" with none
+    # cached): the counts are in the untracked timings file, which the report names
+    assert "(study runner, cached)" not in text and "timings_control.csv" in text
     runs = pd.read_csv(report_dir / "inputs_on_ancf.csv", nrows=1).columns
     for key in ("bang-bang", "ZV", "ZVD", "PD", "step-LQG", "2-DOF-LQG_0.5Nm", "2-DOF-LQG_0.3Nm"):
         assert f"tip_deflection_{key}" in runs, key        # each run its own columns

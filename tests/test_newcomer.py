@@ -433,26 +433,9 @@ def test_report_scripts_write_no_dates_or_run_times(name):
         assert words not in source, words
 
 
-def test_paper_report_is_byte_identical_when_rerun(tmp_path):
-    """Run the coarse AMM-only paper study twice into the same folder: the second run
-    comes from the cache and must leave every file but the timings untouched."""
-    env = dict(os.environ, FLM_EXU_CACHE=str(tmp_path / "cache"))
-    rep = tmp_path / "rep"
-    args = [sys.executable, "-m", "flm_exu.cli", "run", "paper", "--coarse", "--models",
-            "amm", "--quiet", "--jobs", "1", "--out", str(rep)]
-    first = subprocess.run(args, capture_output=True, text=True, env=env, timeout=900)
-    assert first.returncode == 0, first.stdout + first.stderr
-    before = {p.name: p.read_bytes() for p in rep.iterdir() if p.is_file()}
-    second = subprocess.run(args, capture_output=True, text=True, env=env, timeout=900)
-    assert second.returncode == 0 and "0 computed" in second.stdout, second.stdout
-    after = {p.name: p.read_bytes() for p in rep.iterdir() if p.is_file()}
-    assert set(before) == set(after)
-    changed = sorted(n for n in before if before[n] != after[n])   # the figures too
-    assert changed == ["timings_paper.csv"], changed
-
-
-def test_a_figure_is_redrawn_when_its_drawing_code_changed(tmp_path):
-    """A figure whose data had not changed was never drawn again, so a change of the drawing
+def test_a_rerun_is_byte_identical_and_redraws_what_changed(tmp_path):
+    """Run the coarse AMM-only paper study twice into one folder: the second run comes from
+    the cache and leaves every file but the timings untouched. A figure whose data had not changed was never drawn again, so a change of the drawing
     code left the committed figure as an old version drew it (fig3_torque from a fresh clone
     differed from the committed one). The skip now needs the drawing's stamp to match too."""
     env = dict(os.environ, FLM_EXU_CACHE=str(tmp_path / "cache"), FLM_EXU_REPORT_FORK="0")
@@ -464,8 +447,15 @@ def test_a_figure_is_redrawn_when_its_drawing_code_changed(tmp_path):
     stamps = json.loads((rep / ".figures_paper.json").read_text())
     assert "fig3_torque" in stamps
     before = (rep / "fig3_torque.png").read_bytes()
+    files = {p.name: p.read_bytes() for p in rep.iterdir() if p.is_file()}
     second = subprocess.run(args, capture_output=True, text=True, env=env, timeout=900)
+    assert second.returncode == 0 and "0 computed" in second.stdout, second.stdout
     assert "no figure to draw" in second.stderr
+    # a re-run from the cache leaves every tracked file byte-identical (only the run times,
+    # which are not tracked, change)
+    again = {p.name: p.read_bytes() for p in rep.iterdir() if p.is_file()}
+    assert set(again) == set(files)
+    assert sorted(n for n in files if files[n] != again[n]) == ["timings_paper.csv"]
     # as if figures.py had changed since fig3 was drawn: its stamp no longer matches
     (rep / ".figures_paper.json").write_text(json.dumps({**stamps, "fig3_torque": "old"}))
     third = subprocess.run(args, capture_output=True, text=True, env=env, timeout=900)
