@@ -19,7 +19,7 @@ Every physics path is timed on its own, since each runs its own compiled kernel:
 - ``feedback PD``: the paper link under a PD on the hub angle as a
   ``flm_exu.control.LinearController`` (``Feedback``, 1 ms samples: the AMM runs its law in
   the compiled sample loop), and ``feedback / plain torque``: its wall time over the paper
-  case's (issue 12 asks for at most 1.5); the same with friction against the friction case,
+  case's (the target is at most 1.5); the same with friction against the friction case,
   and both without the stiffening check (whose companion run depends on the torque history:
   this ratio is the sample loop's own cost);
 - ``feedback Python PD``: the same PD as a Python function (one call a sample: the call and

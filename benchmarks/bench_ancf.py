@@ -6,12 +6,12 @@
    short run (8 elements, a compressed bang-bang), and the cost ratio at equal accuracy: the
    errors of both against a dt = 2.5e-5 s reference; the tuned settings with the largest step
    that is at least as accurate as the baseline.
-4. The defaults against the previous ones (issue 10: GA rho 0.8, full Gauss integration of the
+4. The defaults against the previous ones (GA rho 0.8, full Gauss integration of the
    cable, Newton tolerance 1e-3 of the force scale): speed (solve and wall time, best and
    median of 9, interleaved) and accuracy against a converged run (16 elements, dt 5e-5 s) on
    four cases: damped (Table I), undamped, a 0.2 kg payload, stick/slip friction
    (paper_table1_full, where the tolerance stays 1e-6 N).
-5. Control (issue 12): a Feedback run against the same model under a plain torque, and the
+5. Control: a Feedback run against the same model under a plain torque, and the
    cost of ``linearize("ancf")``.
 
 Measured (2026-12-15, this 2-core machine, shared), section 4, previous -> default, wall time
@@ -24,7 +24,7 @@ Measured (2026-12-15, this 2-core machine, shared), section 4, previous -> defau
   best (medians equal, the stick/slip runs vary most), 2.04e-3 / 1.14e-2 -> 1.48e-3 / 8.47e-3
   (with rho 1 the hub error doubled on the G = 3 friction case of tests/test_ancf.py).
 
-Section 5 (issue 12, measured 2026-12-15): PD Feedback (3 s, sample 1 ms) 279.6 ms solve at
+Section 5 (measured 2026-12-15): PD Feedback (3 s, sample 1 ms) 279.6 ms solve at
 the defaults against 245.6 ms for the same torque replayed as a TabulatedTorque (1.14 x; the
 feedback's Newton tolerance falls to the 1e-6 N floor, since no torque scale is known before
 the run: 5.33 against 3.98 Newton iterations per step); at the same tolerance 0.87 x, with
@@ -186,7 +186,7 @@ def against_previous_defaults(repeats=9):
 
 
 def control_costs(repeats=7):
-    """Section 5 (issue 12): a Feedback run against the same model under a plain torque, and
+    """Section 5: a Feedback run against the same model under a plain torque, and
     the cost of the linear plant."""
     from flm_exu import TabulatedTorque, linearize
     from flm_exu.drives import Feedback
@@ -231,7 +231,7 @@ def control_costs(repeats=7):
         walls.append(time.perf_counter() - start)
     print(f"   linearize('ancf', paper_table1, 8 elements): best {min(walls) * 1e3:.1f} ms, "
           f"median {np.median(walls) * 1e3:.1f} ms, first call of the process "
-          f"{walls[0] * 1e3:.0f} ms (it imports python-control; issue 12: under 1 s)")
+          f"{walls[0] * 1e3:.0f} ms (it imports python-control; under 1 s)")
 
 
 def main():

@@ -1,12 +1,12 @@
 """Timings of the CMS model: mesh + reduction (cold cache), load (warm), real-time factor, and
-the paper study's bases built cold with and without the shared solid (issue 10), on the brick
+the paper study's bases built cold with and without the shared solid, on the brick
 grid (the default) and on Netgen's tetrahedra.
 
 Run ``OPENBLAS_NUM_THREADS=1 python benchmarks/bench_cms.py [mesh_size ...]``; prints only
 (``python benchmarks/bench_cms.py bases``: the study's bases alone; ``... linearize``: the
-linear plant, issue 12).
+linear plant).
 
-Measured 2026-12-15 (this shared 2-core machine), issue 10:
+Measured 2026-12-15 (this shared 2-core machine):
 
 - one recording path (C++ sensors every step, tip and energies in numpy afterwards), best of 7
   real-time factors before -> after: default (dt 5e-4) 22.9 -> 25.6, dt 1e-4 5.1 -> 5.4,
@@ -14,7 +14,7 @@ Measured 2026-12-15 (this shared 2-core machine), issue 10:
   prescribed spin-up 112 -> 92 ms (their Python energy sensor is gone);
 - the paper study's 12 bases cold: 37.2 s each meshing its own solid, 29.3 s with the 6 bases
   that differ only in n_modes or the payload sharing one mesh and FE import (the machine was
-  loaded: issue 10 measured 12.2 -> 2.7 s for 7 such bases on a quieter one).
+  loaded: a quieter one measured 12.2 -> 2.7 s for 7 such bases).
 
 Measured 2026-12-20 (shared, load 2.8-5.3), the 12 bases cold in a fresh process, old
 (448a27c) against new cms.py, 3 interleaved rounds: CPU 26.0-29.1 s -> 19.1-19.4 s; wall per
@@ -135,7 +135,7 @@ def study_bases(mesh: str = "hex") -> None:
 
 
 def linearize_timing(repeats: int = 7) -> None:
-    """``linearize("cms", ...)`` with a cached basis (issue 12: under 1 s): the first call of
+    """``linearize("cms", ...)`` with a cached basis (target: under 1 s): the first call of
     the process (the basis from the cache file, the python-control import) and the median of
     later calls (the basis from memory, the station operator remembered), paper case and
     paper_table1_full, 6 and 8 modes. Also the cost of the shape and sensors in a run.

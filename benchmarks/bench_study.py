@@ -15,7 +15,7 @@ own numba cache in ``flm_exu/__pycache__`` is neither used nor touched):
     ``--jobs 2`` and the default, then the same with a warm numba cache (results and bases
     empty); prints each wall time and the ratio jobs 1 / jobs 2.
 ``cold``
-    Issue 10's headline: ``flm-study run paper`` (default ``--jobs``) from empty result,
+    The headline: ``flm-study run paper`` (default ``--jobs``) from empty result,
     basis and numba caches, ``--repeats`` times; wall time, CPU time of the run and its
     workers, and the 1-minute load average before each run (the default starts its basis
     worker only with an idle core, load < 0.5 on 2 cores; a wall time is a claim only at
@@ -32,7 +32,7 @@ own numba cache in ``flm_exu/__pycache__`` is neither used nor touched):
 The machine is shared: compare numbers of the same round only; ``wall`` interleaves the
 variants (round-robin) and prints the best of ``--repeats``.
 
-Measured 2026-12-20 (issue 10, the CMS bases cheaper and prepared in a worker), ``cold``-style
+Measured 2026-12-20 (the CMS bases cheaper and prepared in a worker), ``cold``-style
 CLI runs from empty caches interleaved with the tree at 448a27c, load average 1.6-1.9 (one
 other engineer's process): default 20.0 / 17.9 s wall against 28.3 / 25.3 s before. ``split``
 (load 2.9): the 12 basis builds 17.0 s of CPU (mesh 7.6, import 3.9, reduction 6.0, reduced

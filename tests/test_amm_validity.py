@@ -1,4 +1,4 @@
-"""The AMM's validity range, basis choice, step accuracy and input checks (issue 9).
+"""The AMM's validity range, basis choice, step accuracy and input checks.
 
 Every run that leaves the linear model's range, diverges, or is not resolved by its step must
 come back ``success=False`` with finite arrays (the valid part) and a message that says what

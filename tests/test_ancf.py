@@ -366,10 +366,9 @@ def test_output_step_samples_whole_steps(table1):
     (4e-3, 1.0, "first flexible", BangBang()),  # on the grid, but 1/(20 * 13.39 Hz) = 3.7e-3 s
 ])
 def test_absurd_time_step_is_rejected_before_solving(table1, dt, t_end, match, drive):
-    """Issue 12 changed the first two cases: a torque drive's breakpoints off the step grid
-    are now accepted (integrated exactly, see test_off_grid_breakpoints_*). Issue 19 removed
-    a fourth, dt = 3e-4 s for t_end = 1 s: any t_end is accepted, a run off the step grid
-    ends with one shorter step (tests/test_exudyn_t_end.py)."""
+    """Steps the model cannot use. A torque drive's breakpoints off the step grid are
+    accepted (integrated exactly, see test_off_grid_breakpoints_*), and so is any t_end: a
+    run off the step grid ends with one shorter step (tests/test_exudyn_t_end.py)."""
     with pytest.raises(ValueError, match=match):
         simulate("ancf", table1, drive, t_end, {"dt": dt})
 
@@ -496,7 +495,7 @@ def _finite(result):
 
 
 def test_violent_drive_fails_with_its_valid_part_and_no_banner(table1, capfd):
-    """Issue 9, items 11, 13, 15: a 1e4 N m bang-bang (3e4 times the paper's) made Newton
+    """A 1e4 N m bang-bang (3e4 times the paper's) made Newton
     fail at t = 0.2015 s and returned 0 samples (the CLI then read hub_angle[-1]: IndexError),
     with Exudyn's "DYNAMIC SOLVER FAILED" banner on stdout. Now: success False, the finite
     part before the failure, a message with advice, nothing on stdout, in well under a
@@ -515,7 +514,7 @@ def test_violent_drive_fails_with_its_valid_part_and_no_banner(table1, capfd):
 
 
 def test_energy_residual_bound(table1):
-    """Issue 9, item 4: a residual above max_energy_residual (1 % of the peak input work)
+    """A residual above max_energy_residual (1 % of the peak input work)
     marks the run failed, keeping the part before it. The default paper case leaves 3.3e-5
     (generalized-alpha's numerical dissipation, the Newton tolerance, the O(dt^2) error of the
     nonlinear elastic forces): 1/300 of the bound. rho_inf = 0 at dt = 1e-3 s on the undamped
@@ -543,7 +542,7 @@ def test_energy_residual_bound(table1):
     ("max_energy_residual", 2.0, ValueError), ("newton", True, ValueError),
     ("stick_deflection", float("nan"), ValueError), ("absolute_tolerance", -1.0, ValueError)])
 def test_settings_are_checked_field_by_field(field, value, error):
-    """Issue 9, item 12: every field goes through flm_exu._checks; the message names it."""
+    """Every field goes through flm_exu._checks; the message names it."""
     with pytest.raises(error, match=f"ANCFSettings.{field}"):
         ANCFSettings(**{field: value})
 
@@ -557,7 +556,7 @@ def test_numpy_scalars_are_accepted_as_settings(table1):
 @pytest.mark.parametrize("params_name, drive", [("table1", BangBang()), ("full", BangBang()),
                                                 ("table1", SpinUp(omega=2.0, t_ramp=1.0))])
 def test_memory_estimate(params_name, drive, request):
-    """Issue 9, item 11: the registry refuses runs that cannot fit by this estimate, made
+    """The registry refuses runs that cannot fit by this estimate, made
     without building anything. Measured peak RSS growth of 40 s runs at the defaults
     (ru_maxrss): 457 / 464 / 449 MB against estimates of 595 / 600 / 593 MB (1.3 x)."""
     from flm_exu.ancf import memory_estimate
@@ -591,7 +590,7 @@ def test_prescribed_motion_defaults_to_damped_generalized_alpha():
 
 
 def test_link_shape_is_the_cables_interpolation(table1):
-    """Issue 11: deflection at the stations is the cable's Hermite interpolation, in the hub
+    """Deflection at the stations is the cable's Hermite interpolation, in the hub
     frame: where a station is a node (L/2 with 21 stations on 8 elements) it is that node's
     transverse position; between nodes the cubic of the element; the clamp 0 and the tip the
     tip deflection (tests/test_figures.py holds the contract)."""

@@ -77,7 +77,7 @@ def test_unwritable_output_folder(tmp_path):
 
 
 # --------------------------------------------------------------------------------------------
-# Never a traceback for user input (issue 9, item 11)
+# Never a traceback for user input
 # --------------------------------------------------------------------------------------------
 import os  # noqa: E402
 import time  # noqa: E402
@@ -300,7 +300,7 @@ def test_cli_t_end_over_the_memory_limit_is_one_line(fake_amm, monkeypatch, caps
 
 @pytest.mark.parametrize("model", ["amm", "cms", "ancf"])
 def test_real_models_refuse_t_end_1e6(model, capsys):
-    """With the models' own estimates (issue 9: 7-15 GiB of arrays for t_end = 1e6 s)."""
+    """With the models' own estimates (7-15 GiB of arrays for t_end = 1e6 s)."""
     if not hasattr(registry.get_model(model).load(), "memory_estimate"):
         pytest.skip(f"{model}.memory_estimate not implemented yet: the run would take hours")
     start = time.perf_counter()
@@ -506,7 +506,7 @@ def test_interrupt_is_one_line_exit_130(command, words, monkeypatch, tmp_path, c
 # ---------------------------------------------------------------- registry: shared arguments
 @pytest.mark.parametrize("t_end", [np.float32(0.05), np.int64(1), 0.05])
 def test_simulate_takes_numpy_t_end(t_end, table1):
-    """Issue 9 item 12: numpy scalars were refused ("out of range") by simulate."""
+    """Numpy scalars were refused ("out of range") by simulate."""
     from flm_exu import BangBang, simulate
 
     r = simulate("amm", table1, BangBang(), t_end)
@@ -534,7 +534,7 @@ def test_natural_frequencies_count(table1):
 
 
 # --------------------------------------------------------------------------------------------
-# Issue 13 (tester's defects): file names, report models, figure formats, read-only caches,
+# An independent tester's defects: file names, report models, figure formats, read-only caches,
 # empty values, input errors against bugs, signals
 # --------------------------------------------------------------------------------------------
 def test_save_keeps_the_dotted_name(tmp_path, capsys):

@@ -346,11 +346,11 @@ def test_fast_spin_beyond_the_model_limit_is_a_failure(undamped):
 
 
 def test_newton_failure_after_leaving_the_range_names_the_range(table1, capfd):
-    """Issue 9, item 5: the paper link spun at 30 rad/s (past its first clamped frequency,
+    """The paper link spun at 30 rad/s (past its first clamped frequency,
     20.7 rad/s) leaves the small-deformation range at t = 0.15 s, diverges and makes Newton
     fail at t = 3.04 s (2.79 s on Netgen's mesh). The cause is the range, so the message must name it first (with the
     Newton failure after it), and the result is the finite part before the range was left.
-    Exudyn's "DYNAMIC SOLVER FAILED" banner must not reach stdout (item 15)."""
+    Exudyn's "DYNAMIC SOLVER FAILED" banner must not reach stdout."""
     r = simulate("cms", table1, SpinUp(omega=30.0, t_ramp=0.5), 5.0, {"dt": 1e-3})
     assert not r.success
     assert r.message.startswith("tip deflection") and "CMSSettings.max_deflection" in r.message
@@ -365,7 +365,7 @@ def test_newton_failure_after_leaving_the_range_names_the_range(table1, capfd):
 
 
 def test_energy_residual_bound():
-    """Issue 9, item 4: a residual above max_energy_residual (1 % of the peak input work)
+    """A residual above max_energy_residual (1 % of the peak input work)
     marks the run failed, with the part before it. The default paper case leaves 6.3e-6
     (trapezoidal rule, Newton tolerance): 1/1600 of the bound. Generalized-alpha with
     rho_inf = 0 at dt = 1e-3 s on the undamped link dissipates the 35-116 Hz modes that the
@@ -421,7 +421,7 @@ def _one_run(case, table1, full):
 @pytest.mark.parametrize("case", ["paper", "spring_bearing_payload", "odd_output_step",
                                   "friction", "prescribed"])
 def test_one_recording_path_gives_exudyns_own_energies(case, table1, full):
-    """Issue 10: one recording path for every drive (C++ sensors every step, the energies in
+    """One recording path for every drive (C++ sensors every step, the energies in
     numpy from the reduced matrices afterwards, no Python sensor). The energies at the final
     state must be Exudyn's own KineticEnergy / PotentialEnergy outputs of the body, the hub
     and the rotor, and the tip position the tip marker's, to round-off; the output grid ends
@@ -652,7 +652,7 @@ def test_tetrahedra_without_ngsolve_are_refused_before_meshing(table1, monkeypat
 
 
 def test_bases_with_other_mode_counts_share_one_mesh(tmp_path, table1, monkeypatch):
-    """Issue 10: bases of one geometry and mesh size that differ only in n_modes or the
+    """Bases of one geometry and mesh size that differ only in n_modes or the
     payload mesh and import the solid once per process (the payload goes on a copy of its
     mass matrix, so a later unloaded basis is unloaded); their reduced matrices are those of a fresh build up
     to the eigensolver's own run-to-run spread (two fresh builds differ by 1e-9 in the
@@ -691,7 +691,7 @@ def test_bases_with_other_mode_counts_share_one_mesh(tmp_path, table1, monkeypat
 
 
 def test_fewer_modes_take_the_solids_eigensolution(tmp_path, table1, monkeypatch):
-    """Issue 10: a basis with no more in-plane modes than one already solved for the same
+    """A basis with no more in-plane modes than one already solved for the same
     solid and payload takes that solution's first modes (no eigensolve); they are the modes
     of a solve of its own to the eigensolver's round-off (fresh builds of the old code
     differed by 1.8e-6 in the reduced stiffness, see above), and the in-plane selection is
@@ -823,9 +823,9 @@ def test_bad_input_against_the_parameters(table1):
         simulate("cms", table1, BangBang(), 1.0, {"modes": 4})
 
 
-# ------------------------------------------------------------------------------ issue 9
+# --------------------------------------------------------------------------------------
 def test_default_mesh_scales_with_the_link(table1):
-    """Issues 9 (item 6) and 10: the default element length is L/90 for every link, and the
+    """The default element length is L/90 for every link, and the
     grid resolves the section itself (two elements across its larger side, one across the
     other, root layers down to a quarter of the smaller side), so the node count does not
     depend on the length. Kane, Ryan & Banerjee's 8 m beam (A = 7.2968e-5 m^2,
@@ -872,7 +872,7 @@ class _Planted:
 
 
 def test_planted_pickle_in_the_cache_is_not_executed(tmp_path, table1):
-    """Issue 9, item 8: the cache is read with allow_pickle=False, so a file planted under a
+    """The cache is read with allow_pickle=False, so a file planted under a
     basis's name with a pickled object is refused (not run) and the basis rebuilt."""
     settings = CMSSettings(cache_dir=str(tmp_path), mesh_size=0.018)
     path = cms.cache_path(table1, settings)
@@ -896,7 +896,7 @@ def test_planted_pickle_in_the_cache_is_not_executed(tmp_path, table1):
 
 
 def test_unreadable_cache_file_is_left_alone(tmp_path, table1, monkeypatch):
-    """Issue 9, item 8/10: on a shared cache another user's file may be unreadable to us;
+    """On a shared cache another user's file may be unreadable to us;
     it is not deleted or replaced: our basis goes to a name of our own beside it."""
     settings = CMSSettings(cache_dir=str(tmp_path), mesh_size=0.018)
     path = cms.cache_path(table1, settings)
@@ -954,7 +954,7 @@ def test_unwritable_cache_keeps_the_basis_in_memory(tmp_path, table1, monkeypatc
     ({"element_order": 2.0}, "element_order", TypeError),
 ])
 def test_settings_are_checked_field_by_field(changes, field, error):
-    """Issue 9, item 12: every field is checked (flm_exu._checks), the message names it."""
+    """Every field is checked (flm_exu._checks), the message names it."""
     with pytest.raises(error, match=f"CMSSettings.{field}"):
         CMSSettings(**changes)
 
@@ -970,7 +970,7 @@ def test_numpy_scalars_are_accepted_as_settings():
 @pytest.mark.parametrize("params_name, drive", [("table1", BangBang()), ("full", BangBang()),
                                                 ("table1", SpinUp(omega=2.0, t_ramp=1.0))])
 def test_memory_estimate(params_name, drive, request):
-    """Issue 9, item 11: the registry refuses runs that cannot fit by this estimate, made
+    """The registry refuses runs that cannot fit by this estimate, made
     without building anything. Measured peak RSS growth of 40 s runs (ru_maxrss, one
     recording path with every-step sensors): 65.3 / 74.2 / 59.3 MB against estimates of
     75.5 / 81.9 / 66.6 MB (1.1-1.2 x)."""
@@ -982,7 +982,7 @@ def test_memory_estimate(params_name, drive, request):
     assert cms.memory_estimate(p, drive, 1.0, {"n_modes": 12}) > one
 
 
-# ------------------------------------------------------------------ square sections (issue 9)
+# ------------------------------------------------------------------ square sections
 #: (L, width, thickness) [m]; rtol of the clamped in-plane f1..f4 against the frequency
 #: equation: 1e-3 is the paper case's mesh tolerance (measured 5.5e-4 square, 8.0e-4 near-square:
 #: two quadratic elements across, Poisson stiffening of the root face); the 9 m link has one
@@ -1025,7 +1025,7 @@ def test_square_sections_simulate(geometry, amplitude, tmp_path):
 
 
 def test_preparation_names_the_basis_to_build(tmp_path, table1):
-    """The study runner's hook (issue 10): what a run needs built, its group (bases of one
+    """The study runner's hook: what a run needs built, its group (bases of one
     solid) and a rough cost that grows with the mesh; nothing once the basis is cached, with
     the cache off, or for a mesh size that does not fit (the run says why)."""
     s = CMSSettings(cache_dir=str(tmp_path), mesh_size=0.018, n_modes=2)

@@ -122,8 +122,7 @@ def test_step_too_coarse_for_a_stiff_link_is_refused(model):
     """A 19 mm thick section (f1 = 79 Hz): at the default dt = 5e-4 s the CMS tip was 14 %
     of the peak off its dt = 5e-5 s run (undamped: 111 %) with a clean energy balance. The
     step is now refused before anything is solved, with a valid dt in the message; at that
-    dt the run agrees with one at a quarter of it within the bound (ε = 0.1 rad). (Issue 19:
-    the advised dt, 3.6e-4 s, need not divide t_end, the runs end with a shorter step.)"""
+    dt the run agrees with one at a quarter of it within the bound (ε = 0.1 rad)."""
     settings = {"max_mesh_error": None} if model == "ancf" else {}
     with pytest.raises(ValueError, match=r"dt = 0.0005 s is too coarse.*e\.g\. ([0-9.e-]+) s"
                        ) as info:

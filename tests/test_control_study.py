@@ -1,4 +1,4 @@
-"""Issue 12, item 4: the control study, coarse (CI) version, into a temporary folder.
+"""The control study, coarse (CI) version, into a temporary folder.
 
 Physics held: the ZVD-shaped bang-bang leaves far less residual vibration than the plain
 one on the nonlinear ANCF model (measured 0.4 % at the coarse settings; the ZVD shaper cuts
@@ -7,7 +7,7 @@ coarse mesh leave a little: bound 0.2, as tests/test_exudyn_control.py's 3 % at 
 mesh), the endpoint channel of every model has a real right-half-plane zero (Cannon &
 Schmitz 1984) and the hub-angle channel none, and the PD comes to its set-point.
 
-Issue 19, item 11: the two-degree-of-freedom LQG (bang-bang feedforward, an LQG on the hub
+The two-degree-of-freedom LQG (bang-bang feedforward, an LQG on the hub
 encoder and the root strain gauge, designed on the AMM plant) damps the first flexible mode
 on all three linear plants (closed-loop ζ₁ 0.18 design, 0.19 CMS and ANCF, against the open
 loop's 0.01), keeps textbook margins at the plant input on all three (measured GM 11.6 dB,

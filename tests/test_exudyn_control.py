@@ -73,7 +73,7 @@ def test_grid_samples_keep_impulse_and_first_moment(drive):
 
 
 def test_off_grid_breakpoints_as_accurate_as_on_grid(table1):
-    """Issue 12, item 3: ANCF at the default dt (5e-4 s) with the bang-bang's switches off
+    """ANCF at the default dt (5e-4 s) with the bang-bang's switches off
     the grid (0.2003, 0.5007, 0.8001 s; refused before) is as close to a fine run (dt 1e-4 s,
     on which they lie) as the paper's on-grid bang-bang is to its own (measured: hub 2.68e-4
     against 2.65e-4, tip 3.65e-3 against 3.71e-3 of the peaks)."""

@@ -44,7 +44,7 @@ def table1():
     return LinkParams.from_preset("paper_table1")
 
 
-# ------------------------------------------------------------------ item 1: the section rule
+# ------------------------------------------------------------------ the section rule
 def test_thicker_rectangle_rederives_pinned_moment_on_request(table1):
     q = table1.replace(thickness=0.0064, second_moment=None)
     assert q.area == pytest.approx(0.019 * 0.0064, rel=1e-12)
@@ -123,7 +123,7 @@ def test_area_and_second_moment_without_dimensions(table1):
         LinkParams(length=L, width=0.02, thickness=0.003, density=RHO)
 
 
-# ------------------------------------------------------------------ item 12: numpy scalars
+# ------------------------------------------------------------------ numpy scalars
 @pytest.mark.parametrize("kind", [np.float32, np.float64, np.int64])
 def test_numpy_scalars_are_numbers_in_link_params(kind):
     # values float32 holds exactly
@@ -192,7 +192,7 @@ def test_drive_bound_is_1e100():
         BangBang(amplitude=-1e100)
 
 
-# ------------------------------------------------------------------ item 11: overflow
+# ------------------------------------------------------------------ overflow
 @pytest.mark.parametrize("preset, changes, named", [
     ("paper_table1", {"length": 1e300}, ["length"]),            # L^3 overflowed
     ("paper_table1", {"length": 1e-300}, ["length"]),           # L^4 underflows
@@ -236,7 +236,7 @@ def test_accepted_parameters_have_finite_derived_quantities(**values):
     assert all(math.isfinite(x) and x > 0 for x in derived)
 
 
-# ------------------------------------------------------------------ item 4: files and dicts
+# ------------------------------------------------------------------ files and dicts
 @pytest.mark.parametrize("text, error, words", [
     ("[params]\nlength = 0.9\nwidth = \n", ValueError, "not a valid TOML"),
     ("[params]\nlength = \"0.9\"\nwidth = 0.02\nthickness = 0.003\nyoungs_modulus = 7e10\n"

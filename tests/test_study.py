@@ -336,7 +336,7 @@ def test_idle_cores_by_what_the_cpus_did_since_the_run_started(monkeypatch):
 
 
 def test_default_prepares_the_cms_bases_in_a_worker(tmp_path, monkeypatch, caplog):
-    """Issue 10: with an idle core, the default run starts one worker at once for the models'
+    """With an idle core, the default run starts one worker at once for the models'
     one-off preparations (the CMS bases, by cms.preparation / cms.prepare), the dearest
     group first, while this process runs the cases that need none and takes the cheapest
     groups itself; the results are those of one process, bit for bit (the bases are the
