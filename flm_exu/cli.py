@@ -318,6 +318,14 @@ def _cmd_run(args, phase: _Phase) -> int:
     except study_mod.StudyError as exc:
         raise UsageError(f"--models {args.models}: {_one_line(exc)}") from None
     out = _writable(Path(args.out))
+    from .study import TIMINGS_FILE, available_reports
+
+    for name in (available_reports().get(args.study, "REPORT.md"),
+                 TIMINGS_FILE.format(study=args.study), FAILURE_LOG.format(study=args.study)):
+        if (out / name).is_dir():
+            # found now, not after every case has run (a folder planted at a report's name)
+            raise UsageError(f"--out {args.out}: {name} there is a folder, where the study "
+                             f"writes a file; remove it or choose another --out")
     if args.cache is not None:
         cache_dir = Path(args.cache).expanduser()
         cache = ResultCache(cache_dir / "results")

@@ -302,3 +302,18 @@ def test_a_cached_success_that_stops_short_is_recomputed(tmp_path):
     assert again.computed and any("says success but ends at t = 0.149 s" in note
                                   for note in again.notes)
     assert again.result(case).t[-1] == 0.3
+
+
+def test_a_folder_at_a_report_name_is_refused_before_the_work(tmp_path, capsys):
+    """A folder planted at REPORT.md (or the timings file, or the failure log) failed the
+    study with exit 3 after every case had run."""
+    from flm_exu.cli import main
+
+    for name in ("REPORT.md", "timings_paper.csv", "failures_paper.log"):
+        out = tmp_path / name.replace(".", "_")
+        (out / name).mkdir(parents=True)
+        assert main(["run", "paper", "--coarse", "--models", "amm", "--quiet", "--out",
+                     str(out), "--cache", str(tmp_path / "c")]) == 2
+        assert f"{name} there is a folder" in capsys.readouterr().err
+    assert not (tmp_path / "c" / "results").exists() or \
+        not any((tmp_path / "c" / "results").glob("*.npz"))      # nothing was computed
