@@ -1277,6 +1277,14 @@ def _slenderness_message(length: float, width: float, thickness: float, mesh: st
                   f"slender link: valid range for mesh = 'tet' is L / {name} <= "
                   f"{MAX_SLENDERNESS['tet']:g}; use mesh = 'hex' (the default, valid up to "
                   f"{MAX_SLENDERNESS['hex']:g})")
+    elif length / side <= MAX_SLENDERNESS["hex"]:
+        # within the slenderness range: the eigensolver itself stalled (seen with a square
+        # section's near-degenerate bending pairs under a heavy tip payload on a free hub)
+        advice = (f"the slenderness is within mesh = 'hex''s range (L / {name} <= "
+                  f"{MAX_SLENDERNESS['hex']:g}), so it is this link's spectrum that the "
+                  f"eigensolver could not resolve (near-degenerate modes: a square section, "
+                  f"a heavy tip payload); a slightly non-square section, CMSSettings.mesh = "
+                  f"'tet', or the 'amm' and 'ancf' beam models, which have no such limit")
     else:
         advice = (f"valid range for mesh = 'hex' is L / {name} <= {MAX_SLENDERNESS['hex']:g} "
                   f"(LinkParams.length, or a thicker section); the 'amm' and 'ancf' beam "
