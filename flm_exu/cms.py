@@ -1278,13 +1278,13 @@ def _slenderness_message(length: float, width: float, thickness: float, mesh: st
                   f"{MAX_SLENDERNESS['tet']:g}; use mesh = 'hex' (the default, valid up to "
                   f"{MAX_SLENDERNESS['hex']:g})")
     elif length / side <= MAX_SLENDERNESS["hex"]:
-        # within the slenderness range: the eigensolver itself stalled (seen with a square
-        # section's near-degenerate bending pairs under a heavy tip payload on a free hub)
+        # within the slenderness range: the brick grid's eigensolver itself stalled (seen on
+        # a 1 m link of 3.2 mm section under a 1 kg tip payload, square or not; Netgen's
+        # tetrahedra solved it)
         advice = (f"the slenderness is within mesh = 'hex''s range (L / {name} <= "
-                  f"{MAX_SLENDERNESS['hex']:g}), so it is this link's spectrum that the "
-                  f"eigensolver could not resolve (near-degenerate modes: a square section, "
-                  f"a heavy tip payload); a slightly non-square section, CMSSettings.mesh = "
-                  f"'tet', or the 'amm' and 'ancf' beam models, which have no such limit")
+                  f"{MAX_SLENDERNESS['hex']:g}), so it is this link's spectrum that the brick "
+                  f"grid's eigensolver could not resolve; use CMSSettings.mesh = 'tet', or the "
+                  f"'amm' and 'ancf' beam models, which have no such limit")
     else:
         advice = (f"valid range for mesh = 'hex' is L / {name} <= {MAX_SLENDERNESS['hex']:g} "
                   f"(LinkParams.length, or a thicker section); the 'amm' and 'ancf' beam "
