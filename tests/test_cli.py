@@ -89,23 +89,7 @@ import flm_exu.registry as registry  # noqa: E402
 import flm_exu.study as study  # noqa: E402
 from flm_exu.results import EnergyRecord, SimulationResult  # noqa: E402
 
-
-@pytest.fixture(autouse=True)
-def _keep_cache_environment(monkeypatch):
-    """``run --cache DIR`` sets $FLM_EXU_CACHE in this process: undo it after each test."""
-    from flm_exu.cms import default_cache_dir
-
-    monkeypatch.setenv("FLM_EXU_CACHE", str(default_cache_dir()))
-
-
-def call(capsys, *args):
-    """``main(args)`` in this process: (exit status, stdout, stderr)."""
-    try:
-        code = main(list(args))
-    except SystemExit as exc:          # argparse's own errors
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
+from cli_helpers import _keep_cache_environment, call  # noqa: E402,F401
 
 
 def assert_one_line(code, err, status=2, words=()):

@@ -19,22 +19,7 @@ from flm_exu.results import (EnergyRecord, ResultFileError, SimulationResult,
                              load_result_and_metadata)
 from flm_exu.study import Case, ResultCache, RunReport, Study, load_study, run_cases
 
-
-@pytest.fixture(autouse=True)
-def _keep_cache_environment(monkeypatch):
-    """``--cache DIR`` sets $FLM_EXU_CACHE in this process: undo it after each test."""
-    from flm_exu.cms import default_cache_dir
-
-    monkeypatch.setenv("FLM_EXU_CACHE", str(default_cache_dir()))
-
-
-def call(capsys, *args):
-    try:
-        code = main(list(args))
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
+from cli_helpers import _keep_cache_environment, call  # noqa: E402,F401
 
 
 P = LinkParams.from_preset("paper_table1")
