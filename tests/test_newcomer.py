@@ -14,7 +14,6 @@ import pytest
 
 import flm_exu.study as study_mod
 from flm_exu import BangBang, LinkParams, SpinUp, simulate
-from flm_exu.cli import main
 from flm_exu.results import (EnergyRecord, ResultFileError, SimulationResult,
                              load_result_and_metadata)
 from flm_exu.study import Case, ResultCache, RunReport, Study, load_study, run_cases
