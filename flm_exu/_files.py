@@ -1,8 +1,8 @@
 """Files written whole: a temporary file in the same folder, then a rename.
 
 A reader never sees a half-written file, a full disk or a kill leaves the old file (or none)
-in place, and a temporary file left by a killed writer is removed by the next writer to the
-same folder (its name holds the writer's process id).
+in place, and a temporary file left by a killed writer is removed by the next process that
+writes to the same folder (its name holds the writer's process id).
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ def atomic_file(path: str | os.PathLike):
     or an interrupt the temporary file is removed and ``path`` keeps what it held.
     """
     path = Path(path)
-    remove_stale_temporaries(path.parent)
+    _clean_once(path.parent)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{path.name}.pid{os.getpid()}@{_host()}.",
                                suffix=TEMPORARY_SUFFIX)
     try:
@@ -148,6 +148,18 @@ def _alive(pid: int) -> bool:
     except PermissionError:      # another user's process: alive
         return True
     return True
+
+
+_CLEANED: set = set()       # folders this process has cleaned (the first write to each)
+
+
+def _clean_once(folder: Path) -> None:
+    """:func:`remove_stale_temporaries` at this process's first write to ``folder`` (a study
+    writes hundreds of results into one folder: one scan is enough)."""
+    key = (os.getpid(), os.path.abspath(folder))    # a forked child scans for itself
+    if key not in _CLEANED:
+        _CLEANED.add(key)
+        remove_stale_temporaries(folder)
 
 
 def remove_stale_temporaries(folder: str | os.PathLike, now: float | None = None) -> int:

@@ -171,7 +171,6 @@ from typing import Any
 import numpy as np
 
 from . import _checks as C, _oneoff
-from ._files import remove_stale_temporaries
 from .beam_modes import kelvin_voigt_coefficient
 from .drives import Drive
 from .params import LinkParams
@@ -1491,7 +1490,6 @@ def _write_cache(path: Path, body: dict, extra: dict, key_data: dict) -> None:
     data["flm_meta"] = np.asarray(json.dumps(meta, sort_keys=True))
     data["flm_key"] = np.asarray(json.dumps(key_data, sort_keys=True, default=repr))
     data["flm_checksum"] = np.asarray(_checksum(data))
-    remove_stale_temporaries(path.parent)      # what writers killed mid-write left
     save_npz_atomic(path, data)
 
 

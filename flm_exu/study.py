@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from . import _checks
-from ._files import remove_stale_temporaries, write_csv, write_text
+from ._files import write_csv, write_text
 from .drives import BangBang, Drive, drive_from_dict
 from .params import LinkParams, package_data_dir
 from .registry import MODELS, get_model, simulate
@@ -267,7 +267,6 @@ class ResultCache:
             fd, probe = tempfile.mkstemp(dir=folder, prefix=".write_test.", suffix=".tmp")
             os.close(fd)
             os.unlink(probe)
-            remove_stale_temporaries(folder)    # what writers killed mid-write left
         except OSError as exc:
             raise StudyError(
                 f"result cache folder {str(folder)!r} cannot be written "
