@@ -14,9 +14,10 @@ import re
 import socket
 import tempfile
 import time
+import zipfile
 from pathlib import Path
 
-__all__ = ["default_cache_dir", "CACHE_ENV", "atomic_file", "atomic_path", "write_bytes", "write_text", "write_csv",
+__all__ = ["default_cache_dir", "CACHE_ENV", "check_npz_sizes", "atomic_file", "atomic_path", "write_bytes", "write_text", "write_csv",
            "remove_stale_temporaries", "TEMPORARY_SUFFIX"]
 
 TEMPORARY_SUFFIX = ".tmp"
@@ -61,6 +62,31 @@ def default_cache_dir() -> Path:
         raise ValueError(f"no home folder to cache in (HOME = {home!r}); set ${CACHE_ENV} "
                          f"to a folder")
     return folder / ".cache" / "flm_exu"
+
+
+def check_npz_sizes(path: str | os.PathLike, *, max_bytes: int, small_bytes: int,
+                    max_ratio: float = 50.0) -> None:
+    """Refuse an ``.npz`` before anything in it is decompressed: ValueError if it holds an
+    entry twice (a reader takes one of them: which one, it does not say), or its entries would
+    inflate to more than ``max_bytes``, or, beyond ``small_bytes``, by more than ``max_ratio``
+    times its size on disk (float histories compress about 1.1-3x, zeros about 1000x: a
+    "zip bomb")."""
+    size = max(os.stat(path).st_size, 1)
+    with zipfile.ZipFile(path) as archive:
+        infos = archive.infolist()
+    names = [info.filename for info in infos]
+    total = sum(info.file_size for info in infos)
+    if len(set(names)) != len(names):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise ValueError(f"holds the entries {twice} more than once: not a file this "
+                         f"package wrote")
+    if total > max_bytes:
+        raise ValueError(f"its arrays would take {total / 2**30:.3g} GiB, beyond the "
+                         f"{max_bytes / 2**30:g} GiB such a file may hold")
+    if total > small_bytes and total > max_ratio * size:
+        raise ValueError(f"its arrays would take {total / 2**20:.4g} MiB from "
+                         f"{size / 2**20:.3g} MiB on disk (ratio {total / size:.0f}, beyond "
+                         f"{max_ratio:g}): not a file this package wrote")
 
 
 def _umask() -> int:

@@ -171,6 +171,7 @@ from typing import Any
 import numpy as np
 
 from . import _checks as C, _oneoff
+from ._files import check_npz_sizes
 from .beam_modes import kelvin_voigt_coefficient
 from .drives import Drive
 from .params import LinkParams
@@ -1508,21 +1509,13 @@ def _read_cache(path: Path, key_data: dict, n_modes: int) -> tuple[Any, dict]:
     (``SetWithDictionary``), not with Exudyn's ``LoadFromFile``, which unpickles.
     """
     import stat
-    import zipfile
 
     import scipy.sparse as sps
 
     if not stat.S_ISREG(path.stat().st_mode):       # a FIFO would block the read for ever
         raise ValueError("not a regular file")
-    with zipfile.ZipFile(path) as archive:          # sizes before anything is decompressed
-        infos = archive.infolist()
-    names = [info.filename for info in infos]
-    inflated = sum(info.file_size for info in infos)
-    if len(set(names)) != len(names):
-        raise ValueError("an entry is held twice")
-    if inflated > 1 << 30 or inflated > 50 * max(path.stat().st_size, 1) + (16 << 20):
-        raise ValueError(f"its arrays would take {inflated / 2**20:.4g} MiB: not a basis this "
-                         f"package wrote")
+    # sizes before anything is decompressed (a basis file is stored uncompressed)
+    check_npz_sizes(path, max_bytes=1 << 30, small_bytes=16 << 20)
     with np.load(path, allow_pickle=False) as npz:
         data = {name: npz[name] for name in npz.files}     # reads (and CRC-checks) every array
     stored_key = json.loads(str(data["flm_key"]))

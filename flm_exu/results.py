@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ._files import atomic_file
+from ._files import atomic_file, check_npz_sizes
 from .params import LinkParams
 
 __all__ = ["EnergyRecord", "SimulationResult", "SimulationError", "ValidityWarning",
@@ -501,22 +501,13 @@ MAX_COMPRESSION_RATIO = 50.0
 
 
 def _check_sizes(path: Path, size: int, fail) -> None:
-    """Refuse an .npz whose entries would decompress to more than a result can hold, or that
-    holds an entry twice (a reader takes one of them: which one, it does not say)."""
-    with zipfile.ZipFile(path) as archive:
-        infos = archive.infolist()
-        total = sum(info.file_size for info in infos)
-    names = [info.filename for info in infos]
-    if len(set(names)) != len(names):
-        twice = sorted({n for n in names if names.count(n) > 1})
-        raise fail(f"holds the entries {twice} more than once: not a file save() wrote")
-    if total > MAX_RESULT_BYTES:
-        raise fail(f"its arrays would take {total / 2**30:.3g} GiB, beyond the "
-                   f"{MAX_RESULT_BYTES / 2**30:g} GiB a result file may hold")
-    if total > SMALL_FILE_BYTES and total > MAX_COMPRESSION_RATIO * max(size, 1):
-        raise fail(f"its arrays would take {total / 2**20:.4g} MiB from {size / 2**20:.3g} MiB "
-                   f"on disk (ratio {total / max(size, 1):.0f}, beyond "
-                   f"{MAX_COMPRESSION_RATIO:g}): not a result this package wrote")
+    """:func:`flm_exu._files.check_npz_sizes` with a result file's limits, as a
+    :class:`ResultFileError`."""
+    try:
+        check_npz_sizes(path, max_bytes=MAX_RESULT_BYTES, small_bytes=SMALL_FILE_BYTES,
+                        max_ratio=MAX_COMPRESSION_RATIO)
+    except ValueError as exc:
+        raise fail(str(exc)) from None
 
 
 def _check_contract(result: "SimulationResult", meta: dict, fail) -> None:

@@ -317,3 +317,24 @@ def test_a_folder_at_a_report_name_is_refused_before_the_work(tmp_path, capsys):
         assert f"{name} there is a folder" in capsys.readouterr().err
     assert not (tmp_path / "c" / "results").exists() or \
         not any((tmp_path / "c" / "results").glob("*.npz"))      # nothing was computed
+
+
+def test_a_bomb_in_a_cms_basis_file_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    """A 1.5 GB member appended to a 2 MB basis file took 3 GB of memory before the rebuild;
+    the basis cache checks the zip directory first (as result files do), warns and rebuilds."""
+    import zipfile
+
+    from flm_exu import LinkParams
+    from flm_exu.cms import CacheWarning, CMSSettings, cache_path, mode_basis
+
+    monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "cache"))
+    p = LinkParams.from_preset("paper_table1").replace(length=0.5)
+    settings = CMSSettings(mesh_size=0.025)
+    first = mode_basis(p, settings)
+    path = cache_path(p, settings)
+    with zipfile.ZipFile(path, "a", compression=zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("bomb.npy", bytes(64 << 20))      # 64 MiB of zeros, ~64 KB on disk
+    with pytest.warns(CacheWarning, match="ratio"):
+        again = mode_basis(p, settings)
+    assert again.source == "built"
+    assert again.clamped_frequencies[0] == pytest.approx(first.clamped_frequencies[0], rel=1e-12)
