@@ -6,6 +6,7 @@ Every figure draws each model in its own colour and line style (flm_exu.figures.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import signal
@@ -43,12 +44,13 @@ def _save(fig, out: Path, name: str, data: dict[str, np.ndarray] | pd.DataFrame,
         {k: pd.Series(v) for k, v in data.items()})
     csv = frame.to_csv(index=False)
     target = out / f"{name}.csv"
+    stamp = _drawing_stamp(name, csv, layout)
     unchanged = (target.is_file() and target.read_text() == csv
                  and all((out / f"{name}.{fmt}").is_file() for fmt in ("png", "pdf"))
-                 and _drawn_stamps(out).get(name) == _drawing_stamp(name, csv, layout))
+                 and _drawn_stamps(out).get(name) == stamp)
     if not unchanged:
         fixed_layout(fig, **layout)
-        _TO_DRAW.append((fig, out, name, csv, _drawing_stamp(name, csv, layout)))
+        _TO_DRAW.append((fig, out, name, csv, stamp))
     return name
 
 
@@ -61,13 +63,21 @@ STAMPS = ".figures_paper.json"
 def _drawing_stamp(name: str, csv: str, layout: dict) -> str:
     import hashlib
 
+    text = "\n".join([name, csv, repr(sorted(layout.items())), _drawing_code()])
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+@functools.lru_cache(maxsize=1)
+def _drawing_code() -> str:
+    """What draws every figure: figures.py, this script, matplotlib's version (read once)."""
+    import hashlib
+
     import matplotlib
 
     import flm_exu.figures
 
     code = "".join(Path(f).read_text() for f in (flm_exu.figures.__file__, __file__))
-    text = "\n".join([name, csv, repr(sorted(layout.items())), matplotlib.__version__, code])
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
+    return hashlib.sha256((matplotlib.__version__ + code).encode()).hexdigest()
 
 
 def _drawn_stamps(out: Path) -> dict:
