@@ -17,8 +17,9 @@ import time
 import zipfile
 from pathlib import Path
 
-__all__ = ["default_cache_dir", "CACHE_ENV", "check_npz_sizes", "atomic_file", "atomic_path", "write_bytes", "write_text", "write_csv",
-           "remove_stale_temporaries", "TEMPORARY_SUFFIX"]
+__all__ = ["default_cache_dir", "CACHE_ENV", "check_npz_sizes", "atomic_file", "atomic_path",
+           "write_bytes", "write_text", "write_csv", "remove_stale_temporaries",
+           "TEMPORARY_SUFFIX"]
 
 TEMPORARY_SUFFIX = ".tmp"
 #: a temporary of another machine's writer is removed once it is this old [s] (this machine's

@@ -171,7 +171,7 @@ from typing import Any
 import numpy as np
 
 from . import _checks as C, _oneoff
-from ._files import check_npz_sizes
+from ._files import check_npz_sizes, default_cache_dir
 from .beam_modes import kelvin_voigt_coefficient
 from .drives import Drive
 from .params import LinkParams
@@ -205,13 +205,6 @@ HEX_MIN_ELEMENTS, HEX_MAX_ELEMENTS = 8, 2000
 
 class CacheWarning(UserWarning):
     """A cached mode basis was stale or damaged and has been rebuilt."""
-
-
-def default_cache_dir() -> Path:
-    """``$FLM_EXU_CACHE`` if set, else ``~/.cache/flm_exu`` (the CMS basis goes in ``cms/``)."""
-    from ._files import default_cache_dir as folder
-
-    return folder()
 
 
 #: the settings' wrong-type error (a TypeError and a ValueError), shared with the other models

@@ -43,7 +43,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from . import _checks
-from ._files import write_csv, write_text
+# results and CMS bases share one folder, by one rule
+from ._files import default_cache_dir, write_csv, write_text
 from .drives import BangBang, Drive, drive_from_dict
 from .params import LinkParams, package_data_dir
 from .registry import MODELS, get_model, simulate
@@ -80,15 +81,6 @@ class StudyInterrupted(KeyboardInterrupt):
     def __init__(self, signum: int):
         super().__init__(f"stopped by {signal.Signals(signum).name}")
         self.signum = signum
-
-
-def default_cache_dir() -> Path:
-    """``$FLM_EXU_CACHE`` (``~`` expanded) if set and not empty, else ``~/.cache/flm_exu``
-    (outside git): the same rule as the CMS basis cache, :func:`flm_exu.cms.default_cache_dir`,
-    so that results and bases share one folder."""
-    from ._files import default_cache_dir as folder
-
-    return folder()
 
 
 @dataclass(frozen=True)
