@@ -45,7 +45,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 from _timing import cold_start_seconds, median_wall  # noqa: E402
 
 from flm_exu import BangBang, Feedback, LinkParams, SpinUp, simulate  # noqa: E402
-from flm_exu.amm import AMMSettings  # noqa: E402
+from flm_exu.models.amm import AMMSettings  # noqa: E402
 
 COLD = """
 import json, os, time

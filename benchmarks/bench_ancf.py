@@ -45,8 +45,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
-from flm_exu import _exudyn as X  # noqa: E402
-from flm_exu.ancf import ANCFSettings, build_model, link_history  # noqa: E402
+from flm_exu.models import exudyn_adapter as X  # noqa: E402
+from flm_exu.models.ancf import ANCFSettings, build_model, link_history  # noqa: E402
 
 from _timing import best_interleaved, best_of  # noqa: E402  (benchmarks/)
 

@@ -39,8 +39,8 @@ import time
 import numpy as np
 
 from flm_exu import BangBang, LinkParams, simulate
-from flm_exu import cms
-from flm_exu.cms import CMSSettings
+from flm_exu.models import cms
+from flm_exu.models.cms import CMSSettings
 
 from _timing import best_interleaved  # benchmarks/, the script's folder
 

@@ -121,7 +121,9 @@ def _split_child(out: Path, coarse: bool) -> dict:
 
     import matplotlib.figure as mfig
 
-    from flm_exu import cms, study as study_mod
+    from flm_exu.models import cms
+
+    from flm_exu import study as study_mod
     import flm_exu
 
     t_imports = time.perf_counter() - t_start
@@ -365,7 +367,8 @@ if kind == "python":      # interpreter-bound: what imports, the report and the 
     for i in range(6_000_000):
         total += i % 7
 else:                     # numpy/scipy-bound: a CMS basis (FE assembly, banded eigensolve)
-    from flm_exu import LinkParams, cms
+    from flm_exu import LinkParams
+    from flm_exu.models import cms
     p = LinkParams.from_preset("paper_table1")
     start = time.process_time()
     for k in range(3):

@@ -16,7 +16,7 @@ from .control import linearize, shape_input
 from .drives import (BangBang, CallableMotion, Drive, Feedback, PrescribedMotion, ShapedTorque,
                      SpinUp, TabulatedTorque, TorqueDrive)
 from .params import LinkParams, available_presets
-from .registry import MODELS, natural_frequencies, simulate
+from .models.registry import MODELS, natural_frequencies, simulate
 from .results import (EnergyRecord, SimulationError, SimulationResult, ValidityWarning,
                       default_stations)
 

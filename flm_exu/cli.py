@@ -211,7 +211,7 @@ def _parse_value(text: str):
 
 def _cmd_list() -> int:
     from .params import available_presets
-    from .registry import MODELS
+    from .models.registry import MODELS
     from .study import available_reports, available_studies
 
     reports = available_reports()
@@ -280,7 +280,7 @@ def _study_errors() -> tuple:
 def _models_option(text: str) -> list[str]:
     """``--models``: the names, each once, in the order given; UsageError naming the option
     and the valid names for anything else."""
-    from .registry import MODELS
+    from .models.registry import MODELS
 
     valid = ", ".join(MODELS)
     names = list(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
@@ -430,7 +430,7 @@ def _basis_folder(result) -> Path:
     resolved = getattr(result.settings, "resolved_cache_dir", None)
     if callable(resolved):
         return resolved()
-    from .cms import default_cache_dir
+    from .models.cms import default_cache_dir
 
     return default_cache_dir() / "cms"
 
@@ -539,7 +539,7 @@ def _cmd_simulate(args, phase: _Phase) -> int:
     import dataclasses
 
     from .params import LinkParams
-    from .registry import get_model, simulate
+    from .models.registry import get_model, simulate
     from .results import result_file_path
 
     # every input check comes before the simulation: model, parameters, drive, settings, the

@@ -21,7 +21,7 @@ import numpy as np
 
 from .drives import Drive
 from .params import LinkParams
-from .registry import get_model, simulate
+from .models.registry import get_model, simulate
 from .results import SimulationResult, ValidityWarning
 
 __all__ = ["compare", "Comparison", "TABLE_COLUMNS"]

@@ -726,7 +726,7 @@ def mode_shapes(model: str, params, n: int = 4, settings=None, stations=None,
     A model module may give ``mode_shapes(params, n, settings, stations)`` returning
     ``(frequencies [Hz] (n,), hub_angles (n,), shapes (n, n_x))``, the shapes in the hub
     frame and the hub angle of each mode (any common scaling); this function then uses it.
-    The AMM's come from the beam's boundary-value problem (:mod:`flm_exu.beam_modes`).
+    The AMM's come from the beam's boundary-value problem (:mod:`flm_exu.models.beam_modes`).
 
     Raises
     ------
@@ -734,7 +734,7 @@ def mode_shapes(model: str, params, n: int = 4, settings=None, stations=None,
         The model does not give its mode shapes (yet).
     """
     from . import _checks
-    from .registry import get_model
+    from .models.registry import get_model
     from .results import default_stations
 
     frame = _checks.choice("mode_shapes", "frame", frame, ("inertial", "hub"))
@@ -745,7 +745,7 @@ def mode_shapes(model: str, params, n: int = 4, settings=None, stations=None,
     if hasattr(module, "mode_shapes"):
         freqs, hub_angles, shapes = module.mode_shapes(params, n, settings, stations)
     elif model == "amm":
-        from .beam_modes import BeamProblem, solve_modes
+        from .models.beam_modes import BeamProblem, solve_modes
 
         cfg = entry.make_settings(settings)
         root = "clamped" if getattr(cfg, "shapes", "auto") == "clamped" else "hub"

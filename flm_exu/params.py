@@ -475,10 +475,11 @@ _SANE = {"length": (1e-3, 1e3), "width": (1e-6, 1.0), "thickness": (1e-6, 1.0),
 
 
 def package_data_dir(name: str) -> Path:
-    """The data folder ``name`` (``models``, ``studies``) of the package.
+    """The data folder ``name`` (``presets``, ``studies``) of the package.
 
-    Wheels and editable installs map the top-level folder to the package ``flm_exu.<name>``;
-    a bare source checkout finds it beside the package.
+    ``presets`` lives inside the package; the top-level ``studies`` folder is mapped to the
+    package ``flm_exu.studies`` by wheels and editable installs, and a bare source checkout
+    finds it beside the package.
     """
     try:
         folder = Path(str(resources.files(f"flm_exu.{name}")))
@@ -495,7 +496,7 @@ _PRESET_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]*")
 
 
 def _preset_dir() -> Path:
-    return package_data_dir("models")
+    return package_data_dir("presets")
 
 
 def available_presets() -> list[str]:
@@ -511,7 +512,7 @@ def preset_path(name: str | Path) -> Path:
             raise ValueError(f"preset file {str(candidate)!r} does not exist")
         return candidate
     if not _PRESET_NAME.fullmatch(str(name)):
-        # a name is a name: '../models/x' must not resolve inside (or outside) the folder
+        # a name is a name: '../presets/x' must not resolve inside (or outside) the folder
         raise ValueError(f"preset {str(name)!r} is neither a preset name (letters, digits, "
                          f"'_', '-'; available: {', '.join(available_presets())}) nor an "
                          f"existing .toml file")

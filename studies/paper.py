@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from flm_exu import MODELS, BangBang, LinkParams, natural_frequencies
-from flm_exu.beam_modes import BeamProblem, solve_modes
+from flm_exu.models.beam_modes import BeamProblem, solve_modes
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
 from flm_exu.study import markdown_table, report_step, write_csv, write_text
 
@@ -538,7 +538,7 @@ _DEFAULT_TRUNCATION_BOUND = 0.1
 def _validity_lines(run) -> list[str]:
     """Markdown: the linear models' runs outside their default validity range (the missing
     stiffening, and for the AMM the truncation of its modes)."""
-    from flm_exu import stiffening
+    from flm_exu.checks import stiffening
 
     rows = []
     linear = [case for case in run.cases
@@ -567,7 +567,7 @@ def _validity_lines(run) -> list[str]:
     return ["## Linear models outside their validity range", "",
             "`amm` (without `geometric_stiffening`) and `cms` lack the centrifugal stiffening "
             "of the spinning link. Each run estimates the tip-history error this leaves (the "
-            "AMM with and without its stiffening term, `flm_exu.stiffening`: on the safe side, "
+            "AMM with and without its stiffening term, `flm_exu.checks.stiffening`: on the safe side, "
             "within 1.0–1.33× of the true error against the converged ANCF where it decides). "
             "The AMM also estimates the error of its truncation to `n_modes` modes (4/3 of "
             "the tip's change with twice the modes, `AMMSettings.max_truncation_error`). "

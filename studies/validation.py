@@ -3,10 +3,10 @@
 Called by the runner as ``report(study, run, out_dir, coarse)`` with the finished cases (the
 damped bang-bang rest-angle runs, Kane-Ryan-Banerjee's and Simo-Vu-Quoc's spin-ups, the
 time-step series). Computed here, as they are not time simulations: the frequency tables
-(:func:`flm_exu.natural_frequencies` against :func:`flm_exu.beam_modes.solve_modes`), an
+(:func:`flm_exu.natural_frequencies` against :func:`flm_exu.models.beam_modes.solve_modes`), an
 independent Euler-Bernoulli Hermite FE of the link (:func:`_fe_model`, written here and
 sharing nothing with the package's models), Exudyn's static cantilever
-(:func:`flm_exu.ancf.static_tip_displacement`), the mesh and mode convergence orders and the
+(:func:`flm_exu.models.ancf.static_tip_displacement`), the mesh and mode convergence orders and the
 linear plants (:func:`flm_exu.linearize`). Every row holds source, quantity, reference value,
 the model's value, its error, the bound and why that bound; ``validation.csv`` holds them all.
 """
@@ -23,10 +23,10 @@ import scipy.linalg as sl
 from scipy.optimize import brentq, least_squares
 
 from flm_exu import MODELS, LinkParams, SpinUp, linearize, natural_frequencies
-from flm_exu.ancf import static_tip_displacement
-from flm_exu.beam_modes import BeamProblem, solve_modes
+from flm_exu.models.ancf import static_tip_displacement
+from flm_exu.models.beam_modes import BeamProblem, solve_modes
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
-from flm_exu.registry import get_model
+from flm_exu.models.registry import get_model
 from flm_exu.study import (markdown_table, record_timing, report_step, write_csv,
                            write_text)
 
@@ -43,7 +43,7 @@ QUOTED = "docs/design.md, reference values (frequency-equation roots to 1 mHz)"
 BLEVINS = "Blevins (1979), Formulas for Natural Frequency and Mode Shape, Table 8-1"
 BLEVINS_LAMBDA = {"clamped": (1.87510407, 4.69409113, 7.85475744),
                   "pinned": (3.92660231, 7.06858275, 10.21017612)}
-FREQ_EQ = "frequency equation (flm_exu.beam_modes.solve_modes)"
+FREQ_EQ = "frequency equation (flm_exu.models.beam_modes.solve_modes)"
 FE_SRC = "independent Euler-Bernoulli Hermite FE (studies/validation.py)"
 SECTIONS = ("## 1. Natural frequencies", "## 2. Independent FE check",
             "## 3. Rigid-body rest angle", "## 4. Exudyn's large-deflection cantilever",
@@ -156,7 +156,7 @@ def _quoted_rows(c):
                              "frequency equation", float(lam[k]), float(lam[k] - ref), 5e-9,
                              "Blevins prints λ to 8 decimals: a correctly rounded value is "
                              "within half a unit in its last digit, 5e-9 absolute, of the "
-                             "root (flm_exu.beam_modes solves the equation to ~1e-12)"))
+                             "root (flm_exu.models.beam_modes solves the equation to ~1e-12)"))
     decimals = int(c["quoted_decimals"])
     half = 0.5 * 10.0 ** -decimals
     for name, problem, quoted in (

@@ -10,7 +10,7 @@ from flm_exu.cli import main
 @pytest.fixture(autouse=True)
 def _keep_cache_environment(monkeypatch):
     """``run --cache DIR`` sets $FLM_EXU_CACHE in this process: undo it after each test."""
-    from flm_exu.cms import default_cache_dir
+    from flm_exu.models.cms import default_cache_dir
 
     monkeypatch.setenv("FLM_EXU_CACHE", str(default_cache_dir()))
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from flm_exu import BangBang, LinkParams, SpinUp, TabulatedTorque, natural_frequencies, simulate
-from flm_exu.amm import AMMSettings
-from flm_exu.beam_modes import BeamProblem, solve_modes
+from flm_exu.models.amm import AMMSettings
+from flm_exu.models.beam_modes import BeamProblem, solve_modes
 
 # docs/design.md "Reference values": Table I hub (I_h = 5.8598e-4 kg m^2, I = 5.253e-11 m^4), rigid
 # joint, free pivot, no payload; roots of the frequency equation
@@ -240,7 +240,7 @@ def test_default_run_compiles_only_its_own_kernel():
 
     code = (
         "from flm_exu import BangBang, LinkParams, simulate\n"
-        "from flm_exu import amm\n"
+        "from flm_exu.models import amm\n"
         "simulate('amm', LinkParams.from_preset('paper_table1'), BangBang(), 0.05).check()\n"
         "names = ('_integrate_smooth', '_integrate_friction', '_locate',\n"
         "         '_dynamics', '_output_accel', '_derivative',\n"
@@ -258,7 +258,7 @@ def test_first_mode_has_the_given_damping_ratio(table1, payload_mass):
     the exact first frequency, so its first oscillating eigenvalue
     lambda = -zeta w +- i w sqrt(1 - zeta^2) must carry zeta = LinkParams.damping_ratio, to
     the root finder's tolerance, whatever the payload."""
-    from flm_exu.amm import build_system
+    from flm_exu.models.amm import build_system
 
     p = table1.replace(payload_mass=payload_mass, damping_ratio=0.02)
     lam = build_system(p, AMMSettings(n_modes=3), "hub").eigenvalues()

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from flm_exu import BangBang, LinkParams, simulate
-from flm_exu.amm import AMMSettings
-from flm_exu.validity import finite_rows
+from flm_exu.models.amm import AMMSettings
+from flm_exu.checks.validity import finite_rows
 
 
 # ----------------------------------------------------------------------- validity.finite_rows
@@ -55,7 +55,7 @@ def test_shaped_torque_is_integrated_exactly(table1):
 
 # --------------------------------------------------------------------- the stiffening check
 def test_stiffening_check_fails_the_short_link_and_passes_the_paper_case(table1):
-    """Measured by the lead against the converged ANCF (flm_exu.stiffening's table): Table I
+    """Measured by the lead against the converged ANCF (flm_exu.checks.stiffening's table): Table I
     link under the paper's bang-bang, L = 0.5 m: linear AMM tip 25 % off, stiffened 0.7 %;
     the paper's 0.9 m: 3.5 ... 5.6 %. The check (bound 0.1) must fail the first with the
     advice and keep the second, and never run with the stiffening on."""
@@ -79,9 +79,9 @@ def test_stiffening_check_fails_the_short_link_and_passes_the_paper_case(table1)
 
 def test_stiffening_companion_agrees_with_the_estimate_module(table1):
     """The hook's single companion (same modes, step and grid as the run) gives what
-    flm_exu.stiffening.estimate gives with the run's own history; with more than 4 modes the
+    flm_exu.checks.stiffening.estimate gives with the run's own history; with more than 4 modes the
     4-mode pair is used (0.2538 vs 0.2540 at L = 0.5 m: the modes barely matter)."""
-    from flm_exu import stiffening
+    from flm_exu.checks import stiffening
 
     short = table1.replace(payload_mass=0.2)
     off = AMMSettings(max_stiffening_error=None)
@@ -102,7 +102,7 @@ def test_stiffening_companion_is_skipped_where_it_cannot_matter(table1):
     r = simulate("amm", table1, BangBang(0.05), 1.0)
     assert r.success and r.stats["stiffening_error"] is None
     assert r.stats["stiffening_note"].startswith("skipped")
-    from flm_exu import stiffening
+    from flm_exu.checks import stiffening
     e = stiffening.estimate(table1, BangBang(0.05), 1.0, r.t, r.tip_deflection,
                             settings=AMMSettings(geometric_stiffening=True))
     assert e.relative_error < 0.01
@@ -120,7 +120,7 @@ def test_shape_fields_follow_the_modes(table1):
     """deflection = modal coordinates @ frame shapes at the stations: the clamp column is 0,
     the last is tip_deflection; n_stations sets the grid; mode_shapes gives the model's own
     frequencies (natural_frequencies) and shapes with v(0) = 0."""
-    from flm_exu.amm import mode_shapes, natural_frequencies
+    from flm_exu.models.amm import mode_shapes, natural_frequencies
 
     r = simulate("amm", table1, BangBang(), 1.0, AMMSettings(n_stations=11))
     assert np.allclose(r.stations, np.linspace(0.0, table1.length, 11), rtol=0, atol=1e-15)
@@ -139,7 +139,7 @@ def test_root_strain_is_half_thickness_times_the_clamp_curvature(table1):
     at the first two stations. v(0) = v'(0) = 0 and v''''(0) = beta^4 w(0) = 0 for the beam's
     modes, so the fit v = a x^2 + b x^3 through v(d), v(2d) gives v''(0) = (8 v(d) - v(2d)) /
     (2 d^2) with the error -0.1 d^3 v'''''(0), v'''''(0) = sum_i delta_i beta_i^4 w_i'(0)."""
-    from flm_exu.amm import build_system
+    from flm_exu.models.amm import build_system
 
     settings = AMMSettings(n_modes=4, n_stations=401)
     r = simulate("amm", table1, BangBang(), 1.0, settings)
@@ -163,7 +163,7 @@ def test_root_strain_of_a_slow_ramp_is_the_rigid_body_inertial_load(table1):
     1/(omega_1 T) exp(-zeta omega_1 T) = 2e-4, centrifugal softening (rate/omega_c)^2 < 1e-3.
     Root strain converges slowly with the modes (46 % low with 2, 0.6 % with 8): the 16-mode
     run's truncation error is bounded by its gap to the 8-mode run (monotone convergence)."""
-    from flm_exu.amm import build_system
+    from flm_exu.models.amm import build_system
     from flm_exu.drives import TabulatedTorque
 
     p = table1.replace(payload_mass=0.05, damping_ratio=0.05)
@@ -195,7 +195,7 @@ def test_tip_acceleration_is_the_normal_component_of_the_tips_acceleration(table
     psi = v'(L). FD error from Richardson: |FD_h - a| <= |FD_2h - FD_h| (plus round-off);
     samples next to the drive's breakpoints (jumps of the acceleration) are left out."""
     from flm_exu import SpinUp
-    from flm_exu.amm import build_system
+    from flm_exu.models.amm import build_system
 
     params, drive = {"rigid": (table1, BangBang()),
                      "spring": (full.replace(friction_torque=0.0), BangBang()),

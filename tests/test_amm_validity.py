@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from flm_exu import BangBang, LinkParams, SpinUp, simulate
-from flm_exu.amm import AMMSettings, memory_estimate
+from flm_exu.models.amm import AMMSettings, memory_estimate
 
 # --------------------------------------------------------------------------------------------
 # Kane, Ryan & Banerjee (1987), J. Guidance 10(2) 139-151: the spin-up beam. Their section
@@ -285,7 +285,7 @@ def test_clamped_frequency_bound_lies_below_the_exact_one(table1, payload_mass,
     clamped beam being solved only when the bound cannot decide. The bound must lie below the
     frequency equation's root, and close to it (within 3 %: the three mass terms are nearly
     proportional to one mode's here)."""
-    from flm_exu.amm import _clamped_omega_lower_bound, build_system
+    from flm_exu.models.amm import _clamped_omega_lower_bound, build_system
 
     p = table1.replace(payload_mass=payload_mass, payload_inertia=payload_inertia)
     exact = build_system(p, AMMSettings()).first_clamped_omega
@@ -300,7 +300,7 @@ def test_step_count_beyond_limit_is_refused_before_running(table1, dt, drive):
     """dt = 1e-30 s came back success=True with stats step=1e-30, steps=1000 (the compiled
     kernel's step count int(ceil(1e-3/1e-30)) overflowed to a single step per output
     interval), dt = 1e-12 s ran for hours: both need t_end/dt > 1e8 RK4 steps."""
-    from flm_exu import amm
+    from flm_exu.models import amm
     settings = AMMSettings(dt=dt)
     for run in (lambda: simulate("amm", table1, drive, 1.0, settings),      # registry
                 lambda: amm.simulate(table1, drive, 1.0, settings),         # the model itself

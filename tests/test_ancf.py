@@ -10,9 +10,9 @@ import pytest
 
 from flm_exu import (BangBang, LinkParams, SimulationError, SpinUp, TabulatedTorque,
                      natural_frequencies, simulate)
-from flm_exu.ancf import (ANCFSettings, build_model, exudyn_link_energies, run_model,
+from flm_exu.models.ancf import (ANCFSettings, build_model, exudyn_link_energies, run_model,
                           static_tip_displacement)
-from flm_exu.beam_modes import BeamProblem, solve_modes
+from flm_exu.models.beam_modes import BeamProblem, solve_modes
 
 # docs/design.md "Reference values": Table I hub (I_h = 5.8598e-4 kg m^2, I = 5.253e-11 m^4), rigid
 # joint, free pivot, no payload, roots of the frequency equation
@@ -152,7 +152,7 @@ def test_trapezoidal_residual_is_second_order_in_dt(table1):
 def test_energy_balance_with_all_losses(full):
     # friction 0.02 N m, bearing 1e-3 N m s/rad, zeta 0.01, rotor + joint spring.
     # Trapezoidal, dt = 1e-3: measured 2.6e-6. The friction work uses the friction torque from
-    # the rotor's equation (flm_exu._exudyn.drive_histories): the friction connector's Force
+    # the rotor's equation (flm_exu.models.exudyn_adapter.drive_histories): the friction connector's Force
     # output, read after its stick/slip update, gave 3e-3 here. Structural damping: the
     # trapezoidal discrete dissipation of the Kelvin-Voigt terms at the element's Gauss points.
     r = simulate("ancf", full, BangBang(), 1.0, {"integrator": "trapezoidal", "dt": 1e-3}).check()
@@ -317,7 +317,7 @@ LONG_HEAVY = LinkParams(length=9.0, width=0.1, thickness=0.1, youngs_modulus=71e
 
 
 def test_long_heavy_link_stays_at_rest_without_input():
-    from flm_exu.ancf import residual_roundoff_floor
+    from flm_exu.models.ancf import residual_roundoff_floor
     r = simulate("ancf", LONG_HEAVY, BangBang(amplitude=0.0), 1.0).check()
     # nothing drives the link: it stays where it is (measured exactly 0.0 for both)
     assert np.max(np.abs(r.hub_angle)) <= 1e-12
@@ -386,7 +386,7 @@ def test_impossible_solver_setting_fails_clearly(table1):
 
 
 def test_default_newton_tolerance_follows_the_drive_and_costs_no_accuracy(table1, full):
-    from flm_exu import _exudyn as X
+    from flm_exu.models import exudyn_adapter as X
     # 3e-3 of the force scale: peak torque / L (paper: 0.3 N m over 0.9 m, 1e-3 N) ...
     s = ANCFSettings()
     assert s.newton_tolerance(table1, BangBang(), 1.0) == pytest.approx(
@@ -437,7 +437,7 @@ class _ScalarOnlyDrive(BangBang):
 def test_tabulated_torque_samples_equal_the_grid_samples(drive):
     # the pre-step function looks the torque up in a vectorised table: it must hold exactly
     # (bitwise) the samples G u_k = G sampled_torque(drive, k dt, dt), jumps included
-    from flm_exu._exudyn import _TorqueSamples, sampled_torque
+    from flm_exu.models.exudyn_adapter import _TorqueSamples, sampled_torque
     dt, gain = 2.5e-4, 3.0
     samples = _TorqueSamples(drive, dt, gain)
     for k in (5000, 0, 799, 800, 801, 2000, 3199, 3200, 9000):     # also beyond one block
@@ -447,7 +447,7 @@ def test_tabulated_torque_samples_equal_the_grid_samples(drive):
 def test_pre_step_sets_the_sampled_load_only_when_it_changes(table1):
     # after a run the load holds the last step's sample; the run's load history (SensorLoad)
     # is the grid samples, with the mean at each jump of the bang-bang
-    from flm_exu._exudyn import sampled_torque, sensor_data
+    from flm_exu.models.exudyn_adapter import sampled_torque, sensor_data
     s = ANCFSettings(dt=1e-3, output_step=None)
     drive = BangBang(t_on=0.002, t_switch=0.005, t_off=0.008)
     model = build_model(table1, s, drive)
@@ -481,7 +481,7 @@ def test_tip_position_is_the_last_node_position(table1):
     s = ANCFSettings(dt=1e-3, output_step=None)
     model = build_model(table1, s, BangBang())
     r = run_model(model, table1, s, BangBang(), 0.3).check()
-    from flm_exu._exudyn import OV
+    from flm_exu.models.exudyn_adapter import OV
     tip = model.mbs.GetNodeOutput(model.link.nodes[-1], OV.Position)
     np.testing.assert_array_equal(r.tip_position[-1], tip[:2])
 
@@ -559,7 +559,7 @@ def test_memory_estimate(params_name, drive, request):
     """The registry refuses runs that cannot fit by this estimate, made
     without building anything. Measured peak RSS growth of 40 s runs at the defaults
     (ru_maxrss): 457 / 464 / 449 MB against estimates of 595 / 600 / 593 MB (1.3 x)."""
-    from flm_exu.ancf import memory_estimate
+    from flm_exu.models.ancf import memory_estimate
     p = request.getfixturevalue(params_name)
     one = memory_estimate(p, drive, 1.0, None)
     assert memory_estimate(p, drive, 2.0, {}) == pytest.approx(2 * one, rel=0.01)
@@ -594,7 +594,7 @@ def test_link_shape_is_the_cables_interpolation(table1):
     frame: where a station is a node (L/2 with 21 stations on 8 elements) it is that node's
     transverse position; between nodes the cubic of the element; the clamp 0 and the tip the
     tip deflection (tests/test_figures.py holds the contract)."""
-    from flm_exu.ancf import link_history
+    from flm_exu.models.ancf import link_history
     s = ANCFSettings(output_step=None)
     model = build_model(table1, s, BangBang())
     r = run_model(model, table1, s, BangBang(), 0.4)

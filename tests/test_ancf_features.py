@@ -73,7 +73,8 @@ def test_mode_shape_frequencies_are_the_natural_frequencies():
     """ancf.mode_shapes solves the same linearisation as natural_frequencies (Exudyn's
     ComputeODE2Eigenvalues), on the constraints' null space itself: equal to the
     eigen-solvers' round-off (measured 1e-9 relative)."""
-    from flm_exu import ancf, natural_frequencies
+    from flm_exu.models import ancf
+    from flm_exu import natural_frequencies
 
     f, hub, shapes = ancf.mode_shapes(P, 8, None, np.linspace(0.0, P.length, 21))
     assert np.allclose(f, natural_frequencies("ancf", P, 8), rtol=1e-7, atol=0)
@@ -83,7 +84,7 @@ def test_mode_shape_frequencies_are_the_natural_frequencies():
 @pytest.mark.parametrize("p", [P, P.replace(payload_mass=0.05)], ids=["bare", "payload"])
 def test_mode_shapes_converge_to_the_amm_beam_modes(p):
     """The AMM's mode_shapes (default hub basis) are the beam's exact modes
-    (flm_exu.beam_modes' boundary-value problem); the ANCF mesh approximates them. Compared
+    (flm_exu.models.beam_modes' boundary-value problem); the ANCF mesh approximates them. Compared
     after figures.mode_shapes' peak-1, tip >= 0 normalisation, 8 modes, hub and inertial frame.
     Finite-element eigenvector theory: the energy-norm error of a mode is
     sqrt(lambda_h - lambda) (Strang & Fix, ch. 6), so the relative error is bounded by
@@ -153,7 +154,7 @@ COARSE = {"n_elements": 4, "dt": 1e-3}      # tests/test_properties.py's setting
 def test_friction_never_generates_energy_and_the_balance_closes(name):
     """Coulomb friction only dissipates: its work Σ ½(F_k + F_{k+1}) Δφ_k grows step by step
     (the stick/slip rules keep every step's work >= 0 with the trapezoidal rule, see
-    flm_exu._exudyn._CoulombFriction). The energy balance then closes to the level of the same
+    flm_exu.models.exudyn_adapter._CoulombFriction). The energy balance then closes to the level of the same
     run without friction (measured: 2.8e-14, 5.9e-11, 6.5e-12 of the peak input work with
     friction, 2.7e-14, 1.6e-10, 5.3e-12 without): the Newton tolerance and round-off, not the
     friction."""
@@ -191,7 +192,7 @@ def test_stuck_rotor_stays_exactly_at_rest_holding_the_applied_torque(joint):
 def stick_slip_amm():
     """Friction 2e-3 N m under the 3e-3 N m bang-bang (paper link, rigid joint): the hub
     slips and sticks again (the link's vibration moves it on after the torque ends). The AMM resolves stick
-    and slip as a hybrid system with located switches (flm_exu.amm), the reference."""
+    and slip as a hybrid system with located switches (flm_exu.models.amm), the reference."""
     p = P.replace(friction_torque=2e-3)
     drive = BangBang(amplitude=3e-3)
     a = simulate("amm", p, drive, 1.0, {"n_modes": 6, "geometric_stiffening": True}).check()
@@ -289,7 +290,7 @@ def test_an_interrupt_swallowed_inside_exudyn_still_reaches_the_caller(sigint_ra
     import signal
     from types import SimpleNamespace
 
-    from flm_exu import _exudyn as ex
+    from flm_exu.models import exudyn_adapter as ex
 
     class SwallowingSystem:
         variables: dict = {}

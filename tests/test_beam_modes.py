@@ -1,4 +1,4 @@
-"""Tests of flm_exu.beam_modes against physical reference values (sources beside each value)."""
+"""Tests of flm_exu.models.beam_modes against physical reference values (sources beside each value)."""
 from types import SimpleNamespace
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 from scipy.linalg import eigh
 from scipy.optimize import brentq
 
-from flm_exu.beam_modes import (BeamProblem, frequency_determinant, kelvin_voigt_coefficient,
+from flm_exu.models.beam_modes import (BeamProblem, frequency_determinant, kelvin_voigt_coefficient,
                                 modal_integrals, solve_modes)
 
 # Paper Table I link (docs/design.md, "Reference values"): L, E, I, rho, A and the hub inertia.

@@ -85,7 +85,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-import flm_exu.registry as registry  # noqa: E402
+import flm_exu.models.registry as registry  # noqa: E402
 import flm_exu.study as study  # noqa: E402
 from flm_exu.results import EnergyRecord, SimulationResult  # noqa: E402
 
@@ -208,7 +208,7 @@ class _FakeModule:
     """Stands in for a model module: a fixed memory estimate, and a simulate that must not
     run when the estimate is refused."""
 
-    AMMSettings = __import__("flm_exu.amm", fromlist=["AMMSettings"]).AMMSettings
+    AMMSettings = __import__("flm_exu.models.amm", fromlist=["AMMSettings"]).AMMSettings
 
     def __init__(self, estimate):
         self.estimate = estimate
@@ -300,7 +300,7 @@ def fake_run(monkeypatch):
     seen = {}
 
     def run_cases(cases, **kwargs):
-        from flm_exu import cms
+        from flm_exu.models import cms
 
         seen.update(kwargs, env=os.environ.get("FLM_EXU_CACHE"),
                     cms_cache=cms.default_cache_dir())

@@ -8,7 +8,7 @@ joint, no payload; modes = in-plane HCB fixed-interface modes), errors against t
 frequency equation 13.391 / 35.316 / 65.209 / 116.564 Hz (docs/design.md).
 
 The default mesh, the structured grid of 27-node bricks (mesh = "hex", mesh_size = element
-length along the link, 4 root layers; flm_exu._hexmesh):
+length along the link, 4 root layers; flm_exu.models.cms.hexmesh):
 
     h       nu     modes  nodes   f1       f2       f3       f4
     0.018   0.33   8      1635    +0.017 % +0.171 % +0.343 % +0.395 %
@@ -55,9 +55,9 @@ import pytest
 
 import flm_exu
 from flm_exu import BangBang, LinkParams, SpinUp, natural_frequencies, simulate
-from flm_exu import cms
-from flm_exu.beam_modes import BeamProblem, solve_modes
-from flm_exu.cms import CacheWarning, CMSSettings
+from flm_exu.models import cms
+from flm_exu.models.beam_modes import BeamProblem, solve_modes
+from flm_exu.models.cms import CacheWarning, CMSSettings
 
 # docs/design.md "Reference values": Table I hub, I = 5.253e-11 m^4, rigid joint, free pivot, no
 # payload; roots of the beam's frequency equation (confirmed there by 200 Hermite elements).
@@ -254,7 +254,7 @@ def test_undamped_difference_to_amm_is_the_poisson_stiffening(undamped):
     histories need dt = 1e-4 (0.3 % error; the default 5e-4 gives 7.9 %, CMSSettings.dt).
     """
     # both linear models without stiffening (undamped, that alone is 34 % of the tip peak by
-    # t = 1 s, flm_exu.stiffening): the stiffening check is off to compare them as they are
+    # t = 1 s, flm_exu.checks.stiffening): the stiffening check is off to compare them as they are
     # (the AMM has the check too since f821893)
     a = simulate("amm", undamped, BangBang(), 1.0, {"n_modes": 4,
                                                      "max_stiffening_error": None}).check()
@@ -273,7 +273,7 @@ def test_undamped_difference_to_amm_is_the_poisson_stiffening(undamped):
 
 #: energy tests of undamped or payload runs: the tip history there is off the stiffened one by
 #: more than the default max_stiffening_error (undamped paper case: estimate 0.34, true 0.28
-#: against the converged ANCF; flm_exu.stiffening), which is not what these tests check
+#: against the converged ANCF; flm_exu.checks.stiffening), which is not what these tests check
 _NO_STIFFENING_CHECK = {"max_stiffening_error": None}
 
 
@@ -426,7 +426,7 @@ def test_one_recording_path_gives_exudyns_own_energies(case, table1, full):
     state must be Exudyn's own KineticEnergy / PotentialEnergy outputs of the body, the hub
     and the rotor, and the tip position the tip marker's, to round-off; the output grid ends
     on the last step."""
-    from flm_exu import _exudyn as ex
+    from flm_exu.models import exudyn_adapter as ex
 
     params, drive, t_end, changes = _one_run(case, table1, full)
     settings = CMSSettings(**changes)
@@ -471,7 +471,7 @@ def test_failed_runs_keep_their_valid_part(table1):
 
 
 def test_grid_torque_samples_are_the_per_step_samples():
-    from flm_exu import _exudyn as ex
+    from flm_exu.models import exudyn_adapter as ex
     from flm_exu.drives import TorqueDrive
 
     class ScalarOnly(TorqueDrive):          # a drive that cannot take arrays
@@ -1046,7 +1046,7 @@ def test_a_basis_from_a_larger_eigensolution_equals_one_solved_alone(tmp_path):
     2 modes after its 8) equals the one solved on its own, sign included: an eigenvector's
     sign is arbitrary and differed between solves of different size (found by review: the
     default run and --jobs 1 gave bases of opposite sign). Measured 6.7e-15."""
-    from flm_exu import cms
+    from flm_exu.models import cms
 
     p = LinkParams.from_preset("paper_table1")
 
@@ -1068,7 +1068,7 @@ def _slender(table1, thickness=0.0032):
 
 
 def _clamped_beam(p, n=4):
-    """Clamped-free roots of the beam's frequency equation (flm_exu.beam_modes) [Hz] and the
+    """Clamped-free roots of the beam's frequency equation (flm_exu.models.beam_modes) [Hz] and the
     wavenumbers beta_i = (omega_i^2 rho A / EI)^(1/4) [1/m]."""
     f = solve_modes(BeamProblem.from_params(p, "clamped"), n).frequency_hz
     return f, ((2 * np.pi * f) ** 2 * p.mass_per_length / p.bending_stiffness) ** 0.25
@@ -1192,7 +1192,7 @@ def test_section_values_are_exact_for_the_elements_fields(order):
     in y or z, at every station, to round-off. 8-node bricks have two node planes across the
     thickness (the quadratic y term dropped; with it the fit had no solution: RuntimeError
     "no usable mesh slab" for element_order = 1)."""
-    from flm_exu import _hexmesh as hm
+    from flm_exu.models.cms import hexmesh as hm
 
     L, h = 0.9, 0.01
     grid = hm.grid(L, 0.0032, 0.019, h)

@@ -15,8 +15,10 @@ import math
 import numpy as np
 import pytest
 
-from flm_exu import BangBang, LinkParams, cms, simulate
-from flm_exu.beam_modes import BeamProblem, solve_modes
+from flm_exu import BangBang, LinkParams, simulate
+
+from flm_exu.models import cms
+from flm_exu.models.beam_modes import BeamProblem, solve_modes
 from flm_exu.control import linear_response, linearize
 
 P = LinkParams.from_preset("paper_table1")
@@ -352,7 +354,7 @@ def test_closed_loop_matches_the_plant(cache):
 
 
 # ------------------------------------------------------------------ Coulomb friction
-# The CMS model shares the drive train (flm_exu._exudyn): Coulomb friction with exact
+# The CMS model shares the drive train (flm_exu.models.exudyn_adapter): Coulomb friction with exact
 # stiction. The references are the ANCF tests' (tests/test_ancf_features.py): Coulomb
 # friction only dissipates, a stuck rotor holds the applied torque, and the AMM's hybrid
 # stick/slip solution.

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from flm_exu import BangBang, Feedback, LinkParams, SpinUp, simulate
-from flm_exu._exudyn import phase_error
+from flm_exu.models.exudyn_adapter import phase_error
 
 P = LinkParams.from_preset("paper_table1")
 THIN = P.replace(thickness=0.0008, second_moment=None, area=None)      # a 0.8 mm strip

@@ -609,26 +609,26 @@ def test_second_order_plant_checks_what_a_model_returns():
 
 
 def test_exudyn_models_without_a_plant_say_so(table1, monkeypatch):
-    from flm_exu import registry
+    from flm_exu.models import registry
 
     class Bare:               # a model module with no linear_plant
         pass
 
     monkeypatch.setattr(registry.ModelEntry, "load", lambda self: Bare)
     monkeypatch.setattr(registry.ModelEntry, "make_settings", lambda self, s=None: s)
-    with pytest.raises(NotImplementedError, match=r"flm_exu.cms.linear_plant"):
+    with pytest.raises(NotImplementedError, match=r"flm_exu.models.cms.linear_plant"):
         linearize("cms", table1)
 
 
 def test_exudyn_model_plants_come_from_their_linear_plant(table1, monkeypatch):
-    from flm_exu import registry
+    from flm_exu.models import registry
     from flm_exu.control import amm_plant
 
     seen = {}
     plant = amm_plant(table1)
     reference = linearize("amm", table1, outputs=("endpoint", "hub_angle"))
 
-    class WithPlant:           # stands for flm_exu.cms once it has a linear_plant
+    class WithPlant:           # stands for flm_exu.models.cms once it has a linear_plant
         @staticmethod
         def linear_plant(params, settings):
             seen["args"] = (params, settings)

@@ -11,7 +11,7 @@ import pytest
 
 from flm_exu import (BangBang, TabulatedTorque, linearize, natural_frequencies,
                      simulate)
-from flm_exu import _exudyn as X
+from flm_exu.models import exudyn_adapter as X
 from flm_exu.control import harmonic_response, linear_response
 from flm_exu.drives import Feedback, ShapedTorque, TorqueDrive
 
@@ -311,7 +311,7 @@ def test_controller_error_is_raised_by_run_dynamic_without_drive_parts(table1):
     """A model that does not pass drive_parts to run_dynamic (cms) still gets the
     controller's error, not a "solver took fewer steps" failure: add_drive keeps the errors
     in mbs.variables."""
-    from flm_exu.ancf import ANCFSettings, build_model
+    from flm_exu.models.ancf import ANCFSettings, build_model
 
     s = ANCFSettings()
     bad = Feedback(lambda t, y: float("inf") if t >= 0.01 else 0.0, sample_time=1e-3)
@@ -342,7 +342,7 @@ def test_shaped_bang_bang_on_ancf(table1, method, bound):
 def test_feedback_output_a_model_cannot_give_is_refused_before_running(table1, monkeypatch):
     """add_drive checks Feedback.outputs against what the model reads (here an ANCF model
     stripped of its link readers: only hub angle and rate are left) before anything runs."""
-    from flm_exu import ancf
+    from flm_exu.models import ancf
     monkeypatch.setattr(ancf, "_feedback_readers", lambda *args: {})
     drive = _pd(outputs=("hub_angle", "root_strain", "endpoint"))
     with pytest.raises(ValueError, match=r"Feedback.outputs \['root_strain', 'endpoint'\]: "

@@ -1,6 +1,6 @@
 """Any t_end in the Exudyn models.
 
-A t_end off the fixed step grid ends with one shorter step (flm_exu._exudyn.time_steps,
+A t_end off the fixed step grid ends with one shorter step (flm_exu.models.exudyn_adapter.time_steps,
 run_dynamic): the run is the one to the next grid point, with the same steps, torque
 samples and sample instants, stopped at t_end. So the two agree to round-off at every
 common time, and the last, shorter step only adds its local error (O(h^3) for the
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from flm_exu import BangBang, SpinUp, simulate
-from flm_exu import _exudyn as X
+from flm_exu.models import exudyn_adapter as X
 from flm_exu.drives import Feedback
 
 DT = 5e-4                                    # the default step of both Exudyn models

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from flm_exu import BangBang, LinkParams, SimulationResult, default_stations, simulate
-from flm_exu.beam_modes import BeamProblem, solve_modes
+from flm_exu.models.beam_modes import BeamProblem, solve_modes
 from flm_exu.results import ResultFileError
-from flm_exu.validity import ValidityLimits, finalize
+from flm_exu.checks.validity import ValidityLimits, finalize
 
 P = LinkParams.from_preset("paper_table1").replace(payload_mass=0.05)
 #: these tests are about the figures, not the linear models' validity: with the 0.05 kg payload

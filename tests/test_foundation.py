@@ -208,8 +208,9 @@ def test_failed_result_raises_on_check(result):
 
 
 def test_numerical_core_never_imports_matplotlib():
-    code = ("import sys, flm_exu; from flm_exu import amm, beam_modes, results; "
-            "import flm_exu.registry; print('matplotlib' in sys.modules)")
+    code = ("import sys, flm_exu; from flm_exu import results; "
+            "from flm_exu.models import amm, beam_modes, registry; "
+            "print('matplotlib' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "False"

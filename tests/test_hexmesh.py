@@ -1,4 +1,4 @@
-"""The structured brick grid of the CMS model (flm_exu._hexmesh): exactness checks of the
+"""The structured brick grid of the CMS model (flm_exu.models.cms.hexmesh): exactness checks of the
 assembled matrices against closed forms of linear elasticity on a box.
 
 Every reference value is exact for the element (Lagrange bricks represent these fields
@@ -10,7 +10,7 @@ bound, a few eps |u|ᵀ |K| |u| (the big rigid-like parts of a bending field can
 import numpy as np
 import pytest
 
-from flm_exu import _hexmesh as hm
+from flm_exu.models.cms import hexmesh as hm
 
 L, T, W = 0.9, 0.0032, 0.019           # the paper link's box [m]
 E, NU, RHO = 71e9, 0.33, 2710.0

@@ -14,6 +14,7 @@ import pytest
 
 import flm_exu.study as study_mod
 from flm_exu import BangBang, LinkParams, SpinUp, simulate
+from flm_exu.params import package_data_dir
 from flm_exu.results import (EnergyRecord, ResultFileError, SimulationResult,
                              load_result_and_metadata)
 from flm_exu.study import Case, ResultCache, RunReport, Study, load_study, run_cases
@@ -369,7 +370,7 @@ def test_simulate_torque_table(tmp_path, capsys):
     (["--cache", __file__], "is a file, not a folder"),
 ])
 def test_bad_drive_input_refused_before_the_run(args, words, capsys, monkeypatch):
-    import flm_exu.registry as registry
+    import flm_exu.models.registry as registry
 
     monkeypatch.setattr(registry, "simulate", lambda *a, **k: pytest.fail("it ran"))
     code, _, err = call(capsys, "simulate", "--model", "amm", *args)
@@ -381,7 +382,7 @@ def test_bad_drive_input_refused_before_the_run(args, words, capsys, monkeypatch
     ("0,0,1\n1,1,1\n", "line 1"),
 ])
 def test_bad_torque_table_names_the_line(content, words, tmp_path, capsys, monkeypatch):
-    import flm_exu.registry as registry
+    import flm_exu.models.registry as registry
 
     monkeypatch.setattr(registry, "simulate", lambda *a, **k: pytest.fail("it ran"))
     table = tmp_path / "u.csv"
@@ -392,12 +393,12 @@ def test_bad_torque_table_names_the_line(content, words, tmp_path, capsys, monke
 
 
 def test_simulate_cache_option_moves_the_cms_basis_cache(tmp_path, capsys, monkeypatch):
-    import flm_exu.registry as registry
+    import flm_exu.models.registry as registry
 
     seen = {}
 
     def fake(*args, **kwargs):
-        from flm_exu import cms
+        from flm_exu.models import cms
 
         seen["cms"] = cms.default_cache_dir()
         raise KeyboardInterrupt
@@ -411,7 +412,7 @@ def test_simulate_cache_option_moves_the_cms_basis_cache(tmp_path, capsys, monke
 def test_report_scripts_write_no_dates_or_run_times(name):
     """The tracked report files must be byte-identical when re-run with the same results:
     no date, no wall time, no computed/cached counts in what the scripts write."""
-    source = (Path(study_mod.__file__).parents[1] / "studies" / f"{name}.py").read_text()
+    source = (package_data_dir("studies") / f"{name}.py").read_text()
     for words in ("datetime", "date.today", "run.wall_time", "r.wall_time", "run.cached",
                   "run.computed", '"wall time [s]"', '"wall_time"', "linearize [s]"):
         assert words not in source, words

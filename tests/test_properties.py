@@ -29,7 +29,7 @@ from hypothesis import HealthCheck, assume, example, given, settings, strategies
 
 from flm_exu import BangBang, LinkParams, SpinUp, simulate
 from flm_exu.results import EnergyRecord, SimulationResult
-from flm_exu.validity import roundoff_energy
+from flm_exu.checks.validity import roundoff_energy
 
 #: bounds when a model's settings do not carry them (the 1 % rule; CMS's default range)
 DEFAULT_RESIDUAL = 0.01
@@ -152,7 +152,7 @@ def check_result(model: str, result: SimulationResult, t_end: float) -> None:
     scale = float(np.max(np.abs(result.energy.input_work), initial=0.0))
     residual = float(np.max(np.abs(result.energy_residual), initial=0.0))
     # the validity contract: the bound of the peak input work, or round-off's floor where
-    # the input work is itself round-off (flm_exu.validity.roundoff_energy; e.g. a SpinUp of
+    # the input work is itself round-off (flm_exu.checks.validity.roundoff_energy; e.g. a SpinUp of
     # 1e-15 rad/s puts in 6e-32 J)
     allowed = max(bound * scale, roundoff_energy(result.params, len(result.t)))
     if scale > 0:
@@ -170,7 +170,7 @@ def check_result(model: str, result: SimulationResult, t_end: float) -> None:
 
 def first_frequency(params: LinkParams) -> float:
     """First flexible frequency [Hz] of the beam on the hub: what ANCF's step check uses."""
-    from flm_exu.beam_modes import BeamProblem, solve_modes
+    from flm_exu.models.beam_modes import BeamProblem, solve_modes
 
     return float(solve_modes(BeamProblem.from_params(params, "hub"), 1).frequency_hz[0])
 

@@ -47,7 +47,7 @@ class SleepySettings:
 def simulate(params, drive, t_end, settings):
     Path(os.environ["SLEEPY_MARKS"], f"started_{settings.index}").touch()
     time.sleep(settings.sleep)
-    from flm_exu.registry import simulate as real
+    from flm_exu.models.registry import simulate as real
     result = real("amm", params, drive, t_end, {"n_modes": 2})
     result.model = "sleepy"
     return result
@@ -58,7 +58,7 @@ import json
 import logging
 import sys
 
-from flm_exu.registry import MODELS, ModelEntry
+from flm_exu.models.registry import MODELS, ModelEntry
 
 MODELS["sleepy"] = ModelEntry("sleepy", "_sleepy_model", "SleepySettings",
                               "test only: sleeps, then the 2-mode AMM")

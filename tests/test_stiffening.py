@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 from flm_exu import BangBang, LinkParams, SpinUp, simulate
-from flm_exu import stiffening
-from flm_exu.amm import AMMSettings
+from flm_exu.checks import stiffening
+from flm_exu.models.amm import AMMSettings
 from flm_exu.drives import TorqueDrive
-from flm_exu.validity import ValidityLimits, finalize
+from flm_exu.checks.validity import ValidityLimits, finalize
 
 
 def _rel(a, b):
@@ -70,7 +70,7 @@ def test_cms_paper_case_passes(cache):
 
 
 def test_cms_settings_field_is_checked():
-    from flm_exu.cms import CMSSettings
+    from flm_exu.models.cms import CMSSettings
     assert CMSSettings().max_stiffening_error == 0.1
     assert CMSSettings(max_stiffening_error=None).max_stiffening_error is None
     assert CMSSettings(max_stiffening_error=np.float32(0.5)).max_stiffening_error == 0.5

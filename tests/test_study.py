@@ -435,7 +435,7 @@ def test_a_killed_preparing_worker_leaves_its_bases_to_the_runner(tmp_path, monk
 ])
 def test_default_cache_dir_reads_the_variable_as_the_cms_cache_does(value, expected,
                                                                     monkeypatch):
-    from flm_exu import cms
+    from flm_exu.models import cms
 
     if value is None:
         monkeypatch.delenv("FLM_EXU_CACHE", raising=False)

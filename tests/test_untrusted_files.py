@@ -244,7 +244,7 @@ def test_fifos_and_giant_files_never_hang_or_eat_memory(tmp_path, monkeypatch, c
 
     from flm_exu import BangBang, LinkParams, simulate
     from flm_exu.cli import main
-    from flm_exu.cms import CMSSettings, cache_path
+    from flm_exu.models.cms import CMSSettings, cache_path
 
     monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "cache"))
     p = LinkParams.from_preset("paper_table1").replace(length=0.5)
@@ -325,7 +325,7 @@ def test_a_bomb_in_a_cms_basis_file_is_refused_before_it_is_read(tmp_path, monke
     import zipfile
 
     from flm_exu import LinkParams
-    from flm_exu.cms import CacheWarning, CMSSettings, cache_path, mode_basis
+    from flm_exu.models.cms import CacheWarning, CMSSettings, cache_path, mode_basis
 
     monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "cache"))
     p = LinkParams.from_preset("paper_table1").replace(length=0.5)

@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 
 from flm_exu import LinkParams
-from flm_exu.beam_modes import BeamProblem, solve_modes
+from flm_exu.models.beam_modes import BeamProblem, solve_modes
 from flm_exu.study import ResultCache, load_study, run_cases
 
 SECTIONS = ("## 1. Natural frequencies", "## 2. Independent FE check",
@@ -78,7 +78,7 @@ def test_every_error_within_its_bound(table):
 
 def test_quoted_frequencies_are_the_rounded_roots():
     """The reference frequencies the study (and docs/design.md, and the tests) quote are the
-    frequency equation's roots to 1 mHz, computed here by flm_exu.beam_modes: Table I's hub
+    frequency equation's roots to 1 mHz, computed here by flm_exu.models.beam_modes: Table I's hub
     13.39091, 35.31585, 65.20904, 116.5642 Hz; clamped-free 3.28687, 20.59845, 57.67626 Hz
     (20.598, not 20.599 as once quoted)."""
     c = load_study("validation").definition["validation"]

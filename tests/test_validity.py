@@ -1,9 +1,9 @@
-"""The shared validity rule (flm_exu.validity): the energy bound's round-off floor."""
+"""The shared validity rule (flm_exu.checks.validity): the energy bound's round-off floor."""
 
 import numpy as np
 
 from flm_exu import BangBang, LinkParams, SpinUp, simulate
-from flm_exu.validity import roundoff_energy
+from flm_exu.checks.validity import roundoff_energy
 
 P = LinkParams.from_preset("paper_table1")
 

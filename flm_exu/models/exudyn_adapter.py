@@ -6,7 +6,7 @@ set-up, the failure checks and the energy bookkeeping. This module works on *rot
 coordinates*: a node number and the index of the hub's rotation about the z axis inside it
 (coordinate 2 of a ``NodeRigidBody2D``; the z rotation of a ``NodeRigidBodyRxyz`` frame node).
 
-Drive train (docs/design.md conventions, the same equations as :mod:`flm_exu.amm`)
+Drive train (docs/design.md conventions, the same equations as :mod:`flm_exu.models.amm`)
 -----------------------------------------------------------------------------
 The rotor is modelled at the gearbox output: its coordinate is φ (the rotor itself turns by
 α = G φ), its inertia is G² I_r, the motor torque appears there as G u, the Coulomb friction
@@ -111,8 +111,8 @@ from exudyn.itemInterface import (CoordinateConstraint, CoordinateSpringDamper,
                                   ObjectGround, ObjectRotationalMass1D, SensorLoad, SensorNode,
                                   SensorObject, SensorUserFunction)
 
-from .drives import Drive, PrescribedMotion, TorqueDrive
-from .params import LinkParams
+from ..drives import Drive, PrescribedMotion, TorqueDrive
+from ..params import LinkParams
 
 __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "RunStatus", "new_system", "quiet",
            "stored_rows", "sensor_row_bytes",

@@ -8,7 +8,7 @@ fixed order and keeps the samples *before* the first of these events:
    the linear-in-deformation models ``amm`` and ``cms``; ``None`` for the nonlinear ``ancf``);
 3. a tip-deflection error from the missing centrifugal stiffening beyond
    ``max_stiffening_error`` of the peak (the linear models without geometric stiffening; the
-   estimate is :mod:`flm_exu.stiffening`'s, given as ``ValidityLimits.stiffening_estimate``),
+   estimate is :mod:`flm_exu.checks.stiffening`'s, given as ``ValidityLimits.stiffening_estimate``),
    or the end of that estimate where a companion run failed (nothing vouches beyond it);
    then the same for each further companion check (``ValidityLimits.companions``: the
    ``ancf`` model's mesh, the ``amm`` model's mode truncation);
@@ -32,7 +32,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from .results import EnergyRecord, SimulationResult
+from ..results import EnergyRecord, SimulationResult
 
 _ADD = np.add.reduce      # (values, None): the sum of all elements, without np.sum's wrapper
 
@@ -149,7 +149,7 @@ class ValidityLimits:
         fraction of the tip peak [-]; None (default) skips the check.
     stiffening_estimate : callable or tuple or None
         ``estimate(t, tip_deflection, threshold)`` returning ``(relative_error, first_time,
-        ...)`` (a :class:`flm_exu.stiffening.StiffeningEstimate`; ``first_time`` None if the
+        ...)`` (a :class:`flm_exu.checks.stiffening.StiffeningEstimate`; ``first_time`` None if the
         error never exceeds ``threshold`` of the peak, ``relative_error`` nan when no estimate
         is available; its ``valid_until``, if set, is where a companion failed: the run fails
         from there on, since nothing vouches for it), called on the finite, in-range part;

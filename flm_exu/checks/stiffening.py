@@ -6,7 +6,7 @@ centrifugal tension adds a geometric stiffness of order ρA θ̇² L², so the s
 frequency it should raise, and a free vibration that follows a fast move drifts in phase. The
 error this leaves in the tip history is not predicted by the peak rate alone (it accumulates
 over the cycles of free vibration that follow), so it is *measured*: the cheap assumed-modes
-model is run without and with its geometric stiffening term (:mod:`flm_exu.amm`,
+model is run without and with its geometric stiffening term (:mod:`flm_exu.models.amm`,
 ``AMMSettings.geometric_stiffening``) on the same parameters and drive, and
 
     e = max_t |w_lin(t) − w_stiff(t)| / max_t |w_stiff(t)|
@@ -58,8 +58,8 @@ import time
 
 import numpy as np
 
-from .drives import Drive
-from .params import LinkParams
+from ..drives import Drive
+from ..params import LinkParams
 from .validity import CompanionEstimate, compare_tips
 
 __all__ = ["StiffeningEstimate", "estimate", "stiffening_error", "companion_settings",
@@ -80,7 +80,7 @@ def coarse_output(times: np.ndarray) -> bool:
     return len(times) > 1 and (times[-1] - times[0]) / (len(times) - 1) > COARSEST_OUTPUT
 
 
-#: What :func:`estimate` found (see :class:`flm_exu.validity.CompanionEstimate`).
+#: What :func:`estimate` found (see :class:`flm_exu.checks.validity.CompanionEstimate`).
 StiffeningEstimate = CompanionEstimate
 
 
@@ -91,7 +91,7 @@ def companion_settings(settings=None, *, geometric_stiffening: bool, output_step
     with ``geometric_stiffening`` as given, the range check off (the companion must not be
     cut where the checked model is), and its own stiffening check off (no recursion).
     """
-    from .amm import AMMSettings
+    from ..models.amm import AMMSettings
 
     base = settings if settings is not None else AMMSettings(n_modes=COMPANION_MODES,
                                                              shapes="auto")
@@ -114,7 +114,7 @@ def _output_step(times: np.ndarray) -> float:
 def _tip(params, drive, t_end, settings):
     """(t, tip deflection [m], note) of an AMM companion run: its valid part, and why it ends
     early ("" if it reached ``t_end``); t is None if it could not run at all."""
-    from . import amm
+    from ..models import amm
 
     try:
         result = amm.simulate(params, drive, t_end, settings)
@@ -136,7 +136,7 @@ def replayed_drive(drive: Drive, times, torques) -> Drive:
     interpolant is exactly what their trapezoidal rule integrated."""
     if not getattr(drive, "feedback", False) or times is None:
         return drive
-    from .drives import TabulatedTorque
+    from ..drives import TabulatedTorque
 
     times, torques = np.asarray(times, dtype=float), np.asarray(torques, dtype=float)
     if len(times) < 2:

@@ -42,15 +42,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-from . import _checks
+from .. import _checks
 # results and CMS bases share one folder, by one rule
-from ._files import default_cache_dir, write_csv, write_text
-from .drives import BangBang, Drive, drive_from_dict
-from .params import LinkParams, package_data_dir
-from .registry import MODELS, get_model, simulate
-from .results import (ResultFileError, SimulationResult, ValidityWarning,
+from .._files import default_cache_dir, write_csv, write_text
+from ..drives import BangBang, Drive, drive_from_dict
+from ..params import LinkParams, package_data_dir
+from ..models.registry import MODELS, get_model, simulate
+from ..results import (ResultFileError, SimulationResult, ValidityWarning,
                       load_result_and_metadata, package_versions)
-from .validity import CHECK_NAMES
+from ..checks.validity import CHECK_NAMES
 
 __all__ = ["Case", "ResultCache", "RunReport", "run_cases", "Study", "load_study",
            "load_study_file",
@@ -104,7 +104,7 @@ class Case:
         What varies within the group (e.g. ``(("payload_mass", 0.05),)``), for labels.
     expected_failure : str
         The check the study expects to fail this run (``stats["failed_check"]``, see
-        :func:`flm_exu.validity.finalize`: "stiffening", "divergence", ...), empty if it
+        :func:`flm_exu.checks.validity.finalize`: "stiffening", "divergence", ...), empty if it
         should succeed. Not part of the key: it is what the study expects, not what
         determines the result. See :class:`RunReport` for how it is judged.
     """
@@ -1441,7 +1441,7 @@ class Study:
         (names or shell patterns, e.g. "kane_models_*"), optional ``models`` (default all),
         optional ``tags`` (values a case's tags must have, e.g. ``{ geometric_stiffening =
         false }``), the ``check`` expected to fail the run (a name of
-        :data:`flm_exu.validity.CHECK_NAMES`) and ``why`` (for the reader). Raises
+        :data:`flm_exu.checks.validity.CHECK_NAMES`) and ``why`` (for the reader). Raises
         :class:`StudyError` naming the entry and the field for anything else."""
         entries = self.definition.get("expected_failures", [])
         where = f"studies/{self.name}.toml [[expected_failures]]"

@@ -8,7 +8,7 @@ Model
 - **Mesh.** A 3D solid of the link's real rectangular section, x along the link
   (0 ≤ x ≤ L), y the bending direction (``thickness``), z the rotation axis (``width``);
   by default a structured grid of 27-node (second-order) bricks, graded towards the clamped
-  root (:mod:`flm_exu._hexmesh`, numpy/scipy), or Netgen's 10-node tetrahedra imported with
+  root (:mod:`flm_exu.models.cms.hexmesh`, numpy/scipy), or Netgen's 10-node tetrahedra imported with
   ``exudyn.FEM.FEMinterface.ImportMeshFromNGsolve`` (``CMSSettings.mesh = "tet"``, the
   independent cross-check). For a parameter set given by ``area``
   and ``second_moment`` the rectangle is :attr:`LinkParams.section_rectangle`, which has
@@ -34,8 +34,8 @@ Model
   x, y, z, rot_x, rot_y of that node are fixed by coordinate constraints (planar motion),
   rot_z is the hub angle θ. The hub inertia, rotor, joint spring, bearing friction and
   damping, the motor torque and prescribed motions act on that rotation coordinate through
-  the shared module :mod:`flm_exu._exudyn`, as for the ANCF model.
-- **Damping.** ``stiffnessProportionalDamping`` β = :func:`flm_exu.beam_modes.
+  the shared module :mod:`flm_exu.models.exudyn_adapter`, as for the ANCF model.
+- **Damping.** ``stiffnessProportionalDamping`` β = :func:`flm_exu.models.beam_modes.
   kelvin_voigt_coefficient` on the modal coordinates: the same Kelvin–Voigt β as the other
   models, so mode i has ζᵢ = β ωᵢ / 2.
 
@@ -87,7 +87,7 @@ the floating frame, but no geometric (centrifugal) stiffening; for fast spin-ups
 than the ANCF model, like the AMM with ``geometric_stiffening=False``. As the hub rate nears
 the first clamped frequency (20.7 rad/s for the paper's link) the effective stiffness
 K − θ̇² M̃ vanishes and the deflection diverges: such runs are reported as failed
-(``CMSSettings.max_deflection``, checked by :func:`flm_exu.validity.finalize` before the
+(``CMSSettings.max_deflection``, checked by :func:`flm_exu.checks.validity.finalize` before the
 Newton failure that the divergence causes), use the ``ancf`` model for them.
 
 Slender links: the assembled stiffness matrix holds its entries to their rounding, which
@@ -170,13 +170,13 @@ from typing import Any
 
 import numpy as np
 
-from . import _checks as C, _oneoff
-from ._files import check_npz_sizes, default_cache_dir
-from .beam_modes import kelvin_voigt_coefficient
-from .drives import Drive
-from .params import LinkParams
-from .results import EnergyRecord, SimulationResult, save_npz_atomic
-from .validity import ValidityLimits, finalize
+from ... import _checks as C, _oneoff
+from ..._files import check_npz_sizes, default_cache_dir
+from ..beam_modes import kelvin_voigt_coefficient
+from ...drives import Drive
+from ...params import LinkParams
+from ...results import EnergyRecord, SimulationResult, save_npz_atomic
+from ...checks.validity import ValidityLimits, finalize
 
 __all__ = ["CMSSettings", "ModeBasis", "CacheWarning", "SettingsTypeError", "simulate",
            "natural_frequencies", "mode_basis", "cache_path", "default_cache_dir",
@@ -220,7 +220,7 @@ class CMSSettings:
     ----------
     mesh : {"hex", "tet"}
         The solid's mesh. ``"hex"`` (default): a structured grid of Lagrange bricks,
-        27-node (``element_order`` 2) or 8-node, assembled by :mod:`flm_exu._hexmesh`
+        27-node (``element_order`` 2) or 8-node, assembled by :mod:`flm_exu.models.cms.hexmesh`
         (numpy/scipy, 0.05-0.2 s for the paper link); ``"tet"``: Netgen's tetrahedral mesh
         imported with ``exudyn.FEM.FEMinterface.ImportMeshFromNGsolve`` (the mesh of earlier
         versions; 10-node or 4-node tetrahedra, about 2 s for the paper link), kept as an
@@ -228,7 +228,7 @@ class CMSSettings:
     mesh_size : float or None
         Element size [m]. ``"hex"``: the length of the elements along the link, in
         [L/2000, L/8] (towards the clamped root the grid adds layers that halve down to a
-        quarter of the section's smaller side, :func:`flm_exu._hexmesh.grid`); across the
+        quarter of the section's smaller side, :func:`flm_exu.models.cms.hexmesh.grid`); across the
         section the elements are at most max(mesh_size, s/4) (s the larger section side), at
         least two across s and one across the other side, which carries the linear bending
         strain exactly. ``"tet"``: Netgen's ``maxh``, between thickness/8 and the larger
@@ -262,7 +262,7 @@ class CMSSettings:
         Time step [s], > 0; a prescribed motion's breakpoints and a Feedback's sample time
         must be multiples of it (a torque's breakpoints may lie anywhere, and t_end may be any:
         a t_end off the step grid ends with one shorter step, named in
-        ``stats["last_step"]`` and the message, :func:`flm_exu._exudyn.time_steps`). The
+        ``stats["last_step"]`` and the message, :func:`flm_exu.models.exudyn_adapter.time_steps`). The
         light hub lets the torque steps excite the 35–116 Hz modes, and the trapezoidal period
         error then dominates. Paper case, 1 s bang-bang, error against dt = 2.5e-5 s in % of
         the peak:
@@ -301,7 +301,7 @@ class CMSSettings:
         instants (tip 0.2–0.9 %, friction torque up to 0.6 % above T_f at 1e-5), hence 1e-8.
     absolute_tolerance : float or None
         Absolute Newton tolerance on the residual [N, N m], in (0, 1]; None (default): 1e-3 of
-        the run's force scale (:func:`flm_exu._exudyn.newton_absolute_tolerance`: the peak
+        the run's force scale (:func:`flm_exu.models.exudyn_adapter.newton_absolute_tolerance`: the peak
         drive torque over L, at least 1e-6; with Coulomb friction a fixed 1e-6; paper case
         3.3e-4). Against 1e-6 on the paper case: 14 % fewer Newton iterations, histories
         within 1e-5 of their peaks.
@@ -311,7 +311,7 @@ class CMSSettings:
     max_deflection : float or None
         Largest tip deflection of a valid run, as a fraction of the length L [-], 0 < value
         ≤ 1; None switches the range check off. Beyond it the run is reported as failed
-        (:func:`flm_exu.validity.finalize`, which keeps the part before): the model is
+        (:func:`flm_exu.checks.validity.finalize`, which keeps the part before): the model is
         linear in the floating frame (no foreshortening, no geometric stiffening), so its
         error against the nonlinear beam grows as (w/L)²: for a cantilever under a tip load
         the linear tip deflection exceeds the elastica's by 1.0 % at w/L = 0.1, 4 % at 0.2
@@ -322,14 +322,14 @@ class CMSSettings:
     max_stiffening_error : float or None
         Largest estimated tip-deflection error from the centrifugal stiffening this model
         lacks, as a fraction of the tip peak, 0 < value ≤ 1; None switches the check off.
-        The estimate (:mod:`flm_exu.stiffening`) runs the 4-mode AMM without and with its
+        The estimate (:mod:`flm_exu.checks.stiffening`) runs the 4-mode AMM without and with its
         geometric stiffening on the same case (1.6 ms on the paper case, 4 % of its run;
         30-40 ms for new parameters, the mode shapes; numba's cached kernels load once per
         process) and errs on
         the safe side: it exceeds the true error against the converged ANCF beam by at most
         the stiffened AMM's own error (δ ≤ 0.035 of the peak for damped links with w/L < 0.09,
         up to 0.09 with a 0.2 kg payload or undamped) plus the CMS tip's gap to the AMM's
-        (table in :mod:`flm_exu.stiffening`). A run beyond it is ``success=False`` from the
+        (table in :mod:`flm_exu.checks.stiffening`). A run beyond it is ``success=False`` from the
         first time the estimate exceeds the bound: Table I link, the paper's bang-bang,
         L = 0.5 m: estimate 0.25 (true 0.22); the paper's 0.9 m: 0.042 (true 0.032); the
         undamped paper case: 0.34 (true 0.18 at dt = 1e-4 s). For hub angles alone (within
@@ -358,7 +358,7 @@ class CMSSettings:
         :func:`station_operator`).
     max_phase_error : float or None
         Largest phase error [rad] the fixed step may leave in the first flexible mode over
-        the run, 0 < value ≤ 10 (:func:`flm_exu._exudyn.phase_error`: the trapezoidal rule
+        the run, 0 < value ≤ 10 (:func:`flm_exu.models.exudyn_adapter.phase_error`: the trapezoidal rule
         lengthens the period by (ω dt)²/12, and the lag grows while the mode rings); checked
         before anything is solved, with the largest valid dt in the message. The energy
         balance cannot see it (the trapezoidal rule conserves energy at any step). Default
@@ -427,7 +427,7 @@ class CMSSettings:
         across the section (a stubby link: 0.3 m of 5 × 5 cm, 4k nodes in 4 s, f1 … f4 within
         0.07 % of a grid 3× finer along the link; L/90 gave 15k nodes and 24 s; 0.1 m of the
         paper's section 0.005 … 0.16 %); the grid resolves the section and the root itself
-        (:func:`flm_exu._hexmesh.grid`).
+        (:func:`flm_exu.models.cms.hexmesh.grid`).
 
         ``"tet"``: h = min(L/90, max(0.55 w, t)), bounded to [s/4, s] with w, t the meshed
         section's width and thickness and s the larger of them:
@@ -466,10 +466,10 @@ class CMSSettings:
     def newton_absolute_tolerance(self, params: LinkParams, drive: Drive | None,
                                   t_end: float) -> float:
         """``absolute_tolerance``, or when None 1e-3 of the run's force scale
-        (:func:`flm_exu._exudyn.newton_absolute_tolerance`) [N, N m]."""
+        (:func:`flm_exu.models.exudyn_adapter.newton_absolute_tolerance`) [N, N m]."""
         if self.absolute_tolerance is not None:
             return self.absolute_tolerance
-        from . import _exudyn as ex
+        from .. import exudyn_adapter as ex
         return ex.newton_absolute_tolerance(params, drive, t_end, self.dt)
 
     def resolved_cache_dir(self) -> Path:
@@ -749,7 +749,7 @@ class _Solid:
     #: (modes, eigenvalues) as :func:`_clamped_modes` returns them; a basis with fewer
     #: in-plane modes takes its first ones instead of solving again
     eigen: dict = field(default_factory=dict)
-    #: K u from the elements' strains (:class:`flm_exu._hexmesh.StiffnessOperator`, the brick
+    #: K u from the elements' strains (:class:`flm_exu.models.cms.hexmesh.StiffnessOperator`, the brick
     #: grid), accurate where the assembled K's rounding is not (slender links); None for
     #: Netgen's mesh, whose element data stay inside Exudyn's import
     stiffness_product: Any = None
@@ -806,20 +806,20 @@ def _mesh_and_import(params: LinkParams, settings: CMSSettings) -> _Solid:
 
 
 def _hex_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
-    """The structured grid of Lagrange bricks (:mod:`flm_exu._hexmesh`) in a
+    """The structured grid of Lagrange bricks (:mod:`flm_exu.models.cms.hexmesh`) in a
     ``FEMinterface``: nodes, mass and stiffness matrices and the surface triangles, as
     ``ImportMeshFromNGsolve`` leaves them."""
     from exudyn.FEM import FEMinterface
 
-    from . import _hexmesh
+    from . import hexmesh
 
     mesh_size = check_mesh_size(params, settings)
     width, thickness = section(params)
     start = time.perf_counter()
-    grid = _hexmesh.grid(params.length, thickness, width, mesh_size)
+    grid = hexmesh.grid(params.length, thickness, width, mesh_size)
     timings = {"mesh": time.perf_counter() - start}
     start = time.perf_counter()
-    box = _hexmesh.assemble(grid, settings.element_order, params.youngs_modulus,
+    box = hexmesh.assemble(grid, settings.element_order, params.youngs_modulus,
                             settings.poisson_ratio, params.density)
     fem = FEMinterface()
     fem.nodes = {"Position": box.positions}
@@ -828,7 +828,7 @@ def _hex_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
     fem.surface = [{"Name": "meshSurface", "Trigs": box.triangles}]
     if len(box.triangles6):
         fem.surface[0]["Trigs6"] = box.triangles6
-    fem.metaData["source"] = "flm_exu._hexmesh"
+    fem.metaData["source"] = "flm_exu.models.cms.hexmesh"
     timings["import"] = time.perf_counter() - start
     node_spacing = float(np.min(np.diff(grid.x_edges))) / settings.element_order
     return _Solid(fem=fem, mass=fem.massMatrix.copy(), root=box.root, tip=box.tip,
@@ -938,7 +938,7 @@ def _clamped_eigensolution(fem, root: np.ndarray, n_eig: int, stiffness_product=
     its sections, and their eigenvalues move by about ε (L/t)⁴ of themselves whatever solver
     works on K (L = 8 m, t = 3.2 mm: clamped f1 +0.6 … +2 %; at t = 1 mm K is numerically
     indefinite and its Cholesky factorisation fails). With ``stiffness_product`` (K u from
-    the element strains, :class:`flm_exu._hexmesh.StiffnessOperator`, accurate to about
+    the element strains, :class:`flm_exu.models.cms.hexmesh.StiffnessOperator`, accurate to about
     ε (L/t)²) the factorisation is only the preconditioner: its eigenpairs are refined
     (:func:`_refined_eigenpairs`) to the eigenpairs of the accurate operator; where the
     factorisation fails it is taken of K + σ M with a small shift σ. Without it (Netgen's
@@ -1708,8 +1708,8 @@ def _estimated_nodes(params: LinkParams, settings: CMSSettings) -> float:
     width, thickness = section(params)
     h = settings.resolved_mesh_size(params)
     if settings.mesh == "hex":
-        from . import _hexmesh
-        return float(_hexmesh.grid(params.length, thickness, width, h)
+        from . import hexmesh
+        return float(hexmesh.grid(params.length, thickness, width, h)
                      .n_nodes(settings.element_order))
     vertices = 3.5 * params.length * max(width, h) * max(thickness, h) / h**3
     return vertices * (5.0 if settings.element_order == 2 else 1.0)
@@ -1776,7 +1776,7 @@ def _add_body(mbs, ground, basis: ModeBasis, params: LinkParams, beta: float) ->
     """The reduced body with its frame clamped to the hub: planar, turning about z."""
     from exudyn.itemInterface import (CoordinateConstraint, MarkerNodeCoordinate,
                                       MarkerSuperElementPosition, ObjectRigidBody)
-    from . import _exudyn as ex
+    from .. import exudyn_adapter as ex
 
     items = basis.interface.AddObjectFFRFreducedOrder(
         mbs, positionRef=[0.0, 0.0, 0.0], initialVelocity=[0.0, 0.0, 0.0],
@@ -1993,7 +1993,7 @@ def station_operator(basis: ModeBasis, params: LinkParams, settings: CMSSettings
     nodes of the slab |x − x_k| ≤ h (h the mesh size; quadratic in x, y and z,
     :func:`_section_value_weights`): a cross-section's nodes interpolated on its centroid.
     """
-    from .results import default_stations
+    from ...results import default_stations
 
     L = params.length
     stations = (default_stations(L, settings.n_stations) if stations is None
@@ -2083,7 +2083,7 @@ class CMSModel:
     mbs: Any
     basis: ModeBasis
     body: _Body
-    drive: Any              # flm_exu._exudyn.DriveParts
+    drive: Any              # flm_exu.models.exudyn_adapter.DriveParts
     beta: float
     sensors: dict
 
@@ -2093,7 +2093,7 @@ def build_model(params: LinkParams, settings: CMSSettings, drive: Drive,
     """Build and assemble the Exudyn system of a run (what :func:`simulate` solves).
 
     Recording: C++ sensors only, written every step (the modal coordinates and rates, and
-    the drive train's sensors from :func:`flm_exu._exudyn.add_drive`); the tip position and
+    the drive train's sensors from :func:`flm_exu.models.exudyn_adapter.add_drive`); the tip position and
     the energies follow in numpy (:func:`_tip_positions`, :func:`_energies`). A sensor on the
     tip-face marker would cost 3-4 µs a step (a weighted sum over the face's nodes), 15-20 %
     of a step at dt = 1e-4 s; the same sum on the modal coordinates afterwards costs nothing.
@@ -2101,7 +2101,7 @@ def build_model(params: LinkParams, settings: CMSSettings, drive: Drive,
     trapezoidal rule balances the discrete work Σ ½(F_k + F_{k+1})(q_{k+1} − q_k) exactly.
     """
     from exudyn.itemInterface import SensorNode
-    from . import _exudyn as ex
+    from .. import exudyn_adapter as ex
 
     basis = basis if basis is not None else mode_basis(params, settings)
     beta = kelvin_voigt_coefficient(params)
@@ -2124,7 +2124,7 @@ def _feedback_readers(b: _Body, basis: ModeBasis, params: LinkParams,
                       settings: CMSSettings) -> dict:
     """The link's outputs for a :class:`~flm_exu.drives.Feedback` drive, read from the current
     state with the maps of :func:`station_operator` (hub angle, rate and endpoint come from
-    :func:`flm_exu._exudyn.feedback_readers`):
+    :func:`flm_exu.models.exudyn_adapter.feedback_readers`):
 
     - ``tip_deflection``: the tip row on q (+ the face's reference offset), as the result's;
     - ``root_strain``: (thickness/2) κ(0) · q, as the result's;
@@ -2132,8 +2132,8 @@ def _feedback_readers(b: _Body, basis: ModeBasis, params: LinkParams,
       accelerations θ̈, q̈ at the sample instant (those solved with the torque held before;
       the result's own history uses differences of the rates instead, see :func:`_sensors`).
     """
-    from . import _exudyn as ex
-    from .control import tip_normal_acceleration
+    from .. import exudyn_adapter as ex
+    from ...control import tip_normal_acceleration
 
     shape = station_operator(basis, params, settings)
     OV, node, frame, c = ex.OV, b.modal_node, b.frame_node, HUB_COORDINATE
@@ -2166,11 +2166,11 @@ def run_model(model: CMSModel, params: LinkParams, settings: CMSSettings, drive:
               t_end: float):
     """Solve a model from :func:`build_model` to ``t_end``.
 
-    Returns the :class:`flm_exu._exudyn.RunStatus` (its ``stats`` with the Newton tolerances
+    Returns the :class:`flm_exu.models.exudyn_adapter.RunStatus` (its ``stats`` with the Newton tolerances
     used) and the number of valid step rows (all steps + 1, or the rows stored before a
     solver failure).
     """
-    from . import _exudyn as ex
+    from .. import exudyn_adapter as ex
 
     dt = settings.dt
     rtol = settings.newton_relative_tolerance(params)
@@ -2206,7 +2206,7 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
              status, rows: int, t_end: float | None = None) -> SimulationResult:
     """The result from the first ``rows`` stored sensor rows (steps + 1 for a full run; its
     last row at t_end, after a shorter step where t_end is off the grid; None: on it)."""
-    from . import _exudyn as ex
+    from .. import exudyn_adapter as ex
 
     mbs, b, S, basis = model.mbs, model.body, model.sensors, model.basis
     t_end = (rows - 1) * settings.dt if t_end is None else t_end
@@ -2274,7 +2274,7 @@ def _sensors(shape: ShapeOperator, params: LinkParams, q, qt, qtt, hub_rate,
       ρ∞ = 1 (the trapezoidal rule) those keep an undamped step-to-step oscillation after
       every torque jump.
     """
-    from .control import tip_normal_acceleration
+    from ...control import tip_normal_acceleration
 
     tip_offset = shape.offset[-1] if shape.stations[-1] >= params.length * (1 - 1e-12) else 0.0
     return {"root_strain": 0.5 * params.thickness * (q @ shape.curvature),
@@ -2311,9 +2311,10 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         ``settings.max_energy_residual`` gives ``success=False``, a message saying what left
         the range (the range first: a diverging run is reported for leaving it, not for the
         Newton failure that follows) and which setting to change, and the finite, valid part
-        of the run before it (:func:`flm_exu.validity.finalize`).
+        of the run before it (:func:`flm_exu.checks.validity.finalize`).
     """
-    from . import _exudyn as ex, stiffening
+    from .. import exudyn_adapter as ex
+    from ...checks import stiffening
 
     settings = settings or CMSSettings()
     start, one_off = time.perf_counter(), _oneoff.mark()
@@ -2339,7 +2340,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
 def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: LinkParams,
                      drive: Drive, t_end: float) -> ValidityLimits:
     """The model's validity range, with advice that names this run's hub rate."""
-    from . import stiffening
+    from ...checks import stiffening
 
     def stiffening_estimate(t, tip, threshold):
         return stiffening.estimate(params, drive, t_end, t, threshold=threshold)
@@ -2373,7 +2374,7 @@ def _rest_modes(params: LinkParams, n: int, settings: CMSSettings | None):
     """The first ``n`` in-plane flexible modes of the assembled system about rest:
     (frequencies [Hz] (n,), hub-angle rows (n,), modal-coordinate rows (n, m), basis,
     settings). See :func:`natural_frequencies`."""
-    from . import _exudyn as ex
+    from .. import exudyn_adapter as ex
 
     if settings is None:
         settings = CMSSettings(n_modes=max(CMSSettings().n_modes, 2 * n))
@@ -2461,7 +2462,7 @@ def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
     the rotor G²I_r in the hub body or, with a joint spring, on its own node; bearing damping
     G² c_b on the drive coordinate; payload in the basis; ``add_drive(plant=True)``) is
     linearised by Exudyn's ``ComputeLinearizedSystem`` at rest
-    (:func:`flm_exu._exudyn.linear_system`; zero coordinates and velocities: the centrifugal
+    (:func:`flm_exu.models.exudyn_adapter.linear_system`; zero coordinates and velocities: the centrifugal
     and Coriolis terms vanish). The 5 planar constraints fix the frame node's x, y, z, rot_x,
     rot_y: they are eliminated by dropping those coordinates (the null space of coordinate
     constraints), leaving q = [φ (rotor, joint spring only), θ, q₁ … q_m].
@@ -2481,8 +2482,8 @@ def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
     -------
     flm_exu.control.SecondOrderPlant
     """
-    from . import _exudyn as ex
-    from .control import SecondOrderPlant
+    from .. import exudyn_adapter as ex
+    from ...control import SecondOrderPlant
 
     settings = settings or CMSSettings()
     basis = mode_basis(params, settings)
@@ -2563,7 +2564,7 @@ def memory_estimate(params: LinkParams, drive: Drive, t_end: float,
     int
         Estimated peak bytes.
     """
-    from . import _exudyn as ex
+    from .. import exudyn_adapter as ex
 
     if settings is None:
         settings = CMSSettings()

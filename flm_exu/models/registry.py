@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from . import _checks
-from .drives import Drive
-from .params import LinkParams
-from .results import SimulationResult, ValidityWarning
+from .. import _checks
+from ..drives import Drive
+from ..params import LinkParams
+from ..results import SimulationResult, ValidityWarning
 
 __all__ = ["ModelEntry", "MODELS", "simulate", "natural_frequencies", "get_model",
            "memory_limit", "check_memory"]

@@ -9,12 +9,12 @@ Model (2D, x–y plane, no gravity)
 - Hub: ``NodeRigidBody2D`` + ``ObjectRigidBody2D`` of inertia I_h (+ G² I_r with a rigid joint),
   pinned at the origin by a ``RevoluteJoint2D``; its rotation coordinate (index 2) is θ.
 - Drive train (rotor, joint spring, motor torque, bearing friction and damping, or a prescribed
-  hub motion): :func:`flm_exu._exudyn.add_drive`, the same code as the ``cms`` model.
+  hub motion): :func:`flm_exu.models.exudyn_adapter.add_drive`, the same code as the ``cms`` model.
 - Link: ``n_elements`` ``ObjectANCFCable2D`` (cubic Hermite position, nodal coordinates
   x, y, x', y'), root clamped to the hub by a ``GenericJoint`` with constrained axes
   [1,1,0,0,0,1] (position and in-plane rotation; more axes would be redundant).
 - Structural damping: Kelvin–Voigt, ``bendingDamping = β EI``, ``axialDamping = β EA`` with
-  β = :func:`flm_exu.beam_modes.kelvin_voigt_coefficient` — the same β as the AMM, so the first
+  β = :func:`flm_exu.models.beam_modes.kelvin_voigt_coefficient` — the same β as the AMM, so the first
   flexible mode decays with ζ₁ = ``damping_ratio`` and mode i with ζᵢ = β ωᵢ / 2 (checked with
   complex eigenvalues in the prototype: ζ = 0.0200, 0.0528, 0.0974 for ζ₁ = 0.02).
 - Payload: a ``MassPoint2D`` on the tip node; with ``payload_inertia > 0`` a rigid body (mass
@@ -29,7 +29,7 @@ points and bending on 2 with the default reduced integration, 5 and 3 without, c
 ``PotentialEnergy`` element outputs to round-off (tested) at a third of the cost of calling
 them per step. Kinetic: cables + ½ J_hub θ̇² + rotor + payload; strain: cables; joint:
 ½ K_s (θ − φ)². Dissipated: friction and bearing as the trapezoidal work of their torques
-(:func:`flm_exu._exudyn.drive_histories`), structural damping from ε and κ at the Gauss points,
+(:func:`flm_exu.models.exudyn_adapter.drive_histories`), structural damping from ε and κ at the Gauss points,
 dD = Σ w β (EA Δε² + EI Δκ²) / Δt per step — the trapezoidal rule's own discrete dissipation of a
 linear damper (Δq = Δt · mean rate).
 
@@ -46,7 +46,7 @@ the time-step error of the default dt).
 
 Validity
 --------
-Every run ends in :func:`flm_exu.validity.finalize`: no deflection limit (the element is
+Every run ends in :func:`flm_exu.checks.validity.finalize`: no deflection limit (the element is
 geometrically exact), an energy residual within ``ANCFSettings.max_energy_residual`` (1 % of
 the peak input work; the paper case leaves 3.3e-5). A run that fails (Newton, a non-finite
 state, the residual) returns ``success=False``, a message with what to change, and the finite
@@ -67,10 +67,10 @@ Shape, sensors and control
   ``root_strain`` and ``tip_acceleration`` (:func:`link_sensors`, :data:`flm_exu.drives.OUTPUTS`).
 - A :class:`~flm_exu.drives.Feedback` drive reads all six outputs from the state at each sample
   instant (``_feedback_readers``) and holds the torque (zero-order hold, each sample's
-  impulse exact, second order in dt: :func:`flm_exu._exudyn.add_drive`); its Newton
+  impulse exact, second order in dt: :func:`flm_exu.models.exudyn_adapter.add_drive`); its Newton
   tolerance falls to the 1e-6 N floor unless ``Feedback.saturation`` bounds the torque.
 - Torque breakpoints may lie off the step grid (shaped inputs): the samples around them keep
-  the torque's impulse and first moment (:func:`flm_exu._exudyn.projected_sample`).
+  the torque's impulse and first moment (:func:`flm_exu.models.exudyn_adapter.projected_sample`).
 - :func:`linear_plant`: Exudyn's own linearisation about rest, constraints eliminated, for
   :func:`flm_exu.linearize` (tests/test_exudyn_control.py).
 """
@@ -89,14 +89,14 @@ from exudyn.itemInterface import (Cable2D, CoordinateConstraint, Force, GenericJ
                                   MarkerNodePosition, MassPoint2D, NodeRigidBody2D,
                                   ObjectRigidBody2D, RevoluteJoint2D, VCable2D, VGenericJoint)
 
-from . import _checks as C, _oneoff
-from . import _exudyn as X
-from . import stiffening
-from .beam_modes import BeamProblem, kelvin_voigt_coefficient, solve_modes
-from .drives import Drive
-from .params import LinkParams
-from .results import EnergyRecord, SimulationResult
-from .validity import (CompanionCheck, CompanionEstimate, ValidityLimits, compare_tips,
+from ... import _checks as C, _oneoff
+from .. import exudyn_adapter as X
+from ...checks import stiffening
+from ..beam_modes import BeamProblem, kelvin_voigt_coefficient, solve_modes
+from ...drives import Drive
+from ...params import LinkParams
+from ...results import EnergyRecord, SimulationResult
+from ...checks.validity import (CompanionCheck, CompanionEstimate, ValidityLimits, compare_tips,
                        finalize)
 
 __all__ = ["ANCFSettings", "ANCFModel", "LinkParts", "add_link", "build_model", "run_model",
@@ -138,9 +138,9 @@ class ANCFSettings:
         Feedback's sample time, and resolve the first flexible mode (see
         ``max_step_fraction``); t_end may be any (a t_end off the step grid ends with one
         shorter step, named in ``stats["last_step"]`` and the message: the run is the one to
-        the next grid point stopped at t_end, :func:`flm_exu._exudyn.time_steps`); a torque's
+        the next grid point stopped at t_end, :func:`flm_exu.models.exudyn_adapter.time_steps`); a torque's
         breakpoints may lie anywhere (the samples around
-        them keep its impulse and first moment, :func:`flm_exu._exudyn.projected_sample`). The light hub lets the torque steps
+        them keep its impulse and first moment, :func:`flm_exu.models.exudyn_adapter.projected_sample`). The light hub lets the torque steps
         ring the 35–116 Hz modes, whose phase drifts by (ωΔt)²/12 per period, so the step sets
         the accuracy of the tip history. Paper case, 1 s bang-bang, 8 elements, largest error
         against 32 elements at dt = 2.5e-5 s, in % of the peak:
@@ -167,7 +167,7 @@ class ANCFSettings:
         section 4): without friction ρ∞ = 1 is as fast as 0.8 and as accurate or more (tip
         error damped 3.3e-3 against 3.5e-3 of the peak, undamped 7.0e-2 against 7.4e-2) and
         leaves a tenth of the energy residual (3e-6 against 3e-5). With stick/slip friction
-        (exact stiction, :class:`flm_exu._exudyn._CoulombFriction`) ρ∞ = 1 too: against
+        (exact stiction, :class:`flm_exu.models.exudyn_adapter._CoulombFriction`) ρ∞ = 1 too: against
         16 elements at dt 5e-5 s, ``paper_table1_full`` hub error 9.8e-4 against 1.2e-3 with
         0.8 (G = 3: 3.0e-4 against 3.1e-4), the same Newton iterations, residual 7e-7
         against 6e-5; on 300 random friction runs (4 elements) ρ∞ = 0.8 took up to 1.3 % of
@@ -179,7 +179,7 @@ class ANCFSettings:
         wrong solution without any error.
     absolute_tolerance : float or None
         Newton absolute tolerance on the residual [N]; None: 3e-3 of the run's force scale
-        (:func:`flm_exu._exudyn.newton_absolute_tolerance` with
+        (:func:`flm_exu.models.exudyn_adapter.newton_absolute_tolerance` with
         ``ANCF_NEWTON_FORCE_FRACTION``: the peak drive torque over L; with Coulomb friction a
         fixed 1e-6), at least 1e-6 and at least ten times the residual's round-off floor
         (:func:`residual_roundoff_floor`, EA ε_mach √(Σ i²) over the n nodes). Paper case: 1e-3 N, 3.16 Newton iterations per step against
@@ -202,7 +202,7 @@ class ANCFSettings:
     stick_deflection : float
         Not used (accepted, > 0, so that settings written before still load): it was the
         bristle deflection of Exudyn's friction model, which friction no longer uses; the
-        stick is now exact (:class:`flm_exu._exudyn._CoulombFriction`).
+        stick is now exact (:class:`flm_exu.models.exudyn_adapter._CoulombFriction`).
     reduced_integration : bool
         The cable's ``useReducedOrderIntegration`` (default True): axial work on 4 Gauss
         points and bending on 2 instead of 5 and 3 (the energies follow the element's own
@@ -212,7 +212,7 @@ class ANCFSettings:
         bending, as the exact one is).
     max_energy_residual : float or None
         Largest |energy residual| of a valid run, as a fraction of its peak |input work|,
-        0 < value ≤ 1; None switches the check off (:func:`flm_exu.validity.finalize`). The
+        0 < value ≤ 1; None switches the check off (:func:`flm_exu.checks.validity.finalize`). The
         default 0.01 is far above what the discretisation itself leaves at the defaults
         (paper case 3.3e-5: generalized-α's numerical dissipation of the high modes, the
         Newton tolerance and the O(dt²) error of the nonlinear elastic forces), so a run
@@ -238,7 +238,7 @@ class ANCFSettings:
         about half the run's own (``stats["mesh_time"]``).
     max_phase_error : float or None
         Largest phase error [rad] the fixed step may leave in the first flexible mode over
-        the run, 0 < value ≤ 10 (:func:`flm_exu._exudyn.phase_error`: the trapezoidal rule
+        the run, 0 < value ≤ 10 (:func:`flm_exu.models.exudyn_adapter.phase_error`: the trapezoidal rule
         lengthens the period by (ω dt)²/12, and the lag grows while the mode rings); checked
         before anything is solved, with the largest valid dt in the message. The energy
         balance cannot see it (the trapezoidal rule conserves energy at any step). Default
@@ -511,7 +511,7 @@ def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None,
     ``linear=True`` leaves out damping, friction, the input and the sensors (for the
     linearised eigenfrequencies); ``plant=True`` keeps structural and bearing damping and
     leaves out friction, the input and the sensors (for :func:`linear_plant`).
-    ``torque_sampling`` as in :func:`flm_exu._exudyn.add_drive` ("exact" only for runs with
+    ``torque_sampling`` as in :func:`flm_exu.models.exudyn_adapter.add_drive` ("exact" only for runs with
     adaptive steps, such as benchmark baselines).
     """
     if plant:
@@ -564,7 +564,7 @@ def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None,
 def _feedback_readers(mbs, link: LinkParts, hub_node: int, p: LinkParams) -> dict:
     """The link's outputs for a Feedback drive, read from the current state
     (:data:`flm_exu.drives.OUTPUTS`; hub angle, rate and endpoint come from
-    :func:`flm_exu._exudyn.feedback_readers`).
+    :func:`flm_exu.models.exudyn_adapter.feedback_readers`).
 
     - ``tip_deflection``: the tip node's position in the frame turning with the hub;
     - ``tip_acceleration``: the tip node's acceleration along the deformed normal
@@ -781,7 +781,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         ``success`` False, with a message saying what to change, when Newton failed, the step
         count differs from the plan, a state is not finite or the energy residual exceeds
         ``settings.max_energy_residual``; the arrays then hold the finite, valid part of the
-        run before the failure (:func:`flm_exu.validity.finalize`). ``extra``
+        run before the failure (:func:`flm_exu.checks.validity.finalize`). ``extra``
         holds ``friction_torque``, ``bearing_torque``, ``applied_torque`` [N m], the
         dissipation parts ``dissipated_friction``, ``dissipated_bearing``,
         ``dissipated_structural`` [J], and ``rotor_rate`` α̇ [rad/s].
@@ -837,7 +837,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
 def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_end: float,
                    times: np.ndarray, tip: np.ndarray):
     """The mesh check of a run, for ``finalize``: a callable (t, tip, threshold) ->
-    :class:`flm_exu.validity.CompanionEstimate` comparing the run's tip at every step
+    :class:`flm_exu.checks.validity.CompanionEstimate` comparing the run's tip at every step
     (``times``, ``tip``) with a companion of half as many elements (see
     ``ANCFSettings.max_mesh_error``)."""
     n = settings.n_elements
@@ -1036,7 +1036,7 @@ def link_shape(q_nodes: np.ndarray, theta: np.ndarray, link: LinkParts, length: 
     deflection : ndarray (rows, n_stations)
         [m].
     """
-    from .results import default_stations
+    from ...results import default_stations
 
     stations = default_stations(length, n_stations)
     W = _station_weights(stations, q_nodes.shape[1] - 1, link.element_length)
@@ -1100,7 +1100,7 @@ def mode_shapes(params: LinkParams, n: int = 4, settings: ANCFSettings | dict | 
     """The ANCF model's first ``n`` flexible modes about rest: frequencies, hub angles, shapes.
 
     The undamped, friction-free system of :func:`natural_frequencies` (``build_model(...,
-    linear=True)``) linearised by Exudyn (:func:`flm_exu._exudyn.linear_system`); the
+    linear=True)``) linearised by Exudyn (:func:`flm_exu.models.exudyn_adapter.linear_system`); the
     constraints (pivot, clamp, payload joint) are eliminated on an orthonormal basis T of the
     null space of their Jacobian, the eigenproblem Tᵀ K T y = ω² Tᵀ M T y solved, the
     rigid-body mode dropped by frequency (as :func:`natural_frequencies`) and each q = T y
@@ -1129,8 +1129,8 @@ def mode_shapes(params: LinkParams, n: int = 4, settings: ANCFSettings | dict | 
     """
     from scipy.linalg import eigh, null_space
 
-    from ._checks import integer
-    from .results import default_stations
+    from ..._checks import integer
+    from ...results import default_stations
 
     if isinstance(settings, dict):
         settings = ANCFSettings(**settings)
@@ -1176,7 +1176,7 @@ def linear_plant(params: LinkParams, settings: ANCFSettings | None = None):
     (use :func:`flm_exu.linearize` as the entry point).
 
     M, C, K and the joint constraints from Exudyn's own linearisation of the assembled system
-    (:func:`flm_exu._exudyn.linear_system`: hub, rotor and joint spring, cables with their
+    (:func:`flm_exu.models.exudyn_adapter.linear_system`: hub, rotor and joint spring, cables with their
     Kelvin–Voigt damping β K, bearing damping G² c_b, payload); the constraints (pivot, clamp,
     payload joint) are eliminated by :meth:`~flm_exu.control.SecondOrderPlant.from_constrained`.
     Coulomb friction is left out (not differentiable at rest); the centrifugal terms vanish
@@ -1186,7 +1186,7 @@ def linear_plant(params: LinkParams, settings: ANCFSettings | None = None):
     ``root_strain`` (thickness/2) y''(0) from the first element's Hermite shape functions,
     ``hub_angle``, ``hub_rate``.
     """
-    from .control import SecondOrderPlant
+    from ...control import SecondOrderPlant
 
     settings = settings or ANCFSettings()
     p = params
@@ -1234,7 +1234,7 @@ def _rigid_mode_first(plant):
     """
     import scipy.linalg as sl
 
-    from .control import SecondOrderPlant
+    from ...control import SecondOrderPlant
 
     M, Cd, K = plant.mass, plant.damping, plant.stiffness
     values, vectors = sl.eigh(K, M)

@@ -16,7 +16,7 @@ A point at x of the link moves with velocity (−v θ̇, v̇ + x θ̇) in the hu
     T_hub = ½ I_h θ̇²,   T_rotor = ½ I_r α̇² = ½ G² I_r φ̇²,
     V = ½ ∫ EI v''² dx + ½ K_s (φ − θ)².
 
-With the modal integrals of :mod:`flm_exu.beam_modes` (mass M, centrifugal mass M̃, coupling b,
+With the modal integrals of :mod:`flm_exu.models.beam_modes` (mass M, centrifugal mass M̃, coupling b,
 stiffness K) T = ½ (I₀ + δᵀM̃δ) θ̇² + θ̇ bᵀδ̇ + ½ δ̇ᵀMδ̇ + ½ G²I_r φ̇², and Lagrange's equations are
 
     G² I_r φ̈ = G (u + T_f − c_b α̇) − K_s (φ − θ)
@@ -49,7 +49,7 @@ deflection with 2 hub modes, 0.05 % off a converged ANCF beam with 2 clamped mod
 Validity
 --------
 The model is linear in the deformation (to second order with stiffening). Every result goes
-through :func:`flm_exu.validity.finalize`: a tip deflection beyond ``max_deflection`` · L
+through :func:`flm_exu.checks.validity.finalize`: a tip deflection beyond ``max_deflection`` · L
 (default 0.15 L), a non-finite state, or an energy residual beyond ``max_energy_residual``
 (default 1 % of the peak input work) marks it failed, keeps the part before the event, and says
 what to change (``geometric_stiffening``, the ``ancf`` model, the step).
@@ -101,13 +101,13 @@ import numpy as np
 from numba import njit
 from scipy.linalg import eigh, eigvals
 
-from . import _oneoff
-from ._checks import boolean, choice, integer, real
-from .beam_modes import BeamProblem, kelvin_voigt_coefficient, modal_integrals, solve_modes
-from .drives import Drive, PrescribedMotion, TorqueDrive
-from .params import LinkParams
-from .results import EnergyRecord, SimulationResult
-from .validity import (CompanionCheck, CompanionEstimate, ValidityLimits, compare_tips,
+from ... import _oneoff
+from ..._checks import boolean, choice, integer, real
+from ..beam_modes import BeamProblem, kelvin_voigt_coefficient, modal_integrals, solve_modes
+from ...drives import Drive, PrescribedMotion, TorqueDrive
+from ...params import LinkParams
+from ...results import EnergyRecord, SimulationResult
+from ...checks.validity import (CompanionCheck, CompanionEstimate, ValidityLimits, compare_tips,
                        finalize, finite_length)
 
 _oneoff.watch_numba()   # the kernels' compilation is a one-off cost (result.setup_time)
@@ -136,7 +136,7 @@ _CHUNK_STEPS = 1 << 15
 #: (t_end/1e8 ≫ 2.2e-16 t_end: a step below it would not advance the time)
 _MAX_STEPS = 10**8
 #: a diverging run overflows to inf/nan (in solve_ivp, in the outputs' assembly, and in the
-#: kernels run uncompiled under NUMBA_DISABLE_JIT) before :func:`flm_exu.validity.finalize`
+#: kernels run uncompiled under NUMBA_DISABLE_JIT) before :func:`flm_exu.checks.validity.finalize`
 #: cuts it to its finite part and says so: no RuntimeWarning for what the result reports
 def _divergence_quiet(fn):
     """``fn`` under ``np.errstate(over="ignore", invalid="ignore")`` (a fresh one per call:
@@ -219,9 +219,9 @@ class AMMSettings:
         Largest estimated tip-deflection error from the centrifugal stiffening a run without
         ``geometric_stiffening`` lacks, as a fraction of the tip peak, 0 < value ≤ 1; None
         switches the check off (it never runs with ``geometric_stiffening=True``). The
-        estimate (:mod:`flm_exu.stiffening`) is max|w − w_s| / max|w_s|, w this run's tip and
+        estimate (:mod:`flm_exu.checks.stiffening`) is max|w − w_s| / max|w_s|, w this run's tip and
         w_s the same run with the stiffening (same modes, step and grid; with more than 4
-        modes, the 4-mode pair of :func:`flm_exu.stiffening.estimate`). Table I link, the
+        modes, the 4-mode pair of :func:`flm_exu.checks.stiffening.estimate`). Table I link, the
         paper's bang-bang: L = 0.5 m 0.25 (fails; with the stiffening 0.7 % off the converged
         ANCF), payload 0.2 kg 0.28 (fails), the paper's 0.9 m 0.042 (passes). The companion
         is skipped when the first-order estimate κ (ω₁ ∫θ̇² dt + max θ̇²) is below a fifth of
@@ -335,7 +335,7 @@ class AMMSystem:
     tip_value : ndarray
         vᵢ(L), to get the tip deflection [m per unit δ].
     modes : BeamModes or None
-        The basis' mode shapes (:mod:`flm_exu.beam_modes`), for the link's shape and strain.
+        The basis' mode shapes (:mod:`flm_exu.models.beam_modes`), for the link's shape and strain.
     tip_slope : ndarray or None
         vᵢ'(L) [1 per unit δ], the slope of the link at the tip.
     """
@@ -412,7 +412,7 @@ class AMMSystem:
         """
         memo = self._station_memo
         if n_stations not in memo:
-            from .results import default_stations
+            from ...results import default_stations
 
             x = default_stations(self.params.length, n_stations)
             shapes = self.modes.frame_shape(x)
@@ -448,7 +448,7 @@ class AMMSystem:
     def stiffened_companion(self) -> "AMMSystem":
         """This system with ``geometric_stiffening=True`` (and the range and stiffening checks
         off): the companion of the stiffening check, built once per system."""
-        from .stiffening import companion_settings
+        from ...checks.stiffening import companion_settings
 
         # the stiffening changes M̃ alone (M̃ − K_g): no second solve of the mode shapes
         settings = companion_settings(self.settings, geometric_stiffening=True)
@@ -1559,7 +1559,7 @@ def _feedback_measure(system: AMMSystem, settings: AMMSettings, names: tuple):
 def _compiled_law(drive):
     """The Feedback's controller as (outputs, r, A, B, C, D) if the compiled loop can run it
     (a :class:`flm_exu.control.LinearController` on outputs linear in the state), else None."""
-    from .control import LinearController
+    from ...control import LinearController
 
     controller = drive.controller
     if (not isinstance(controller, LinearController)
@@ -2018,8 +2018,8 @@ class _Replay(TorqueDrive):
 def _stiffening_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
                          t_end: float, grid: tuple, h: float | None, hub_rate: np.ndarray):
     """The stiffening check of a run without geometric stiffening, for ``finalize``: a
-    callable (t, tip, threshold) -> :class:`flm_exu.stiffening.StiffeningEstimate`."""
-    from . import stiffening
+    callable (t, tip, threshold) -> :class:`flm_exu.checks.stiffening.StiffeningEstimate`."""
+    from ...checks import stiffening
 
     def estimate(t, tip, threshold):
         start = time.perf_counter()
@@ -2070,9 +2070,9 @@ def _truncation_modes(n: int) -> int:
 def _truncation_estimate(system: AMMSystem, settings: AMMSettings, drive: Drive,
                          t_end: float, grid: tuple, replay: tuple | None, h: float | None):
     """The mode-truncation check of a run, for ``finalize``: a callable (t, tip, threshold)
-    -> :class:`flm_exu.validity.CompanionEstimate` (see ``AMMSettings.max_truncation_error``).
+    -> :class:`flm_exu.checks.validity.CompanionEstimate` (see ``AMMSettings.max_truncation_error``).
     """
-    from .stiffening import COARSEST_OUTPUT, coarse_output
+    from ...checks.stiffening import COARSEST_OUTPUT, coarse_output
 
     more = _truncation_modes(settings.n_modes)
     companion = replace(settings, n_modes=more, dt=None, max_truncation_error=None,
@@ -2214,7 +2214,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
     Returns
     -------
     SimulationResult
-        Checked by :func:`flm_exu.validity.finalize`: a run that leaves
+        Checked by :func:`flm_exu.checks.validity.finalize`: a run that leaves
         ``max_deflection``, diverges, or exceeds ``max_energy_residual`` is ``success=False``
         with the valid part only and a message that says what to change. ``stats`` holds the
         basis used (``"shapes"``) and, for RK4, the step, the rule that set it and the number

@@ -46,9 +46,9 @@ from typing import Any
 
 import numpy as np
 
-from . import _checks
-from .drives import OUTPUTS, ShapedTorque, TorqueDrive
-from .params import LinkParams
+from .. import _checks
+from ..drives import OUTPUTS, ShapedTorque, TorqueDrive
+from ..params import LinkParams
 
 __all__ = ["shape_input", "shaper_impulses", "residual_vibration", "linearize",
            "SecondOrderPlant", "amm_plant", "LinearController", "linear_response",
@@ -431,8 +431,8 @@ def _continuous_plant(owner: str, plant):
 
 
 def _amm_modes(params: LinkParams, settings, shapes: str):
-    """The BeamModes the AMM's basis is made of (as in :func:`flm_exu.amm.build_system`)."""
-    from .beam_modes import BeamProblem, solve_modes
+    """The BeamModes the AMM's basis is made of (as in :func:`flm_exu.models.amm.build_system`)."""
+    from ..models.beam_modes import BeamProblem, solve_modes
 
     p = params
     if shapes == "hub":
@@ -445,18 +445,18 @@ def _amm_modes(params: LinkParams, settings, shapes: str):
 
 
 def amm_plant(params: LinkParams, settings=None) -> SecondOrderPlant:
-    """The AMM's equations linearised about rest (see :mod:`flm_exu.amm`).
+    """The AMM's equations linearised about rest (see :mod:`flm_exu.models.amm`).
 
     q = [φ, θ, δ₁ … δₙ] with a joint spring (φ = α/G, the rotor angle at the gearbox output),
     q = [θ, δ₁ … δₙ] with a rigid joint; M, C, K from
-    :meth:`flm_exu.amm.AMMSystem.linear_matrices` (hub-side inertia, rotor G²I_r, modal mass
+    :meth:`flm_exu.models.amm.AMMSystem.linear_matrices` (hub-side inertia, rotor G²I_r, modal mass
     and coupling, Kelvin–Voigt βK, bearing damping G²c_b, joint spring); the motor torque u
     enters the rotor's equation as the generalised force G u (G²I_r φ̈ = G(u − c_b α̇) − …).
     Coulomb friction is left out (it is not differentiable at rest); so is the centrifugal
     term, quadratic in θ̇. ``settings`` are AMMSettings (n_modes, shapes; "auto" is the hub
     basis of a torque drive).
     """
-    from . import amm
+    from ..models import amm
 
     settings = _settings("amm", settings)
     shapes = amm.resolve_shapes(settings, False)
@@ -494,7 +494,7 @@ def amm_plant(params: LinkParams, settings=None) -> SecondOrderPlant:
 
 
 def _settings(model: str, settings):
-    from .registry import get_model
+    from ..models.registry import get_model
 
     return get_model(model).make_settings(settings)
 
@@ -553,7 +553,7 @@ def linearize(model: str, params: LinkParams, outputs=("hub_angle",), settings=N
     """
     import control as ct
 
-    from .registry import get_model
+    from ..models.registry import get_model
 
     get_model(model)
     outputs = _check_outputs(outputs)
@@ -702,7 +702,7 @@ class LinearController:
 
     def feedback(self, saturation: float | None = None):
         """This controller as a :class:`~flm_exu.drives.Feedback` drive."""
-        from .drives import Feedback
+        from ..drives import Feedback
 
         return Feedback(self, outputs=self.outputs, sample_time=self.sample_time,
                         saturation=saturation)
@@ -740,7 +740,7 @@ def linear_response(plant, drive, t_end: float, output_step: float = 1e-3):
     """
     from scipy.linalg import expm
 
-    from .drives import TorqueDrive
+    from ..drives import TorqueDrive
 
     _continuous_plant("linear_response", plant)
     t_end = _checks.real("linear_response", "t_end", t_end, low=0.0, low_open=True, high=1e100,
