@@ -723,15 +723,14 @@ def mode_shapes(model: str, params, n: int = 4, settings=None, stations=None,
 
     Notes
     -----
-    A model module may give ``mode_shapes(params, n, settings, stations)`` returning
-    ``(frequencies [Hz] (n,), hub_angles (n,), shapes (n, n_x))``, the shapes in the hub
-    frame and the hub angle of each mode (any common scaling); this function then uses it.
-    The AMM's come from the beam's boundary-value problem (:mod:`flm_exu.models.beam_modes`).
+    The shapes come from the model's
+    :meth:`~flm_exu.models.base.Model.mode_shapes` hook (the AMM's from the beam's
+    boundary-value problem, :mod:`flm_exu.models.beam_modes`).
 
     Raises
     ------
-    NotImplementedError
-        The model does not give its mode shapes (yet).
+    HookMissing
+        (a NotImplementedError) The model does not give its mode shapes.
     """
     from . import _checks
     from .models.registry import get_model
@@ -741,20 +740,7 @@ def mode_shapes(model: str, params, n: int = 4, settings=None, stations=None,
     entry = get_model(model)
     stations = default_stations(params.length, 101) if stations is None else \
         np.asarray(stations, float)
-    module = entry.load()
-    if hasattr(module, "mode_shapes"):
-        freqs, hub_angles, shapes = module.mode_shapes(params, n, settings, stations)
-    elif model == "amm":
-        from .models.beam_modes import BeamProblem, solve_modes
-
-        cfg = entry.make_settings(settings)
-        root = "clamped" if getattr(cfg, "shapes", "auto") == "clamped" else "hub"
-        modes = solve_modes(BeamProblem.from_params(params, root=root), n)
-        freqs, hub_angles, shapes = modes.frequency_hz, modes.root_slope, \
-            modes.frame_shape(stations)
-    else:
-        raise NotImplementedError(f"mode shapes of model {model!r} are not available yet "
-                                  "(it has no module-level mode_shapes)")
+    freqs, hub_angles, shapes = entry.load().mode_shapes(params, n, settings, stations)
     shapes = np.asarray(shapes, float)
     if frame == "inertial":
         shapes = shapes + np.asarray(hub_angles, float)[:, None] * stations[None, :]

@@ -205,10 +205,12 @@ def test_save_to_a_folder_name_refused(tmp_path, capsys, no_simulation):
 
 # ---------------------------------------------------------------- memory estimate
 class _FakeModule:
-    """Stands in for a model module: a fixed memory estimate, and a simulate that must not
-    run when the estimate is refused."""
+    """Stands in for a model: a fixed memory estimate, and a simulate that must not run when
+    the estimate is refused."""
 
     AMMSettings = __import__("flm_exu.models.amm", fromlist=["AMMSettings"]).AMMSettings
+    Settings = AMMSettings
+    memory_advice = "shorten t_end or coarsen the output step"
 
     def __init__(self, estimate):
         self.estimate = estimate
@@ -285,8 +287,6 @@ def test_cli_t_end_over_the_memory_limit_is_one_line(fake_amm, monkeypatch, caps
 @pytest.mark.parametrize("model", ["amm", "cms", "ancf"])
 def test_real_models_refuse_t_end_1e6(model, capsys):
     """With the models' own estimates (7-15 GiB of arrays for t_end = 1e6 s)."""
-    if not hasattr(registry.get_model(model).load(), "memory_estimate"):
-        pytest.skip(f"{model}.memory_estimate not implemented yet: the run would take hours")
     start = time.perf_counter()
     code, _, err = call(capsys, "simulate", "--model", model, "--t-end", "1e6")
     assert_one_line(code, err, words=["t_end"])

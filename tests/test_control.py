@@ -608,15 +608,18 @@ def test_second_order_plant_checks_what_a_model_returns():
             SecondOrderPlant(**{**good, **change})
 
 
-def test_exudyn_models_without_a_plant_say_so(table1, monkeypatch):
-    from flm_exu.models import registry
+def test_a_model_without_a_plant_says_so(table1, monkeypatch):
+    """The contract's default hook: one error, naming the model and what to use instead."""
+    from flm_exu.models import base, registry
 
-    class Bare:               # a model module with no linear_plant
-        pass
+    class Bare(base.Model):   # a model that gives no linear_plant
+        name, description, Settings = "cms", "no plant", dict
+        build = run = validity_limits = natural_frequencies = None
 
-    monkeypatch.setattr(registry.ModelEntry, "load", lambda self: Bare)
+    monkeypatch.setattr(registry.ModelEntry, "load", lambda self: Bare())
     monkeypatch.setattr(registry.ModelEntry, "make_settings", lambda self, s=None: s)
-    with pytest.raises(NotImplementedError, match=r"flm_exu.models.cms.linear_plant"):
+    with pytest.raises(base.HookMissing, match=r"'cms' model has no linear plant yet; use "
+                                                r"linearize\('amm'"):
         linearize("cms", table1)
 
 

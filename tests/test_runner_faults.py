@@ -44,13 +44,22 @@ class SleepySettings:
     index: int = 0          # makes every case its own
 
 
-def simulate(params, drive, t_end, settings):
-    Path(os.environ["SLEEPY_MARKS"], f"started_{settings.index}").touch()
-    time.sleep(settings.sleep)
-    from flm_exu.models.registry import simulate as real
-    result = real("amm", params, drive, t_end, {"n_modes": 2})
-    result.model = "sleepy"
-    return result
+from flm_exu.models.base import Model
+
+
+class Sleepy(Model):
+    """A test double: it sleeps, then returns the 2-mode AMM's whole run."""
+
+    name, description, Settings = "sleepy", "sleeps, then the AMM", SleepySettings
+    build = run = validity_limits = natural_frequencies = None
+
+    def simulate(self, params, drive, t_end, settings):
+        Path(os.environ["SLEEPY_MARKS"], f"started_{settings.index}").touch()
+        time.sleep(settings.sleep)
+        from flm_exu.models.registry import simulate as real
+        result = real("amm", params, drive, t_end, {"n_modes": 2})
+        result.model = "sleepy"
+        return result
 '''
 
 DRIVER = '''
@@ -60,7 +69,7 @@ import sys
 
 from flm_exu.models.registry import MODELS, ModelEntry
 
-MODELS["sleepy"] = ModelEntry("sleepy", "_sleepy_model", "SleepySettings",
+MODELS["sleepy"] = ModelEntry("sleepy", "_sleepy_model", "Sleepy",
                               "test only: sleeps, then the 2-mode AMM")
 
 

@@ -544,35 +544,26 @@ def linearize(model: str, params: LinkParams, outputs=("hub_angle",), settings=N
 
     Notes
     -----
-    ``"amm"`` is linearised here from its own equations (:func:`amm_plant`). For ``"cms"`` and
-    ``"ancf"`` the model module's ``linear_plant(params, settings)`` is used (settings already
-    checked by the registry); it returns a :class:`SecondOrderPlant` on independent
-    coordinates (:meth:`SecondOrderPlant.from_constrained` eliminates joint constraints), or a
-    StateSpace with the input and outputs so named. A model without it raises
-    NotImplementedError.
+    Every model gives its plant through the contract's
+    :meth:`~flm_exu.models.base.Model.linear_plant` (settings checked by the registry): a
+    :class:`SecondOrderPlant` on independent coordinates
+    (:meth:`SecondOrderPlant.from_constrained` eliminates joint constraints), or a StateSpace
+    with the input and outputs so named. A model without one raises
+    :class:`~flm_exu.models.base.HookMissing` (a NotImplementedError).
     """
     import control as ct
 
     from ..models.registry import get_model
 
-    get_model(model)
+    entry = get_model(model)
     outputs = _check_outputs(outputs)
-    if model == "amm":
-        plant = amm_plant(params, settings)
-    else:
-        module = get_model(model).load()
-        builder = getattr(module, "linear_plant", None)
-        if builder is None:
-            raise NotImplementedError(
-                f"linearize: the {model!r} model has no linear plant yet "
-                f"(flm_exu.{model}.linear_plant); use linearize('amm', ...) meanwhile")
-        plant = builder(params, _settings(model, settings))
-        if isinstance(plant, ct.StateSpace):
-            missing = [o for o in outputs if o not in plant.output_labels]
-            if missing:
-                raise NotImplementedError(f"linearize: the {model!r} plant has no output(s) "
-                                          f"{missing}; it has {plant.output_labels}")
-            return plant[[plant.output_labels.index(o) for o in outputs], 0]
+    plant = entry.load().linear_plant(params, entry.make_settings(settings))
+    if isinstance(plant, ct.StateSpace):
+        missing = [o for o in outputs if o not in plant.output_labels]
+        if missing:
+            raise NotImplementedError(f"linearize: the {model!r} plant has no output(s) "
+                                      f"{missing}; it has {plant.output_labels}")
+        return plant[[plant.output_labels.index(o) for o in outputs], 0]
     missing = [o for o in outputs if o not in plant.outputs]
     if missing:
         raise NotImplementedError(f"linearize: the {model!r} plant has no output(s) {missing}; "

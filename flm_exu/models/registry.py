@@ -1,8 +1,8 @@
 """The model registry and the one ``simulate`` / ``natural_frequencies`` for all models.
 
-Each model lives in its own module with a settings dataclass and two functions,
-``simulate(params, drive, t_end, settings)`` and ``natural_frequencies(params, n, settings)``.
-Modules are imported on first use, so that the analytic model works without Exudyn installed.
+Each model is a :class:`~flm_exu.models.base.Model` subclass in its own subpackage (the
+contract, documented in :mod:`flm_exu.models.base`). Subpackages are imported on first use,
+so that the analytic model works without Exudyn installed.
 """
 
 from __future__ import annotations
@@ -22,9 +22,10 @@ from .. import _checks
 from ..drives import Drive
 from ..params import LinkParams
 from ..results import SimulationResult, ValidityWarning
+from .base import HookMissing, Model
 
 __all__ = ["ModelEntry", "MODELS", "simulate", "natural_frequencies", "get_model",
-           "memory_limit", "check_memory"]
+           "memory_limit", "check_memory", "HookMissing", "Model"]
 
 #: environment variable that overrides the memory a single run may plan to use
 MEMORY_ENV = "FLM_EXU_MAX_MEMORY"
@@ -33,21 +34,21 @@ _UNITS = {"": 1, "k": 2**10, "m": 2**20, "g": 2**30, "t": 2**40}
 
 @dataclass(frozen=True)
 class ModelEntry:
-    """A model known by name: where it lives and what its settings class is called."""
+    """A model known by name: the module of its :class:`~flm_exu.models.base.Model` class."""
 
     name: str
     module: str
-    settings_name: str
+    class_name: str
     description: str
 
-    def load(self):
-        """The model's module (imported on first use)."""
-        return importlib.import_module(self.module, __package__)
+    def load(self) -> Model:
+        """The model (its subpackage imported on first use)."""
+        return _instance(self.module, self.class_name)
 
     @property
     def settings_class(self) -> type:
         """The model's numerical settings dataclass."""
-        return getattr(self.load(), self.settings_name)
+        return self.load().Settings
 
     def make_settings(self, settings: Any = None) -> Any:
         """Default settings, a dict of changes to them, or a settings instance checked for type."""
@@ -67,21 +68,31 @@ class ModelEntry:
         return settings
 
     def simulate(self, params, drive, t_end, settings=None) -> SimulationResult:
-        module = self.load()
+        model = self.load()
         settings = self.make_settings(settings)
-        check_memory(module, params, drive, t_end, settings)
-        return module.simulate(params, drive, t_end, settings)
+        check_memory(model, params, drive, t_end, settings)
+        return model.simulate(params, drive, t_end, settings)
 
     def natural_frequencies(self, params, n, settings=None) -> np.ndarray:
         return self.load().natural_frequencies(params, n, settings)
 
 
+_INSTANCES: dict[tuple[str, str], Model] = {}
+
+
+def _instance(module: str, class_name: str) -> Model:
+    key = (module, class_name)
+    if key not in _INSTANCES:
+        _INSTANCES[key] = getattr(importlib.import_module(module, __package__), class_name)()
+    return _INSTANCES[key]
+
+
 MODELS: dict[str, ModelEntry] = {
-    "amm": ModelEntry("amm", ".amm", "AMMSettings",
+    "amm": ModelEntry("amm", ".amm.model", "AMM",
                       "assumed-modes Euler-Lagrange model (numpy/scipy/numba)"),
-    "cms": ModelEntry("cms", ".cms", "CMSSettings",
+    "cms": ModelEntry("cms", ".cms.model", "CMS",
                       "floating-frame Craig-Bampton reduced-order body (Exudyn)"),
-    "ancf": ModelEntry("ancf", ".ancf", "ANCFSettings",
+    "ancf": ModelEntry("ancf", ".ancf.model", "ANCF",
                        "nonlinear ANCF cable finite elements (Exudyn)"),
 }
 
@@ -152,36 +163,35 @@ def _gib(n: float) -> str:
 _NEVER_REFUSED = 32 * 2**20
 
 
-def check_memory(module, params, drive, t_end, settings) -> int | None:
+def check_memory(model: Model, params, drive, t_end, settings) -> int | None:
     """Refuse a run whose planned arrays exceed :func:`memory_limit`, before it starts.
 
     Estimates up to 32 MiB pass without reading the available memory (unless
-    ``$FLM_EXU_MAX_MEMORY`` is set). Uses the model module's
-    ``memory_estimate(params, drive, t_end, settings) -> int``
-    [bytes] if it has one (a module without it is not checked), and its ``MEMORY_ADVICE``
-    (what to change) for the message.
+    ``$FLM_EXU_MAX_MEMORY`` is set). Uses the model's
+    :meth:`~flm_exu.models.base.Model.memory_estimate` [bytes] (None: not checked) and its
+    ``memory_advice`` (what to change) for the message.
 
     Returns
     -------
     int or None
-        The estimate [bytes], None if the module gives none.
+        The estimate [bytes], None if the model gives none.
 
     Raises
     ------
     ValueError
         Naming ``t_end``, the estimate and the limit, when the estimate exceeds the limit.
     """
-    estimate_fn = getattr(module, "memory_estimate", None)
-    if estimate_fn is None:
+    estimate = model.memory_estimate(params, drive, t_end, settings)
+    if estimate is None:
         return None
-    estimate = int(estimate_fn(params, drive, t_end, settings))
+    estimate = int(estimate)
     if estimate <= _NEVER_REFUSED and not os.environ.get(MEMORY_ENV, "").strip():
         return estimate        # not worth reading /proc/meminfo (~40 µs, 10 % of an AMM run)
     limit = memory_limit()
     if limit is not None and estimate > limit:
         source = f"set by ${MEMORY_ENV}" if os.environ.get(MEMORY_ENV, "").strip() \
             else f"half the available memory; set ${MEMORY_ENV} to change it"
-        advice = getattr(module, "MEMORY_ADVICE", "shorten t_end or coarsen the output step")
+        advice = model.memory_advice
         raise ValueError(f"t_end = {t_end:g} s needs an estimated {_gib(estimate)} of memory, "
                          f"more than the limit of {_gib(limit)} ({source}): {advice}")
     return estimate

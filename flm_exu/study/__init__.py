@@ -908,9 +908,9 @@ class _Prepare:
         return f"prepare {len(self.items)} for {self.model}"
 
     def run(self) -> None:
-        module = get_model(self.model).load()
+        model = get_model(self.model).load()
         for params, settings in self.items:
-            module.prepare(params, settings)
+            model.prepare(params, settings)
 
 
 def _preparations(todo: dict) -> tuple[dict, dict]:
@@ -921,12 +921,8 @@ def _preparations(todo: dict) -> tuple[dict, dict]:
     for key, case in todo.items():
         entry = get_model(case.model)
         try:
-            module = entry.load()
-            hook = getattr(module, "preparation", None)
-            if hook is None or not hasattr(module, "prepare"):
-                continue
             settings = entry.make_settings(case.settings_dict)
-            piece = hook(case.params, settings)
+            piece = entry.load().preparation(case.params, settings)
         except Exception:          # the case fails with its own message when it runs
             continue
         if piece is None:

@@ -1,0 +1,43 @@
+"""The ``ancf`` model as a :class:`~flm_exu.models.base.Model` (the contract).
+
+SCAFFOLD: ``simulate`` is overridden to call the package's module-level ``simulate``
+until the run is split into :meth:`build`, :meth:`run` and :meth:`validity_limits`.
+"""
+
+from __future__ import annotations
+
+from .. import base
+from .. import ancf as impl
+
+
+class ANCF(base.Model):
+    """The ``ancf`` model: nonlinear ANCF cable finite elements (Exudyn)."""
+
+    name = "ancf"
+    description = "nonlinear ANCF cable finite elements (Exudyn)"
+    Settings = impl.ANCFSettings
+    memory_advice = impl.MEMORY_ADVICE
+
+    def simulate(self, params, drive, t_end, settings):  # SCAFFOLD
+        return impl.simulate(params, drive, t_end, settings)
+
+    def build(self, params, drive, t_end, settings):  # SCAFFOLD
+        raise NotImplementedError
+
+    def run(self, plan):  # SCAFFOLD
+        raise NotImplementedError
+
+    def validity_limits(self, plan, result):  # SCAFFOLD
+        raise NotImplementedError
+
+    def natural_frequencies(self, params, n, settings):
+        return impl.natural_frequencies(params, n, settings)
+
+    def mode_shapes(self, params, n, settings, stations):
+        return impl.mode_shapes(params, n, settings, stations)
+
+    def memory_estimate(self, params, drive, t_end, settings):
+        return impl.memory_estimate(params, drive, t_end, settings)
+
+    def linear_plant(self, params, settings):
+        return impl.linear_plant(params, settings)

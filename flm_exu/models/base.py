@@ -1,0 +1,184 @@
+"""The model contract: what every model of the package provides, and the frame of its run.
+
+A *model* is one way of computing how a system described by a parameter object (today a
+:class:`~flm_exu.params.LinkParams`, one hub-driven flexible link) moves under a
+:class:`~flm_exu.drives.Drive`. Each model is a subclass of :class:`Model` in its own
+subpackage of :mod:`flm_exu.models` (``amm``, ``cms``, ``ancf``) and is registered by name in
+:mod:`flm_exu.models.registry`. The rest of the package (``simulate``, ``linearize``, the
+figures, the study runner) talks to a model through this contract only: it never imports a
+model's module, never asks whether a hook exists, and never branches on a model's name.
+
+The contract
+------------
+Class attributes
+    ``name`` (the registry name), ``description`` (one line), ``Settings`` (the model's
+    numerical settings, a frozen dataclass whose defaults are valid and whose
+    ``__post_init__`` checks every field, naming it and its valid range), ``systems`` (the
+    parameter classes the model accepts; a chain of links is a second system description
+    for the same models, not a second code path), ``memory_advice`` (what a memory refusal
+    tells the user to change).
+
+Required (abstract) methods
+    :meth:`Model.build`, :meth:`Model.run`, :meth:`Model.validity_limits` (the three steps
+    of a run, see below) and :meth:`Model.natural_frequencies`.
+
+Optional hooks, declared here once
+    :meth:`Model.linear_plant` and :meth:`Model.mode_shapes` (a model that lacks one raises
+    :class:`HookMissing`, from :meth:`Model.missing`, naming the model, the hook and what to
+    use instead); :meth:`Model.memory_estimate` (default None: the run is not checked
+    against the memory); :meth:`Model.preparation` and :meth:`Model.prepare` (default: no
+    one-off work worth scheduling apart from the runs).
+
+The frame every run follows
+---------------------------
+:meth:`Model.simulate` is written once, here, and no model overrides it:
+
+1. **check inputs**: :func:`flm_exu.simulate` has checked the parameter object, the drive
+   and ``t_end``, and the settings are an instance of ``Settings`` (checked when built);
+   :meth:`Model.build` checks what depends on the model (a time step against the drive's
+   sample time, say) and raises ValueError naming the setting and its valid range;
+2. **build**: :meth:`Model.build` returns the model's *run plan*, a named object of the
+   model's own (the assumed-modes system and its time grid, the Exudyn system and its
+   sensors) that carries everything the later steps need: no step passes data through
+   hidden attributes of a result;
+3. **run and collect**: :meth:`Model.run` solves the plan and collects a
+   :class:`~flm_exu.results.SimulationResult` (``success`` False with the solver's message
+   when it stops early, the arrays up to where it stopped);
+4. **finalize**: :meth:`Model.validity_limits` gives the model's validity range for this run
+   (:class:`~flm_exu.checks.validity.ValidityLimits`, with its companion checks) and
+   :func:`~flm_exu.checks.validity.finalize` cuts the result to its valid part, failing it
+   with advice when it left the range. ``wall_time`` then includes the checks, and one-off
+   costs (first imports, numba's compilation) are moved to ``setup_time``.
+
+How to add ...
+--------------
+a model
+    A subpackage ``flm_exu/models/<name>/`` whose ``model.py`` subclasses :class:`Model`
+    (settings, build, run, limits, frequencies), and one line in
+    :data:`flm_exu.models.registry.MODELS`. Its tests go in ``tests/test_<name>.py`` (two
+    files besides the tests: the model and the registry).
+a drive
+    The drive class in :mod:`flm_exu.drives` (a :class:`~flm_exu.drives.TorqueDrive` or
+    :class:`~flm_exu.drives.PrescribedMotion` subclass with ``to_dict``), and a case in each
+    model's one drive dispatch (``drive_plan`` of the model subpackage) if the model cannot
+    take it through the base class's generic path.
+an output
+    Its name, unit and meaning in :mod:`flm_exu.outputs` (the one list of the sensors a
+    feedback controller and a linear plant can use), its reading in each model's sensor
+    module, and its row in each model's linear plant.
+a check
+    A :class:`~flm_exu.checks.validity.CompanionCheck` built by the model's
+    :meth:`Model.validity_limits` from :func:`flm_exu.checks.companion.companion_check`
+    (the one shell every companion check uses: the model supplies only how to run its
+    companion and what to call it), or a new step in
+    :func:`~flm_exu.checks.validity.finalize` with its name in
+    :data:`~flm_exu.checks.validity.CHECK_NAMES`.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .. import _oneoff
+from ..params import LinkParams
+from ..results import SimulationResult
+
+__all__ = ["Model", "HookMissing"]
+
+
+class HookMissing(NotImplementedError):
+    """A model does not provide an optional hook of the contract (a linear plant, say)."""
+
+
+class Model(abc.ABC):
+    """A model of the flexible link: the contract of :mod:`flm_exu.models.base`.
+
+    Subclasses set the class attributes and implement the abstract methods; instances hold
+    no state (one instance per model lives in the registry).
+    """
+
+    #: registry name ("amm")
+    name: ClassVar[str]
+    #: one line for listings
+    description: ClassVar[str]
+    #: the numerical settings dataclass
+    Settings: ClassVar[type]
+    #: parameter classes the model accepts
+    systems: ClassVar[tuple[type, ...]] = (LinkParams,)
+    #: what a refusal for memory advises
+    memory_advice: ClassVar[str] = "shorten t_end or coarsen the output step"
+
+    # ------------------------------------------------------------------ the run's frame
+    def simulate(self, params: Any, drive: Any, t_end: float, settings: Any
+                 ) -> SimulationResult:
+        """Run the model from rest to ``t_end`` [s]: build, run, finalize (see the module).
+
+        Parameters are checked by :func:`flm_exu.simulate`; ``settings`` is a ``Settings``
+        instance. The result is finalized (cut to its valid part, failed with advice when
+        it left the model's range); ``wall_time`` [s] includes the checks, ``setup_time``
+        [s] holds the one-off costs.
+        """
+        from ..checks.validity import finalize
+
+        start, one_off = time.perf_counter(), _oneoff.mark()
+        plan = self.build(params, drive, t_end, settings)
+        result = self.run(plan)
+        result = finalize(result, self.validity_limits(plan, result))
+        result.wall_time = time.perf_counter() - start       # the checks included
+        return _oneoff.split(result, one_off)
+
+    @abc.abstractmethod
+    def build(self, params: Any, drive: Any, t_end: float, settings: Any) -> Any:
+        """The run plan: everything the run needs, checked (ValueError naming the setting)."""
+
+    @abc.abstractmethod
+    def run(self, plan: Any) -> SimulationResult:
+        """Solve the plan and collect the result (not yet finalized)."""
+
+    @abc.abstractmethod
+    def validity_limits(self, plan: Any, result: SimulationResult):
+        """The model's validity range for this run, a ``ValidityLimits``."""
+
+    @abc.abstractmethod
+    def natural_frequencies(self, params: Any, n: int, settings: Any | None) -> np.ndarray:
+        """First ``n`` flexible natural frequencies [Hz] about rest, ascending (settings
+        None: the model's choice for ``n`` frequencies)."""
+
+    # ------------------------------------------------------------------ optional hooks
+    def missing(self, hook: str, advice: str = "") -> HookMissing:
+        """The one error for an optional hook a model does not provide."""
+        return HookMissing(f"the {self.name!r} model has no {hook} yet"
+                           + (f"; {advice}" if advice else ""))
+
+    def linear_plant(self, params: Any, settings: Any):
+        """The model linearised about rest: a ``SecondOrderPlant`` (or a python-control
+        StateSpace with input ``torque`` and named outputs). Optional."""
+        raise self.missing("linear plant", "use linearize('amm', ...) meanwhile")
+
+    def mode_shapes(self, params: Any, n: int, settings: Any | None, stations: np.ndarray):
+        """``(frequencies [Hz] (n,), hub angles (n,), shapes in the hub frame (n, n_x))`` of
+        the first ``n`` flexible modes about rest at ``stations`` [m] (any common scale per
+        mode). Optional."""
+        raise self.missing("mode shapes")
+
+    def memory_estimate(self, params: Any, drive: Any, t_end: float, settings: Any
+                        ) -> int | None:
+        """Memory the run's arrays will need [bytes], or None (not checked)."""
+        return None
+
+    def preparation(self, params: Any, settings: Any) -> dict | None:
+        """One-off work a run of these parameters needs first (a mode basis, say), for a
+        scheduler to do once and apart: ``{"group", "key", "cost"}`` (cost an estimate [s]),
+        or None (nothing worth scheduling; the default)."""
+        return None
+
+    def prepare(self, params: Any, settings: Any) -> None:
+        """Do the work :meth:`preparation` announced (its result cached, e.g. on disk)."""
+        return None
+
+    def __repr__(self) -> str:
+        return f"<model {self.name!r}: {self.description}>"
