@@ -27,31 +27,10 @@ from typing import Any, Callable
 import numpy as np
 
 from . import _checks
+from .outputs import OUTPUTS, check_outputs
 
 __all__ = ["Drive", "TorqueDrive", "BangBang", "TabulatedTorque", "ShapedTorque", "Feedback",
            "OUTPUTS", "PrescribedMotion", "SpinUp", "CallableMotion", "drive_from_dict"]
-
-#: Names of the measured outputs a :class:`Feedback` controller may read and a linear plant
-#: (:func:`flm_exu.linearize`) may have. Every model gives them with these definitions (SI,
-#: planar motion, gravity off; "+" is the sense of positive hub rotation):
-#:
-#: - ``hub_angle`` θ [rad] and ``hub_rate`` θ̇ [rad/s] of the hub (not the rotor: with a
-#:   joint spring they differ);
-#: - ``tip_deflection`` v(L) [m]: the tip's displacement transverse to the undeformed link,
-#:   in the frame turning with the hub (as ``SimulationResult.tip_deflection``);
-#: - ``endpoint`` L θ + v(L) [m]: the tip's arc position, linearised (computed by this
-#:   formula in the nonlinear models too);
-#: - ``tip_acceleration`` [m/s²]: the tip's acceleration along the normal of the deformed
-#:   link at the tip, + in the positive sense: what a one-axis accelerometer on the tip's
-#:   cross-section reads (:func:`flm_exu.control.tip_normal_acceleration`); about rest,
-#:   L θ̈ + v̈(L);
-#: - ``root_strain`` [-]: the bending strain (thickness/2) · κ(0) at the clamp, κ the
-#:   curvature of the link (v'' about rest); it is the axial strain of the link surface on
-#:   the − side, the trailing surface under positive rotation (+ in tension), what a strain
-#:   gauge there reads.
-OUTPUTS = ("hub_angle", "hub_rate", "tip_deflection", "endpoint", "tip_acceleration",
-           "root_strain")
-
 
 # Drive values are finite with |value| < 1e100: far beyond any physical torque, rate or time,
 # and small enough that the models' products of them (u t², Ω² L, ...) cannot overflow.
@@ -312,7 +291,7 @@ class Feedback(TorqueDrive):
     ----------
     controller : callable
         ``controller(t, y) -> torque``: t the sample instant [s], y a read-only mapping from
-        each name in ``outputs`` to its value at t (SI units, see :data:`OUTPUTS`); returns
+        each name in ``outputs`` to its value at t (SI units, see :data:`~flm_exu.outputs.OUTPUTS`); returns
         the motor torque [N m] as a finite real scalar (a Python or numpy number, or a 0-d
         array; a shape-(1,) array is refused: return ``float(u[0])``). A model calls it
         exactly once per sample instant, in increasing time, in one run (never again for a
@@ -324,7 +303,7 @@ class Feedback(TorqueDrive):
         overrides its call) in its compiled loop, with the same result and end state, at
         the cost of a plain torque; a Python controller costs a call per sample.
     outputs : tuple of str
-        The outputs the controller reads, each one of :data:`OUTPUTS`, no repeats. A
+        The outputs the controller reads, each one of :data:`~flm_exu.outputs.OUTPUTS`, no repeats. A
         controller that declares the outputs it reads as an ``outputs`` attribute (a tuple
         of names, as :class:`flm_exu.control.LinearController` does) must find all of them
         here (ValueError otherwise); a plain callable declares nothing.
@@ -353,19 +332,7 @@ class Feedback(TorqueDrive):
         if not callable(self.controller):
             raise TypeError(f"Feedback.controller must be a callable controller(t, y) -> torque "
                             f"[N m], got {self.controller!r}")
-        outputs = self.outputs
-        if isinstance(outputs, str):
-            outputs = (outputs,)
-        if not np.iterable(outputs) or len(tuple(outputs)) == 0:
-            raise TypeError(f"Feedback.outputs must be a non-empty sequence of output names "
-                            f"({', '.join(OUTPUTS)}), got {self.outputs!r}")
-        outputs = tuple(outputs)
-        for i, name in enumerate(outputs):
-            if not isinstance(name, str) or name not in OUTPUTS:
-                raise ValueError(f"Feedback.outputs[{i}] = {name!r} is not an output; valid: "
-                                 f"{', '.join(OUTPUTS)}")
-        if len(set(outputs)) != len(outputs):
-            raise ValueError(f"Feedback.outputs has repeated names: {outputs!r}")
+        outputs = check_outputs("Feedback.outputs", self.outputs, error=TypeError)
         object.__setattr__(self, "outputs", outputs)
         declared = getattr(self.controller, "outputs", None)
         if isinstance(declared, (tuple, list)) and all(isinstance(n, str) for n in declared):

@@ -184,11 +184,11 @@ class SimulationResult:
         ``stations``.
     root_strain : ndarray or None
         (n_t,) bending strain at the clamp's surface [-]: (thickness/2) · κ(0), + in tension
-        on the trailing (−) surface (:data:`flm_exu.drives.OUTPUTS`). None if not given.
+        on the trailing (−) surface (:data:`flm_exu.outputs.OUTPUTS`). None if not given.
     tip_acceleration : ndarray or None
         (n_t,) tip acceleration along the deformed link's normal at the tip [m/s²], + in the
         positive sense: what a one-axis accelerometer on the tip reads
-        (:data:`flm_exu.drives.OUTPUTS`). None if not given.
+        (:data:`flm_exu.outputs.OUTPUTS`). None if not given.
     """
 
     model: str

@@ -2,7 +2,7 @@ r"""Control design on the models: linear plants, input shapers, feedback helpers
 
 - :func:`linearize` gives a model's plant about rest as a python-control ``StateSpace`` with
   one input (``torque``, the motor torque [N m]) and the outputs asked for by name
-  (:data:`flm_exu.drives.OUTPUTS`); models provide it as a :class:`SecondOrderPlant`.
+  (:data:`flm_exu.outputs.OUTPUTS`); models provide it as a :class:`SecondOrderPlant`.
 - :func:`shape_input` convolves a torque with a ZV, ZVD or EI input shaper designed against
   the link's modes (:func:`shaper_impulses`, :func:`residual_vibration`).
 - The closed-loop drive is :class:`flm_exu.drives.Feedback`; :class:`LinearController` turns
@@ -47,7 +47,9 @@ from typing import Any
 import numpy as np
 
 from .. import _checks
-from ..drives import OUTPUTS, ShapedTorque, TorqueDrive
+from ..drives import ShapedTorque, TorqueDrive
+from ..controllers import LinearController
+from ..outputs import OUTPUTS, check_outputs
 from ..params import LinkParams
 
 __all__ = ["shape_input", "shaper_impulses", "residual_vibration", "linearize",
@@ -275,7 +277,7 @@ class SecondOrderPlant:
     input : ndarray (n,)
         b: generalised force per unit motor torque (G on the rotor's coordinate).
     outputs : dict
-        Output name (of :data:`~flm_exu.drives.OUTPUTS`) → (c_q, c_v, c_a), three (n,)
+        Output name (of :data:`~flm_exu.outputs.OUTPUTS`) → (c_q, c_v, c_a), three (n,)
         arrays. A model lists the outputs it can give.
     coordinates : tuple of str
         Names of the n coordinates (the state names are these and ``<name>_dot``).
@@ -390,22 +392,7 @@ class SecondOrderPlant:
 
 
 def _check_outputs(outputs, where: str = "linearize.outputs") -> tuple:
-    if isinstance(outputs, str):
-        outputs = (outputs,)
-    try:
-        outputs = tuple(outputs)
-    except TypeError:
-        raise TypeError(f"{where} must be a sequence of output names "
-                        f"({', '.join(OUTPUTS)}), got {outputs!r}") from None
-    if not outputs:
-        raise ValueError(f"{where} must name at least one of {', '.join(OUTPUTS)}")
-    for i, name in enumerate(outputs):
-        if not isinstance(name, str) or name not in OUTPUTS:
-            raise ValueError(f"{where}[{i}] = {name!r} is not an output; valid: "
-                             f"{', '.join(OUTPUTS)}")
-    if len(set(outputs)) != len(outputs):
-        raise ValueError(f"{where} has repeated names: {outputs!r}")
-    return outputs
+    return check_outputs(where, outputs)
 
 
 def _continuous_plant(owner: str, plant):
@@ -512,7 +499,7 @@ def linearize(model: str, params: LinkParams, outputs=("hub_angle",), settings=N
         linearisation at rest: at rest the rotor sticks for |u| below the friction torque);
         the centrifugal terms (quadratic in θ̇) vanish at rest.
     outputs : sequence of str
-        Outputs by name, in order (:data:`flm_exu.drives.OUTPUTS`):
+        Outputs by name, in order (:data:`flm_exu.outputs.OUTPUTS`):
 
         - ``hub_angle`` θ [rad], ``hub_rate`` θ̇ [rad/s];
         - ``tip_deflection`` v(L) [m], the tip's displacement in the frame turning with the hub;
@@ -577,128 +564,6 @@ def linearize(model: str, params: LinkParams, outputs=("hub_angle",), settings=N
 # ------------------------------------------------------------------------------------------
 # Controllers from python-control systems, and the linear closed loop
 # ------------------------------------------------------------------------------------------
-class LinearController:
-    """A discrete linear controller as a :class:`~flm_exu.drives.Feedback` controller.
-
-    z_{k+1} = A z_k + B e_k,  u_k = C z_k + D e_k,  e_k = y_k − setpoint (per output)
-
-    Parameters
-    ----------
-    system : control.StateSpace or control.TransferFunction
-        One output (the motor torque [N m]); inputs labelled with the measured outputs'
-        names (:data:`~flm_exu.drives.OUTPUTS`), in any order. Discrete with dt equal to
-        ``sample_time``, static (a gain, dt None), or continuous (dt 0: discretised here with
-        Tustin's rule at ``sample_time``). A static gain −K of an LQR on measured states, or
-        a PD ``ct.ss([], [], [], [[-kp, -kd]], inputs=["hub_angle", "hub_rate"])``, is the
-        simplest case; an observer-based controller (LQG) has states.
-    sample_time : float
-        Sampling period [s], > 0.
-    setpoint : dict, optional
-        Output name → set value (SI), subtracted from the measurement; 0 for names not given.
-
-    Attributes
-    ----------
-    outputs : tuple of str
-        The system's input labels: the outputs it reads, in order (a
-        :class:`~flm_exu.drives.Feedback` must hand over all of them).
-    system : control.StateSpace
-        The discrete (or static) system that runs.
-
-    Notes
-    -----
-    The state starts at zero. :meth:`reset` sets it back; :meth:`flm_exu.drives.Feedback.evaluate`
-    calls it at t = 0, so one Feedback can drive several runs. No anti-windup: with a
-    saturated Feedback the state keeps integrating the unsaturated law.
-    """
-
-    def __init__(self, system, sample_time: float, setpoint: dict | None = None):
-        import control as ct
-
-        owner = "LinearController"
-        self.sample_time = _checks.real(owner, "sample_time", sample_time, low=0.0,
-                                        low_open=True, high=1e100, unit="s")
-        if isinstance(system, ct.TransferFunction):
-            system = ct.ss(system)
-        if not isinstance(system, ct.StateSpace):
-            raise TypeError(f"{owner}.system must be a control.StateSpace or TransferFunction, "
-                            f"got {type(system).__name__}")
-        if system.noutputs != 1:
-            raise ValueError(f"{owner}.system must have one output (the torque), got "
-                             f"{system.noutputs}")
-        names = list(system.input_labels)
-        for i, name in enumerate(names):
-            if name not in OUTPUTS:
-                raise ValueError(f"{owner}.system input {i} is labelled {name!r}; label the "
-                                 f"inputs with output names: {', '.join(OUTPUTS)}")
-        for name in "ABCD":
-            matrix = np.asarray(getattr(system, name), float)
-            if not np.all(np.isfinite(matrix)):
-                # refused here, not diagnosed after a run as a diverging plant
-                raise ValueError(f"{owner}.system: its {name} matrix has non-finite entries "
-                                 f"{matrix[~np.isfinite(matrix)][:3].tolist()}; every entry "
-                                 f"must be a finite real number")
-        if system.nstates and system.dt == 0:
-            system = ct.c2d(system, self.sample_time, "tustin")
-        elif system.nstates and system.dt not in (None, True) and \
-                not math.isclose(system.dt, self.sample_time, rel_tol=1e-9):
-            raise ValueError(f"{owner}.system has dt = {system.dt!r} s but sample_time = "
-                             f"{self.sample_time!r} s; discretise it at the sample time")
-        setpoint = dict(setpoint or {})
-        for name, value in setpoint.items():
-            if name not in names:
-                raise ValueError(f"{owner}.setpoint[{name!r}]: not an input of the system "
-                                 f"({', '.join(names)})")
-            _checks.real(owner, f"setpoint[{name!r}]", value)
-        self.outputs = tuple(names)
-        self.system = system
-        self._r = np.array([float(setpoint.get(n, 0.0)) for n in names])
-        self._A, self._B = np.asarray(system.A, float), np.asarray(system.B, float)
-        self._C, self._D = np.asarray(system.C, float)[0], np.asarray(system.D, float)[0]
-        if not all(np.all(np.isfinite(m)) for m in (self._A, self._B, self._C, self._D)):
-            raise ValueError(f"{owner}.system: its discretisation at sample_time = "
-                             f"{self.sample_time:g} s is not finite; discretise it yourself "
-                             f"or give a longer sample_time")
-        self.reset()
-
-    def reset(self) -> None:
-        """State back to zero (the start of a run)."""
-        self._z = np.zeros(self._A.shape[0])
-
-    def law(self) -> tuple:
-        """(outputs, setpoint r, A, B, C, D) as float arrays (C and D as vectors): the data
-        a model needs to run this controller in its own compiled loop (the ``amm`` model
-        does; the result is the same as calling the controller at every sample)."""
-        return (self.outputs, self._r, np.ascontiguousarray(self._A),
-                np.ascontiguousarray(self._B.reshape(self._A.shape[0], len(self.outputs))),
-                np.ascontiguousarray(self._C), np.ascontiguousarray(self._D))
-
-    def set_state(self, z) -> None:
-        """Set the controller's state z [its own units] (a model that ran :meth:`law` in its
-        own loop leaves the state where the calls would have left it)."""
-        z = np.array(z, dtype=float)
-        if not np.all(np.isfinite(z)):
-            raise ValueError(f"LinearController.set_state: the state must be finite, got "
-                             f"{z.tolist()}")
-        if z.shape != self._z.shape:
-            raise ValueError(f"LinearController.set_state: state of shape {z.shape}, expected "
-                             f"{self._z.shape}")
-        self._z = z
-
-    def __call__(self, t: float, y) -> float:
-        e = np.array([y[n] for n in self.outputs]) - self._r
-        u = float(self._C @ self._z + self._D @ e)
-        if self._z.size:
-            self._z = self._A @ self._z + self._B @ e
-        return u
-
-    def feedback(self, saturation: float | None = None):
-        """This controller as a :class:`~flm_exu.drives.Feedback` drive."""
-        from ..drives import Feedback
-
-        return Feedback(self, outputs=self.outputs, sample_time=self.sample_time,
-                        saturation=saturation)
-
-
 def linear_response(plant, drive, t_end: float, output_step: float = 1e-3):
     """Response of a linear plant from rest to a drive, exact between samples.
 

@@ -1559,7 +1559,7 @@ def _feedback_measure(system: AMMSystem, settings: AMMSettings, names: tuple):
 def _compiled_law(drive):
     """The Feedback's controller as (outputs, r, A, B, C, D) if the compiled loop can run it
     (a :class:`flm_exu.control.LinearController` on outputs linear in the state), else None."""
-    from ...control import LinearController
+    from ...controllers import LinearController
 
     controller = drive.controller
     if (not isinstance(controller, LinearController)

@@ -64,7 +64,7 @@ Shape, sensors and control
 ------------------------------------------
 - ``result.stations`` / ``deflection``: the cable's Hermite interpolation at
   ``ANCFSettings.n_stations`` stations, transverse in the hub frame (:func:`link_shape`);
-  ``root_strain`` and ``tip_acceleration`` (:func:`link_sensors`, :data:`flm_exu.drives.OUTPUTS`).
+  ``root_strain`` and ``tip_acceleration`` (:func:`link_sensors`, :data:`flm_exu.outputs.OUTPUTS`).
 - A :class:`~flm_exu.drives.Feedback` drive reads all six outputs from the state at each sample
   instant (``_feedback_readers``) and holds the torque (zero-order hold, each sample's
   impulse exact, second order in dt: :func:`flm_exu.models.exudyn_adapter.add_drive`); its Newton
@@ -563,7 +563,7 @@ def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None,
 
 def _feedback_readers(mbs, link: LinkParts, hub_node: int, p: LinkParams) -> dict:
     """The link's outputs for a Feedback drive, read from the current state
-    (:data:`flm_exu.drives.OUTPUTS`; hub angle, rate and endpoint come from
+    (:data:`flm_exu.outputs.OUTPUTS`; hub angle, rate and endpoint come from
     :func:`flm_exu.models.exudyn_adapter.feedback_readers`).
 
     - ``tip_deflection``: the tip node's position in the frame turning with the hub;
@@ -1049,7 +1049,7 @@ def link_shape(q_nodes: np.ndarray, theta: np.ndarray, link: LinkParts, length: 
 
 def link_sensors(q_nodes: np.ndarray, tip_acceleration: np.ndarray, link: LinkParts,
                  thickness: float) -> dict[str, np.ndarray]:
-    """The link's sensor histories (:data:`flm_exu.drives.OUTPUTS`) from nodal coordinates.
+    """The link's sensor histories (:data:`flm_exu.outputs.OUTPUTS`) from nodal coordinates.
 
     ``root_strain``: (thickness/2) κ(0), κ = (r' × r'')/|r'|² of the first element at the
     clamp (r'' from its Hermite shape functions), + in tension on the trailing surface;

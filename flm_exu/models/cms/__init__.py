@@ -2261,7 +2261,7 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
 
 def _sensors(shape: ShapeOperator, params: LinkParams, q, qt, qtt, hub_rate,
              hub_acceleration) -> dict:
-    """``root_strain`` and ``tip_acceleration`` (:data:`flm_exu.drives.OUTPUTS`) of the rows.
+    """``root_strain`` and ``tip_acceleration`` (:data:`flm_exu.outputs.OUTPUTS`) of the rows.
 
     - root strain (thickness/2) κ(0), κ = ``shape.curvature`` · q = M(0)/EI the beam
       curvature of the moment at the clamp (:func:`_root_curvature`): the axial strain of the
@@ -2468,7 +2468,7 @@ def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
     constraints), leaving q = [φ (rotor, joint spring only), θ, q₁ … q_m].
     **Coulomb friction is left out** (no linearisation at rest). K from Exudyn's numerical
     Jacobian is symmetrised (its asymmetry is differentiation noise, 1e-10 of its largest
-    entry). Outputs (:data:`flm_exu.drives.OUTPUTS`): the tip deflection and the tip slope
+    entry). Outputs (:data:`flm_exu.outputs.OUTPUTS`): the tip deflection and the tip slope
     of :func:`station_operator`, the root strain (thickness/2) κ(0) from its beam-curvature
     moment (:func:`_root_curvature`), the endpoint L θ + v(L), the tip acceleration L θ̈ + v̈(L).
 
