@@ -4,7 +4,7 @@ Reference values and where they come from:
 
 - the AMM's hub modes (8, ``shapes="hub"``) with its own modal coordinates, v(x, t) =
   Σ δᵢ(t) vᵢ(x) in the hub frame (as tests/test_figures.py builds it) and the root strain
-  (t/2) Σ δᵢ vᵢ''(0) (flm_exu.control.amm_plant's definition);
+  (t/2) Σ δᵢ vᵢ''(0) (flm_exu.models.amm.plant's definition);
 - the rigid-body inertial load of a slow torque (tests/test_control.py's quasi-static limit);
 - the endpoint zero σ = 65.70693 rad/s of the 40-element Hermite beam (tests/test_control.py);
 - ``natural_frequencies("cms")`` and ``params.rigid_inertia``.

@@ -625,10 +625,11 @@ def test_a_model_without_a_plant_says_so(table1, monkeypatch):
 
 def test_exudyn_model_plants_come_from_their_linear_plant(table1, monkeypatch):
     from flm_exu.models import registry
-    from flm_exu.control import amm_plant
+    from flm_exu.models.amm import AMMSettings
+    from flm_exu.models.amm.plant import linear_plant as amm_plant
 
     seen = {}
-    plant = amm_plant(table1)
+    plant = amm_plant(table1, AMMSettings())
     reference = linearize("amm", table1, outputs=("endpoint", "hub_angle"))
 
     class WithPlant:           # stands for flm_exu.models.cms once it has a linear_plant
@@ -793,12 +794,14 @@ def test_linear_controller_checks_its_system(make, words):
 
 
 def test_constraints_are_eliminated_by_projection(table1):
-    from flm_exu.control import SecondOrderPlant, amm_plant
+    from flm_exu.control import SecondOrderPlant
+    from flm_exu.models.amm import AMMSettings
+    from flm_exu.models.amm.plant import linear_plant as amm_plant
 
     # the AMM plant written on redundant coordinates [θ, δ, θ'] with the constraint θ' = θ
     # (as a joint would tie two bodies, given twice: redundant rows are harmless) has the
     # same transfer functions as the plant itself
-    p = amm_plant(table1)
+    p = amm_plant(table1, AMMSettings())
     n = p.mass.shape[0]
     grow = lambda a: np.pad(a, ((0, 1), (0, 1)))  # noqa: E731
     M, C, K = grow(p.mass), grow(p.damping), grow(p.stiffness)

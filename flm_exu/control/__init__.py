@@ -417,69 +417,6 @@ def _continuous_plant(owner: str, plant):
     return plant
 
 
-def _amm_modes(params: LinkParams, settings, shapes: str):
-    """The BeamModes the AMM's basis is made of (as in :func:`flm_exu.models.amm.build_system`)."""
-    from ..models.beam_modes import BeamProblem, solve_modes
-
-    p = params
-    if shapes == "hub":
-        problem = BeamProblem.from_params(p, root="hub")
-    else:
-        problem = BeamProblem(length=p.length, bending_stiffness=p.bending_stiffness,
-                              mass_per_length=p.mass_per_length, root="clamped",
-                              tip_mass=p.payload_mass, tip_inertia=p.payload_inertia)
-    return solve_modes(problem, settings.n_modes)
-
-
-def amm_plant(params: LinkParams, settings=None) -> SecondOrderPlant:
-    """The AMM's equations linearised about rest (see :mod:`flm_exu.models.amm`).
-
-    q = [φ, θ, δ₁ … δₙ] with a joint spring (φ = α/G, the rotor angle at the gearbox output),
-    q = [θ, δ₁ … δₙ] with a rigid joint; M, C, K from
-    :meth:`flm_exu.models.amm.AMMSystem.linear_matrices` (hub-side inertia, rotor G²I_r, modal mass
-    and coupling, Kelvin–Voigt βK, bearing damping G²c_b, joint spring); the motor torque u
-    enters the rotor's equation as the generalised force G u (G²I_r φ̈ = G(u − c_b α̇) − …).
-    Coulomb friction is left out (it is not differentiable at rest); so is the centrifugal
-    term, quadratic in θ̇. ``settings`` are AMMSettings (n_modes, shapes; "auto" is the hub
-    basis of a torque drive).
-    """
-    from ..models import amm
-
-    settings = _settings("amm", settings)
-    shapes = amm.resolve_shapes(settings, False)
-    system = amm.build_system(params, settings, shapes)
-    amm._require_free_hub(system)
-    M, C, K = system.linear_matrices()
-    n = system.mass.shape[0]
-    h = 1 if system.has_rotor else 0
-    size = n + h + 1
-    b = np.zeros(size)
-    b[0] = params.gear_ratio
-    zero = np.zeros(size)
-    hub = np.zeros(size)
-    hub[h] = 1.0
-    tip = np.zeros(size)
-    tip[h + 1:] = system.tip_value
-    endpoint = params.length * hub + tip
-    # surface strain at the clamp: ε = (t/2) v''(0), v'' = Σ vᵢ''(0) δᵢ (the frame shapes
-    # differ from the absolute ones by x wᵢ'(0), which has no curvature)
-    curvature = _amm_modes(params, settings, shapes).shape(0.0, 2)[:, 0]
-    strain = np.zeros(size)
-    strain[h + 1:] = 0.5 * params.thickness * curvature
-    outputs = {
-        "hub_angle": (hub, zero, zero),
-        "hub_rate": (zero, hub, zero),
-        "tip_deflection": (tip, zero, zero),
-        "endpoint": (endpoint, zero, zero),
-        "tip_acceleration": (zero, zero, endpoint),
-        "root_strain": (strain, zero, zero),
-    }
-    names = (["phi"] if h else []) + ["theta"] + [f"delta_{i + 1}" for i in range(n)]
-    return SecondOrderPlant(mass=M, damping=C, stiffness=K, input=b, outputs=outputs,
-                            coordinates=tuple(names), model="amm",
-                            notes=f"amm, {n} {shapes} modes, about rest, friction left out")
-
-
 def _settings(model: str, settings):
     from ..models.registry import get_model
 

@@ -39,6 +39,6 @@ class AMM(base.Model):
         return impl.memory_estimate(params, drive, t_end, settings)
 
     def linear_plant(self, params, settings):
-        from ...control import amm_plant
+        from .plant import linear_plant
 
-        return amm_plant(params, settings)
+        return linear_plant(params, settings)
