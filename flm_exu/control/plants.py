@@ -1,0 +1,414 @@
+"""Linear plants of the models and their exact responses.
+
+- :class:`SecondOrderPlant`: a model linearised about rest, M q̈ + C q̇ + K q = b u, as the
+  models' ``linear_plant`` hook gives it.
+- :func:`linearize` turns a model's plant into a python-control ``StateSpace`` with one input
+  (``torque``, the motor torque [N m]) and the outputs asked for by name
+  (:data:`flm_exu.outputs.OUTPUTS`).
+- :func:`linear_response` is a plant's exact response to a drive or a Feedback (the
+  small-amplitude reference for the models' runs), :func:`harmonic_response` a Bode point
+  measured on a run, :func:`tip_normal_acceleration` the accelerometer's kinematics.
+
+python-control is imported only when a plant is built, so that ``import flm_exu`` stays light.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import _checks
+from ..outputs import OUTPUTS, check_outputs
+from ..params import LinkParams
+
+__all__ = ["SecondOrderPlant", "linearize", "linear_response", "harmonic_response",
+           "tip_normal_acceleration"]
+
+
+@dataclass(frozen=True, eq=False)
+class SecondOrderPlant:
+    """A model linearised about rest in second-order form (what ``linear_plant`` returns).
+
+    M q̈ + C q̇ + K q = b u, with u the motor torque [N m], and each output
+    y = c_q · q + c_v · q̇ + c_a · q̈ (q̈ eliminated by :func:`linearize`).
+
+    Attributes
+    ----------
+    mass, damping, stiffness : ndarray (n, n)
+        M, C, K about rest, constraints eliminated (M symmetric positive definite).
+    input : ndarray (n,)
+        b: generalised force per unit motor torque (G on the rotor's coordinate).
+    outputs : dict
+        Output name (of :data:`~flm_exu.outputs.OUTPUTS`) → (c_q, c_v, c_a), three (n,)
+        arrays. A model lists the outputs it can give.
+    coordinates : tuple of str
+        Names of the n coordinates (the state names are these and ``<name>_dot``).
+    model : str
+        The model's name.
+    notes : str
+        What the plant leaves out or assumes (one line, for reports).
+    """
+
+    mass: np.ndarray
+    damping: np.ndarray
+    stiffness: np.ndarray
+    input: np.ndarray
+    outputs: dict
+    coordinates: tuple
+    model: str
+    notes: str = field(default="")
+
+    def __post_init__(self) -> None:
+        owner = f"SecondOrderPlant({self.model!r})"
+        arrays = {}
+        for name in ("mass", "damping", "stiffness"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.ndim != 2 or a.shape[0] != a.shape[1] or not np.all(np.isfinite(a)):
+                raise ValueError(f"{owner}.{name} must be a finite square matrix, got shape "
+                                 f"{a.shape}")
+            arrays[name] = a
+        n = arrays["mass"].shape[0]
+        if arrays["damping"].shape != (n, n) or arrays["stiffness"].shape != (n, n):
+            raise ValueError(f"{owner}: mass, damping and stiffness must all be {n} x {n}, got "
+                             f"{arrays['damping'].shape} and {arrays['stiffness'].shape}")
+        b = np.asarray(self.input, dtype=float).ravel()
+        if b.shape != (n,) or not np.all(np.isfinite(b)):
+            raise ValueError(f"{owner}.input must be {n} finite values, got shape {b.shape}")
+        if len(self.coordinates) != n:
+            raise ValueError(f"{owner}.coordinates must name the {n} coordinates, got "
+                             f"{len(self.coordinates)}")
+        rows = {}
+        for name, triple in dict(self.outputs).items():
+            if name not in OUTPUTS:
+                raise ValueError(f"{owner}.outputs: {name!r} is not an output; valid: "
+                                 f"{', '.join(OUTPUTS)}")
+            parts = tuple(np.asarray(c, dtype=float).ravel() for c in triple)
+            if len(parts) != 3 or any(c.shape != (n,) or not np.all(np.isfinite(c))
+                                      for c in parts):
+                raise ValueError(f"{owner}.outputs[{name!r}] must be three rows (c_q, c_v, "
+                                 f"c_a) of {n} finite values")
+            rows[name] = parts
+        for name, a in arrays.items():
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "input", b)
+        object.__setattr__(self, "outputs", rows)
+        object.__setattr__(self, "coordinates", tuple(map(str, self.coordinates)))
+
+    @classmethod
+    def from_constrained(cls, mass, damping, stiffness, constraints, input, outputs, *,
+                         model: str, notes: str = "", tolerance: float = 1e-10):
+        """Eliminate linear constraints G q = 0 (e.g. from Exudyn's joints) by projection.
+
+        q = T r with T an orthonormal basis of the null space of G (``scipy.linalg.null_space``,
+        singular values below ``tolerance`` × the largest count as zero, so redundant
+        constraints are harmless); M, C, K → TᵀMT, TᵀCT, TᵀKT, b → Tᵀb and each output row
+        c → cT. The reduced coordinates are named ``r_1`` … ``r_m``.
+
+        Parameters
+        ----------
+        mass, damping, stiffness : array_like (n, n)
+            Of all the coordinates q, about rest.
+        constraints : array_like (n_c, n)
+            Constraint Jacobian G (velocity level: G q̇ = 0); (0, n) for none.
+        input : array_like (n,)
+            Generalised force of a unit motor torque.
+        outputs : dict
+            Output name → (c_q, c_v, c_a) rows on q.
+        model, notes : str
+        """
+        from scipy.linalg import null_space
+
+        G = np.atleast_2d(np.asarray(constraints, dtype=float))
+        n = np.asarray(mass).shape[0]
+        if G.size == 0:
+            T = np.eye(n)
+        else:
+            if G.shape[1] != n:
+                raise ValueError(f"SecondOrderPlant.from_constrained: constraints must have "
+                                 f"{n} columns, got shape {G.shape}")
+            T = null_space(G, rcond=tolerance)
+        project = lambda a: T.T @ np.asarray(a, dtype=float) @ T  # noqa: E731
+        rows = {name: tuple(np.asarray(c, dtype=float) @ T for c in triple)
+                for name, triple in dict(outputs).items()}
+        return cls(mass=project(mass), damping=project(damping), stiffness=project(stiffness),
+                   input=T.T @ np.asarray(input, dtype=float), outputs=rows,
+                   coordinates=tuple(f"r_{i + 1}" for i in range(T.shape[1])), model=model,
+                   notes=notes)
+
+    def state_space_matrices(self, outputs) -> tuple[np.ndarray, ...]:
+        """(A, B, C, D) of the first-order form x = [q, q̇] for the named outputs."""
+        M, Cd, K = (np.asarray(a, float) for a in (self.mass, self.damping, self.stiffness))
+        n = M.shape[0]
+        b = np.asarray(self.input, float)
+        # q̈ = M⁻¹(b u − C q̇ − K q)
+        sol = np.linalg.solve(M, np.column_stack([K, Cd, b]))
+        MinvK, MinvC, Minvb = sol[:, :n], sol[:, n:2 * n], sol[:, 2 * n]
+        A = np.block([[np.zeros((n, n)), np.eye(n)], [-MinvK, -MinvC]])
+        B = np.concatenate([np.zeros(n), Minvb])[:, None]
+        rows, feed = [], []
+        for name in outputs:
+            cq, cv, ca = (np.asarray(c, float) for c in self.outputs[name])
+            rows.append(np.concatenate([cq - ca @ MinvK, cv - ca @ MinvC]))
+            feed.append(ca @ Minvb)
+        return A, B, np.array(rows), np.array(feed)[:, None]
+
+
+def _check_outputs(outputs, where: str = "linearize.outputs") -> tuple:
+    return check_outputs(where, outputs)
+
+
+def _continuous_plant(owner: str, plant):
+    """``plant`` checked to be a continuous-time StateSpace with one input (the torque).
+
+    Both users of a plant treat its A as a generator (linear_response takes expm(A h),
+    lqg_controller discretises it): a discrete plant's A would be integrated as if it were
+    one, and the result be silently wrong.
+    """
+    import control as ct
+
+    if not isinstance(plant, ct.StateSpace):
+        raise TypeError(f"{owner}.plant must be a control.StateSpace (e.g. from "
+                        f"flm_exu.linearize), got {type(plant).__name__}")
+    if not plant.isctime():          # dt 0, or None (unspecified, as python-control takes it)
+        raise ValueError(f"{owner}.plant must be continuous-time (dt = 0, e.g. the plant "
+                         f"flm_exu.linearize returns), got a discrete one with dt = "
+                         f"{plant.dt!r} s; pass the continuous plant, not its c2d")
+    if plant.ninputs != 1:
+        raise ValueError(f"{owner}.plant must have one input (the motor torque [N m]), got "
+                         f"{plant.ninputs}: {list(plant.input_labels)}")
+    return plant
+
+
+def linearize(model: str, params: LinkParams, outputs=("hub_angle",), settings=None):
+    r"""A model's linear plant about rest, torque → outputs, as a python-control StateSpace.
+
+    Parameters
+    ----------
+    model : {"amm", "cms", "ancf"}
+        The model (as in :func:`flm_exu.simulate`).
+    params : LinkParams
+        The physical system. Rotor, gear, joint spring, payload, bearing damping and
+        structural damping are in the plant; **Coulomb friction is not** (it has no
+        linearisation at rest: at rest the rotor sticks for |u| below the friction torque);
+        the centrifugal terms (quadratic in θ̇) vanish at rest.
+    outputs : sequence of str
+        Outputs by name, in order (:data:`flm_exu.outputs.OUTPUTS`):
+
+        - ``hub_angle`` θ [rad], ``hub_rate`` θ̇ [rad/s];
+        - ``tip_deflection`` v(L) [m], the tip's displacement in the frame turning with the hub;
+        - ``endpoint`` L θ + v(L) [m], the tip's arc position, linearised;
+        - ``tip_acceleration`` L θ̈ + v̈(L) [m/s²], what an accelerometer at the tip reads
+          transverse to the link (q̈ = M⁻¹(b u − C q̇ − K q), so it has a direct
+          feedthrough D). D, the tip's instant reaction to a torque step, is an artefact of
+          the truncation: the continuous link has none, and the AMM's D falls as n⁻²
+          (Table I: 62 with 2 modes, 4.9 with 8, 0.30 m s⁻²/(N m) with 32);
+        - ``root_strain`` (thickness/2) · v''(0) [-], the bending strain at the clamp on the
+          link surface that faces −v, i.e. the trailing surface when the hub turns in the
+          positive sense (+ in tension); ``params.thickness`` is the distance between the
+          surfaces. A positive torque, which makes the link lag (v < 0), gives a negative
+          (compressive) strain there at first. The strain at the clamp converges slowly with
+          the number of modes: its quasi-static part (the link bent by its own inertia) is
+          46 % low with 2 hub modes, 5.5 % with 4, 0.6 % with 8 and 0.07 % with 16 (Table I
+          with a 50 g payload); use ``n_modes`` ≥ 8 for a strain-gauge plant.
+    settings : settings dataclass, dict or None
+        The model's numerical settings (AMMSettings: n_modes, shapes; ...).
+
+    Returns
+    -------
+    control.StateSpace
+        Input ``torque`` [N m]; outputs named as asked; states ``<coordinate>`` and
+        ``<coordinate>_dot`` (AMM: ``phi`` = rotor angle / G with a joint spring, ``theta``,
+        ``delta_i`` the modal coordinates). A free hub keeps its rigid-body mode: two poles at
+        s = 0 (one, and one at about −G²c_b/J, with bearing damping); at low frequency
+        θ/u → G/(J s²), J = ``params.rigid_inertia``.
+
+    Notes
+    -----
+    Every model gives its plant through the contract's
+    :meth:`~flm_exu.models.base.Model.linear_plant` (settings checked by the registry): a
+    :class:`SecondOrderPlant` on independent coordinates
+    (:meth:`SecondOrderPlant.from_constrained` eliminates joint constraints), or a StateSpace
+    with the input and outputs so named. A model without one raises
+    :class:`~flm_exu.models.base.HookMissing` (a NotImplementedError).
+    """
+    import control as ct
+
+    from ..models.registry import get_model
+
+    entry = get_model(model)
+    outputs = _check_outputs(outputs)
+    plant = entry.load().linear_plant(params, entry.make_settings(settings))
+    if isinstance(plant, ct.StateSpace):
+        missing = [o for o in outputs if o not in plant.output_labels]
+        if missing:
+            raise NotImplementedError(f"linearize: the {model!r} plant has no output(s) "
+                                      f"{missing}; it has {plant.output_labels}")
+        return plant[[plant.output_labels.index(o) for o in outputs], 0]
+    missing = [o for o in outputs if o not in plant.outputs]
+    if missing:
+        raise NotImplementedError(f"linearize: the {model!r} plant has no output(s) {missing}; "
+                                  f"it has {sorted(plant.outputs)}")
+    A, B, C, D = plant.state_space_matrices(outputs)
+    states = list(plant.coordinates) + [f"{c}_dot" for c in plant.coordinates]
+    return ct.ss(A, B, C, D, inputs=["torque"], outputs=list(outputs), states=states,
+                 name=f"{model}_plant")
+
+
+
+# ------------------------------------------------------------------------------------------
+# The linear response, measured responses, the accelerometer
+# ------------------------------------------------------------------------------------------
+def linear_response(plant, drive, t_end: float, output_step: float = 1e-3):
+    """Response of a linear plant from rest to a drive, exact between samples.
+
+    The reference for the models' runs at small amplitude: a piecewise-linear torque
+    (BangBang, TabulatedTorque, ShapedTorque) is integrated exactly between its breakpoints
+    and the output times (matrix exponential of the plant with the torque and its slope as
+    extra states); a :class:`~flm_exu.drives.Feedback` is evaluated at its sample instants on
+    the outputs at t_k⁻ (the state reached under the torque held before) and held.
+
+    Parameters
+    ----------
+    plant : control.StateSpace
+        From :func:`linearize`: continuous-time (dt 0; a discretised plant is refused), one
+        input (``torque``); it must have every output the Feedback reads.
+    drive : TorqueDrive or Feedback
+    t_end : float
+        End time [s] > 0.
+    output_step : float
+        Sampling interval of the result [s] > 0.
+
+    Returns
+    -------
+    t : ndarray (n_t,)
+        Output times [s] (0, output_step, …, t_end).
+    y : dict
+        Output name → (n_t,) values at t (at an instant where the torque jumps, the value just
+        after the jump: the torque acts from there on).
+    u : ndarray (n_t,)
+        The torque at t [N m] (the value that acts from t on).
+    """
+    from scipy.linalg import expm
+
+    from ..drives import TorqueDrive
+
+    _continuous_plant("linear_response", plant)
+    t_end = _checks.real("linear_response", "t_end", t_end, low=0.0, low_open=True, high=1e100,
+                         unit="s")
+    output_step = _checks.real("linear_response", "output_step", output_step, low=0.0,
+                               low_open=True, high=1e100, unit="s")
+    if not isinstance(drive, TorqueDrive):
+        raise TypeError(f"linear_response.drive must be a TorqueDrive or Feedback, got "
+                        f"{type(drive).__name__}")
+    if not drive.feedback and not drive.piecewise_linear:
+        raise TypeError(f"linear_response integrates piecewise-linear torques exactly; "
+                        f"{type(drive).__name__} is not one")
+    A, B = np.asarray(plant.A, float), np.asarray(plant.B, float)[:, 0]
+    C, D = np.asarray(plant.C, float), np.asarray(plant.D, float)[:, 0]
+    labels = list(plant.output_labels)
+    if drive.feedback:
+        missing = [o for o in drive.outputs if o not in labels]
+        if missing:
+            raise ValueError(f"linear_response: the plant has no output(s) {missing} that the "
+                             f"Feedback reads; linearize with outputs including them")
+    n = A.shape[0]
+    n_out = int(math.floor(t_end / output_step + 1e-9))
+    times = np.arange(n_out + 1) * output_step
+    if times[-1] < t_end - 1e-12 * t_end:
+        times = np.append(times, t_end)
+    knots = np.union1d(times, drive.breakpoints(t_end))
+    knots = knots[np.concatenate([[True], np.diff(knots) > 1e-12 * t_end])]
+    # augmented generator: x' = A x + B w₀, w₀' = w₁, w₁' = 0 (torque and its slope)
+    big = np.zeros((n + 2, n + 2))
+    big[:n, :n], big[:n, n], big[n, n + 1] = A, B, 1.0
+    cache: dict = {}
+    x = np.zeros(n)
+    held = 0.0
+    out = np.zeros((len(times), len(labels)))
+    torque = np.zeros(len(times))
+    samples = set(np.round(drive.sample_times(t_end) / t_end, 12)) if drive.feedback else set()
+    j = 0
+    for k, a in enumerate(knots[:-1]):
+        b = knots[k + 1]
+        if drive.feedback:
+            if round(a / t_end, 12) in samples:
+                y_minus = C @ x + D * held
+                held = drive.evaluate(float(a), dict(zip(labels, y_minus)))
+            u0, slope = held, 0.0
+        else:
+            q1, q3 = a + 0.25 * (b - a), a + 0.75 * (b - a)   # off the breakpoints
+            u1, u3 = float(drive.torque(q1)), float(drive.torque(q3))
+            slope = (u3 - u1) / (0.5 * (b - a))
+            u0 = u1 - 0.25 * (b - a) * slope
+        while j < len(times) and times[j] <= a + 1e-12 * t_end:
+            out[j], torque[j] = C @ x + D * u0, u0
+            j += 1
+        h = b - a
+        key = round(h / t_end, 13)
+        if key not in cache:
+            cache[key] = expm(big * h)[:n]
+        E = cache[key]
+        x = E[:, :n] @ x + E[:, n] * u0 + E[:, n + 1] * slope
+        held = u0 + slope * h if not drive.feedback else held
+    while j < len(times):
+        out[j], torque[j] = C @ x + D * held, held
+        j += 1
+    return times, {name: out[:, i] for i, name in enumerate(labels)}, torque
+
+
+def harmonic_response(t, signal, frequency: float, since: float = 0.0) -> complex:
+    """Complex amplitude of a signal's component at one frequency (a measured Bode point).
+
+    Least-squares fit of signal ≈ Re(Y e^{iωt}) + a + b t over t ≥ ``since`` (the offset and
+    drift absorb a free hub's rigid-body motion). For a run under u = U sin ωt, the plant's
+    frequency response at ω is G(iω) = Y / (−i U), since U sin ωt = Re(−i U e^{iωt}).
+
+    Parameters
+    ----------
+    t, signal : array_like (n,)
+        Times [s] and values of the signal (e.g. a result's tip deflection).
+    frequency : float
+        f = ω/2π [Hz], > 0.
+    since : float
+        Start of the fitted window [s]: after the transients have decayed. Fit whole periods.
+
+    Returns
+    -------
+    complex
+        Y, in the signal's units.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(signal, dtype=float)
+    w = 2 * np.pi * _checks.real("harmonic_response", "frequency", frequency, low=0.0,
+                                 low_open=True, high=1e12, unit="Hz")
+    keep = t >= since
+    t, y = t[keep], y[keep]
+    if len(t) < 5:
+        raise ValueError(f"harmonic_response: {len(t)} samples at t >= {since} s; need >= 5")
+    basis = np.column_stack([np.cos(w * t), -np.sin(w * t), np.ones_like(t), t - t[0]])
+    c = np.linalg.lstsq(basis, y, rcond=None)[0]
+    return complex(c[0], c[1])     # Re((c0 + i c1) e^{iωt}) = c0 cos ωt − c1 sin ωt
+
+
+def tip_normal_acceleration(length, hub_rate, hub_acceleration, deflection, deflection_rate,
+                            deflection_acceleration, tip_slope):
+    """What a one-axis accelerometer on the tip reads (the ``tip_acceleration`` output).
+
+    The tip at (L, v) in the hub frame (no foreshortening, as in the AMM) has the acceleration
+    a = (−θ̈ v − 2θ̇ v̇ − θ̇² L, v̈ + θ̈ L − θ̇² v) in that frame; the sensor's axis is the normal
+    (−sin ψ, cos ψ) of the deformed link at the tip, ψ = v'(L), so
+
+        a_n = (v̈ + θ̈ L − θ̇² v) cos ψ + (θ̈ v + 2θ̇ v̇ + θ̇² L) sin ψ     [m/s²],
+
+    L θ̈ + v̈ about rest. All arguments SI (m, rad/s, rad/s², m, m/s, m/s², rad), scalars or
+    arrays of one shape.
+    """
+    L = length
+    td, tdd = np.asarray(hub_rate, float), np.asarray(hub_acceleration, float)
+    v, vd, vdd = (np.asarray(a, float) for a in (deflection, deflection_rate,
+                                                 deflection_acceleration))
+    psi = np.asarray(tip_slope, float)
+    return ((vdd + tdd * L - td**2 * v) * np.cos(psi)
+            + (tdd * v + 2 * td * vd + td**2 * L) * np.sin(psi))
