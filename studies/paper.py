@@ -56,7 +56,7 @@ def _save(fig, out: Path, name: str, data: dict[str, np.ndarray] | pd.DataFrame,
 
 #: which drawing made each figure in a folder (not tracked: a fresh clone draws every figure
 #: once): a figure is skipped only when its data *and* the code that draws it are unchanged
-#: (a figure whose data stayed the same while figures.py changed was left as it was drawn)
+#: (a figure whose data stayed the same while flm_exu.figures changed was left as it was drawn)
 STAMPS = ".figures_paper.json"
 
 
@@ -69,14 +69,16 @@ def _drawing_stamp(name: str, csv: str, layout: dict) -> str:
 
 @functools.lru_cache(maxsize=1)
 def _drawing_code() -> str:
-    """What draws every figure: figures.py, this script, matplotlib's version (read once)."""
+    """What draws every figure: the flm_exu.figures package's modules (by name), this script,
+    matplotlib's version (read once)."""
     import hashlib
 
     import matplotlib
 
     import flm_exu.figures
 
-    code = "".join(Path(f).read_text() for f in (flm_exu.figures.__file__, __file__))
+    drawing = sorted(Path(flm_exu.figures.__file__).parent.glob("*.py"))
+    code = "".join(Path(f).read_text() for f in (*drawing, __file__))
     return hashlib.sha256((matplotlib.__version__ + code).encode()).hexdigest()
 
 

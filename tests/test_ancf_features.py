@@ -94,7 +94,7 @@ def test_mode_shapes_converge_to_the_amm_beam_modes(p):
     (measured 7.8-21 per mode, the 7.8 at mode 6 with the payload, inertial frame, where the
     peak error moves between stations); asserted >= 4 per mode (at least h^2) and >= 10 for
     the worst mode."""
-    from flm_exu.figures import mode_shapes
+    from flm_exu.shapes import mode_shapes
 
     errors = {}
     for frame in ("hub", "inertial"):
@@ -114,7 +114,7 @@ def test_mode_shapes_converge_to_the_amm_beam_modes(p):
 def test_plot_mode_shapes_writes_a_png(tmp_path):
     import matplotlib
     matplotlib.use("Agg")
-    from flm_exu.figures import plot_mode_shapes
+    from flm_exu.shapes import plot_mode_shapes
 
     plot_mode_shapes("ancf", P, n=3, path=tmp_path / "m.png")
     data = (tmp_path / "m.png").read_bytes()

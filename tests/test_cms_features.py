@@ -162,7 +162,7 @@ def test_tip_acceleration_is_the_second_derivative_of_the_endpoint(cache):
 def test_mode_shapes_match_the_amm(cache):
     """Hub-frame shapes of the first three modes within 0.3 % of the beam's (measured 0.02 /
     0.13 / 0.16 % of the peak), frequencies = natural_frequencies."""
-    from flm_exu.figures import mode_shapes
+    from flm_exu.shapes import mode_shapes
 
     s = {"cache_dir": cache, "n_modes": 8}
     f, x, v = mode_shapes("cms", P, 3, s, frame="hub")
@@ -178,7 +178,7 @@ def test_mode_shapes_match_the_amm(cache):
 def test_plot_mode_shapes_of_the_cms(cache, tmp_path):
     """In the inertial frame the free hub turns against the tip: mode i has i nodes along the
     link (as the AMM's, tests/test_figures.py); the figure is written."""
-    from flm_exu.figures import mode_shapes, plot_mode_shapes
+    from flm_exu.shapes import mode_shapes, plot_mode_shapes
 
     _, _, w = mode_shapes("cms", P, 3, {"cache_dir": cache})
     assert np.all(np.abs(w[:, 0]) < 1e-12)

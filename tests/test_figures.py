@@ -215,7 +215,7 @@ def test_animate_refuses_unknown_suffix_and_missing_ffmpeg(shaped, tmp_path, mon
 
 
 def test_animate_mp4_where_ffmpeg_exists(shaped, tmp_path):
-    from flm_exu.figures import _ffmpeg_executable
+    from flm_exu.figures.animation import _ffmpeg_executable
 
     try:
         _ffmpeg_executable()
@@ -243,7 +243,7 @@ def test_plot_shapes_writes_a_png(shaped, tmp_path):
 def test_mode_shapes_of_the_amm(tmp_path):
     """Table I hub, no payload: first modes 13.391 and 35.316 Hz (docs/design.md reference); in the
     hub frame the clamp does not move, and each shape peaks at 1 with the tip >= 0."""
-    from flm_exu.figures import mode_shapes, plot_mode_shapes
+    from flm_exu.shapes import mode_shapes, plot_mode_shapes
 
     p = LinkParams.from_preset("paper_table1")
     f, x, v = mode_shapes("amm", p, 2, frame="hub")
