@@ -262,6 +262,33 @@ def test_mode_shapes_of_the_amm(tmp_path):
     assert len(fig.axes[0].get_legend().get_texts()) == 3
 
 
+def test_figures_import_no_model():
+    """flm_exu.figures draws the data it is given: its modules import (also inside functions)
+    only each other and the file/check helpers, never a model, the registry or results, which
+    import it back (SimulationResult.plot, flm_exu.shapes.plot_mode_shapes)."""
+    import ast
+    from pathlib import Path
+
+    import flm_exu.figures
+
+    allowed = {"flm_exu._files", "flm_exu._checks", "flm_exu.figures"}
+    for path in sorted(Path(flm_exu.figures.__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = ("flm_exu" if node.level == 2 else "flm_exu.figures") + \
+                    (f".{node.module}" if node.module else "")
+                names = [base] if node.module else [f"{base}.{a.name}" for a in node.names]
+            elif isinstance(node, (ast.Import, ast.ImportFrom)):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) \
+                    else [node.module]
+            else:
+                continue
+            for name in names:
+                if name.startswith("flm_exu"):
+                    assert any(name == a or name.startswith(a + ".") for a in allowed), \
+                        f"{path.name} imports {name}"
+
+
 def test_figures_leave_no_global_state(shaped, tmp_path):
     import matplotlib
     import matplotlib.pyplot as plt
