@@ -437,7 +437,8 @@ class _ScalarOnlyDrive(BangBang):
 def test_tabulated_torque_samples_equal_the_grid_samples(drive):
     # the pre-step function looks the torque up in a vectorised table: it must hold exactly
     # (bitwise) the samples G u_k = G sampled_torque(drive, k dt, dt), jumps included
-    from flm_exu.models.exudyn_adapter import _TorqueSamples, sampled_torque
+    from flm_exu.models.exudyn_adapter import sampled_torque
+    from flm_exu.models.exudyn_adapter.sampling import _TorqueSamples
     dt, gain = 2.5e-4, 3.0
     samples = _TorqueSamples(drive, dt, gain)
     for k in (5000, 0, 799, 800, 801, 2000, 3199, 3200, 9000):     # also beyond one block

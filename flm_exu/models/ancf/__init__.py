@@ -87,7 +87,8 @@ from exudyn.beams import GenerateBeamElementsAlongLine
 from exudyn.itemInterface import (Cable2D, CoordinateConstraint, Force, GenericJoint,
                                   MarkerBodyPosition, MarkerBodyRigid, MarkerNodeCoordinate,
                                   MarkerNodePosition, MassPoint2D, NodeRigidBody2D,
-                                  ObjectRigidBody2D, RevoluteJoint2D, VCable2D, VGenericJoint)
+                                  ObjectRigidBody2D, RevoluteJoint2D, SensorNode, VCable2D,
+                                  VGenericJoint)
 
 from ... import _checks as C, _oneoff
 from .. import exudyn_adapter as X
@@ -611,17 +612,17 @@ def _add_sensors(model: ANCFModel) -> None:
     """
     mbs, link, OV = model.mbs, model.link, X.OV
     S = model.sensors
-    S["nodes"] = [mbs.AddSensor(X.SensorNode(nodeNumber=n, storeInternal=True,
+    S["nodes"] = [mbs.AddSensor(SensorNode(nodeNumber=n, storeInternal=True,
                                              outputVariableType=OV.Coordinates))
                   for n in link.nodes]
-    S["nodes_t"] = [mbs.AddSensor(X.SensorNode(nodeNumber=n, storeInternal=True,
+    S["nodes_t"] = [mbs.AddSensor(SensorNode(nodeNumber=n, storeInternal=True,
                                                outputVariableType=OV.Coordinates_t))
                     for n in link.nodes]
     # the tip's acceleration as the integrator solved it (for the accelerometer output)
-    S["tip_tt"] = mbs.AddSensor(X.SensorNode(nodeNumber=link.nodes[-1], storeInternal=True,
+    S["tip_tt"] = mbs.AddSensor(SensorNode(nodeNumber=link.nodes[-1], storeInternal=True,
                                              outputVariableType=OV.Coordinates_tt))
     if model.payload[0] is not None:
-        S["payload_t"] = mbs.AddSensor(X.SensorNode(nodeNumber=model.payload[0],
+        S["payload_t"] = mbs.AddSensor(SensorNode(nodeNumber=model.payload[0],
                                                     storeInternal=True,
                                                     outputVariableType=OV.Coordinates_t))
 
