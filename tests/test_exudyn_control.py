@@ -343,7 +343,7 @@ def test_feedback_output_a_model_cannot_give_is_refused_before_running(table1, m
     """add_drive checks Feedback.outputs against what the model reads (here an ANCF model
     stripped of its link readers: only hub angle and rate are left) before anything runs."""
     from flm_exu.models import ancf
-    monkeypatch.setattr(ancf, "_feedback_readers", lambda *args: {})
+    monkeypatch.setattr(ancf.system, "_feedback_readers", lambda *args: {})
     drive = _pd(outputs=("hub_angle", "root_strain", "endpoint"))
     with pytest.raises(ValueError, match=r"Feedback.outputs \['root_strain', 'endpoint'\]: "
                                          r"the model \(ANCFSettings\) cannot measure them; it gives "
