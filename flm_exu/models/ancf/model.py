@@ -11,8 +11,9 @@ from .. import exudyn_adapter as X
 from ...drives import Drive
 from ...params import LinkParams
 from ...results import SimulationResult
-from . import checks, plant
+from .checks import validity_limits as mesh_and_limits
 from .collect import ANCFPlan, run_outcome
+from .plant import linear_plant, mode_shapes, natural_frequencies
 from .settings import ANCFSettings, _first_frequency
 from .system import build_model
 
@@ -109,20 +110,21 @@ class ANCF(base.Model):
         return plan.outcome.result
 
     def validity_limits(self, plan: ANCFPlan, result: SimulationResult):
-        """The settings' limits and the mesh check (:func:`.checks.validity_limits`)."""
-        return checks.validity_limits(plan, simulate)
+        """The settings' limits and the mesh check
+        (:func:`flm_exu.models.ancf.checks.validity_limits`)."""
+        return mesh_and_limits(plan, simulate)
 
     def natural_frequencies(self, params, n, settings):
-        return plant.natural_frequencies(params, n, settings)
+        return natural_frequencies(params, n, settings)
 
     def mode_shapes(self, params, n, settings, stations):
-        return plant.mode_shapes(params, n, settings, stations)
+        return mode_shapes(params, n, settings, stations)
 
     def memory_estimate(self, params, drive, t_end, settings):
         return memory_estimate(params, drive, t_end, settings)
 
     def linear_plant(self, params, settings):
-        return plant.linear_plant(params, settings)
+        return linear_plant(params, settings)
 
 
 #: the one instance (the registry holds its own; companion runs use this one)
