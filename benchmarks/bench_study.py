@@ -156,7 +156,9 @@ def _split_child(out: Path, coarse: bool) -> dict:
 
     cms.mode_basis = mode_basis
 
-    real_run_one = study_mod._run_one
+    from flm_exu.study import runner as study_runner
+
+    real_run_one = study_runner._run_one     # the runner's own loop calls it (jobs=1)
 
     def run_one(case):
         frame = {"inner": 0.0, "inner_cpu": 0.0}
@@ -170,7 +172,7 @@ def _split_child(out: Path, coarse: bool) -> dict:
             cpu[f"simulate {case.model}"] += time.process_time() - c0 - frame["inner_cpu"]
             counts[f"simulate {case.model}"] += 1
 
-    study_mod._run_one = run_one
+    study_runner._run_one = run_one
 
     # report: layout, each format, per figure, natural frequencies
     per_figure: dict = defaultdict(float)

@@ -80,12 +80,12 @@ def main():
     log.addHandler(handler)
     log.setLevel(logging.DEBUG)
     from flm_exu import BangBang, LinkParams
-    import flm_exu.study
+    import flm_exu.study.scheduler
     from flm_exu.study import Case, ResultCache, run_cases
 
     if spec.get("idle_cores") is not None:     # the default's worker rule, machine load aside
-        flm_exu.study._idle_cores = lambda cores: spec["idle_cores"]
-        flm_exu.study._WORKER_PAYS = 3.0       # [s] (5 s by default): short test cases
+        flm_exu.study.scheduler._idle_cores = lambda cores, since: spec["idle_cores"]
+        flm_exu.study.scheduler._WORKER_PAYS = 3.0   # [s] (5 s by default): short test cases
 
     p = LinkParams.from_preset("paper_table1")
     cases = [Case("sleepy", p, BangBang(), 0.2, {"sleep": s, "index": i}, group="g",
@@ -311,7 +311,8 @@ import time
 from pathlib import Path
 
 import flm_exu.study
-from flm_exu.study import _sigterm_raises, load_study
+from flm_exu.study import load_study
+from flm_exu.study.runner import _sigterm_raises
 
 flm_exu.study.usable_cores = lambda: 2          # the fork, whatever this machine has
 paper = load_study("paper").script()

@@ -11,6 +11,10 @@ import numpy as np
 import pytest
 
 import flm_exu.study as study_mod
+import flm_exu.study.cases as study_cases
+import flm_exu.study.cores as study_cores
+import flm_exu.study.runner as study_runner
+import flm_exu.study.scheduler as study_scheduler
 from flm_exu import MODELS, BangBang, LinkParams
 from flm_exu.results import SimulationResult
 from flm_exu.study import Case, ResultCache, available_studies, load_study, run_cases
@@ -30,13 +34,13 @@ def cases():
 def counting(monkeypatch):
     """Count solver calls made through the runner (in this process: jobs=1)."""
     calls = []
-    real = study_mod.simulate
+    real = study_cases.simulate
 
     def counted(*args, **kwargs):
         calls.append(args[0])
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(study_mod, "simulate", counted)
+    monkeypatch.setattr(study_cases, "simulate", counted)
     return calls
 
 
@@ -63,7 +67,7 @@ def test_changed_parameter_recomputes_only_its_case(cases, tmp_path, counting):
 
 def test_interrupted_run_resumes(cases, tmp_path, monkeypatch):
     cache = ResultCache(tmp_path)
-    real = study_mod.simulate
+    real = study_cases.simulate
     done = []
 
     def dies_after_two(*args, **kwargs):
@@ -72,11 +76,11 @@ def test_interrupted_run_resumes(cases, tmp_path, monkeypatch):
         done.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(study_mod, "simulate", dies_after_two)
+    monkeypatch.setattr(study_cases, "simulate", dies_after_two)
     with pytest.raises(KeyboardInterrupt):
         run_cases(cases, jobs=1, cache=cache, progress=False)
     assert len(list(tmp_path.glob("*.npz"))) == 2 and not list(tmp_path.glob("*.tmp"))
-    monkeypatch.setattr(study_mod, "simulate", real)
+    monkeypatch.setattr(study_cases, "simulate", real)
     resumed = run_cases(cases, jobs=1, cache=cache, progress=False)
     assert len(resumed.cached) == 2 and len(resumed.computed) == 1
 
@@ -248,7 +252,7 @@ def test_unusable_cache_folder_is_refused_before_simulating(cases, tmp_path, cou
 def test_jobs_are_capped_at_the_cores(cases, tmp_path, monkeypatch, caplog):
     """--jobs 1000 spawned 35 workers on 2 cores: at most one worker per
     core and per missing case, and the cap is noted."""
-    monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
+    monkeypatch.setattr(study_runner, "usable_cores", lambda: 2)
     with caplog.at_level(logging.DEBUG, logger="flm_exu.study"):
         run = run_cases(cases, jobs=1000, cache=ResultCache(tmp_path), progress=False)
     assert not run.failures and len(run.computed) == 3
@@ -312,10 +316,11 @@ def test_run_cases_checks_its_arguments(cases, tmp_path):
 def test_idle_cores_by_the_load_average(monkeypatch):
     """The default starts a worker only on a core nobody else uses: a measured worker on a
     loaded 2-core machine (load 3.6-4.9) made the paper study 1.5-1.7x slower."""
-    monkeypatch.setattr(study_mod, "_cpu_sample", lambda: None)      # not Linux
+    monkeypatch.setattr(study_cores, "_cpu_sample", lambda: None)      # not Linux
     for cores, load, idle in ((2, 0.3, 1), (2, 1.3, 0), (2, 5.0, 0), (8, 2.0, 5), (8, 0.0, 7)):
         monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
-        assert study_mod._idle_cores(cores) == idle, (cores, load)
+        # the run's start is sampled as run_cases samples it (None here)
+        assert study_cores._idle_cores(cores, study_cores._cpu_sample()) == idle, (cores, load)
 
 
 def test_idle_cores_by_what_the_cpus_did_since_the_run_started(monkeypatch):
@@ -323,16 +328,15 @@ def test_idle_cores_by_what_the_cpus_did_since_the_run_started(monkeypatch):
     a minute behind a machine that has just become idle); a core is idle when 3/4 of it
     was. Too short an interval falls back to the load average."""
     monkeypatch.setattr(os, "getloadavg", lambda: (0.9, 0.9, 0.9))    # just became quiet
-    start = (1000, 10000)
-    monkeypatch.setattr(study_mod, "_run_start_cpu", start)
+    start = (1000, 10000)                   # the sample when run_cases started
     for cores, idle_ticks, total, idle in ((2, 100, 200, 1),      # only this process busy
                                            (2, 60, 200, 0),       # another one at 40 %
                                            (2, 0, 200, 0),        # both busy
                                            (8, 700, 800, 7), (8, 300, 800, 3),
                                            (2, 10, 20, 0)):       # too short: load 0.9
-        monkeypatch.setattr(study_mod, "_cpu_sample",
+        monkeypatch.setattr(study_cores, "_cpu_sample",
                             lambda: (start[0] + idle_ticks, start[1] + total))
-        assert study_mod._idle_cores(cores) == idle, (cores, idle_ticks, total)
+        assert study_cores._idle_cores(cores, start) == idle, (cores, idle_ticks, total)
 
 
 def test_default_prepares_the_cms_bases_in_a_worker(tmp_path, monkeypatch, caplog):
@@ -353,10 +357,10 @@ def test_default_prepares_the_cms_bases_in_a_worker(tmp_path, monkeypatch, caplo
     one = run_cases(cases, jobs=1, cache=ResultCache(tmp_path / "one" / "results"),
                     progress=False)
     monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "default"))
-    monkeypatch.setattr(study_mod, "_idle_cores", lambda cores: 1)
-    monkeypatch.setattr(study_mod, "_WORKER_PAYS", 0.0)    # these bases are cheap
-    monkeypatch.setattr(study_mod, "_LOCAL_CASE_MAX", 60.0)  # and no case is dear
-    monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
+    monkeypatch.setattr(study_scheduler, "_idle_cores", lambda cores, since: 1)
+    monkeypatch.setattr(study_scheduler, "_WORKER_PAYS", 0.0)    # these bases are cheap
+    monkeypatch.setattr(study_scheduler, "_LOCAL_CASE_MAX", 60.0)  # and no case is dear
+    monkeypatch.setattr(study_runner, "usable_cores", lambda: 2)
     with caplog.at_level(logging.DEBUG, logger="flm_exu.study"):
         default = run_cases(cases, jobs=None,
                             cache=ResultCache(tmp_path / "default" / "results"),
@@ -377,9 +381,9 @@ def test_default_prepares_nothing_when_the_cores_are_busy(tmp_path, monkeypatch)
     """No idle core: no worker, the bases are built here as with one job."""
     p = LinkParams.from_preset("paper_table1")
     monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path))
-    monkeypatch.setattr(study_mod, "_idle_cores", lambda cores: 0)
-    monkeypatch.setattr(study_mod, "_WORKER_PAYS", 0.0)
-    monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
+    monkeypatch.setattr(study_scheduler, "_idle_cores", lambda cores, since: 0)
+    monkeypatch.setattr(study_scheduler, "_WORKER_PAYS", 0.0)
+    monkeypatch.setattr(study_runner, "usable_cores", lambda: 2)
     run = run_cases([Case("cms", p, BangBang(), 0.1, {"mesh_size": 0.018, "n_modes": 2,
                                                       "dt": 1e-3})],
                     jobs=None, cache=ResultCache(tmp_path / "results"), progress=False)
@@ -388,7 +392,7 @@ def test_default_prepares_nothing_when_the_cores_are_busy(tmp_path, monkeypatch)
 
 def test_a_killed_preparing_worker_leaves_its_bases_to_the_runner(tmp_path, monkeypatch):
     """The worker that prepares the CMS bases dies (SIGKILL): no case fails, the runner builds
-    what the worker did not (the preparations, study._PREPARE)."""
+    what the worker did not (the preparations, study.preparations._PREPARE)."""
     import signal
     import threading
 
@@ -396,10 +400,10 @@ def test_a_killed_preparing_worker_leaves_its_bases_to_the_runner(tmp_path, monk
     cases = [Case("cms", p, BangBang(), 0.1, {"mesh_size": h, "n_modes": 2, "dt": 1e-3},
                   group="mesh", tags={"h": h}) for h in (0.018, 0.012)]
     monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path))
-    monkeypatch.setattr(study_mod, "_idle_cores", lambda cores: 1)
-    monkeypatch.setattr(study_mod, "_WORKER_PAYS", 0.0)
-    monkeypatch.setattr(study_mod, "_LOCAL_CASE_MAX", 60.0)   # no case is sent to a worker
-    monkeypatch.setattr(study_mod, "usable_cores", lambda: 2)
+    monkeypatch.setattr(study_scheduler, "_idle_cores", lambda cores, since: 1)
+    monkeypatch.setattr(study_scheduler, "_WORKER_PAYS", 0.0)
+    monkeypatch.setattr(study_scheduler, "_LOCAL_CASE_MAX", 60.0)   # no case is sent to a worker
+    monkeypatch.setattr(study_runner, "usable_cores", lambda: 2)
     killed = []
 
     class Killer(logging.Handler):
