@@ -1,8 +1,9 @@
 """One-off preparations of the cases (CMS: the mode bases), gathered by the models'
-``preparation`` hooks into groups that share work, for the adaptive scheduler.
+``preparation`` hooks into groups that share work, for the adaptive scheduler
+(:class:`~flm_exu.study.scheduler.AdaptiveScheduler`).
 
-A model module may offer two hooks (the runner calls them by name and
-never branches on the model): ``preparation(params, settings)`` -> None, or a dict with the
+A model module may offer two hooks (the runner calls them by name and never branches on
+the model): ``preparation(params, settings)`` -> None, or a dict with the
 ``key`` of a one-off piece of work the case needs (CMS: its mode basis, built into the basis
 cache), the ``group`` of pieces that share work (CMS: one mesh and FE import) and a rough
 ``cost`` [s]; ``prepare(params, settings)`` does it. The default run starts one worker at

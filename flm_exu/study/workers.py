@@ -1,5 +1,5 @@
-"""The runner's worker processes: one pipe and one case at a time each, so that a death is
-pinned on exactly one case, and each dies with its parent.
+"""The runner's worker processes (:class:`_Worker`, the process's :func:`_worker_main`) and
+how they are stopped.
 
 Not concurrent.futures.ProcessPoolExecutor: one dead worker breaks its whole pool
 (BrokenProcessPool) without saying which case it ran, and its workers outlive a killed
