@@ -1,13 +1,59 @@
 """The ``cms`` model as a :class:`~flm_exu.models.base.Model` (the contract).
 
-SCAFFOLD: ``simulate`` is overridden to call the package's module-level ``simulate``
-until the run is split into :meth:`build`, :meth:`run` and :meth:`validity_limits`.
+A run is :meth:`CMS.build` (the drive's checks of the step, the mode basis, the assembled
+Exudyn system: a :class:`CMSPlan`), :meth:`CMS.run` (solve and collect,
+:mod:`flm_exu.models.cms.run`) and :meth:`CMS.validity_limits` (the range of the floating
+frame's linear body and its stiffening companions); :meth:`flm_exu.models.base.Model.simulate`
+is the frame around them.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 from .. import base
-from .. import cms as impl
+from ...drives import Drive
+from ...params import LinkParams
+from ...results import SimulationResult
+from .basis import ModeBasis, preparation, prepare
+from .plant import linear_plant, mode_shapes, natural_frequencies
+from .run import _collect, _validity_limits, run_model, valid_rows
+from .settings import CMSSettings
+from .system import CMSModel, build_model, check_drive, companion_drive, recorded_drive_kind
+
+__all__ = ["CMS", "CMSPlan", "simulate", "memory_estimate", "MEMORY_ADVICE"]
+
+
+@dataclass
+class CMSPlan:
+    """A checked, assembled ``cms`` run (from :meth:`CMS.build`).
+
+    Attributes
+    ----------
+    params : LinkParams
+    drive : Drive
+    t_end : float
+        End time [s].
+    settings : CMSSettings
+    basis : ModeBasis
+        The mode basis (the same object as ``model.basis``).
+    model : CMSModel
+        The assembled Exudyn system, its body, drive train and sensors.
+    """
+
+    params: LinkParams
+    drive: Drive
+    t_end: float
+    settings: CMSSettings
+    basis: ModeBasis
+    model: CMSModel
+
+
+#: what the registry's memory refusal advises (Exudyn keeps every step's sensor rows until
+#: the run ends, whatever the output step)
+MEMORY_ADVICE = ("shorten t_end or enlarge dt (Exudyn keeps every step until the run ends: "
+                 "a coarser output step does not help)")
 
 
 class CMS(base.Model):
@@ -15,35 +61,129 @@ class CMS(base.Model):
 
     name = "cms"
     description = "floating-frame Craig-Bampton reduced-order body (Exudyn)"
-    Settings = impl.CMSSettings
-    memory_advice = impl.MEMORY_ADVICE
+    Settings = CMSSettings
+    memory_advice = MEMORY_ADVICE
 
-    def simulate(self, params, drive, t_end, settings):  # SCAFFOLD
-        return impl.simulate(params, drive, t_end, settings)
+    def build(self, params: LinkParams, drive: Drive, t_end: float,
+              settings: CMSSettings) -> CMSPlan:
+        """Check what the drive asks of the step (ValueError naming ``CMSSettings.dt`` or
+        ``max_phase_error``), get the mode basis (from the cache or built) and assemble the
+        system."""
+        check_drive(params, drive, t_end, settings)
+        model = build_model(params, settings, drive)
+        return CMSPlan(params=params, drive=drive, t_end=t_end, settings=settings,
+                       basis=model.basis, model=model)
 
-    def build(self, params, drive, t_end, settings):  # SCAFFOLD
-        raise NotImplementedError
+    def run(self, plan: CMSPlan) -> SimulationResult:
+        """Solve the plan to ``t_end`` and collect the result (see :func:`simulate`)."""
+        status, rows = run_model(plan.model, plan.params, plan.settings, plan.drive,
+                                 plan.t_end)
+        return _collect(plan.model, plan.params, plan.settings, plan.drive, status, rows,
+                        plan.t_end)
 
-    def run(self, plan):  # SCAFFOLD
-        raise NotImplementedError
-
-    def validity_limits(self, plan, result):  # SCAFFOLD
-        raise NotImplementedError
+    def validity_limits(self, plan: CMSPlan, result: SimulationResult):
+        """The range of the linear floating-frame body (``max_deflection``, energy residual)
+        and its stiffening companions, which under a Feedback replay the torque this run
+        applied (its valid rows: ``result.success`` is the solver's, not yet finalized)."""
+        rows = valid_rows(plan.model, plan.settings, plan.t_end, result.success)
+        drive = companion_drive(plan.model, plan.drive, plan.settings, plan.t_end, rows)
+        return _validity_limits(plan.settings, plan.basis, result.hub_rate, plan.params,
+                                drive, plan.t_end)
 
     def natural_frequencies(self, params, n, settings):
-        return impl.natural_frequencies(params, n, settings)
+        return natural_frequencies(params, n, settings)
 
     def mode_shapes(self, params, n, settings, stations):
-        return impl.mode_shapes(params, n, settings, stations)
+        return mode_shapes(params, n, settings, stations)
 
     def memory_estimate(self, params, drive, t_end, settings):
-        return impl.memory_estimate(params, drive, t_end, settings)
+        return memory_estimate(params, drive, t_end, settings)
 
     def linear_plant(self, params, settings):
-        return impl.linear_plant(params, settings)
+        return linear_plant(params, settings)
 
     def preparation(self, params, settings):
-        return impl.preparation(params, settings)
+        return preparation(params, settings)
 
     def prepare(self, params, settings):
-        return impl.prepare(params, settings)
+        return prepare(params, settings)
+
+
+def simulate(params: LinkParams, drive: Drive, t_end: float,
+             settings: CMSSettings | None = None) -> SimulationResult:
+    """Simulate the CMS model from rest (use :func:`flm_exu.simulate` as the entry point).
+
+    Parameters
+    ----------
+    params : LinkParams
+        The physical system.
+    drive : Drive
+        Motor torque or prescribed hub motion; a motion's breakpoints must lie on the step
+        grid.
+    t_end : float
+        End time [s], > 0; a t_end off the step grid ends with one shorter step
+        (``CMSSettings.dt``). The result's last time is t_end.
+    settings : CMSSettings, optional
+
+    Returns
+    -------
+    SimulationResult
+        ``extra`` holds the modal coordinates ``modal_coordinates`` (N, n_modes), the
+        out-of-plane tip displacement ``tip_z`` [m], the applied (motor) torque and the
+        friction torque [N m]; ``stats`` the solver counters and how the basis was obtained
+        (``basis_source`` "built"/"cache", ``basis_time`` [s], ``mesh_nodes``). A solver
+        failure, a tip deflection beyond ``settings.max_deflection`` of L, an estimated
+        stiffening error beyond ``settings.max_stiffening_error`` or an energy residual beyond
+        ``settings.max_energy_residual`` gives ``success=False``, a message saying what left
+        the range (the range first: a diverging run is reported for leaving it, not for the
+        Newton failure that follows) and which setting to change, and the finite, valid part
+        of the run before it (:func:`flm_exu.checks.validity.finalize`). ``wall_time``
+        includes the checks; a basis built for the run, first imports and numba's
+        compilation are in ``setup_time``.
+    """
+    return CMS().simulate(params, drive, t_end, settings or CMSSettings())
+
+
+def memory_estimate(params: LinkParams, drive: Drive, t_end: float,
+                    settings: CMSSettings | dict | None = None) -> int:
+    """Peak memory of the time histories of a run [bytes], without building anything.
+
+    Every run writes its sensors (tip, modal coordinates and rates, drive train) at every
+    step; Exudyn keeps all rows until the run ends, and the post-processing then holds copies,
+    the every-step work integrals and differenced rates, and the link's shape at the output
+    times (``n_stations`` per row). The sum is linear in the number of steps; the fixed
+    part (the mode basis, a few MB for the default mesh) is not counted. For a registry or a
+    command line to refuse a run that cannot fit.
+
+    Parameters
+    ----------
+    params : LinkParams
+    drive : Drive
+    t_end : float
+        End time [s].
+    settings : CMSSettings, dict of changes, or None
+
+    Returns
+    -------
+    int
+        Estimated peak bytes.
+    """
+    from .. import exudyn_adapter as ex
+
+    if settings is None:
+        settings = CMSSettings()
+    elif isinstance(settings, dict):
+        settings = CMSSettings(**settings)
+    steps = float(t_end) / settings.dt
+    m = settings.n_modes
+    kind = recorded_drive_kind(drive)
+    drive_bytes = ex.sensor_row_bytes(kind, params, hub_coordinates=6)
+    # every-step sensors: tip (1 + 3), q and q_t (1 + m each), drive train; post-processing
+    # copies them (x 2) and adds the damping-force work terms (4 m) and the differenced
+    # rates of the accelerometer (m + 1)
+    stored = 8 * (4 + 2 * (1 + m)) + drive_bytes
+    every = (1 if settings.output_step is None
+             else max(1, int(round(settings.output_step / settings.dt))))
+    # output rows: the link's shape (n_stations) and the two sensors
+    shape = 8 * (settings.n_stations + 2) * (steps / every + 2)
+    return int(math.ceil((steps + 1) * (2 * stored + 8 * (5 * m + 13)) + shape))
