@@ -41,6 +41,8 @@ import numpy as np
 from flm_exu import BangBang, LinkParams, simulate
 from flm_exu.models import cms
 from flm_exu.models.cms import CMSSettings
+from flm_exu.models.cms import (basis as cms_basis, run as cms_run, shapes as cms_shapes,
+                                solid as cms_solid)
 
 from _timing import best_interleaved  # benchmarks/, the script's folder
 
@@ -57,7 +59,7 @@ def main(mesh_sizes=(0.01, 0.005), repeats=7) -> None:
             cold = cms.mode_basis(p, s)
             t_cold = time.perf_counter() - start
             assert cold.source == "built"
-            cms._LOADED.clear()                 # the file, not the in-process copy
+            cms_basis._LOADED.clear()                 # the file, not the in-process copy
             start = time.perf_counter()
             warm = cms.mode_basis(p, s)
             t_warm = time.perf_counter() - start
@@ -105,10 +107,10 @@ def study_bases(mesh: str = "hex") -> None:
 
     cases = [c for c in load_study("paper").cases() if c.model == "cms"]
     for label, keep in (("each basis meshes its own solid", 0),
-                        ("one solid per geometry and mesh", cms._SOLIDS_MAX)):
-        saved, cms._SOLIDS_MAX = cms._SOLIDS_MAX, keep
-        cms._SOLIDS.clear()
-        cms._LOADED.clear()
+                        ("one solid per geometry and mesh", cms_solid._SOLIDS_MAX)):
+        saved, cms_solid._SOLIDS_MAX = cms_solid._SOLIDS_MAX, keep
+        cms_solid._SOLIDS.clear()
+        cms_basis._LOADED.clear()
         try:
             with tempfile.TemporaryDirectory() as folder:
                 seen, reused, start = set(), 0, time.perf_counter()
@@ -128,7 +130,7 @@ def study_bases(mesh: str = "hex") -> None:
                 total = time.perf_counter() - start
                 cpu = time.process_time() - cpu_start
         finally:
-            cms._SOLIDS_MAX = saved
+            cms_solid._SOLIDS_MAX = saved
         print(f"paper study, {len(seen)} bases cold on mesh={mesh!r}, {label}: {total:.1f} s wall, "
               f"{cpu:.1f} s CPU ({reused} from a shared solid); wall per step: "
               + ", ".join(f"{k} {v:.2f} s" for k, v in steps.items()))
@@ -163,8 +165,8 @@ def linearize_timing(repeats: int = 7) -> None:
             p = LinkParams.from_preset(preset)
             s = CMSSettings(n_modes=n, cache_dir=folder)
             cms.mode_basis(p, s)                     # build and write the file
-            cms._LOADED.clear()                      # the first call reads the file
-            cms._OPERATORS.clear()
+            cms_basis._LOADED.clear()                      # the first call reads the file
+            cms_shapes._OPERATORS.clear()
             start = time.perf_counter()
             linearize("cms", p, outputs, s)
             first = time.perf_counter() - start
@@ -182,9 +184,9 @@ def linearize_timing(repeats: int = 7) -> None:
         rate_all = np.zeros(n_steps)
 
         def post():
-            qtt = cms._time_derivative(qt_all, s.dt)[::2]
-            acc = cms._time_derivative(rate_all, s.dt)[::2]
-            cms._sensors(op, p, q, q, qtt, r.hub_rate, acc)
+            qtt = cms_run._time_derivative(qt_all, s.dt)[::2]
+            acc = cms_run._time_derivative(rate_all, s.dt)[::2]
+            cms_shapes._sensors(op, p, q, q, qtt, r.hub_rate, acc)
             return q @ op.deflection.T + op.offset
 
         times = []

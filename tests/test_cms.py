@@ -56,6 +56,9 @@ import pytest
 import flm_exu
 from flm_exu import BangBang, LinkParams, SpinUp, natural_frequencies, simulate
 from flm_exu.models import cms
+from flm_exu.models.cms import (basis as cms_basis, eigen as cms_eigen, run as cms_run,
+                                settings as cms_settings, shapes as cms_shapes,
+                                solid as cms_solid)
 from flm_exu.models.beam_modes import BeamProblem, solve_modes
 from flm_exu.models.cms import CacheWarning, CMSSettings
 
@@ -432,7 +435,7 @@ def test_one_recording_path_gives_exudyns_own_energies(case, table1, full):
     settings = CMSSettings(**changes)
     model = cms.build_model(params, settings, drive)
     status, rows = cms.run_model(model, params, settings, drive, t_end)
-    r = cms._collect(model, params, settings, drive, status, rows)
+    r = cms_run._collect(model, params, settings, drive, status, rows)
     assert status.ok and rows == round(t_end / settings.dt) + 1
     assert r.t[-1] == pytest.approx(t_end, abs=1e-12)
     mbs, b = model.mbs, model.body
@@ -521,7 +524,7 @@ def test_basis_is_kept_in_memory_while_its_file_is_unchanged(tmp_path, table1, m
         raise AssertionError("the cache file was read again although it is unchanged")
 
     with monkeypatch.context() as mp:
-        mp.setattr(cms, "_read_cache", no_read)
+        mp.setattr(cms_basis, "_read_cache", no_read)
         again = cms.mode_basis(table1, settings)
     assert again.source == "cache" and again.interface is loaded.interface
     np.testing.assert_array_equal(again.clamped_frequencies, first.clamped_frequencies)
@@ -544,7 +547,7 @@ def test_cache_is_reused(tmp_path, table1, monkeypatch):
     def no_build(*args, **kwargs):
         raise AssertionError("the basis was rebuilt although it is cached")
 
-    monkeypatch.setattr(cms, "_build_basis", no_build)
+    monkeypatch.setattr(cms_basis, "_build_basis", no_build)
     second = cms.mode_basis(table1, settings)
     assert second.source == "cache"
     np.testing.assert_array_equal(second.clamped_frequencies, first.clamped_frequencies)
@@ -643,8 +646,8 @@ def test_the_coarsest_grid_still_classifies_its_modes(table1):
 def test_tetrahedra_without_ngsolve_are_refused_before_meshing(table1, monkeypatch):
     """ngsolve is an optional dependency (``flm_exu[tet]``): without it mesh="tet" is bad
     input with the fix in the message, and the default grid still runs."""
-    real = cms.importlib.util.find_spec
-    monkeypatch.setattr(cms.importlib.util, "find_spec",
+    real = cms_settings.importlib.util.find_spec
+    monkeypatch.setattr(cms_settings.importlib.util, "find_spec",
                         lambda name, *a: None if name == "ngsolve" else real(name, *a))
     with pytest.raises(ValueError, match=r"CMSSettings.mesh = 'tet'.*pip install 'flm_exu\[tet\]'"):
         natural_frequencies("cms", table1, 2, {"mesh": "tet", "use_cache": False})
@@ -666,7 +669,7 @@ def test_bases_with_other_mode_counts_share_one_mesh(tmp_path, table1, monkeypat
 
     loaded = table1.replace(payload_mass=0.05, payload_inertia=1e-5)
     with monkeypatch.context() as mp:
-        mp.setattr(cms, "_mesh_and_import", no_mesh)
+        mp.setattr(cms_solid, "_mesh_and_import", no_mesh)
         heavy = cms.mode_basis(loaded, s4)              # the payload on a copy of the mass
         six = cms.mode_basis(table1, dataclasses.replace(s4, n_modes=6))
     assert heavy.timings["solid"] == "reused"
@@ -703,7 +706,7 @@ def test_fewer_modes_take_the_solids_eigensolution(tmp_path, table1, monkeypatch
         raise AssertionError("solved again")
 
     with monkeypatch.context() as mp:
-        mp.setattr(cms, "_clamped_eigensolution", no_solve)
+        mp.setattr(cms_eigen, "_clamped_eigensolution", no_solve)
         three = cms.mode_basis(table1, dataclasses.replace(s8, n_modes=3))
     own = cms.mode_basis(table1, dataclasses.replace(s8, n_modes=3, use_cache=False))
     assert own.timings["clamped_modes_computed"] < eight.timings["clamped_modes_computed"]
@@ -717,7 +720,7 @@ def test_fewer_modes_take_the_solids_eigensolution(tmp_path, table1, monkeypatch
 
 
 def test_fresh_builds_are_identical(table1):
-    """The eigensolver's start vector is fixed (cms._EIGEN_SEED): two builds of one basis,
+    """The eigensolver's start vector is fixed (cms_eigen._EIGEN_SEED): two builds of one basis,
     in any state of the process, give the same arrays (ARPACK's own start vector gave
     1e-9 … 2e-6 between builds), so a basis built in a study's worker is the parent's."""
     s = CMSSettings(mesh_size=0.018, n_modes=4, use_cache=False)
@@ -728,17 +731,17 @@ def test_fresh_builds_are_identical(table1):
 
 
 def test_reduced_body_is_exudyns(table1):
-    """cms._reduced_body (vectorised skew matrices) gives what Exudyn's
+    """cms_basis._reduced_body (vectorised skew matrices) gives what Exudyn's
     ObjectFFRFreducedOrderInterface constructor gives for the same FE model and modes:
     the same formulas and operations, so equal to round-off (measured: identical)."""
     from exudyn.FEM import ObjectFFRFreducedOrderInterface
 
     s = CMSSettings(mesh_size=0.018, n_modes=3, use_cache=False)
-    solid = cms._solid(table1, s)
-    cms._add_payload(solid, table1.replace(payload_mass=0.05, payload_inertia=1e-5))
-    modes, _, in_plane, _, _ = cms._clamped_modes(solid, table1, 3)
+    solid = cms_solid._solid(table1, s)
+    cms_solid._add_payload(solid, table1.replace(payload_mass=0.05, payload_inertia=1e-5))
+    modes, _, in_plane, _, _ = cms_eigen._clamped_modes(solid, table1, 3)
     modes = np.ascontiguousarray(modes[:, np.flatnonzero(in_plane)[:3]])
-    ours = cms._reduced_body(solid.fem, modes).GetDictionary()
+    ours = cms_basis._reduced_body(solid.fem, modes).GetDictionary()
     solid.fem.modeBasis = {"matrix": modes, "type": "HCBmodes"}
     theirs = ObjectFFRFreducedOrderInterface(solid.fem, rigidBodyNodeType=cms.NODE_TYPE
                                              ).GetDictionary()
@@ -764,7 +767,7 @@ def test_unwritable_cache_does_not_stop_a_run(tmp_path, table1, monkeypatch):
     def refuse(*args, **kwargs):
         raise PermissionError("read-only file system")
 
-    monkeypatch.setattr(cms, "_write_cache", refuse)
+    monkeypatch.setattr(cms_basis, "_write_cache", refuse)
     settings = CMSSettings(cache_dir=str(tmp_path / "ro"), mesh_size=0.018)
     with pytest.warns(CacheWarning, match="could not write"):
         basis = cms.mode_basis(table1, settings)
@@ -775,7 +778,7 @@ def test_cache_dir_default_from_environment(monkeypatch, tmp_path):
     monkeypatch.setenv("FLM_EXU_CACHE", str(tmp_path / "x"))
     assert CMSSettings().resolved_cache_dir() == tmp_path / "x" / "cms"
     monkeypatch.delenv("FLM_EXU_CACHE")
-    assert cms.default_cache_dir() == cms.Path.home() / ".cache" / "flm_exu"
+    assert cms.default_cache_dir() == Path.home() / ".cache" / "flm_exu"
 
 
 # ------------------------------------------------------------------------------ bad input
@@ -844,7 +847,7 @@ def test_default_mesh_scales_with_the_link(table1):
     long = table1.replace(length=1.5)
     short = table1.replace(length=0.1)
     for p in (table1, krb, long, short):
-        assert cms._estimated_nodes(p, CMSSettings()) < 6000
+        assert cms_basis._estimated_nodes(p, CMSSettings()) < 6000
     # no shorter along the link than across it: a quarter of the larger side for short links
     assert CMSSettings().resolved_mesh_size(short) == pytest.approx(0.25 * max(short.section_rectangle))
     tet = CMSSettings(mesh="tet")
@@ -853,7 +856,7 @@ def test_default_mesh_scales_with_the_link(table1):
     assert tet.resolved_mesh_size(long) == pytest.approx(0.55 * width)
     assert tet.resolved_mesh_size(short) == pytest.approx(0.25 * width)
     basis = cms.mode_basis(krb, CMSSettings())
-    assert basis.n_nodes == cms._estimated_nodes(krb, CMSSettings()) == 2925
+    assert basis.n_nodes == cms_basis._estimated_nodes(krb, CMSSettings()) == 2925
     clamped = solve_modes(BeamProblem.from_params(krb, "clamped"), 4).frequency_hz
     f = basis.clamped_frequencies[:4]
     # the paper case's mesh tolerance (the table at the top: within 0.05 % of the converged
@@ -885,7 +888,7 @@ def test_planted_pickle_in_the_cache_is_not_executed(tmp_path, table1):
     # what the rebuilt file holds needs no pickle at all, and is used again
     with np.load(path, allow_pickle=False) as npz:
         assert all(npz[name].dtype != object for name in npz.files)
-    cms._LOADED.clear()
+    cms_basis._LOADED.clear()
     assert cms.mode_basis(table1, settings).source == "cache"
     # the planted file would have run code with allow_pickle=True (the test's own check)
     bomb = tmp_path / "bomb.npz"
@@ -903,12 +906,12 @@ def test_unreadable_cache_file_is_left_alone(tmp_path, table1, monkeypatch):
     path.parent.mkdir(parents=True)
     path.write_bytes(b"another user's basis")
     # (the tests run as root, who can read anything: unreadability is simulated)
-    monkeypatch.setattr(cms, "_readable", lambda p: Path(p) != path)
+    monkeypatch.setattr(cms_basis, "_readable", lambda p: Path(p) != path)
     with pytest.warns(CacheWarning, match="cannot be read"):
         basis = cms.mode_basis(table1, settings)
     assert basis.source == "built" and basis.path != path and basis.path.is_file()
     assert path.read_bytes() == b"another user's basis"
-    cms._LOADED.clear()
+    cms_basis._LOADED.clear()
     with pytest.warns(CacheWarning, match="cannot be read"):
         assert cms.mode_basis(table1, settings).source == "cache"
 
@@ -935,7 +938,7 @@ def test_unwritable_cache_keeps_the_basis_in_memory(tmp_path, table1, monkeypatc
     def no_build(*args, **kwargs):
         raise AssertionError("rebuilt although the basis is in memory")
 
-    monkeypatch.setattr(cms, "_build_basis", no_build)
+    monkeypatch.setattr(cms_basis, "_build_basis", no_build)
     again = cms.mode_basis(table1, settings)
     assert again.source == "memory" and again.interface is first.interface
     r = simulate("cms", table1, BangBang(), 0.3, settings).check()
@@ -1054,7 +1057,7 @@ def test_a_basis_from_a_larger_eigensolution_equals_one_solved_alone(tmp_path):
         return cms.CMSSettings(n_modes=n, mesh_size=0.015, cache_dir=str(tmp_path / folder))
 
     alone = np.asarray(cms.mode_basis(p, settings(2, "alone")).interface.modeBasis)
-    cms._SOLIDS.clear()                        # a fresh process: mesh and solve again
+    cms_solid._SOLIDS.clear()                  # a fresh process: mesh and solve again
     cms.mode_basis(p, settings(8, "reused"))
     reused = np.asarray(cms.mode_basis(p, settings(2, "reused")).interface.modeBasis)
     assert np.max(np.abs(alone - reused)) < 1e-10 * np.max(np.abs(alone))
@@ -1088,7 +1091,7 @@ def test_slender_link_matches_the_beam(table1):
     """The tester's case: L = 8 m, paper section (L/t = 2500). The assembled K holds its
     entries to their rounding, which moved the old code's clamped f1 by +2.1 % and the hub
     f1 by +0.37 … 0.88 % (f2 +0.05 %); the eigenpairs are now refined with the element-strain
-    product of K (cms._clamped_eigensolution). Clamped f1 … f4 +2.30e-5, +1.59e-4, +3.77e-4,
+    product of K (cms_eigen._clamped_eigensolution). Clamped f1 … f4 +2.30e-5, +1.59e-4, +3.77e-4,
     +6.96e-4 off the beam (the grid's own error, _slender_grid_bound); with ν = 0.33 the
     Poisson clamp adds +1.9e-4 (converged, all four modes)."""
     p = _slender(table1)
@@ -1160,7 +1163,7 @@ def test_very_slender_link_is_solved_not_a_linalg_error(table1, monkeypatch):
     assert np.all(error > -1e-6)
     assert np.all(error < _slender_grid_bound(beta, p.length / 90))
     with monkeypatch.context() as mp:
-        mp.setattr(cms, "_BANDED_MAX_WORK", 0.0)
+        mp.setattr(cms_eigen, "_BANDED_MAX_WORK", 0.0)
         sparse = cms.mode_basis(p, settings)
     np.testing.assert_allclose(sparse.clamped_frequencies, basis.clamped_frequencies,
                                rtol=1e-9)
@@ -1179,7 +1182,7 @@ def test_a_failed_eigensolve_is_a_value_error(table1, monkeypatch):
     """Where even the shifted factorisation fails (here: no shifts allowed, t = 1 mm, whose K
     is numerically indefinite) the user sees a ValueError naming the slenderness, not
     LAPACK's LinAlgError."""
-    monkeypatch.setattr(cms, "_SHIFTS", ())
+    monkeypatch.setattr(cms_eigen, "_SHIFTS", ())
     with pytest.raises(ValueError, match=r"LinkParams.length / thickness = 8 m / 0.001 m = "
                                          r"8000 \(neither K nor K \+ σ M"):
         cms.mode_basis(_slender(table1, 0.001), CMSSettings(n_modes=2, use_cache=False))
@@ -1187,7 +1190,7 @@ def test_a_failed_eigensolve_is_a_value_error(table1, monkeypatch):
 
 @pytest.mark.parametrize("order", [1, 2])
 def test_section_values_are_exact_for_the_elements_fields(order):
-    """The stations' neutral-axis weights (cms._section_value_weights) reproduce the value at
+    """The stations' neutral-axis weights (cms_shapes._section_value_weights) reproduce the value at
     (x_k, 0, 0) of a field a + b x (+ c x^2 for 27-node bricks: their space) plus any part odd
     in y or z, at every station, to round-off. 8-node bricks have two node planes across the
     thickness (the quadratic y term dropped; with it the fit had no solution: RuntimeError
@@ -1200,7 +1203,7 @@ def test_section_values_are_exact_for_the_elements_fields(order):
     c = 3.0 if order == 2 else 0.0
     u = 1.0 + 2.0 * x + c * x**2 + 5 * y + 7 * z + 11 * x * y + 13 * y * z - 17 * x * z**3
     for x_k in np.linspace(0.0, L, 21)[1:-1]:
-        sel, weights = cms._section_value_weights(np.column_stack([x, y, z]), x_k, h)
+        sel, weights = cms_shapes._section_value_weights(np.column_stack([x, y, z]), x_k, h)
         assert weights @ u[sel] == pytest.approx(1.0 + 2.0 * x_k + c * x_k**2, rel=1e-10)
 
 

@@ -102,9 +102,10 @@ def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
     The assembled system of a run (reduced body with its stiffness-proportional β, hub and
     the rotor G²I_r in the hub body or, with a joint spring, on its own node; bearing damping
     G² c_b on the drive coordinate; payload in the basis;
-    :func:`~flm_exu.models.cms.system.add_drive` for the ``"plant"``) is linearised by Exudyn's ``ComputeLinearizedSystem`` at rest
-    (:func:`flm_exu.models.exudyn_adapter.linear_system`; zero coordinates and velocities: the centrifugal
-    and Coriolis terms vanish). The 5 planar constraints fix the frame node's x, y, z, rot_x,
+    :func:`~flm_exu.models.cms.system.add_drive` for the ``"plant"``) is linearised by
+    Exudyn's ``ComputeLinearizedSystem`` at rest
+    (:func:`flm_exu.models.exudyn_adapter.linear_system`; zero coordinates and velocities:
+    the centrifugal and Coriolis terms vanish). The 5 planar constraints fix the frame node's x, y, z, rot_x,
     rot_y: they are eliminated by dropping those coordinates (the null space of coordinate
     constraints), leaving q = [φ (rotor, joint spring only), θ, q₁ … q_m].
     **Coulomb friction is left out** (no linearisation at rest). K from Exudyn's numerical

@@ -2,8 +2,8 @@
 
 :func:`_add_body` puts the reduced body on the hub; :func:`add_drive` is the one way any
 drive reaches the system (a run's torque, :class:`~flm_exu.drives.Feedback` or prescribed
-motion, the rest state of the eigenvalues or the linear plant); :func:`build_model`
-assembles a run's system (:class:`CMSModel`).
+motion, the rest state of the eigenvalues or the linear plant, dispatched by
+:func:`drive_plan`); :func:`build_model` assembles a run's system (:class:`CMSModel`).
 """
 
 from __future__ import annotations
@@ -143,10 +143,31 @@ def check_drive(params: LinkParams, drive: Drive, t_end: float, settings: CMSSet
                                             "CMSSettings.max_phase_error"))
 
 
-def add_drive(mbs, ground, body: _Body, basis: ModeBasis, params: LinkParams,
-              settings: CMSSettings, drive: Drive | None, purpose: str = "run"):
-    """Put the drive train and the drive on the hub coordinate of ``body``: the one way any
-    drive reaches the CMS system.
+@dataclass(frozen=True)
+class DrivePlan:
+    """What the shared drive train (:func:`flm_exu.models.exudyn_adapter.add_drive`) gets for
+    one CMS system: the drive (None: no input), whether it is the rest state of the
+    eigenvalues (``linear``: no friction, no bearing damping) or the linear plant
+    (``plant``), the link's output readers of a Feedback, and the name of the time-step
+    setting for messages (None: the adapter's own)."""
+
+    drive: Drive | None
+    linear: bool = False
+    plant: bool = False
+    readers: dict | None = None
+    owner: str | None = None
+
+    def options(self) -> dict:
+        """The keyword arguments of :func:`flm_exu.models.exudyn_adapter.add_drive`."""
+        options = {"linear": self.linear, "plant": self.plant, "readers": self.readers}
+        if self.owner is not None:
+            options["owner"] = self.owner
+        return options
+
+
+def drive_plan(drive: Drive | None, body: _Body, basis: ModeBasis, params: LinkParams,
+               settings: CMSSettings, purpose: str = "run") -> DrivePlan:
+    """The one dispatch of a drive onto the CMS system: what each kind of drive needs.
 
     The drive train (hub inertia on the body, rotor, joint spring, bearing, friction) and the
     drive are the shared Exudyn parts of :func:`flm_exu.models.exudyn_adapter.add_drive`; what
@@ -159,24 +180,28 @@ def add_drive(mbs, ground, body: _Body, basis: ModeBasis, params: LinkParams,
     - a prescribed motion (:class:`~flm_exu.drives.PrescribedMotion`): the hub coordinate
       follows θ(t), nothing of the link;
     - no drive, for ``purpose`` ``"rest"`` or ``"plant"`` (:data:`DRIVE_PURPOSES`).
-
-    Returns the :class:`flm_exu.models.exudyn_adapter.DriveParts`.
     """
-    from .. import exudyn_adapter as ex
-
-    frame = body.frame_node
     if purpose == "rest":
-        return ex.add_drive(mbs, ground, frame, HUB_COORDINATE, params, None, settings.dt,
-                            linear=True)
+        return DrivePlan(drive=None, linear=True)
     if purpose == "plant":
-        return ex.add_drive(mbs, ground, frame, HUB_COORDINATE, params, None, settings.dt,
-                            plant=True)
+        return DrivePlan(drive=None, plant=True)
     if purpose != "run":                                            # pragma: no cover
         raise ValueError(f"purpose must be one of {DRIVE_PURPOSES}, got {purpose!r}")
     readers = (_feedback_readers(body, basis, params, settings)
                if drive is not None and drive.feedback else None)
-    return ex.add_drive(mbs, ground, frame, HUB_COORDINATE, params, drive, settings.dt,
-                        readers=readers, owner="CMSSettings.dt")
+    return DrivePlan(drive=drive, readers=readers, owner="CMSSettings.dt")
+
+
+def add_drive(mbs, ground, body: _Body, basis: ModeBasis, params: LinkParams,
+              settings: CMSSettings, drive: Drive | None, purpose: str = "run"):
+    """Put the drive train and the drive (:func:`drive_plan`) on the hub coordinate of
+    ``body``: the one way any drive reaches the CMS system. Returns the
+    :class:`flm_exu.models.exudyn_adapter.DriveParts`."""
+    from .. import exudyn_adapter as ex
+
+    plan = drive_plan(drive, body, basis, params, settings, purpose)
+    return ex.add_drive(mbs, ground, body.frame_node, HUB_COORDINATE, params, plan.drive,
+                        settings.dt, **plan.options())
 
 
 def companion_drive(model: CMSModel, drive: Drive, settings: CMSSettings, t_end: float,
