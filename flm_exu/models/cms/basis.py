@@ -1,27 +1,27 @@
 """The mode basis: the reduced floating-frame body, and its cache on disk.
 
-Mode cache
-----------
 A basis takes about half a second for the paper's link (the paper study's 12 bases: 8 grids
 and 9 eigensolves, about 6 s of CPU; on Netgen's meshes 13 s, mostly meshing and import, see
-:func:`_mesh_and_import`; the study runner can build them in a worker,
-:func:`preparation`); the reduced body (``ObjectFFRFreducedOrderInterface``
-data), the tip-face node list and weights and the clamped eigenvalues are kept in one ``.npz``
-file per basis in ``CMSSettings.cache_dir``. Its name is a SHA-256 of everything that
-determines the basis (geometry, E, ρ, ν, payload, mesh kind and size, element order,
-n_modes, node type, cache format, flm_exu / exudyn / ngsolve versions). Files are written atomically
-(temporary file + rename) with the permissions the umask gives. Nothing in them needs
-unpickling: plain numeric and string arrays, sparse matrices as CSR parts, the rest as JSON;
-they are read with ``allow_pickle=False`` and the reduced body is rebuilt from the arrays
-(not with Exudyn's ``LoadFromFile``, which unpickles), so a file planted in the cache folder
-cannot run code. On loading, the stored key, array shapes and a checksum of the arrays are
+:func:`flm_exu.models.cms.solid._mesh_and_import`; the study runner can build them in a
+worker, :func:`preparation`); the reduced body (``ObjectFFRFreducedOrderInterface`` data),
+the tip-face node list and weights and the clamped eigenvalues are kept in one ``.npz`` file
+per basis in ``CMSSettings.cache_dir``. Its name is a SHA-256 of everything that determines
+the basis (geometry, E, ρ, ν, payload, mesh kind and size, element order, n_modes, node
+type, cache format, flm_exu / exudyn / ngsolve versions:
+:func:`~flm_exu.models.cms.key.basis_key_data`). Files are written atomically (temporary
+file + rename) with the permissions the umask gives. Nothing in them needs unpickling: plain
+numeric and string arrays, sparse matrices as CSR parts, the rest as JSON; they are read
+with ``allow_pickle=False`` and the reduced body is rebuilt from the arrays (not with
+Exudyn's ``LoadFromFile``, which unpickles), so a file planted in the cache folder cannot
+run code. On loading, the stored key, array shapes and a checksum of the arrays are
 verified; a stale, damaged or pickle-bearing file is reported with a warning, rebuilt and
 replaced, never used. A file that cannot be opened at all (another user's, on a shared
 cache) is left alone and this user's basis is written beside it under a name of its own; a
 cache folder that cannot be written keeps the basis in memory for the process, with a
-warning. ngsolve is imported only when a basis has to be built on Netgen's mesh. Within one process a basis that was
-verified (or written) is kept in memory (up to 8) and reused while its file is byte for byte
-unchanged (a CRC of the file, ~1 ms, instead of ~20 ms to load, verify and rebuild the body).
+warning. ngsolve is imported only when a basis has to be built on Netgen's mesh. Within one
+process a basis that was verified (or written) is kept in memory (up to 8) and reused while
+its file is byte for byte unchanged (a CRC of the file, ~1 ms, instead of ~20 ms to load,
+verify and rebuild the body).
 """
 
 from __future__ import annotations

@@ -1,4 +1,12 @@
-"""The ``cms`` model about rest: its natural frequencies, mode shapes and linear plant."""
+"""The ``cms`` model about rest: its natural frequencies, mode shapes and linear plant.
+
+- :func:`linear_plant` for :func:`flm_exu.linearize`: Exudyn's ``ComputeLinearizedSystem`` of
+  the assembled body at rest, the planar frame coordinates dropped, bearing damping added,
+  friction left out (2-6 ms with a cached basis). Poles = :func:`natural_frequencies` to 3e-8;
+  the endpoint channel's RHP zero 66.225 rad/s (Hermite beam 65.707: the solid's +0.8 %;
+  66.224 on the tetrahedra).
+- :func:`mode_shapes` for :func:`flm_exu.figures.plot_mode_shapes`.
+"""
 
 from __future__ import annotations
 

@@ -1,7 +1,5 @@
-"""The link's shape and sensors from the modal coordinates: linear maps, once per basis.
+"""The link's shape and sensors from the modal coordinates.
 
-The link's shape, sensors and linear plant
---------------------------------------------------------
 All from linear maps of the modal coordinates, derived once per basis
 (:func:`station_operator`, 2 ms; 0.1 ms a run to apply):
 
@@ -20,12 +18,8 @@ All from linear maps of the modal coordinates, derived once per basis
   which oscillate after torque jumps with ρ∞ = 1) and ψ the tip face's rotation; against the
   AMM 3.5 % of the peak at the torque steps (where the differences spread the jump), 1.6 %
   elsewhere.
-- :func:`linear_plant` for :func:`flm_exu.linearize`: Exudyn's ``ComputeLinearizedSystem`` of
-  the assembled body at rest, the planar frame coordinates dropped, bearing damping added,
-  friction left out (2-6 ms with a cached basis). Poles = :func:`natural_frequencies` to 3e-8;
-  the endpoint channel's RHP zero 66.225 rad/s (Hermite beam 65.707: the solid's +0.8 %;
-  66.224 on the tetrahedra).
-- :func:`mode_shapes` for :func:`flm_exu.figures.plot_mode_shapes`.
+- the linear plant's outputs (:mod:`flm_exu.models.cms.plant`) and the mode shapes of
+  :func:`flm_exu.figures.plot_mode_shapes` are these maps too.
 """
 
 from __future__ import annotations
