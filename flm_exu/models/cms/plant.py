@@ -107,20 +107,21 @@ def mode_shapes(params: LinkParams, n: int = 4, settings=None, stations=None):
 def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
     """The CMS model linearised about rest, for :func:`flm_exu.linearize`.
 
-    The assembled system of a run (reduced body with its stiffness-proportional β, hub and
-    the rotor G²I_r in the hub body or, with a joint spring, on its own node; bearing damping
-    G² c_b on the drive coordinate; payload in the basis;
+    The assembled system of a run (reduced body with its stiffness-proportional β, hub and the
+    rotor G²I_r in the hub body or, with a joint spring, on its own node; bearing damping G²
+    c_b on the drive coordinate; payload in the basis;
     :func:`~flm_exu.models.cms.system.add_drive` for the ``"plant"``) is linearised by
     Exudyn's ``ComputeLinearizedSystem`` at rest
     (:func:`flm_exu.models.exudyn_adapter.linear_system`; zero coordinates and velocities:
-    the centrifugal and Coriolis terms vanish). The 5 planar constraints fix the frame node's x, y, z, rot_x,
-    rot_y: they are eliminated by dropping those coordinates (the null space of coordinate
-    constraints), leaving q = [φ (rotor, joint spring only), θ, q₁ … q_m].
-    **Coulomb friction is left out** (no linearisation at rest). K from Exudyn's numerical
-    Jacobian is symmetrised (its asymmetry is differentiation noise, 1e-10 of its largest
-    entry). Outputs (:data:`flm_exu.outputs.OUTPUTS`): the tip deflection and the tip slope
-    of :func:`station_operator`, the root strain (thickness/2) κ(0) from its beam-curvature
-    moment (:func:`_root_curvature`), the endpoint L θ + v(L), the tip acceleration L θ̈ + v̈(L).
+    the centrifugal and Coriolis terms vanish). The 5 planar constraints fix the frame
+    node's x, y, z, rot_x, rot_y: they are eliminated by dropping those coordinates (the
+    null space of coordinate constraints), leaving q = [φ (rotor, joint spring only), θ, q₁
+    … q_m]. **Coulomb friction is left out** (no linearisation at rest). K from Exudyn's
+    numerical Jacobian is symmetrised (its asymmetry is differentiation noise, 1e-10 of its
+    largest entry). Outputs (:data:`flm_exu.outputs.OUTPUTS`): the tip deflection and the
+    tip slope of :func:`station_operator`, the root strain (thickness/2) κ(0) from its
+    beam-curvature moment (:func:`.shapes._root_curvature`), the endpoint L θ + v(L), the
+    tip acceleration L θ̈ + v̈(L).
 
     Parameters
     ----------

@@ -14,7 +14,7 @@ step costs is Exudyn's Newton loop (FFRF mass matrix and right-hand side ≈ 75 
   bearing and structural dissipation) are the trapezoidal rule's discrete work, so the
   energy balance stays exact, and the energies are evaluated at the output times only, in
   numpy from the reduced matrices (:func:`_energies`, equal to Exudyn's own outputs to
-  round-off, tests/test_cms.py), and so is the tip position (:func:`_tip_positions`, the
+  round-off, tests/test_cms.py), and so is the tip position (:func:`.shapes._tip_positions`, the
   tip-face marker's weighted sum applied to the modal coordinates: a marker sensor costs
   3-4 µs a step). It replaced a Python pre-step recorder of all coordinates (frictionless
   torque runs) and a Python energy sensor (friction, prescribed motion), with results equal

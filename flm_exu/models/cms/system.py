@@ -96,11 +96,12 @@ def build_model(params: LinkParams, settings: CMSSettings, drive: Drive,
                 basis: ModeBasis | None = None) -> CMSModel:
     """Build and assemble the Exudyn system of a run (what :func:`simulate` solves).
 
-    Recording: C++ sensors only, written every step (the modal coordinates and rates, and
-    the drive train's sensors from :func:`add_drive`); the tip position and
-    the energies follow in numpy (:func:`_tip_positions`, :func:`_energies`). A sensor on the
+    Recording: C++ sensors only, written every step (the modal coordinates and rates, and the
+    drive train's sensors from :func:`add_drive`); the tip position and the energies follow
+    in numpy (:func:`.shapes._tip_positions`, :func:`.run._energies`). A sensor on the
     tip-face marker would cost 3-4 µs a step (a weighted sum over the face's nodes), 15-20 %
-    of a step at dt = 1e-4 s; the same sum on the modal coordinates afterwards costs nothing.
+    of a step at dt = 1e-4 s; the same sum on the modal coordinates afterwards costs
+    nothing.
     The work integrals (input, bearing, friction, structural damping) need every step: the
     trapezoidal rule balances the discrete work Σ ½(F_k + F_{k+1})(q_{k+1} − q_k) exactly.
     """
@@ -234,7 +235,7 @@ def _feedback_readers(b: _Body, basis: ModeBasis, params: LinkParams,
     - ``root_strain``: (thickness/2) κ(0) · q, as the result's;
     - ``tip_acceleration``: :func:`flm_exu.control.tip_normal_acceleration` with the solver's
       accelerations θ̈, q̈ at the sample instant (those solved with the torque held before;
-      the result's own history uses differences of the rates instead, see :func:`_sensors`).
+      the result's own history uses differences of the rates instead, see :func:`.shapes._sensors`).
     """
     from .. import exudyn_adapter as ex
     from ...control import tip_normal_acceleration
