@@ -13,7 +13,7 @@ quantities carry the same names (``SimulationResult.hub_angle``, ``.root_strain`
   in the nonlinear models too);
 - ``tip_acceleration`` [m/s²]: the tip's acceleration along the normal of the deformed link
   at the tip, + in the positive sense: what a one-axis accelerometer on the tip's
-  cross-section reads (:func:`flm_exu.control.tip_normal_acceleration`); about rest,
+  cross-section reads (:func:`tip_normal_acceleration`); about rest,
   L θ̈ + v̈(L);
 - ``root_strain`` [-]: the bending strain (thickness/2) · κ(0) at the clamp, κ the curvature
   of the link (v'' about rest); it is the axial strain of the link surface on the − side,
@@ -28,7 +28,9 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-__all__ = ["Output", "OUTPUT_INFO", "OUTPUTS", "check_outputs"]
+import numpy as np
+
+__all__ = ["Output", "OUTPUT_INFO", "OUTPUTS", "check_outputs", "tip_normal_acceleration"]
 
 
 class Output(NamedTuple):
@@ -78,3 +80,25 @@ def check_outputs(owner: str, outputs: Any, *, error=ValueError) -> tuple:
     if len(set(outputs)) != len(outputs):
         raise ValueError(f"{owner} has repeated names: {outputs!r}")
     return outputs
+
+
+def tip_normal_acceleration(length, hub_rate, hub_acceleration, deflection, deflection_rate,
+                            deflection_acceleration, tip_slope):
+    """What a one-axis accelerometer on the tip reads (the ``tip_acceleration`` output).
+
+    The tip at (L, v) in the hub frame (no foreshortening, as in the AMM) has the acceleration
+    a = (−θ̈ v − 2θ̇ v̇ − θ̇² L, v̈ + θ̈ L − θ̇² v) in that frame; the sensor's axis is the normal
+    (−sin ψ, cos ψ) of the deformed link at the tip, ψ = v'(L), so
+
+        a_n = (v̈ + θ̈ L − θ̇² v) cos ψ + (θ̈ v + 2θ̇ v̇ + θ̇² L) sin ψ     [m/s²],
+
+    L θ̈ + v̈ about rest. All arguments SI (m, rad/s, rad/s², m, m/s, m/s², rad), scalars or
+    arrays of one shape.
+    """
+    L = length
+    td, tdd = np.asarray(hub_rate, float), np.asarray(hub_acceleration, float)
+    v, vd, vdd = (np.asarray(a, float) for a in (deflection, deflection_rate,
+                                                 deflection_acceleration))
+    psi = np.asarray(tip_slope, float)
+    return ((vdd + tdd * L - td**2 * v) * np.cos(psi)
+            + (tdd * v + 2 * td * vd + td**2 * L) * np.sin(psi))

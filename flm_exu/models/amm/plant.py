@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...control import SecondOrderPlant
+from ..plant import SecondOrderPlant
 from ...params import LinkParams
 from ..beam_modes import BeamProblem, solve_modes
 from . import AMMSettings, _require_free_hub, build_system, resolve_shapes

@@ -121,7 +121,7 @@ def linear_plant(params: LinkParams, settings: ANCFSettings | None = None):
     ``root_strain`` (thickness/2) y''(0) from the first element's Hermite shape functions,
     ``hub_angle``, ``hub_rate``.
     """
-    from ...control import SecondOrderPlant
+    from ..plant import SecondOrderPlant
 
     settings = settings or ANCFSettings()
     p = params
@@ -169,7 +169,7 @@ def _rigid_mode_first(plant):
     """
     import scipy.linalg as sl
 
-    from ...control import SecondOrderPlant
+    from ..plant import SecondOrderPlant
 
     M, Cd, K = plant.mass, plant.damping, plant.stiffness
     values, vectors = sl.eigh(K, M)

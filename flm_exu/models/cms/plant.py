@@ -134,7 +134,7 @@ def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
     flm_exu.control.SecondOrderPlant
     """
     from .. import exudyn_adapter as ex
-    from ...control import SecondOrderPlant
+    from ..plant import SecondOrderPlant
 
     settings = settings or CMSSettings()
     basis = mode_basis(params, settings)

@@ -267,7 +267,7 @@ def _sensors(shape: ShapeOperator, params: LinkParams, q, qt, qtt, hub_rate,
       ρ∞ = 1 (the trapezoidal rule) those keep an undamped step-to-step oscillation after
       every torque jump.
     """
-    from ...control import tip_normal_acceleration
+    from ...outputs import tip_normal_acceleration
 
     tip_offset = shape.offset[-1] if shape.stations[-1] >= params.length * (1 - 1e-12) else 0.0
     return {"root_strain": 0.5 * params.thickness * (q @ shape.curvature),

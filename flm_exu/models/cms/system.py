@@ -238,7 +238,7 @@ def _feedback_readers(b: _Body, basis: ModeBasis, params: LinkParams,
       the result's own history uses differences of the rates instead, see :func:`.shapes._sensors`).
     """
     from .. import exudyn_adapter as ex
-    from ...control import tip_normal_acceleration
+    from ...outputs import tip_normal_acceleration
 
     shape = station_operator(basis, params, settings)
     OV, node, frame, c = ex.OV, b.modal_node, b.frame_node, HUB_COORDINATE

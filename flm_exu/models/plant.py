@@ -1,0 +1,144 @@
+"""The linear plant a model gives about rest (the contract's ``linear_plant`` hook).
+
+:class:`SecondOrderPlant` is data: the model's M, C, K, its input and its outputs' rows.
+:func:`flm_exu.linearize` turns it into a python-control StateSpace. It lives here, below
+both the models and :mod:`flm_exu.control`, so that neither imports the other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..outputs import OUTPUTS
+
+__all__ = ["SecondOrderPlant"]
+
+
+@dataclass(frozen=True, eq=False)
+class SecondOrderPlant:
+    """A model linearised about rest in second-order form (what ``linear_plant`` returns).
+
+    M q̈ + C q̇ + K q = b u, with u the motor torque [N m], and each output
+    y = c_q · q + c_v · q̇ + c_a · q̈ (q̈ eliminated by :func:`linearize`).
+
+    Attributes
+    ----------
+    mass, damping, stiffness : ndarray (n, n)
+        M, C, K about rest, constraints eliminated (M symmetric positive definite).
+    input : ndarray (n,)
+        b: generalised force per unit motor torque (G on the rotor's coordinate).
+    outputs : dict
+        Output name (of :data:`~flm_exu.outputs.OUTPUTS`) → (c_q, c_v, c_a), three (n,)
+        arrays. A model lists the outputs it can give.
+    coordinates : tuple of str
+        Names of the n coordinates (the state names are these and ``<name>_dot``).
+    model : str
+        The model's name.
+    notes : str
+        What the plant leaves out or assumes (one line, for reports).
+    """
+
+    mass: np.ndarray
+    damping: np.ndarray
+    stiffness: np.ndarray
+    input: np.ndarray
+    outputs: dict
+    coordinates: tuple
+    model: str
+    notes: str = field(default="")
+
+    def __post_init__(self) -> None:
+        owner = f"SecondOrderPlant({self.model!r})"
+        arrays = {}
+        for name in ("mass", "damping", "stiffness"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.ndim != 2 or a.shape[0] != a.shape[1] or not np.all(np.isfinite(a)):
+                raise ValueError(f"{owner}.{name} must be a finite square matrix, got shape "
+                                 f"{a.shape}")
+            arrays[name] = a
+        n = arrays["mass"].shape[0]
+        if arrays["damping"].shape != (n, n) or arrays["stiffness"].shape != (n, n):
+            raise ValueError(f"{owner}: mass, damping and stiffness must all be {n} x {n}, got "
+                             f"{arrays['damping'].shape} and {arrays['stiffness'].shape}")
+        b = np.asarray(self.input, dtype=float).ravel()
+        if b.shape != (n,) or not np.all(np.isfinite(b)):
+            raise ValueError(f"{owner}.input must be {n} finite values, got shape {b.shape}")
+        if len(self.coordinates) != n:
+            raise ValueError(f"{owner}.coordinates must name the {n} coordinates, got "
+                             f"{len(self.coordinates)}")
+        rows = {}
+        for name, triple in dict(self.outputs).items():
+            if name not in OUTPUTS:
+                raise ValueError(f"{owner}.outputs: {name!r} is not an output; valid: "
+                                 f"{', '.join(OUTPUTS)}")
+            parts = tuple(np.asarray(c, dtype=float).ravel() for c in triple)
+            if len(parts) != 3 or any(c.shape != (n,) or not np.all(np.isfinite(c))
+                                      for c in parts):
+                raise ValueError(f"{owner}.outputs[{name!r}] must be three rows (c_q, c_v, "
+                                 f"c_a) of {n} finite values")
+            rows[name] = parts
+        for name, a in arrays.items():
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "input", b)
+        object.__setattr__(self, "outputs", rows)
+        object.__setattr__(self, "coordinates", tuple(map(str, self.coordinates)))
+
+    @classmethod
+    def from_constrained(cls, mass, damping, stiffness, constraints, input, outputs, *,
+                         model: str, notes: str = "", tolerance: float = 1e-10):
+        """Eliminate linear constraints G q = 0 (e.g. from Exudyn's joints) by projection.
+
+        q = T r with T an orthonormal basis of the null space of G (``scipy.linalg.null_space``,
+        singular values below ``tolerance`` × the largest count as zero, so redundant
+        constraints are harmless); M, C, K → TᵀMT, TᵀCT, TᵀKT, b → Tᵀb and each output row
+        c → cT. The reduced coordinates are named ``r_1`` … ``r_m``.
+
+        Parameters
+        ----------
+        mass, damping, stiffness : array_like (n, n)
+            Of all the coordinates q, about rest.
+        constraints : array_like (n_c, n)
+            Constraint Jacobian G (velocity level: G q̇ = 0); (0, n) for none.
+        input : array_like (n,)
+            Generalised force of a unit motor torque.
+        outputs : dict
+            Output name → (c_q, c_v, c_a) rows on q.
+        model, notes : str
+        """
+        from scipy.linalg import null_space
+
+        G = np.atleast_2d(np.asarray(constraints, dtype=float))
+        n = np.asarray(mass).shape[0]
+        if G.size == 0:
+            T = np.eye(n)
+        else:
+            if G.shape[1] != n:
+                raise ValueError(f"SecondOrderPlant.from_constrained: constraints must have "
+                                 f"{n} columns, got shape {G.shape}")
+            T = null_space(G, rcond=tolerance)
+        project = lambda a: T.T @ np.asarray(a, dtype=float) @ T  # noqa: E731
+        rows = {name: tuple(np.asarray(c, dtype=float) @ T for c in triple)
+                for name, triple in dict(outputs).items()}
+        return cls(mass=project(mass), damping=project(damping), stiffness=project(stiffness),
+                   input=T.T @ np.asarray(input, dtype=float), outputs=rows,
+                   coordinates=tuple(f"r_{i + 1}" for i in range(T.shape[1])), model=model,
+                   notes=notes)
+
+    def state_space_matrices(self, outputs) -> tuple[np.ndarray, ...]:
+        """(A, B, C, D) of the first-order form x = [q, q̇] for the named outputs."""
+        M, Cd, K = (np.asarray(a, float) for a in (self.mass, self.damping, self.stiffness))
+        n = M.shape[0]
+        b = np.asarray(self.input, float)
+        # q̈ = M⁻¹(b u − C q̇ − K q)
+        sol = np.linalg.solve(M, np.column_stack([K, Cd, b]))
+        MinvK, MinvC, Minvb = sol[:, :n], sol[:, n:2 * n], sol[:, 2 * n]
+        A = np.block([[np.zeros((n, n)), np.eye(n)], [-MinvK, -MinvC]])
+        B = np.concatenate([np.zeros(n), Minvb])[:, None]
+        rows, feed = [], []
+        for name in outputs:
+            cq, cv, ca = (np.asarray(c, float) for c in self.outputs[name])
+            rows.append(np.concatenate([cq - ca @ MinvK, cv - ca @ MinvC]))
+            feed.append(ca @ Minvb)
+        return A, B, np.array(rows), np.array(feed)[:, None]
