@@ -240,12 +240,12 @@ def test_default_run_compiles_only_its_own_kernel():
 
     code = (
         "from flm_exu import BangBang, LinkParams, simulate\n"
-        "from flm_exu.models import amm\n"
+        "from flm_exu.models.amm import kernels\n"
         "simulate('amm', LinkParams.from_preset('paper_table1'), BangBang(), 0.05).check()\n"
         "names = ('_integrate_smooth', '_integrate_friction', '_locate',\n"
         "         '_dynamics', '_output_accel', '_derivative',\n"
         "         '_integrate_prescribed', '_prescribed_torques')\n"
-        "print(' '.join(n for n in names if getattr(amm, n).signatures))\n")
+        "print(' '.join(n for n in names if getattr(kernels, n).signatures))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=300).stdout.split()
     assert out == ["_integrate_smooth"]

@@ -285,7 +285,8 @@ def test_clamped_frequency_bound_lies_below_the_exact_one(table1, payload_mass,
     clamped beam being solved only when the bound cannot decide. The bound must lie below the
     frequency equation's root, and close to it (within 3 %: the three mass terms are nearly
     proportional to one mode's here)."""
-    from flm_exu.models.amm import _clamped_omega_lower_bound, build_system
+    from flm_exu.models.amm import build_system
+    from flm_exu.models.amm.checks import _clamped_omega_lower_bound
 
     p = table1.replace(payload_mass=payload_mass, payload_inertia=payload_inertia)
     exact = build_system(p, AMMSettings()).first_clamped_omega

@@ -52,36 +52,16 @@ own tip history is the AMM's (the ``amm`` hook): 1.3 ms for the 2-mode paper cas
 
 from __future__ import annotations
 
-import dataclasses
-import math
-import time
-
 import numpy as np
 
 from ..drives import Drive
 from ..params import LinkParams
-from .validity import CompanionEstimate, compare_tips
+from .companion import (COARSEST_OUTPUT, COMPANION_MODES, StiffeningEstimate, coarse_output,
+                        stiffening_pair)
+from .companion import companion_settings as _companion_settings
 
 __all__ = ["StiffeningEstimate", "estimate", "stiffening_error", "companion_settings",
-           "replayed_drive", "COMPANION_MODES"]
-
-#: modes of the AMM companion: the stiffening acts mostly on the first mode, 4 resolve it
-#: (the stiffened 4-mode AMM is within 0.2 … 3 % of the converged ANCF, table above)
-COMPANION_MODES = 4
-#: the companion's output step is the checked history's, within these bounds [s]
-_OUTPUT_STEP_RANGE = (1e-4, 1e-3)
-#: a checked history sampled coarser than this [s] is not compared on its own samples (a few
-#: samples miss the tip's peak): the companions are compared on their own grid
-COARSEST_OUTPUT = _OUTPUT_STEP_RANGE[1]
-
-
-def coarse_output(times: np.ndarray) -> bool:
-    """Whether a history at ``times`` [s] is sampled coarser than :data:`COARSEST_OUTPUT`."""
-    return len(times) > 1 and (times[-1] - times[0]) / (len(times) - 1) > COARSEST_OUTPUT
-
-
-#: What :func:`estimate` found (see :class:`flm_exu.checks.validity.CompanionEstimate`).
-StiffeningEstimate = CompanionEstimate
+           "replayed_drive", "COMPANION_MODES", "COARSEST_OUTPUT", "coarse_output"]
 
 
 def companion_settings(settings=None, *, geometric_stiffening: bool, output_step=None):
@@ -91,40 +71,15 @@ def companion_settings(settings=None, *, geometric_stiffening: bool, output_step
     with ``geometric_stiffening`` as given, the range check off (the companion must not be
     cut where the checked model is), and its own stiffening check off (no recursion).
     """
+    return _companion_settings(settings if settings is not None else _default_settings(),
+                               geometric_stiffening=geometric_stiffening,
+                               output_step=output_step)
+
+
+def _default_settings():
     from ..models.amm import AMMSettings
 
-    base = settings if settings is not None else AMMSettings(n_modes=COMPANION_MODES,
-                                                             shapes="auto")
-    changes = {"geometric_stiffening": geometric_stiffening, "max_deflection": None}
-    if output_step is not None:
-        changes["output_step"] = output_step
-    if "max_stiffening_error" in {f.name for f in dataclasses.fields(base)}:
-        changes["max_stiffening_error"] = None
-    return dataclasses.replace(base, **changes)
-
-
-def _output_step(times: np.ndarray) -> float:
-    if len(times) < 2:
-        return _OUTPUT_STEP_RANGE[1]
-    step = float(np.median(np.diff(times)))
-    low, high = _OUTPUT_STEP_RANGE
-    return min(max(step, low), high) if math.isfinite(step) and step > 0 else high
-
-
-def _tip(params, drive, t_end, settings):
-    """(t, tip deflection [m], note) of an AMM companion run: its valid part, and why it ends
-    early ("" if it reached ``t_end``); t is None if it could not run at all."""
-    from ..models import amm
-
-    try:
-        result = amm.simulate(params, drive, t_end, settings)
-    except Exception as exc:    # noqa: BLE001  (an estimate must never break the checked run)
-        return None, None, (f"the AMM companion cannot run this case ({type(exc).__name__}: "
-                            f"{exc})")
-    t, tip = np.asarray(result.t, dtype=float), np.asarray(result.tip_deflection, dtype=float)
-    if not result.success or len(t) == 0 or t[-1] < t_end - 1e-9:
-        return t, tip, f"the AMM companion failed ({result.message[:160]})"
-    return t, tip, ""
+    return AMMSettings(n_modes=COMPANION_MODES, shapes="auto")
 
 
 def replayed_drive(drive: Drive, times, torques) -> Drive:
@@ -182,48 +137,11 @@ def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_time
         Under a :class:`~flm_exu.drives.Feedback` drive ``relative_error`` is nan with a
         ``note`` (give the applied torque with :func:`replayed_drive`).
     """
-    start = time.perf_counter()
-    times = np.asarray(tip_deflection_times, dtype=float)
-    if times.size == 0:
-        return StiffeningEstimate(0.0, None, 0.0)
-    if getattr(drive, "feedback", False):
-        # a companion run would call the user's controller again (a stateful controller
-        # would see a second closed loop): the models replay the applied torque instead
-        return StiffeningEstimate(math.nan, None, 0.0,
-                                  "not estimated under a Feedback drive (the companion runs "
-                                  "would call the controller again; replay the applied "
-                                  "torque: stiffening.replayed_drive)")
-    step = _output_step(times)
+    from ..models import amm
 
-    def companion(stiffened: bool):
-        return _tip(params, drive, t_end,
-                    companion_settings(settings, geometric_stiffening=stiffened,
-                                       output_step=None if settings else step))
-
-    grid, stiff, note = companion(True)
-    if grid is None:
-        return StiffeningEstimate(math.nan, None, time.perf_counter() - start, note, 0.0)
-    peak_grid, peak_values = grid, stiff
-    if tip_deflection is None:
-        linear_grid, linear, linear_note = companion(False)
-        if linear_grid is None:
-            return StiffeningEstimate(math.nan, None, time.perf_counter() - start,
-                                      linear_note, 0.0)
-        note = note or linear_note
-        n = min(len(grid), len(linear_grid))     # one output grid, each cut where it failed
-        grid, stiff, linear = grid[:n], stiff[:n], linear[:n]
-    else:
-        linear = np.asarray(tip_deflection, dtype=float)
-        inside = times <= grid[-1] + 1e-12 if len(grid) else np.zeros(len(times), bool)
-        linear, stiff = linear[inside], np.interp(times[inside], grid, stiff)
-        grid = times[inside]
-    wall = time.perf_counter() - start
-    valid_until = (float(grid[-1]) if len(grid) else 0.0) if note else None
-    if len(grid) == 0:
-        return StiffeningEstimate(math.nan, None, wall, note, 0.0)
-    peak = float(np.max(np.abs(peak_values[peak_grid <= grid[-1] + 1e-12]), initial=0.0))
-    return compare_tips(grid, linear, stiff, peak, threshold, wall_time=wall, note=note,
-                        valid_until=valid_until)
+    return stiffening_pair(amm.simulate, _default_settings(), params, drive, t_end,
+                           tip_deflection_times, tip_deflection, threshold=threshold,
+                           settings=settings)
 
 
 def stiffening_error(params: LinkParams, drive: Drive, t_end: float, tip_deflection_times,

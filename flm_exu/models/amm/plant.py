@@ -7,7 +7,8 @@ import numpy as np
 from ...control import SecondOrderPlant
 from ...params import LinkParams
 from ..beam_modes import BeamProblem, solve_modes
-from . import AMMSettings, _require_free_hub, build_system, resolve_shapes
+from .settings import AMMSettings
+from .system import _require_free_hub, build_system, resolve_shapes
 
 __all__ = ["linear_plant"]
 

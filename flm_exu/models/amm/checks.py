@@ -1,0 +1,238 @@
+"""The AMM's validity range for a run (:func:`validity_limits`, the one place its
+:class:`~flm_exu.checks.validity.ValidityLimits` is built) and its two companion checks, both
+through the shell :func:`flm_exu.checks.companion.companion_estimate`: the centrifugal
+stiffening a run without ``geometric_stiffening`` lacks (the stiffened companion on the run's
+grid and step; with more than 4 modes, or a coarse output, the 4-mode pair of
+:func:`flm_exu.checks.companion.stiffening_pair`), and the mode truncation (a companion with
+more modes, ``AMMSettings.max_truncation_error``)."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+from typing import Callable
+
+import numpy as np
+
+from ...checks.companion import (COARSEST_OUTPUT, COMPANION_MODES, CompanionRun,
+                                 coarse_output, companion_estimate, stiffening_pair)
+from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
+from ...params import LinkParams
+from ...results import SimulationResult
+from .drives import DrivePlan, integrate, replayed
+from .kernels import _integrate_smooth
+from .settings import _MAX_MODES, AMMSettings
+from .stepping import _spectrum, _step_memo
+from .system import AMMSystem, build_system
+
+def _clamped_omega_lower_bound(p: LinkParams) -> float:
+    """Dunkerley's lower bound on the first clamped-free angular frequency with the payload
+    [rad/s]: 1/ω₁² ≤ 1/ω_b² + 1/ω_m² + 1/ω_J².
+
+    The largest Rayleigh quotient of a sum of mass operators is at most the sum of each one's:
+    ω_b = 1.8751² √(EI/(ρA L⁴)) for the bare link, ω_m² = 3EI/(m_p L³) for the tip mass on a
+    massless link, ω_J² = EI/(J_p L) for the tip inertia alone.
+    """
+    EI, L = p.bending_stiffness, p.length
+    inverse = p.mass_per_length * L**4 / (1.8751040687 ** 4 * EI)
+    inverse += p.payload_mass * L**3 / (3.0 * EI) + p.payload_inertia * L / EI
+    return 1.0 / math.sqrt(inverse)
+
+
+#: the stiffening companion is skipped when the first-order estimate is below this fraction
+#: of ``max_stiffening_error`` (the estimate was 0.8 … 5.5 x the companion's error measured)
+_STIFFENING_SKIP = 0.2
+
+
+def _first_order_stiffening(system: AMMSystem, t: np.ndarray, rate: np.ndarray) -> float:
+    """κ (ω₁ ∫θ̇² dt + max θ̇²): the phase drift of the first mode over the run and the static
+    change of its stiffness, from the stiffening's relative stiffness change κ θ̇² [-]."""
+    kappa, omega = system.stiffening_sensitivity
+    rate2 = rate * rate
+    if len(t) < 2:
+        return 0.0
+    integral = float(np.dot(0.5 * (rate2[1:] + rate2[:-1]), np.diff(t)))
+    return kappa * (omega * integral + float(np.max(rate2)))
+
+
+def _companion_tip(system: AMMSystem, settings: AMMSettings, plan: DrivePlan, t_end: float,
+                   h: float | None, companion: AMMSystem | None = None) -> np.ndarray:
+    """Tip deflection [m] at the run's samples of a companion of a run on the run's grid
+    (``plan``: the run's drive plan, or its replay): by default the stiffened one (the same
+    basis, modes and step, ``geometric_stiffening=True``; its system is cached like the
+    run's own); a given ``companion`` (more modes) takes the smaller of the run's step and
+    its stability limit."""
+    grid = plan.grid
+    if companion is None:
+        companion = system.stiffened_companion
+        if h is not None and settings.dt is None and plan.prescribed:
+            # the spin stiffens the companion's modes: its spectrum at the peak rate is its own
+            h = min(h, _step_memo(companion, companion.settings, plan.drive, t_end,
+                                  grid[0])[0])
+    elif h is not None:
+        # stable for the companion's spectrum (its higher modes' phase need not be exact:
+        # they only carry the part of the tip the run lacks)
+        lam_max = float(np.max(np.abs(_spectrum(companion, plan.drive, grid[0]))))
+        h = min(h, settings.step_safety / lam_max) if lam_max > 0 else h
+    if (h is not None and not plan.prescribed
+            and system.params.friction_torque == 0.0):
+        # the default path: the kernel alone, no energies or result assembled
+        knots, out_index, u_a, slope = grid
+        nq, n = companion.n_coordinates, companion.mass.shape[0]
+        m = 2 * nq + 2
+        Y = np.zeros((len(out_index), m))
+        filled, _, _ = _integrate_smooth(
+            np.zeros(m), knots, out_index, u_a, slope, h, *companion.kernel_arrays, Y,
+            np.zeros(len(out_index)), np.zeros((4, m)), np.zeros(m), np.zeros(nq),
+            np.zeros(n))
+        return Y[:filled, nq - n:nq] @ companion.tip_value
+    return np.asarray(integrate(plan, companion, companion.settings, t_end,
+                                h).result.tip_deflection)
+
+
+def _stiffening_estimate(plan, h: float | None, hub_rate: np.ndarray, simulate: Callable):
+    """The stiffening check of a run without geometric stiffening, for ``finalize``: a
+    callable (t, tip, threshold) -> :class:`flm_exu.checks.companion.StiffeningEstimate`.
+    ``plan`` is the run's :class:`~flm_exu.models.amm.model.AMMPlan`, ``simulate`` the
+    model's run (for the 4-mode pair)."""
+    system, settings, dplan = plan.system, plan.settings, plan.drive_plan
+    # under feedback the companion replays the torques the controller held (open loop)
+    companion_plan = replayed(dplan, plan.replay_grid)
+
+    def estimate(t, tip, threshold):
+        start = time.perf_counter()
+        rate = np.asarray(hub_rate[:len(t)], dtype=float)
+        coarse = coarse_output(t)
+        # (a few samples of the rate underestimate its integral and peak: no skip then)
+        first_order = math.inf if coarse else _first_order_stiffening(system, t, rate)
+        if first_order <= _STIFFENING_SKIP * threshold:
+            return CompanionEstimate(
+                math.nan, None, time.perf_counter() - start,
+                f"skipped: first-order estimate {first_order:.3g} <= {_STIFFENING_SKIP:g} x "
+                f"max_stiffening_error")
+        if (settings.n_modes > COMPANION_MODES or coarse) and dplan.kind != "feedback":
+            # two cheap 4-mode runs instead of one with all the run's modes (and its step);
+            # on their own fine grid when the run's is too coarse to give a tip's peak
+            return stiffening_pair(simulate, AMMSettings(n_modes=COMPANION_MODES,
+                                                         shapes="auto"),
+                                   system.params, dplan.drive, plan.t_end, t,
+                                   threshold=threshold)
+
+        def run():
+            return CompanionRun(_companion_tip(system, settings, companion_plan, plan.t_end,
+                                               h)[:len(t)])
+
+        return companion_estimate(t, tip, threshold, run, "the stiffened companion",
+                                  diverged="the stiffened companion diverged", start=start)
+
+    return estimate
+
+
+def _truncation_modes(n: int) -> int:
+    """Modes of the truncation check's companion: twice the run's up to 4, then 4 more (the
+    tip's truncation error falls as about n⁻⁷ beyond 4 modes: 8e-4 → 6e-6 from 4 to 8 on
+    the paper case, so 4 more modes cut it well over 4-fold; 2n modes would need an RK4 step
+    for a mode (2n/n)² = 4x faster, 16 modes 25x the 8-mode run's cost), at most 40."""
+    return min(n + min(n, 4), _MAX_MODES)
+
+
+def _truncation_estimate(plan, h: float | None, simulate: Callable):
+    """The mode-truncation check of a run, for ``finalize``: a callable (t, tip, threshold)
+    -> :class:`flm_exu.checks.validity.CompanionEstimate` (see
+    ``AMMSettings.max_truncation_error``); ``plan`` and ``simulate`` as for the stiffening.
+    """
+    system, settings, dplan = plan.system, plan.settings, plan.drive_plan
+    more = _truncation_modes(settings.n_modes)
+    companion = replace(settings, n_modes=more, dt=None, max_truncation_error=None,
+                        max_stiffening_error=None, max_deflection=None,
+                        output_step=min(settings.output_step, COARSEST_OUTPUT))
+
+    def estimate(t, tip, threshold):
+        start = time.perf_counter()
+        if more == settings.n_modes:
+            return CompanionEstimate(math.nan, None, 0.0,
+                                     f"skipped: {more} modes, the most the model takes")
+
+        def run():
+            if coarse_output(t) and plan.replay_grid is None:
+                # on its own 1 ms grid: a few samples would miss the tip's peak
+                result = simulate(system.params, dplan.drive, plan.t_end, companion)
+                return CompanionRun(np.asarray(result.tip_deflection),
+                                    np.asarray(result.t, dtype=float),
+                                    None if result.success else (result.message[:160] or None))
+            # the run's own grid (or, under feedback, its held torques open loop)
+            richer = build_system(system.params, companion, system.shapes)
+            values = _companion_tip(system, settings, replayed(dplan, plan.replay_grid),
+                                    plan.t_end, h, richer)[:len(t)]
+            return CompanionRun(values, np.asarray(t, dtype=float)[:len(values)])
+
+        # e_n <= d + e_2n <= d + e_n/4 for an error that falls >= 4-fold per doubling
+        return companion_estimate(t, tip, threshold, run, f"the {more}-mode companion",
+                                  factor=4.0 / 3.0, start=start)
+
+    return estimate
+
+
+def divergence_advice(settings: AMMSettings) -> str:
+    """What to change when an AMM run diverges (added to the solver's message too)."""
+    if settings.integrator == "adaptive":
+        step = "tighter AMMSettings.rtol/atol or another method"
+    elif settings.dt is not None:
+        step = "a smaller AMMSettings.dt (or dt=None) or step_safety"
+    else:
+        step = "a smaller AMMSettings.step_safety"
+    return (f"try {step}, "
+            + ("AMMSettings.geometric_stiffening=True, "
+               if not settings.geometric_stiffening else "")
+            + "or the 'ancf' model")
+
+
+def validity_limits(plan, result: SimulationResult, simulate: Callable) -> ValidityLimits:
+    """The AMM's range for the run ``plan`` (an :class:`~flm_exu.models.amm.model.AMMPlan`)
+    with advice that fits it, and its companion checks (``simulate``: the model's own run,
+    for a companion on its own grid)."""
+    system, settings = plan.system, plan.settings
+    h = result.stats.get("step", plan.step)
+    stiffening_estimate = None
+    if not settings.geometric_stiffening and settings.max_stiffening_error is not None:
+        stiffening_estimate = _stiffening_estimate(plan, h, result.hub_rate, simulate)
+    companions = ()
+    if settings.max_truncation_error is not None:
+        more = _truncation_modes(settings.n_modes)
+        companions = (CompanionCheck(
+            "truncation", settings.max_truncation_error,
+            _truncation_estimate(plan, h, simulate),
+            f"from the mode truncation (estimate: its change against {more} modes)",
+            "AMMSettings.max_truncation_error",
+            f"{settings.n_modes} modes do not resolve this run; raise AMMSettings.n_modes "
+            f"(e.g. to {more}), or set max_truncation_error=None to accept the truncation"),)
+    # the hub rate reached (for a prescribed motion, the motion's own rate)
+    rate = float(np.max(np.abs(result.hub_rate), initial=0.0))
+    spin = ""
+    # the spin changes the first clamped frequency by about (rate/omega_c)^2: advise the
+    # stiffening where that is 10 % or more. Dunkerley's lower bound decides most runs
+    # without solving the clamped beam (a few ms for every new parameter set)
+    if (not settings.geometric_stiffening and rate > 0.3 * _clamped_omega_lower_bound(
+            system.params) and rate > 0.3 * system.first_clamped_omega):
+        omega_c = system.first_clamped_omega
+        spin = (f"set AMMSettings.geometric_stiffening=True (the hub turns at up to "
+                f"{rate:.3g} rad/s against a first clamped frequency of {omega_c:.3g} rad/s: "
+                f"without the centrifugal stiffening the spin softens the link, and beyond "
+                f"that frequency the linear model diverges), or ")
+    return ValidityLimits(
+        max_deflection=settings.max_deflection,
+        max_energy_residual=settings.max_energy_residual,
+        owner="AMMSettings",
+        range_advice=f"{spin}use the 'ancf' model for large deflection",
+        residual_advice=("use a smaller AMMSettings.dt (or dt=None: the automatic step is "
+                         "refined until the residual is below a tenth of the bound), or "
+                         "integrator='adaptive'"),
+        divergence_advice=divergence_advice(settings),
+        max_stiffening_error=(None if settings.geometric_stiffening
+                              else settings.max_stiffening_error),
+        stiffening_estimate=stiffening_estimate,
+        stiffening_advice=("set AMMSettings.geometric_stiffening=True (the same run with the "
+                           "stiffening term; or the 'ancf' model), or "
+                           "AMMSettings.max_stiffening_error=None to accept the linear result"),
+        companions=companions)
