@@ -14,7 +14,11 @@ once, in ``_rk4_step`` (its stage states and weighted sum in ``_rk4_stage_state`
 ``_rk4_update``, which the prescribed-motion loop shares), all inlined into their callers
 (numba IR inlining). Array allocation, slicing and tuples of arrays inside a kernel cost ~2 s
 of compile time, and a call to another kernel on every RK4 stage tripled the run time, so the
-step is inlined, not called. Each kernel compiles (or loads from numba's cache) on its first
+step is inlined, not called. The stepping loops are compiled without numba's reference
+counting (``_nrt=False``): they allocate nothing, and the counts numba adds for the arrays
+handed through an inlined function cost ~50 % of the smooth kernel's time (measured with
+the shared ``_rk4_step``; without them it runs as fast as the stage loop written out did,
+the stick/slip kernel 1.6 x faster). Each kernel compiles (or loads from numba's cache) on its first
 call, so a run pays only for its own path: the default run (no friction) needs
 ``_integrate_smooth`` alone (~1.5 s from an empty cache); friction adds
 ``_integrate_friction`` with ``_locate`` and ``_dynamics``; a prescribed motion
@@ -153,7 +157,7 @@ def _rk4_step(y, h, u0, sl, stick, slip_sign, Mc, K, C, Minv, g, b, c, k, yt, qd
     _rk4_update(y, h, k, y_out)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _integrate_smooth(y, knots, out_index, u_a, slope, h_max, Mc, K, C, Minv, g, b, c, Y,
                       u_out, k, yt, qdd, fd):
     """Fixed-step RK4 over the intervals between ``knots``, without friction (T_s = 0).
@@ -280,7 +284,7 @@ def _friction_after_switch(y, u, stick, slip_sign, Mc, K, C, Minv, g, b, c, qdd,
     return False, slip_sign, True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _locate(y, t, h, u_a, slope, t_a, stick, slip_sign, Mc, K, C, Minv, g, b, c, qdd, fd,
             k, yt, y_try):
     """Step size τ in (0, h] at which the switching function of an RK4 step from y vanishes.
@@ -331,7 +335,7 @@ def _locate(y, t, h, u_a, slope, t_a, stick, slip_sign, Mc, K, C, Minv, g, b, c,
             hs = tau
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _integrate_friction(y, knots, out_index, u_a, slope, h_max, Mc, K, C, Minv, g, b, c,
                         max_events, Y, u_out, stuck, friction, a0, k, yt, qdd, fd, y_new,
                         y_try, fstate):
@@ -558,7 +562,7 @@ def _prescribed_rate(y, rate, accel, Mc, K, C, Minv, b, I0, dy):
     return torque
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _integrate_prescribed(y, times, rates, accels, Mc, K, C, Minv, b, I0, Y, k, yt):
     """RK4 on the step grid ``times``; rates/accels at t, t+h/2, t+h of each step (3 per step).
 
