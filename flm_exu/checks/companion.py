@@ -95,8 +95,9 @@ class CompanionRun(NamedTuple):
     tip : ndarray
         The companion's tip deflection [m].
     times : ndarray or None
-        Its sample times [s]; None: the first ``len(tip)`` of the checked times (a companion
-        on the run's own grid).
+        Its sample times [s] (the companion interpolated onto the checked times); None: the
+        first ``len(tip)`` of the checked times, compared sample by sample (a companion on
+        the run's own grid; one that failed with a zero tip gives no estimate, nan).
     failed : str or None
         Why the companion ended early (its message), "" if it did not; None: the shell
         judges, from a non-finite value or an end before the checked run's ("diverged").
