@@ -6,7 +6,6 @@ drive takes is decided in one place, :func:`flm_exu.models.amm.drives.integrate`
 
 from __future__ import annotations
 
-from functools import wraps
 from typing import NamedTuple
 
 import numpy as np
@@ -21,17 +20,6 @@ from .system import AMMSystem
 
 #: steps of the prescribed-motion RK4 integrated per compiled call (bounds its scratch arrays)
 _CHUNK_STEPS = 1 << 15
-#: a diverging run overflows to inf/nan (in solve_ivp, in the outputs' assembly, and in the
-#: kernels run uncompiled under NUMBA_DISABLE_JIT) before :func:`flm_exu.checks.validity.finalize`
-#: cuts it to its finite part and says so: no RuntimeWarning for what the result reports
-def _divergence_quiet(fn):
-    """``fn`` under ``np.errstate(over="ignore", invalid="ignore")`` (a fresh one per call:
-    the companion's run nests inside the stiffening estimate)."""
-    @wraps(fn)
-    def quiet(*args, **kwargs):
-        with np.errstate(over="ignore", invalid="ignore"):
-            return fn(*args, **kwargs)
-    return quiet
 
 
 def _integrate_adaptive(system: AMMSystem, settings: AMMSettings, y0, knots, out_index,
