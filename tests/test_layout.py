@@ -50,7 +50,12 @@ def _imports(name: str, path: Path, modules: dict) -> set[str]:
                 origin = ".".join(base_parts + ([node.module] if node.module else []))
             else:
                 origin = node.module or ""
-            targets = [origin] + [f"{origin}.{alias.name}" for alias in node.names]
+            submodules = [f"{origin}.{alias.name}" for alias in node.names
+                          if f"{origin}.{alias.name}" in modules]
+            # `from pkg import submodule` needs only the submodule (the package's __init__
+            # runs first anyway); any other name is read from the package's __init__
+            names_from_origin = len(submodules) < len(node.names)
+            targets = submodules + ([origin] if names_from_origin else [])
         else:
             continue
         found.update(t for t in targets if t in modules and t != name)
