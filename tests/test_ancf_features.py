@@ -85,7 +85,7 @@ def test_mode_shape_frequencies_are_the_natural_frequencies():
 def test_mode_shapes_converge_to_the_amm_beam_modes(p):
     """The AMM's mode_shapes (default hub basis) are the beam's exact modes
     (flm_exu.models.beam_modes' boundary-value problem); the ANCF mesh approximates them. Compared
-    after figures.mode_shapes' peak-1, tip >= 0 normalisation, 8 modes, hub and inertial frame.
+    after shapes.mode_shapes' peak-1, tip >= 0 normalisation, 8 modes, hub and inertial frame.
     Finite-element eigenvector theory: the energy-norm error of a mode is
     sqrt(lambda_h - lambda) (Strang & Fix, ch. 6), so the relative error is bounded by
     sqrt(rel_lambda) = sqrt(f_h^2/f^2 - 1); measured max|dv| / sqrt(rel_lambda) <= 0.12 with

@@ -201,7 +201,7 @@ def mode_shapes(params: LinkParams, n: int = 4, settings: AMMSettings | dict | N
     The eigenvectors of the model's own linearised equations (:meth:`AMMSystem.
     linear_matrices`, the free hub; the joint spring's rotor included), so the frequencies
     are :func:`natural_frequencies`'; with the default ``shapes="hub"`` basis these are the
-    beam's own modes. Used by :func:`flm_exu.figures.mode_shapes`.
+    beam's own modes. Used by :func:`flm_exu.shapes.mode_shapes`.
 
     Parameters
     ----------

@@ -3,8 +3,6 @@ companion run with half as many elements, :func:`_mesh_estimate`)."""
 
 from __future__ import annotations
 
-import math
-import time
 from dataclasses import replace
 from typing import Callable
 
@@ -14,12 +12,12 @@ from .. import exudyn_adapter as X
 from ...checks import stiffening
 from ...drives import Drive
 from ...params import LinkParams
-from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits, compare_tips
+from ...checks.companion import CompanionRun, companion_estimate
+from ...checks.validity import CompanionCheck, ValidityLimits
 from .collect import ANCFPlan
 from .settings import _MAX_ELEMENTS, ANCFSettings
 
 __all__ = ["validity_limits"]
-
 
 
 def validity_limits(plan: ANCFPlan, simulate: Callable) -> ValidityLimits:
@@ -60,42 +58,39 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
                    times: np.ndarray, tip: np.ndarray, *, simulate: Callable):
     """The mesh check of a run, for ``finalize``: a callable (t, tip, threshold) ->
     :class:`flm_exu.checks.validity.CompanionEstimate` comparing the run's tip at every step
-    (``times``, ``tip``) with a companion of half as many elements (see
-    ``ANCFSettings.max_mesh_error``); ``simulate`` runs the companion."""
+    (``times`` [s], ``tip`` [m]) with a companion of half as many elements (see
+    ``ANCFSettings.max_mesh_error``), through the one companion-check shell
+    (:func:`flm_exu.checks.companion.companion_estimate`); ``simulate`` runs the companion."""
     n = settings.n_elements
     other = n // 2 if n >= 2 else 2
     # e_n <= d/3 for an error that falls >= 4-fold per halving; against a finer companion
     # e_n <= d + e_2n <= d + e_n/4, i.e. e_n <= 4d/3
     factor = 1.0 / 3.0 if other < n else 4.0 / 3.0
 
+    # the tip history only: no checks of its own (a residual the run shares, e.g. of the
+    # step, is the run's own finding, not the mesh's); a solver failure still ends it;
+    # sampled as the run, but at least every 1 ms (a coarse output would miss the peak)
+    step = settings.output_step
+    companion = replace(settings, n_elements=other, max_mesh_error=None,
+                        output_step=None if step is None
+                        else min(step, stiffening.COARSEST_OUTPUT),
+                        max_energy_residual=None, max_phase_error=None)
+
     def estimate(t, _tip, threshold):
-        start = time.perf_counter()
-        # the tip history only: no checks of its own (a residual the run shares, e.g. of the
-        # step, is the run's own finding, not the mesh's); a solver failure still ends it
-        # sampled as the run, but at least every 1 ms (a coarse output would miss the peak)
-        step = settings.output_step
-        companion = replace(settings, n_elements=other, max_mesh_error=None,
-                            output_step=None if step is None
-                            else min(step, stiffening.COARSEST_OUTPUT),
-                            max_energy_residual=None, max_phase_error=None)
-        label = f"the {other}-element companion"
-        try:
+        end = float(t[-1]) + 1e-12
+
+        def run() -> CompanionRun:
             coarse = simulate(params, drive, t_end, companion)
-        except Exception as exc:    # noqa: BLE001  (an estimate must never break the run)
-            return CompanionEstimate(math.nan, None, time.perf_counter() - start,
-                                     f"{label} cannot run ({type(exc).__name__}: {exc})", 0.0)
-        note = "" if coarse.success else f"{label} failed ({coarse.message[:160]})"
-        grid = np.asarray(coarse.t, dtype=float)
-        m = int(np.searchsorted(grid, float(t[-1]) + 1e-12, side="right"))
-        wall = time.perf_counter() - start
-        if m == 0:
-            return CompanionEstimate(math.nan, None, wall, note, 0.0)
-        valid_until = float(grid[m - 1]) if note else None
-        checked = int(np.searchsorted(times, float(t[-1]) + 1e-12, side="right"))
-        peak = float(np.max(np.abs(tip[:checked]), initial=0.0))
-        # both on the step grid: the run's every-step tip at the companion's samples
-        return compare_tips(grid[:m], np.interp(grid[:m], times, tip),
-                            np.asarray(coarse.tip_deflection)[:m], peak, threshold,
-                            factor=factor, wall_time=wall, note=note, valid_until=valid_until)
+            grid = np.asarray(coarse.t, dtype=float)
+            m = int(np.searchsorted(grid, end, side="right"))
+            checked = int(np.searchsorted(times, end, side="right"))
+            # both on the companion's step grid: the run's every-step tip at its samples
+            return CompanionRun(tip=np.asarray(coarse.tip_deflection)[:m], times=grid[:m],
+                                failed="" if coarse.success else coarse.message[:160],
+                                reference=np.interp(grid[:m], times, tip),
+                                peak=float(np.max(np.abs(tip[:checked]), initial=0.0)))
+
+        return companion_estimate(t, _tip, threshold, run, f"the {other}-element companion",
+                                  factor=factor)
 
     return estimate

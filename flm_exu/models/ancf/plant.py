@@ -41,7 +41,7 @@ def mode_shapes(params: LinkParams, n: int = 4, settings: ANCFSettings | dict | 
     rigid-body mode dropped by frequency (as :func:`natural_frequencies`) and each q = T y
     mapped to the hub-frame deflection with the cable's Hermite interpolation, linearised
     about the straight link: v(x) = Δr_y(x) − x θ (:func:`link_shape` to first order). Used
-    by :func:`flm_exu.figures.mode_shapes`.
+    by :func:`flm_exu.shapes.mode_shapes`.
 
     Parameters
     ----------

@@ -5,7 +5,7 @@
   friction left out (2-6 ms with a cached basis). Poles = :func:`natural_frequencies` to 3e-8;
   the endpoint channel's RHP zero 66.225 rad/s (Hermite beam 65.707: the solid's +0.8 %;
   66.224 on the tetrahedra).
-- :func:`mode_shapes` for :func:`flm_exu.figures.plot_mode_shapes`.
+- :func:`mode_shapes` for :func:`flm_exu.shapes.plot_mode_shapes`.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def natural_frequencies(params: LinkParams, n: int = 4,
 
 def mode_shapes(params: LinkParams, n: int = 4, settings=None, stations=None):
     """The first ``n`` flexible mode shapes about rest, for
-    :func:`flm_exu.figures.mode_shapes` / ``plot_mode_shapes``.
+    :func:`flm_exu.shapes.mode_shapes` / ``plot_mode_shapes``.
 
     Parameters
     ----------

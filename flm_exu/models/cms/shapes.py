@@ -19,7 +19,7 @@ All from linear maps of the modal coordinates, derived once per basis
   AMM 3.5 % of the peak at the torque steps (where the differences spread the jump), 1.6 %
   elsewhere.
 - the linear plant's outputs (:mod:`flm_exu.models.cms.plant`) and the mode shapes of
-  :func:`flm_exu.figures.plot_mode_shapes` are these maps too.
+  :func:`flm_exu.shapes.plot_mode_shapes` are these maps too.
 """
 
 from __future__ import annotations
