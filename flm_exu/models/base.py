@@ -52,26 +52,30 @@ The frame every run follows
 
 How to add ...
 --------------
-a model
+a model (2 files and its tests)
     A subpackage ``flm_exu/models/<name>/`` whose ``model.py`` subclasses :class:`Model`
-    (settings, build, run, limits, frequencies), and one line in
-    :data:`flm_exu.models.registry.MODELS`. Its tests go in ``tests/test_<name>.py`` (two
-    files besides the tests: the model and the registry).
-a drive
+    (``Settings``, ``build``, ``run``, ``validity_limits``, ``natural_frequencies``; the
+    optional hooks it can give), and one line in :data:`flm_exu.models.registry.MODELS`.
+    ``tests/test_layout.py`` builds a whole model this way in 60 lines; the study runner,
+    ``compare``, the command line and ``linearize``'s refusal then serve it unchanged.
+a drive (3 files)
     The drive class in :mod:`flm_exu.drives` (a :class:`~flm_exu.drives.TorqueDrive` or
-    :class:`~flm_exu.drives.PrescribedMotion` subclass with ``to_dict``), and a case in each
-    model's one drive dispatch (``drive_plan`` of the model subpackage) if the model cannot
-    take it through the base class's generic path.
+    :class:`~flm_exu.drives.PrescribedMotion` subclass with ``to_dict``, and its entry in
+    ``drive_from_dict``), and a case in each of the two drive dispatches:
+    :func:`flm_exu.models.amm.drives.kind_of` / ``drive_plan`` (the AMM's integrators) and
+    :func:`flm_exu.models.exudyn_adapter.drives.kind_of` (a :class:`DriveKind` subclass: what
+    both Exudyn models add to their system). A torque drive that is linear between its
+    ``breakpoints`` (``piecewise_linear = True``, ``torque(t)``) needs neither: every model
+    takes it as it is (the AMM integrates such torques exactly, and refuses others with
+    advice to tabulate them; the Exudyn models take any ``torque(t)``).
 an output
-    Its name, unit and meaning in :mod:`flm_exu.outputs` (the one list of the sensors a
-    feedback controller and a linear plant can use), its reading in each model's sensor
-    module, and its row in each model's linear plant.
-a check
-    A :class:`~flm_exu.checks.validity.CompanionCheck` built by the model's
-    :meth:`Model.validity_limits` from :func:`flm_exu.checks.companion.companion_check`
-    (the one shell every companion check uses: the model supplies only how to run its
-    companion and what to call it), or a new step in
-    :func:`~flm_exu.checks.validity.finalize` with its name in
+    See :mod:`flm_exu.outputs` (the one list of outputs, with what adding one touches).
+a check (1 to 2 files)
+    A companion check is a :class:`~flm_exu.checks.validity.CompanionCheck` that the model's
+    :meth:`Model.validity_limits` adds to its limits, its estimate written with
+    :func:`flm_exu.checks.companion.companion_estimate` (the one shell every companion check
+    uses: the model supplies only how to run its companion, a label and a factor); a check
+    of another kind is a step of :func:`~flm_exu.checks.validity.finalize` with its name in
     :data:`~flm_exu.checks.validity.CHECK_NAMES`.
 """
 
