@@ -118,10 +118,10 @@ def test_pd_feedback_settles_with_energy_balance(pd_run, table1):
 def test_pd_feedback_agrees_with_the_linear_closed_loop(pd_run, table1):
     """Against the AMM's linear plant (4 hub modes) under the same Feedback, run exactly by
     linear_response. The ANCF model's ZOH is exact in impulse per sample (see
-    _exudyn._add_feedback_torque), so its own error is second order in dt (next test) and
-    the hub agrees to the models' own difference: measured 4.7e-4 of the peak at dt 5e-4 s,
-    2.5e-4 at 2.5e-4 s and 2.4e-4 at 1e-4 s (with the old dt/2 computation delay: 1.64e-3,
-    0.89e-3). The tip (0.1 m, 11 % of L: the ANCF's stiffening is in it) agrees within
+    exudyn_adapter.drives._add_feedback_torque), so its own error is second order in dt
+    (next test) and the hub agrees to the models' own difference: measured 4.7e-4 of the
+    peak at dt 5e-4 s, 2.5e-4 at 2.5e-4 s and 2.4e-4 at 1e-4 s (with the old dt/2
+    computation delay: 1.64e-3, 0.89e-3). The tip (0.1 m, 11 % of L: the ANCF's stiffening is in it) agrees within
     0.8 % (measured 0.35 %, 0.31 %, 0.30 %)."""
     plant = linearize("amm", table1, outputs=("hub_angle", "hub_rate", "tip_deflection"),
                       settings={"n_modes": 4})
