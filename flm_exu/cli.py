@@ -8,8 +8,8 @@ a run that would not fit in memory), always as one line on stderr and checked be
 simulation starts; 3 an internal error (a bug: one line, and ``FLM_EXU_DEBUG=1`` shows the
 traceback), which is what any unexpected exception after the input checks is, whatever its
 type; 4 the Dask scheduler was lost during a run (said once; finished cases cached, no report
-drawn from the part); 128 + the signal's number when stopped by a signal, finished cases kept (130 Ctrl-C,
-143 SIGTERM, in a study's run phase and in its report alike); 141 stdout closed early
+drawn from the part); 128 + the signal's number when stopped by a signal, finished cases kept (130
+Ctrl-C, 143 SIGTERM, in a study's run phase and in its report alike); 141 stdout closed early
 (``flm-study list | head``), as for any Unix tool killed by SIGPIPE.
 """
 

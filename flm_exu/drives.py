@@ -291,22 +291,21 @@ class Feedback(TorqueDrive):
     ----------
     controller : callable
         ``controller(t, y) -> torque``: t the sample instant [s], y a read-only mapping from
-        each name in ``outputs`` to its value at t (SI units, see :data:`~flm_exu.outputs.OUTPUTS`); returns
-        the motor torque [N m] as a finite real scalar (a Python or numpy number, or a 0-d
-        array; a shape-(1,) array is refused: return ``float(u[0])``). A model calls it
-        exactly once per sample instant, in increasing time, in one run (never again for a
-        repeated or rejected step), so the controller may keep its own state (an observer,
-        an integrator). A controller with a ``reset()`` method (e.g.
-        :class:`flm_exu.control.LinearController`) is reset at the first sample, t = 0, so
-        one Feedback can drive several runs; any other stateful controller must be made anew
-        for each run. The ``amm`` model runs a LinearController (not a subclass that
-        overrides its call) in its compiled loop, with the same result and end state, at
-        the cost of a plain torque; a Python controller costs a call per sample.
+        each name in ``outputs`` to its value at t (SI units, see :data:`~flm_exu.outputs.OUTPUTS`);
+        returns the motor torque [N m] as a finite real scalar (a Python or numpy number, or a 0-d
+        array; a shape-(1,) array is refused: return ``float(u[0])``). A model calls it exactly once
+        per sample instant, in increasing time, in one run (never again for a repeated or rejected
+        step), so the controller may keep its own state (an observer, an integrator). A controller
+        with a ``reset()`` method (e.g. :class:`flm_exu.control.LinearController`) is reset at the
+        first sample, t = 0, so one Feedback can drive several runs; any other stateful controller
+        must be made anew for each run. The ``amm`` model runs a LinearController (not a subclass
+        that overrides its call) in its compiled loop, with the same result and end state, at the
+        cost of a plain torque; a Python controller costs a call per sample.
     outputs : tuple of str
-        The outputs the controller reads, each one of :data:`~flm_exu.outputs.OUTPUTS`, no repeats. A
-        controller that declares the outputs it reads as an ``outputs`` attribute (a tuple
-        of names, as :class:`flm_exu.control.LinearController` does) must find all of them
-        here (ValueError otherwise); a plain callable declares nothing.
+        The outputs the controller reads, each one of :data:`~flm_exu.outputs.OUTPUTS`, no repeats.
+        A controller that declares the outputs it reads as an ``outputs`` attribute (a tuple of
+        names, as :class:`flm_exu.control.LinearController` does) must find all of them here
+        (ValueError otherwise); a plain callable declares nothing.
     sample_time : float
         Sampling period T [s], 0 < T < 1e100. A model may require it to be a whole number of
         its own time steps (:meth:`steps_per_sample`).

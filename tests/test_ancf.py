@@ -152,8 +152,8 @@ def test_trapezoidal_residual_is_second_order_in_dt(table1):
 def test_energy_balance_with_all_losses(full):
     # friction 0.02 N m, bearing 1e-3 N m s/rad, zeta 0.01, rotor + joint spring.
     # Trapezoidal, dt = 1e-3: measured 2.6e-6. The friction work uses the friction torque from
-    # the rotor's equation (flm_exu.models.exudyn_adapter.drive_histories): the friction connector's Force
-    # output, read after its stick/slip update, gave 3e-3 here. Structural damping: the
+    # the rotor's equation (flm_exu.models.exudyn_adapter.drive_histories): the friction connector's
+    # Force output, read after its stick/slip update, gave 3e-3 here. Structural damping: the
     # trapezoidal discrete dissipation of the Kelvin-Voigt terms at the element's Gauss points.
     r = simulate("ancf", full, BangBang(), 1.0, {"integrator": "trapezoidal", "dt": 1e-3}).check()
     assert _balance(r) < 1e-4

@@ -154,9 +154,10 @@ COARSE = {"n_elements": 4, "dt": 1e-3}      # tests/test_properties.py's setting
 def test_friction_never_generates_energy_and_the_balance_closes(name):
     """Coulomb friction only dissipates: its work Σ ½(F_k + F_{k+1}) Δφ_k grows step by step
     (the stick/slip rules keep every step's work >= 0 with the trapezoidal rule, see
-    flm_exu.models.exudyn_adapter.drives._CoulombFriction). The energy balance then closes to the level of the same
-    run without friction (measured: 2.8e-14, 5.9e-11, 6.5e-12 of the peak input work with
-    friction, 2.7e-14, 1.6e-10, 5.3e-12 without): the Newton tolerance and round-off, not the
+    flm_exu.models.exudyn_adapter.drives._CoulombFriction). The energy balance then closes to the
+    level of the same run without friction (measured: 2.8e-14, 5.9e-11, 6.5e-12 of the peak input
+    work with friction, 2.7e-14, 1.6e-10, 5.3e-12 without): the Newton tolerance and round-off, not
+    the
     friction."""
     p, drive = FRICTION_CASES[name]
     r = simulate("ancf", p, drive, 0.3, COARSE)

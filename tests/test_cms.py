@@ -351,8 +351,9 @@ def test_fast_spin_beyond_the_model_limit_is_a_failure(undamped):
 def test_newton_failure_after_leaving_the_range_names_the_range(table1, capfd):
     """The paper link spun at 30 rad/s (past its first clamped frequency,
     20.7 rad/s) leaves the small-deformation range at t = 0.15 s, diverges and makes Newton
-    fail at t = 3.04 s (2.79 s on Netgen's mesh). The cause is the range, so the message must name it first (with the
-    Newton failure after it), and the result is the finite part before the range was left.
+    fail at t = 3.04 s (2.79 s on Netgen's mesh). The cause is the range, so the message must name
+    it first (with the Newton failure after it), and the result is the finite part before the range
+    was left.
     Exudyn's "DYNAMIC SOLVER FAILED" banner must not reach stdout."""
     r = simulate("cms", table1, SpinUp(omega=30.0, t_ramp=0.5), 5.0, {"dt": 1e-3})
     assert not r.success
@@ -657,8 +658,8 @@ def test_tetrahedra_without_ngsolve_are_refused_before_meshing(table1, monkeypat
 def test_bases_with_other_mode_counts_share_one_mesh(tmp_path, table1, monkeypatch):
     """Bases of one geometry and mesh size that differ only in n_modes or the
     payload mesh and import the solid once per process (the payload goes on a copy of its
-    mass matrix, so a later unloaded basis is unloaded); their reduced matrices are those of a fresh build up
-    to the eigensolver's own run-to-run spread (two fresh builds differ by 1e-9 in the
+    mass matrix, so a later unloaded basis is unloaded); their reduced matrices are those of a fresh
+    build up to the eigensolver's own run-to-run spread (two fresh builds differ by 1e-9 in the
     reduced stiffness and in the modes' signs): frequencies to 1e-8."""
     s4 = CMSSettings(cache_dir=str(tmp_path), mesh_size=0.018, n_modes=4)
     first = cms.mode_basis(table1, s4)

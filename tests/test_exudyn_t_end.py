@@ -1,12 +1,12 @@
 """Any t_end in the Exudyn models.
 
-A t_end off the fixed step grid ends with one shorter step (flm_exu.models.exudyn_adapter.time_steps,
-run_dynamic): the run is the one to the next grid point, with the same steps, torque
-samples and sample instants, stopped at t_end. So the two agree to round-off at every
-common time, and the last, shorter step only adds its local error (O(h^3) for the
-trapezoidal rule / generalized-alpha) to the accumulated O(dt^2) error of the whole steps:
-the error at t_end lies within the error envelope of the grid times before it. Reference
-runs use dt/5 (their t_end on their own grid), so their own error is 1/25 of the run's.
+A t_end off the fixed step grid ends with one shorter step
+(flm_exu.models.exudyn_adapter.time_steps, run_dynamic): the run is the one to the next grid point,
+with the same steps, torque samples and sample instants, stopped at t_end. So the two agree to
+round-off at every common time, and the last, shorter step only adds its local error (O(h^3) for the
+trapezoidal rule / generalized-alpha) to the accumulated O(dt^2) error of the whole steps: the error
+at t_end lies within the error envelope of the grid times before it. Reference runs use dt/5 (their
+t_end on their own grid), so their own error is 1/25 of the run's.
 """
 
 import math

@@ -304,8 +304,8 @@ def test_figures_leave_no_global_state(shaped, tmp_path):
 @pytest.mark.parametrize("model", ["amm", "cms", "ancf"])
 def test_model_shape_and_sensor_contract(model, tmp_path_factory):
     """The fields' contract for each model (skipped while the model does not give them):
-    ~21 stations from the clamp (0) to the tip (L), settable (``n_stations``); the clamp does not move; the
-    last station is the tip deflection; sensors (n_t,) and finite; all survive save/load.
+    ~21 stations from the clamp (0) to the tip (L), settable (``n_stations``); the clamp does not
+    move; the last station is the tip deflection; sensors (n_t,) and finite; all survive save/load.
     Tolerances: round-off of the models' own evaluation (1e-9 of the peak deflection)."""
     settings = {"cache_dir": str(tmp_path_factory.mktemp("cms"))} if model == "cms" else None
     r = simulate(model, P, BangBang(), 0.3, settings).check()

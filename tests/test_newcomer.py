@@ -420,8 +420,9 @@ def test_report_scripts_write_no_dates_or_run_times(name):
 
 def test_a_rerun_is_byte_identical_and_redraws_what_changed(tmp_path):
     """Run the coarse AMM-only paper study twice into one folder: the second run comes from
-    the cache and leaves every file but the timings untouched. A figure whose data had not changed was never drawn again, so a change of the drawing
-    code left the committed figure as an old version drew it (fig3_torque from a fresh clone
+    the cache and leaves every file but the timings untouched. A figure whose data had not changed
+    was never drawn again, so a change of the drawing code left the committed figure as an old
+    version drew it (fig3_torque from a fresh clone
     differed from the committed one). The skip now needs the drawing's stamp to match too."""
     env = dict(os.environ, FLM_EXU_CACHE=str(tmp_path / "cache"), FLM_EXU_REPORT_FORK="0")
     rep = tmp_path / "rep"

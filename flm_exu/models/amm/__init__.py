@@ -16,8 +16,9 @@ A point at x of the link moves with velocity (−v θ̇, v̇ + x θ̇) in the hu
     T_hub = ½ I_h θ̇²,   T_rotor = ½ I_r α̇² = ½ G² I_r φ̇²,
     V = ½ ∫ EI v''² dx + ½ K_s (φ − θ)².
 
-With the modal integrals of :mod:`flm_exu.models.beam_modes` (mass M, centrifugal mass M̃, coupling b,
-stiffness K) T = ½ (I₀ + δᵀM̃δ) θ̇² + θ̇ bᵀδ̇ + ½ δ̇ᵀMδ̇ + ½ G²I_r φ̇², and Lagrange's equations are
+With the modal integrals of :mod:`flm_exu.models.beam_modes` (mass M, centrifugal mass M̃, coupling
+b, stiffness K) T = ½ (I₀ + δᵀM̃δ) θ̇² + θ̇ bᵀδ̇ + ½ δ̇ᵀMδ̇ + ½ G²I_r φ̇², and Lagrange's equations
+are
 
     G² I_r φ̈ = G (u + T_f − c_b α̇) − K_s (φ − θ)
     (I₀ + δᵀM̃δ) θ̈ + bᵀδ̈ + 2 θ̇ δᵀM̃δ̇ = K_s (φ − θ)

@@ -55,8 +55,8 @@ class AMMSettings:
         z − z⁵/120 + O(z⁷) per step instead of z = hω, so the phase error accumulated over
         the time τ is ωτ · z⁴/120; τ = min(t_end, 1/(ζω)), the mode's amplitude decay time.
         The bound gives h ≤ (120 ε / (ω τ))^(1/4) / ω, for the modes below the output
-        grid's Nyquist frequency π/output_step (see :func:`step_size`). The default 0.01 rad leaves the paper
-        case at the 1 ms output step (its 35 Hz mode, ζ = 0.026, accumulates 8e-4 rad).
+        grid's Nyquist frequency π/output_step (see :func:`step_size`). The default 0.01 rad leaves
+        the paper case at the 1 ms output step (its 35 Hz mode, ζ = 0.026, accumulates 8e-4 rad).
     output_step : float
         Sampling interval of the result [s], 0 < value < inf.
     method : str

@@ -14,8 +14,8 @@ Model (2D, x–y plane, no gravity)
   x, y, x', y'), root clamped to the hub by a ``GenericJoint`` with constrained axes
   [1,1,0,0,0,1] (position and in-plane rotation; more axes would be redundant).
 - Structural damping: Kelvin–Voigt, ``bendingDamping = β EI``, ``axialDamping = β EA`` with
-  β = :func:`flm_exu.models.beam_modes.kelvin_voigt_coefficient` — the same β as the AMM, so the first
-  flexible mode decays with ζ₁ = ``damping_ratio`` and mode i with ζᵢ = β ωᵢ / 2 (checked with
+  β = :func:`flm_exu.models.beam_modes.kelvin_voigt_coefficient` — the same β as the AMM, so the
+  first flexible mode decays with ζ₁ = ``damping_ratio`` and mode i with ζᵢ = β ωᵢ / 2 (checked with
   complex eigenvalues in the prototype: ζ = 0.0200, 0.0528, 0.0974 for ζ₁ = 0.02).
 - Payload: a ``MassPoint2D`` on the tip node; with ``payload_inertia > 0`` a rigid body (mass
   and rotary inertia) clamped to the tip by a second ``GenericJoint``.
@@ -25,13 +25,13 @@ Energies
 No Python runs inside the time loop except one pre-step call (the torque sample): the sensors
 store nodal coordinates and rates (C++), and the energies follow in numpy from the element's
 own formulas (:func:`link_fields`: ε = |r'| − 1, κ = (r' × r'')/|r'|², axial terms on 4 Gauss
-points and bending on 2 with the default reduced integration, 5 and 3 without, consistent mass), which reproduce Exudyn's ``KineticEnergy`` and
-``PotentialEnergy`` element outputs to round-off (tested) at a third of the cost of calling
-them per step. Kinetic: cables + ½ J_hub θ̇² + rotor + payload; strain: cables; joint:
-½ K_s (θ − φ)². Dissipated: friction and bearing as the trapezoidal work of their torques
-(:func:`flm_exu.models.exudyn_adapter.drive_histories`), structural damping from ε and κ at the Gauss points,
-dD = Σ w β (EA Δε² + EI Δκ²) / Δt per step — the trapezoidal rule's own discrete dissipation of a
-linear damper (Δq = Δt · mean rate).
+points and bending on 2 with the default reduced integration, 5 and 3 without, consistent mass),
+which reproduce Exudyn's ``KineticEnergy`` and ``PotentialEnergy`` element outputs to round-off
+(tested) at a third of the cost of calling them per step. Kinetic: cables + ½ J_hub θ̇² + rotor +
+payload; strain: cables; joint: ½ K_s (θ − φ)². Dissipated: friction and bearing as the trapezoidal
+work of their torques (:func:`flm_exu.models.exudyn_adapter.drive_histories`), structural damping
+from ε and κ at the Gauss points, dD = Σ w β (EA Δε² + EI Δκ²) / Δt per step — the trapezoidal
+rule's own discrete dissipation of a linear damper (Δq = Δt · mean rate).
 
 Accuracy (measured, see tests/test_ancf.py)
 -------------------------------------------

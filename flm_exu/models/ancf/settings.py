@@ -51,12 +51,12 @@ class ANCFSettings:
         Feedback's sample time, and resolve the first flexible mode (see
         ``max_step_fraction``); t_end may be any (a t_end off the step grid ends with one
         shorter step, named in ``stats["last_step"]`` and the message: the run is the one to
-        the next grid point stopped at t_end, :func:`flm_exu.models.exudyn_adapter.time_steps`); a torque's
-        breakpoints may lie anywhere (the samples around
-        them keep its impulse and first moment, :func:`flm_exu.models.exudyn_adapter.projected_sample`). The light hub lets the torque steps
-        ring the 35–116 Hz modes, whose phase drifts by (ωΔt)²/12 per period, so the step sets
-        the accuracy of the tip history. Paper case, 1 s bang-bang, 8 elements, largest error
-        against 32 elements at dt = 2.5e-5 s, in % of the peak:
+        the next grid point stopped at t_end, :func:`flm_exu.models.exudyn_adapter.time_steps`); a
+        torque's breakpoints may lie anywhere (the samples around them keep its impulse and first
+        moment, :func:`flm_exu.models.exudyn_adapter.projected_sample`). The light hub lets the
+        torque steps ring the 35–116 Hz modes, whose phase drifts by (ωΔt)²/12 per period, so the
+        step sets the accuracy of the tip history. Paper case, 1 s bang-bang, 8 elements, largest
+        error against 32 elements at dt = 2.5e-5 s, in % of the peak:
 
         ==========  ===================  ===================  ==================
         dt [s]      hub, ζ₁ = 0.01       tip, ζ₁ = 0.01       tip, undamped
@@ -80,12 +80,11 @@ class ANCFSettings:
         section 4): without friction ρ∞ = 1 is as fast as 0.8 and as accurate or more (tip
         error damped 3.3e-3 against 3.5e-3 of the peak, undamped 7.0e-2 against 7.4e-2) and
         leaves a tenth of the energy residual (3e-6 against 3e-5). With stick/slip friction
-        (exact stiction, :class:`flm_exu.models.exudyn_adapter.drives._CoulombFriction`) ρ∞ = 1 too: against
-        16 elements at dt 5e-5 s, ``paper_table1_full`` hub error 9.8e-4 against 1.2e-3 with
-        0.8 (G = 3: 3.0e-4 against 3.1e-4), the same Newton iterations, residual 7e-7
-        against 6e-5; on 300 random friction runs (4 elements) ρ∞ = 0.8 took up to 1.3 % of
-        the input work out of the balance (the stick's rate jumps excite the rotor's stiff
-        modes), ρ∞ = 1 at most 3e-4.
+        (exact stiction, :class:`flm_exu.models.exudyn_adapter.drives._CoulombFriction`) ρ∞ = 1 too:
+        against 16 elements at dt 5e-5 s, ``paper_table1_full`` hub error 9.8e-4 against 1.2e-3 with
+        0.8 (G = 3: 3.0e-4 against 3.1e-4), the same Newton iterations, residual 7e-7 against 6e-5;
+        on 300 random friction runs (4 elements) ρ∞ = 0.8 took up to 1.3 % of the input work out of
+        the balance (the stick's rate jumps excite the rotor's stiff modes), ρ∞ = 1 at most 3e-4.
     relative_tolerance : float
         Newton relative tolerance, 0 < value ≤ 1e-2. The default 1e-8 costs ~8 % more Newton
         iterations than 1e-6, but 1e-6 let a stiff link (rigid limit, E × 1e6) converge to a
@@ -95,10 +94,10 @@ class ANCFSettings:
         (:func:`flm_exu.models.exudyn_adapter.newton_absolute_tolerance` with
         ``ANCF_NEWTON_FORCE_FRACTION``: the peak drive torque over L; with Coulomb friction a
         fixed 1e-6), at least 1e-6 and at least ten times the residual's round-off floor
-        (:func:`residual_roundoff_floor`, EA ε_mach √(Σ i²) over the n nodes). Paper case: 1e-3 N, 3.16 Newton iterations per step against
-        3.49 at 1e-3 of the scale (3.3e-4 N) and 4.88 at 1e-6 N, histories within 1.3e-5
-        (hub) and 7.6e-5 (tip) of their peaks of the 1e-6 N run (the default dt's own error
-        is 3.3e-3 of the tip peak).
+        (:func:`residual_roundoff_floor`, EA ε_mach √(Σ i²) over the n nodes). Paper case: 1e-3 N,
+        3.16 Newton iterations per step against 3.49 at 1e-3 of the scale (3.3e-4 N) and 4.88 at
+        1e-6 N, histories within 1.3e-5 (hub) and 7.6e-5 (tip) of their peaks of the 1e-6 N run (the
+        default dt's own error is 3.3e-3 of the tip peak).
     newton : {"auto", "modified", "full"}
         Modified Newton (Jacobian reused) or full Newton. "auto" takes full Newton when
         ω₁ dt > 1, i.e. the step does not resolve the first flexible mode (only possible with
@@ -151,13 +150,13 @@ class ANCFSettings:
         about half the run's own (``stats["mesh_time"]``).
     max_phase_error : float or None
         Largest phase error [rad] the fixed step may leave in the first flexible mode over
-        the run, 0 < value ≤ 10 (:func:`flm_exu.models.exudyn_adapter.phase_error`: the trapezoidal rule
-        lengthens the period by (ω dt)²/12, and the lag grows while the mode rings); checked
-        before anything is solved, with the largest valid dt in the message. The energy
-        balance cannot see it (the trapezoidal rule conserves energy at any step). Default
-        0.1; None switches the check off (as ``max_step_fraction=None`` does; also for a
-        mode above the output's Nyquist frequency, whose phase the samples do not show). The
-        same check as ``CMSSettings.max_phase_error``.
+        the run, 0 < value ≤ 10 (:func:`flm_exu.models.exudyn_adapter.phase_error`: the trapezoidal
+        rule lengthens the period by (ω dt)²/12, and the lag grows while the mode rings); checked
+        before anything is solved, with the largest valid dt in the message. The energy balance
+        cannot see it (the trapezoidal rule conserves energy at any step). Default 0.1; None
+        switches the check off (as ``max_step_fraction=None`` does; also for a mode above the
+        output's Nyquist frequency, whose phase the samples do not show). The same check as
+        ``CMSSettings.max_phase_error``.
     """
 
     n_elements: int = 8

@@ -8,11 +8,11 @@ Model
 - **Mesh.** A 3D solid of the link's real rectangular section, x along the link
   (0 ≤ x ≤ L), y the bending direction (``thickness``), z the rotation axis (``width``);
   by default a structured grid of 27-node (second-order) bricks, graded towards the clamped
-  root (:mod:`flm_exu.models.cms.hexmesh`, numpy/scipy), or Netgen's 10-node tetrahedra imported with
-  ``exudyn.FEM.FEMinterface.ImportMeshFromNGsolve`` (``CMSSettings.mesh = "tet"``, the
-  independent cross-check). For a parameter set given by ``area``
-  and ``second_moment`` the rectangle is :attr:`LinkParams.section_rectangle`, which has
-  exactly that A and I, so mass and bending stiffness are those of ``params``.
+  root (:mod:`flm_exu.models.cms.hexmesh`, numpy/scipy), or Netgen's 10-node tetrahedra imported
+  with ``exudyn.FEM.FEMinterface.ImportMeshFromNGsolve`` (``CMSSettings.mesh = "tet"``, the
+  independent cross-check). For a parameter set given by ``area`` and ``second_moment`` the
+  rectangle is :attr:`LinkParams.section_rectangle`, which has exactly that A and I, so mass and
+  bending stiffness are those of ``params``.
 - **Material.** Isotropic linear elastic with E, ρ from ``params`` and Poisson's ratio ν from
   :class:`CMSSettings` (``LinkParams`` has none). A free prismatic bar bends with E (not
   E/(1−ν²)); ν acts only at the clamped root face, which stops the anticlastic (Poisson)

@@ -53,8 +53,8 @@ def run_model(model: CMSModel, params: LinkParams, settings: CMSSettings, drive:
               t_end: float):
     """Solve a model from :func:`build_model` to ``t_end``.
 
-    Returns the :class:`flm_exu.models.exudyn_adapter.RunStatus` (its ``stats`` with the Newton tolerances
-    used) and the number of valid step rows (all steps + 1, or the rows stored before a
+    Returns the :class:`flm_exu.models.exudyn_adapter.RunStatus` (its ``stats`` with the Newton
+    tolerances used) and the number of valid step rows (all steps + 1, or the rows stored before a
     solver failure).
     """
     from .. import exudyn_adapter as ex

@@ -62,12 +62,12 @@ class CMSSettings:
         least two across s and one across the other side, which carries the linear bending
         strain exactly. ``"tet"``: Netgen's ``maxh``, between thickness/8 and the larger
         section side. None (default): :meth:`resolved_mesh_size`: for ``"hex"`` L/90, at
-        least a quarter of the larger section side (the paper link's 0.01 m: 2.8k nodes, clamped f1 … f4 within 0.02 … 0.04 % of a 4×
-        finer grid, the basis in about 0.6 s; Kane, Ryan & Banerjee's 8 m beam: 2.9k nodes,
-        f1, f2 within 3e-5 of the beam's frequency equation); for ``"tet"`` L/90 at most
-        0.55 of the width (two elements across it) unless the thickness is larger, within
-        [s/4, s] (the paper link's 0.01 m: 3k nodes, frequencies within 0.005 % (f1) …
-        0.10 % (f4) of a 0.0032 m mesh).
+        least a quarter of the larger section side (the paper link's 0.01 m: 2.8k nodes, clamped f1
+        … f4 within 0.02 … 0.04 % of a 4× finer grid, the basis in about 0.6 s; Kane, Ryan &
+        Banerjee's 8 m beam: 2.9k nodes, f1, f2 within 3e-5 of the beam's frequency equation); for
+        ``"tet"`` L/90 at most 0.55 of the width (two elements across it) unless the thickness is
+        larger, within [s/4, s] (the paper link's 0.01 m: 3k nodes, frequencies within 0.005 % (f1)
+        … 0.10 % (f4) of a 0.0032 m mesh).
     n_modes : int
         In-plane bending modes kept, 1 ≤ n ≤ 60: the first n fixed-interface (clamped-root)
         eigenmodes that bend in the plane of motion. The solid's out-of-plane bending, torsion
@@ -91,10 +91,10 @@ class CMSSettings:
         Time step [s], > 0; a prescribed motion's breakpoints and a Feedback's sample time
         must be multiples of it (a torque's breakpoints may lie anywhere, and t_end may be any:
         a t_end off the step grid ends with one shorter step, named in
-        ``stats["last_step"]`` and the message, :func:`flm_exu.models.exudyn_adapter.time_steps`). The
-        light hub lets the torque steps excite the 35–116 Hz modes, and the trapezoidal period
-        error then dominates. Paper case, 1 s bang-bang, error against dt = 2.5e-5 s in % of
-        the peak:
+        ``stats["last_step"]`` and the message, :func:`flm_exu.models.exudyn_adapter.time_steps`).
+        The light hub lets the torque steps excite the 35–116 Hz modes, and the trapezoidal period
+        error then dominates. Paper case, 1 s bang-bang, error against dt = 2.5e-5 s in % of the
+        peak:
 
         ==========  =====================  =====================  ==================
         dt [s]      tip, ζ₁ = 0.01 (preset)  tip, undamped        hub angle, undamped
@@ -130,10 +130,10 @@ class CMSSettings:
         instants (tip 0.2–0.9 %, friction torque up to 0.6 % above T_f at 1e-5), hence 1e-8.
     absolute_tolerance : float or None
         Absolute Newton tolerance on the residual [N, N m], in (0, 1]; None (default): 1e-3 of
-        the run's force scale (:func:`flm_exu.models.exudyn_adapter.newton_absolute_tolerance`: the peak
-        drive torque over L, at least 1e-6; with Coulomb friction a fixed 1e-6; paper case
-        3.3e-4). Against 1e-6 on the paper case: 14 % fewer Newton iterations, histories
-        within 1e-5 of their peaks.
+        the run's force scale (:func:`flm_exu.models.exudyn_adapter.newton_absolute_tolerance`: the
+        peak drive torque over L, at least 1e-6; with Coulomb friction a fixed 1e-6; paper case
+        3.3e-4). Against 1e-6 on the paper case: 14 % fewer Newton iterations, histories within 1e-5
+        of their peaks.
     newton : {"modified", "full"}
         Modified Newton (Jacobian reused across steps; one factorisation for a whole
         frictionless run) or full Newton.
@@ -187,12 +187,12 @@ class CMSSettings:
         :func:`station_operator`).
     max_phase_error : float or None
         Largest phase error [rad] the fixed step may leave in the first flexible mode over
-        the run, 0 < value ≤ 10 (:func:`flm_exu.models.exudyn_adapter.phase_error`: the trapezoidal rule
-        lengthens the period by (ω dt)²/12, and the lag grows while the mode rings); checked
-        before anything is solved, with the largest valid dt in the message. The energy
-        balance cannot see it (the trapezoidal rule conserves energy at any step). Default
-        0.1; None switches the check off (also for a mode above the output's Nyquist
-        frequency, whose phase the samples do not show).
+        the run, 0 < value ≤ 10 (:func:`flm_exu.models.exudyn_adapter.phase_error`: the trapezoidal
+        rule lengthens the period by (ω dt)²/12, and the lag grows while the mode rings); checked
+        before anything is solved, with the largest valid dt in the message. The energy balance
+        cannot see it (the trapezoidal rule conserves energy at any step). Default 0.1; None
+        switches the check off (also for a mode above the output's Nyquist frequency, whose phase
+        the samples do not show).
     """
 
     mesh: str = "hex"

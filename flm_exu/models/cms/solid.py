@@ -40,9 +40,9 @@ class _Solid:
     #: (modes, eigenvalues) as :func:`_clamped_modes` returns them; a basis with fewer
     #: in-plane modes takes its first ones instead of solving again
     eigen: dict = field(default_factory=dict)
-    #: K u from the elements' strains (:class:`flm_exu.models.cms.hexmesh.StiffnessOperator`, the brick
-    #: grid), accurate where the assembled K's rounding is not (slender links); None for
-    #: Netgen's mesh, whose element data stay inside Exudyn's import
+    #: K u from the elements' strains (:class:`flm_exu.models.cms.hexmesh.StiffnessOperator`, the
+    #brick : grid), accurate where the assembled K's rounding is not (slender links); None for :
+    #Netgen's mesh, whose element data stay inside Exudyn's import
     stiffness_product: Any = None
     #: (length, width, thickness) of the meshed box [m], for the eigensolver's errors
     geometry: tuple = (0.0, 0.0, 0.0)

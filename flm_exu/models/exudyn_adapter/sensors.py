@@ -3,16 +3,15 @@ r"""Reading the stored sensors back: histories, drive-train torques, work and en
 Energies consistent with the integrator
 ---------------------------------------
 Sensors are written every step (``solution.sensors.writePeriod = dt / 2``, see
-:func:`sensor_write_period`; Exudyn's default is 0.01 s). The work of a force F on its coordinate q, and so the input work and the dissipation of
-friction and bearing, is integrated as Σ ½(F_k + F_{k+1})(q_{k+1} − q_k): the trapezoidal rule
-(Newmark γ = ½, β = ¼) satisfies exactly this discrete energy balance, so with it the residual
-of the energy balance measures the Newton tolerance and the nonlinear terms only. The friction
-torque in that sum is the one the rotor's own equation gives, G u − F_b + (spring or tie
-torque) − J φ̈: the torque the step was solved with (stick's holding torque, or slip's ±G T_f,
-whichever the accepted solve used), also across a stick/slip switch, where the friction
-state already holds the next step's value. Generalized-α
-with ρ∞ < 1 adds numerical dissipation in the high modes that no sensor sees; it shows up in
-the residual.
+:func:`sensor_write_period`; Exudyn's default is 0.01 s). The work of a force F on its coordinate q,
+and so the input work and the dissipation of friction and bearing, is integrated as Σ ½(F_k +
+F_{k+1})(q_{k+1} − q_k): the trapezoidal rule (Newmark γ = ½, β = ¼) satisfies exactly this discrete
+energy balance, so with it the residual of the energy balance measures the Newton tolerance and the
+nonlinear terms only. The friction torque in that sum is the one the rotor's own equation gives, G u
+− F_b + (spring or tie torque) − J φ̈: the torque the step was solved with (stick's holding torque,
+or slip's ±G T_f, whichever the accepted solve used), also across a stick/slip switch, where the
+friction state already holds the next step's value. Generalized-α with ρ∞ < 1 adds numerical
+dissipation in the high modes that no sensor sees; it shows up in the residual.
 """
 
 from __future__ import annotations
