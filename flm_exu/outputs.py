@@ -26,19 +26,28 @@ code, and its row in each model's linear plant (see :mod:`flm_exu.models.base`).
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-__all__ = ["Output", "OUTPUT_INFO", "OUTPUTS", "check_outputs", "tip_normal_acceleration"]
+__all__ = ["Output", "OUTPUT_INFO", "OUTPUTS", "check_outputs", "derive", "linear_combination",
+           "measured_ingredients", "tip_normal_acceleration"]
 
 
 class Output(NamedTuple):
-    """An output's name, SI unit and one-line meaning."""
+    """An output's name, SI unit and one-line meaning; a derived output also its combination.
+
+    ``combination`` is None for a measured output (each model reads it), or for a derived
+    one a function ``combination(params) -> {name: coefficient}`` of the
+    :class:`~flm_exu.params.LinkParams`: the output is Σ coefficient · output over the names,
+    summed left to right in the dict's order (:func:`linear_combination`). Its names are
+    outputs declared before it in :data:`OUTPUT_INFO` (measured or derived).
+    """
 
     name: str
     unit: str
     meaning: str
+    combination: Callable[[Any], dict[str, float]] | None = None
 
 
 #: the outputs, in their canonical order
@@ -46,14 +55,61 @@ OUTPUT_INFO: dict[str, Output] = {o.name: o for o in (
     Output("hub_angle", "rad", "hub angle θ"),
     Output("hub_rate", "rad/s", "hub rate θ̇"),
     Output("tip_deflection", "m", "tip deflection v(L) in the frame turning with the hub"),
-    Output("endpoint", "m", "tip arc position L θ + v(L)"),
+    # L θ + v(L), summed in this order (the models' results depend on it bit for bit)
+    Output("endpoint", "m", "tip arc position L θ + v(L)",
+           combination=lambda params: {"hub_angle": params.length, "tip_deflection": 1.0}),
     Output("tip_acceleration", "m/s^2", "tip acceleration normal to the deformed link"),
     Output("root_strain", "-", "bending strain at the clamp, trailing surface"),
 )}
 
 #: Names of the measured outputs a :class:`~flm_exu.drives.Feedback` controller may read and
-#: a linear plant (:func:`flm_exu.linearize`) may have (see the module's docstring).
+#: a linear plant (:func:`flm_exu.linearize`) may have (see the module's docstring), as
+#: declared in :data:`OUTPUT_INFO` (the checks here look names up there).
 OUTPUTS = tuple(OUTPUT_INFO)
+
+
+def linear_combination(coefficients: dict, values: dict):
+    """Σ coefficient · value over ``coefficients``' names, left to right:
+    ``c₁ x₁ + c₂ x₂ + …`` (floats or arrays; no leading zero is added, so the sum of a
+    coefficient 1.0 and one other term is exactly ``c₁ x₁ + x₂``)."""
+    total = None
+    for name, c in coefficients.items():
+        term = c * values[name]
+        total = term if total is None else total + term
+    return total
+
+
+def derive(known: dict, params: Any, combine: Callable[[dict, dict], Any] = linear_combination
+           ) -> dict:
+    """``known`` (output name → value) with every derived output of :data:`OUTPUT_INFO` added
+    that it lacks and whose names it has, in :data:`OUTPUT_INFO`'s order.
+
+    Each consumer of outputs calls this on what it measures, with its own kind of value:
+    a model's plant rows (:class:`~flm_exu.models.plant.SecondOrderPlant`), the AMM's state
+    rows, the Exudyn models' readers. ``combine(coefficients, values)`` makes the derived
+    value from the coefficients (:attr:`Output.combination` of ``params``) and the values of
+    their names (in the coefficients' order); by default :func:`linear_combination`. An
+    output ``known`` already has (a model's own reading) is kept.
+    """
+    out = dict(known)
+    for name, info in OUTPUT_INFO.items():
+        if info.combination is None or name in out:
+            continue
+        coefficients = dict(info.combination(params))
+        if all(n in out for n in coefficients):
+            out[name] = combine(coefficients, {n: out[n] for n in coefficients})
+    return out
+
+
+def measured_ingredients(name: str, params: Any) -> frozenset:
+    """The measured outputs the output ``name`` is made of (with the combinations of
+    ``params``, a :class:`~flm_exu.params.LinkParams`): itself if it is measured, else those
+    of its combination's names."""
+    info = OUTPUT_INFO[name]
+    if info.combination is None:
+        return frozenset((name,))
+    return frozenset().union(*(measured_ingredients(n, params)
+                               for n in info.combination(params)))
 
 
 def check_outputs(owner: str, outputs: Any, *, error=ValueError) -> tuple:
@@ -63,20 +119,21 @@ def check_outputs(owner: str, outputs: Any, *, error=ValueError) -> tuple:
     A value that is not a sequence raises TypeError; an empty one raises ``error`` (the
     Feedback drive raises TypeError, ``linearize`` ValueError).
     """
+    names = tuple(OUTPUT_INFO)
     if isinstance(outputs, str):
         outputs = (outputs,)
     try:
         outputs = tuple(outputs)
     except TypeError:
         raise TypeError(f"{owner} must be a sequence of output names "
-                        f"({', '.join(OUTPUTS)}), got {outputs!r}") from None
+                        f"({', '.join(names)}), got {outputs!r}") from None
     if not outputs:
         raise error(f"{owner} must be a non-empty sequence: name at least one of "
-                    f"{', '.join(OUTPUTS)}")
+                    f"{', '.join(names)}")
     for i, name in enumerate(outputs):
-        if not isinstance(name, str) or name not in OUTPUTS:
+        if not isinstance(name, str) or name not in OUTPUT_INFO:
             raise ValueError(f"{owner}[{i}] = {name!r} is not an output; valid: "
-                             f"{', '.join(OUTPUTS)}")
+                             f"{', '.join(names)}")
     if len(set(outputs)) != len(outputs):
         raise ValueError(f"{owner} has repeated names: {outputs!r}")
     return outputs

@@ -8,12 +8,24 @@ both the models and :mod:`flm_exu.control`, so that neither imports the other.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from ..outputs import OUTPUTS
+from ..outputs import OUTPUT_INFO, derive, linear_combination
 
-__all__ = ["SecondOrderPlant"]
+__all__ = ["SecondOrderPlant", "derived_rows"]
+
+
+def derived_rows(rows: dict, params) -> dict:
+    """``rows`` (output name → (c_q, c_v, c_a)) with the derived outputs of
+    :mod:`flm_exu.outputs` added: each of the three rows is the output's linear combination
+    of its names' rows (:func:`flm_exu.outputs.linear_combination`)."""
+    def combine(coefficients, triples):
+        return tuple(linear_combination(coefficients, {n: t[k] for n, t in triples.items()})
+                     for k in range(3))
+
+    return derive(rows, params, combine)
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,13 +43,18 @@ class SecondOrderPlant:
         b: generalised force per unit motor torque (G on the rotor's coordinate).
     outputs : dict
         Output name (of :data:`~flm_exu.outputs.OUTPUTS`) → (c_q, c_v, c_a), three (n,)
-        arrays. A model lists the outputs it can give.
+        arrays. A model lists the measured outputs it can give; the derived ones
+        (``endpoint``, declared in :mod:`flm_exu.outputs`) are added from them when
+        ``params`` is given (:func:`derived_rows`).
     coordinates : tuple of str
         Names of the n coordinates (the state names are these and ``<name>_dot``).
     model : str
         The model's name.
     notes : str
         What the plant leaves out or assumes (one line, for reports).
+    params : LinkParams or None
+        The physical system, for the coefficients of the derived outputs (endpoint's L);
+        None: no derived output is added.
     """
 
     mass: np.ndarray
@@ -48,6 +65,7 @@ class SecondOrderPlant:
     coordinates: tuple
     model: str
     notes: str = field(default="")
+    params: Any = field(default=None)
 
     def __post_init__(self) -> None:
         owner = f"SecondOrderPlant({self.model!r})"
@@ -70,15 +88,17 @@ class SecondOrderPlant:
                              f"{len(self.coordinates)}")
         rows = {}
         for name, triple in dict(self.outputs).items():
-            if name not in OUTPUTS:
+            if name not in OUTPUT_INFO:
                 raise ValueError(f"{owner}.outputs: {name!r} is not an output; valid: "
-                                 f"{', '.join(OUTPUTS)}")
+                                 f"{', '.join(OUTPUT_INFO)}")
             parts = tuple(np.asarray(c, dtype=float).ravel() for c in triple)
             if len(parts) != 3 or any(c.shape != (n,) or not np.all(np.isfinite(c))
                                       for c in parts):
                 raise ValueError(f"{owner}.outputs[{name!r}] must be three rows (c_q, c_v, "
                                  f"c_a) of {n} finite values")
             rows[name] = parts
+        if self.params is not None:
+            rows = derived_rows(rows, self.params)
         for name, a in arrays.items():
             object.__setattr__(self, name, a)
         object.__setattr__(self, "input", b)
@@ -87,13 +107,14 @@ class SecondOrderPlant:
 
     @classmethod
     def from_constrained(cls, mass, damping, stiffness, constraints, input, outputs, *,
-                         model: str, notes: str = "", tolerance: float = 1e-10):
+                         model: str, notes: str = "", tolerance: float = 1e-10, params=None):
         """Eliminate linear constraints G q = 0 (e.g. from Exudyn's joints) by projection.
 
         q = T r with T an orthonormal basis of the null space of G (``scipy.linalg.null_space``,
         singular values below ``tolerance`` × the largest count as zero, so redundant
         constraints are harmless); M, C, K → TᵀMT, TᵀCT, TᵀKT, b → Tᵀb and each output row
-        c → cT. The reduced coordinates are named ``r_1`` … ``r_m``.
+        c → cT. The reduced coordinates are named ``r_1`` … ``r_m``. The derived outputs
+        (with ``params``) are made on q, before the projection, as a model's own rows would be.
 
         Parameters
         ----------
@@ -106,6 +127,8 @@ class SecondOrderPlant:
         outputs : dict
             Output name → (c_q, c_v, c_a) rows on q.
         model, notes : str
+        params : LinkParams or None
+            As for the class.
         """
         from scipy.linalg import null_space
 
@@ -119,12 +142,15 @@ class SecondOrderPlant:
                                  f"{n} columns, got shape {G.shape}")
             T = null_space(G, rcond=tolerance)
         project = lambda a: T.T @ np.asarray(a, dtype=float) @ T  # noqa: E731
-        rows = {name: tuple(np.asarray(c, dtype=float) @ T for c in triple)
-                for name, triple in dict(outputs).items()}
+        outputs = {name: tuple(np.asarray(c, dtype=float) for c in triple)
+                   for name, triple in dict(outputs).items()}
+        if params is not None:
+            outputs = derived_rows(outputs, params)
+        rows = {name: tuple(c @ T for c in triple) for name, triple in outputs.items()}
         return cls(mass=project(mass), damping=project(damping), stiffness=project(stiffness),
                    input=T.T @ np.asarray(input, dtype=float), outputs=rows,
                    coordinates=tuple(f"r_{i + 1}" for i in range(T.shape[1])), model=model,
-                   notes=notes)
+                   notes=notes, params=params)
 
     def state_space_matrices(self, outputs) -> tuple[np.ndarray, ...]:
         """(A, B, C, D) of the first-order form x = [q, q̇] for the named outputs."""

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+from ...outputs import OUTPUT_INFO, derive, measured_ingredients
 from .histories import _torque_link_histories
 from .integrators import TorqueSamples
 from .kernels import _integrate_friction, _integrate_linear_feedback, _integrate_smooth
@@ -17,20 +18,22 @@ from .system import AMMSystem
 
 def _measurement_rows(system: AMMSystem, names: tuple) -> np.ndarray:
     """Rows c with value = c · y of the outputs in ``names`` that are linear in the RK4 state
-    y (all but ``tip_acceleration``, whose row is left zero)."""
+    y: the measured ones and those derived from them (:func:`flm_exu.outputs.derive`); the
+    rows of ``tip_acceleration`` and of outputs derived from it are left zero."""
     p = system.params
     h = 1 if system.has_rotor else 0
     nq = system.n_coordinates
+    measured = {name: np.zeros(2 * nq + 2) for name in
+                ("hub_angle", "hub_rate", "tip_deflection", "root_strain")}
+    measured["hub_angle"][h] = 1.0
+    measured["hub_rate"][nq + h] = 1.0
+    measured["tip_deflection"][h + 1:nq] = system.tip_value
+    measured["root_strain"][h + 1:nq] = 0.5 * p.thickness * system.root_curvature
+    linear = derive(measured, p)
     rows = np.zeros((len(names), 2 * nq + 2))
     for i, name in enumerate(names):
-        if name in ("hub_angle", "endpoint"):
-            rows[i, h] = p.length if name == "endpoint" else 1.0
-        if name == "hub_rate":
-            rows[i, nq + h] = 1.0
-        elif name in ("tip_deflection", "endpoint"):
-            rows[i, h + 1:nq] = system.tip_value
-        elif name == "root_strain":
-            rows[i, h + 1:nq] = 0.5 * p.thickness * system.root_curvature
+        if name in linear:
+            rows[i] = linear[name]
     return rows
 
 
@@ -40,7 +43,12 @@ def _feedback_measure(system: AMMSystem, settings: AMMSettings, names: tuple):
     p = system.params
     nq = system.n_coordinates
     rows = _measurement_rows(system, names)
-    acceleration = "tip_acceleration" in names
+    acceleration = any(_reads_acceleration(name, p) for name in names)
+    # outputs derived from tip_acceleration: made from their names' values (then measured)
+    derived = tuple(name for name in names
+                    if name != "tip_acceleration" and _reads_acceleration(name, p))
+    others = tuple(OUTPUT_INFO) if derived else ()
+    other_rows = _measurement_rows(system, others) if derived else None
 
     def measure(y, u, stuck):
         values = dict(zip(names, (rows @ y).tolist()))
@@ -51,24 +59,38 @@ def _feedback_measure(system: AMMSystem, settings: AMMSettings, names: tuple):
                 rate = y[nq]
                 friction[0] = -p.friction_torque * (1.0 if rate > 0 else
                                                     -1.0 if rate < 0 else 0.0)
-            values["tip_acceleration"] = float(_torque_link_histories(
+            tip_acceleration = float(_torque_link_histories(
                 system, settings, row, np.array([u]), friction,
                 np.array([bool(stuck)]))[1]["tip_acceleration"][0])
+            if "tip_acceleration" in values:
+                values["tip_acceleration"] = tip_acceleration
+            if derived:
+                known = {name: value for name, value in zip(others, (other_rows @ y).tolist())
+                         if not _reads_acceleration(name, p)}
+                known["tip_acceleration"] = tip_acceleration
+                known = derive(known, p)
+                values.update((name, known[name]) for name in derived)
         return values
 
     return measure
 
 
-def _compiled_law(drive):
+def _reads_acceleration(name: str, params) -> bool:
+    """Whether the output ``name`` is ``tip_acceleration`` or made of it (not linear in y)."""
+    return "tip_acceleration" in measured_ingredients(name, params)
+
+
+def _compiled_law(drive, params):
     """The Feedback's controller as (outputs, r, A, B, C, D) if the compiled loop can run it
-    (a :class:`flm_exu.control.LinearController` on outputs linear in the state), else None."""
+    (a :class:`flm_exu.control.LinearController` on outputs linear in the state), else None;
+    ``params`` (LinkParams) give the derived outputs' combinations."""
     from ...controllers import LinearController
 
     controller = drive.controller
     if (not isinstance(controller, LinearController)
             or type(controller).__call__ is not LinearController.__call__
             or type(controller).reset is not LinearController.reset
-            or "tip_acceleration" in controller.outputs
+            or any(_reads_acceleration(name, params) for name in controller.outputs)
             or not set(controller.outputs) <= set(drive.outputs)):
         # an overridden call or reset, or outputs the Feedback does not hand over (the
         # Python loop then raises the KeyError that names them): the controller's own call
@@ -108,7 +130,7 @@ def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_f
     qdd, fd = np.zeros(nq), np.zeros(n)
     fstate = np.array([0.0, 0.0, 1.0])     # friction state (stick, slip sign, check) at rest
     y = np.zeros(m)
-    law = _compiled_law(drive)
+    law = _compiled_law(drive, system.params)
     if law is not None:
         names, r, A, B, C, D = law
         z = np.zeros(A.shape[0])           # the controller's reset state (Feedback at t = 0)

@@ -51,7 +51,6 @@ def linear_plant(params: LinkParams, settings: AMMSettings) -> SecondOrderPlant:
     hub[h] = 1.0
     tip = np.zeros(size)
     tip[h + 1:] = system.tip_value
-    endpoint = params.length * hub + tip
     # surface strain at the clamp: ε = (t/2) v''(0), v'' = Σ vᵢ''(0) δᵢ (the frame shapes
     # differ from the absolute ones by x wᵢ'(0), which has no curvature)
     curvature = _amm_modes(params, settings, shapes).shape(0.0, 2)[:, 0]
@@ -61,11 +60,12 @@ def linear_plant(params: LinkParams, settings: AMMSettings) -> SecondOrderPlant:
         "hub_angle": (hub, zero, zero),
         "hub_rate": (zero, hub, zero),
         "tip_deflection": (tip, zero, zero),
-        "endpoint": (endpoint, zero, zero),
-        "tip_acceleration": (zero, zero, endpoint),
+        # about rest the accelerometer reads L θ̈ + v̈(L)
+        "tip_acceleration": (zero, zero, params.length * hub + tip),
         "root_strain": (strain, zero, zero),
     }
     names = (["phi"] if h else []) + ["theta"] + [f"delta_{i + 1}" for i in range(n)]
     return SecondOrderPlant(mass=M, damping=C, stiffness=K, input=b, outputs=outputs,
                             coordinates=tuple(names), model="amm",
-                            notes=f"amm, {n} {shapes} modes, about rest, friction left out")
+                            notes=f"amm, {n} {shapes} modes, about rest, friction left out",
+                            params=params)

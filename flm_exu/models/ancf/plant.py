@@ -117,9 +117,11 @@ def linear_plant(params: LinkParams, settings: ANCFSettings | None = None):
     Coulomb friction is left out (not differentiable at rest); the centrifugal terms vanish
     there. Input: G on the drive coordinate (the rotor's with a joint spring, the hub's
     otherwise). Outputs, linearised on the nodal displacements (tip node y, hub angle θ):
-    ``tip_deflection`` y_L − L θ, ``endpoint`` y_L, ``tip_acceleration`` ÿ_L,
+    ``tip_deflection`` y_L − L θ, ``tip_acceleration`` ÿ_L,
     ``root_strain`` (thickness/2) y''(0) from the first element's Hermite shape functions,
-    ``hub_angle``, ``hub_rate``.
+    ``hub_angle``, ``hub_rate``; the derived ``endpoint`` L θ + (y_L − L θ) is made on the
+    nodal coordinates before the constraints are eliminated, and is y_L exactly (its θ
+    entries L − L cancel to 0).
     """
     from ..plant import SecondOrderPlant
 
@@ -144,13 +146,13 @@ def linear_plant(params: LinkParams, settings: ANCFSettings | None = None):
                  + row(link.nodes[1], 1, d2[2]) + row(link.nodes[1], 3, d2[3]))
     outputs = {"hub_angle": (hub, zero, zero), "hub_rate": (zero, hub, zero),
                "tip_deflection": (tip_y - p.length * hub, zero, zero),
-               "endpoint": (tip_y, zero, zero), "tip_acceleration": (zero, zero, tip_y),
+               "tip_acceleration": (zero, zero, tip_y),
                "root_strain": (0.5 * p.thickness * curvature, zero, zero)}
     b = row(parts.drive_node, parts.drive_coordinate, p.gear_ratio)
     plant = SecondOrderPlant.from_constrained(
         M, Cd, K, G, b, outputs, model="ancf",
         notes=f"ancf, {settings.n_elements} elements, Exudyn's linearisation about rest, "
-              f"friction left out")
+              f"friction left out", params=p)
     return _rigid_mode_first(plant)
 
 
@@ -190,4 +192,4 @@ def _rigid_mode_first(plant):
     names = ("rigid_rotation",) + tuple(f"r_{i + 2}" for i in range(T.shape[1] - 1))
     return SecondOrderPlant(mass=M2, damping=C2, stiffness=K2, input=T.T @ plant.input,
                             outputs=rows, coordinates=names, model=plant.model,
-                            notes=plant.notes)
+                            notes=plant.notes, params=plant.params)

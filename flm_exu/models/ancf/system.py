@@ -95,8 +95,8 @@ def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None,
 
 def _feedback_readers(mbs, link: LinkParts, hub_node: int, p: LinkParams) -> dict:
     """The link's outputs for a Feedback drive, read from the current state
-    (:data:`flm_exu.outputs.OUTPUTS`; hub angle, rate and endpoint come from
-    :func:`flm_exu.models.exudyn_adapter.feedback_readers`).
+    (:data:`flm_exu.outputs.OUTPUTS`; hub angle and rate, and the derived outputs such as
+    the endpoint, come from :func:`flm_exu.models.exudyn_adapter.feedback_readers`).
 
     - ``tip_deflection``: the tip node's position in the frame turning with the hub;
     - ``tip_acceleration``: the tip node's acceleration along the deformed normal

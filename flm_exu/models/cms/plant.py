@@ -120,8 +120,8 @@ def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
     numerical Jacobian is symmetrised (its asymmetry is differentiation noise, 1e-10 of its
     largest entry). Outputs (:data:`flm_exu.outputs.OUTPUTS`): the tip deflection and the
     tip slope of :func:`station_operator`, the root strain (thickness/2) κ(0) from its
-    beam-curvature moment (:func:`.shapes._root_curvature`), the endpoint L θ + v(L), the
-    tip acceleration L θ̈ + v̈(L).
+    beam-curvature moment (:func:`.shapes._root_curvature`), the tip acceleration
+    L θ̈ + v̈(L); the endpoint L θ + v(L) is derived (:mod:`flm_exu.outputs`).
 
     Parameters
     ----------
@@ -174,11 +174,12 @@ def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
     tip, strain = np.zeros(n), np.zeros(n)
     tip[h + 1:] = shape.tip
     strain[h + 1:] = 0.5 * params.thickness * shape.curvature
-    endpoint = params.length * theta + tip
+    # about rest the accelerometer reads L θ̈ + v̈(L); the endpoint is derived (flm_exu.outputs)
     outputs = {"hub_angle": (theta, zero, zero), "hub_rate": (zero, theta, zero),
-               "tip_deflection": (tip, zero, zero), "endpoint": (endpoint, zero, zero),
-               "tip_acceleration": (zero, zero, endpoint), "root_strain": (strain, zero, zero)}
+               "tip_deflection": (tip, zero, zero),
+               "tip_acceleration": (zero, zero, params.length * theta + tip),
+               "root_strain": (strain, zero, zero)}
     return SecondOrderPlant(mass=0.5 * (M + M.T), damping=D, stiffness=K, input=u,
                             outputs=outputs, coordinates=tuple(names), model="cms",
                             notes=f"cms, {m} Craig-Bampton modes, {basis.n_nodes} nodes, about "
-                                  f"rest, friction left out")
+                                  f"rest, friction left out", params=params)

@@ -228,7 +228,8 @@ def recorded_drive_kind(drive: Drive) -> str:
 def _feedback_readers(b: _Body, basis: ModeBasis, params: LinkParams,
                       settings: CMSSettings) -> dict:
     """The link's outputs for a :class:`~flm_exu.drives.Feedback` drive, read from the current
-    state with the maps of :func:`station_operator` (hub angle, rate and endpoint come from
+    state with the maps of :func:`station_operator` (hub angle and rate, and the derived
+    outputs such as the endpoint, come from
     :func:`flm_exu.models.exudyn_adapter.feedback_readers`):
 
     - ``tip_deflection``: the tip row on q (+ the face's reference offset), as the result's;

@@ -38,6 +38,7 @@ from exudyn.itemInterface import (CoordinateConstraint, CoordinateSpringDamper,
                                   ObjectRotationalMass1D, SensorLoad, SensorNode, SensorObject)
 
 from ...drives import Drive, PrescribedMotion, TorqueDrive
+from ...outputs import derive, linear_combination
 from ...params import LinkParams
 from .sampling import (_OFF_GRID, _TorqueSamples, _on_grid, grid_torque_samples,
                        last_step_sample)
@@ -625,18 +626,23 @@ def feedback_readers(parts: DriveParts, readers: dict[str, Callable] | None = No
     """Every output a model can measure for a Feedback drive: name → ``reader(mbs)``.
 
     ``hub_angle`` and ``hub_rate`` from the hub coordinate (any model), then the model's own
-    ``readers`` (which take precedence), and ``endpoint`` = L θ + ``tip_deflection`` when the
-    model reads the tip deflection.
+    ``readers`` (which take precedence), then the derived outputs of :mod:`flm_exu.outputs`
+    (``endpoint`` = L θ + ``tip_deflection``) of those read (:func:`flm_exu.outputs.derive`).
     """
     node, c = parts.hub_node, parts.hub_coordinate
     out: dict[str, Callable] = {
         "hub_angle": lambda mbs: mbs.GetNodeOutput(node, OV.Coordinates)[c],
         "hub_rate": lambda mbs: mbs.GetNodeOutput(node, OV.Coordinates_t)[c]}
     out.update(readers or {})
-    if "tip_deflection" in out and "endpoint" not in out:
-        length, angle, tip = parts.params.length, out["hub_angle"], out["tip_deflection"]
-        out["endpoint"] = lambda mbs: length * angle(mbs) + tip(mbs)
-    return out
+    return derive(out, parts.params, _derived_reader)
+
+
+def _derived_reader(coefficients: dict, readers: dict) -> Callable:
+    """reader(mbs) of a derived output: Σ coefficient · reader(mbs), left to right."""
+    def read(mbs):
+        return linear_combination(coefficients, {name: reader(mbs)
+                                                 for name, reader in readers.items()})
+    return read
 
 
 def _add_feedback_torque(mbs, parts: DriveParts, drive, dt: float, readers: dict,
