@@ -9,8 +9,9 @@ quantities carry the same names (``SimulationResult.hub_angle``, ``.root_strain`
   spring they differ);
 - ``tip_deflection`` v(L) [m]: the tip's displacement transverse to the undeformed link, in
   the frame turning with the hub (as ``SimulationResult.tip_deflection``);
-- ``endpoint`` L θ + v(L) [m]: the tip's arc position, linearised (computed by this formula
-  in the nonlinear models too);
+- ``endpoint`` L θ + v(L) [m]: the tip's arc position, linearised: a *derived* output, the
+  linear combination declared in :data:`OUTPUT_INFO`, made by this formula in every model's
+  readings and plant;
 - ``tip_acceleration`` [m/s²]: the tip's acceleration along the normal of the deformed link
   at the tip, + in the positive sense: what a one-axis accelerometer on the tip's
   cross-section reads (:func:`tip_normal_acceleration`); about rest,
@@ -20,8 +21,34 @@ quantities carry the same names (``SimulationResult.hub_angle``, ``.root_strain`
   the trailing surface under positive rotation (+ in tension), what a strain gauge there
   reads.
 
-To add an output: its entry in :data:`OUTPUT_INFO` here, its reading in each model's sensor
-code, and its row in each model's linear plant (see :mod:`flm_exu.models.base`).
+To add an output, see which kind it is.
+
+- **A derived output** (a linear combination of other outputs, like ``endpoint``): its
+  entry in :data:`OUTPUT_INFO` here, with ``combination=lambda params: {name: coefficient,
+  ...}``, and nothing else. Every consumer derives it with :func:`derive` from what the
+  model measures: the linear plants (:class:`~flm_exu.models.plant.SecondOrderPlant`, given
+  ``params``; :func:`~flm_exu.models.plant.derived_rows`), the AMM's Feedback measurement
+  (``_measurement_rows`` and ``_feedback_measure`` in ``flm_exu/models/amm/feedback.py``:
+  the compiled loop when it is linear in the state, the Python loop when it is made of
+  ``tip_acceleration``) and the Exudyn models' Feedback readers
+  (:func:`flm_exu.models.exudyn_adapter.feedback_readers` in
+  ``flm_exu/models/exudyn_adapter/drives.py``, for ``cms`` and ``ancf``).
+- **A new measured quantity**: its entry here (no ``combination``), plus its reading in
+  each model: ``_measurement_rows`` in ``flm_exu/models/amm/feedback.py`` (a row on the
+  RK4 state; a quantity not linear in it is computed in ``_feedback_measure`` like
+  ``tip_acceleration``, and ``_reads_acceleration`` / ``_compiled_law`` keep it out of the
+  compiled loop), ``_feedback_readers`` in ``flm_exu/models/cms/system.py`` and in
+  ``flm_exu/models/ancf/system.py`` (or, for a hub coordinate of every Exudyn model,
+  :func:`~flm_exu.models.exudyn_adapter.feedback_readers`); plus its row (c_q, c_v, c_a)
+  in each model's plant: ``linear_plant`` in ``flm_exu/models/amm/plant.py``,
+  ``flm_exu/models/cms/plant.py`` and ``flm_exu/models/ancf/plant.py`` (the ANCF's rows are
+  on the nodal coordinates, before its constraints are eliminated). A model that cannot
+  give it leaves it out: a Feedback reading it is refused there, and ``linearize`` says the
+  plant lacks it. Its history in a run's result (``SimulationResult``) is separate work
+  (each model's result collection, see :mod:`flm_exu.models.base`).
+
+The checks here look names up in :data:`OUTPUT_INFO` (a new entry counts at once);
+:data:`OUTPUTS` is its names at import.
 """
 
 from __future__ import annotations

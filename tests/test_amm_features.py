@@ -449,3 +449,58 @@ def test_feedback_reads_every_output(table1):
         else:
             want = getattr(r, name)[k]
         assert np.allclose(got, want, rtol=1e-9, atol=1e-12 * np.max(np.abs(want))), name
+
+
+@pytest.fixture
+def derived_outputs(monkeypatch):
+    """Two derived outputs declared only in flm_exu.outputs (the one file a derived output
+    touches): ``twice_tip`` = 2 v(L), linear in the state, and ``twice_acc`` = 2 × the tip
+    acceleration, which is not."""
+    from flm_exu import controllers, outputs
+
+    for name, of in (("twice_tip", "tip_deflection"), ("twice_acc", "tip_acceleration")):
+        monkeypatch.setitem(outputs.OUTPUT_INFO, name, outputs.Output(
+            name, "?", f"2 x {of}", combination=lambda params, of=of: {of: 2.0}))
+    # LinearController checks its inputs against the names tuple made at import (a new
+    # entry written in outputs.py is in it; one patched in here is not)
+    monkeypatch.setattr(controllers, "OUTPUTS", tuple(outputs.OUTPUT_INFO))
+    return ("twice_tip", "twice_acc")
+
+
+def test_a_derived_output_declared_in_outputs_only_is_read_and_linearised(table1,
+                                                                        derived_outputs):
+    import control as ct
+
+    from flm_exu import Feedback, linearize
+    from flm_exu.control import LinearController
+    from flm_exu.models.amm.feedback import _compiled_law
+
+    seen = []
+
+    def controller(t, y):
+        seen.append(dict(y))
+        return 0.2 if t < 0.1 else -0.2
+
+    names = ("twice_tip", "tip_deflection", "twice_acc", "tip_acceleration")
+    r = simulate("amm", table1, Feedback(controller, outputs=names, sample_time=1e-3), 0.2)
+    assert r.success
+    got = {name: np.array([s[name] for s in seen]) for name in names}
+    assert np.max(np.abs(got["tip_deflection"])) > 1e-5                 # it moved
+    assert np.allclose(got["twice_tip"], 2.0 * got["tip_deflection"], rtol=1e-13, atol=0)
+    assert np.array_equal(got["twice_acc"], 2.0 * got["tip_acceleration"])
+    # the compiled loop derives its measurement row too: as the Python call of the same law
+    T = 1e-3
+    law = LinearController(ct.ss([], [], [], [[-1.6, -0.35, 2.0]],
+                                 inputs=["hub_angle", "hub_rate", "twice_tip"]), T,
+                           setpoint={"hub_angle": 0.5})
+    assert _compiled_law(law.feedback(), table1) is not None
+    compiled = simulate("amm", table1, law.feedback(), 0.2)
+    python = simulate("amm", table1, Feedback(lambda t, y: law(t, y), outputs=law.outputs,
+                                              sample_time=T), 0.2)
+    scale = np.max(np.abs(python.hub_angle))
+    assert scale > 1e-3
+    assert np.max(np.abs(compiled.hub_angle - python.hub_angle)) <= 1e-12 * scale
+    plant = linearize("amm", table1, outputs=names)
+    C, D = np.asarray(plant.C), np.asarray(plant.D)
+    assert np.array_equal(C[0], 2.0 * C[1]) and np.array_equal(C[2], 2.0 * C[3])
+    assert D[2, 0] == 2.0 * D[3, 0] != 0.0

@@ -1069,3 +1069,48 @@ def test_the_compiled_amm_loop_names_a_non_finite_controller_torque(table1):
         with pytest.raises(ValueError, match=r"Feedback controller returned torque nan at "
                                              r"t = 0 s"):
             simulate("amm", table1, drive, 0.05)
+
+
+def test_a_plant_derives_the_declared_outputs_from_its_rows(table1, monkeypatch):
+    """With ``params`` a SecondOrderPlant adds the derived outputs of flm_exu.outputs
+    (endpoint = L θ + v(L), and one patched in there only, made of a derived one); a row the
+    model gives itself is kept; from_constrained derives on q, before the projection."""
+    from scipy.linalg import null_space
+
+    from flm_exu import outputs
+    from flm_exu.control import SecondOrderPlant
+
+    monkeypatch.setitem(outputs.OUTPUT_INFO, "twice_endpoint", outputs.Output(
+        "twice_endpoint", "m", "2 x endpoint", combination=lambda params: {"endpoint": 2.0}))
+    eye, zero = np.eye(3), np.zeros(3)
+    hub, tip = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.3, -0.7])
+    rows = {"hub_angle": (hub, zero, zero), "tip_deflection": (tip, zero, hub)}
+    common = dict(mass=eye, damping=0 * eye, stiffness=eye, input=hub, coordinates=("a", "b", "c"),
+                  model="x")
+    plain = SecondOrderPlant(outputs=rows, **common)
+    assert set(plain.outputs) == {"hub_angle", "tip_deflection"}     # no params: no derived
+    plant = SecondOrderPlant(outputs=rows, params=table1, **common)
+    L = table1.length
+    for k, want in enumerate((L * hub + tip, zero, hub)):
+        assert np.array_equal(plant.outputs["endpoint"][k], want)
+        assert np.array_equal(plant.outputs["twice_endpoint"][k], 2.0 * want)
+    A, B, C, D = plant.state_space_matrices(["endpoint", "twice_endpoint"])
+    assert np.array_equal(C[1], 2.0 * C[0]) and D[0, 0] != 0.0
+    own = SecondOrderPlant(outputs={**rows, "endpoint": (hub, zero, zero)}, params=table1,
+                           **common)
+    assert np.array_equal(own.outputs["endpoint"][0], hub)
+    # on q = [a, b, c, a'] with a' = a: rows given on q, the derived one made there
+    grow = lambda a: np.pad(a, ((0, 1), (0, 1)))  # noqa: E731
+    M = grow(eye)
+    M[3, 3] = 1.0
+    G = np.array([[1.0, 0.0, 0.0, -1.0]])
+    rows4 = {"hub_angle": tuple(np.append(c, 0.0) for c in rows["hub_angle"]),
+             "tip_deflection": (np.append(tip, 0.0) - L * np.array([0.0, 0, 0, 1]),
+                                np.zeros(4), np.zeros(4))}
+    reduced = SecondOrderPlant.from_constrained(M, grow(0 * eye), grow(eye), G,
+                                                np.append(hub, 0.0), rows4, model="x",
+                                                params=table1)
+    assert reduced.params is table1
+    T = null_space(G, rcond=1e-10)
+    expected = (L * rows4["hub_angle"][0] + rows4["tip_deflection"][0]) @ T
+    assert np.array_equal(reduced.outputs["endpoint"][0], expected)

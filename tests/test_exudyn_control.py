@@ -349,3 +349,31 @@ def test_feedback_output_a_model_cannot_give_is_refused_before_running(table1, m
                                          r"the model \(ANCFSettings\) cannot measure them; it gives "
                                          r"hub_angle, hub_rate"):
         simulate("ancf", table1, drive, 0.1)
+
+
+@pytest.mark.parametrize("model", ["cms", "ancf"])
+def test_a_derived_output_declared_in_outputs_only_is_read_and_linearised(table1, model,
+                                                                        monkeypatch):
+    """A derived output declared only in flm_exu.outputs (``twice_tip`` = 2 v(L)) is read by
+    a Feedback through the Exudyn readers and is a row of the model's linear plant."""
+    from flm_exu import outputs
+
+    monkeypatch.setitem(outputs.OUTPUT_INFO, "twice_tip", outputs.Output(
+        "twice_tip", "m", "2 x tip_deflection",
+        combination=lambda params: {"tip_deflection": 2.0}))
+    seen = []
+
+    def controller(t, y):
+        seen.append(dict(y))
+        return 0.2
+
+    names = ("twice_tip", "tip_deflection")
+    r = simulate(model, table1, Feedback(controller, outputs=names, sample_time=1e-3), 0.05)
+    assert r.success
+    twice, tip = (np.array([s[name] for s in seen]) for name in names)
+    assert np.max(np.abs(tip)) > 1e-6                                   # it moved
+    assert np.array_equal(twice, 2.0 * tip)
+    plant = linearize(model, table1, outputs=names)
+    C = np.asarray(plant.C)
+    assert np.max(np.abs(C[1])) > 0
+    assert np.allclose(C[0], 2.0 * C[1], rtol=1e-13, atol=1e-15 * np.max(np.abs(C[1])))

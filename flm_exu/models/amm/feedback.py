@@ -34,6 +34,10 @@ def _measurement_rows(system: AMMSystem, names: tuple) -> np.ndarray:
     for i, name in enumerate(names):
         if name in linear:
             rows[i] = linear[name]
+        elif not _reads_acceleration(name, p):
+            # an output declared in flm_exu.outputs that the AMM does not measure (yet)
+            raise ValueError(f"Feedback.outputs [{name!r}]: the model (amm) cannot measure "
+                             f"it; it gives {', '.join(sorted([*linear, 'tip_acceleration']))}")
     return rows
 
 

@@ -355,8 +355,9 @@ def add_drive(mbs, ground: Ground, hub_node: int, hub_coordinate: int, params: L
         → ``reader(mbs) -> float`` evaluated on the system's current state (at the pre-step
         call, the state at the sample instant t_k; accelerations are those solved with the
         torque held before). ``hub_angle`` and ``hub_rate`` are read here from the hub
-        coordinate, and ``endpoint`` = L θ + ``tip_deflection`` when the model gives the
-        latter; a reader given here takes precedence.
+        coordinate, and the derived outputs of :mod:`flm_exu.outputs` (``endpoint`` = L θ +
+        ``tip_deflection``) from those read (:func:`feedback_readers`); a reader given here
+        takes precedence.
     owner : str
         Name of the model's time-step setting, for messages (e.g. ``"ANCFSettings.dt"``).
     plant : bool
