@@ -9,17 +9,17 @@ import math
 
 import numpy as np
 
-from ...outputs import OUTPUT_INFO, derive, measured_ingredients
+from ...outputs import derive, measured_ingredients
 from .histories import _torque_link_histories
 from .integrators import TorqueSamples
 from .kernels import _integrate_friction, _integrate_linear_feedback, _integrate_smooth
 from .settings import AMMSettings
 from .system import AMMSystem
 
-def _measurement_rows(system: AMMSystem, names: tuple) -> np.ndarray:
-    """Rows c with value = c · y of the outputs in ``names`` that are linear in the RK4 state
-    y: the measured ones and those derived from them (:func:`flm_exu.outputs.derive`); the
-    rows of ``tip_acceleration`` and of outputs derived from it are left zero."""
+def _linear_rows(system: AMMSystem) -> dict:
+    """name → row c (value = c · y) of every output linear in the RK4 state y: the measured
+    ones (all but ``tip_acceleration``) and those derived from them
+    (:func:`flm_exu.outputs.derive`)."""
     p = system.params
     h = 1 if system.has_rotor else 0
     nq = system.n_coordinates
@@ -29,12 +29,18 @@ def _measurement_rows(system: AMMSystem, names: tuple) -> np.ndarray:
     measured["hub_rate"][nq + h] = 1.0
     measured["tip_deflection"][h + 1:nq] = system.tip_value
     measured["root_strain"][h + 1:nq] = 0.5 * p.thickness * system.root_curvature
-    linear = derive(measured, p)
-    rows = np.zeros((len(names), 2 * nq + 2))
+    return derive(measured, p)
+
+
+def _measurement_rows(system: AMMSystem, names: tuple) -> np.ndarray:
+    """Rows c with value = c · y of the outputs in ``names`` (:func:`_linear_rows`); the
+    rows of ``tip_acceleration`` and of outputs derived from it are left zero."""
+    linear = _linear_rows(system)
+    rows = np.zeros((len(names), 2 * system.n_coordinates + 2))
     for i, name in enumerate(names):
         if name in linear:
             rows[i] = linear[name]
-        elif not _reads_acceleration(name, p):
+        elif not _reads_acceleration(name, system.params):
             # an output declared in flm_exu.outputs that the AMM does not measure (yet)
             raise ValueError(f"Feedback.outputs [{name!r}]: the model (amm) cannot measure "
                              f"it; it gives {', '.join(sorted([*linear, 'tip_acceleration']))}")
@@ -48,11 +54,10 @@ def _feedback_measure(system: AMMSystem, settings: AMMSettings, names: tuple):
     nq = system.n_coordinates
     rows = _measurement_rows(system, names)
     acceleration = any(_reads_acceleration(name, p) for name in names)
-    # outputs derived from tip_acceleration: made from their names' values (then measured)
+    # outputs derived from tip_acceleration (not linear in y): combined from the values
     derived = tuple(name for name in names
                     if name != "tip_acceleration" and _reads_acceleration(name, p))
-    others = tuple(OUTPUT_INFO) if derived else ()
-    other_rows = _measurement_rows(system, others) if derived else None
+    linear = _linear_rows(system) if derived else {}
 
     def measure(y, u, stuck):
         values = dict(zip(names, (rows @ y).tolist()))
@@ -69,8 +74,7 @@ def _feedback_measure(system: AMMSystem, settings: AMMSettings, names: tuple):
             if "tip_acceleration" in values:
                 values["tip_acceleration"] = tip_acceleration
             if derived:
-                known = {name: value for name, value in zip(others, (other_rows @ y).tolist())
-                         if not _reads_acceleration(name, p)}
+                known = {name: float(c @ y) for name, c in linear.items()}
                 known["tip_acceleration"] = tip_acceleration
                 known = derive(known, p)
                 values.update((name, known[name]) for name in derived)
