@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from . import _checks
-from .outputs import OUTPUTS
+from .outputs import OUTPUT_INFO
 
 __all__ = ["LinearController"]
 
@@ -66,9 +66,9 @@ class LinearController:
                              f"{system.noutputs}")
         names = list(system.input_labels)
         for i, name in enumerate(names):
-            if name not in OUTPUTS:
+            if name not in OUTPUT_INFO:
                 raise ValueError(f"{owner}.system input {i} is labelled {name!r}; label the "
-                                 f"inputs with output names: {', '.join(OUTPUTS)}")
+                                 f"inputs with output names: {', '.join(OUTPUT_INFO)}")
         for name in "ABCD":
             matrix = np.asarray(getattr(system, name), float)
             if not np.all(np.isfinite(matrix)):

@@ -456,14 +456,11 @@ def derived_outputs(monkeypatch):
     """Two derived outputs declared only in flm_exu.outputs (the one file a derived output
     touches): ``twice_tip`` = 2 v(L), linear in the state, and ``twice_acc`` = 2 × the tip
     acceleration, which is not."""
-    from flm_exu import controllers, outputs
+    from flm_exu import outputs
 
     for name, of in (("twice_tip", "tip_deflection"), ("twice_acc", "tip_acceleration")):
         monkeypatch.setitem(outputs.OUTPUT_INFO, name, outputs.Output(
             name, "?", f"2 x {of}", combination=lambda params, of=of: {of: 2.0}))
-    # LinearController checks its inputs against the names tuple made at import (a new
-    # entry written in outputs.py is in it; one patched in here is not)
-    monkeypatch.setattr(controllers, "OUTPUTS", tuple(outputs.OUTPUT_INFO))
     return ("twice_tip", "twice_acc")
 
 

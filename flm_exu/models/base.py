@@ -68,8 +68,11 @@ a drive (3 files)
     ``breakpoints`` (``piecewise_linear = True``, ``torque(t)``) needs neither: every model
     takes it as it is (the AMM integrates such torques exactly, and refuses others with
     advice to tabulate them; the Exudyn models take any ``torque(t)``).
-an output
-    See :mod:`flm_exu.outputs` (the one list of outputs, with what adding one touches).
+an output (1 file, or 1 + a reading and a plant row per model)
+    An output derived from others (as ``endpoint`` = L θ + v(L)) is its entry in
+    :data:`flm_exu.outputs.OUTPUT_INFO` only: every model's Feedback readers and linear
+    plant derive it. A newly measured quantity also needs its reading and its plant row in
+    each model (listed in :mod:`flm_exu.outputs`).
 a check (1 to 2 files)
     A companion check is a :class:`~flm_exu.checks.validity.CompanionCheck` that the model's
     :meth:`Model.validity_limits` adds to its limits, its estimate written with
