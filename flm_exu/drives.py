@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import numbers
 from abc import ABC, abstractmethod
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from types import MappingProxyType
 from typing import Any, Callable
 
@@ -83,7 +83,12 @@ class Drive(ABC):
         """Times in (0, t_end) where the input or its derivative jumps [s], ascending."""
 
     def to_dict(self) -> dict[str, Any]:
-        """Type name and parameters, for result metadata and cache keys."""
+        """Type name and parameters, for result metadata and cache keys (a dataclass drive's
+        fields; a drive of another kind must define its own ``to_dict``)."""
+        if not is_dataclass(self):
+            raise TypeError(f"drive {type(self).__name__} is not a dataclass: make it a "
+                            f"@dataclass(frozen=True) (its fields are the drive's record in "
+                            f"the result) or give it a to_dict() method")
         values = {f.name: getattr(self, f.name) for f in fields(self)}  # type: ignore[arg-type]
         if any(not isinstance(v, _PLAIN) for v in values.values()):
             values = asdict(self)      # type: ignore[call-overload]  (nested: deep copies)

@@ -267,3 +267,50 @@ def test_from_dict_names_the_field(table1):
         LinkParams.from_dict([("length", 0.9)])
     with pytest.raises(TypeError, match="length is required"):
         LinkParams.from_dict({"width": 0.02})
+
+
+# ----------------------------------------------------------------- drives of the user's own
+class _Step(flm_exu.TorqueDrive):
+    """A plain (not dataclass) torque step of ``amplitude`` [N m] until 0.1 s."""
+
+    piecewise_linear = True
+
+    def __init__(self, amplitude):
+        self.amplitude = amplitude
+
+    def torque(self, t):
+        u = np.where(np.asarray(t, float) < 0.1, self.amplitude, 0.0)
+        return float(u) if u.ndim == 0 else u
+
+    def breakpoints(self, t_end):
+        return np.array([0.1])
+
+
+def test_a_drive_the_result_cannot_record_is_refused_before_the_run(table1, monkeypatch):
+    import flm_exu.models.amm.model as amm_model
+
+    def never(*args):
+        raise AssertionError("the solver ran")
+
+    monkeypatch.setattr(amm_model.AMM, "build", never)
+    with pytest.raises(TypeError, match=r"_Step is not a dataclass: make it a "
+                                        r"@dataclass\(frozen=True\).*or give it a to_dict"):
+        flm_exu.simulate("amm", table1, _Step(0.2), 0.2)
+
+
+def test_a_mutable_drive_changed_between_runs_is_run_as_it_is_now(table1):
+    """The AMM remembers the time grid and torque table of frozen (value-hashed) drives
+    only: a drive hashed by identity may change between runs."""
+    class Recorded(_Step):
+        def to_dict(self):
+            return {"type": "Recorded", "amplitude": self.amplitude}
+
+    drive = Recorded(0.2)
+    first = flm_exu.simulate("amm", table1, drive, 0.3)
+    drive.amplitude = 0.4
+    second = flm_exu.simulate("amm", table1, drive, 0.3)
+    fresh = flm_exu.simulate("amm", table1, Recorded(0.4), 0.3)
+    assert np.max(second.hub_torque) == 0.4 and second.drive["amplitude"] == 0.4
+    np.testing.assert_array_equal(second.hub_angle, fresh.hub_angle)
+    # linear in the torque (the hub turns by 0.12 rad: stiffening of second order only)
+    assert second.hub_angle[-1] == pytest.approx(2 * first.hub_angle[-1], rel=1e-2)

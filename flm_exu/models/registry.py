@@ -249,6 +249,7 @@ def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
     if not isinstance(drive, Drive):
         raise TypeError(f"drive must be a Drive (BangBang(), SpinUp(...), ...), got "
                         f"{type(drive).__name__}")
+    drive.to_dict()         # a drive the result cannot record is refused before any solver
     result = entry.simulate(params, drive, t_end, settings)
     if not result.success:
         warnings.warn(f"{model_name} run failed its checks; it is valid until "

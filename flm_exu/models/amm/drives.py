@@ -171,10 +171,19 @@ def _time_grid(t_end: float, settings: AMMSettings, drive: Drive) -> tuple:
     end time, and the grid depends on neither the parameters nor the basis. The arrays are
     shared between runs: nothing may write to them (the kernels only read them).
     """
-    try:
-        return _time_grid_cached(float(t_end), settings.output_step, drive)
-    except TypeError:                       # an unhashable drive: build the grid each time
-        return _time_grid_cached.__wrapped__(float(t_end), settings.output_step, drive)
+    if _value_hashed(drive):
+        try:
+            return _time_grid_cached(float(t_end), settings.output_step, drive)
+        except TypeError:                   # an unhashable field: build the grid each time
+            pass
+    # a drive that may change between runs (hashed by identity) is never cached
+    return _time_grid_cached.__wrapped__(float(t_end), settings.output_step, drive)
+
+
+def _value_hashed(drive: Drive) -> bool:
+    """Whether ``drive`` is a frozen dataclass (hashed by its values, which cannot change)."""
+    params = getattr(type(drive), "__dataclass_params__", None)
+    return params is not None and params.frozen
 
 
 @lru_cache(maxsize=16)
