@@ -17,6 +17,7 @@ from .drives import (BangBang, CallableMotion, Drive, Feedback, PrescribedMotion
                      SpinUp, TabulatedTorque, TorqueDrive)
 from .params import LinkParams, available_presets
 from .models.registry import MODELS, natural_frequencies, simulate
+from . import shapes  # noqa: F401  (flm_exu.shapes.mode_shapes after `import flm_exu`)
 from .results import (EnergyRecord, SimulationError, SimulationResult, ValidityWarning,
                       default_stations)
 
