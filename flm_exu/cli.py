@@ -430,7 +430,7 @@ def _basis_folder(result) -> Path:
     resolved = getattr(result.settings, "resolved_cache_dir", None)
     if callable(resolved):
         return resolved()
-    from .models.cms import default_cache_dir
+    from ._files import default_cache_dir
 
     return default_cache_dir() / "cms"
 

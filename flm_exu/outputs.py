@@ -44,8 +44,10 @@ To add an output, see which kind it is.
   ``flm_exu/models/cms/plant.py`` and ``flm_exu/models/ancf/plant.py`` (the ANCF's rows are
   on the nodal coordinates, before its constraints are eliminated). A model that cannot
   give it leaves it out: a Feedback reading it is refused there, and ``linearize`` says the
-  plant lacks it. Its history in a run's result (``SimulationResult``) is separate work
-  (each model's result collection, see :mod:`flm_exu.models.base`).
+  plant lacks it. Its history in a run's result is separate work: a field of
+  :class:`~flm_exu.results.SimulationResult` (``SENSORS``) filled by each model's result
+  collection (``models/amm/histories.py``, ``models/cms/run.py``,
+  ``models/ancf/collect.py``).
 
 The checks here look names up in :data:`OUTPUT_INFO` (a new entry counts at once);
 :data:`OUTPUTS` is its names at import.

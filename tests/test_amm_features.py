@@ -5,6 +5,7 @@ discretisation (modal truncation, RK4 step, finite differences).
 """
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -42,6 +43,7 @@ def test_shaped_torque_is_integrated_exactly(table1):
     assert shaped.success
     assert np.allclose(shaped.tip_deflection, plain.tip_deflection, rtol=0, atol=1e-12)
 
+    @dataclass(frozen=True)
     class Sine(TorqueDrive):
         def torque(self, t):
             return 0.1 * np.sin(t)

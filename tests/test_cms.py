@@ -57,7 +57,7 @@ import flm_exu
 from flm_exu import BangBang, LinkParams, SpinUp, natural_frequencies, simulate
 from flm_exu.models import cms
 from flm_exu.models.cms import (basis as cms_basis, eigen as cms_eigen, run as cms_run,
-                                settings as cms_settings, shapes as cms_shapes,
+                                settings as cms_settings, stations as cms_stations,
                                 solid as cms_solid)
 from flm_exu.models.beam_modes import BeamProblem, solve_modes
 from flm_exu.models.cms import CacheWarning, CMSSettings
@@ -1191,9 +1191,9 @@ def test_a_failed_eigensolve_is_a_value_error(table1, monkeypatch):
 
 @pytest.mark.parametrize("order", [1, 2])
 def test_section_values_are_exact_for_the_elements_fields(order):
-    """The stations' neutral-axis weights (cms_shapes._section_value_weights) reproduce the value at
-    (x_k, 0, 0) of a field a + b x (+ c x^2 for 27-node bricks: their space) plus any part odd
-    in y or z, at every station, to round-off. 8-node bricks have two node planes across the
+    """The stations' neutral-axis weights (cms_stations._section_value_weights) reproduce the
+    value at (x_k, 0, 0) of a field a + b x (+ c x^2 for 27-node bricks: their space) plus any part
+    odd in y or z, at every station, to round-off. 8-node bricks have two node planes across the
     thickness (the quadratic y term dropped; with it the fit had no solution: RuntimeError
     "no usable mesh slab" for element_order = 1)."""
     from flm_exu.models.cms import hexmesh as hm
@@ -1204,7 +1204,7 @@ def test_section_values_are_exact_for_the_elements_fields(order):
     c = 3.0 if order == 2 else 0.0
     u = 1.0 + 2.0 * x + c * x**2 + 5 * y + 7 * z + 11 * x * y + 13 * y * z - 17 * x * z**3
     for x_k in np.linspace(0.0, L, 21)[1:-1]:
-        sel, weights = cms_shapes._section_value_weights(np.column_stack([x, y, z]), x_k, h)
+        sel, weights = cms_stations._section_value_weights(np.column_stack([x, y, z]), x_k, h)
         assert weights @ u[sel] == pytest.approx(1.0 + 2.0 * x_k + c * x_k**2, rel=1e-10)
 
 

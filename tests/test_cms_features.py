@@ -18,7 +18,7 @@ import pytest
 from flm_exu import BangBang, LinkParams, simulate
 
 from flm_exu.models import cms
-from flm_exu.models.cms import shapes as cms_shapes
+from flm_exu.models.cms import stations as cms_stations
 from flm_exu.models.beam_modes import BeamProblem, solve_modes
 from flm_exu.control import linear_response, linearize
 
@@ -94,7 +94,7 @@ def test_strain_curvature_relation(cache):
         s = cms.CMSSettings(n_modes=6, poisson_ratio=nu, cache_dir=cache)
         basis = cms.mode_basis(P, s)
         moment = cms.station_operator(basis, P, s).curvature
-        fit = cms_shapes._root_curvature_fit(basis, P, clamped=(nu == 0.0))
+        fit = cms_stations._root_curvature_fit(basis, P, clamped=(nu == 0.0))
         np.testing.assert_allclose(fit[:4], moment[:4], rtol=tol)
     # and the result's strain is exactly that curvature on its modal coordinates
     r = simulate("cms", P, BangBang(), 0.3, {"cache_dir": cache}).check()

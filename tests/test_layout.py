@@ -188,6 +188,39 @@ class Toy(Model):
             flm_exu.linearize("toy", p)
         with pytest.raises(ValueError, match="unknown model 'toi'"):
             simulate("toi", p, BangBang(), 1.0)
+        # the shipped studies name their models: a new one does not change their reports
+        from flm_exu.study import available_studies, load_study
+
+        for name in available_studies():
+            assert all(case.model != "toy" for case in load_study(name).cases(coarse=True))
     finally:
         registry._INSTANCES.pop(("toy_model", "Toy"), None)
         sys.modules.pop("toy_model", None)
+
+
+def test_a_study_without_a_model_list_runs_every_registered_model(tmp_path, monkeypatch):
+    from flm_exu.study import StudyError, load_study_file
+
+    (tmp_path / "mine.py").write_text("def report(study, run, out, coarse=False):\n    return []\n")
+    definition = tmp_path / "mine.toml"
+    definition.write_text('[[groups]]\nname = "one"\nt_end = 0.1\n')
+    monkeypatch.setitem(registry.MODELS, "toy", registry.MODELS["amm"])
+    assert [c.model for c in load_study_file(definition).cases()] == list(registry.MODELS)
+    definition.write_text('models = ["amm", "fem"]\n[[groups]]\nname = "one"\n')
+    with pytest.raises(StudyError, match=r"study 'mine': models must be a non-empty list of"):
+        load_study_file(definition).cases()
+
+
+def test_every_package_ships_in_the_wheel():
+    """pyproject.toml lists the packages (the studies folder is mapped into the package):
+    a subpackage missing from the list would be missing from an installed wheel."""
+    import tomllib
+
+    pyproject = PACKAGE.parent / "pyproject.toml"
+    if not pyproject.is_file():
+        pytest.skip("not a source checkout")
+    listed = set(tomllib.loads(pyproject.read_text())["tool"]["setuptools"]["packages"])
+    on_disk = {_module_name(init) for init in PACKAGE.rglob("__init__.py")}
+    missing = sorted(on_disk - listed)
+    assert not missing, (f"add {missing} to [tool.setuptools] packages in pyproject.toml "
+                         f"(else a wheel leaves them out)")

@@ -442,7 +442,7 @@ def test_a_rerun_is_byte_identical_and_redraws_what_changed(tmp_path):
     again = {p.name: p.read_bytes() for p in rep.iterdir() if p.is_file()}
     assert set(again) == set(files)
     assert sorted(n for n in files if files[n] != again[n]) == ["timings_paper.csv"]
-    # as if figures.py had changed since fig3 was drawn: its stamp no longer matches
+    # as if a figures module had changed since fig3 was drawn: its stamp no longer matches
     (rep / ".figures_paper.json").write_text(json.dumps({**stamps, "fig3_torque": "old"}))
     third = subprocess.run(args, capture_output=True, text=True, env=env, timeout=900)
     assert "1 figures to draw" in third.stderr and "drawing fig3_torque" in third.stderr

@@ -6,7 +6,9 @@ A *model* is one way of computing how a system described by a parameter object (
 subpackage of :mod:`flm_exu.models` (``amm``, ``cms``, ``ancf``) and is registered by name in
 :mod:`flm_exu.models.registry`. The rest of the package (``simulate``, ``linearize``, the
 figures, the study runner) talks to a model through this contract only: it never imports a
-model's module, never asks whether a hook exists, and never branches on a model's name.
+model's module, never asks whether a hook exists, and never branches on a model's name (the
+one exception: the stiffening check, :mod:`flm_exu.checks.stiffening`, runs the AMM itself
+as the companion of the linear models).
 
 The contract
 ------------
@@ -52,12 +54,15 @@ The frame every run follows
 
 How to add ...
 --------------
-a model (2 files and its tests)
+a model (2 files, 3 for a subpackage, and its tests)
     A subpackage ``flm_exu/models/<name>/`` whose ``model.py`` subclasses :class:`Model`
     (``Settings``, ``build``, ``run``, ``validity_limits``, ``natural_frequencies``; the
     optional hooks it can give), and one line in :data:`flm_exu.models.registry.MODELS`.
     ``tests/test_layout.py`` builds a whole model this way in 60 lines; the study runner,
-    ``compare``, the command line and ``linearize``'s refusal then serve it unchanged.
+    ``compare``, the command line and ``linearize``'s refusal then serve it unchanged. A new
+    subpackage also goes into ``pyproject.toml``'s package list (a test says so when it is
+    missing; a wheel would leave it out). The shipped studies name their models (their
+    top-level ``models``), so a new model joins a study only where it is added.
 a drive (3 files)
     The drive class in :mod:`flm_exu.drives` (a :class:`~flm_exu.drives.TorqueDrive` or
     :class:`~flm_exu.drives.PrescribedMotion` subclass with ``to_dict``, and its entry in

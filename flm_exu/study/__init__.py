@@ -20,7 +20,7 @@ Modules, each importing only those above it:
 - :mod:`.errors`: StudyError, StudyInterrupted, SchedulerLost;
 - :mod:`.cases`: Case (its key and payload), the drive check, running one case;
 - :mod:`.cache`: ResultCache;
-- :mod:`.report`: RunReport (expected failures, summary), timings CSV, report progress;
+- :mod:`.summary`: RunReport (expected failures, summary), timings CSV, report progress;
 - :mod:`.cores`: usable and idle cores;
 - :mod:`.workers`: the worker process, its death with the parent, stopping workers;
 - :mod:`.preparations`: the models' one-off preparations, in groups;
@@ -46,7 +46,7 @@ from .cores import usable_cores
 from .definitions import (Study, available_reports, available_studies,  # noqa: F401
                           load_study, load_study_file, markdown_table)
 from .errors import SchedulerLost, StudyError, StudyInterrupted
-from .report import (TIMINGS_FILE, RunReport,  # noqa: F401
+from .summary import (TIMINGS_FILE, RunReport,  # noqa: F401
                      record_result_timing, record_timing,
                      report_progress, report_step, timings_frame, write_timings)
 from .runner import _sigterm_raises, run_cases  # noqa: F401

@@ -18,7 +18,7 @@ from ..models.registry import MODELS
 from ..params import LinkParams, package_data_dir
 from .cases import Case
 from .errors import StudyError
-from .report import RunReport
+from .summary import RunReport
 
 
 def _studies_dir() -> Path:
@@ -63,6 +63,22 @@ class Study:
             self._script = module
         return self._script
 
+    def models(self) -> list[str]:
+        """The models the study runs where a group says "all" (its default): the
+        definition's top-level ``models`` list, or, without one, every registered model.
+
+        The shipped studies name theirs, so that a model added to the registry does not
+        join them (and change their reports) unasked.
+        """
+        models = self.definition.get("models")
+        if models is None:
+            return list(MODELS)
+        if (not isinstance(models, list) or not models
+                or any(not isinstance(m, str) or m not in MODELS for m in models)):
+            raise StudyError(f"study {self.name!r}: models must be a non-empty list of "
+                             f"{', '.join(MODELS)}, got {models!r}")
+        return list(dict.fromkeys(models))
+
     def report_models(self) -> tuple[str, ...]:
         """The models the report cannot do without (the script's ``REPORT_MODELS``, empty if
         it draws whatever models were run): a run restricted to other models is refused
@@ -96,7 +112,7 @@ class Study:
         """
         d = self.definition
         # each model once, in the order given ("amm,amm" is amm)
-        all_models = list(dict.fromkeys(models)) if models is not None else list(MODELS)
+        all_models = list(dict.fromkeys(models)) if models is not None else self.models()
         coarse_table = d.get("coarse", {}) if coarse else {}
         expected = self.expected_failures()        # checked, before any case is made
         out = []
@@ -158,7 +174,7 @@ class Study:
                     or not all(isinstance(g, str) and g for g in groups)):
                 raise StudyError(f"{at}: groups must be a non-empty list of group names or "
                                  "patterns")
-            models = entry.get("models", list(MODELS))
+            models = entry.get("models", self.models())
             if not isinstance(models, list) or any(m not in MODELS for m in models):
                 raise StudyError(f"{at}: models must be a list of {', '.join(MODELS)}, got "
                                  f"{models!r}")
@@ -169,15 +185,14 @@ class Study:
                                  f"name; valid: {', '.join(CHECK_NAMES)}")
         return entries
 
-    @staticmethod
-    def _expected_failure(entries: list, group: str, model: str, tags: dict) -> str:
+    def _expected_failure(self, entries: list, group: str, model: str, tags: dict) -> str:
         """The check ``entries`` (:meth:`expected_failures`) expect to fail the case of
         ``group``, ``model`` and ``tags`` ("" if none)."""
         import fnmatch
 
         for entry in entries:
             if (any(fnmatch.fnmatchcase(group, g) for g in entry["groups"])
-                    and model in entry.get("models", list(MODELS))
+                    and model in entry.get("models", self.models())
                     and all(k in tags and tags[k] == v
                             for k, v in entry.get("tags", {}).items())):
                 return entry["check"]

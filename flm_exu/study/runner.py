@@ -19,7 +19,7 @@ from .cases import Case, _run_one
 from .cores import _cpu_sample, usable_cores
 from .distributed import _run_dask
 from .errors import StudyInterrupted
-from .report import RunReport
+from .summary import RunReport
 from .scheduler import AdaptiveScheduler, PoolScheduler
 
 

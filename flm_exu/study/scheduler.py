@@ -30,7 +30,7 @@ import time
 from .cases import Case, _run_one
 from .cores import _idle_cores
 from .preparations import _PREPARE, _Group, _preparations
-from .report import RunReport
+from .summary import RunReport
 from .workers import _stop_workers, _Worker
 
 _log = logging.getLogger(__package__)      # one logger for the study runner: flm_exu.study

@@ -83,7 +83,7 @@ One module per responsibility, each layer importing only those above it:
   eigenpairs, separation of the bending planes, in-plane selection);
 - :mod:`~flm_exu.models.cms.basis`: :class:`ModeBasis`, the reduced body and the basis
   cache on disk (:func:`mode_basis`, :func:`preparation`, :func:`prepare`);
-- :mod:`~flm_exu.models.cms.shapes`: :class:`ShapeOperator` (:func:`station_operator`),
+- :mod:`~flm_exu.models.cms.stations`: :class:`ShapeOperator` (:func:`station_operator`),
   the root curvature, the tip position and the sensors of the rows;
 - :mod:`~flm_exu.models.cms.system`: the Exudyn system (:func:`build_model`) and the one
   drive dispatch (:func:`~flm_exu.models.cms.system.add_drive`);
@@ -107,7 +107,7 @@ from .settings import (HEX_MAX_ELEMENTS, HEX_MIN_ELEMENTS, MAX_SLENDERNESS,
                        MESH_ELEMENTS_PER_LENGTH, MESH_WIDTH_FRACTION, MESHES,
                        RELATIVE_TOLERANCE, RELATIVE_TOLERANCE_FRICTION, CacheWarning,
                        CMSSettings, SettingsTypeError, check_mesh_size, section)
-from .shapes import ShapeOperator, station_operator
+from .stations import ShapeOperator, station_operator
 from .system import HUB_COORDINATE, CMSModel, build_model
 
 __all__ = ["CMSSettings", "ModeBasis", "CacheWarning", "SettingsTypeError", "simulate",

@@ -16,7 +16,7 @@ from ..beam_modes import kelvin_voigt_coefficient
 from ...params import LinkParams
 from .basis import mode_basis
 from .settings import CMSSettings
-from .shapes import station_operator
+from .stations import station_operator
 from .system import HUB_COORDINATE, _add_body, _first_in_plane, add_drive
 
 
@@ -120,7 +120,7 @@ def linear_plant(params: LinkParams, settings: CMSSettings | None = None):
     numerical Jacobian is symmetrised (its asymmetry is differentiation noise, 1e-10 of its
     largest entry). Outputs (:data:`flm_exu.outputs.OUTPUTS`): the tip deflection and the
     tip slope of :func:`station_operator`, the root strain (thickness/2) κ(0) from its
-    beam-curvature moment (:func:`.shapes._root_curvature`), the tip acceleration
+    beam-curvature moment (:func:`.stations._root_curvature`), the tip acceleration
     L θ̈ + v̈(L); the endpoint L θ + v(L) is derived (:mod:`flm_exu.outputs`).
 
     Parameters

@@ -41,7 +41,7 @@ from ...results import EnergyRecord, SimulationResult
 from ...checks.validity import ValidityLimits
 from .basis import ModeBasis
 from .settings import CMSSettings
-from .shapes import _sensors, _tip_positions, station_operator
+from .stations import _sensors, _tip_positions, station_operator
 from .system import HUB_COORDINATE, _HUB_MASS, CMSModel, _Body, _first_in_plane
 
 

@@ -18,7 +18,7 @@ from ...drives import Drive
 from ...params import LinkParams
 from .basis import ModeBasis, mode_basis
 from .settings import CMSSettings
-from .shapes import station_operator
+from .stations import station_operator
 
 
 @dataclass

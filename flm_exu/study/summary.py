@@ -171,8 +171,6 @@ def _check_phrase(check: str | None, message: str) -> str:
     """'its stiffening check failed from t = 5.36 s' (the time from the message, if any)."""
     if not check:
         return ""
-    import re
-
     when = re.search(r"from t = ([0-9.eE+-]+) s on", message) or re.search(
         r"at t = ([0-9.eE+-]+) s", message)
     what = "the solver failed" if check == "solver" else f"its {check} check failed"
