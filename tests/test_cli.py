@@ -210,6 +210,7 @@ class _FakeModule:
 
     AMMSettings = __import__("flm_exu.models.amm", fromlist=["AMMSettings"]).AMMSettings
     Settings = AMMSettings
+    systems = (__import__("flm_exu").LinkParams,)
     memory_advice = "shorten t_end or coarsen the output step"
 
     def __init__(self, estimate):

@@ -200,10 +200,13 @@ def check_memory(model: Model, params, drive, t_end, settings) -> int | None:
 _NO_T_END = object()        # natural_frequencies has no end time to check
 
 
-def _check_common(params: Any, t_end: Any = _NO_T_END) -> float | None:
-    """Check the arguments every model shares; return t_end as a float (numpy scalars too)."""
-    if not isinstance(params, LinkParams):
-        raise TypeError(f"params must be a LinkParams (e.g. LinkParams.from_preset("
+def _check_common(params: Any, t_end: Any = _NO_T_END,
+                  systems: tuple[type, ...] = (LinkParams,)) -> float | None:
+    """Check the arguments every model shares (``params`` one of the model's ``systems``);
+    return t_end as a float (numpy scalars too)."""
+    if not isinstance(params, systems):
+        accepted = " or ".join(s.__name__ for s in systems)
+        raise TypeError(f"params must be a {accepted} (e.g. LinkParams.from_preset("
                         f"'paper_table1')), got {type(params).__name__}")
     if t_end is _NO_T_END:
         return None
@@ -245,7 +248,7 @@ def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
         where failures are expected).
     """
     entry = get_model(model_name)
-    t_end = _check_common(params, t_end)
+    t_end = _check_common(params, t_end, entry.load().systems)
     if not isinstance(drive, Drive):
         raise TypeError(f"drive must be a Drive (BangBang(), SpinUp(...), ...), got "
                         f"{type(drive).__name__}")
@@ -266,7 +269,7 @@ def natural_frequencies(model_name: str, params: LinkParams, n: int = 4,
     slip-free rest) and damping is left out (undamped frequencies).
     """
     entry = get_model(model_name)
-    _check_common(params)
+    _check_common(params, systems=entry.load().systems)
     n = _checks.integer("natural_frequencies", "n", n, low=1)
     if settings is not None:
         settings = entry.make_settings(settings)
