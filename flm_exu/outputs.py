@@ -19,7 +19,10 @@ quantities carry the same names (``SimulationResult.hub_angle``, ``.root_strain`
 - ``root_strain`` [-]: the bending strain (thickness/2) · κ(0) at the clamp, κ the curvature
   of the link (v'' about rest); it is the axial strain of the link surface on the − side,
   the trailing surface under positive rotation (+ in tension), what a strain gauge there
-  reads.
+  reads;
+- ``deflection_angle`` [rad]: (2/3)(L/t) · ``root_strain``, the flexible-link rigs' (e.g.
+  Quanser's) static conversion of their root strain gauge into the tip's angle from the
+  hub's line, v(L)/L, exact under a static tip load (derived: declared here only).
 
 To add an output, see which kind it is.
 
@@ -89,6 +92,14 @@ OUTPUT_INFO: dict[str, Output] = {o.name: o for o in (
            combination=lambda params: {"hub_angle": params.length, "tip_deflection": 1.0}),
     Output("tip_acceleration", "m/s^2", "tip acceleration normal to the deformed link"),
     Output("root_strain", "-", "bending strain at the clamp, trailing surface"),
+    # the flexible-link rigs' (Quanser's) static conversion of their root strain gauge:
+    # under a static tip load, ε(0) = F L t / (2 EI) and v(L) = F L³ / (3 EI), so
+    # v(L) / L = (2/3)(L/t) ε(0); the rig reports it as its link's deflection angle
+    Output("deflection_angle", "rad",
+           "the root strain as the tip's angle from the hub's line, (2/3)(L/t) ε(0) "
+           "(exact under a static tip load)",
+           combination=lambda params: {"root_strain": 2.0 * params.length
+                                       / (3.0 * params.thickness)}),
 )}
 
 #: Names of the measured outputs a :class:`~flm_exu.drives.Feedback` controller may read and

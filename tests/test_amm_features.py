@@ -448,6 +448,8 @@ def test_feedback_reads_every_output(table1):
         got = np.array([s[name] for s in seen])[k]
         if name == "endpoint":
             want = table1.length * r.hub_angle[k] + r.tip_deflection[k]
+        elif name == "deflection_angle":
+            want = 2 * table1.length / (3 * table1.thickness) * r.root_strain[k]
         else:
             want = getattr(r, name)[k]
         assert np.allclose(got, want, rtol=1e-9, atol=1e-12 * np.max(np.abs(want))), name

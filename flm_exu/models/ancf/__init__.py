@@ -65,7 +65,7 @@ Shape, sensors and control
 - ``result.stations`` / ``deflection``: the cable's Hermite interpolation at
   ``ANCFSettings.n_stations`` stations, transverse in the hub frame (:func:`link_shape`);
   ``root_strain`` and ``tip_acceleration`` (:func:`link_sensors`, :data:`flm_exu.outputs.OUTPUTS`).
-- A :class:`~flm_exu.drives.Feedback` drive reads all six outputs from the state at each sample
+- A :class:`~flm_exu.drives.Feedback` drive reads every output from the state at each sample
   instant (``_feedback_readers``) and holds the torque (zero-order hold, each sample's
   impulse exact, second order in dt: :func:`flm_exu.models.exudyn_adapter.add_drive`); its Newton
   tolerance falls to the 1e-6 N floor unless ``Feedback.saturation`` bounds the torque.

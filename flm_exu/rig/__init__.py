@@ -1,0 +1,16 @@
+"""A real machine: measured runs of a flexible-link rig, its controllers, and the models.
+
+Today: the recordings of a Quanser 2-DOF Serial Flexible Link that ship with the package
+(:data:`QUANSER_2DSFL`, MIT licence, notice and description in that folder), read by
+:func:`load_runs` and :func:`load_controller`; the order of a recording's runs
+(:func:`chain_order`) and the measured ringing (:func:`measured_ringing`).
+Planned: the rig's preset, its sensors and current-driven motor in every model,
+``simulate_runs``, ``compare_run`` and ``identify`` (see ``docs/design.md``).
+"""
+
+from .runs import (MAX_FILE_BYTES, QUANSER_2DSFL, DiscreteController, Run, chain_order,
+                   load_controller, load_run, load_runs, measured_ringing, ringing_frequency)
+
+__all__ = ["Run", "DiscreteController", "load_runs", "load_run", "load_controller",
+           "chain_order", "ringing_frequency", "measured_ringing", "QUANSER_2DSFL",
+           "MAX_FILE_BYTES"]
