@@ -19,7 +19,8 @@ __all__ = ["LinearController"]
 class LinearController:
     """A discrete linear controller as a :class:`~flm_exu.drives.Feedback` controller.
 
-    z_{k+1} = A z_k + B e_k,  u_k = C z_k + D e_k,  e_k = y_k − setpoint (per output)
+    z_{k+1} = A z_k + B e_k,  u_k = C z_k + D e_k,  e_k = y_k − setpoint (per output) or
+    r(t_k) (per reference input)
 
     Parameters
     ----------
@@ -34,12 +35,19 @@ class LinearController:
         Sampling period [s], > 0.
     setpoint : dict, optional
         Output name → set value (SI), subtracted from the measurement; 0 for names not given.
+    references : dict, optional
+        Input label that is not an output → its signal: a callable ``r(t)`` of the sample
+        instant [s] returning a real (SI), or a constant. Such an input is fed the signal
+        itself (a rig's commanded angle entering its controller block, ``u = C x + D v``
+        with r a column of v). Every input label must be an output or given here.
 
     Attributes
     ----------
     outputs : tuple of str
-        The system's input labels: the outputs it reads, in order (a
+        The system's input labels that are outputs: the outputs it reads, in order (a
         :class:`~flm_exu.drives.Feedback` must hand over all of them).
+    references : tuple of str
+        The input labels fed a reference signal, in order.
     system : control.StateSpace
         The discrete (or static) system that runs.
 
@@ -50,7 +58,8 @@ class LinearController:
     saturated Feedback the state keeps integrating the unsaturated law.
     """
 
-    def __init__(self, system, sample_time: float, setpoint: dict | None = None):
+    def __init__(self, system, sample_time: float, setpoint: dict | None = None,
+                 references: dict | None = None):
         import control as ct
 
         owner = "LinearController"
@@ -64,11 +73,20 @@ class LinearController:
         if system.noutputs != 1:
             raise ValueError(f"{owner}.system must have one output (the torque), got "
                              f"{system.noutputs}")
-        names = list(system.input_labels)
-        for i, name in enumerate(names):
-            if name not in OUTPUT_INFO:
+        labels = list(system.input_labels)
+        references = dict(references or {})
+        for name, signal in references.items():
+            if name in OUTPUT_INFO or name not in labels:
+                raise ValueError(f"{owner}.references[{name!r}]: not an input of the system "
+                                 f"that is not an output (inputs: {', '.join(labels)})")
+            if not callable(signal):
+                _checks.real(owner, f"references[{name!r}]", signal)
+        for i, name in enumerate(labels):
+            if name not in OUTPUT_INFO and name not in references:
                 raise ValueError(f"{owner}.system input {i} is labelled {name!r}; label the "
-                                 f"inputs with output names: {', '.join(OUTPUT_INFO)}")
+                                 f"inputs with output names ({', '.join(OUTPUT_INFO)}) or "
+                                 f"give its signal in references")
+        names = [n for n in labels if n in OUTPUT_INFO]
         for name in "ABCD":
             matrix = np.asarray(getattr(system, name), float)
             if not np.all(np.isfinite(matrix)):
@@ -89,10 +107,14 @@ class LinearController:
                                  f"({', '.join(names)})")
             _checks.real(owner, f"setpoint[{name!r}]", value)
         self.outputs = tuple(names)
+        self.references = tuple(n for n in labels if n in references)
         self.system = system
+        # the outputs first, then the references: the columns of B and D in that order
+        order = [labels.index(n) for n in self.outputs + self.references]
+        self._signals = tuple(references[n] for n in self.references)
         self._r = np.array([float(setpoint.get(n, 0.0)) for n in names])
-        self._A, self._B = np.asarray(system.A, float), np.asarray(system.B, float)
-        self._C, self._D = np.asarray(system.C, float)[0], np.asarray(system.D, float)[0]
+        self._A, self._B = np.asarray(system.A, float), np.asarray(system.B, float)[:, order]
+        self._C, self._D = np.asarray(system.C, float)[0], np.asarray(system.D, float)[0][order]
         if not all(np.all(np.isfinite(m)) for m in (self._A, self._B, self._C, self._D)):
             raise ValueError(f"{owner}.system: its discretisation at sample_time = "
                              f"{self.sample_time:g} s is not finite; discretise it yourself "
@@ -106,7 +128,11 @@ class LinearController:
     def law(self) -> tuple:
         """(outputs, setpoint r, A, B, C, D) as float arrays (C and D as vectors): the data
         a model needs to run this controller in its own compiled loop (the ``amm`` model
-        does; the result is the same as calling the controller at every sample)."""
+        does; the result is the same as calling the controller at every sample). A
+        controller with reference inputs has none (ValueError): it is called."""
+        if self.references:
+            raise ValueError("LinearController.law: a controller with reference inputs "
+                             "runs by its call")
         return (self.outputs, self._r, np.ascontiguousarray(self._A),
                 np.ascontiguousarray(self._B.reshape(self._A.shape[0], len(self.outputs))),
                 np.ascontiguousarray(self._C), np.ascontiguousarray(self._D))
@@ -125,6 +151,9 @@ class LinearController:
 
     def __call__(self, t: float, y) -> float:
         e = np.array([y[n] for n in self.outputs]) - self._r
+        if self._signals:
+            e = np.concatenate((e, [float(s(t)) if callable(s) else float(s)
+                                    for s in self._signals]))
         u = float(self._C @ self._z + self._D @ e)
         if self._z.size:
             self._z = self._A @ self._z + self._B @ e

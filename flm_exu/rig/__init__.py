@@ -3,8 +3,10 @@
 Today: the recordings of a Quanser 2-DOF Serial Flexible Link that ship with the package
 (:data:`QUANSER_2DSFL`, MIT licence, notice and description in that folder), read by
 :func:`load_runs` and :func:`load_controller`; the order of a recording's runs
-(:func:`chain_order`) and the measured ringing (:func:`measured_ringing`).
-Planned: the rig's preset, its sensors and current-driven motor in every model,
+(:func:`chain_order`), the measured ringing (:func:`measured_ringing`), and a controller
+block as the models' :class:`~flm_exu.controllers.LinearController`
+(:meth:`DiscreteController.linear_controller`).
+Planned: the rig's preset, its signal chain and current-driven motor,
 ``simulate_runs``, ``compare_run`` and ``identify`` (see ``docs/design.md``).
 """
 

@@ -122,6 +122,51 @@ class DiscreteController:
     def n_inputs(self) -> int:
         return self.B.shape[1]
 
+    def linear_controller(self, inputs, torque_per_unit: float = 1.0, references=None):
+        """This block as a :class:`~flm_exu.controllers.LinearController` of the models.
+
+        Parameters
+        ----------
+        inputs : sequence of str or None
+            The meaning of each of the block's inputs v, in order: an output name
+            (``"hub_angle"``, ``"deflection_angle"``, ...), a reference label (given in
+            ``references``), or None for an input the block must not use (its columns of B
+            and D must be zero; ValueError otherwise). Inputs of the same label are summed
+            (the stage-1 LQG reads r twice).
+        torque_per_unit : float
+            Joint torque per unit of the block's output [N m per A for a current command].
+        references : dict, optional
+            Reference label → signal r(t) (see ``LinearController``).
+
+        Returns
+        -------
+        LinearController
+            Torque [N m] = ``torque_per_unit`` · u; clip it with the Feedback's
+            ``saturation`` = ``torque_per_unit`` · ``umax``.
+        """
+        import control as ct
+
+        from ..controllers import LinearController
+
+        inputs = list(inputs)
+        if len(inputs) != self.n_inputs:
+            raise ValueError(f"{self.name}: {len(inputs)} input names for {self.n_inputs} "
+                             f"inputs")
+        labels = list(dict.fromkeys(n for n in inputs if n is not None))
+        B = np.zeros((self.A.shape[0], len(labels)))
+        D = np.zeros((1, len(labels)))
+        for j, name in enumerate(inputs):
+            if name is None:
+                if np.any(self.B[:, j]) or np.any(self.D[:, j]):
+                    raise ValueError(f"{self.name}: input {j} is used by the block (non-zero "
+                                     f"B or D column); name it")
+                continue
+            B[:, labels.index(name)] += self.B[:, j]
+            D[:, labels.index(name)] += self.D[:, j]
+        system = ct.ss(self.A, B, torque_per_unit * self.C, torque_per_unit * D,
+                       self.sample_time, inputs=labels, outputs=["torque"])
+        return LinearController(system, self.sample_time, references=references)
+
 
 def _loadmat(path: Path) -> dict:
     from scipy.io import loadmat

@@ -98,6 +98,7 @@ def _compiled_law(drive, params):
     if (not isinstance(controller, LinearController)
             or type(controller).__call__ is not LinearController.__call__
             or type(controller).reset is not LinearController.reset
+            or controller.references                  # r(t) is Python: the call runs it
             or any(_reads_acceleration(name, params) for name in controller.outputs)
             or not set(controller.outputs) <= set(drive.outputs)):
         # an overridden call or reset, or outputs the Feedback does not hand over (the
