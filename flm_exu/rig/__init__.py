@@ -5,11 +5,13 @@ Today: the recordings of a Quanser 2-DOF Serial Flexible Link that ship with the
 :func:`load_runs` and :func:`load_controller`; the order of a recording's runs
 (:func:`chain_order`), the measured ringing (:func:`measured_ringing`), and a controller
 block as the models' :class:`~flm_exu.controllers.LinearController`
-(:meth:`DiscreteController.linear_controller`).
+(:meth:`DiscreteController.linear_controller`); the maker's lumped model, rebuilt from the
+published numbers (:mod:`flm_exu.rig.maker`: the plant the shipped LQG was designed on).
 Planned: the rig's preset, its signal chain and current-driven motor,
 ``simulate_runs``, ``compare_run`` and ``identify`` (see ``docs/design.md``).
 """
 
+from . import maker  # noqa: F401  (the maker's lumped model: rig.maker.lumped_model)
 from .runs import (MAX_FILE_BYTES, QUANSER_2DSFL, DiscreteController, Run, chain_order,
                    load_controller, load_run, load_runs, measured_ringing, ringing_frequency)
 
