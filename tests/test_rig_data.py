@@ -75,7 +75,7 @@ def test_the_rig_rings_near_1_8_hz_in_every_run(runs):
     """The data README's "near 1.8 Hz" (the maker's lumped model: 2.69 Hz). Each run's own
     fit has a standard error of 1-4 mHz; the runs scatter by 1 % (measured 1.836 Hz mean,
     0.020 Hz standard deviation): every run within 4 % of the mean."""
-    found = np.array([rig.measured_ringing(run) for run in runs])
+    found = np.array([rig.measured_ringing(run)[:2] for run in runs])
     frequency, error = found[:, 0], found[:, 1]
     assert np.all(error < 0.01)
     mean = float(np.mean(frequency))
@@ -89,8 +89,11 @@ def test_ringing_frequency_of_a_known_signal():
     rng = np.random.default_rng(1)
     signal = (0.3 * np.exp(-0.4 * t) * np.sin(2 * np.pi * 1.83 * t + 0.7) + 0.1 + 0.02 * t
               + 1e-3 * rng.standard_normal(t.size))
-    frequency, error = rig.ringing_frequency(t, signal, since=0.0)
-    assert abs(frequency - 1.83) < 5 * error and error < 1e-3
+    found = rig.ringing_frequency(t, signal, since=0.0)
+    assert abs(found.frequency - 1.83) < 5 * found.frequency_error
+    assert found.frequency_error < 1e-3
+    assert found.decay_rate == pytest.approx(0.4, abs=0.01)
+    assert found.amplitude == pytest.approx(0.3, rel=0.01)
     assert all(math.isnan(v) for v in rig.ringing_frequency(t, signal, since=3.5))
 
 

@@ -33,3 +33,21 @@ def test_the_published_numbers_rebuild_the_lqg_design_plant():
 
 def test_the_lumped_flexible_mode_is_2_69_hz():
     assert maker.lumped_frequency() == pytest.approx(2.69, abs=0.005)
+
+
+def test_the_lumped_model_in_closed_loop_rings_like_the_rig_but_damps_ten_times_more():
+    """The README compares the lumped model's open-loop 2.69 Hz with the rig's closed-loop
+    1.8 Hz. Closed by its own LQG (zero-order hold at 10 ms) the lumped model has a pair at
+    1.88 Hz, 2 % above the rig's ringing, but with ζ = 0.40, where the rig's ringing decays
+    with ζ ≤ 0.04 in every run (measured from 1 s after each step; some runs barely decay:
+    a limit cycle, which no linear model gives): the lumped model's error is its damping."""
+    block = rig.load_controller(rig.QUANSER_2DSFL / "stage1_lqg_controller.mat")
+    modes = maker.closed_loop_modes(block)
+    (f_lumped, zeta_lumped), _ = modes
+    measured = [rig.measured_ringing(r) for r in rig.load_runs(rig.QUANSER_2DSFL
+                                                               / "stage1_lqg_steps")]
+    f_rig = np.mean([m.frequency for m in measured])
+    assert f_lumped == pytest.approx(f_rig, rel=0.04)
+    assert zeta_lumped == pytest.approx(0.40, abs=0.01)
+    assert max(m.damping_ratio for m in measured) < 0.04
+    assert zeta_lumped > 10 * max(m.damping_ratio for m in measured)

@@ -12,9 +12,9 @@ Planned: the rig's preset, its signal chain and current-driven motor,
 """
 
 from . import maker  # noqa: F401  (the maker's lumped model: rig.maker.lumped_model)
-from .runs import (MAX_FILE_BYTES, QUANSER_2DSFL, DiscreteController, Run, chain_order,
+from .runs import (MAX_FILE_BYTES, QUANSER_2DSFL, DiscreteController, Ringing, Run, chain_order,
                    load_controller, load_run, load_runs, measured_ringing, ringing_frequency)
 
 __all__ = ["Run", "DiscreteController", "load_runs", "load_run", "load_controller",
-           "chain_order", "ringing_frequency", "measured_ringing", "QUANSER_2DSFL",
+           "chain_order", "ringing_frequency", "measured_ringing", "Ringing", "QUANSER_2DSFL",
            "MAX_FILE_BYTES"]

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-__all__ = ["PUBLISHED", "lumped_model", "lumped_frequency"]
+__all__ = ["PUBLISHED", "lumped_model", "lumped_frequency", "closed_loop_modes"]
 
 #: the maker's published stage-1 numbers (the data's README; SI)
 PUBLISHED = {
@@ -75,3 +75,26 @@ def lumped_frequency(values: dict | None = None) -> float:
     """The lumped model's flexible mode, undamped natural frequency |s|/2π [Hz]."""
     poles = np.linalg.eigvals(lumped_model(values).A)
     return float(np.max(np.abs(poles[np.abs(poles.imag) > 0])) / (2 * math.pi))
+
+
+def closed_loop_modes(controller, values: dict | None = None, inputs=(0, 1)):
+    """The oscillating modes of the lumped model closed by a rig ``controller`` block
+    (:class:`~flm_exu.rig.DiscreteController`; ``inputs``: the block's columns fed θ11 and
+    θ12), the plant held over the block's sample time (zero-order hold).
+
+    Returns
+    -------
+    list of (frequency [Hz], damping ratio [-])
+        One per complex pair below the Nyquist frequency, ascending.
+    """
+    import control as ct
+
+    T = controller.sample_time
+    plant = ct.c2d(lumped_model(values), T, "zoh")
+    Ap, Bp, Cp = plant.A, plant.B, plant.C
+    Bc, Dc = controller.B[:, list(inputs)], controller.D[:, list(inputs)]
+    A = np.block([[Ap + Bp @ Dc @ Cp, Bp @ controller.C], [Bc @ Cp, controller.A]])
+    s = np.log(np.linalg.eigvals(A).astype(complex)) / T
+    pairs = sorted({(round(abs(x.imag) / (2 * math.pi), 12), round(-x.real / abs(x), 12))
+                    for x in s if x.imag > 0 and abs(x.imag) < math.pi / T * (1 - 1e-9)})
+    return [(float(f), float(z)) for f, z in pairs]

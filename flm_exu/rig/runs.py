@@ -26,11 +26,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 __all__ = ["Run", "DiscreteController", "load_runs", "load_run", "load_controller",
-           "chain_order", "ringing_frequency", "measured_ringing", "QUANSER_2DSFL",
+           "chain_order", "ringing_frequency", "measured_ringing", "Ringing", "QUANSER_2DSFL",
            "MAX_FILE_BYTES"]
 
 #: the Quanser 2-DOF Serial Flexible Link recordings shipped with the package (MIT licence,
@@ -316,13 +317,40 @@ def chain_order(runs: list[Run]) -> list[int]:
     return order
 
 
-def ringing_frequency(t, signal, since: float) -> tuple[float, float]:
-    """The ringing frequency of ``signal`` after ``since`` [s] and its standard error [Hz].
+class Ringing(NamedTuple):
+    """A fitted ringing: a·exp(−σ τ)·sin(2π f τ + φ) + c + d τ, τ = t − since.
 
-    A damped sinusoid a·exp(−σ(t − since))·sin(2π f (t − since) + φ) + c + d (t − since) is
-    fitted by least squares (started from the periodogram's peak above 0.5 Hz); the error
-    is the fit's standard error of f (from the Jacobian and the residual's variance). nan,
-    nan when the part after ``since`` is shorter than two periods of the peak or the fit
+    Attributes
+    ----------
+    frequency : float
+        f [Hz].
+    frequency_error : float
+        Its standard error [Hz] (from the fit's Jacobian and residual variance).
+    decay_rate : float
+        σ [1/s] (negative: the ringing grows over the fitted part).
+    damping_ratio : float
+        σ / √(σ² + (2π f)²) [-].
+    amplitude : float
+        |a| [the signal's unit] at ``since``.
+    """
+
+    frequency: float
+    frequency_error: float
+    decay_rate: float
+    damping_ratio: float
+    amplitude: float
+
+
+_NO_RINGING = Ringing(math.nan, math.nan, math.nan, math.nan, math.nan)
+
+
+def ringing_frequency(t, signal, since: float) -> Ringing:
+    """The ringing of ``signal`` after ``since`` [s]: its frequency [Hz], the frequency's
+    standard error, decay rate, damping ratio and amplitude (a :class:`Ringing`).
+
+    A damped sinusoid plus a straight line is fitted by least squares (started from the
+    periodogram's peak above 0.5 Hz, at four phases: the phase makes the cost multi-modal).
+    All nan when the part after ``since`` is shorter than two periods of the peak or the fit
     fails.
     """
     from scipy.optimize import curve_fit
@@ -331,7 +359,7 @@ def ringing_frequency(t, signal, since: float) -> tuple[float, float]:
     keep = t >= since
     tau, s = t[keep] - since, signal[keep]
     if len(tau) < 16:
-        return math.nan, math.nan
+        return _NO_RINGING
     dt = float(np.mean(np.diff(tau)))
     detrended = s - np.polyval(np.polyfit(tau, s, 1), tau)
     n_fft = 8 * len(tau)
@@ -340,17 +368,16 @@ def ringing_frequency(t, signal, since: float) -> tuple[float, float]:
     band = freqs > 0.5
     f0 = float(freqs[band][np.argmax(power[band])])
     if tau[-1] < 2.0 / f0:
-        return math.nan, math.nan
+        return _NO_RINGING
 
     def model(x, a, sigma, f, phi, c, d):
         return a * np.exp(-sigma * x) * np.sin(2 * np.pi * f * x + phi) + c + d * x
 
     a0 = float(np.sqrt(2.0) * np.std(detrended))
-    start = (a0, 0.5, f0, 0.0, float(np.mean(s)), 0.0)
     best = None
-    for phi in (0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi):   # the phase makes the cost multi-modal
+    for phi in (0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi):
         try:
-            values, cov = curve_fit(model, tau, s, p0=(*start[:3], phi, *start[4:]),
+            values, cov = curve_fit(model, tau, s, p0=(a0, 0.5, f0, phi, float(np.mean(s)), 0.0),
                                     maxfev=4000)
         except (RuntimeError, ValueError):
             continue
@@ -358,9 +385,11 @@ def ringing_frequency(t, signal, since: float) -> tuple[float, float]:
         if best is None or cost < best[0]:
             best = (cost, values, cov)
     if best is None or not np.all(np.isfinite(best[2])):
-        return math.nan, math.nan
-    _, values, cov = best
-    return float(abs(values[2])), float(np.sqrt(cov[2, 2]))
+        return _NO_RINGING
+    _, (a, sigma, f, _, _, _), cov = best
+    f = abs(float(f))
+    return Ringing(f, float(np.sqrt(cov[2, 2])), float(sigma),
+                   float(sigma / math.hypot(sigma, 2 * math.pi * f)), abs(float(a)))
 
 
 #: the ringing is measured from this long after the reference stops [s]: the closed loop's
@@ -369,9 +398,9 @@ def ringing_frequency(t, signal, since: float) -> tuple[float, float]:
 RINGING_DELAY = 1.0
 
 
-def measured_ringing(run: Run, delay: float = RINGING_DELAY) -> tuple[float, float]:
-    """The ringing frequency of ``run``'s deflection angle [Hz] and its standard error,
-    :func:`ringing_frequency` from ``delay`` [s] after the reference stops changing."""
+def measured_ringing(run: Run, delay: float = RINGING_DELAY) -> Ringing:
+    """The ringing of ``run``'s deflection angle (:func:`ringing_frequency`) from ``delay``
+    [s] after the reference stops changing."""
     moving = np.flatnonzero(np.diff(run.reference) != 0.0)
     since = (float(run.t[moving[-1] + 1]) if len(moving) else 0.0) + delay
     return ringing_frequency(run.t, run.deflection_angle, since)
