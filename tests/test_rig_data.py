@@ -133,3 +133,33 @@ def test_bad_rig_files_are_refused_naming_the_file(tmp_path, monkeypatch):
         rig.load_run(tmp_path / "big.mat")
     with pytest.raises(ValueError, match="is not a folder"):
         rig.load_runs(tmp_path / "missing")
+
+
+def _filtered_derivative(x, cutoff, damping, rate=500.0):
+    """ω² s / (s² + 2ζω s + ω²) at ``cutoff`` [Hz] (Tustin at the log's rate), from rest."""
+    from scipy import signal
+
+    w = 2 * math.pi * cutoff
+    b, a = signal.bilinear([w * w, 0.0], [1.0, 2 * damping * w, w * w], rate)
+    return signal.lfilter(b, a, x - x[0])
+
+
+def test_which_filters_the_logged_rates_went_through(runs):
+    """The README lists second-order filters, 40 Hz on the encoders and 2 Hz on the strain,
+    damping 0.9. Against the logged rates: θ̇11 is the 40 Hz filter's derivative of θ11
+    (0.55-1.6 % RMS, measured; the plain derivative is 3.4 % off), but θ̇12 is the plain
+    (central-difference) derivative of the logged θ12 (1.0-1.4 %; the 2 Hz filter's is
+    90-114 % off). The LQG reads neither rate (its B and D columns for them are zero)."""
+    moving = [r for r in runs if np.max(np.abs(r.hub_rate)) > 0]
+    assert len(moving) == 9
+    for r in moving:
+        scale_hub = np.sqrt(np.mean(r.hub_rate ** 2))
+        scale_tip = np.sqrt(np.mean(r.deflection_rate ** 2))
+
+        def off(estimate, logged, scale):
+            return np.sqrt(np.mean((estimate - logged) ** 2)) / scale
+
+        assert off(_filtered_derivative(r.hub_angle, 40, 0.9), r.hub_rate, scale_hub) < 0.02
+        assert off(np.gradient(r.deflection_angle, r.t), r.deflection_rate, scale_tip) < 0.02
+        assert off(_filtered_derivative(r.deflection_angle, 2, 0.9), r.deflection_rate,
+                   scale_tip) > 0.5
