@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["real", "integer", "boolean", "choice", "SettingsTypeError", "settings_field"]
+__all__ = ["real", "integer", "boolean", "choice", "SettingsTypeError", "settings_field",
+           "settings_instance"]
 
 
 def _interval(low, high, low_open, high_open) -> str:
@@ -108,3 +109,24 @@ def settings_field(check, owner: str, name: str, value: Any, *, optional: bool =
         raise SettingsTypeError(f"{exc}{' or None' if optional else ''}") from None
     except ValueError as exc:
         raise ValueError(f"{exc}{' or None' if optional else ''}") from None
+
+
+def settings_instance(cls: type, settings: Any, model: str, default: Any = None) -> Any:
+    """A model's settings from what a caller gave: ``default`` (or ``cls()``) for None, a
+    dict of changes to the defaults (unknown fields refused, naming the valid ones), or an
+    instance of ``cls`` (any other type refused, naming what is accepted)."""
+    if settings is None:
+        return cls() if default is None else default
+    if isinstance(settings, dict):
+        import dataclasses
+
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(settings) - known
+        if unknown:
+            raise TypeError(f"{cls.__name__} has no field(s) {sorted(unknown)}; valid: "
+                            f"{', '.join(sorted(known))}")
+        return cls(**settings)
+    if not isinstance(settings, cls):
+        raise TypeError(f"settings for model {model!r} must be {cls.__name__}, a dict or "
+                        f"None, got {type(settings).__name__}")
+    return settings

@@ -7,7 +7,6 @@ so that the analytic model works without Exudyn installed.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import math
 import os
@@ -52,20 +51,7 @@ class ModelEntry:
 
     def make_settings(self, settings: Any = None) -> Any:
         """Default settings, a dict of changes to them, or a settings instance checked for type."""
-        cls = self.settings_class
-        if settings is None:
-            return cls()
-        if isinstance(settings, dict):
-            known = {f.name for f in dataclasses.fields(cls)}
-            unknown = set(settings) - known
-            if unknown:
-                raise TypeError(f"{cls.__name__} has no field(s) {sorted(unknown)}; valid: "
-                                f"{', '.join(sorted(known))}")
-            return cls(**settings)
-        if not isinstance(settings, cls):
-            raise TypeError(f"settings for model {self.name!r} must be {cls.__name__}, a dict "
-                            f"or None, got {type(settings).__name__}")
-        return settings
+        return _checks.settings_instance(self.settings_class, settings, self.name)
 
     def simulate(self, params, drive, t_end, settings=None) -> SimulationResult:
         model = self.load()

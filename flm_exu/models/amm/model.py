@@ -13,7 +13,7 @@ import numpy as np
 from scipy.linalg import eigh
 
 from .. import base
-from ..._checks import integer
+from ..._checks import integer, settings_instance
 from ...drives import Drive
 from ...params import LinkParams
 from ...results import SimulationResult
@@ -170,7 +170,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         of step halvings. ``extra`` holds the modal coordinates, and for torque drives the
         friction torque at the rotor [N m] and a stick flag.
     """
-    return MODEL.simulate(params, drive, t_end, settings or AMMSettings())
+    return MODEL.simulate(params, drive, t_end, settings_instance(AMMSettings, settings, "amm"))
 
 
 def natural_frequencies(params: LinkParams, n: int = 4,
@@ -222,11 +222,8 @@ def mode_shapes(params: LinkParams, n: int = 4, settings: AMMSettings | dict | N
     shapes : ndarray (n, n_x)
         Hub-frame deflection v(x) of each mode at ``stations`` [m, same scale], v(0) = 0.
     """
-    if isinstance(settings, dict):
-        settings = AMMSettings(**settings)
     n = integer("mode_shapes", "n", n, low=1, high=_MAX_MODES)
-    if settings is None:
-        settings = AMMSettings(n_modes=n)
+    settings = settings_instance(AMMSettings, settings, "amm", default=AMMSettings(n_modes=n))
     system = build_system(params, settings, resolve_shapes(settings, False))
     _require_free_hub(system)
     M, _, K = system.linear_matrices()
@@ -282,7 +279,7 @@ def memory_estimate(params: LinkParams, drive: Drive, t_end: float,
         For a given ``AMMSettings.dt`` that needs more than ``_MAX_STEPS`` RK4 steps (the run
         would take hours; :func:`simulate` refuses it too, and checks the automatic step).
     """
-    settings = settings or AMMSettings()
+    settings = settings_instance(AMMSettings, settings, "amm")
     if settings.integrator == "rk4" and settings.dt is not None:
         # t_end/dt steps at least (the breakpoints add a few): refused here before any set-up
         _check_step_count(t_end / settings.dt, settings.dt, "dt", t_end)

@@ -16,6 +16,7 @@ from .collect import ANCFPlan, run_outcome
 from .plant import linear_plant, mode_shapes, natural_frequencies
 from .settings import ANCFSettings, _first_frequency
 from .system import build_model
+from ..._checks import settings_instance
 
 __all__ = ["ANCF", "MODEL", "simulate", "MEMORY_ADVICE", "memory_estimate"]
 
@@ -50,10 +51,7 @@ def memory_estimate(params: LinkParams, drive: Drive, t_end: float,
     int
         Estimated peak bytes.
     """
-    if settings is None:
-        settings = ANCFSettings()
-    elif isinstance(settings, dict):
-        settings = ANCFSettings(**settings)
+    settings = settings_instance(ANCFSettings, settings, "ancf")
     rows = float(t_end) / settings.dt + 1.0
     n = settings.n_elements
     kind = X.kind_of(drive).parts_kind
@@ -163,7 +161,4 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         As :meth:`ANCF.build`. A Feedback controller's error (a non-finite or non-scalar
         torque) is raised from the run.
     """
-    settings = settings or ANCFSettings()
-    if not isinstance(settings, ANCFSettings):
-        raise TypeError(f"settings must be ANCFSettings, got {type(settings).__name__}")
-    return MODEL.simulate(params, drive, t_end, settings)
+    return MODEL.simulate(params, drive, t_end, settings_instance(ANCFSettings, settings, "ancf"))

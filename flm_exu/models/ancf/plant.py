@@ -64,12 +64,10 @@ def mode_shapes(params: LinkParams, n: int = 4, settings: ANCFSettings | dict | 
     """
     from scipy.linalg import eigh, null_space
 
-    from ..._checks import integer
+    from ..._checks import integer, settings_instance
     from ...results import default_stations
 
-    if isinstance(settings, dict):
-        settings = ANCFSettings(**settings)
-    settings = settings or ANCFSettings()
+    settings = settings_instance(ANCFSettings, settings, "ancf")
     n = integer("mode_shapes", "n", n, low=1)
     p = params
     if stations is None:

@@ -21,6 +21,7 @@ from .plant import linear_plant, mode_shapes, natural_frequencies
 from .run import _collect, _validity_limits, run_model, valid_rows
 from .settings import CMSSettings
 from .system import CMSModel, build_model, check_drive, companion_drive, recorded_drive_kind
+from ..._checks import settings_instance
 
 __all__ = ["CMS", "CMSPlan", "simulate", "memory_estimate", "MEMORY_ADVICE"]
 
@@ -141,7 +142,7 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         includes the checks; a basis built for the run, first imports and numba's
         compilation are in ``setup_time``.
     """
-    return CMS().simulate(params, drive, t_end, settings or CMSSettings())
+    return CMS().simulate(params, drive, t_end, settings_instance(CMSSettings, settings, "cms"))
 
 
 def memory_estimate(params: LinkParams, drive: Drive, t_end: float,
@@ -170,10 +171,7 @@ def memory_estimate(params: LinkParams, drive: Drive, t_end: float,
     """
     from .. import exudyn_adapter as ex
 
-    if settings is None:
-        settings = CMSSettings()
-    elif isinstance(settings, dict):
-        settings = CMSSettings(**settings)
+    settings = settings_instance(CMSSettings, settings, "cms")
     steps = float(t_end) / settings.dt
     m = settings.n_modes
     kind = recorded_drive_kind(drive)

@@ -18,6 +18,7 @@ from .basis import mode_basis
 from .settings import CMSSettings
 from .stations import station_operator
 from .system import HUB_COORDINATE, _add_body, _first_in_plane, add_drive
+from ..._checks import settings_instance
 
 
 def _rest_modes(params: LinkParams, n: int, settings: CMSSettings | None):
@@ -97,8 +98,8 @@ def mode_shapes(params: LinkParams, n: int = 4, settings=None, stations=None):
         Neutral-axis deflection in the hub frame at ``stations`` [m]
         (:func:`station_operator`): 0 at the clamp, the tip-face centre at L.
     """
-    if isinstance(settings, dict):
-        settings = CMSSettings(**settings)
+    if settings is not None:
+        settings = settings_instance(CMSSettings, settings, "cms")
     freqs, hub, modal, basis, settings = _rest_modes(params, n, settings)
     shape = station_operator(basis, params, settings, stations)
     return freqs, hub, modal @ shape.deflection.T
