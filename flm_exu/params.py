@@ -89,7 +89,12 @@ class LinkParams:
     payload_mass : float
         Point mass at the free tip m_p [kg], ≥ 0.
     payload_inertia : float
-        Rotary inertia of the payload about its own centre J_p [kg m²], ≥ 0.
+        Rotary inertia of the payload about its own centre of mass J_p [kg m²], ≥ 0.
+    payload_offset : float
+        Distance e of the payload's centre of mass beyond the link's tip, along the link's
+        tangent there [m], 0 ≤ e ≤ 10 L (a body clamped to the tip, such as a second motor,
+        whose centre lies outboard: the body moves rigidly with the tip's position and slope).
+        0 (default): the centre is at the tip. Needs ``payload_mass > 0``.
     friction_torque : float
         Coulomb friction torque at the rotor bearing, equal to the stiction (breakaway) torque
         T_s of the paper's eq. (9) [N m], ≥ 0; acts on the rotor against ground.
@@ -122,6 +127,7 @@ class LinkParams:
     gear_ratio: float = 1.0
     payload_mass: float = 0.0
     payload_inertia: float = 0.0
+    payload_offset: float = 0.0
     friction_torque: float = 0.0
     bearing_damping: float = 0.0
     damping_ratio: float = 0.0
@@ -172,6 +178,13 @@ class LinkParams:
                     "friction_torque", "bearing_damping"):
             setv(key, _checks.real(_OWNER, key, getattr(self, key), low=0.0, unit=_UNITS[key]))
         setv("gear_ratio", positive("gear_ratio", self.gear_ratio, "(-)"))
+        setv("payload_offset", _checks.real(_OWNER, "payload_offset", self.payload_offset,
+                                            low=0.0, high=10.0 * self.length,
+                                            unit="m (0 to 10 x length)"))
+        if self.payload_offset > 0.0 and self.payload_mass == 0.0:
+            raise ValueError(f"{_OWNER}.payload_offset = {self.payload_offset!r} m needs a "
+                             f"payload: payload_mass is 0 kg; give payload_mass > 0, or "
+                             f"payload_offset = 0")
         setv("damping_ratio", _checks.real(_OWNER, "damping_ratio", self.damping_ratio,
                                            low=0.0, high=1.0, high_open=True))
         if self.joint_stiffness is not None:
@@ -196,7 +209,8 @@ class LinkParams:
     def _check_derived(self, sources: dict[str, tuple[str, ...]]) -> None:
         """Every derived quantity the models use is finite and has not underflowed."""
         a, i = sources["A"], sources["I"]
-        hub = ("hub_inertia", "rotor_inertia", "gear_ratio", "payload_mass", "payload_inertia")
+        hub = ("hub_inertia", "rotor_inertia", "gear_ratio", "payload_mass", "payload_inertia",
+               "payload_offset")
         checks: tuple[tuple[str, Callable[[], float], tuple[str, ...]], ...] = (
             ("the equivalent rectangle's thickness sqrt(12 I/A)",
              lambda: self.section_rectangle[1], sources["rect"]),
@@ -213,7 +227,7 @@ class LinkParams:
              lambda: math.sqrt(self.bending_stiffness
                                / (self.mass_per_length * self.length**4)),
              ("youngs_modulus", "density", "length") + tuple(dict.fromkeys(a + i))),
-            ("rigid_inertia = I_h + G^2 I_r + rho A L^3/3 + m_p L^2 + J_p",
+            ("rigid_inertia = I_h + G^2 I_r + rho A L^3/3 + m_p (L + e)^2 + J_p",
              lambda: self.rigid_inertia, hub + ("length", "density") + a),
         )
         for what, fn, names in checks:
@@ -223,8 +237,9 @@ class LinkParams:
         # but must not overflow
         _derived("reflected_rotor_inertia = G^2 I_r", lambda: self.reflected_rotor_inertia,
                  self, ("gear_ratio", "rotor_inertia"), additive=True)
-        _derived("the payload's inertia m_p L^2", lambda: self.payload_mass * self.length**2,
-                 self, ("payload_mass", "length"), additive=True)
+        _derived("the payload's inertia m_p (L + e)^2",
+                 lambda: self.payload_mass * self.payload_radius**2,
+                 self, ("payload_mass", "length", "payload_offset"), additive=True)
 
     # ----------------------------------------------------------------- derived quantities
     @property
@@ -266,10 +281,15 @@ class LinkParams:
     def rigid_inertia(self) -> float:
         """Inertia of the whole undeformed system about the pivot [kg m²].
 
-        I_h + G² I_r + ρAL³/3 + m_p L² + J_p: what a rigid link would have.
+        I_h + G² I_r + ρAL³/3 + m_p (L + e)² + J_p: what a rigid link would have.
         """
         return (self.hub_inertia + self.reflected_rotor_inertia + self.link_inertia
-                + self.payload_mass * self.length**2 + self.payload_inertia)
+                + self.payload_mass * self.payload_radius**2 + self.payload_inertia)
+
+    @property
+    def payload_radius(self) -> float:
+        """Distance of the payload's centre of mass from the pivot, L + e [m]."""
+        return self.length + self.payload_offset
 
     @property
     def section_rectangle(self) -> tuple[float, float]:
@@ -463,7 +483,8 @@ def _in_sane_range(name: str, value: Any) -> bool:
 _UNITS = {"length": "m", "width": "m", "thickness": "m", "youngs_modulus": "Pa",
           "density": "kg/m^3", "area": "m^2", "second_moment": "m^4",
           "hub_inertia": "kg m^2", "rotor_inertia": "kg m^2", "gear_ratio": "(-)",
-          "payload_mass": "kg", "payload_inertia": "kg m^2", "friction_torque": "N m",
+          "payload_mass": "kg", "payload_inertia": "kg m^2", "payload_offset": "m",
+          "friction_torque": "N m",
           "bearing_damping": "N m s/rad"}
 
 # Broad ranges a flexible-link manipulator lies in, quoted in the messages of quantities that

@@ -1,10 +1,13 @@
 """Boundary-value problem of the flexible link: frequencies, mode shapes, modal integrals.
 
 A uniform Euler–Bernoulli beam, 0 <= x <= L, ``EI w'''' + rhoA w_tt = 0``, with the transverse
-deflection ``w(x, t)`` measured absolutely in the plane of motion. At the tip a point payload
-(mass ``m_p``, rotary inertia ``J_p``) gives, from the variational boundary terms,
+deflection ``w(x, t)`` measured absolutely in the plane of motion. At the tip a rigid payload
+(mass ``m_p``, rotary inertia ``J_p`` about its centre of mass, which lies a distance ``e``
+beyond the tip along the link) moves with the tip's deflection and slope; its centre moves by
+w(L) + e w'(L), so with S = m_p e and J_t = J_p + m_p e^2 (its inertia about the tip) the
+variational boundary terms give
 
-    EI w''(L)  =  J_p omega^2 w'(L),        EI w'''(L) = -m_p omega^2 w(L).
+    EI w''(L)  =  omega^2 (J_t w'(L) + S w(L)),        EI w'''(L) = -omega^2 (m_p w(L) + S w'(L)).
 
 At the root the beam is either clamped, ``w(0) = w'(0) = 0``, or clamped to a hub turning freely
 about the pivot: ``w(0) = 0``, the root slope ``w'(0)`` is the hub angle and
@@ -86,7 +89,9 @@ class BeamProblem:
     tip_mass : float
         Payload mass m_p [kg] at x = L.
     tip_inertia : float
-        Payload rotary inertia J_p [kg m^2] about its own centre at x = L.
+        Payload rotary inertia J_p [kg m^2] about its own centre of mass.
+    tip_offset : float
+        Distance e [m] of the payload's centre of mass beyond x = L along the link, >= 0.
     """
 
     length: float
@@ -98,12 +103,13 @@ class BeamProblem:
     rotor_inertia: float = 0.0
     tip_mass: float = 0.0
     tip_inertia: float = 0.0
+    tip_offset: float = 0.0
 
     def __post_init__(self) -> None:
         setv = lambda name, v: object.__setattr__(self, name, v)  # noqa: E731 (frozen dataclass)
         for name in ("length", "bending_stiffness", "mass_per_length"):
             setv(name, _require(name, getattr(self, name), positive=True))
-        for name in ("hub_inertia", "rotor_inertia", "tip_mass", "tip_inertia"):
+        for name in ("hub_inertia", "rotor_inertia", "tip_mass", "tip_inertia", "tip_offset"):
             setv(name, _require(name, getattr(self, name), positive=False))
         if self.root not in _ROOTS:
             raise ValueError(f"BeamProblem.root must be one of {_ROOTS}, got {self.root!r}")
@@ -129,23 +135,35 @@ class BeamProblem:
         """
         common = dict(length=p.length, bending_stiffness=p.bending_stiffness,
                       mass_per_length=p.mass_per_length, root=root,
-                      tip_mass=p.payload_mass, tip_inertia=p.payload_inertia)
+                      tip_mass=p.payload_mass, tip_inertia=p.payload_inertia,
+                      tip_offset=getattr(p, "payload_offset", 0.0))
         if p.joint_stiffness is None:
             return cls(hub_inertia=p.hub_inertia + p.reflected_rotor_inertia, **common)
         return cls(hub_inertia=p.hub_inertia, joint_stiffness=p.joint_stiffness,
                    rotor_inertia=p.reflected_rotor_inertia, **common)
 
-    # Dimensionless groups (inertias per rhoA L^3, mass per rhoA L, spring per EI/L): the
-    # eigenvalue is then lambda^4 = (beta L)^4 = omega^2 rhoA L^4 / EI.
     @property
-    def _groups(self) -> tuple[float, float, float, float, float]:
+    def tip_static_moment(self) -> float:
+        """S = m_p e, the payload's static moment about the tip [kg m]."""
+        return self.tip_mass * self.tip_offset
+
+    @property
+    def tip_point_inertia(self) -> float:
+        """J_t = J_p + m_p e^2, the payload's rotary inertia about the tip [kg m^2]."""
+        return self.tip_inertia + self.tip_mass * self.tip_offset**2
+
+    # Dimensionless groups (inertias per rhoA L^3, mass per rhoA L, static moment per rhoA L^2,
+    # spring per EI/L): the eigenvalue is then lambda^4 = (beta L)^4 = omega^2 rhoA L^4 / EI.
+    @property
+    def _groups(self) -> tuple[float, float, float, float, float, float]:
         L, EI, rA = self.length, self.bending_stiffness, self.mass_per_length
         if self.root == "clamped":
             jh = jr = kj = 0.0
         else:
             jh, jr = self.hub_inertia / (rA * L**3), self.rotor_inertia / (rA * L**3)
             kj = 0.0 if self.joint_stiffness is None else self.joint_stiffness * L / EI
-        return jh, jr, kj, self.tip_mass / (rA * L), self.tip_inertia / (rA * L**3)
+        return (jh, jr, kj, self.tip_mass / (rA * L), self.tip_point_inertia / (rA * L**3),
+                self.tip_static_moment / (rA * L**2))
 
     @property
     def _has_spring(self) -> bool:
@@ -166,10 +184,13 @@ def _basis(beta, x, length: float, k: int) -> np.ndarray:
                      b**k * np.exp(np.multiply.outer(beta, x - length))], axis=-1)
 
 
-def _row(a, b, phi_a, phi_b) -> np.ndarray:
-    """Boundary row a*phi_a + b*phi_b divided by |a| + |b| (> 0), so every row is O(1)."""
-    a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
-    return (a[..., None] * phi_a + b[..., None] * phi_b) / (np.abs(a) + np.abs(b))[..., None]
+def _row(a, b, phi_a, phi_b, c=0.0, phi_c=0.0) -> np.ndarray:
+    """Boundary row a*phi_a + b*phi_b + c*phi_c divided by |a| + |b| + |c| (> 0), so every
+    row is O(1)."""
+    a, b, c = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float),
+                                  np.asarray(c, float))
+    return ((a[..., None] * phi_a + b[..., None] * phi_b + c[..., None] * phi_c)
+            / (np.abs(a) + np.abs(b) + np.abs(c))[..., None])
 
 
 def _boundary_matrix(problem: BeamProblem, lam) -> np.ndarray:
@@ -178,7 +199,7 @@ def _boundary_matrix(problem: BeamProblem, lam) -> np.ndarray:
     Derivatives enter as w^(k) / beta^k, i.e. the basis on xi = x/L with wavenumber lam.
     """
     lam = np.asarray(lam, float)
-    jh, jr, kj, mu, jp = problem._groups
+    jh, jr, kj, mu, jp, st = problem._groups
     # w^(k) / beta^k at the root (xi = 0) and the tip (xi = 1)
     phi0 = [_basis(lam, 0.0, 1.0, k) / lam[..., None] ** k for k in range(4)]
     phi1 = [_basis(lam, 1.0, 1.0, k) / lam[..., None] ** k for k in range(4)]
@@ -194,8 +215,10 @@ def _boundary_matrix(problem: BeamProblem, lam) -> np.ndarray:
     else:
         root_row = _row(one, jh * l3, phi0[2], phi0[1])
     rows = [phi0[0], root_row,
-            _row(one, -jp * l3, phi1[2], phi1[1]),   # EI w''(L) - J_p w^2 w'(L) = 0
-            _row(one, mu * lam, phi1[3], phi1[0])]   # EI w'''(L) + m_p w^2 w(L) = 0
+            # EI w''(L) - w^2 (J_t w'(L) + S w(L)) = 0
+            _row(one, -jp * l3, phi1[2], phi1[1], -st * lam**2, phi1[0]),
+            # EI w'''(L) + w^2 (m_p w(L) + S w'(L)) = 0
+            _row(one, mu * lam, phi1[3], phi1[0], st * lam**2, phi1[1])]
     return np.stack(rows, axis=-2)
 
 
@@ -227,7 +250,7 @@ def _fe_lambdas(problem: BeamProblem, n: int, n_elements: int) -> tuple[np.ndarr
     beam mass). Rotations enter as h*w' (and h*alpha) so that all dofs are of one scale.
     Returns (lambda, bound on the relative round-off of lambda).
     """
-    jh, jr, kj, mu, jp = problem._groups
+    jh, jr, kj, mu, jp, st = problem._groups
     h = 1.0 / n_elements
     ke = np.array([[12, 6, -12, 6], [6, 4, -6, 2], [-12, -6, 12, -6], [6, 2, -6, 4]]) / h**3
     me = np.array([[156, 22, 54, -13], [22, 4, 13, -3], [54, 13, 156, -22],
@@ -241,6 +264,8 @@ def _fe_lambdas(problem: BeamProblem, n: int, n_elements: int) -> tuple[np.ndarr
     tip = nd - 2 - spring
     M[tip, tip] += mu
     M[tip + 1, tip + 1] += jp / h**2
+    M[tip, tip + 1] += st / h
+    M[tip + 1, tip] += st / h
     if problem.root == "clamped":
         free = np.arange(2, nd)
     else:
@@ -427,7 +452,8 @@ def solve_modes(problem: BeamProblem, n: int) -> BeamModes:
     xq, wq = _gauss(L, _GAUSS_ORDER * max(16, int(math.ceil(lam[-1]))))
     w = np.einsum("nmk,nk->nm", _basis(beta, xq, L, 0), coef)
     wL, sL = at(L, 0), at(L, 1)
-    mass = (rA * (w**2 @ wq) + pb.tip_mass * wL**2 + pb.tip_inertia * sL**2
+    mass = (rA * (w**2 @ wq) + pb.tip_mass * wL**2 + pb.tip_point_inertia * sL**2
+            + 2.0 * pb.tip_static_moment * wL * sL
             + (pb.hub_inertia * theta**2 if pb.root == "hub" else 0.0)
             + pb.rotor_inertia * rotor**2 * pb._has_spring)
     # Tip slope decides only when the tip displacement is negligible against it.
@@ -446,19 +472,23 @@ class ModalIntegrals:
 
     Attributes
     ----------
+    With y_i = v_i(L) + e v_i'(L) the lateral shape of the payload's centre of mass and
+    X = L + e its distance from the pivot (``tip_offset`` e, 0 for a payload at the tip):
+
     mass : ndarray (n, n)
-        int rhoA v_i v_j dx + m_p v_i(L) v_j(L) + J_p v_i'(L) v_j'(L).
+        int rhoA v_i v_j dx + m_p y_i y_j + J_p v_i'(L) v_j'(L).
     mass_centrifugal : ndarray (n, n)
-        int rhoA v_i v_j dx + m_p v_i(L) v_j(L) (the v^2 thetadot^2 term; no J_p).
+        int rhoA v_i v_j dx + m_p y_i y_j (the v^2 thetadot^2 term; no J_p).
     coupling : ndarray (n,)
-        int rhoA x v_i dx + m_p L v_i(L) + J_p v_i'(L).
+        int rhoA x v_i dx + m_p X y_i + J_p v_i'(L).
     stiffness : ndarray (n, n)
         int EI v_i'' v_j'' dx.
     geometric_stiffness : ndarray (n, n)
-        int N(x) v_i' v_j' dx, N = rhoA (L^2 - x^2)/2 + m_p L, the centrifugal axial force per
-        unit thetadot^2.
+        int N(x) v_i' v_j' dx + m_p X e v_i'(L) v_j'(L), N = rhoA (L^2 - x^2)/2 + m_p X, the
+        centrifugal axial force per unit thetadot^2 (the last term: the centre's own
+        foreshortening).
     link_inertia : float
-        rhoA L^3/3 + m_p L^2 + J_p [kg m^2] about the pivot (no hub).
+        rhoA L^3/3 + m_p X^2 + J_p [kg m^2] about the pivot (no hub).
     tip_value, tip_slope : ndarray (n,)
         v_i(L) and v_i'(L).
 
@@ -490,19 +520,22 @@ def modal_integrals(modes: BeamModes, n_points: int = 400) -> ModalIntegrals:
     ModalIntegrals
     """
     pb = modes.problem
-    L, rA, mp, jp = pb.length, pb.mass_per_length, pb.tip_mass, pb.tip_inertia
+    L, rA, mp, jp, e = pb.length, pb.mass_per_length, pb.tip_mass, pb.tip_inertia, pb.tip_offset
     x, wq = _gauss(L, n_points)
     v, dv, ddv = (modes.frame_shape(x, k) for k in range(3))
     vL, sL = modes.frame_shape(L, 0)[:, 0], modes.frame_shape(L, 1)[:, 0]
-    m_c = rA * (v * wq) @ v.T + mp * np.outer(vL, vL)
-    axial = rA * (L**2 - x**2) / 2 + mp * L
+    # the payload's centre of mass sits at (X, Y) = (L + e, v_L + e v'_L) in the hub frame
+    X, yc = L + e, vL + e * sL
+    m_c = rA * (v * wq) @ v.T + mp * np.outer(yc, yc)
+    axial = rA * (L**2 - x**2) / 2 + mp * X
     return ModalIntegrals(
         mass=m_c + jp * np.outer(sL, sL),
         mass_centrifugal=m_c,
-        coupling=rA * v @ (wq * x) + mp * L * vL + jp * sL,
+        coupling=rA * v @ (wq * x) + mp * X * yc + jp * sL,
         stiffness=pb.bending_stiffness * (ddv * wq) @ ddv.T,
-        geometric_stiffness=(dv * (wq * axial)) @ dv.T,
-        link_inertia=rA * L**3 / 3 + mp * L**2 + jp,
+        # the centre's own foreshortening e (1 - cos v'_L) adds m_p X e v'_L^2
+        geometric_stiffness=(dv * (wq * axial)) @ dv.T + mp * X * e * np.outer(sL, sL),
+        link_inertia=rA * L**3 / 3 + mp * X**2 + jp,
         tip_value=vL,
         tip_slope=sL,
     )

@@ -12,7 +12,11 @@ Energies (the paper's eqs. (2)–(7) with the ½ and the integral restored)
 A point at x of the link moves with velocity (−v θ̇, v̇ + x θ̇) in the hub frame, so
 
     T_link = ½ ∫ ρA [(x² + v²) θ̇² + v̇² + 2 x θ̇ v̇] dx,
-    T_payload = ½ m_p [(L² + v_L²) θ̇² + v̇_L² + 2 L θ̇ v̇_L] + ½ J_p (θ̇ + v̇'_L)²,
+    T_payload = ½ m_p [(X² + Y²) θ̇² + Ẏ² + 2 X θ̇ Ẏ] + ½ J_p (θ̇ + v̇'_L)²,
+
+with the payload's centre of mass at (X, Y) = (L + e, v_L + e v'_L) in the hub frame (e the
+``payload_offset``; the payload moves rigidly with the tip's deflection and slope), and
+
     T_hub = ½ I_h θ̇²,   T_rotor = ½ I_r α̇² = ½ G² I_r φ̇²,
     V = ½ ∫ EI v''² dx + ½ K_s (φ − θ)².
 
@@ -30,7 +34,7 @@ damping ratio ζ₁ (every mode i then has ζᵢ = β ωᵢ / 2).
 
 Geometric (centrifugal) stiffening, off by default as in the paper: the axial foreshortening
 u_f(x) = −½ ∫₀ˣ v'² ds of a point turning at θ̇ lowers its kinetic energy by ½ θ̇² δᵀK_gδ with
-K_g = ∫ N(x) vᵢ' vⱼ' dx, N(x) = ρA (L² − x²)/2 + m_p L. Kept to second order in δ, this is the
+K_g = ∫ N(x) vᵢ' vⱼ' dx + m_p X e vᵢ'(L) vⱼ'(L), N(x) = ρA (L² − x²)/2 + m_p X. Kept to second order in δ, this is the
 replacement M̃ → M̃ − K_g in T above: the δ equation gains the stiffening force +θ̇² K_g δ and the
 energy stays consistent (the kinetic energy reported includes the correction).
 

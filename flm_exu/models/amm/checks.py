@@ -31,12 +31,14 @@ def _clamped_omega_lower_bound(p: LinkParams) -> float:
     [rad/s]: 1/ω₁² ≤ 1/ω_b² + 1/ω_m² + 1/ω_J².
 
     The largest Rayleigh quotient of a sum of mass operators is at most the sum of each one's:
-    ω_b = 1.8751² √(EI/(ρA L⁴)) for the bare link, ω_m² = 3EI/(m_p L³) for the tip mass on a
-    massless link, ω_J² = EI/(J_p L) for the tip inertia alone.
+    ω_b = 1.8751² √(EI/(ρA L⁴)) for the bare link and, for the payload on a massless link,
+    the trace of its flexibility times its mass matrix in (tip deflection, tip slope):
+    1/ω_p² ≤ m_p L³/(3EI) + m_p e L²/EI + (J_p + m_p e²) L/EI (e: ``payload_offset``; with
+    e = 0 the tip mass's 3EI/(m_p L³) and the tip inertia's EI/(J_p L)).
     """
-    EI, L = p.bending_stiffness, p.length
+    EI, L, m, e = p.bending_stiffness, p.length, p.payload_mass, p.payload_offset
     inverse = p.mass_per_length * L**4 / (1.8751040687 ** 4 * EI)
-    inverse += p.payload_mass * L**3 / (3.0 * EI) + p.payload_inertia * L / EI
+    inverse += m * L**3 / (3.0 * EI) + m * e * L**2 / EI + (p.payload_inertia + m * e**2) * L / EI
     return 1.0 / math.sqrt(inverse)
 
 

@@ -19,9 +19,7 @@ def _amm_modes(params: LinkParams, settings, shapes: str):
     if shapes == "hub":
         problem = BeamProblem.from_params(p, root="hub")
     else:
-        problem = BeamProblem(length=p.length, bending_stiffness=p.bending_stiffness,
-                              mass_per_length=p.mass_per_length, root="clamped",
-                              tip_mass=p.payload_mass, tip_inertia=p.payload_inertia)
+        problem = BeamProblem.from_params(p, "clamped")
     return solve_modes(problem, settings.n_modes)
 
 

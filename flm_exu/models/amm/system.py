@@ -34,7 +34,7 @@ class AMMSystem:
     hub_own_inertia : float
         I₀ − bᵀM⁻¹b, the hub angle's inertia with the modes held [kg m²] (0: no free hub).
     link_inertia : float
-        Link and payload inertia about the pivot, ρAL³/3 + m_p L² + J_p [kg m²].
+        Link and payload inertia about the pivot, ρAL³/3 + m_p (L + e)² + J_p [kg m²].
     rotor_inertia : float
         G² I_r [kg m²], the rotor's inertia at the gearbox output.
     tip_value : ndarray
@@ -144,10 +144,7 @@ class AMMSystem:
     def first_clamped_omega(self) -> float:
         """First clamped-free angular frequency of the link with its payload [rad/s]."""
         p = self.params
-        return float(solve_modes(BeamProblem(
-            length=p.length, bending_stiffness=p.bending_stiffness,
-            mass_per_length=p.mass_per_length, root="clamped", tip_mass=p.payload_mass,
-            tip_inertia=p.payload_inertia), 1).omega[0])
+        return float(solve_modes(BeamProblem.from_params(p, "clamped"), 1).omega[0])
 
     @cached_property
     def stiffened_companion(self) -> "AMMSystem":
@@ -228,9 +225,7 @@ def build_system(params: LinkParams, settings: AMMSettings,
     if shapes == "hub":
         problem = BeamProblem.from_params(p, root="hub")
     else:
-        problem = BeamProblem(length=p.length, bending_stiffness=p.bending_stiffness,
-                              mass_per_length=p.mass_per_length, root="clamped",
-                              tip_mass=p.payload_mass, tip_inertia=p.payload_inertia)
+        problem = BeamProblem.from_params(p, "clamped")
     modes = solve_modes(problem, settings.n_modes)
     integrals = modal_integrals(modes)
     centrifugal = integrals.mass_centrifugal
@@ -293,15 +288,15 @@ def _require_free_hub(system: AMMSystem) -> None:
 
 
 def _payload_blame(p: LinkParams) -> str:
-    """The payload fields, if the payload's inertia m_p L² + J_p dominates the system's
+    """The payload fields, if the payload's inertia m_p (L + e)² + J_p dominates the system's
     (I_h + G² I_r + ρAL³/3), for the messages: else ''."""
-    m_l2 = p.payload_mass * p.length**2
+    m_l2 = p.payload_mass * p.payload_radius**2
     rest = p.hub_inertia + p.reflected_rotor_inertia + p.link_inertia
     if not m_l2 + p.payload_inertia > rest:
         return ""
     names = [f"LinkParams.{k} = {getattr(p, k):g} {u}" for k, u, v in
              (("payload_mass", "kg", m_l2), ("payload_inertia", "kg m^2", p.payload_inertia))
              if v > 0.0]
-    return " and ".join(names) + f" (m_p L^2 + J_p = {m_l2 + p.payload_inertia:.3g} kg m^2)"
+    return " and ".join(names) + f" (m_p (L + e)^2 + J_p = {m_l2 + p.payload_inertia:.3g} kg m^2)"
 
 

@@ -17,8 +17,10 @@ Model (2D, x–y plane, no gravity)
   β = :func:`flm_exu.models.beam_modes.kelvin_voigt_coefficient` — the same β as the AMM, so the
   first flexible mode decays with ζ₁ = ``damping_ratio`` and mode i with ζᵢ = β ωᵢ / 2 (checked with
   complex eigenvalues in the prototype: ζ = 0.0200, 0.0528, 0.0974 for ζ₁ = 0.02).
-- Payload: a ``MassPoint2D`` on the tip node; with ``payload_inertia > 0`` a rigid body (mass
-  and rotary inertia) clamped to the tip by a second ``GenericJoint``.
+- Payload: a ``MassPoint2D`` on the tip node; with ``payload_inertia > 0`` or
+  ``payload_offset > 0`` a rigid body (mass and rotary inertia, its node at its centre of mass
+  ``payload_offset`` beyond the tip) clamped to the tip cable's end by a second
+  ``GenericJoint``.
 
 Energies
 --------

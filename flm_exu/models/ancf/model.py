@@ -55,7 +55,7 @@ def memory_estimate(params: LinkParams, drive: Drive, t_end: float,
     rows = float(t_end) / settings.dt + 1.0
     n = settings.n_elements
     kind = X.kind_of(drive).parts_kind
-    payload = 4 if params.payload_inertia > 0 else 0
+    payload = 4 if params.payload_inertia > 0 or params.payload_offset > 0 else 0
     # Exudyn: 2 (n + 1) node sensors of 1 + 4 columns, payload rates, drive train
     stored = 8 * (10 * (n + 1) + 5 + payload) + X.sensor_row_bytes(kind, params)
     # post-processing, all steps at once: the sensor copies and q, qd (n + 1 nodes x 4),

@@ -67,13 +67,17 @@ def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None,
                     reduced_integration=settings.reduced_integration)
     tip = link.nodes[-1]
     payload_node = None
-    if p.payload_inertia > 0:
-        payload_node = mbs.AddNode(NodeRigidBody2D(referenceCoordinates=[p.length, 0.0, 0.0]))
+    if p.payload_inertia > 0 or p.payload_offset > 0:
+        # a rigid body, its node at its centre of mass e beyond the tip, joined rigidly to the
+        # tip cable's end (position and slope)
+        e = p.payload_offset
+        payload_node = mbs.AddNode(NodeRigidBody2D(referenceCoordinates=[p.length + e, 0.0,
+                                                                         0.0]))
         body = mbs.AddObject(ObjectRigidBody2D(nodeNumber=payload_node, mass=p.payload_mass,
                                                inertia=p.payload_inertia))
         m_tip = mbs.AddMarker(MarkerBodyRigid(bodyNumber=link.cables[-1],
                                               localPosition=[link.element_length, 0.0, 0.0]))
-        m_pay = mbs.AddMarker(MarkerBodyRigid(bodyNumber=body, localPosition=[0.0, 0.0, 0.0]))
+        m_pay = mbs.AddMarker(MarkerBodyRigid(bodyNumber=body, localPosition=[-e, 0.0, 0.0]))
         mbs.AddObject(GenericJoint(markerNumbers=[m_tip, m_pay], constrainedAxes=[1, 1, 0, 0, 0, 1],
                                    visualization=VGenericJoint(show=False)))
     elif p.payload_mass > 0:

@@ -22,7 +22,9 @@ Model
 - **Payload.** The point mass ``payload_mass`` is lumped on the tip face (area weights, so at
   the face centre); its rotary inertia ``payload_inertia`` is added to the FE mass matrix as
   the rank-one term J_p g gᵀ, with g·u the face rotation about z measured by the area-weighted
-  least-squares fit of the x-displacements. Both enter the FE mass matrix *before* the
+  least-squares fit of the x-displacements. A centre of mass ``payload_offset`` e beyond the
+  face adds m e² to J_p and couples the face's mean y-displacement to its rotation
+  (``solid._add_payload``). All enter the FE mass matrix *before* the
   reduction, so the modes include them.
 - **Reduction.** Hurty–Craig–Bampton with the root face as one rigid (RBE2) interface. Its
   6 static modes are the rigid-body modes and are left out (the floating frame carries them),

@@ -441,7 +441,7 @@ def _clamped_modes(solid: _Solid, params: LinkParams, n: int
     number of eigenmodes computed.
     """
     positions, slices = solid.positions, solid.slice_width
-    payload = (params.payload_mass, params.payload_inertia)
+    payload = (params.payload_mass, params.payload_inertia, params.payload_offset)
     stored = solid.eigen.get(payload)
     if stored is not None and stored[2].sum() >= n:
         return stored

@@ -40,6 +40,7 @@ def basis_key_data(params: LinkParams, settings: CMSSettings) -> dict[str, Any]:
             "youngs_modulus": params.youngs_modulus, "density": params.density,
             "poisson_ratio": settings.poisson_ratio,
             "payload_mass": params.payload_mass, "payload_inertia": params.payload_inertia,
+            "payload_offset": params.payload_offset,
             "mesh": settings.mesh, "mesh_size": settings.resolved_mesh_size(params),
             "element_order": settings.element_order,
             "n_modes": settings.n_modes,

@@ -36,7 +36,7 @@ class _Solid:
     #: well as a fine one's); Netgen's nodes are scattered, slices of one mesh size there
     slice_width: float
     timings: dict
-    #: the largest clamped eigensolution computed so far for each payload (mass, inertia):
+    #: the largest clamped eigensolution computed so far for each payload (mass, inertia, offset):
     #: (modes, eigenvalues) as :func:`_clamped_modes` returns them; a basis with fewer
     #: in-plane modes takes its first ones instead of solving again
     eigen: dict = field(default_factory=dict)
@@ -62,7 +62,7 @@ def _solid_key(params: LinkParams, settings: CMSSettings) -> str:
     """What the mesh and the imported FE model depend on: the basis key without n_modes and
     the payload."""
     data = basis_key_data(params, settings)
-    for name in ("n_modes", "payload_mass", "payload_inertia"):
+    for name in ("n_modes", "payload_mass", "payload_inertia", "payload_offset"):
         del data[name]
     return _key(data)
 
@@ -180,8 +180,14 @@ def _netgen_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
 
 
 def _add_payload(solid: _Solid, params: LinkParams) -> None:
-    """Set the solid's mass matrix to its own plus the payload's mass and rotary inertia on
-    the tip face (area-weighted)."""
+    """Set the solid's mass matrix to its own plus the payload's on the tip face.
+
+    The mass is lumped on the face's nodes by area weight w (its centre moves with the face's
+    mean displacement ū = wᵀu); the face's rotation about z is φ = gᵀu_x (least-squares fit).
+    A payload whose centre of mass lies e = ``payload_offset`` beyond the face moves its centre
+    by ū_y + e φ, so its kinetic energy ½ m (ū̇_y + e φ̇)² + ½ J_p φ̇² adds (J_p + m e²) g gᵀ and
+    the coupling m e (w gᵀ + g wᵀ) between the y- and the x-displacements.
+    """
     import scipy.sparse as sps
 
     fem, tip, weights, positions = solid.fem, solid.tip, solid.weights, solid.positions
@@ -189,13 +195,21 @@ def _add_payload(solid: _Solid, params: LinkParams) -> None:
     if params.payload_mass > 0:
         for node, w in zip(tip, weights):
             fem.AddNodeMass(int(node), params.payload_mass * w)
-    if params.payload_inertia > 0:
+    m, e = params.payload_mass, params.payload_offset
+    rotary = params.payload_inertia + m * e**2
+    if rotary > 0:
         # the face's rotation about z: least-squares fit of u_x = -(y - y_c) phi over the face
         y = positions[tip, 1] - weights @ positions[tip, 1]
         g = -weights * y / float(weights @ y**2)
-        dofs = 3 * tip
+        x_dofs, y_dofs = 3 * tip, 3 * tip + 1
         n_dof = 3 * len(positions)
-        rows, cols = np.meshgrid(dofs, dofs, indexing="ij")
-        added = sps.csr_matrix((params.payload_inertia * np.outer(g, g).ravel(),
-                                (rows.ravel(), cols.ravel())), shape=(n_dof, n_dof))
+        blocks = [(x_dofs, x_dofs, rotary * np.outer(g, g))]
+        if m * e > 0:
+            blocks += [(y_dofs, x_dofs, m * e * np.outer(weights, g)),
+                       (x_dofs, y_dofs, m * e * np.outer(g, weights))]
+        added = sps.csr_matrix((n_dof, n_dof))
+        for row_dofs, col_dofs, values in blocks:
+            rows, cols = np.meshgrid(row_dofs, col_dofs, indexing="ij")
+            added = added + sps.csr_matrix((values.ravel(), (rows.ravel(), cols.ravel())),
+                                           shape=(n_dof, n_dof))
         fem.massMatrix = (sps.csr_matrix(fem.massMatrix) + added).tocsr()
