@@ -15,6 +15,7 @@ from .compare import Comparison, compare
 from .control import linearize, shape_input
 from .drives import (BangBang, CallableMotion, Drive, Feedback, PrescribedMotion, ShapedTorque,
                      SpinUp, TabulatedTorque, TorqueDrive)
+from .initial import InitialState
 from .params import LinkParams, available_presets
 from .models.registry import MODELS, natural_frequencies, simulate
 from . import shapes  # noqa: F401  (flm_exu.shapes.mode_shapes after `import flm_exu`)
@@ -28,7 +29,7 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - running from a bare
 
 __all__ = ["LinkParams", "available_presets", "BangBang", "TabulatedTorque", "SpinUp",
            "CallableMotion", "ShapedTorque", "Feedback", "Drive", "TorqueDrive",
-           "PrescribedMotion", "simulate", "linearize", "shape_input", "compare", "Comparison",
+           "PrescribedMotion", "InitialState", "simulate", "linearize", "shape_input", "compare", "Comparison",
            "default_stations",
            "natural_frequencies", "MODELS", "SimulationResult", "EnergyRecord",
            "SimulationError", "ValidityWarning", "__version__"]

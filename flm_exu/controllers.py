@@ -40,6 +40,10 @@ class LinearController:
         instant [s] returning a real (SI), or a constant. Such an input is fed the signal
         itself (a rig's commanded angle entering its controller block, ``u = C x + D v``
         with r a column of v). Every input label must be an output or given here.
+    initial_state : array_like, optional
+        The state z at the start of a run (finite, of the system's state size); default
+        zero. A rig's controller that was running before the recorded run starts from the
+        state it had then.
 
     Attributes
     ----------
@@ -53,13 +57,13 @@ class LinearController:
 
     Notes
     -----
-    The state starts at zero. :meth:`reset` sets it back; :meth:`flm_exu.drives.Feedback.evaluate`
+    The state starts at ``initial_state`` (zero by default). :meth:`reset` sets it back; :meth:`flm_exu.drives.Feedback.evaluate`
     calls it at t = 0, so one Feedback can drive several runs. No anti-windup: with a
     saturated Feedback the state keeps integrating the unsaturated law.
     """
 
     def __init__(self, system, sample_time: float, setpoint: dict | None = None,
-                 references: dict | None = None):
+                 references: dict | None = None, initial_state=None):
         import control as ct
 
         owner = "LinearController"
@@ -115,6 +119,10 @@ class LinearController:
         self._r = np.array([float(setpoint.get(n, 0.0)) for n in names])
         self._A, self._B = np.asarray(system.A, float), np.asarray(system.B, float)[:, order]
         self._C, self._D = np.asarray(system.C, float)[0], np.asarray(system.D, float)[0][order]
+        self._z0 = np.zeros(self._A.shape[0])
+        if initial_state is not None:
+            self.set_state(initial_state)    # checked: finite, of the state's shape
+            self._z0 = self._z.copy()
         if not all(np.all(np.isfinite(m)) for m in (self._A, self._B, self._C, self._D)):
             raise ValueError(f"{owner}.system: its discretisation at sample_time = "
                              f"{self.sample_time:g} s is not finite; discretise it yourself "
@@ -122,8 +130,13 @@ class LinearController:
         self.reset()
 
     def reset(self) -> None:
-        """State back to zero (the start of a run)."""
-        self._z = np.zeros(self._A.shape[0])
+        """State back to its start, ``initial_state`` (zero by default): the start of a run."""
+        self._z = self._z0.copy()
+
+    @property
+    def initial_state(self) -> np.ndarray:
+        """The state a run starts from (a copy)."""
+        return self._z0.copy()
 
     def law(self) -> tuple:
         """(outputs, setpoint r, A, B, C, D) as float arrays (C and D as vectors): the data
@@ -141,6 +154,8 @@ class LinearController:
         """Set the controller's state z [its own units] (a model that ran :meth:`law` in its
         own loop leaves the state where the calls would have left it)."""
         z = np.array(z, dtype=float)
+        if not hasattr(self, "_z"):
+            self._z = np.zeros(self._A.shape[0])
         if not np.all(np.isfinite(z)):
             raise ValueError(f"LinearController.set_state: the state must be finite, got "
                              f"{z.tolist()}")

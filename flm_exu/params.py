@@ -379,25 +379,7 @@ class LinkParams:
         tables (``[notes]``, ``[sources]``) are documentation and ignored. Every error names
         the file.
         """
-        path = preset_path(name)
-        try:
-            if not stat.S_ISREG(path.stat().st_mode):      # a FIFO would block for ever
-                raise ValueError(f"preset {path}: not a regular file")
-            if path.stat().st_size > MAX_PRESET_BYTES:      # a 1 GB file took 2 GB to parse
-                raise ValueError(f"preset {path}: {path.stat().st_size} bytes, more than a "
-                                 f"parameter file holds ({MAX_PRESET_BYTES} at most)")
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"preset {path}: not a valid TOML file ({exc})") from None
-        except RecursionError:
-            # tomllib recurses into nested arrays and inline tables: a crafted file of
-            # thousands of '[' is bad input, not an internal error
-            raise ValueError(f"preset {path}: nested too deeply to be a parameter file") \
-                from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValueError(f"preset {path}: cannot be read "
-                             f"({getattr(exc, 'strerror', None) or exc})") from None
+        path, data = read_preset(name)
         field_names = {f.name for f in fields(cls)}
         if "params" in data:
             values = data["params"]
@@ -523,6 +505,31 @@ def _preset_dir() -> Path:
 def available_presets() -> list[str]:
     """Names of the presets shipped with the package."""
     return sorted(p.stem for p in _preset_dir().glob("*.toml"))
+
+
+def read_preset(name: str | Path) -> tuple[Path, dict]:
+    """A preset's path and its whole TOML document, read as untrusted input: a regular file
+    of at most :data:`MAX_PRESET_BYTES`, valid TOML, not nested beyond the parser's depth;
+    every error a ValueError naming the file."""
+    path = preset_path(name)
+    try:
+        if not stat.S_ISREG(path.stat().st_mode):      # a FIFO would block for ever
+            raise ValueError(f"preset {path}: not a regular file")
+        if path.stat().st_size > MAX_PRESET_BYTES:      # a 1 GB file took 2 GB to parse
+            raise ValueError(f"preset {path}: {path.stat().st_size} bytes, more than a "
+                             f"parameter file holds ({MAX_PRESET_BYTES} at most)")
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"preset {path}: not a valid TOML file ({exc})") from None
+    except RecursionError:
+        # tomllib recurses into nested arrays and inline tables: a crafted file of
+        # thousands of '[' is bad input, not an internal error
+        raise ValueError(f"preset {path}: nested too deeply to be a parameter file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"preset {path}: cannot be read "
+                         f"({getattr(exc, 'strerror', None) or exc})") from None
+    return path, data
 
 
 def preset_path(name: str | Path) -> Path:

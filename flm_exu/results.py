@@ -120,8 +120,18 @@ class EnergyRecord:
 
     @property
     def residual(self) -> np.ndarray:
-        """input_work − (kinetic + strain + joint + dissipated) [J]; zero for exact dynamics."""
-        return self.input_work - (self.mechanical + self.dissipated)
+        """input_work − (mechanical − mechanical(0) + dissipated) [J]; zero for exact
+        dynamics (a run from rest has mechanical(0) = 0)."""
+        mechanical = self.mechanical
+        start = mechanical[0] if len(mechanical) else 0.0
+        return self.input_work - (mechanical - start + self.dissipated)
+
+    def scale(self, cut: int | None = None) -> float:
+        """The energy the residual is measured against [J]: the initial mechanical energy
+        plus the peak |input work| (over the first ``cut`` samples; all by default)."""
+        work = np.abs(np.asarray(self.input_work)[:cut])
+        start = float(self.mechanical[0]) if len(self.kinetic) else 0.0
+        return abs(start) + float(np.max(work, initial=0.0))
 
 
 @dataclass
@@ -238,8 +248,9 @@ class SimulationResult:
 
     @property
     def relative_energy_residual(self) -> float:
-        """max |energy_residual| / max |input_work| over the run [-] (0 without input)."""
-        scale = float(np.max(np.abs(self.energy.input_work), initial=0.0))
+        """max |energy_residual| / (initial mechanical energy + max |input_work|) over the
+        run [-] (0 without input from rest)."""
+        scale = self.energy.scale()
         peak = float(np.max(np.abs(self.energy_residual), initial=0.0))
         return peak / scale if scale > 0 else peak
 

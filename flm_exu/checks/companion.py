@@ -211,11 +211,12 @@ def _output_step(times: np.ndarray) -> float:
 
 def stiffening_pair(simulate: Callable, default, params, drive, t_end: float,
                     tip_deflection_times, tip_deflection=None, *, threshold: float = 0.1,
-                    settings=None) -> StiffeningEstimate:
+                    settings=None, initial=None) -> StiffeningEstimate:
     """The stiffening estimate from AMM companions (the body of
     :func:`flm_exu.checks.stiffening.estimate`, which documents it).
 
-    ``simulate(params, drive, t_end, settings)`` runs the AMM (a finalized result);
+    ``simulate(params, drive, t_end, settings, initial)`` runs the AMM (a finalized result)
+    from ``initial`` (None: rest);
     ``default`` are the companion settings when ``settings`` is None (``COMPANION_MODES``
     modes, ``shapes="auto"``, on an output step of the checked history's).
     """
@@ -237,7 +238,8 @@ def stiffening_pair(simulate: Callable, default, params, drive, t_end: float,
         base = default if settings is None else settings
         result = simulate(params, drive, t_end,
                           companion_settings(base, geometric_stiffening=stiffened,
-                                             output_step=None if settings else step))
+                                             output_step=None if settings else step),
+                          initial)
         t = np.asarray(result.t, dtype=float)
         tip = np.asarray(result.tip_deflection, dtype=float)
         if not result.success or len(t) == 0 or t[-1] < t_end - 1e-9:

@@ -101,7 +101,7 @@ def replayed_drive(drive: Drive, times, torques) -> Drive:
 
 def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_times,
              tip_deflection=None, *, threshold: float = 0.1,
-             settings=None) -> StiffeningEstimate:
+             settings=None, initial=None) -> StiffeningEstimate:
     """Estimate the tip-deflection error of a linear model that lacks geometric stiffening.
 
     Parameters
@@ -124,6 +124,8 @@ def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_time
     settings : AMMSettings, optional
         Companion settings (default ``COMPANION_MODES`` modes, ``shapes="auto"``); the
         stiffening, range and recursion switches are set here.
+    initial : InitialState, optional
+        The state the run started from (the companions start from it too).
 
     Returns
     -------
@@ -141,7 +143,7 @@ def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_time
 
     return stiffening_pair(amm.simulate, _default_settings(), params, drive, t_end,
                            tip_deflection_times, tip_deflection, threshold=threshold,
-                           settings=settings)
+                           settings=settings, initial=initial)
 
 
 def stiffening_error(params: LinkParams, drive: Drive, t_end: float, tip_deflection_times,

@@ -297,9 +297,8 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
             events.append((k, text, check.name))
             cut = k
     if cut > 0 and limits.max_energy_residual is not None:
-        work = np.asarray(result.energy.input_work)[:cut]
         residual = np.asarray(result.energy.residual)[:cut]
-        scale = float(np.max(np.abs(work), initial=0.0))
+        scale = result.energy.scale(cut)
         if scale > 0:
             bound = max(limits.max_energy_residual * scale,
                         roundoff_energy(result.params, len(residual)))

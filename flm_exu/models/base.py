@@ -18,7 +18,9 @@ Class attributes
     ``__post_init__`` checks every field, naming it and its valid range), ``systems`` (the
     parameter classes the model accepts; a chain of links is a second system description
     for the same models, not a second code path), ``memory_advice`` (what a memory refusal
-    tells the user to change).
+    tells the user to change), ``initial_states`` (True: :meth:`Model.build` takes
+    ``initial=``, an :class:`~flm_exu.initial.InitialState` not at rest, and the run and its
+    companion checks start from it; False: only runs from rest).
 
 Required (abstract) methods
     :meth:`Model.build`, :meth:`Model.run`, :meth:`Model.validity_limits` (the three steps
@@ -123,11 +125,15 @@ class Model(abc.ABC):
     systems: ClassVar[tuple[type, ...]] = (LinkParams,)
     #: what a refusal for memory advises
     memory_advice: ClassVar[str] = "shorten t_end or coarsen the output step"
+    #: whether build() takes initial= (a run from a state other than rest)
+    initial_states: ClassVar[bool] = False
 
     # ------------------------------------------------------------------ the run's frame
-    def simulate(self, params: Any, drive: Any, t_end: float, settings: Any
-                 ) -> SimulationResult:
-        """Run the model from rest to ``t_end`` [s]: build, run, finalize (see the module).
+    def simulate(self, params: Any, drive: Any, t_end: float, settings: Any,
+                 initial: Any = None) -> SimulationResult:
+        """Run the model to ``t_end`` [s] from rest, or from ``initial`` (an
+        :class:`~flm_exu.initial.InitialState` not at rest, for a model whose
+        :attr:`initial_states` is True): build, run, finalize (see the module).
 
         Parameters are checked by :func:`flm_exu.simulate`; ``settings`` is a ``Settings``
         instance. The result is finalized (cut to its valid part, failed with advice when
@@ -137,7 +143,12 @@ class Model(abc.ABC):
         from ..checks.validity import finalize
 
         start, one_off = time.perf_counter(), _oneoff.mark()
-        plan = self.build(params, drive, t_end, settings)
+        if initial is None:
+            plan = self.build(params, drive, t_end, settings)
+        elif self.initial_states:
+            plan = self.build(params, drive, t_end, settings, initial=initial)
+        else:
+            raise self.missing("initial state", "start it from rest")
         result = self.run(plan)
         result = finalize(result, self.validity_limits(plan, result))
         result.wall_time = time.perf_counter() - start       # the checks included

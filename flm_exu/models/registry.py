@@ -19,6 +19,7 @@ import numpy as np
 
 from .. import _checks
 from ..drives import Drive
+from ..initial import check_initial
 from ..params import LinkParams
 from ..results import SimulationResult, ValidityWarning
 from .base import HookMissing, Model
@@ -53,11 +54,15 @@ class ModelEntry:
         """Default settings, a dict of changes to them, or a settings instance checked for type."""
         return _checks.settings_instance(self.settings_class, settings, self.name)
 
-    def simulate(self, params, drive, t_end, settings=None) -> SimulationResult:
+    def simulate(self, params, drive, t_end, settings=None, initial=None) -> SimulationResult:
         model = self.load()
         settings = self.make_settings(settings)
+        initial = check_initial(initial, params, drive, getattr(settings, "max_deflection",
+                                                                None))
         check_memory(model, params, drive, t_end, settings)
-        return model.simulate(params, drive, t_end, settings)
+        if initial is None:
+            return model.simulate(params, drive, t_end, settings)
+        return model.simulate(params, drive, t_end, settings, initial)
 
     def natural_frequencies(self, params, n, settings=None) -> np.ndarray:
         return self.load().natural_frequencies(params, n, settings)
@@ -201,7 +206,7 @@ def _check_common(params: Any, t_end: Any = _NO_T_END,
 
 
 def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
-             settings: Any = None) -> SimulationResult:
+             settings: Any = None, initial: Any = None) -> SimulationResult:
     """Simulate one model of the flexible link.
 
     Parameters
@@ -214,10 +219,14 @@ def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
         A motor torque (``BangBang``, ``TabulatedTorque``) or a prescribed hub motion
         (``SpinUp``, ``CallableMotion``).
     t_end : float
-        End time [s], > 0; the run starts at rest at t = 0.
+        End time [s], > 0; the run starts at t = 0.
     settings : dataclass, dict or None
         The model's numerical settings (``AMMSettings``, ``ANCFSettings``, ``CMSSettings``), a
         dict of changes to the defaults, or None for the defaults.
+    initial : InitialState or None
+        The state at t = 0: hub angle and rate, the link deflected in its first clamped mode
+        (:class:`~flm_exu.initial.InitialState`); None: at rest. Torque and Feedback drives
+        only.
 
     Returns
     -------
@@ -239,7 +248,7 @@ def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
         raise TypeError(f"drive must be a Drive (BangBang(), SpinUp(...), ...), got "
                         f"{type(drive).__name__}")
     drive.to_dict()         # a drive the result cannot record is refused before any solver
-    result = entry.simulate(params, drive, t_end, settings)
+    result = entry.simulate(params, drive, t_end, settings, initial)
     if not result.success:
         warnings.warn(f"{model_name} run failed its checks; it is valid until "
                       f"t = {result.valid_until:g} s of the {t_end:g} s asked for (the "

@@ -14,7 +14,11 @@ Planned: the rig's preset, its signal chain and current-driven motor,
 from . import maker  # noqa: F401  (the maker's lumped model: rig.maker.lumped_model)
 from .runs import (MAX_FILE_BYTES, QUANSER_2DSFL, DiscreteController, Ringing, Run, chain_order,
                    load_controller, load_run, load_runs, measured_ringing, ringing_frequency)
+from .setup import RigSetup
+from .simulate import (LQG_INPUTS, RigResult, RunComparison, compare_run, initial_state_of,
+                       replay_states, simulate_runs)
 
 __all__ = ["Run", "DiscreteController", "load_runs", "load_run", "load_controller",
            "chain_order", "ringing_frequency", "measured_ringing", "Ringing", "QUANSER_2DSFL",
-           "MAX_FILE_BYTES"]
+           "MAX_FILE_BYTES", "RigSetup", "simulate_runs", "compare_run", "RigResult",
+           "RunComparison", "replay_states", "initial_state_of", "LQG_INPUTS"]

@@ -123,7 +123,8 @@ class DiscreteController:
     def n_inputs(self) -> int:
         return self.B.shape[1]
 
-    def linear_controller(self, inputs, torque_per_unit: float = 1.0, references=None):
+    def linear_controller(self, inputs, torque_per_unit: float = 1.0, references=None,
+                          initial_state=None):
         """This block as a :class:`~flm_exu.controllers.LinearController` of the models.
 
         Parameters
@@ -138,6 +139,9 @@ class DiscreteController:
             Joint torque per unit of the block's output [N m per A for a current command].
         references : dict, optional
             Reference label → signal r(t) (see ``LinearController``).
+        initial_state : array_like, optional
+            The block's state x at the run's start (default zero; see
+            :func:`replay_states` for a run in the middle of a recording).
 
         Returns
         -------
@@ -166,7 +170,8 @@ class DiscreteController:
             D[:, labels.index(name)] += self.D[:, j]
         system = ct.ss(self.A, B, torque_per_unit * self.C, torque_per_unit * D,
                        self.sample_time, inputs=labels, outputs=["torque"])
-        return LinearController(system, self.sample_time, references=references)
+        return LinearController(system, self.sample_time, references=references,
+                                initial_state=initial_state)
 
 
 def _loadmat(path: Path) -> dict:

@@ -24,7 +24,7 @@ from .drives import DrivePlan, integrate, replayed
 from .kernels import _integrate_smooth
 from .settings import _MAX_MODES, AMMSettings
 from .stepping import _spectrum, _step_memo
-from .system import AMMSystem, build_system
+from .system import AMMSystem, build_system, initial_vector
 
 def _clamped_omega_lower_bound(p: LinkParams) -> float:
     """Dunkerley's lower bound on the first clamped-free angular frequency with the payload
@@ -59,7 +59,8 @@ def _first_order_stiffening(system: AMMSystem, t: np.ndarray, rate: np.ndarray) 
 
 
 def _companion_tip(system: AMMSystem, settings: AMMSettings, plan: DrivePlan, t_end: float,
-                   h: float | None, companion: AMMSystem | None = None) -> np.ndarray:
+                   h: float | None, companion: AMMSystem | None = None,
+                   initial=None) -> np.ndarray:
     """Tip deflection [m] at the run's samples of a companion of a run on the run's grid
     (``plan``: the run's drive plan, or its replay): by default the stiffened one (the same
     basis, modes and step, ``geometric_stiffening=True``; its system is cached like the
@@ -85,12 +86,13 @@ def _companion_tip(system: AMMSystem, settings: AMMSettings, plan: DrivePlan, t_
         m = 2 * nq + 2
         Y = np.zeros((len(out_index), m))
         filled, _, _ = _integrate_smooth(
-            np.zeros(m), knots, out_index, u_a, slope, h, *companion.kernel_arrays, Y,
+            initial_vector(companion, initial)[0], knots, out_index, u_a, slope, h,
+            *companion.kernel_arrays, Y,
             np.zeros(len(out_index)), np.zeros((4, m)), np.zeros(m), np.zeros(nq),
             np.zeros(n))
         return Y[:filled, nq - n:nq] @ companion.tip_value
     return np.asarray(integrate(plan, companion, companion.settings, t_end,
-                                h).result.tip_deflection)
+                                h, initial).result.tip_deflection)
 
 
 def _stiffening_estimate(plan, h: float | None, hub_rate: np.ndarray, simulate: Callable):
@@ -119,11 +121,11 @@ def _stiffening_estimate(plan, h: float | None, hub_rate: np.ndarray, simulate: 
             return stiffening_pair(simulate, AMMSettings(n_modes=COMPANION_MODES,
                                                          shapes="auto"),
                                    system.params, dplan.drive, plan.t_end, t,
-                                   threshold=threshold)
+                                   threshold=threshold, initial=plan.initial)
 
         def run():
             return CompanionRun(_companion_tip(system, settings, companion_plan, plan.t_end,
-                                               h)[:len(t)])
+                                               h, initial=plan.initial)[:len(t)])
 
         return companion_estimate(t, tip, threshold, run, "the stiffened companion",
                                   diverged="the stiffened companion diverged", start=start)
@@ -159,14 +161,15 @@ def _truncation_estimate(plan, h: float | None, simulate: Callable):
         def run():
             if coarse_output(t) and plan.replay_grid is None:
                 # on its own 1 ms grid: a few samples would miss the tip's peak
-                result = simulate(system.params, dplan.drive, plan.t_end, companion)
+                result = simulate(system.params, dplan.drive, plan.t_end, companion,
+                                  plan.initial)
                 return CompanionRun(np.asarray(result.tip_deflection),
                                     np.asarray(result.t, dtype=float),
                                     None if result.success else (result.message[:160] or None))
             # the run's own grid (or, under feedback, its held torques open loop)
             richer = build_system(system.params, companion, system.shapes)
             values = _companion_tip(system, settings, replayed(dplan, plan.replay_grid),
-                                    plan.t_end, h, richer)[:len(t)]
+                                    plan.t_end, h, richer, plan.initial)[:len(t)]
             return CompanionRun(values, np.asarray(t, dtype=float)[:len(values)])
 
         # e_n <= d + e_2n <= d + e_n/4 for an error that falls >= 4-fold per doubling

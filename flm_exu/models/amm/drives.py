@@ -128,19 +128,21 @@ def _divergence_quiet(fn):
 
 @_divergence_quiet
 def integrate(plan: DrivePlan, system: AMMSystem, settings: AMMSettings, t_end: float,
-              h: float | None) -> Integrated:
+              h: float | None, initial=None) -> Integrated:
     """Run ``plan`` on ``system`` with the RK4 step ``h`` [s] (None: the adaptive
-    integrator): the one place that sends each drive kind to its integrator."""
+    integrator), from rest or from ``initial`` (an InitialState; torque and feedback
+    drives): the one place that sends each drive kind to its integrator."""
     if plan.kind == "prescribed":
         return Integrated(_prescribed_result(system, settings, plan.drive, t_end, plan.grid,
                                              h))
     knots, out_index = plan.grid[:2]
     if plan.kind == "feedback":
         samples, replay = _integrate_feedback(system, settings, plan.drive, knots, out_index,
-                                              h, system.params.friction_torque == 0.0)
+                                              h, system.params.friction_torque == 0.0,
+                                              initial)
     else:
         samples, replay = _open_loop_samples(system, settings, plan.drive, t_end, plan.grid,
-                                             h), None
+                                             h, initial), None
     return Integrated(_torque_result(system, settings, plan.drive, knots, out_index, samples),
                       replay)
 

@@ -14,7 +14,7 @@ from .histories import _torque_link_histories
 from .integrators import TorqueSamples
 from .kernels import _integrate_friction, _integrate_linear_feedback, _integrate_smooth
 from .settings import AMMSettings
-from .system import AMMSystem
+from .system import AMMSystem, initial_vector
 
 def _linear_rows(system: AMMSystem) -> dict:
     """name → row c (value = c · y) of every output linear in the RK4 state y: the measured
@@ -107,7 +107,8 @@ def _compiled_law(drive, params):
     return controller.law()
 
 
-def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_free):
+def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_free,
+                        initial=None):
     """RK4 under a sampled controller (zero-order hold): steps end at every sample instant
     t_k; at each t_k, in order, ``drive.evaluate(t_k, y)`` is called once with the outputs
     of the state reached there (under the torque held before: t_k⁻), and its torque is held
@@ -137,12 +138,13 @@ def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_f
     held, zero = np.zeros(len(knots) - 1), np.zeros(len(knots) - 1)
     k4, yt, y_new, y_try = np.zeros((4, m)), np.zeros(m), np.zeros(m), np.zeros(m)
     qdd, fd = np.zeros(nq), np.zeros(n)
-    fstate = np.array([0.0, 0.0, 1.0])     # friction state (stick, slip sign, check) at rest
-    y = np.zeros(m)
+    # the state and the friction state (stick, slip sign, check): at rest, or ``initial``
+    y, fstate = initial_vector(system, initial)
+    Y[0] = y                               # the first output is the initial state
     law = _compiled_law(drive, system.params)
     if law is not None:
         names, r, A, B, C, D = law
-        z = np.zeros(A.shape[0])           # the controller's reset state (Feedback at t = 0)
+        z = drive.controller.initial_state  # the controller's reset state (Feedback at t = 0)
         saturation = math.inf if drive.saturation is None else drive.saturation
         filled, status, steps, events = _integrate_linear_feedback(
             y, knots, bounds, out_index, first, last, h, *model, settings.max_events,

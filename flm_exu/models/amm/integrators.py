@@ -16,15 +16,16 @@ from .kernels import (_derivative, _friction_after_switch, _friction_at_step_sta
                       _integrate_friction, _integrate_prescribed, _integrate_smooth,
                       _output_accel, _prescribed_rate, _prescribed_torques, _switch_fn)
 from .settings import AMMSettings
-from .system import AMMSystem
+from .system import AMMSystem, initial_vector
 
 #: steps of the prescribed-motion RK4 integrated per compiled call (bounds its scratch arrays)
 _CHUNK_STEPS = 1 << 15
 
 
 def _integrate_adaptive(system: AMMSystem, settings: AMMSettings, y0, knots, out_index,
-                        u_a, slope, breaks):
-    """solve_ivp between the drive's breakpoints, restarted at every stick/slip switch."""
+                        u_a, slope, breaks, fstate=(0.0, 0.0, 1.0)):
+    """solve_ivp between the drive's breakpoints, restarted at every stick/slip switch
+    (``fstate``: the friction state (stick, slip sign, check) at the start)."""
     # imported here: scipy.integrate is 0.3 s of the module's import and only this path uses it
     from scipy.integrate import solve_ivp
 
@@ -41,7 +42,8 @@ def _integrate_adaptive(system: AMMSystem, settings: AMMSettings, y0, knots, out
     scale = 1e-12 * max(1.0, knots[-1])
     seg_ends = [i for i in range(1, len(knots))
                 if i == len(knots) - 1 or np.min(np.abs(breaks - knots[i]), initial=1.0) < scale]
-    y, t, stick, slip_sign, check_stick = y0.copy(), 0.0, False, 0.0, Ts > 0
+    y, t, stick, slip_sign = y0.copy(), 0.0, bool(fstate[0]), float(fstate[1])
+    check_stick = Ts > 0 and bool(fstate[2])
     nfev, events, start = 0, 0, 0
     for end in seg_ends:
         ua, sl, ta, t_seg_end = u_a[start], slope[start], knots[start], knots[end]
@@ -112,14 +114,14 @@ class TorqueSamples(NamedTuple):
 
 
 def _open_loop_samples(system: AMMSystem, settings: AMMSettings, drive: Drive, t_end: float,
-                       grid: tuple, h: float | None) -> TorqueSamples:
+                       grid: tuple, h: float | None, initial=None) -> TorqueSamples:
     """A torque given as a table (``grid``'s u_a, slope) integrated by RK4 (step ``h``) or
-    ``solve_ivp``."""
+    ``solve_ivp``, from rest or from ``initial`` (an InitialState)."""
     knots, out_index, u_a, slope = grid
     model = system.kernel_arrays
     nq = system.n_coordinates
     m, n_out = 2 * nq + 2, len(out_index)
-    y = np.zeros(m)                                    # from rest
+    y, fstate = initial_vector(system, initial)
     scratch = (np.zeros(nq), np.zeros(system.mass.shape[0]))      # qdd, fd
     friction_free = system.params.friction_torque == 0.0
     friction = a0 = None
@@ -135,13 +137,13 @@ def _open_loop_samples(system: AMMSystem, settings: AMMSettings, drive: Drive, t
             filled, status, steps, events = _integrate_friction(
                 y, knots, out_index, u_a, slope, h, *model, settings.max_events, Y, u, stuck,
                 friction, a0, np.zeros((4, m)), np.zeros(m), *scratch, np.zeros(m),
-                np.zeros(m), np.array([0.0, 0.0, 1.0]))
+                np.zeros(m), fstate)
             stuck, friction, a0 = stuck[:filled], friction[:filled], a0[:filled]
         Y, u = Y[:filled], u[:filled]
         stats = {"integrator": "rk4", "step": h, "steps": int(steps), "events": int(events)}
         return TorqueSamples(Y, u, stuck, friction, a0, status, stats)
     Y, stuck, status, nfev, events, detail = _integrate_adaptive(
-        system, settings, y, knots, out_index, u_a, slope, drive.breakpoints(t_end))
+        system, settings, y, knots, out_index, u_a, slope, drive.breakpoints(t_end), fstate)
     stats = {"integrator": settings.method, "rhs_evaluations": int(nfev),
              "events": int(events)}
     # the input on the interval that ends at each output: the state there was reached

@@ -53,6 +53,8 @@ class AMMPlan:
         Filled by :meth:`AMM.run` under feedback: the torques the controller held (knots,
         output index, torque per knot interval [N m], zero slopes), which the companion
         checks replay open loop.
+    initial : InitialState or None
+        The state the run and its companions start from (None: rest).
     """
 
     params: LinkParams
@@ -64,6 +66,7 @@ class AMMPlan:
     step: float | None = None
     rule: str | None = None
     replay_grid: tuple | None = None
+    initial: object = None
 
 
 class AMM(base.Model):
@@ -72,8 +75,9 @@ class AMM(base.Model):
     name = "amm"
     description = "assumed-modes Euler-Lagrange model (numpy/scipy/numba)"
     Settings = AMMSettings
+    initial_states = True
 
-    def build(self, params, drive, t_end, settings) -> AMMPlan:
+    def build(self, params, drive, t_end, settings, initial=None) -> AMMPlan:
         """The basis, the system, the drive's plan and the RK4 step (ValueError naming the
         setting when the run cannot be done as asked)."""
         prescribed = kind_of(drive) == "prescribed"
@@ -86,14 +90,15 @@ class AMM(base.Model):
         if settings.integrator == "rk4":
             h, rule = _step_memo(system, settings, drive, t_end, dplan.grid[0])
             _check_step_count(_rk4_steps(dplan.grid[0], h), h, rule, t_end)
-        return AMMPlan(params, settings, t_end, dplan, shapes, system, h, rule)
+        return AMMPlan(params, settings, t_end, dplan, shapes, system, h, rule,
+                       initial=initial)
 
     def run(self, plan: AMMPlan) -> SimulationResult:
         """Integrate the plan; with the automatic RK4 step, halve it while the energy
         residual shows a step error (see ``AMMSettings.dt``)."""
         settings, system, dplan, t_end = plan.settings, plan.system, plan.drive_plan, plan.t_end
         h = plan.step
-        run = integrate(plan.drive_plan, system, settings, t_end, h)
+        run = integrate(plan.drive_plan, system, settings, t_end, h, plan.initial)
         plan.replay_grid = run.replay_grid
         result = run.result
         del run
@@ -110,7 +115,7 @@ class AMM(base.Model):
                    and _rk4_steps(dplan.grid[0], 0.5 * h) <= _MAX_STEPS):
                 h, refinements = 0.5 * h, refinements + 1
                 del result       # the finer run replaces it: never hold two runs' arrays
-                finer = integrate(dplan, system, settings, t_end, h).result
+                finer = integrate(dplan, system, settings, t_end, h, plan.initial).result
                 finer_error = _step_error(finer, settings)
                 result, improved = finer, (finer_error is not None and finer_error < 0.5 * error)
                 error = finer_error
@@ -118,6 +123,8 @@ class AMM(base.Model):
                     break
             result.stats = dict(result.stats, step_rule=plan.rule, refinements=refinements)
         result.stats = dict(result.stats, shapes=plan.shapes)
+        if plan.initial is not None:
+            result.stats["initial"] = plan.initial.to_dict()
         if result.success:
             result.message = _status_message(0, settings, result.stats, "")
         if not result.success and result.message.startswith("integration failed"):
@@ -147,8 +154,10 @@ MODEL = AMM()
 
 
 def simulate(params: LinkParams, drive: Drive, t_end: float,
-             settings: AMMSettings | None = None) -> SimulationResult:
-    """Simulate the AMM model from rest (use :func:`flm_exu.simulate` as the entry point).
+             settings: AMMSettings | None = None, initial=None) -> SimulationResult:
+    """Simulate the AMM model from rest or from ``initial`` (an
+    :class:`~flm_exu.initial.InitialState`; use :func:`flm_exu.simulate` as the entry
+    point).
 
     Parameters
     ----------
@@ -170,7 +179,11 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         of step halvings. ``extra`` holds the modal coordinates, and for torque drives the
         friction torque at the rotor [N m] and a stick flag.
     """
-    return MODEL.simulate(params, drive, t_end, settings_instance(AMMSettings, settings, "amm"))
+    from ...initial import check_initial
+
+    settings = settings_instance(AMMSettings, settings, "amm")
+    initial = check_initial(initial, params, drive, settings.max_deflection)
+    return MODEL.simulate(params, drive, t_end, settings, initial)
 
 
 def natural_frequencies(params: LinkParams, n: int = 4,

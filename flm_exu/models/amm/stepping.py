@@ -147,7 +147,7 @@ def _step_error(result: SimulationResult, settings: AMMSettings) -> float | None
     if result.success and len(residual) == len(result.t):
         # the usual case, in three reductions: a finished run, every value finite
         peak_residual = float(np.max(np.abs(residual), initial=0.0))
-        scale = float(np.max(np.abs(work), initial=0.0))
+        scale = result.energy.scale()
         peak_tip = float(np.max(tip, initial=0.0))
         if math.isfinite(peak_residual + scale + peak_tip):
             if not peak_tip <= bound:
@@ -160,7 +160,7 @@ def _step_error(result: SimulationResult, settings: AMMSettings) -> float | None
         return None
     if n < len(result.t) or not result.success:
         return math.inf if result.message.startswith("integration failed") else None
-    scale = float(np.max(np.abs(work[:n]), initial=0.0))
+    scale = result.energy.scale(n)
     if scale == 0.0:
         return 0.0
     return float(np.max(np.abs(residual[:n]), initial=0.0)) / scale

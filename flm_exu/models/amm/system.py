@@ -300,3 +300,44 @@ def _payload_blame(p: LinkParams) -> str:
     return " and ".join(names) + f" (m_p (L + e)^2 + J_p = {m_l2 + p.payload_inertia:.3g} kg m^2)"
 
 
+
+
+def initial_vector(system: AMMSystem, initial) -> tuple[np.ndarray, np.ndarray]:
+    """The state vector y(0) of ``system`` for an :class:`~flm_exu.initial.InitialState`
+    (None: at rest), and the friction state (stick, slip sign, check) the run starts in.
+
+    Hub (and rotor: the joint spring relaxed) at θ(0), θ̇(0). The link's shape a·w(x), w the
+    first clamped mode scaled to w(L) = 1 (:func:`flm_exu.initial.first_clamped_mode`), is
+    put in the modal coordinates that represent it best in the kinetic-energy norm,
+    M δ = ∫ρA v w dx + m_p y Y_w + J_p v'(L) w'(L) (y, Y_w: the payload centre's lateral
+    shape of the basis and of w), times a; likewise the rates with ȧ. With the clamped basis
+    this is the basis' own first mode, exactly.
+    """
+    from ..beam_modes import _gauss
+    from ...initial import first_clamped_mode
+
+    nq, n = system.n_coordinates, system.mass.shape[0]
+    y = np.zeros(2 * nq + 2)
+    if initial is None:
+        return y, np.array([0.0, 0.0, 1.0])
+    p = system.params
+    h = 1 if system.has_rotor else 0
+    y[:h + 1] = initial.hub_angle
+    y[nq:nq + h + 1] = initial.hub_rate
+    if not initial.link_at_rest:
+        shape, e = first_clamped_mode(p), p.payload_offset
+        x, wq = _gauss(p.length, 400)
+        v = system.modes.frame_shape(x)
+        w = shape(x)
+        w_tip, s_tip = 1.0, shape.tip_slope
+        force = (p.mass_per_length * (v * wq) @ w
+                 + p.payload_mass * (system.tip_value + e * system.tip_slope) * (w_tip + e * s_tip)
+                 + p.payload_inertia * system.tip_slope * s_tip)
+        per_tip = np.linalg.solve(system.mass, force)
+        y[h + 1:nq] = initial.tip_deflection * per_tip
+        y[nq + h + 1:2 * nq] = initial.tip_rate * per_tip
+    rate = initial.hub_rate
+    # a rotor that turns slips from the start (against its motion); at rest it may stick
+    friction = (np.array([0.0, 0.0, 1.0]) if rate == 0.0
+                else np.array([0.0, 1.0 if rate > 0 else -1.0, 0.0]))
+    return y, friction

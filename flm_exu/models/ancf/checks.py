@@ -44,7 +44,7 @@ def validity_limits(plan: ANCFPlan, simulate: Callable) -> ValidityLimits:
             "mesh", settings.max_mesh_error,
             _mesh_estimate(p, settings,
                            stiffening.replayed_drive(drive, *(replay or (None, None))),
-                           t_end, *full, simulate=simulate),
+                           t_end, *full, simulate=simulate, initial=plan.initial),
             "from the mesh (estimate: its change against a companion mesh of half as many "
             "elements, twice as many for one element)", "ANCFSettings.max_mesh_error",
             "the mesh does not resolve this run; raise ANCFSettings.n_elements (e.g. to "
@@ -55,7 +55,7 @@ def validity_limits(plan: ANCFPlan, simulate: Callable) -> ValidityLimits:
 
 
 def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_end: float,
-                   times: np.ndarray, tip: np.ndarray, *, simulate: Callable):
+                   times: np.ndarray, tip: np.ndarray, *, simulate: Callable, initial=None):
     """The mesh check of a run, for ``finalize``: a callable (t, tip, threshold) ->
     :class:`flm_exu.checks.validity.CompanionEstimate` comparing the run's tip at every step
     (``times`` [s], ``tip`` [m]) with a companion of half as many elements (see
@@ -80,7 +80,7 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
         end = float(t[-1]) + 1e-12
 
         def run() -> CompanionRun:
-            coarse = simulate(params, drive, t_end, companion)
+            coarse = simulate(params, drive, t_end, companion, initial)
             grid = np.asarray(coarse.t, dtype=float)
             m = int(np.searchsorted(grid, end, side="right"))
             checked = int(np.searchsorted(times, end, side="right"))

@@ -52,6 +52,8 @@ class ANCFPlan:
     outcome : RunOutcome or None
         Set by the run (:meth:`~flm_exu.models.ancf.model.ANCF.run`): its result and
         every step's tip, which the validity limits' mesh check needs.
+    initial : InitialState or None
+        The state the run and its mesh companion start from (None: rest).
     """
 
     params: LinkParams
@@ -60,6 +62,7 @@ class ANCFPlan:
     settings: ANCFSettings
     model: ANCFModel
     outcome: RunOutcome | None = None
+    initial: object = None
 
 
 def _empty_result(params, settings, drive, message, wall=0.0, stats=None):

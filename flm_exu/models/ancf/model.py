@@ -72,9 +72,10 @@ class ANCF(base.Model):
     description = "nonlinear ANCF cable finite elements (Exudyn)"
     Settings = ANCFSettings
     memory_advice = MEMORY_ADVICE
+    initial_states = True
 
     def build(self, params: LinkParams, drive: Drive, t_end: float,
-              settings: ANCFSettings) -> ANCFPlan:
+              settings: ANCFSettings, initial=None) -> ANCFPlan:
         """Check the step against the drive and the first flexible mode, then assemble the
         Exudyn system (:func:`~flm_exu.models.ancf.system.build_model`).
 
@@ -98,13 +99,16 @@ class ANCF(base.Model):
             raise ValueError(f"ANCFSettings.output_step = {settings.output_step:g} s exceeds "
                              f"t_end = {t_end:g} s")
         return ANCFPlan(params=p, drive=drive, t_end=t_end, settings=settings,
-                        model=build_model(p, settings, drive))
+                        model=build_model(p, settings, drive, initial=initial),
+                        initial=initial)
 
     def run(self, plan: ANCFPlan) -> SimulationResult:
         """Solve the plan's system and collect the result; the plan keeps the outcome (every
         step's tip, for the mesh check). A Feedback controller's error is raised here."""
         plan.outcome = run_outcome(plan.model, plan.params, plan.settings, plan.drive,
                                    plan.t_end)
+        if plan.initial is not None:
+            plan.outcome.result.stats["initial"] = plan.initial.to_dict()
         return plan.outcome.result
 
     def validity_limits(self, plan: ANCFPlan, result: SimulationResult):
@@ -130,8 +134,10 @@ MODEL = ANCF()
 
 
 def simulate(params: LinkParams, drive: Drive, t_end: float,
-             settings: ANCFSettings | None = None) -> SimulationResult:
-    """Simulate the ANCF model from rest (use :func:`flm_exu.simulate` as the entry point).
+             settings: ANCFSettings | None = None, initial=None) -> SimulationResult:
+    """Simulate the ANCF model from rest or from ``initial`` (an
+    :class:`~flm_exu.initial.InitialState`; use :func:`flm_exu.simulate` as the entry
+    point).
 
     Parameters
     ----------
@@ -161,4 +167,8 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         As :meth:`ANCF.build`. A Feedback controller's error (a non-finite or non-scalar
         torque) is raised from the run.
     """
-    return MODEL.simulate(params, drive, t_end, settings_instance(ANCFSettings, settings, "ancf"))
+    from ...initial import check_initial
+
+    settings = settings_instance(ANCFSettings, settings, "ancf")
+    return MODEL.simulate(params, drive, t_end, settings,
+                          check_initial(initial, params, drive, None))

@@ -38,14 +38,15 @@ class ANCFModel:
 
 def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None, *,
                 linear: bool = False, torque_sampling: str = "grid",
-                plant: bool = False) -> ANCFModel:
+                plant: bool = False, initial=None) -> ANCFModel:
     """Build and assemble the Exudyn system of the ANCF model (what :func:`simulate` solves).
 
     ``linear=True`` leaves out damping, friction, the input and the sensors (for the
     linearised eigenfrequencies); ``plant=True`` keeps structural and bearing damping and
     leaves out friction, the input and the sensors (for :func:`linear_plant`).
     ``torque_sampling`` as in :func:`flm_exu.models.exudyn_adapter.add_drive` ("exact" only for runs with
-    adaptive steps, such as benchmark baselines).
+    adaptive steps, such as benchmark baselines). ``initial``: an
+    :class:`~flm_exu.initial.InitialState` to start from (:func:`_place_initial`).
     """
     if plant:
         drive, linear = None, False
@@ -93,8 +94,68 @@ def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None,
                    beta=beta, sensors={})
     if not (linear or plant):
         _add_sensors(model)
+    if initial is not None:
+        _place_initial(model, p, initial)
     mbs.Assemble()
     return model
+
+
+def _place_initial(model: ANCFModel, p: LinkParams, initial) -> None:
+    """Every node on the state ``initial``: the link on a·w(x) (w the first clamped mode,
+    unit tip deflection) in the hub frame turned by θ, inextensible: a point at x sits at
+    R(θ)(x + u, a w) with u(x) = −½ a² ∫₀ˣ w'² ds the foreshortening (without it the
+    deflected cable would start stretched by ½ a² w'², an axial strain energy larger than
+    the bending energy), with slope R(θ)(1 − ½ a² w'², a w'); the velocities are the time
+    derivatives, θ̇ J r + R(θ)(u̇, ȧ w), J the quarter turn; the payload's node at its centre,
+    e beyond the tip along the tip's tangent, turned with it; hub and rotor at θ, θ̇."""
+    from scipy.integrate import cumulative_trapezoid
+
+    from ...initial import first_clamped_mode
+
+    mbs, th, om = model.mbs, initial.hub_angle, initial.hub_rate
+    a, a_t = initial.tip_deflection, initial.tip_rate
+    rotation = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    quarter = np.array([[0.0, -1.0], [1.0, 0.0]])
+    L, e = p.length, p.payload_offset
+    x_nodes = np.linspace(0.0, L, len(model.link.nodes))
+    if initial.link_at_rest:
+        w = w1 = short = np.zeros_like(x_nodes)
+        s_tip = 0.0
+    else:
+        shape = first_clamped_mode(p)
+        fine = np.linspace(0.0, L, 4001)
+        squared = cumulative_trapezoid(shape(fine, 1) ** 2, fine, initial=0.0)
+        w, w1 = shape(x_nodes), shape(x_nodes, 1)
+        short = np.interp(x_nodes, fine, squared)       # ∫₀ˣ w'² ds per unit a²
+        s_tip = shape.tip_slope
+
+    def place(local, local_rate):
+        """Absolute displacement from the reference and velocity of a hub-frame point."""
+        r = rotation @ local
+        return r, om * (quarter @ r) + rotation @ local_rate
+
+    for node, x, wi, si, ci in zip(model.link.nodes, x_nodes, w, w1, short):
+        r, v = place(np.array([x - 0.5 * a * a * ci, a * wi]),
+                     np.array([-a * a_t * ci, a_t * wi]))
+        g, g_t = place(np.array([1.0 - 0.5 * a * a * si * si, a * si]),
+                       np.array([-a * a_t * si * si, a_t * si]))
+        mbs.SetNodeParameter(node, "initialCoordinates",
+                             [*(r - [x, 0.0]), *(g - [1.0, 0.0])])
+        mbs.SetNodeParameter(node, "initialVelocities", [*v, *g_t])
+    mbs.SetNodeParameter(model.hub_node, "initialCoordinates", [0.0, 0.0, th])
+    mbs.SetNodeParameter(model.hub_node, "initialVelocities", [0.0, 0.0, om])
+    pay_node = model.payload[0]
+    if pay_node is not None:
+        c_tip = short[-1]
+        psi = math.atan2(a * s_tip, 1.0 - 0.5 * a * a * s_tip * s_tip)
+        psi_t = a_t * s_tip / (1.0 + (a * s_tip) ** 2)       # to second order in a
+        local = np.array([L - 0.5 * a * a * c_tip + e * math.cos(psi), a + e * math.sin(psi)])
+        local_t = np.array([-a * a_t * c_tip - e * math.sin(psi) * psi_t,
+                            a_t + e * math.cos(psi) * psi_t])
+        r, v = place(local, local_t)
+        mbs.SetNodeParameter(pay_node, "initialCoordinates", [*(r - [L + e, 0.0]), th + psi])
+        mbs.SetNodeParameter(pay_node, "initialVelocities", [*v, om + psi_t])
+    X.place_drive_initial(mbs, model.drive, th, om)
 
 
 def _feedback_readers(mbs, link: LinkParts, hub_node: int, p: LinkParams) -> dict:

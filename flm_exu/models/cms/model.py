@@ -41,6 +41,8 @@ class CMSPlan:
         The mode basis (the same object as ``model.basis``).
     model : CMSModel
         The assembled Exudyn system, its body, drive train and sensors.
+    initial : InitialState or None
+        The state the run and its stiffening companions start from (None: rest).
     """
 
     params: LinkParams
@@ -49,6 +51,7 @@ class CMSPlan:
     settings: CMSSettings
     basis: ModeBasis
     model: CMSModel
+    initial: object = None
 
 
 #: what the registry's memory refusal advises (Exudyn keeps every step's sensor rows until
@@ -64,23 +67,27 @@ class CMS(base.Model):
     description = "floating-frame Craig-Bampton reduced-order body (Exudyn)"
     Settings = CMSSettings
     memory_advice = MEMORY_ADVICE
+    initial_states = True
 
     def build(self, params: LinkParams, drive: Drive, t_end: float,
-              settings: CMSSettings) -> CMSPlan:
+              settings: CMSSettings, initial=None) -> CMSPlan:
         """Check what the drive asks of the step (ValueError naming ``CMSSettings.dt`` or
         ``max_phase_error``), get the mode basis (from the cache or built) and assemble the
         system."""
         check_drive(params, drive, t_end, settings)
-        model = build_model(params, settings, drive)
+        model = build_model(params, settings, drive, initial=initial)
         return CMSPlan(params=params, drive=drive, t_end=t_end, settings=settings,
-                       basis=model.basis, model=model)
+                       basis=model.basis, model=model, initial=initial)
 
     def run(self, plan: CMSPlan) -> SimulationResult:
         """Solve the plan to ``t_end`` and collect the result (see :func:`simulate`)."""
         status, rows = run_model(plan.model, plan.params, plan.settings, plan.drive,
                                  plan.t_end)
-        return _collect(plan.model, plan.params, plan.settings, plan.drive, status, rows,
-                        plan.t_end)
+        result = _collect(plan.model, plan.params, plan.settings, plan.drive, status, rows,
+                          plan.t_end)
+        if plan.initial is not None:
+            result.stats["initial"] = plan.initial.to_dict()
+        return result
 
     def validity_limits(self, plan: CMSPlan, result: SimulationResult):
         """The range of the linear floating-frame body (``max_deflection``, energy residual)
@@ -89,7 +96,7 @@ class CMS(base.Model):
         rows = valid_rows(plan.model, plan.settings, plan.t_end, result.success)
         drive = companion_drive(plan.model, plan.drive, plan.settings, plan.t_end, rows)
         return _validity_limits(plan.settings, plan.basis, result.hub_rate, plan.params,
-                                drive, plan.t_end)
+                                drive, plan.t_end, plan.initial)
 
     def natural_frequencies(self, params, n, settings):
         return natural_frequencies(params, n, settings)
@@ -111,8 +118,10 @@ class CMS(base.Model):
 
 
 def simulate(params: LinkParams, drive: Drive, t_end: float,
-             settings: CMSSettings | None = None) -> SimulationResult:
-    """Simulate the CMS model from rest (use :func:`flm_exu.simulate` as the entry point).
+             settings: CMSSettings | None = None, initial=None) -> SimulationResult:
+    """Simulate the CMS model from rest or from ``initial`` (an
+    :class:`~flm_exu.initial.InitialState`; use :func:`flm_exu.simulate` as the entry
+    point).
 
     Parameters
     ----------
@@ -142,7 +151,15 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         includes the checks; a basis built for the run, first imports and numba's
         compilation are in ``setup_time``.
     """
-    return CMS().simulate(params, drive, t_end, settings_instance(CMSSettings, settings, "cms"))
+    from ...initial import check_initial
+
+    settings = settings_instance(CMSSettings, settings, "cms")
+    initial = check_initial(initial, params, drive, settings.max_deflection)
+    return MODEL.simulate(params, drive, t_end, settings, initial)
+
+
+#: the one instance behind the module-level :func:`simulate`
+MODEL = CMS()
 
 
 def memory_estimate(params: LinkParams, drive: Drive, t_end: float,

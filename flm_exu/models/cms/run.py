@@ -199,12 +199,13 @@ def _energies(b: "_Body", interface, q: np.ndarray, qt: np.ndarray,
 
 
 def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: LinkParams,
-                     drive: Drive, t_end: float) -> ValidityLimits:
+                     drive: Drive, t_end: float, initial=None) -> ValidityLimits:
     """The model's validity range, with advice that names this run's hub rate."""
     from ...checks import stiffening
 
     def stiffening_estimate(t, tip, threshold):
-        return stiffening.estimate(params, drive, t_end, t, threshold=threshold)
+        return stiffening.estimate(params, drive, t_end, t, threshold=threshold,
+                                   initial=initial)
 
     rate = np.abs(np.asarray(hub_rate, dtype=float))
     rate = rate[np.isfinite(rate)]

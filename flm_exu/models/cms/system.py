@@ -93,7 +93,7 @@ class CMSModel:
 
 
 def build_model(params: LinkParams, settings: CMSSettings, drive: Drive,
-                basis: ModeBasis | None = None) -> CMSModel:
+                basis: ModeBasis | None = None, initial=None) -> CMSModel:
     """Build and assemble the Exudyn system of a run (what :func:`simulate` solves).
 
     Recording: C++ sensors only, written every step (the modal coordinates and rates, and the
@@ -117,9 +117,35 @@ def build_model(params: LinkParams, settings: CMSSettings, drive: Drive,
     for name, kind in (("q", ex.OV.Coordinates), ("q_t", ex.OV.Coordinates_t)):
         sensors[name] = mbs.AddSensor(SensorNode(nodeNumber=b.modal_node, storeInternal=True,
                                                  outputVariableType=kind))
+    if initial is not None:
+        _place_initial(mbs, b, basis, parts, initial)
     mbs.Assemble()
     return CMSModel(SC=SC, mbs=mbs, basis=basis, body=b, drive=parts, beta=beta,
                     sensors=sensors)
+
+
+def _place_initial(mbs, b: _Body, basis: ModeBasis, parts, initial) -> None:
+    """The state ``initial`` on the system (before Assemble): the frame turned by θ at θ̇,
+    the link in the body's first (in-plane, fixed-interface) mode, the 3D counterpart of
+    the first clamped beam mode with its payload, scaled so that the tip face's centre
+    deflects by a (rate ȧ); the drive train with the hub."""
+    from .. import exudyn_adapter as ex
+
+    coordinates = np.zeros(6)
+    velocities = np.zeros(6)
+    coordinates[HUB_COORDINATE], velocities[HUB_COORDINATE] = (initial.hub_angle,
+                                                               initial.hub_rate)
+    mbs.SetNodeParameter(b.frame_node, "initialCoordinates", coordinates.tolist())
+    mbs.SetNodeParameter(b.frame_node, "initialVelocities", velocities.tolist())
+    if not initial.link_at_rest:
+        interface, nodes, w = basis.interface, basis.tip_nodes, basis.tip_weights
+        rows = 3 * np.asarray(nodes) + 1                  # the face nodes' y-displacements
+        per_q = float(w @ np.asarray(interface.modeBasis)[rows, 0])
+        q, q_t = np.zeros(b.n_modes), np.zeros(b.n_modes)
+        q[0], q_t[0] = initial.tip_deflection / per_q, initial.tip_rate / per_q
+        mbs.SetNodeParameter(b.modal_node, "initialCoordinates", q.tolist())
+        mbs.SetNodeParameter(b.modal_node, "initialCoordinates_t", q_t.tolist())
+    ex.place_drive_initial(mbs, parts, initial.hub_angle, initial.hub_rate)
 
 
 # ------------------------------------------------------------------------------------------

@@ -37,7 +37,7 @@ from .system import INTEGRATORS, OV, Ground, add_user_sensor, exu, new_system, q
 from .sampling import (grid_torque_samples, last_step_sample, projected_sample,
                        sampled_torque)
 from .drives import (DriveKind, DriveParts, add_drive, feedback_readers, hub_body_inertia,
-                     kind_of)
+                     kind_of, place_drive_initial)
 from .solver import (ANCF_NEWTON_FORCE_FRACTION, NEWTON_FORCE_FRACTION, RunStatus,
                      check_time_step, default_solver_settings, newton_absolute_tolerance,
                      phase_check, phase_error, run_dynamic, sensor_write_period,
@@ -48,7 +48,7 @@ from .sensors import (applied_torque_table, drive_histories, sensor_data, sensor
 from .linear import eigenfrequencies, linear_system, ode2_index
 
 __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "DriveKind", "RunStatus", "exu",
-           "new_system", "quiet", "stored_rows", "sensor_row_bytes", "kind_of",
+           "new_system", "quiet", "place_drive_initial", "stored_rows", "sensor_row_bytes", "kind_of",
            "hub_body_inertia", "add_drive", "check_time_step", "time_steps", "step_times",
            "step_lengths", "suggested_step", "solver_settings", "sensor_write_period",
            "default_solver_settings", "run_dynamic", "sampled_torque", "grid_torque_samples",

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -132,6 +132,7 @@ class DriveParts:
     steps_per_sample: int = 1
     keep_alive: list = field(default_factory=list)
     errors: list = field(default_factory=list)
+    friction_state: Any = None
 
     @property
     def drive_inertia(self) -> float:
@@ -307,6 +308,22 @@ def kind_of(drive: Drive | None, linear: bool = False) -> DriveKind:
     if drive.feedback:
         return _FEEDBACK
     return _TORQUE
+
+
+def place_drive_initial(mbs, parts: DriveParts | None, angle: float, rate: float) -> None:
+    """Start the drive train at the hub's angle [rad] and rate [rad/s] (before Assemble):
+    a rotor node turns with the hub (the joint spring relaxed); friction starts slipping
+    against a drive coordinate that turns (in stick it would hold its rate at zero)."""
+    if parts is None:
+        return
+    if parts.kind == "prescribed" and (angle or rate):
+        raise ValueError("a prescribed hub motion starts from rest")
+    rotor = parts.drive_node if parts.drive_node != parts.hub_node else None
+    if rotor is not None:
+        mbs.SetNodeParameter(rotor, "initialCoordinates", [float(angle)])
+        mbs.SetNodeParameter(rotor, "initialVelocities", [float(rate)])
+    if parts.friction_state is not None and rate != 0.0:
+        parts.friction_state._set(mbs, 1 if rate > 0 else -1)
 
 
 def _add_joint(mbs, parts: DriveParts) -> None:
@@ -560,6 +577,7 @@ def _add_friction(mbs, ground: Ground, parts: DriveParts) -> None:
     load = mbs.AddLoad(LoadCoordinate(markerNumber=parts.drive_marker, load=0.0))
     parts.sensors["friction"] = mbs.AddSensor(SensorLoad(loadNumber=load, storeInternal=True))
     friction = _CoulombFriction(parts, f_c, parts.friction, load)
+    parts.friction_state = friction
     mbs.variables[_FRICTION_KEY] = True
     parts.post_newton = _interruptible(friction)
     parts.keep_alive += [friction, parts.post_newton]

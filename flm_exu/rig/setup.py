@@ -1,0 +1,82 @@
+"""What a rig adds to the link: its current-driven motor, the controller's clip, its encoder.
+
+A :class:`RigSetup` is read from a preset's ``[rig]`` table (``quanser_2dsfl_stage1.toml``)
+or made by hand for another rig; :func:`flm_exu.rig.simulate_runs` uses it to turn a rig
+controller's current command into the models' motor torque and to quantise the hub angle the
+controller reads as the rig's encoder does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from .. import _checks
+
+__all__ = ["RigSetup"]
+
+_OWNER = "RigSetup"
+
+
+@dataclass(frozen=True)
+class RigSetup:
+    """The rig's actuator and sensor chain (SI units).
+
+    Parameters
+    ----------
+    torque_per_ampere : float
+        Joint torque per ampere of current command at the drive output [N m/A], > 0 (the
+        Quanser stage 1: 0.75 · Kt 0.119 N m/A · gear 100 = 8.925). The models' motor
+        torque at the rotor is this divided by the gear ratio.
+    current_limit : float
+        The command's clip [A], > 0 (the stage-1 LQG block: 0.6 A).
+    encoder_counts : int or None
+        Encoder counts per motor revolution (4096): the controller reads the hub angle
+        rounded to 2π/(counts · gear ratio); None: unquantised.
+    """
+
+    torque_per_ampere: float = 8.925
+    current_limit: float = 0.6
+    encoder_counts: int | None = 4096
+
+    def __post_init__(self) -> None:
+        for name in ("torque_per_ampere", "current_limit"):
+            unit = "N m/A" if name == "torque_per_ampere" else "A"
+            object.__setattr__(self, name, _checks.real(_OWNER, name, getattr(self, name),
+                                                        low=0.0, low_open=True, high=1e6,
+                                                        unit=unit))
+        if self.encoder_counts is not None:
+            object.__setattr__(self, "encoder_counts", _checks.integer(
+                _OWNER, "encoder_counts", self.encoder_counts, low=1, high=1 << 40))
+
+    def encoder_step(self, gear_ratio: float) -> float | None:
+        """The hub angle's resolution at the joint [rad] (None: unquantised)."""
+        if self.encoder_counts is None:
+            return None
+        return 2.0 * math.pi / (self.encoder_counts * gear_ratio)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_preset(cls, name: str | Path) -> "RigSetup":
+        """The ``[rig]`` table of a preset (name or TOML path; read as untrusted input like
+        :meth:`flm_exu.LinkParams.from_preset`); ValueError naming the file if it has none
+        or a field is unknown or out of range."""
+        from ..params import read_preset
+
+        path, data = read_preset(name)
+        table = data.get("rig")
+        if not isinstance(table, dict):
+            raise ValueError(f"preset {path}: no [rig] table (torque_per_ampere, "
+                             f"current_limit, encoder_counts)")
+        known = {"torque_per_ampere", "current_limit", "encoder_counts"}
+        unknown = sorted(set(table) - known)
+        if unknown:
+            raise ValueError(f"preset {path}: [rig] has unknown field(s) {unknown}; valid: "
+                             f"{', '.join(sorted(known))}")
+        try:
+            return cls(**table)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"preset {path}: {exc}") from None
