@@ -34,11 +34,20 @@ class RigSetup:
     encoder_counts : int or None
         Encoder counts per motor revolution (4096): the controller reads the hub angle
         rounded to 2π/(counts · gear ratio); None: unquantised.
+    deflection_filter : tuple (frequency [Hz], damping ratio [-]) or None
+        The second-order low-pass the strain signal passes before it is logged and read by
+        the controller (the Quanser's: 2 Hz, 0.9; see :mod:`flm_exu.rig.simulate` for how the
+        data show it); None: the raw deflection angle.
+    controller_reads : {"logged", "raw"}
+        Which deflection signal the controller reads: the logged (filtered) one, or the
+        raw one before the filter.
     """
 
     torque_per_ampere: float = 8.925
     current_limit: float = 0.6
     encoder_counts: int | None = 4096
+    deflection_filter: tuple | None = (2.0, 0.9)
+    controller_reads: str = "logged"
 
     def __post_init__(self) -> None:
         for name in ("torque_per_ampere", "current_limit"):
@@ -49,6 +58,20 @@ class RigSetup:
         if self.encoder_counts is not None:
             object.__setattr__(self, "encoder_counts", _checks.integer(
                 _OWNER, "encoder_counts", self.encoder_counts, low=1, high=1 << 40))
+        if self.controller_reads not in ("logged", "raw"):
+            raise ValueError(f"{_OWNER}.controller_reads = {self.controller_reads!r}: valid "
+                             f"'logged' or 'raw'")
+        if self.deflection_filter is not None:
+            try:
+                frequency, damping = self.deflection_filter
+            except (TypeError, ValueError):
+                raise TypeError(f"{_OWNER}.deflection_filter must be (frequency [Hz], damping "
+                                f"ratio) or None, got {self.deflection_filter!r}") from None
+            object.__setattr__(self, "deflection_filter", (
+                _checks.real(_OWNER, "deflection_filter[0]", frequency, low=0.0,
+                             low_open=True, high=1e6, unit="Hz"),
+                _checks.real(_OWNER, "deflection_filter[1]", damping, low=0.0,
+                             low_open=True, high=10.0)))
 
     def encoder_step(self, gear_ratio: float) -> float | None:
         """The hub angle's resolution at the joint [rad] (None: unquantised)."""
@@ -71,11 +94,17 @@ class RigSetup:
         if not isinstance(table, dict):
             raise ValueError(f"preset {path}: no [rig] table (torque_per_ampere, "
                              f"current_limit, encoder_counts)")
-        known = {"torque_per_ampere", "current_limit", "encoder_counts"}
+        known = {"torque_per_ampere", "current_limit", "encoder_counts", "deflection_filter",
+                 "controller_reads"}
         unknown = sorted(set(table) - known)
         if unknown:
             raise ValueError(f"preset {path}: [rig] has unknown field(s) {unknown}; valid: "
                              f"{', '.join(sorted(known))}")
+        table = dict(table)
+        if table.get("deflection_filter") == "none":
+            table["deflection_filter"] = None
+        elif isinstance(table.get("deflection_filter"), list):
+            table["deflection_filter"] = tuple(table["deflection_filter"])
         try:
             return cls(**table)
         except (TypeError, ValueError) as exc:

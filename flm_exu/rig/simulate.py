@@ -58,7 +58,8 @@ class RigResult:
     t : ndarray
         The run's sample times [s].
     hub_angle, deflection_angle : ndarray
-        θ11 and θ12 [rad] (θ12 the strain gauge's reading, (2/3)(L/t) ε at the root).
+        θ11 and θ12 [rad] as the rig logs them: θ12 the strain gauge's reading, (2/3)(L/t) ε
+        at the root, through the rig's strain filter (``RigSetup.deflection_filter``).
     current : ndarray
         The clipped current command held at each sample [A].
     success : bool
@@ -66,6 +67,8 @@ class RigResult:
     message : str
     result : SimulationResult or None
         The model's whole result (None for the maker's model).
+    deflection_raw : ndarray or None
+        The model's θ12 before the strain filter [rad].
     """
 
     name: str
@@ -77,38 +80,100 @@ class RigResult:
     success: bool = True
     message: str = ""
     result: Any = None
+    deflection_raw: Any = None
 
     def __repr__(self) -> str:
         return (f"RigResult({self.name!r}, {self.model}, {'ok' if self.success else 'FAILED'}, "
                 f"{len(self.t)} samples)")
 
 
-class _RigController:
-    """The block as the models' Feedback controller: the hub angle rounded as the encoder
-    does, the command clipped, the clipped current kept per sample."""
+class _RigSignals:
+    """The rig's sensor chain and controller, called by the models' Feedback at every logged
+    sample (the log's sample time): the hub angle rounded as the encoder does; the
+    deflection angle through the strain filter (a second-order low-pass, states [y, ẏ],
+    held over the sample: zero-order hold), as the rig logs it; the block every
+    ``sample_time`` of its own on those signals and the logged reference, its command
+    clipped and held. Keeps the logged-equivalent signals and the current per sample."""
 
-    def __init__(self, law, encoder_step: float | None, torque_per_ampere: float,
-                 current_limit: float):
-        self.law, self.outputs = law, law.outputs
-        self.sample_time = law.sample_time
-        self.encoder_step = encoder_step
-        self.per_ampere = torque_per_ampere
-        self.limit = current_limit
-        self.log: list[tuple[float, float]] = []
+    def __init__(self, controller: DiscreteController, x0, inputs, reference, setup: RigSetup,
+                 gear_ratio: float, log_step: float, filter_start=(0.0, 0.0)):
+        self.block, self.x0, self.inputs, self.reference = controller, np.array(x0), inputs, reference
+        self.per_ampere = setup.torque_per_ampere / gear_ratio       # at the rotor
+        self.limit = setup.current_limit
+        self.encoder_step = setup.encoder_step(gear_ratio)
+        self.sample_time = log_step
+        self.every = int(round(controller.sample_time / log_step))
+        if self.every < 1 or abs(self.every * log_step - controller.sample_time) > 1e-9:
+            raise ValueError(f"the controller's sample time {controller.sample_time:g} s is "
+                             f"not a whole number of the log's {log_step:g} s")
+        needed = {"hub_angle", "deflection_angle"} | {n for n in inputs
+                                                      if n in ("hub_rate", "deflection_rate")}
+        self.outputs = tuple(n for n in ("hub_angle", "deflection_angle", "hub_rate",
+                                         "deflection_rate") if n in needed)
+        self.filter = None
+        if setup.deflection_filter is not None:
+            from scipy.signal import cont2discrete
+
+            wn = 2.0 * math.pi * setup.deflection_filter[0]
+            zeta = setup.deflection_filter[1]
+            A = np.array([[0.0, 1.0], [-wn * wn, -2.0 * zeta * wn]])
+            B = np.array([[0.0], [wn * wn]])
+            Ad, Bd, *_ = cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), log_step, "zoh")
+            self.filter = (Ad, Bd[:, 0])
+        self.filter_start = np.array(filter_start, float)
+        self.reads_raw = setup.controller_reads == "raw"
+        self.reset()
 
     def reset(self) -> None:
-        self.law.reset()
-        self.log = []
+        self.x, self.k, self.u = self.x0.copy(), 0, 0.0
+        self.z = self.filter_start.copy()
+        self.log: list[tuple[float, float, float, float]] = []
+
+    def read(self, t: float, hub: float, deflection: float, rates=None) -> float:
+        """One logged sample: the rig's signals from the plant's, the current [A] to hold."""
+        if self.encoder_step is not None:
+            hub = self.encoder_step * round(hub / self.encoder_step)
+        if self.filter is not None:
+            logged = float(self.z[0])
+            self.z = self.filter[0] @ self.z + self.filter[1] * deflection
+        else:
+            logged = deflection
+        if self.k % self.every == 0:
+            rates = rates or {}
+            signals = {"hub_angle": hub,
+                       "deflection_angle": deflection if self.reads_raw else logged,
+                       "reference": self.reference(t),
+                       "hub_rate": rates.get("hub_rate", 0.0),
+                       "deflection_rate": rates.get("deflection_rate", 0.0)}
+            v = np.array([0.0 if n is None else float(signals[n]) for n in self.inputs])
+            u = float((self.block.C @ self.x + self.block.D @ v)[0])
+            self.x = self.block.A @ self.x + self.block.B @ v
+            self.u = min(max(u, -self.limit), self.limit)
+        self.k += 1
+        self.log.append((float(t), hub, logged, self.u))
+        return self.u
 
     def __call__(self, t, y):
-        values = dict(y)
-        if self.encoder_step is not None:
-            values["hub_angle"] = self.encoder_step * round(values["hub_angle"]
-                                                            / self.encoder_step)
-        torque = self.law(t, values)
-        current = min(max(torque / self.per_ampere, -self.limit), self.limit)
-        self.log.append((float(t), current))
-        return current * self.per_ampere
+        rates = {n: y[n] for n in ("hub_rate", "deflection_rate") if n in y}
+        return self.read(t, y["hub_angle"], y["deflection_angle"], rates) * self.per_ampere
+
+
+def _filter_start(run: Run, setup: RigSetup):
+    """The strain filter's state [y, ẏ] at the run's start (the logged θ12 and its rate) and
+    the raw deflection angle and rate behind it, read as the ringing at the run's measured
+    frequency ω (ÿ = −ω² y): raw = y + (2ζ/ωₙ) ẏ + ÿ/ωₙ², its rate likewise."""
+    from .runs import measured_ringing
+
+    _, _, y, y_t = start_signals(run)
+    if setup.deflection_filter is None:
+        return (y, y_t), (y, y_t)
+    wn = 2.0 * math.pi * setup.deflection_filter[0]
+    zeta = setup.deflection_filter[1]
+    f = measured_ringing(run).frequency
+    w2 = (2.0 * math.pi * f) ** 2 if math.isfinite(f) else 0.0
+    raw = y * (1.0 - w2 / wn**2) + 2.0 * zeta / wn * y_t
+    raw_t = y_t * (1.0 - w2 / wn**2) - 2.0 * zeta / wn * w2 * y
+    return (y, y_t), (raw, raw_t)
 
 
 def _reference_signal(run: Run):
@@ -197,7 +262,8 @@ def _resolve(params, setup):
 
 def simulate_runs(model: str, runs: list[Run], controller: DiscreteController,
                   params=DEFAULT_PARAMS, settings: Any = None, setup: RigSetup | None = None,
-                  inputs=LQG_INPUTS, maker_values: dict | None = None) -> list[RigResult]:
+                  inputs=LQG_INPUTS, maker_values: dict | None = None,
+                  recording: list[Run] | None = None) -> list[RigResult]:
     """Simulate measured runs in a model under the rig's controller (see the module).
 
     Parameters
@@ -219,6 +285,9 @@ def simulate_runs(model: str, runs: list[Run], controller: DiscreteController,
         Motor, clip and encoder (default: the preset's ``[rig]`` table, else the Quanser's).
     inputs : sequence
         What each of the block's inputs reads (default :data:`LQG_INPUTS`).
+    recording : list of Run, optional
+        The whole recording ``runs`` belong to, when ``runs`` is only part of it (the
+        chain and the controller's replayed state come from the recording).
 
     Returns
     -------
@@ -237,11 +306,16 @@ def simulate_runs(model: str, runs: list[Run], controller: DiscreteController,
     if model != "maker":
         get_model(model)                   # an unknown name is refused before any work
     p, setup = _resolve(params, setup)
-    order = chain_order(runs)
-    chain = [runs[i] for i in order]
-    states = dict(zip(order, replay_states(controller, chain, inputs)))
+    whole = list(recording) if recording is not None else runs
+    order = chain_order(whole)
+    chain = [whole[i] for i in order]
+    replayed = {id(run): x for run, x in zip(chain, replay_states(controller, chain, inputs))}
+    missing = [run.name for run in runs if id(run) not in replayed]
+    if missing:
+        raise ValueError(f"simulate_runs: run(s) {missing} are not in the recording")
+    states = {i: replayed[id(run)] for i, run in enumerate(runs)}
     out: list[RigResult | None] = [None] * len(runs)
-    for i in order:
+    for i in range(len(runs)):
         if model == "maker":
             out[i] = _maker_run(runs[i], controller, states[i], setup, inputs, maker_values)
         else:
@@ -251,31 +325,31 @@ def simulate_runs(model: str, runs: list[Run], controller: DiscreteController,
 
 
 def _model_run(model, run: Run, controller, x0, p, settings, setup, inputs) -> RigResult:
+    from dataclasses import replace
+
     from ..drives import Feedback
+    from ..initial import InitialState
     from ..models.registry import get_model, simulate
     from ..outputs import OUTPUT_INFO
 
-    per_ampere = setup.torque_per_ampere / p.gear_ratio      # motor torque at the rotor
-    law = controller.linear_controller(inputs, torque_per_unit=setup.torque_per_ampere
-                                       / p.gear_ratio,
-                                       references={"reference": _reference_signal(run)},
-                                       initial_state=x0)
-    wrapped = _RigController(law, setup.encoder_step(p.gear_ratio), per_ampere,
-                             setup.current_limit)
-    drive = Feedback(wrapped, outputs=law.outputs, sample_time=law.sample_time)
+    logged0, raw0 = _filter_start(run, setup)
+    signals = _RigSignals(controller, x0, inputs, _reference_signal(run), setup, p.gear_ratio,
+                          run.sample_time, logged0)
+    drive = Feedback(signals, outputs=signals.outputs, sample_time=run.sample_time)
     n = len(run.t)
     t_end = float(run.t[-1] - run.t[0]) + run.sample_time
-    base = get_model(model).make_settings(settings)
-    from dataclasses import replace
-
-    chosen = replace(base, output_step=run.sample_time)
-    result = simulate(model, p, drive, t_end, chosen, initial=initial_state_of(run, p))
+    chosen = replace(get_model(model).make_settings(settings), output_step=run.sample_time)
+    hub0, hub_rate0, _, _ = start_signals(run)
+    initial = InitialState.from_outputs(p, hub_angle=hub0, hub_rate=hub_rate0,
+                                        deflection_angle=raw0[0], deflection_rate=raw0[1])
+    result = simulate(model, p, drive, t_end, chosen, initial=initial)
     coefficients = OUTPUT_INFO["deflection_angle"].combination(p)
-    deflection = sum(c * np.asarray(getattr(result, name)) for name, c in coefficients.items())
-    k = min(n, len(result.t))
-    current = _held(wrapped.log, run.t[:k] - run.t[0])
+    raw = sum(c * np.asarray(getattr(result, name)) for name, c in coefficients.items())
+    k = min(n, len(result.t), len(signals.log))
+    log = np.array(signals.log[:k]).reshape(-1, 4)
     return RigResult(run.name, model, run.t[:k].copy(), np.asarray(result.hub_angle)[:k],
-                     deflection[:k], current, bool(result.success), result.message, result)
+                     log[:, 2], log[:, 3], bool(result.success), result.message, result,
+                     deflection_raw=raw[:k])
 
 
 def _held(log, times) -> np.ndarray:
@@ -288,8 +362,8 @@ def _held(log, times) -> np.ndarray:
 
 
 def _maker_run(run: Run, controller, x0, setup, inputs, values) -> RigResult:
-    """The maker's lumped model under the block: the plant held over the log's sample time
-    (zero-order hold, exact for the held current), the block every ``sample_time``."""
+    """The maker's lumped model under the block and the same sensor chain: the plant held
+    over the log's sample time (zero-order hold, exact for the held current)."""
     import control as ct
 
     from . import maker
@@ -297,27 +371,21 @@ def _maker_run(run: Run, controller, x0, setup, inputs, values) -> RigResult:
     plant = ct.c2d(maker.lumped_model(values), run.sample_time, "zoh")
     Ap, Bp = plant.A, plant.B[:, 0]
     v = {**maker.PUBLISHED, **(values or {})}
-    every = int(round(controller.sample_time / run.sample_time))
-    hub0, hub_rate0, defl0, defl_rate0 = start_signals(run)
-    s = np.array([hub0, defl0, hub_rate0, defl_rate0])
-    x, u = x0.copy(), 0.0
-    r = _reference_signal(run)
-    step = setup.encoder_step(v.get("gear_ratio", 100.0))
+    logged0, raw0 = _filter_start(run, setup)
+    hub0, hub_rate0, _, _ = start_signals(run)
+    signals = _RigSignals(controller, x0, inputs, _reference_signal(run), setup,
+                          v["gear_ratio"], run.sample_time, logged0)
+    s = np.array([hub0, raw0[0], hub_rate0, raw0[1]])
     n = len(run.t)
-    hub, defl, cur = np.zeros(n), np.zeros(n), np.zeros(n)
+    hub, raw = np.zeros(n), np.zeros(n)
     for k in range(n):
-        hub[k], defl[k] = s[0], s[1]
-        if k % every == 0:
-            signals = {"hub_angle": s[0] if step is None else step * round(s[0] / step),
-                       "deflection_angle": s[1], "hub_rate": s[2], "deflection_rate": s[3],
-                       "reference": r(run.t[k] - run.t[0])}
-            vk = np.array([0.0 if name is None else signals[name] for name in inputs])
-            u = float((controller.C @ x + controller.D @ vk)[0])
-            u = min(max(u, -setup.current_limit), setup.current_limit)
-            x = controller.A @ x + controller.B @ vk
-        cur[k] = u
+        hub[k], raw[k] = s[0], s[1]
+        u = signals.read(run.t[k] - run.t[0], s[0], s[1],
+                         {"hub_rate": s[2], "deflection_rate": s[3]})
         s = Ap @ s + Bp * u
-    return RigResult(run.name, "maker", run.t.copy(), hub, defl, cur)
+    log = np.array(signals.log)
+    return RigResult(run.name, "maker", run.t.copy(), hub, log[:, 2], log[:, 3],
+                     deflection_raw=raw)
 
 
 @dataclass(frozen=True)

@@ -316,7 +316,7 @@ def initial_vector(system: AMMSystem, initial) -> tuple[np.ndarray, np.ndarray]:
     from ..beam_modes import _gauss
     from ...initial import first_clamped_mode
 
-    nq, n = system.n_coordinates, system.mass.shape[0]
+    nq = system.n_coordinates
     y = np.zeros(2 * nq + 2)
     if initial is None:
         return y, np.array([0.0, 0.0, 1.0])
