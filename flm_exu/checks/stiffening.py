@@ -153,3 +153,24 @@ def stiffening_error(params: LinkParams, drive: Drive, t_end: float, tip_deflect
     found = estimate(params, drive, t_end, tip_deflection_times, tip_deflection,
                      threshold=threshold, settings=settings)
     return found.relative_error, found.first_time
+
+
+#: the companions are skipped when the first-order estimate is below this fraction of the
+#: check's bound (as the AMM's own check: the estimate was 0.8 … 5.5 x the companion's
+#: error measured, flm_exu/models/amm/checks.py)
+FIRST_ORDER_SKIP = 0.2
+
+
+def first_order(params: LinkParams, times, hub_rate) -> float:
+    """The first-order stiffening estimate of a run, κ (ω₁ ∫θ̇² dt + max θ̇²), for the AMM's
+    4-mode companion basis of ``params`` (κ the largest relative stiffness change per unit θ̇²,
+    ω₁ the first frequency with the hub held) and the run's hub rate [rad/s] at ``times``."""
+    from ..models.amm import AMMSettings
+    from ..models.amm.checks import _first_order_stiffening
+    from ..models.amm.system import build_system, resolve_shapes
+
+    settings = AMMSettings(n_modes=COMPANION_MODES, shapes="auto")
+    system = build_system(params, settings, resolve_shapes(settings, False))
+    t = np.asarray(times, dtype=float)
+    rate = np.asarray(hub_rate, dtype=float)[:len(t)]
+    return _first_order_stiffening(system, t, rate)

@@ -16,6 +16,10 @@ The cost sees what a model of the rig must reproduce (``scales``):
   ringing away (a ringing of the right size in the wrong phase costs up to twice a missing
   one); the features make a missing or mistuned ringing cost what it is.
 
+The fit's own evaluations run without the models' companion checks (the mode-truncation,
+stiffening and mesh companions: two thirds of an AMM rig run's time); the identified model is
+then run with every check, and its result says whether the model vouches for it.
+
 Uncertainty: the Jacobian at the optimum gives standard errors, s² (JᵀJ)⁻¹ with s² the
 residual variance per degree of freedom; they assume independent residuals, which samples
 of one run are not, so they are lower bounds. A parameter is reported as *not pinned down*
@@ -47,6 +51,8 @@ IDENTIFIABLE = {
     "damping_ratio": (1e-4, 0.2, "-", "structural damping, first mode's ratio"),
     "payload_inertia": (1e-3, 0.3, "kg m^2", "tip body's inertia about its centre"),
 }
+#: the companion checks the fit's inner evaluations leave out (the final run has them)
+COMPANION_CHECKS = ("max_truncation_error", "max_stiffening_error", "max_mesh_error")
 #: the cost's units (see the module)
 DEFAULT_SCALES = {"hub": 0.5, "deflection": 0.2, "frequency": 0.05, "amplitude": 0.05}
 _DEG = 180.0 / math.pi
@@ -164,7 +170,7 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
              bounds: dict | None = None, params="quanser_2dsfl_stage1", *,
              recording: list[Run] | None = None, settings: Any = None,
              setup: RigSetup | None = None, inputs=LQG_INPUTS, starts: int = 3,
-             seed: int = 0, scales: dict | None = None, max_evaluations: int = 60
+             seed: int = 0, scales: dict | None = None, max_evaluations: int = 30
              ) -> Identification:
     """Fit ``parameters`` of ``model`` to measured runs under their controller.
 
@@ -221,8 +227,16 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
     def with_values(x):
         return p0.replace(**{n: float(v) for n, v in zip(names, np.exp(x))})
 
+    from dataclasses import fields, replace
+
+    from ..models.registry import get_model
+
+    checked = get_model(model).make_settings(settings)
+    unchecked = replace(checked, **{f.name: None for f in fields(checked)
+                                    if f.name in COMPANION_CHECKS})
+
     def residuals(x):
-        results = simulate_runs(model, runs, controller, with_values(x), settings, setup,
+        results = simulate_runs(model, runs, controller, with_values(x), unchecked, setup,
                                 inputs, recording=recording)
         return _residuals(results, runs, every, scales)
 
@@ -269,7 +283,7 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
             reasons.append("it sits at a bound")
         pinned[n] = True if not reasons else "; ".join(reasons)
     identified = with_values(fit.x)
-    results = simulate_runs(model, runs, controller, identified, settings, setup, inputs,
+    results = simulate_runs(model, runs, controller, identified, checked, setup, inputs,
                             recording=recording)
     for f in found:
         f.pop("fit")

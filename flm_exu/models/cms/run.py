@@ -33,12 +33,15 @@ their frequencies are in tests/test_cms.py), or dt = 1e-3 s (RTF ≈ 29, tip err
 
 from __future__ import annotations
 
+import math
+import time
+
 import numpy as np
 
 from ...drives import Drive
 from ...params import LinkParams
 from ...results import EnergyRecord, SimulationResult
-from ...checks.validity import ValidityLimits
+from ...checks.validity import CompanionEstimate, ValidityLimits
 from .basis import ModeBasis
 from .settings import CMSSettings
 from .stations import _sensors, _tip_positions, station_operator
@@ -204,6 +207,14 @@ def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: 
     from ...checks import stiffening
 
     def stiffening_estimate(t, tip, threshold):
+        # the AMM's rule: no companion runs where the first-order estimate is far below
+        # the bound (a slow hub, a stiff link: the rig's strip at 2 rad/s is 1e-4)
+        start = time.perf_counter()
+        first = stiffening.first_order(params, t, hub_rate)
+        if first <= stiffening.FIRST_ORDER_SKIP * threshold:
+            return CompanionEstimate(math.nan, None, time.perf_counter() - start,
+                                     f"skipped: first-order estimate {first:.3g} <= "
+                                     f"{stiffening.FIRST_ORDER_SKIP:g} x max_stiffening_error")
         return stiffening.estimate(params, drive, t_end, t, threshold=threshold,
                                    initial=initial)
 
