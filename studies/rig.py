@@ -5,7 +5,7 @@ is a Feedback run under the rig's own controller (:func:`flm_exu.rig.simulate_ru
 here. The steps:
 
 1. the published and the identified parameters side by side, and a fresh identification
-   (:func:`flm_exu.rig.identify.identify`, on the fit runs of studies/rig.toml) against the
+   (:func:`flm_exu.rig.identify`, on the fit runs of studies/rig.toml) against the
    shipped identified preset;
 2. the open-loop frequencies of every model (hub free, hub clamped, with the joint's damping)
    against the maker's lumped model and the measured closed-loop ringing;
@@ -26,7 +26,7 @@ import pandas as pd
 from flm_exu import LinkParams, linearize, natural_frequencies, rig
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
 from flm_exu.rig import RigSetup
-from flm_exu.rig.identify import IDENTIFIABLE, identify
+from flm_exu.rig.identification import IDENTIFIABLE, identify
 from flm_exu.study import markdown_table, record_timing, report_step, write_csv, write_text
 
 DEG = 180.0 / math.pi
@@ -52,7 +52,7 @@ def _settings(study, model: str) -> dict:
 def _save(fig, out: Path, name: str, frame: pd.DataFrame, **layout) -> str:
     fixed_layout(fig, **layout)
     save_figure(fig, out / name)
-    write_csv(frame, out / f"{name}.csv", index=False)
+    write_csv(frame, out / f"{name}.csv", index=False, float_format="%.7g")
     return name
 
 
@@ -141,26 +141,32 @@ def _errors(label: str, results, runs) -> list[dict]:
     return rows
 
 
+#: every how many logged samples the history figures draw and their CSV holds (10 ms: the
+#: controller's period; the 2 ms log would make each CSV 7 MB)
+FIGURE_EVERY = 5
+
+
 def _history_figure(runs, sets: dict, signal: str, out: Path, name: str, title: str) -> str:
     n = len(runs)
+    k_ = slice(None, None, FIGURE_EVERY)
     cols = 2
     fig, axes = new_figure(math.ceil(n / cols), cols, figsize=(11, 2.1 * math.ceil(n / cols)),
                            squeeze=False)
     frames = []
     for k, run in enumerate(runs):
         ax = axes[k // cols][k % cols]
-        ax.plot(run.t, getattr(run, signal) * DEG, color="k", lw=1.6, label="measured")
-        frames.append(pd.DataFrame({"run": run.name, "series": "measured", "t": run.t,
-                                    "value_deg": getattr(run, signal) * DEG}))
+        ax.plot(run.t[k_], getattr(run, signal)[k_] * DEG, color="k", lw=1.6, label="measured")
+        frames.append(pd.DataFrame({"run": run.name, "series": "measured", "t": run.t[k_],
+                                    "value_deg": getattr(run, signal)[k_] * DEG}))
         for label, results in sets.items():
             r = results[k]
             kind = label.split()[0]
             st = style(kind) if kind in MODELS else {"color": "tab:gray", "linestyle": "--",
                                                      "label": label}
             st["label"] = label
-            ax.plot(r.t, getattr(r, signal) * DEG, lw=1.0, **st)
-            frames.append(pd.DataFrame({"run": run.name, "series": label, "t": r.t,
-                                        "value_deg": getattr(r, signal) * DEG}))
+            ax.plot(r.t[k_], getattr(r, signal)[k_] * DEG, lw=1.0, **st)
+            frames.append(pd.DataFrame({"run": run.name, "series": label, "t": r.t[k_],
+                                        "value_deg": getattr(r, signal)[k_] * DEG}))
         ax.set_title(run.name.replace("lqg_step_", ""), fontsize=9)
         ax.grid(alpha=0.3)
         if k == 0:
@@ -170,7 +176,10 @@ def _history_figure(runs, sets: dict, signal: str, out: Path, name: str, title: 
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(title)
-    return _save(fig, out, name, pd.concat(frames), suptitle=True, hspace=0.55)
+    # wide: one row per run and time, one column per series
+    frame = (pd.concat(frames).pivot_table(index=["run", "t"], columns="series",
+                                           values="value_deg", sort=False).reset_index())
+    return _save(fig, out, name, frame, suptitle=True, hspace=0.55)
 
 
 def _rms_figure(errors: pd.DataFrame, out: Path) -> str:

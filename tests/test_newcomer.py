@@ -408,7 +408,7 @@ def test_simulate_cache_option_moves_the_cms_basis_cache(tmp_path, capsys, monke
 
 
 # --------------------------------------------------------------- tracked report files
-@pytest.mark.parametrize("name", ["paper", "validation", "control"])
+@pytest.mark.parametrize("name", ["paper", "validation", "control", "rig"])
 def test_report_scripts_write_no_dates_or_run_times(name):
     """The tracked report files must be byte-identical when re-run with the same results:
     no date, no wall time, no computed/cached counts in what the scripts write."""

@@ -15,7 +15,7 @@ import pytest
 from flm_exu import InitialState, LinkParams, simulate
 from flm_exu import rig
 from flm_exu.rig import RigSetup
-from flm_exu.rig.identify import identify
+from flm_exu.rig.identification import identify
 from flm_exu.rig.simulate import _RigSignals, replay_states
 
 RUNS = rig.load_runs(rig.QUANSER_2DSFL / "stage1_lqg_steps")

@@ -7,13 +7,16 @@ Today: the recordings of a Quanser 2-DOF Serial Flexible Link that ship with the
 block as the models' :class:`~flm_exu.controllers.LinearController`
 (:meth:`DiscreteController.linear_controller`); the maker's lumped model, rebuilt from the
 published numbers (:mod:`flm_exu.rig.maker`: the plant the shipped LQG was designed on).
-Planned: the rig's preset, its signal chain and current-driven motor,
-``simulate_runs``, ``compare_run`` and ``identify`` (see ``docs/design.md``).
+The models run the rig's runs as the rig ran them (:func:`simulate_runs`, with the rig's
+motor and sensor chain, :class:`RigSetup`), measured against them (:func:`compare_run`),
+and fitted to them (:func:`identify`, :func:`cross_validate`); the presets
+``quanser_2dsfl_stage1`` and ``quanser_2dsfl_stage1_identified`` hold the rig.
 """
 
 from . import maker  # noqa: F401  (the maker's lumped model: rig.maker.lumped_model)
 from .runs import (MAX_FILE_BYTES, QUANSER_2DSFL, DiscreteController, Ringing, Run, chain_order,
                    load_controller, load_run, load_runs, measured_ringing, ringing_frequency)
+from .identification import Identification, cross_validate, identify
 from .setup import RigSetup
 from .simulate import (LQG_INPUTS, RigResult, RunComparison, compare_run, initial_state_of,
                        replay_states, simulate_runs)
@@ -21,4 +24,5 @@ from .simulate import (LQG_INPUTS, RigResult, RunComparison, compare_run, initia
 __all__ = ["Run", "DiscreteController", "load_runs", "load_run", "load_controller",
            "chain_order", "ringing_frequency", "measured_ringing", "Ringing", "QUANSER_2DSFL",
            "MAX_FILE_BYTES", "RigSetup", "simulate_runs", "compare_run", "RigResult",
-           "RunComparison", "replay_states", "initial_state_of", "LQG_INPUTS"]
+           "RunComparison", "replay_states", "initial_state_of", "LQG_INPUTS", "identify",
+           "cross_validate", "Identification"]

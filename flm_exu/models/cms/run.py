@@ -209,8 +209,11 @@ def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: 
     def stiffening_estimate(t, tip, threshold):
         # the AMM's rule: no companion runs where the first-order estimate is far below
         # the bound (a slow hub, a stiff link: the rig's strip at 2 rad/s is 1e-4)
+        from ...checks.companion import coarse_output
+
         start = time.perf_counter()
-        first = stiffening.first_order(params, t, hub_rate)
+        # (a few samples of the rate underestimate its integral and peak: no skip then)
+        first = math.inf if coarse_output(t) else stiffening.first_order(params, t, hub_rate)
         if first <= stiffening.FIRST_ORDER_SKIP * threshold:
             return CompanionEstimate(math.nan, None, time.perf_counter() - start,
                                      f"skipped: first-order estimate {first:.3g} <= "

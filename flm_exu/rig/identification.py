@@ -236,8 +236,16 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
                                     if f.name in COMPANION_CHECKS})
 
     def residuals(x):
-        results = simulate_runs(model, runs, controller, with_values(x), unchecked, setup,
-                                inputs, recording=recording)
+        import warnings
+
+        from ..results import ValidityWarning
+
+        with warnings.catch_warnings():
+            # a start far off may drive the loop unstable: such a run costs as a failure
+            # (_residuals), it is not news for the console
+            warnings.simplefilter("ignore", ValidityWarning)
+            results = simulate_runs(model, runs, controller, with_values(x), unchecked,
+                                    setup, inputs, recording=recording)
         return _residuals(results, runs, every, scales)
 
     first = np.clip(np.log([max(getattr(p0, n), box[n][0]) for n in names]), lo, hi)
