@@ -153,8 +153,14 @@ def check_initial(initial: Any, params: Any, drive: Any, max_deflection: float |
         raise ValueError(f"simulate: initial = {initial!r} with a prescribed hub motion "
                          f"({type(drive).__name__}), which sets the hub itself from rest; "
                          f"start a torque or Feedback drive from a state instead")
-    if max_deflection is not None and abs(initial.tip_deflection) > max_deflection * params.length:
+    # the shape is the linear first mode: beyond small deflections (the AMM's and the CMS's
+    # max_deflection, else 0.15 L) it is no state of the nonlinear link (the ANCF's cable
+    # would start stretched: +17 % of the energy at 0.14 L, x 3.8 at 0.22 L)
+    limit = 0.15 if max_deflection is None else max_deflection
+    if abs(initial.tip_deflection) > limit * params.length:
         raise ValueError(f"InitialState.tip_deflection = {initial.tip_deflection!r} m is out of "
-                         f"range for this model: valid |a| <= max_deflection x L = "
-                         f"{max_deflection * params.length:.4g} m")
+                         f"range: valid |a| <= {limit:g} x L = {limit * params.length:.4g} m "
+                         f"(the first clamped mode is a small-deflection shape"
+                         + (", the model's max_deflection)" if max_deflection is not None
+                            else ")"))
     return initial

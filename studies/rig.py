@@ -27,7 +27,8 @@ from flm_exu import LinkParams, linearize, natural_frequencies, rig
 from flm_exu.figures import fixed_layout, new_figure, save_figure, style
 from flm_exu.rig import RigSetup
 from flm_exu.rig.identification import IDENTIFIABLE, identify
-from flm_exu.study import markdown_table, record_timing, report_step, write_csv, write_text
+from flm_exu.study import (markdown_table, record_timing, report_step, usable_cores, write_csv,
+                           write_text)
 
 DEG = 180.0 / math.pi
 MODELS = ("amm", "cms", "ancf")
@@ -135,6 +136,8 @@ def _errors(label: str, results, runs) -> list[dict]:
                      "rms θ11 [deg]": c.rms_hub, "rms θ12 [deg]": c.rms_deflection,
                      "peak θ11 [deg]": c.peak_hub, "peak θ12 [deg]": c.peak_deflection,
                      "ringing [Hz]": c.ringing_model, "measured ringing [Hz]": c.ringing_measured,
+                     "damping ratio [-]": c.damping_model,
+                     "measured damping ratio [-]": c.damping_measured,
                      "overshoot [%]": c.overshoot_model,
                      "measured overshoot [%]": c.overshoot_measured,
                      "message": "" if result.success else result.message[:120]})
@@ -220,6 +223,34 @@ def _chain_rows(runs, controller, identified) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _evidence(runs, sets, study, identified) -> dict:
+    """Numbers the report's text quotes, computed here from the data and the runs."""
+    from flm_exu.checks import stiffening
+
+    step = 2 * math.pi / 409600
+    still = []
+    for run in runs:
+        moving = np.flatnonzero(np.diff(run.reference) != 0.0)
+        if not len(moving):
+            continue
+        late = run.t >= run.t[moving[-1] + 1] + 1.0
+        counts = np.round(run.hub_angle[late] / step).astype(int)
+        change = np.flatnonzero(np.diff(counts) != 0)
+        edges = np.concatenate([[-1], change, [len(counts) - 1]])
+        still.append(float(np.max(np.diff(edges)) * run.sample_time))
+    offsets = [abs(r.hub_angle[-1] - r.reference[-1]) * DEG for r in runs]
+    wn, zeta = 2 * math.pi * 2.0, 0.9
+    cms_first = max(stiffening.first_order(identified, r.t, r.result.hub_rate)
+                    for r in sets["cms (identified)"])
+    amm = sets["amm (identified)"]
+    overshoot_zero = sum(1 for r, run in zip(amm, runs)
+                         if (c := rig.compare_run(r, run)).overshoot_model == 0.0
+                         and c.overshoot_measured > 0.0)
+    return {"still_median": float(np.median(still)), "still_max": float(np.max(still)),
+            "offset_max": float(np.max(offsets)), "lag": 2 * zeta / wn,
+            "cms_first_order": float(cms_first), "overshoot_zero": overshoot_zero}
+
+
 def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -240,9 +271,11 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
                    f"{c['starts']} starts)", identify, c["identify_model"], fit_runs,
                    controller, parameters=tuple(c["parameters"]),
                    params=published.replace(**c.get("start", {})), recording=runs,
+                   setup=RigSetup.from_preset(c["published"]),
                    settings=_settings(study, c["identify_model"]) or None,
                    starts=int(c["starts"]), seed=int(c["seed"]),
-                   max_evaluations=int(c["max_evaluations"]))
+                   max_evaluations=int(c["max_evaluations"]),
+                   jobs=max(1, min(int(c["starts"]), usable_cores())))
     params_frame = _parameter_table(published, identified, fresh)
     write_csv(params_frame, out / "rig_parameters.csv", index=False)
     fit_frame = pd.DataFrame(fresh.table())
@@ -293,25 +326,27 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     cv = (errors[errors.run.isin(names)]
           .groupby("model")[["rms θ11 [deg]", "rms θ12 [deg]"]].mean().reset_index())
     write_csv(cv, out / "rig_cross_validation.csv", index=False)
+    goal = study.definition.get("targets", {"ringing": 0.05, "deflection": 0.5, "hub": 1.0})
     targets = []
-    for baseline in ("maker (published)", MAKER_RAW):
+    for baseline in (MAKER_RAW, "maker (published)"):
         maker_cv = cv[cv.model == baseline].iloc[0]
         for model in MODELS:
             row = cv[cv.model == f"{model} (identified)"].iloc[0]
-            ring = errors[(errors.model == f"{model} (identified)")]
-            ring_err = float(np.nanmax(np.abs(ring["ringing [Hz]"]
-                                              / ring["measured ringing [Hz]"] - 1)))
-            targets.append({"model": model, "against": baseline,
-                            "θ12 rms / maker [-]": row["rms θ12 [deg]"]
-                            / maker_cv["rms θ12 [deg]"],
-                            "θ12 target (<= 0.5)": bool(row["rms θ12 [deg]"]
-                                                       <= 0.5 * maker_cv["rms θ12 [deg]"]),
-                            "θ11 rms / maker [-]": row["rms θ11 [deg]"]
-                            / maker_cv["rms θ11 [deg]"],
-                            "θ11 target (<= 1)": bool(row["rms θ11 [deg]"]
-                                                      <= maker_cv["rms θ11 [deg]"]),
-                            "worst ringing error [-]": ring_err,
-                            "ringing target (<= 0.05)": bool(ring_err <= 0.05)})
+            mine = errors[(errors.model == f"{model} (identified)")]
+            ring = np.abs(mine["ringing [Hz]"] / mine["measured ringing [Hz]"] - 1)
+            ring_cv = float(np.nanmax(ring[mine.run.isin(names)]))
+            targets.append({
+                "model": model, "against": baseline,
+                "θ12 rms / maker [-]": row["rms θ12 [deg]"] / maker_cv["rms θ12 [deg]"],
+                f"θ12 met (<= {goal['deflection']:g})": bool(
+                    row["rms θ12 [deg]"] <= goal["deflection"] * maker_cv["rms θ12 [deg]"]),
+                "θ11 rms / maker [-]": row["rms θ11 [deg]"] / maker_cv["rms θ11 [deg]"],
+                f"θ11 met (<= {goal['hub']:g})": bool(
+                    row["rms θ11 [deg]"] <= goal["hub"] * maker_cv["rms θ11 [deg]"]),
+                "worst ringing error, predicted runs [-]": ring_cv,
+                "worst ringing error, all runs [-]": float(np.nanmax(ring)),
+                f"ringing met (<= {goal['ringing']:g})": bool(
+                    np.nanmax(ring) <= goal["ringing"])})
     targets = pd.DataFrame(targets)
     write_csv(targets, out / "rig_targets.csv", index=False)
 
@@ -332,27 +367,42 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
                                  **v.values} for k, v in reads.items()])
     write_csv(reads_frame, out / "rig_controller_input.csv", index=False)
 
-    summary = (errors.groupby("model")[["rms θ11 [deg]", "rms θ12 [deg]", "ringing [Hz]"]]
+    # the means leave out the run at rest (0deg_run01: no step, every model's error ~0)
+    moving = errors[errors.run.map(lambda n: np.ptp(by_name[n].reference) > 0)]
+    summary = (moving.groupby("model")[["rms θ11 [deg]", "rms θ12 [deg]", "ringing [Hz]",
+                                        "damping ratio [-]", "overshoot [%]"]]
                .mean().reset_index())
+    evidence = _evidence(runs, sets, study, identified)
     invalid = errors[~errors.valid]
     text = _markdown(c, params_frame, fit_frame, starts_frame, fresh, freq_frame, f_meas, f_sd,
-                     summary, errors, cv, targets, chain_frame, invalid, chain, reads_frame)
+                     summary, errors, cv, targets, chain_frame, invalid, chain, reads_frame,
+                     evidence, coarse, written, [r.frequency for r in measured])
     write_text(out / "RIG.md", text)
     return written + ["RIG.md"]
 
 
 def _markdown(c, params_frame, fit_frame, starts_frame, fresh, freq_frame, f_meas, f_sd,
-              summary, errors, cv, targets, chain_frame, invalid, chain, reads_frame) -> str:
+              summary, errors, cv, targets, chain_frame, invalid, chain, reads_frame,
+              evidence, coarse, figures, measured_frequencies) -> str:
     costs = dict(zip(reads_frame["the controller reads"], reads_frame["fit cost"]))
     logged_cost, raw_cost = costs["the logged θ12"], costs["the raw θ12"]
     met = targets[targets.against == "maker (published)"]
     best = targets[targets.against == MAKER_RAW]
+    d12 = [k for k in targets.columns if k.startswith("θ12 met")][0]
+    d11 = [k for k in targets.columns if k.startswith("θ11 met")][0]
+    ringing_met = [k for k in targets.columns if k.startswith("ringing met")][0]
+    failed = [i + 1 for i, s in enumerate(fresh.starts) if s["evaluations"] <= 2]
+    f_range = float(np.nanmax(measured_frequencies) - np.nanmin(measured_frequencies))
+    ident = summary[summary.model == "amm (identified)"].iloc[0]
+    meas_zeta = errors[errors.model == "amm (identified)"]["measured damping ratio [-]"]
     fit_runs = ", ".join(n.replace("lqg_step_", "") for n in c["fit_runs"])
     val_runs = ", ".join(n.replace("lqg_step_", "") for n in c["validation_runs"])
     not_pinned = [r for r in fresh.table() if not r["pinned"]]
     lines = [
         "# The Quanser flexible link, measured, against the models",
         "",
+        *(["**Coarse run** (`--coarse`, for CI): the fit has fewer starts and evaluations;",
+           "its numbers are not the report's.", ""] if coarse else []),
         "Stage 1 of a Quanser 2-DOF Serial Flexible Link (stage 2 locked at the tip of strip 1)",
         "under the maker's discrete LQG: ten consecutive 4 s runs at 500 Hz, shipped with the",
         "package (`flm_exu/rig/data/quanser_2dsfl`, MIT licence). Every run is simulated as the",
@@ -386,25 +436,42 @@ def _markdown(c, params_frame, fit_frame, starts_frame, fresh, freq_frame, f_mea
          "about the best cost agree)." if not not_pinned else
          "Not pinned down: " + "; ".join(f"{r['parameter']} ({r['why_not']})"
                                          for r in not_pinned) + "."),
-        "Starts that end at a higher cost are other local minima of the friction's cost.",
+        ("Starts " + ", ".join(map(str, failed)) + " failed at once (the loop is unstable "
+         "there: every run's cost is the failure's; least squares finds no slope and stops). "
+         if failed else "")
+        + "A start that stops at a higher cost found another local minimum: the friction "
+        "and the structural damping trade against each other.",
         "",
         "## Open-loop frequencies against the measured ringing",
         "",
         f"The rig rings at {f_meas:.3f} Hz (mean of the runs' ringing from 1 s after the",
-        f"reference stops; spread {f_sd:.3f} Hz), barely damped, while its hub sticks in the",
-        "drive's friction (the encoder holds still for 0.3 s at a time between slips): the",
-        "ringing is close to the link's frequency with the hub clamped.",
+        f"reference stops; sample standard deviation {f_sd:.3f} Hz, range {f_range:.3f} Hz),",
+        "barely damped, while its hub sticks in the drive's friction: in that part of each",
+        f"step run the encoder holds one count for up to {evidence['still_max']:.2f} s",
+        f"(median of the runs' longest {evidence['still_median']:.2f} s) between slips. So",
+        "the ringing is close to the link's frequency with the hub clamped.",
+        "",
+        "Columns: the first flexible mode's undamped frequency with the hub free and with",
+        "the hub clamped (J_h → 1e4 kg m²); the damped frequency and damping ratio of the",
+        "lowest oscillating pole pair of the linear plant with the joint's viscous damping",
+        "(bearing damping, and structural damping where given); for the rig, its",
+        "closed-loop ringing (mean) and damping.",
         "",
         markdown_table(freq_frame),
         "",
         "## Every run: errors",
         "",
-        "Mean over the ten runs (the full table: `rig_errors.csv`; figures `rig_hub_angle`,",
-        "`rig_deflection_angle`, `rig_rms_errors`):",
+        "Mean over the nine step runs (the run at rest, 0deg_run01, left out; the full table:",
+        "`rig_errors.csv`). Damping ratio and overshoot: the model's, to hold against the",
+        "measured in the table below.",
         "",
         markdown_table(summary),
         "",
-        ("Every model run passed its checks." if invalid.empty else
+        *[f"![{name}]({name}.png)" for name in figures],
+        "",
+        (("Every model run passed its checks. The CMS runs' stiffening check was replaced by "
+          f"its first-order estimate (studies/rig.toml `[unchecked]`): at most "
+          f"{evidence['cms_first_order']:.3g} against its bound 0.1.") if invalid.empty else
          "Runs a model does not vouch for: " + "; ".join(
              f"{r.model} {r.run}: {r.message}" for r in invalid.itertuples()) + "."),
         "",
@@ -417,23 +484,28 @@ def _markdown(c, params_frame, fit_frame, starts_frame, fresh, freq_frame, f_mea
         "",
         markdown_table(cv),
         "",
-        "Against the targets: the maker's lumped model with its published numbers, (a) in",
-        "the sensor chain the data support (its LQG reads the filtered θ12, and rings",
-        "unstably: its design assumed the raw one) and (b) in its most favourable chain",
-        "(the LQG reads the raw θ12, the log is filtered); the ringing over all ten runs:",
+        "The targets (studies/rig.toml `[targets]`): with the identified parameters, in",
+        "closed loop, every model within 5 % of the measured ringing frequency; on the",
+        "predicted runs, θ12's RMS error at most half and θ11's at most that of the maker's",
+        "lumped model with its published numbers. Two baselines: (b) the maker's model in",
+        "its most favourable chain (its LQG reads the raw θ12 its design assumed; the log is",
+        "filtered), and (a) in the chain the data support (the LQG reads the filtered θ12:",
+        "the maker's model then rings unstably). The ringing is shown on the predicted runs",
+        "(out of sample) and on all ten (the tip inertia was fitted to the fit runs' ringing).",
         "",
         markdown_table(targets),
         "",
-        (f"Against (a) every model meets the targets: θ12 at {met['θ12 rms / maker [-]'].max():.2f}"
-         f" of the maker's or less, θ11 at {met['θ11 rms / maker [-]'].max():.2f}. "
-         f"Against (b) the θ12 target is "
-         f"{'met' if best['θ12 target (<= 0.5)'].all() else 'not met'}: the models' θ12 "
-         f"error is {best['θ12 rms / maker [-]'].min():.2f}-"
-         f"{best['θ12 rms / maker [-]'].max():.2f} of that model's, which, given the "
-         "filter in the log, follows the logged θ12 well in the transient although it rings "
-         "at the wrong frequency; θ11 "
-         f"{'is within its target' if best['θ11 target (<= 1)'].all() else 'is not'} "
-         f"({best['θ11 rms / maker [-]'].max():.2f})."),
+        (f"Against (b) the θ12 target is "
+         f"{'met' if best[d12].all() else '**not met**'}: the models' θ12 error is "
+         f"{best['θ12 rms / maker [-]'].min():.2f}-{best['θ12 rms / maker [-]'].max():.2f} of "
+         "that model's, which, with the filter on its output, follows the logged θ12's "
+         "transient closely although it rings at the wrong frequency; θ11 "
+         f"{'meets its target' if best[d11].all() else 'does not'} "
+         f"({best['θ11 rms / maker [-]'].max():.2f} at most). Against (a) "
+         f"{'every model meets both' if met[d12].all() and met[d11].all() else 'not all meet'}"
+         f" (θ12 at {met['θ12 rms / maker [-]'].max():.2f} or less, θ11 at "
+         f"{met['θ11 rms / maker [-]'].max():.2f}). The ringing target is "
+         f"{'met by every model' if best[ringing_met].all() else 'not met by every model'}."),
         "",
         "## The signal chain, from the data",
         "",
@@ -442,11 +514,14 @@ def _markdown(c, params_frame, fit_frame, starts_frame, fresh, freq_frame, f_mea
         "  derivative of the logged θ12 (tests/test_rig_data.py). The LQG reads neither rate.",
         "- The logged θ12 is the strain angle *after* the README's 2 Hz, ζ = 0.9 filter: a",
         "  derivative through that filter would differ from the plain derivative of a raw θ12",
-        "  by 90-114 %, and every model's θ12 lags the logged one by the filter's 0.14 s",
-        "  unless it passes the filter. Passing it halves the maker's model's θ12 error.",
+        "  by 90-114 % (tests/test_rig_data.py), and every model's θ12 lags the logged one by",
+        f"  the filter's low-frequency delay 2ζ/ωₙ = {evidence['lag']:.3f} s unless it passes",
+        "  the filter. Passing it halves the maker's model's θ12 error (the table below; also",
+        "  tests/test_rig_simulate.py).",
         "- Whether the LQG reads the filtered or the raw θ12: identified both ways on the AMM",
-        f"  from the same start, the fit's cost is {logged_cost:.3g} with the filtered θ12 and",
-        f"  {raw_cost:.3g} with the raw one"
+        f"  from the same single start, the fit's cost is {logged_cost:.3g} with the filtered",
+        f"  θ12 and {raw_cost:.3g} with the raw one (the best of the main fit's starts reached "
+        f"{fresh.cost:.3g})"
         + (", so the default chain feeds the controller the filtered θ12." if
            logged_cost < raw_cost else
            "; the default chain (the filtered θ12) is then not the one the data prefer."),
@@ -460,17 +535,28 @@ def _markdown(c, params_frame, fit_frame, starts_frame, fresh, freq_frame, f_mea
         "",
         "## What still differs, and why we think so",
         "",
-        "- The hub angle's steady state after each step: friction stops the hub short of the",
-        "  reference by up to 0.8° on the rig, and where it stops depends on the stick-slip",
-        "  history, which a Coulomb model reproduces only on average.",
+        "- The hub angle's steady state after each step: friction stops the hub off the",
+        f"  reference by up to {evidence['offset_max']:.2f}° on the rig, and where it stops",
+        "  depends on the stick-slip history, which a Coulomb model reproduces only on average.",
+        "- The ringing's damping: the identified models damp it with ζ ≈ "
+        f"{ident['damping ratio [-]']:.3f}",
+        f"  (mean), the rig with {float(np.nanmean(meas_zeta)):.3f}; and the hub's overshoot:",
+        f"  the AMM shows none on {evidence['overshoot_zero']} step runs where the rig",
+        "  overshoots by 0.4-3.5 %. Both point at the same missing loss-and-compliance at the",
+        "  joints (below).",
         "- The structural damping identified (ζ₁ ≈ 0.11) is far above a steel strip's; it",
         "  stands for losses the models lack: the locked stage 2 is held by its own harmonic",
         "  drive, whose compliance and friction dissipate, and the clamp. As stiffness-",
         "  proportional damping it overdamps the higher modes (the CMS's 4-mode stiffening",
         "  companions then need a 6 µs step: that check is replaced by its first-order",
         "  estimate in this study, see studies/rig.toml).",
-        "- The CMS solid is a plate at the root (a 76 mm wide strip): it reads θ12 a few per",
-        "  cent high and rings 1-2 % above the beams.",
+        "- The CMS solid is a plate at the root (a 76 mm wide strip): it reads θ12 4.7 % high",
+        "  under a static tip load (tests/test_rig_outputs.py) and rings 1-2 % above the beams",
+        "  (the table of frequencies). Its third in-plane mode (166 Hz in the beams) comes out",
+        "  near 138 Hz with this heavy tip body (`natural_frequencies('cms', p, 3)`): the",
+        "  payload's mass is lumped on the tip face's nodes, and the face's own deformation",
+        "  under it is the likely cause (not verified here). The first two modes, which the",
+        "  rig excites, agree with the beams to the plate effect.",
         "- The maker's lumped model rings at 2.3-2.5 Hz (its Ks = 3EI/L holds for a point load,",
         "  not for a tip body that turns); the continuum models put the frequency at the",
         "  measured one once the tip body's inertia is identified.",

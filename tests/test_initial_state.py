@@ -42,6 +42,9 @@ def test_bad_initial_states_are_refused_before_any_solver():
         simulate("amm", P, SpinUp(), 0.1, initial=InitialState(tip_deflection=0.01))
     with pytest.raises(ValueError, match=r"InitialState.tip_deflection .* max_deflection"):
         simulate("amm", P, FREE, 0.1, initial=InitialState(tip_deflection=0.5 * P.length))
+    # the ANCF has no max_deflection, but the shape is a small-deflection one: 0.15 L
+    with pytest.raises(ValueError, match=r"InitialState.tip_deflection .* 0.15 x L"):
+        simulate("ancf", P, FREE, 0.1, initial=InitialState(tip_deflection=0.2 * P.length))
 
 
 def test_a_rest_state_is_no_state():

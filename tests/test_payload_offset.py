@@ -37,8 +37,10 @@ def hermite_fe(p: LinkParams, n_el: int, clamped: bool) -> np.ndarray:
     h, EI, rA = p.length / n_el, p.bending_stiffness, p.mass_per_length
     k = EI / h**3 * np.array([[12, 6 * h, -12, 6 * h], [6 * h, 4 * h * h, -6 * h, 2 * h * h],
                               [-12, -6 * h, 12, -6 * h], [6 * h, 2 * h * h, -6 * h, 4 * h * h]])
-    m = rA * h / 420 * np.array([[156, 22 * h, 54, -13 * h], [22 * h, 4 * h * h, 13 * h, -3 * h * h],
-                                 [54, 13 * h, 156, -22 * h], [-13 * h, -3 * h * h, -22 * h, 4 * h * h]])
+    m = rA * h / 420 * np.array([[156, 22 * h, 54, -13 * h],
+                                 [22 * h, 4 * h * h, 13 * h, -3 * h * h],
+                                 [54, 13 * h, 156, -22 * h],
+                                 [-13 * h, -3 * h * h, -22 * h, 4 * h * h]])
     n = 2 * (n_el + 1)
     K, M = np.zeros((n, n)), np.zeros((n, n))
     for i in range(n_el):

@@ -36,6 +36,21 @@ def test_rig_setup_reads_the_preset_and_refuses_bad_values(tmp_path):
     bad.write_text("[params]\nlength = 1.0\n[rig]\nvoltage = 3\n")
     with pytest.raises(ValueError, match=r"bad.toml: \[rig\] has unknown field"):
         RigSetup.from_preset(bad)
+    # a rig's own file states its chain: nothing of the Quanser's is filled in
+    text = open(rig.QUANSER_2DSFL.parent.parent.parent / "presets"
+                / "quanser_2dsfl_stage1.toml").read()
+    short = tmp_path / "mine.toml"
+    short.write_text(text.replace("deflection_filter = [2.0, 0.9]", ""))
+    with pytest.raises(ValueError, match=r"mine.toml: \[rig\] lacks deflection_filter"):
+        RigSetup.from_preset(short)
+    with pytest.raises(ValueError, match=r"mine.toml: \[rig\] lacks"):
+        rig.simulate_runs("maker", RUNS, CTRL, params=short)
+    unfiltered = tmp_path / "raw.toml"
+    unfiltered.write_text(text.replace("deflection_filter = [2.0, 0.9]",
+                                       'deflection_filter = "none"'))
+    assert RigSetup.from_preset(unfiltered).deflection_filter is None
+    with pytest.raises(TypeError, match="give setup= too"):
+        rig.simulate_runs("maker", RUNS, CTRL, params=LinkParams.from_preset(unfiltered))
 
 
 def test_the_preset_states_the_published_numbers():
@@ -99,6 +114,14 @@ def test_simulate_runs_keeps_the_order_and_the_grid_of_the_runs():
                                     BY_NAME["lqg_step_30deg_run01"]], CTRL)
     with pytest.raises(ValueError, match="unknown model"):
         rig.simulate_runs("fem", RUNS, CTRL)
+    with pytest.raises(TypeError, match=r"for one run give \[run\]"):
+        rig.simulate_runs("maker", RUNS[0], CTRL)
+    with pytest.raises(ValueError, match="inputs names 3 signals"):
+        rig.simulate_runs("maker", RUNS, CTRL, inputs=("hub_angle", "deflection_angle",
+                                                      "reference"))
+    with pytest.warns(UserWarning, match="current_limit = 0.5 A differs"):
+        rig.simulate_runs("maker", RUNS[:1], CTRL, recording=RUNS,
+                          setup=RigSetup(current_limit=0.5))
 
 
 def test_a_measured_run_compared_with_itself_has_no_error():
@@ -107,6 +130,16 @@ def test_a_measured_run_compared_with_itself_has_no_error():
                          np.zeros_like(run.t))
     c = rig.compare_run(same, run)
     assert c.rms_hub == c.rms_deflection == c.peak_hub == c.peak_deflection == 0.0
+    other = BY_NAME["lqg_step_10deg_run01"]
+    wrong = rig.RigResult(other.name, "amm", other.t, other.hub_angle, other.deflection_angle,
+                          np.zeros_like(other.t))
+    with pytest.raises(ValueError, match="is of run 'lqg_step_10deg_run01'"):
+        rig.compare_run(wrong, run)
+    with pytest.raises(TypeError, match="compare_run"):
+        rig.compare_run(run, same)
+    empty = rig.RigResult(run.name, "amm", run.t[:0], run.t[:0], run.t[:0], run.t[:0])
+    with pytest.raises(ValueError, match="nothing to compare"):
+        rig.compare_run(empty, run)
     assert c.ringing_model == c.ringing_measured
     assert c.ringing_measured == pytest.approx(1.82, abs=0.03)     # tests/test_rig_data.py
 
@@ -147,12 +180,21 @@ def test_identify_finds_the_tip_inertia_from_the_ringing():
         friction_torque=0.0103, bearing_damping=2.54e-4, damping_ratio=0.114,
         payload_inertia=0.08)
     run = BY_NAME["lqg_step_10deg_run01"]
-    found = identify("amm", [run], CTRL, parameters=("payload_inertia",), params=p,
-                     recording=RUNS, starts=1, max_evaluations=12)
+    found = identify("amm", [run], CTRL, parameters="payload_inertia", params=p,
+                     setup=RigSetup.from_preset("quanser_2dsfl_stage1"), recording=RUNS,
+                     starts=2, max_evaluations=12)
     value = found.values["payload_inertia"]
     assert 0.035 < value < 0.06
-    assert found.pinned["payload_inertia"] is True
+    assert found.pinned["payload_inertia"] is True, found.pinned
     c = found.comparisons[0]
     assert c.ringing_model == pytest.approx(c.ringing_measured, rel=0.03)
     with pytest.raises(ValueError, match="not identifiable"):
         identify("amm", [run], CTRL, parameters=("length",), recording=RUNS)
+    with pytest.raises(TypeError, match="give setup= too"):
+        identify("amm", [run], CTRL, parameters=("friction_torque",), params=p,
+                 recording=RUNS)
+    # one start: its minimum's uniqueness is untested, and the verdict says so
+    single = identify("amm", [run], CTRL, parameters="payload_inertia", params=p,
+                      setup=RigSetup.from_preset("quanser_2dsfl_stage1"), recording=RUNS,
+                      starts=1, max_evaluations=12)
+    assert single.pinned["payload_inertia"].startswith("unchecked")

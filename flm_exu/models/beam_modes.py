@@ -344,7 +344,8 @@ class BeamModes:
     Normalisation: int rhoA w_i w_j dx + J_h w_i'(0) w_j'(0) + J_r r_i r_j + m_p w_i(L) w_j(L)
     + S (w_i(L) w_j'(L) + w_i'(L) w_j(L)) + J_t w_i'(L) w_j'(L) = delta_ij (hub and rotor terms
     only for the hub root, J_r only with a joint spring; S and J_t the payload's static moment
-    and inertia about the tip). Sign: w_i(L) > 0, or w_i'(L) > 0 if the tip displacement is negligible.
+    and inertia about the tip). Sign: w_i(L) > 0, or w_i'(L) > 0 if the tip displacement is
+    negligible.
     """
 
     problem: BeamProblem

@@ -23,9 +23,13 @@ then run with every check, and its result says whether the model vouches for it.
 Uncertainty: the Jacobian at the optimum gives standard errors, s² (JᵀJ)⁻¹ with s² the
 residual variance per degree of freedom; they assume independent residuals, which samples
 of one run are not, so they are lower bounds. A parameter is reported as *not pinned down*
-when its 95 % interval is wider than its value, when it correlates with another beyond 0.95,
-when the starts end at values that differ by more than that interval, or when it sits at a
-bound. Cross-validation (:func:`cross_validate`) fits on part of the runs and predicts the
+when its 95 % interval spans more than a factor of 2, when it correlates with another beyond
+0.95, when starts of about the best cost end at values that differ by more than that
+interval, when it sits at a bound, or when the best start stopped at ``max_evaluations``
+before converging; and as *unchecked* (not confirmed) when no second start reached about
+the best cost, so that nothing tested the minimum's uniqueness (a start that stopped at a
+much higher cost found another local minimum, or a region where the loop is unstable).
+Cross-validation (:func:`cross_validate`) fits on part of the runs and predicts the
 rest without refitting.
 """
 
@@ -70,7 +74,7 @@ class Identification:
     values : dict
         Their identified values (SI).
     start : dict
-        The values the fit started from (the given ``params``).
+        The values the first start began at (the given ``params``, clipped to the bounds).
     std_error : dict
         Standard errors from the Jacobian (lower bounds: see the module).
     interval : dict
@@ -164,13 +168,68 @@ def _residuals(results, runs, every: int, scales: dict) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def _jobs(jobs, starts: int) -> int:
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"identify: jobs = {jobs!r} must be an integer >= 1")
+    return min(jobs, starts)
+
+
+@dataclass
+class _Problem:
+    """One fit's data: what every start needs (picklable, for the starts' processes)."""
+
+    model: str
+    runs: list
+    controller: Any
+    p0: Any
+    names: tuple
+    settings: Any
+    setup: Any
+    inputs: tuple
+    recording: list
+    every: int
+    scales: dict
+    lo: np.ndarray
+    hi: np.ndarray
+    max_evaluations: int
+
+    def params_at(self, x):
+        return self.p0.replace(**{n: float(v) for n, v in zip(self.names, np.exp(x))})
+
+    def residuals(self, x):
+        import warnings
+
+        from ..results import ValidityWarning
+
+        with warnings.catch_warnings():
+            # a start far off may drive the loop unstable: such a run costs as a failure
+            # (_residuals), it is not news for the console
+            warnings.simplefilter("ignore", ValidityWarning)
+            results = simulate_runs(self.model, self.runs, self.controller,
+                                    self.params_at(x), self.settings, self.setup,
+                                    self.inputs, recording=self.recording)
+        return _residuals(results, self.runs, self.every, self.scales)
+
+    def fit(self, x0) -> dict:
+        from scipy.optimize import least_squares
+
+        fit = least_squares(self.residuals, x0, bounds=(self.lo, self.hi), diff_step=0.05,
+                            x_scale=1.0, max_nfev=self.max_evaluations, method="trf")
+        return {"x0": dict(zip(self.names, np.exp(x0).tolist())),
+                "values": dict(zip(self.names, np.exp(fit.x).tolist())),
+                "cost": float(fit.cost), "evaluations": int(fit.nfev),
+                "converged": bool(fit.status > 0),
+                "fit": {"x": fit.x, "jac": fit.jac, "fun": fit.fun}}
+
+
 def identify(model: str, runs: list[Run], controller: DiscreteController,
              parameters=("friction_torque", "bearing_damping", "damping_ratio",
                          "payload_inertia"),
              bounds: dict | None = None, params="quanser_2dsfl_stage1", *,
              recording: list[Run] | None = None, settings: Any = None,
              setup: RigSetup | None = None, inputs=LQG_INPUTS, starts: int = 3,
-             seed: int = 0, scales: dict | None = None, max_evaluations: int = 30
+             seed: int = 0, scales: dict | None = None, max_evaluations: int = 30,
+             spread: float = 3.0, jobs: int = 1
              ) -> Identification:
     """Fit ``parameters`` of ``model`` to measured runs under their controller.
 
@@ -190,8 +249,15 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
     recording : list of Run, optional
         The whole recording, when ``runs`` is part of it.
     starts : int
-        Starts of the fit: the given values, then log-uniform draws within the bounds
-        (``seed``): friction makes the cost multi-modal.
+        Starts of the fit: the given values, then log-uniform draws within a factor
+        ``spread`` of them (and the bounds; ``seed``): friction makes the cost multi-modal,
+        and draws across the whole box land where the loop is unstable.
+    spread : float
+        The factor around the given values the further starts are drawn from, > 1.
+    jobs : int
+        Processes for the starts (default 1: in this process). More run the starts at once
+        in that many spawned processes (at most one per start; a script that calls this
+        needs the ``if __name__ == "__main__":`` guard then); the result is the same.
     scales : dict, optional
         The cost's units (:data:`DEFAULT_SCALES`).
     max_evaluations : int
@@ -201,11 +267,10 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
     -------
     Identification
     """
-    from scipy.optimize import least_squares
 
     from .simulate import _resolve
 
-    names = tuple(parameters)
+    names = (parameters,) if isinstance(parameters, str) else tuple(parameters)
     unknown = [n for n in names if n not in IDENTIFIABLE]
     if unknown or not names:
         raise ValueError(f"identify: parameters {unknown or names!r} are not identifiable; "
@@ -216,16 +281,13 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
         if not 0 < low < high:
             raise ValueError(f"identify: bounds[{n!r}] = {(low, high)} must satisfy "
                              f"0 < low < high")
-    p0, setup = _resolve(params, setup)
+    p0, setup = _resolve(params, setup, "identify")
     started = time.perf_counter()
     runs = list(runs)
     recording = list(recording) if recording is not None else runs
     every = max(1, int(round(controller.sample_time / runs[0].sample_time)))
     lo = np.log([box[n][0] for n in names])
     hi = np.log([box[n][1] for n in names])
-
-    def with_values(x):
-        return p0.replace(**{n: float(v) for n, v in zip(names, np.exp(x))})
 
     from dataclasses import fields, replace
 
@@ -235,39 +297,35 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
     unchecked = replace(checked, **{f.name: None for f in fields(checked)
                                     if f.name in COMPANION_CHECKS})
 
-    def residuals(x):
-        import warnings
-
-        from ..results import ValidityWarning
-
-        with warnings.catch_warnings():
-            # a start far off may drive the loop unstable: such a run costs as a failure
-            # (_residuals), it is not news for the console
-            warnings.simplefilter("ignore", ValidityWarning)
-            results = simulate_runs(model, runs, controller, with_values(x), unchecked,
-                                    setup, inputs, recording=recording)
-        return _residuals(results, runs, every, scales)
-
     first = np.clip(np.log([max(getattr(p0, n), box[n][0]) for n in names]), lo, hi)
     rng = np.random.default_rng(seed)
-    x_starts = [first] + [rng.uniform(lo, hi) for _ in range(max(0, starts - 1))]
-    found = []
-    for x0 in x_starts:
-        fit = least_squares(residuals, x0, bounds=(lo, hi), diff_step=0.05, x_scale=1.0,
-                            max_nfev=max_evaluations, method="trf")
-        found.append({"x0": dict(zip(names, np.exp(x0).tolist())),
-                      "values": dict(zip(names, np.exp(fit.x).tolist())),
-                      "cost": float(fit.cost), "evaluations": int(fit.nfev), "fit": fit})
+    if not spread > 1.0:
+        raise ValueError(f"identify: spread = {spread!r} must be > 1")
+    width = math.log(spread)
+    x_starts = [first] + [np.clip(first + rng.uniform(-width, width, len(names)), lo, hi)
+                          for _ in range(max(0, starts - 1))]
+    problem = _Problem(model, runs, controller, p0, names, unchecked, setup, tuple(inputs),
+                       recording, every, scales, lo, hi, max_evaluations)
+    jobs = _jobs(jobs, len(x_starts))
+    if jobs > 1:
+        # the starts are independent: one process each, as many at once as there are cores
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            found = list(pool.map(problem.fit, x_starts))
+    else:
+        found = [problem.fit(x0) for x0 in x_starts]
     best = min(found, key=lambda f: f["cost"])
     fit = best["fit"]
-    J, r = fit.jac, fit.fun
+    J, r = fit["jac"], fit["fun"]
     dof = max(1, len(r) - len(names))
     s2 = float(r @ r) / dof
     try:
         cov_log = s2 * np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         cov_log = np.full((len(names), len(names)), np.inf)
-    values = np.exp(fit.x)
+    values = np.exp(fit["x"])
     sd_log = np.sqrt(np.clip(np.diag(cov_log), 0, np.inf))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov_log / np.outer(sd_log, sd_log)
@@ -276,8 +334,12 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
                     min(box[n][1], float(v * math.exp(1.96 * s))))
                 for n, v, s in zip(names, values, sd_log)}
     pinned = {}
+    near = [f for f in found if f["cost"] <= 1.1 * best["cost"]]
     for i, n in enumerate(names):
         reasons = []
+        if not best["converged"]:
+            reasons.append(f"the best start stopped at max_evaluations = {max_evaluations} "
+                           f"before converging")
         if not math.isfinite(sd_log[i]) or 1.96 * sd_log[i] > math.log(2.0):
             reasons.append("its 95 % interval spans more than a factor of 2")
         others = [names[j] for j in range(len(names))
@@ -287,18 +349,23 @@ def identify(model: str, runs: list[Run], controller: DiscreteController,
         spread = [f["values"][n] for f in found if f["cost"] <= 1.1 * best["cost"]]
         if len(spread) > 1 and max(spread) / min(spread) > math.exp(1.96 * sd_log[i]) * 1.05:
             reasons.append("starts of about the same cost end at different values")
-        if np.isclose(fit.x[i], lo[i], atol=1e-3) or np.isclose(fit.x[i], hi[i], atol=1e-3):
+        if np.isclose(fit["x"][i], lo[i], atol=1e-3) or np.isclose(fit["x"][i], hi[i],
+                                                                   atol=1e-3):
             reasons.append("it sits at a bound")
+        if not reasons and len(near) < 2:
+            reasons.append(f"unchecked: no second start reached about the best cost "
+                           f"({len(found)} start{'s' if len(found) > 1 else ''}), so the "
+                           f"minimum's uniqueness is untested")
         pinned[n] = True if not reasons else "; ".join(reasons)
-    identified = with_values(fit.x)
+    identified = problem.params_at(fit["x"])
     results = simulate_runs(model, runs, controller, identified, checked, setup, inputs,
                             recording=recording)
     for f in found:
         f.pop("fit")
     return Identification(
         model=model, names=names, values=dict(zip(names, values.tolist())),
-        start={n: float(getattr(p0, n)) for n in names}, std_error=std_error,
-        interval=interval, correlation=corr, pinned=pinned, cost=float(fit.cost),
+        start=dict(zip(names, np.exp(first).tolist())), std_error=std_error,
+        interval=interval, correlation=corr, pinned=pinned, cost=float(best["cost"]),
         starts=found, params=identified, fit_runs=tuple(r.name for r in runs),
         comparisons=[compare_run(res, run) for res, run in zip(results, runs)],
         wall_time=time.perf_counter() - started)

@@ -313,7 +313,8 @@ def chain_order(runs: list[Run]) -> list[int]:
     firsts = [j for j in range(n) if not before[j]]
     if len(firsts) != 1 or any(len(v) > 1 for v in after.values()):
         raise ValueError(f"the runs do not form one chain (starts: "
-                         f"{[runs[j].name for j in firsts]})")
+                         f"{[runs[j].name for j in firsts]}): give the whole recording (to "
+                         f"simulate part of it: simulate_runs(..., recording=all_runs))")
     order = firsts
     while after[order[-1]]:
         order.append(after[order[-1]][0])

@@ -21,7 +21,8 @@ _OWNER = "RigSetup"
 
 @dataclass(frozen=True)
 class RigSetup:
-    """The rig's actuator and sensor chain (SI units).
+    """The rig's actuator and sensor chain (SI units). The defaults are the Quanser stage 1's
+    (its preset's ``[rig]`` table); a preset of your own rig must state every field.
 
     Parameters
     ----------
@@ -61,15 +62,19 @@ class RigSetup:
         if self.controller_reads not in ("logged", "raw"):
             raise ValueError(f"{_OWNER}.controller_reads = {self.controller_reads!r}: valid "
                              f"'logged' or 'raw'")
+        if isinstance(self.deflection_filter, str) and \
+                self.deflection_filter.strip().lower() == "none":
+            object.__setattr__(self, "deflection_filter", None)
         if self.deflection_filter is not None:
             try:
                 frequency, damping = self.deflection_filter
             except (TypeError, ValueError):
                 raise TypeError(f"{_OWNER}.deflection_filter must be (frequency [Hz], damping "
-                                f"ratio) or None, got {self.deflection_filter!r}") from None
+                                f"ratio), or None (\"none\" in a TOML file) for an unfiltered "
+                                f"signal, got {self.deflection_filter!r}") from None
             object.__setattr__(self, "deflection_filter", (
-                _checks.real(_OWNER, "deflection_filter[0]", frequency, low=0.0,
-                             low_open=True, high=1e6, unit="Hz"),
+                _checks.real(_OWNER, "deflection_filter[0]", frequency, low=1e-3,
+                             high=1e6, unit="Hz"),
                 _checks.real(_OWNER, "deflection_filter[1]", damping, low=0.0,
                              low_open=True, high=10.0)))
 
@@ -91,19 +96,27 @@ class RigSetup:
 
         path, data = read_preset(name)
         table = data.get("rig")
+        required = ("torque_per_ampere", "current_limit", "encoder_counts",
+                    "deflection_filter")
         if not isinstance(table, dict):
-            raise ValueError(f"preset {path}: no [rig] table (torque_per_ampere, "
-                             f"current_limit, encoder_counts)")
-        known = {"torque_per_ampere", "current_limit", "encoder_counts", "deflection_filter",
-                 "controller_reads"}
+            raise ValueError(f"preset {path}: no [rig] table: give {', '.join(required)} "
+                             f"(and optionally controller_reads), or pass setup=RigSetup(...)")
+        known = set(required) | {"controller_reads"}
         unknown = sorted(set(table) - known)
         if unknown:
             raise ValueError(f"preset {path}: [rig] has unknown field(s) {unknown}; valid: "
                              f"{', '.join(sorted(known))}")
+        missing = [k for k in required if k not in table]
+        if missing:
+            # a rig's own file states its chain: no Quanser value is filled in unasked
+            raise ValueError(f"preset {path}: [rig] lacks {', '.join(missing)} (write "
+                             f"encoder_counts = \"none\" or deflection_filter = \"none\" for "
+                             f"none)")
         table = dict(table)
-        if table.get("deflection_filter") == "none":
-            table["deflection_filter"] = None
-        elif isinstance(table.get("deflection_filter"), list):
+        if isinstance(table.get("encoder_counts"), str) and \
+                table["encoder_counts"].strip().lower() == "none":
+            table["encoder_counts"] = None
+        if isinstance(table.get("deflection_filter"), list):
             table["deflection_filter"] = tuple(table["deflection_filter"])
         try:
             return cls(**table)

@@ -97,7 +97,8 @@ class _RigSignals:
 
     def __init__(self, controller: DiscreteController, x0, inputs, reference, setup: RigSetup,
                  gear_ratio: float, log_step: float, filter_start=(0.0, 0.0)):
-        self.block, self.x0, self.inputs, self.reference = controller, np.array(x0), inputs, reference
+        self.block, self.x0, self.inputs = controller, np.array(x0), inputs
+        self.reference = reference
         self.per_ampere = setup.torque_per_ampere / gear_ratio       # at the rotor
         self.limit = setup.current_limit
         self.encoder_step = setup.encoder_step(gear_ratio)
@@ -238,25 +239,29 @@ def start_signals(run: Run) -> tuple[float, float, float, float]:
     return float(run.hub_angle[0]), rate, float(value), float(slope)
 
 
-def _resolve(params, setup):
+def _resolve(params, setup, owner: str = "simulate_runs"):
+    """(LinkParams, RigSetup): a preset gives both (its ``[rig]`` table); a LinkParams needs
+    ``setup`` (no rig's values are assumed for a link given by hand)."""
     from ..params import LinkParams
 
     if isinstance(params, (str, Path)):
         p = LinkParams.from_preset(params)
         if setup is None:
-            try:
-                setup = RigSetup.from_preset(params)
-            except ValueError:
-                setup = RigSetup()
+            setup = RigSetup.from_preset(params)      # ValueError naming the file if none
     elif isinstance(params, LinkParams):
         p = params
+        if setup is None:
+            raise TypeError(f"{owner}: params is a LinkParams, so give setup= too: the rig's "
+                            f"motor, current clip, encoder and strain filter "
+                            f"(rig.RigSetup(torque_per_ampere=..., current_limit=..., "
+                            f"encoder_counts=..., deflection_filter=...), or "
+                            f"rig.RigSetup.from_preset('quanser_2dsfl_stage1') for the "
+                            f"Quanser's)")
     else:
-        raise TypeError(f"simulate_runs: params must be a LinkParams or a preset name, got "
+        raise TypeError(f"{owner}: params must be a LinkParams or a preset name, got "
                         f"{type(params).__name__}")
-    if setup is None:
-        setup = RigSetup()
     if not isinstance(setup, RigSetup):
-        raise TypeError(f"simulate_runs: setup must be a RigSetup, got {type(setup).__name__}")
+        raise TypeError(f"{owner}: setup must be a rig.RigSetup, got {type(setup).__name__}")
     return p, setup
 
 
@@ -296,6 +301,9 @@ def simulate_runs(model: str, runs: list[Run], controller: DiscreteController,
     """
     from ..models.registry import get_model
 
+    if isinstance(runs, Run):
+        raise TypeError("simulate_runs: runs must be a list of rig.Run; for one run give "
+                        "[run] (and recording= the whole recording it belongs to)")
     runs = list(runs)
     if not runs or not all(isinstance(r, Run) for r in runs):
         raise TypeError("simulate_runs: runs must be a non-empty list of rig.Run "
@@ -306,6 +314,16 @@ def simulate_runs(model: str, runs: list[Run], controller: DiscreteController,
     if model != "maker":
         get_model(model)                   # an unknown name is refused before any work
     p, setup = _resolve(params, setup)
+    if len(inputs) != controller.n_inputs:
+        raise ValueError(f"simulate_runs: inputs names {len(inputs)} signals, but the "
+                         f"controller {controller.name!r} takes {controller.n_inputs}; give "
+                         f"inputs= one name per input (an output name, 'reference', or None)")
+    if not math.isclose(setup.current_limit, controller.umax, rel_tol=1e-9):
+        import warnings
+
+        warnings.warn(f"simulate_runs: the rig's current clip RigSetup.current_limit = "
+                      f"{setup.current_limit:g} A differs from the controller's umax = "
+                      f"{controller.umax:g} A; the RigSetup's is used", stacklevel=2)
     whole = list(recording) if recording is not None else runs
     order = chain_order(whole)
     chain = [whole[i] for i in order]
@@ -436,8 +454,21 @@ def _overshoot(t, hub, reference) -> float:
 
 def compare_run(result: RigResult, run: Run) -> RunComparison:
     """RMS and peak errors of θ11 and θ12 [deg], the ringing (frequency, damping) and the
-    hub's overshoot, model against measurement, on the samples both have."""
+    hub's overshoot, model against measurement, on the samples both have.
+
+    Raises TypeError for arguments of the wrong kind (or order), ValueError for a result of
+    another run or one without samples."""
+    if not isinstance(result, RigResult) or not isinstance(run, Run):
+        raise TypeError(f"compare_run(result, run): a rig.RigResult and the rig.Run it "
+                        f"simulates, got {type(result).__name__} and {type(run).__name__}")
+    if result.name != run.name:
+        raise ValueError(f"compare_run: the result is of run {result.name!r}, not of "
+                         f"{run.name!r}")
     n = min(len(result.t), len(run.t))
+    if n < 2:
+        raise ValueError(f"compare_run: the {result.model} result of {run.name!r} has "
+                         f"{len(result.t)} sample(s): nothing to compare"
+                         + (f" ({result.message})" if result.message else ""))
     dh = (np.asarray(result.hub_angle[:n]) - run.hub_angle[:n]) * _DEG
     dd = (np.asarray(result.deflection_angle[:n]) - run.deflection_angle[:n]) * _DEG
     moving = np.flatnonzero(np.diff(run.reference) != 0.0)

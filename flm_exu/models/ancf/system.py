@@ -44,8 +44,8 @@ def build_model(params: LinkParams, settings: ANCFSettings, drive: Drive | None,
     ``linear=True`` leaves out damping, friction, the input and the sensors (for the
     linearised eigenfrequencies); ``plant=True`` keeps structural and bearing damping and
     leaves out friction, the input and the sensors (for :func:`linear_plant`).
-    ``torque_sampling`` as in :func:`flm_exu.models.exudyn_adapter.add_drive` ("exact" only for runs with
-    adaptive steps, such as benchmark baselines). ``initial``: an
+    ``torque_sampling`` as in :func:`flm_exu.models.exudyn_adapter.add_drive` ("exact" only
+    for runs with adaptive steps, such as benchmark baselines). ``initial``: an
     :class:`~flm_exu.initial.InitialState` to start from (:func:`_place_initial`).
     """
     if plant:
