@@ -243,12 +243,16 @@ def _evidence(runs, sets, study, identified) -> dict:
     cms_first = max(stiffening.first_order(identified, r.t, r.result.hub_rate)
                     for r in sets["cms (identified)"])
     amm = sets["amm (identified)"]
-    overshoot_zero = sum(1 for r, run in zip(amm, runs)
-                         if (c := rig.compare_run(r, run)).overshoot_model == 0.0
-                         and c.overshoot_measured > 0.0)
+    pairs = [rig.compare_run(r, run) for r, run in zip(amm, runs)]
+    missed = [c.overshoot_measured for c in pairs
+              if c.overshoot_model == 0.0 and c.overshoot_measured > 0.0]
+    amm_stiffening = [r.result.stats.get("stiffening_error", math.nan) for r in amm]
     return {"still_median": float(np.median(still)), "still_max": float(np.max(still)),
             "offset_max": float(np.max(offsets)), "lag": 2 * zeta / wn,
-            "cms_first_order": float(cms_first), "overshoot_zero": overshoot_zero}
+            "cms_first_order": float(cms_first), "overshoot_zero": len(missed),
+            "overshoot_missed": (min(missed), max(missed)) if missed else (math.nan, math.nan),
+            "amm_stiffening": float(np.nanmax(amm_stiffening))
+            if np.any(np.isfinite(amm_stiffening)) else math.nan}
 
 
 def report(study, run, out: Path, coarse: bool = False) -> list[str]:
@@ -471,7 +475,10 @@ def _markdown(c, params_frame, fit_frame, starts_frame, fresh, freq_frame, f_mea
         "",
         (("Every model run passed its checks. The CMS runs' stiffening check was replaced by "
           f"its first-order estimate (studies/rig.toml `[unchecked]`): at most "
-          f"{evidence['cms_first_order']:.3g} against its bound 0.1.") if invalid.empty else
+          f"{evidence['cms_first_order']:.3g} against its bound 0.1, where the estimate "
+          "measured 0.8-5.5 times the companions' error on the AMM; the AMM's own "
+          "stiffening check, on the same linear kinematics, ran on every run and found "
+          f"at most {evidence['amm_stiffening']:.3g}.") if invalid.empty else
          "Runs a model does not vouch for: " + "; ".join(
              f"{r.model} {r.run}: {r.message}" for r in invalid.itertuples()) + "."),
         "",
@@ -542,8 +549,9 @@ def _markdown(c, params_frame, fit_frame, starts_frame, fresh, freq_frame, f_mea
         f"{ident['damping ratio [-]']:.3f}",
         f"  (mean), the rig with {float(np.nanmean(meas_zeta)):.3f}; and the hub's overshoot:",
         f"  the AMM shows none on {evidence['overshoot_zero']} step runs where the rig",
-        "  overshoots by 0.4-3.5 %. Both point at the same missing loss-and-compliance at the",
-        "  joints (below).",
+        f"  overshoots by {evidence['overshoot_missed'][0]:.1f}-"
+        f"{evidence['overshoot_missed'][1]:.1f} %. Both point at the same missing",
+        "  loss-and-compliance at the joints (below).",
         "- The structural damping identified (ζ₁ ≈ 0.11) is far above a steel strip's; it",
         "  stands for losses the models lack: the locked stage 2 is held by its own harmonic",
         "  drive, whose compliance and friction dissipate, and the clamp. As stiffness-",
