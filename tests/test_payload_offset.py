@@ -162,3 +162,16 @@ def test_amm_and_ancf_agree_on_a_nonlinear_run_with_the_offset_body():
     peak = np.max(np.abs(b.tip_deflection))
     tip_a = np.interp(b.t, a.t, a.tip_deflection)
     assert np.max(np.abs(tip_a - b.tip_deflection)) < 0.01 * peak
+
+
+def test_cms_heavy_body_on_a_wide_face_has_no_spurious_mode(tmp_path):
+    """The rig's 1.6 kg body on a 76 mm x 1.27 mm face: a rigid body on the face's mean
+    motion. The 3D solid (ν = 0.33) is stiffer than the beam where the wide strip acts as a
+    plate, never softer: its first four in-plane frequencies lie within +0.1 % ... +10 % of
+    the beam's (measured +1.0, +2.6, +4.8, +7.2 %). With the mass lumped on the face's nodes
+    instead, the face's own deformation carried it: the third mode came out 17 % low, the
+    fourth 61 %."""
+    beam = natural_frequencies("amm", RIG, 4)
+    solid = natural_frequencies("cms", RIG, 4, {"n_modes": 8, "cache_dir": str(tmp_path)})
+    ratio = solid / beam
+    assert np.all(ratio > 1.001) and np.all(ratio < 1.10), ratio

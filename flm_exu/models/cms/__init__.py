@@ -19,8 +19,9 @@ Model
   deformation over about one width and stiffens the link by ≈ 0.2 % in frequency for the
   paper's strip. ``poisson_ratio = 0`` removes that effect and makes the solid an
   Euler–Bernoulli beam to ≈ 0.02 %.
-- **Payload.** The point mass ``payload_mass`` is lumped on the tip face (area weights, so at
-  the face centre); its rotary inertia ``payload_inertia`` is added to the FE mass matrix as
+- **Payload.** A rigid body on the tip face: its mass ``payload_mass`` on the face's mean
+  displacement (m w wᵀ per direction, area weights w: not lumped on the nodes, where it would
+  ride on the face's own deformation); its rotary inertia ``payload_inertia`` is added to the FE mass matrix as
   the rank-one term J_p g gᵀ, with g·u the face rotation about z measured by the area-weighted
   least-squares fit of the x-displacements. A centre of mass ``payload_offset`` e beyond the
   face adds m e² to J_p and couples the face's mean y-displacement to its rotation

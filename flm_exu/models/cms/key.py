@@ -18,7 +18,9 @@ from .settings import CMSSettings, section
 
 
 #: version of the cache file layout and of the code that builds the basis; bump on changes
-CACHE_FORMAT = 8   # 8: eigenpairs refined with the element-strain K product; 7: the brick grid
+#: 9: the payload a rigid body on the face (its mass on the face's mean motion)
+#: 8: eigenpairs refined with the element-strain K product; 7: the brick grid
+CACHE_FORMAT = 9
 #: rotation parametrisation of the floating frame node (stored in the cached body)
 NODE_TYPE = "NodeType.RotationRxyz"
 

@@ -180,33 +180,38 @@ def _netgen_solid(params: LinkParams, settings: CMSSettings) -> _Solid:
 
 
 def _add_payload(solid: _Solid, params: LinkParams) -> None:
-    """Set the solid's mass matrix to its own plus the payload's on the tip face.
+    """Set the solid's mass matrix to its own plus the payload's, a rigid body on the tip face.
 
-    The mass is lumped on the face's nodes by area weight w (its centre moves with the face's
-    mean displacement ū = wᵀu); the face's rotation about z is φ = gᵀu_x (least-squares fit).
-    A payload whose centre of mass lies e = ``payload_offset`` beyond the face moves its centre
-    by ū_y + e φ, so its kinetic energy ½ m (ū̇_y + e φ̇)² + ½ J_p φ̇² adds (J_p + m e²) g gᵀ and
-    the coupling m e (w gᵀ + g wᵀ) between the y- and the x-displacements.
+    The body moves with the face's rigid motion: its centre with the face's mean
+    displacement ū = wᵀu (area weights w, per direction) and its rotation about z with the
+    face's least-squares rotation φ = gᵀu_x. Its mass enters as m w wᵀ on each direction's
+    displacements, not lumped on the nodes: lumped, the mass also rode on the face's own
+    deformation, and a heavy body on a wide thin face (the Quanser rig's 1.6 kg on a 76 mm x
+    1.27 mm strip) gave spurious modes (the third in-plane mode 17 % low, the fourth 61 %).
+    A centre e = ``payload_offset`` beyond the face moves by ū_y + e φ, so the kinetic energy
+    ½ m (ū̇² + 2 e ū̇_y φ̇ + e² φ̇²) + ½ J_p φ̇² adds (J_p + m e²) g gᵀ and the coupling
+    m e (w gᵀ + g wᵀ) between the y- and the x-displacements.
     """
     import scipy.sparse as sps
 
     fem, tip, weights, positions = solid.fem, solid.tip, solid.weights, solid.positions
     fem.massMatrix = solid.mass.copy()
-    if params.payload_mass > 0:
-        for node, w in zip(tip, weights):
-            fem.AddNodeMass(int(node), params.payload_mass * w)
     m, e = params.payload_mass, params.payload_offset
     rotary = params.payload_inertia + m * e**2
-    if rotary > 0:
-        # the face's rotation about z: least-squares fit of u_x = -(y - y_c) phi over the face
-        y = positions[tip, 1] - weights @ positions[tip, 1]
-        g = -weights * y / float(weights @ y**2)
-        x_dofs, y_dofs = 3 * tip, 3 * tip + 1
+    if m > 0 or rotary > 0:
+        x_dofs, y_dofs, z_dofs = 3 * tip, 3 * tip + 1, 3 * tip + 2
         n_dof = 3 * len(positions)
-        blocks = [(x_dofs, x_dofs, rotary * np.outer(g, g))]
-        if m * e > 0:
-            blocks += [(y_dofs, x_dofs, m * e * np.outer(weights, g)),
-                       (x_dofs, y_dofs, m * e * np.outer(g, weights))]
+        blocks = []
+        if m > 0:
+            blocks += [(d, d, m * np.outer(weights, weights)) for d in (x_dofs, y_dofs, z_dofs)]
+        if rotary > 0:
+            # the face's rotation about z: least-squares fit of u_x = -(y - y_c) phi
+            y = positions[tip, 1] - weights @ positions[tip, 1]
+            g = -weights * y / float(weights @ y**2)
+            blocks += [(x_dofs, x_dofs, rotary * np.outer(g, g))]
+            if m * e > 0:
+                blocks += [(y_dofs, x_dofs, m * e * np.outer(weights, g)),
+                           (x_dofs, y_dofs, m * e * np.outer(g, weights))]
         added = sps.csr_matrix((n_dof, n_dof))
         for row_dofs, col_dofs, values in blocks:
             rows, cols = np.meshgrid(row_dofs, col_dofs, indexing="ij")
