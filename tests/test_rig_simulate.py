@@ -198,3 +198,22 @@ def test_identify_finds_the_tip_inertia_from_the_ringing():
                       setup=RigSetup.from_preset("quanser_2dsfl_stage1"), recording=RUNS,
                       starts=1, max_evaluations=12)
     assert single.pinned["payload_inertia"].startswith("unchecked")
+
+
+def test_the_amm_runs_the_rig_chain_compiled_as_the_python_calls_do(monkeypatch):
+    """The AMM runs the rig's sensor chain and block in its compiled loop
+    (``_RigSignals.compiled_chain``): the same histories as the Python call at every sample
+    (round-off: measured 8e-15 rad, 6e-14 A), the same per-sample log."""
+    from flm_exu.rig.simulate import _RigSignals
+
+    p = LinkParams.from_preset("quanser_2dsfl_stage1_identified")
+    setup = RigSetup.from_preset("quanser_2dsfl_stage1_identified")
+    sel = [BY_NAME["lqg_step_30deg_run01"], BY_NAME["lqg_step_neg_5deg_run01"]]
+    fast = rig.simulate_runs("amm", sel, CTRL, p, None, setup, recording=RUNS)
+    monkeypatch.setattr(_RigSignals, "compiled_chain", lambda self: None)
+    slow = rig.simulate_runs("amm", sel, CTRL, p, None, setup, recording=RUNS)
+    for a, b in zip(fast, slow):
+        assert a.success and b.success
+        np.testing.assert_allclose(a.hub_angle, b.hub_angle, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.deflection_angle, b.deflection_angle, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.current, b.current, rtol=0, atol=1e-11)

@@ -137,6 +137,14 @@ def _features(t, deflection, since):
     return frequency, amplitude
 
 
+def _measured_features(run: Run, since: float):
+    """:func:`_features` of a measured run (the same at every evaluation: kept)."""
+    from .simulate import _memo
+
+    return _memo(("features", id(run), since), (run,),
+                 lambda: _features(run.t, run.deflection_angle, since))
+
+
 def _residuals(results, runs, every: int, scales: dict) -> np.ndarray:
     """The cost's residual vector (see the module)."""
     parts = []
@@ -155,7 +163,7 @@ def _residuals(results, runs, every: int, scales: dict) -> np.ndarray:
         parts.append((result.deflection_angle[k] - run.deflection_angle[k]) * _DEG
                      / (scales["deflection"] * norm))
         since = _ringing_window(run)
-        f_meas, a_meas = _features(run.t, run.deflection_angle, since)
+        f_meas, a_meas = _measured_features(run, since)
         f_mod, a_mod = _features(result.t[:n], result.deflection_angle[:n], since)
         if not math.isfinite(f_meas):
             df = 0.0

@@ -158,11 +158,50 @@ class _RigSignals:
         rates = {n: y[n] for n in ("hub_rate", "deflection_rate") if n in y}
         return self.read(t, y["hub_angle"], y["deflection_angle"], rates) * self.per_ampere
 
+    def reference_table(self, times) -> np.ndarray:
+        """The reference at each sample instant [rad] (for the compiled loop)."""
+        return np.array([self.reference(float(t)) for t in times])
+
+    def compiled_chain(self):
+        """This chain as the arrays of the AMM's compiled loop (its ``_chain_law``), and a
+        ``finish(times, logs, n, u, z, x)`` that leaves this object as the Python calls
+        would have (the same history to round-off, the per-sample log). The chain reads the
+        outputs linear in the state (hub angle, deflection angle, hub rate); None for a
+        block that reads the deflection rate (the models' outputs lack it)."""
+        names = self.outputs
+        if "deflection_rate" in names:
+            return None
+        codes = {None: -1, "hub_angle": -2, "deflection_angle": -3, "reference": -4}
+        imap = np.array([codes[n] if n in codes else names.index(n) for n in self.inputs],
+                        dtype=np.int64)
+        has_filter = self.filter is not None
+        Ad = self.filter[0] if has_filter else np.zeros((2, 2))
+        Bd = self.filter[1] if has_filter else np.zeros(2)
+        prm = np.array([self.encoder_step or 0.0, float(self.every), self.per_ampere,
+                        self.limit, 1.0 if self.reads_raw else 0.0,
+                        1.0 if has_filter else 0.0, 0.0, 0.0])
+        block = self.block
+
+        def finish(times, logs, n, u, z, x):
+            self.log = [(float(t), *map(float, row)) for t, row in zip(times[:n], logs[:n])]
+            self.k, self.u, self.z, self.x = n, float(u), np.array(z), np.array(x)
+
+        return (names, prm, np.ascontiguousarray(Ad, float), np.ascontiguousarray(Bd, float),
+                self.filter_start.astype(float).copy(),
+                np.ascontiguousarray(block.A, float), np.ascontiguousarray(block.B, float),
+                np.ascontiguousarray(block.C[0], float), np.ascontiguousarray(block.D[0], float),
+                self.x0.astype(float).copy(), imap, finish)
+
 
 def _filter_start(run: Run, setup: RigSetup):
     """The strain filter's state [y, ẏ] at the run's start (the logged θ12 and its rate) and
     the raw deflection angle and rate behind it, read as the ringing at the run's measured
     frequency ω (ÿ = −ω² y): raw = y + (2ζ/ωₙ) ẏ + ÿ/ωₙ², its rate likewise."""
+    return _memo(("filter", id(run), setup.deflection_filter), (run,),
+                 lambda: _filter_start_of(run, setup))
+
+
+def _filter_start_of(run: Run, setup: RigSetup):
     from .runs import measured_ringing
 
     _, _, y, y_t = start_signals(run)
@@ -197,6 +236,22 @@ def _block_input(run: Run, k: int, inputs) -> np.ndarray:
     return np.array([0.0 if name is None else float(signals[name]) for name in inputs])
 
 
+#: the last replays and filter starts (their inputs kept alive with them, so that the ids
+#: that key them stay theirs): an identification asks for the same ones at every evaluation
+_MEMO: dict = {}
+_MEMO_MAX = 64
+
+
+def _memo(key, objects, compute):
+    if key in _MEMO:
+        return _MEMO[key][1]
+    value = compute()
+    _MEMO[key] = (objects, value)
+    while len(_MEMO) > _MEMO_MAX:
+        del _MEMO[next(iter(_MEMO))]
+    return value
+
+
 def replay_states(controller: DiscreteController, chain: list[Run], inputs=LQG_INPUTS
                   ) -> list[np.ndarray]:
     """The block's state at the start of each run of ``chain`` (in recording order).
@@ -205,6 +260,13 @@ def replay_states(controller: DiscreteController, chain: list[Run], inputs=LQG_I
     (least squares if I − A is singular); the block then runs on the logged signals at its
     sample instants (every ``sample_time``, the sample at or before each), run after run.
     """
+    key = ("replay", id(controller), tuple(id(r) for r in chain), tuple(inputs))
+    states = _memo(key, (controller, tuple(chain)),
+                   lambda: _replay(controller, chain, inputs))
+    return [x.copy() for x in states]
+
+
+def _replay(controller: DiscreteController, chain: list[Run], inputs) -> list[np.ndarray]:
     A, B = controller.A, controller.B
     v0 = _block_input(chain[0], 0, inputs)
     x = np.linalg.lstsq(np.eye(A.shape[0]) - A, B @ v0, rcond=None)[0]

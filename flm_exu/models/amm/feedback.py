@@ -12,7 +12,8 @@ import numpy as np
 from ...outputs import derive, measured_ingredients
 from .histories import _torque_link_histories
 from .integrators import TorqueSamples
-from .kernels import _integrate_friction, _integrate_linear_feedback, _integrate_smooth
+from .kernels import (_integrate_chain_feedback, _integrate_friction, _integrate_linear_feedback,
+                      _integrate_smooth)
 from .settings import AMMSettings
 from .system import AMMSystem, initial_vector
 
@@ -88,6 +89,22 @@ def _reads_acceleration(name: str, params) -> bool:
     return "tip_acceleration" in measured_ingredients(name, params)
 
 
+def _compiled_chain(drive, system):
+    """The Feedback's controller as a sampled sensor chain the compiled loop runs
+    (``controller.compiled_chain()``, e.g. the rig's :class:`flm_exu.rig.simulate._RigSignals`:
+    its arrays for ``_chain_law`` and a ``finish`` that gives the controller its logs and
+    end state), or None. Only without a saturation of the Feedback's own, on outputs linear
+    in the state."""
+    make = getattr(drive.controller, "compiled_chain", None)
+    if make is None or drive.saturation is not None:
+        return None
+    chain = make()
+    if chain is None or any(_reads_acceleration(n, system.params) for n in chain[0]) \
+            or not set(chain[0]) <= set(drive.outputs):
+        return None
+    return chain
+
+
 def _compiled_law(drive, params):
     """The Feedback's controller as (outputs, r, A, B, C, D) if the compiled loop can run it
     (a :class:`flm_exu.control.LinearController` on outputs linear in the state), else None;
@@ -141,6 +158,26 @@ def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_f
     # the state and the friction state (stick, slip sign, check): at rest, or ``initial``
     y, fstate = initial_vector(system, initial)
     Y[0] = y                               # the first output is the initial state
+    chain = _compiled_chain(drive, system)
+    if chain is not None:
+        names, prm, Ad, Bd, zf, Ab, Bb, Cb, Db, xb, imap, finish = chain
+        rtab = np.ascontiguousarray(drive.controller.reference_table(samples), dtype=float)
+        logs = np.zeros((len(samples), 3))
+        Cm = _measurement_rows(system, names)
+        filled, status, steps, events = _integrate_chain_feedback(
+            y, knots, bounds, out_index, first, last, h, *model, settings.max_events,
+            1.0 if friction_free else 0.0, Cm, prm, Ad, Bd, zf, Ab, Bb, Cb, Db, xb, imap, rtab,
+            logs, held, zero, Y, u, stuck, friction, a0, Ys, us, ss, fs, a0s, index, k4, yt,
+            qdd, fd, y_new, y_try, fstate, np.zeros(len(names)), np.zeros(len(imap)),
+            np.zeros(len(xb)))
+        finish(samples, logs, int(prm[7]), prm[6], zf, xb)
+        bad = np.flatnonzero(~np.isfinite(held))
+        if status == 3:
+            raise ValueError(f"Feedback controller returned torque {float(held[bad[0]])!r} at "
+                             f"t = {float(knots[bad[0]]):.9g} s: it must be a finite real "
+                             f"scalar [N m]")
+        return _samples(Y, u, stuck, friction, a0, filled, status, steps, events, h,
+                        (knots, out_index, held, zero))
     law = _compiled_law(drive, system.params)
     if law is not None:
         names, r, A, B, C, D = law

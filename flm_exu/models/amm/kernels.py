@@ -522,6 +522,118 @@ def _integrate_linear_feedback(y, knots, bounds, out_index, first, last, h, Mc, 
             break
     return filled, status, steps, events
 
+@njit(cache=True, inline="always")
+def _chain_law(y, Cm, k, prm, Ad, Bd, zf, Ab, Bb, Cb, Db, xb, imap, rtab, logs, e, v, x_new):
+    """One sample k of a sampled sensor chain and discrete block (``compiled_chain`` of the
+    controller, e.g. the rig's): the measured outputs e = Cm y; the hub angle (e[0]) rounded
+    to the encoder step prm[0] (0: none); the deflection (e[1]) through the held second-order
+    filter z⁺ = Ad z + Bd e[1] (prm[5] > 0.5; logged value z[0] before the update); every
+    prm[1]-th sample the block u = Cb x + Db v, x⁺ = Ab x + Bb v on v picked by imap (−1
+    none, −2 the rounded hub, −3 the deflection (raw if prm[4] > 0.5, else the logged), −4
+    the reference rtab[k], i ≥ 0 the output e[i]), clipped to ±prm[3] and held (prm[6]);
+    logs[k] = (hub, logged, u); prm[7] counts the samples. Returns the torque u · prm[2]."""
+    for i in range(Cm.shape[0]):
+        s = 0.0
+        for j in range(Cm.shape[1]):
+            s += Cm[i, j] * y[j]
+        e[i] = s
+    hub = e[0]
+    if prm[0] > 0.0:
+        hub = prm[0] * round(hub / prm[0])
+    if prm[5] > 0.5:
+        logged = zf[0]
+        z0 = Ad[0, 0] * zf[0] + Ad[0, 1] * zf[1] + Bd[0] * e[1]
+        z1 = Ad[1, 0] * zf[0] + Ad[1, 1] * zf[1] + Bd[1] * e[1]
+        zf[0] = z0
+        zf[1] = z1
+    else:
+        logged = e[1]
+    every = int(prm[1] + 0.5)
+    if k % every == 0:
+        for j in range(imap.shape[0]):
+            code = imap[j]
+            if code == -1:
+                v[j] = 0.0
+            elif code == -2:
+                v[j] = hub
+            elif code == -3:
+                v[j] = e[1] if prm[4] > 0.5 else logged
+            elif code == -4:
+                v[j] = rtab[k]
+            else:
+                v[j] = e[code]
+        u = 0.0
+        for i in range(xb.shape[0]):
+            u += Cb[i] * xb[i]
+        for j in range(v.shape[0]):
+            u += Db[j] * v[j]
+        for i in range(xb.shape[0]):
+            s = 0.0
+            for j in range(xb.shape[0]):
+                s += Ab[i, j] * xb[j]
+            for j in range(v.shape[0]):
+                s += Bb[i, j] * v[j]
+            x_new[i] = s
+        for i in range(xb.shape[0]):
+            xb[i] = x_new[i]
+        prm[6] = min(max(u, -prm[3]), prm[3])
+    logs[k, 0] = hub
+    logs[k, 1] = logged
+    logs[k, 2] = prm[6]
+    prm[7] = k + 1.0
+    return prm[6] * prm[2]
+
+
+@njit(cache=True)
+def _integrate_chain_feedback(y, knots, bounds, out_index, first, last, h, Mc, K, C, Minv, g,
+                              b, c, max_events, friction_free_flag, Cm, prm, Ad, Bd, zf, Ab,
+                              Bb, Cb, Db, xb, imap, rtab, logs, held, zero, Y, u_out, stuck,
+                              friction, a0, Ys, us, ss, fs, a0s, index, k4, yt, qdd, fd,
+                              y_new, y_try, fstate, e, v, x_new):
+    """:func:`_integrate_linear_feedback` with the sampled sensor chain and block of
+    :func:`_chain_law` as the controller (the rig's: the Python call of its chain cost 97 %
+    of a rig run). Returns (outputs filled, status, steps, events) as that kernel."""
+    m = y.shape[0]
+    friction_free = friction_free_flag > 0.5
+    filled, status, steps, events = 1, 0, 0, 0
+    for k in range(bounds.shape[0] - 1):
+        a, bk = bounds[k], bounds[k + 1]
+        u_k = _chain_law(y, Cm, k, prm, Ad, Bd, zf, Ab, Bb, Cb, Db, xb, imap, rtab, logs, e,
+                         v, x_new)
+        if not math.isfinite(u_k):
+            held[a] = u_k
+            status = 3
+            break
+        for i in range(a, bk):
+            held[i] = u_k
+        count = last[k] - first[k]
+        index[0] = 0
+        for i in range(count):
+            index[i + 1] = out_index[first[k] + i] - a
+        if friction_free:
+            got, status, done = _integrate_smooth(
+                y, knots[a:bk + 1], index[:count + 1], held[a:bk], zero[a:bk], h, Mc, K, C,
+                Minv, g, b, c, Ys, us, k4, yt, qdd, fd)
+        else:
+            got, status, done, switches = _integrate_friction(
+                y, knots[a:bk + 1], index[:count + 1], held[a:bk], zero[a:bk], h, Mc, K, C,
+                Minv, g, b, c, max_events - events, Ys, us, ss, fs, a0s, k4, yt, qdd, fd,
+                y_new, y_try, fstate)
+            events += switches
+            for i in range(1, got):
+                stuck[filled + i - 1] = ss[i]
+                friction[filled + i - 1] = fs[i]
+                a0[filled + i - 1] = a0s[i]
+        for i in range(1, got):
+            for j in range(m):
+                Y[filled + i - 1, j] = Ys[i, j]
+            u_out[filled + i - 1] = us[i]
+        filled += got - 1
+        steps += done
+        if status != 0:
+            break
+    return filled, status, steps, events
+
 # ---- prescribed hub motion: y = [δ (n), δ̇ (n), E_diss, W_in] ------------------------------
 @njit(cache=True, inline="always")
 def _prescribed_rate(y, rate, accel, Mc, K, C, Minv, b, I0, dy):
