@@ -2,7 +2,26 @@
 
 from __future__ import annotations
 
+import statistics
+import time
 from typing import Callable
+
+
+def wall(call: Callable) -> float:
+    """Wall-clock time [s] of one call."""
+    start = time.perf_counter()
+    call()
+    return time.perf_counter() - start
+
+
+def median_walls_interleaved(calls: dict[str, Callable], repeats: int) -> dict[str, float]:
+    """The median wall time [s] of each call over ``repeats`` rounds in which the calls take
+    turns (so that each sees the same machine load; see :func:`best_interleaved`)."""
+    times: dict[str, list] = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            times[name].append(wall(call))
+    return {name: statistics.median(values) for name, values in times.items()}
 
 
 def best_interleaved(calls: dict[str, Callable], repeats: int) -> dict:

@@ -16,15 +16,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 import tempfile
-import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, os.path.dirname(__file__))
 
-from _timing import cold_start_seconds  # noqa: E402
+from _timing import cold_start_seconds, median_walls_interleaved, wall  # noqa: E402
 
 from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
 
@@ -39,12 +37,6 @@ from flm_exu import BangBang, LinkParams, simulate
 simulate("amm", LinkParams.from_preset("paper_table1"), BangBang(), 1.0)
 print(json.dumps({"first call": time.perf_counter() - start}))
 """
-
-
-def wall(call) -> float:
-    start = time.perf_counter()
-    call()
-    return time.perf_counter() - start
 
 
 def main() -> None:
@@ -62,13 +54,11 @@ def main() -> None:
         for model, settings in runs.values():                          # warm-up
             simulate(model, p, BangBang(), 1.0, settings)
         load_before = os.getloadavg()[0]
-        times = {name: [] for name in runs}
-        for _ in range(args.repeats):                                  # interleaved rounds
-            for name, (model, settings) in runs.items():
-                times[name].append(wall(lambda: simulate(model, p, BangBang(), 1.0, settings)))
+        median = median_walls_interleaved(
+            {name: (lambda m=model, s=settings: simulate(m, p, BangBang(), 1.0, s))
+             for name, (model, settings) in runs.items()}, args.repeats)
         load_after = os.getloadavg()[0]
     cold = cold_start_seconds(COLD_AMM)["first call"]
-    median = {name: statistics.median(v) for name, v in times.items()}
     base = median["amm checked"]
     print(f"paper case, 1 s simulated; medians of {args.repeats} interleaved rounds; "
           f"load average {load_before:.1f} before, {load_after:.1f} after; "

@@ -13,23 +13,19 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
-import time
+import sys
 import warnings
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+sys.path.insert(0, os.path.dirname(__file__))
+
+from _timing import median_walls_interleaved  # noqa: E402
 
 from flm_exu import LinkParams, rig, simulate  # noqa: E402
 from flm_exu.rig import RigSetup  # noqa: E402
 
 UNCHECKED = {"amm": {"max_stiffening_error": None, "max_truncation_error": None},
              "cms": {"max_stiffening_error": None}, "ancf": {"max_mesh_error": None}}
-
-
-def wall(call) -> float:
-    start = time.perf_counter()
-    call()
-    return time.perf_counter() - start
 
 
 def main() -> None:
@@ -62,15 +58,12 @@ def main() -> None:
                 m, one, ctrl, p, UNCHECKED[m], setup, recording=runs))
     for call in calls.values():          # warm: kernels compiled, bases built
         call()
-    times = {name: [] for name in calls}
-    for _ in range(args.repeats):
-        for name, call in calls.items():
-            times[name].append(wall(call))
-    base = statistics.median(times["amm unchecked (the fit's evaluation)"])
+    median = median_walls_interleaved(calls, args.repeats)
+    base = median["amm unchecked (the fit's evaluation)"]
     print(f"load average {os.getloadavg()[0]:.2f}; median of {args.repeats}, over the AMM's "
           f"unchecked rig run")
-    for name, values in times.items():
-        print(f"  {name:42s} {statistics.median(values) / base:8.2f}")
+    for name, value in median.items():
+        print(f"  {name:42s} {value / base:8.2f}")
 
 
 if __name__ == "__main__":

@@ -136,13 +136,18 @@ class Model(abc.ABC):
         :attr:`initial_states` is True): build, run, finalize (see the module).
 
         Parameters are checked by :func:`flm_exu.simulate`; ``settings`` is a ``Settings``
-        instance. The result is finalized (cut to its valid part, failed with advice when
-        it left the model's range); ``wall_time`` [s] includes the checks, ``setup_time``
-        [s] holds the one-off costs.
+        instance; ``initial`` is checked here (:func:`flm_exu.initial.check_initial`, against
+        the settings' ``max_deflection`` where they have one; a state at rest is None). The
+        result is finalized (cut to its valid part, failed with advice when it left the
+        model's range); ``wall_time`` [s] includes the checks, ``setup_time`` [s] holds the
+        one-off costs.
         """
         from ..checks.validity import finalize
+        from ..initial import check_initial
 
         start, one_off = time.perf_counter(), _oneoff.mark()
+        initial = check_initial(initial, params, drive,
+                                getattr(settings, "max_deflection", None))
         if initial is None:
             plan = self.build(params, drive, t_end, settings)
         elif self.initial_states:

@@ -57,6 +57,7 @@ class ModelEntry:
     def simulate(self, params, drive, t_end, settings=None, initial=None) -> SimulationResult:
         model = self.load()
         settings = self.make_settings(settings)
+        # checked before the memory estimate: a bad state is refused as such
         initial = check_initial(initial, params, drive, getattr(settings, "max_deflection",
                                                                 None))
         check_memory(model, params, drive, t_end, settings)

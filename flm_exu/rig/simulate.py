@@ -281,16 +281,19 @@ def _replay(controller: DiscreteController, chain: list[Run], inputs) -> list[np
     return states
 
 
-def initial_state_of(run: Run, params):
-    """The measured state at the run's start as an :class:`~flm_exu.InitialState`: θ11, θ̇11
-    logged; θ12 and θ̇12 from a straight line fitted to the first 8 ms (the strain signal's
-    noise averaged; the ringing moves it by < 0.5 % of its amplitude in that time)."""
+def initial_state_of(run: Run, params, setup: RigSetup | None = None):
+    """The measured state at the run's start as an :class:`~flm_exu.InitialState`, the one a
+    model run of :func:`simulate_runs` starts from: θ11, θ̇11 logged; θ12 and θ̇12 from a
+    straight line fitted to the first 8 ms (the strain signal's noise averaged; the ringing
+    moves it by < 0.5 % of its amplitude in that time), and, with a ``setup`` whose strain
+    filter the log went through, the raw deflection behind it (:func:`_filter_start`)."""
     from ..initial import InitialState
 
-    hub, hub_rate, deflection, deflection_rate = start_signals(run)
+    hub, hub_rate, _, _ = start_signals(run)
+    _, raw = _filter_start(run, setup if setup is not None
+                           else RigSetup(deflection_filter=None))
     return InitialState.from_outputs(params, hub_angle=hub, hub_rate=hub_rate,
-                                     deflection_angle=deflection,
-                                     deflection_rate=deflection_rate)
+                                     deflection_angle=raw[0], deflection_rate=raw[1])
 
 
 def start_signals(run: Run) -> tuple[float, float, float, float]:
@@ -408,21 +411,17 @@ def _model_run(model, run: Run, controller, x0, p, settings, setup, inputs) -> R
     from dataclasses import replace
 
     from ..drives import Feedback
-    from ..initial import InitialState
     from ..models.registry import get_model, simulate
     from ..outputs import OUTPUT_INFO
 
-    logged0, raw0 = _filter_start(run, setup)
+    logged0, _ = _filter_start(run, setup)
     signals = _RigSignals(controller, x0, inputs, _reference_signal(run), setup, p.gear_ratio,
                           run.sample_time, logged0)
     drive = Feedback(signals, outputs=signals.outputs, sample_time=run.sample_time)
     n = len(run.t)
     t_end = float(run.t[-1] - run.t[0]) + run.sample_time
     chosen = replace(get_model(model).make_settings(settings), output_step=run.sample_time)
-    hub0, hub_rate0, _, _ = start_signals(run)
-    initial = InitialState.from_outputs(p, hub_angle=hub0, hub_rate=hub_rate0,
-                                        deflection_angle=raw0[0], deflection_rate=raw0[1])
-    result = simulate(model, p, drive, t_end, chosen, initial=initial)
+    result = simulate(model, p, drive, t_end, chosen, initial=initial_state_of(run, p, setup))
     coefficients = OUTPUT_INFO["deflection_angle"].combination(p)
     raw = sum(c * np.asarray(getattr(result, name)) for name, c in coefficients.items())
     k = min(n, len(result.t), len(signals.log))

@@ -171,13 +171,8 @@ def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_f
             qdd, fd, y_new, y_try, fstate, np.zeros(len(names)), np.zeros(len(imap)),
             np.zeros(len(xb)))
         finish(samples, logs, int(prm[7]), prm[6], zf, xb)
-        bad = np.flatnonzero(~np.isfinite(held))
-        if status == 3:
-            raise ValueError(f"Feedback controller returned torque {float(held[bad[0]])!r} at "
-                             f"t = {float(knots[bad[0]]):.9g} s: it must be a finite real "
-                             f"scalar [N m]")
-        return _samples(Y, u, stuck, friction, a0, filled, status, steps, events, h,
-                        (knots, out_index, held, zero))
+        return _compiled_samples(Y, u, stuck, friction, a0, filled, status, steps, events, h,
+                                 knots, out_index, held, zero)
     law = _compiled_law(drive, system.params)
     if law is not None:
         names, r, A, B, C, D = law
@@ -190,15 +185,8 @@ def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_f
             friction, a0, Ys, us, ss, fs, a0s, index, k4, yt, qdd, fd, y_new, y_try, fstate,
             np.zeros(len(names)), np.zeros(A.shape[0]))
         drive.controller.set_state(z)      # where the Python loop would have left it
-        bad = np.flatnonzero(~np.isfinite(held))
-        if status == 3:
-            # the controller's torque is not finite: say so as the Python path and the
-            # Exudyn models do (not as a diverging plant)
-            raise ValueError(f"Feedback controller returned torque {float(held[bad[0]])!r} at "
-                             f"t = {float(knots[bad[0]]):.9g} s: it must be a finite real "
-                             f"scalar [N m]")
-        return _samples(Y, u, stuck, friction, a0, filled, status, steps, events, h,
-                        (knots, out_index, held, zero))
+        return _compiled_samples(Y, u, stuck, friction, a0, filled, status, steps, events, h,
+                                 knots, out_index, held, zero)
     measure = _feedback_measure(system, settings, drive.outputs)
     filled, status, steps, events = 1, 0, 0, 0
     u_prev, stuck_prev = 0.0, False
@@ -230,6 +218,20 @@ def _integrate_feedback(system, settings, drive, knots, out_index, h, friction_f
         u_prev = u_k
         if status != 0:
             break
+    return _samples(Y, u, stuck, friction, a0, filled, status, steps, events, h,
+                    (knots, out_index, held, zero))
+
+
+def _compiled_samples(Y, u, stuck, friction, a0, filled, status, steps, events, h, knots,
+                      out_index, held, zero):
+    """:func:`_samples` of a compiled sample loop, whose status 3 (a non-finite controller
+    torque, held at its interval) is said as the Python path and the Exudyn models say it,
+    not as a diverging plant."""
+    if status == 3:
+        bad = np.flatnonzero(~np.isfinite(held))
+        raise ValueError(f"Feedback controller returned torque {float(held[bad[0]])!r} at "
+                         f"t = {float(knots[bad[0]]):.9g} s: it must be a finite real "
+                         f"scalar [N m]")
     return _samples(Y, u, stuck, friction, a0, filled, status, steps, events, h,
                     (knots, out_index, held, zero))
 

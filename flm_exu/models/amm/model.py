@@ -179,11 +179,8 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         of step halvings. ``extra`` holds the modal coordinates, and for torque drives the
         friction torque at the rotor [N m] and a stick flag.
     """
-    from ...initial import check_initial
-
-    settings = settings_instance(AMMSettings, settings, "amm")
-    initial = check_initial(initial, params, drive, settings.max_deflection)
-    return MODEL.simulate(params, drive, t_end, settings, initial)
+    return MODEL.simulate(params, drive, t_end, settings_instance(AMMSettings, settings, "amm"),
+                          initial)
 
 
 def natural_frequencies(params: LinkParams, n: int = 4,

@@ -167,8 +167,5 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         As :meth:`ANCF.build`. A Feedback controller's error (a non-finite or non-scalar
         torque) is raised from the run.
     """
-    from ...initial import check_initial
-
-    settings = settings_instance(ANCFSettings, settings, "ancf")
-    return MODEL.simulate(params, drive, t_end, settings,
-                          check_initial(initial, params, drive, None))
+    return MODEL.simulate(params, drive, t_end,
+                          settings_instance(ANCFSettings, settings, "ancf"), initial)

@@ -151,11 +151,8 @@ def simulate(params: LinkParams, drive: Drive, t_end: float,
         includes the checks; a basis built for the run, first imports and numba's
         compilation are in ``setup_time``.
     """
-    from ...initial import check_initial
-
-    settings = settings_instance(CMSSettings, settings, "cms")
-    initial = check_initial(initial, params, drive, settings.max_deflection)
-    return MODEL.simulate(params, drive, t_end, settings, initial)
+    return MODEL.simulate(params, drive, t_end, settings_instance(CMSSettings, settings, "cms"),
+                          initial)
 
 
 #: the one instance behind the module-level :func:`simulate`
