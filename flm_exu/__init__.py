@@ -19,8 +19,8 @@ from .initial import InitialState
 from .params import LinkParams, available_presets
 from .models.registry import MODELS, natural_frequencies, simulate
 from . import shapes  # noqa: F401  (flm_exu.shapes.mode_shapes after `import flm_exu`)
-from .results import (EnergyRecord, SimulationError, SimulationResult, ValidityWarning,
-                      default_stations)
+from .results import (Coverage, EnergyRecord, OutputNotVouched, SimulationError,
+                      SimulationResult, ValidityWarning, default_stations)
 
 try:
     __version__ = _metadata.version("flm_exu")
@@ -32,4 +32,5 @@ __all__ = ["LinkParams", "available_presets", "BangBang", "TabulatedTorque", "Sp
            "PrescribedMotion", "InitialState", "simulate", "linearize", "shape_input", "compare", "Comparison",
            "default_stations",
            "natural_frequencies", "MODELS", "SimulationResult", "EnergyRecord",
-           "SimulationError", "ValidityWarning", "__version__"]
+           "SimulationError", "OutputNotVouched", "Coverage", "ValidityWarning",
+           "__version__"]

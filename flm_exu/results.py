@@ -20,14 +20,15 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ._files import atomic_file, check_npz_sizes
 from .params import LinkParams
 
-__all__ = ["EnergyRecord", "SimulationResult", "SimulationError", "ValidityWarning",
+__all__ = ["Coverage", "EnergyRecord", "OutputNotVouched", "SimulationResult",
+           "SimulationError", "ValidityWarning",
            "ResultFileError",
            "load_result_and_metadata", "package_versions", "default_stations",
            "result_file_path"]
@@ -62,6 +63,12 @@ class ValidityWarning(UserWarning):
 
 class SimulationError(RuntimeError):
     """A model could not produce a valid result; the message says what to change."""
+
+
+class OutputNotVouched(SimulationError):
+    """An output of a result that no check of its run vouches for
+    (:meth:`SimulationResult.check` with an output name); the message says why and what to
+    do instead."""
 
 
 class ResultFileError(ValueError):
@@ -132,6 +139,31 @@ class EnergyRecord:
         work = np.abs(np.asarray(self.input_work)[:cut])
         start = float(self.mechanical[0]) if len(self.kinetic) else 0.0
         return abs(start) + float(np.max(work, initial=0.0))
+
+
+class Coverage(NamedTuple):
+    """Whether a result's checks vouch for one of its outputs (:attr:`SimulationResult.
+    coverage`).
+
+    Attributes
+    ----------
+    vouched : bool
+        True when the checks vouch for the output over the result's returned part.
+    by : str
+        The checks whose estimates decided (comma-separated), or "the run's checks".
+    estimate : float or None
+        The largest estimated error of the output relative to its peak [-]; None if none.
+    bound : float or None
+        The bound that estimate is held to [-].
+    note : str
+        Why the output is not vouched for, and what would vouch for it ("" when it is).
+    """
+
+    vouched: bool
+    by: str
+    estimate: float | None
+    bound: float | None
+    note: str
 
 
 @dataclass
@@ -226,6 +258,13 @@ class SimulationResult:
     setup_time: float = 0.0
 
     SERIES = ("t", "hub_angle", "hub_rate", "rotor_angle", "tip_deflection", "hub_torque")
+    #: Outputs every check of a run looks at (the hub, the rotor, the tip and the link's
+    #: shape): vouched for over the returned part (:attr:`coverage`)
+    VOUCHED_WITH_RUN = ("hub_angle", "hub_rate", "rotor_angle", "tip_deflection",
+                        "tip_position", "deflection")
+    #: Outputs vouched for only where the run's companion checks estimated their own error
+    #: within the checks' bounds (:attr:`coverage`)
+    VOUCHED_BY_CHECKS = ("root_strain", "tip_acceleration", "hub_torque")
     #: Optional (n_t,) sensor histories (None when a model does not give them)
     SENSORS = ("root_strain", "tip_acceleration")
     #: Optional fields beside SERIES, saved when given: the link's shape and the sensors
@@ -260,11 +299,77 @@ class SimulationResult:
         span = float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
         return span / self.wall_time if self.wall_time > 0 else float("inf")
 
-    def check(self) -> "SimulationResult":
-        """Return self, or raise :class:`SimulationError` if the run failed."""
+    def check(self, *outputs: str) -> "SimulationResult":
+        """Return self, or raise if the run failed or an output named is not vouched for.
+
+        Parameters
+        ----------
+        *outputs : str
+            Outputs to be vouched for: fields of :attr:`coverage` (``"root_strain"``,
+            ``"hub_torque"``, ...) or derived outputs of :data:`flm_exu.outputs.OUTPUTS`
+            (``"deflection_angle"`` is vouched for with ``root_strain``). None named: the run
+            only.
+
+        Raises
+        ------
+        SimulationError
+            The run failed (its message says why and what to change).
+        OutputNotVouched
+            A named output is not vouched for by the run's checks (the message says why,
+            and what would vouch for it).
+        """
         if not self.success:
             raise SimulationError(f"{self.model}: {self.message}")
+        coverage = self.coverage
+        for output in outputs:
+            for name in sorted(self._ingredients(output)):
+                entry = coverage.get(name)
+                if entry is None:
+                    raise OutputNotVouched(f"{self.model}: {output!r} is not given by this "
+                                           f"result")
+                if not entry.vouched:
+                    via = f" (through {name})" if name != output else ""
+                    raise OutputNotVouched(f"{self.model}: {output}{via} is not vouched for: "
+                                           f"{entry.note}")
         return self
+
+    def _ingredients(self, output: str) -> frozenset:
+        from .outputs import OUTPUT_INFO, measured_ingredients
+
+        if output in OUTPUT_INFO and self.params is not None:
+            return measured_ingredients(output, self.params)
+        return frozenset((output,))
+
+    @property
+    def coverage(self) -> dict[str, "Coverage"]:
+        """Which outputs the run's checks vouch for: output name -> :class:`Coverage`.
+
+        :data:`VOUCHED_WITH_RUN` are vouched for with the run (over its returned part);
+        :data:`VOUCHED_BY_CHECKS` only where the run's companion checks estimated their error
+        within the checks' bounds (:func:`flm_exu.checks.validity.finalize` decides; a
+        result written before version 0.6 says "not recorded"). Read one through
+        :meth:`check`.
+        """
+        recorded = self.stats.get("coverage")
+        if not isinstance(recorded, dict):
+            note = "not recorded (a result written before the coverage was)"
+            return {name: Coverage(False, "", None, None, note)
+                    for name in self.VOUCHED_WITH_RUN + self.VOUCHED_BY_CHECKS
+                    if name != "deflection" or self.deflection is not None}
+        out = {}
+        for name, entry in recorded.items():
+            entry = entry if isinstance(entry, dict) else {}
+            estimate, bound = entry.get("estimate"), entry.get("bound")
+            out[str(name)] = Coverage(
+                bool(entry.get("vouched", False)), str(entry.get("by", "")),
+                None if estimate is None else float(estimate),
+                None if bound is None else float(bound), str(entry.get("note", "")))
+        return out
+
+    @property
+    def vouched(self) -> tuple[str, ...]:
+        """The outputs the run's checks vouch for (see :attr:`coverage`)."""
+        return tuple(name for name, entry in self.coverage.items() if entry.vouched)
 
     @property
     def valid_until(self) -> float:
@@ -280,6 +385,10 @@ class SimulationResult:
             first = self.message.split(";")[0].split(". ")[0]
             status = (f"FAILED, valid until {self.valid_until:g} s: "
                       f"{textwrap.shorten(first, 120)}")
+        recorded = isinstance(self.stats.get("coverage"), dict)
+        unvouched = [name for name, entry in self.coverage.items()
+                     if not entry.vouched and recorded]
+        status += f", not vouched: {', '.join(unvouched)}" if unvouched else ""
         return (f"SimulationResult(model={self.model!r}, {status}, t={span}, "
                 f"{len(self.t)} samples, wall_time={self.wall_time:.3g} s)")
 

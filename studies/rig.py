@@ -140,6 +140,7 @@ def _errors(label: str, results, runs) -> list[dict]:
                      "measured damping ratio [-]": c.damping_measured,
                      "overshoot [%]": c.overshoot_model,
                      "measured overshoot [%]": c.overshoot_measured,
+                     "θ12 vouched": "deflection_angle" in result.vouched,
                      "message": "" if result.success else result.message[:120]})
     return rows
 
@@ -253,6 +254,21 @@ def _evidence(runs, sets, study, identified) -> dict:
             "overshoot_missed": (min(missed), max(missed)) if missed else (math.nan, math.nan),
             "amm_stiffening": float(np.nanmax(amm_stiffening))
             if np.any(np.isfinite(amm_stiffening)) else math.nan}
+
+
+def _vouched_text(errors) -> str:
+    """Which models' θ12 the checks vouch for, run by run (``RigResult.vouched``)."""
+    checked = errors[~errors.model.str.startswith("maker")]
+    counts = checked.groupby("model", sort=True)["θ12 vouched"].agg(["sum", "count"])
+    parts = [f"{label} {int(row['sum'])} of {int(row['count'])}"
+             for label, row in counts.iterrows()]
+    return ("θ12 is vouched for by the models' own checks (`RigResult.vouched`; column "
+            "`θ12 vouched`) on: " + ", ".join(parts) + " runs. The AMM's and the ANCF's "
+            "come with their companions' estimate of the root strain (modes, mesh); the "
+            "run at rest has a tip too small for any estimate; the CMS's θ12 is its solid's "
+            "strain at the clamp, which no check estimates (`r.check(\"deflection_angle\")` "
+            "refuses it): its θ12 errors below are shown, not vouched for. The maker's "
+            "lumped model has no checks.")
 
 
 def report(study, run, out: Path, coarse: bool = False) -> list[str]:
@@ -481,6 +497,8 @@ def _markdown(c, params_frame, fit_frame, starts_frame, fresh, freq_frame, f_mea
           f"at most {evidence['amm_stiffening']:.3g}.") if invalid.empty else
          "Runs a model does not vouch for: " + "; ".join(
              f"{r.model} {r.run}: {r.message}" for r in invalid.itertuples()) + "."),
+        "",
+        _vouched_text(errors),
         "",
         markdown_table(errors.drop(columns=["message"])),
         "",

@@ -51,7 +51,10 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from .validity import CompanionEstimate, compare_tips, finite_length
+from .validity import CompanionEstimate, compare_outputs, compare_tips, finite_length
+
+#: the outputs beside the tip a companion run is compared by
+_SENSORS = ("root_strain", "tip_acceleration", "hub_torque")
 
 __all__ = ["CompanionRun", "companion_estimate", "stiffening_pair", "companion_settings",
            "coarse_output", "COMPANION_MODES", "COARSEST_OUTPUT", "StiffeningEstimate"]
@@ -109,6 +112,10 @@ class CompanionRun(NamedTuple):
     peak : float or None
         The tip peak the error is relative to [m]; None: the companion's, over its samples
         up to the checked end.
+    outputs : dict or None
+        The companion's other outputs (``root_strain``, ``tip_acceleration``,
+        ``hub_torque``) at the tip's samples, for the same comparison (see
+        :func:`companion_estimate`'s ``outputs``); None: the tip only.
     """
 
     tip: np.ndarray
@@ -116,12 +123,14 @@ class CompanionRun(NamedTuple):
     failed: str | None = None
     reference: np.ndarray | None = None
     peak: float | None = None
+    outputs: dict | None = None
 
 
 def companion_estimate(t, tip, threshold: float, run: Callable[[], CompanionRun], label: str,
                        *, factor: float = 1.0, cannot_run: str | None = None,
                        diverged: str | None = None,
-                       start: float | None = None) -> CompanionEstimate:
+                       start: float | None = None,
+                       outputs: tuple | None = None) -> CompanionEstimate:
     """A companion check's estimate of the checked tip ``tip`` [m] at times ``t`` [s].
 
     Parameters
@@ -145,6 +154,11 @@ def companion_estimate(t, tip, threshold: float, run: Callable[[], CompanionRun]
     start : float, optional
         ``time.perf_counter()`` at the check's start (the model's own work before it
         counted in ``wall_time``); default now.
+    outputs : tuple (times, dict) or None
+        The checked run's other outputs (name -> history at ``times`` [s], its output
+        samples): each is compared with the companion's (:attr:`CompanionRun.outputs`) as
+        the tip is, with the same ``factor`` (:func:`flm_exu.checks.validity.
+        compare_outputs`), over the companion's valid span; the estimate's ``outputs``.
 
     Returns
     -------
@@ -159,6 +173,27 @@ def companion_estimate(t, tip, threshold: float, run: Callable[[], CompanionRun]
         text = f"{label} cannot run" if cannot_run is None else cannot_run
         return CompanionEstimate(math.nan, None, time.perf_counter() - start,
                                  f"{text} ({type(exc).__name__}: {exc})", 0.0)
+    estimate = _tip_estimate(t, tip, threshold, found, label, factor, diverged, start)
+    if outputs is None or found.outputs is None:
+        return estimate
+    companion_times = (np.asarray(t, dtype=float)[:len(found.tip)] if found.times is None
+                       else np.asarray(found.times, dtype=float))
+    n_ok = finite_length(np.asarray(found.tip, dtype=float))
+    companion_outputs = {name: np.asarray(values, dtype=float)[:n_ok]
+                         for name, values in found.outputs.items()}
+    for values in companion_outputs.values():      # a non-finite sensor ends the span too
+        n_ok = min(n_ok, finite_length(values))
+    if n_ok == 0:
+        return estimate
+    checked_times, checked = outputs
+    found_outputs = compare_outputs(checked_times, checked, companion_times[:n_ok],
+                                    {k: v[:n_ok] for k, v in companion_outputs.items()},
+                                    factor)
+    return estimate._replace(outputs=found_outputs, wall_time=time.perf_counter() - start)
+
+
+def _tip_estimate(t, tip, threshold, found: CompanionRun, label, factor, diverged, start):
+    """The tip's part of :func:`companion_estimate`, from the companion's run ``found``."""
     values = found.tip
     times = (np.asarray(t, dtype=float)[:len(values)] if found.times is None
              else found.times)
@@ -211,9 +246,13 @@ def _output_step(times: np.ndarray) -> float:
 
 def stiffening_pair(simulate: Callable, default, params, drive, t_end: float,
                     tip_deflection_times, tip_deflection=None, *, threshold: float = 0.1,
-                    settings=None, initial=None) -> StiffeningEstimate:
+                    settings=None, initial=None, outputs: bool = False) -> StiffeningEstimate:
     """The stiffening estimate from AMM companions (the body of
     :func:`flm_exu.checks.stiffening.estimate`, which documents it).
+
+    ``outputs``: also estimate the stiffening's effect on the other outputs
+    (``root_strain``, ``tip_acceleration``, ``hub_torque``) as the change between the pair's
+    (with ``tip_deflection`` None only: the pair is then the estimate of every output).
 
     ``simulate(params, drive, t_end, settings, initial)`` runs the AMM (a finalized result)
     from ``initial`` (None: rest);
@@ -233,8 +272,12 @@ def stiffening_pair(simulate: Callable, default, params, drive, t_end: float,
                                   "torque: stiffening.replayed_drive)")
     step = _output_step(times)
 
+    sensors = outputs and tip_deflection is None
+    pair = {}           # the pair's other outputs on its grid (when ``sensors``)
+
     def companion(stiffened: bool):
-        """(t, tip deflection [m], why it ended early: "" if it reached ``t_end``)."""
+        """(t, tip deflection [m], why it ended early: "" if it reached ``t_end``, its other
+        outputs)."""
         base = default if settings is None else settings
         result = simulate(params, drive, t_end,
                           companion_settings(base, geometric_stiffening=stiffened,
@@ -242,20 +285,34 @@ def stiffening_pair(simulate: Callable, default, params, drive, t_end: float,
                           initial)
         t = np.asarray(result.t, dtype=float)
         tip = np.asarray(result.tip_deflection, dtype=float)
+        others = {name: np.asarray(getattr(result, name), dtype=float)
+                  for name in _SENSORS} if sensors else None
         if not result.success or len(t) == 0 or t[-1] < t_end - 1e-9:
-            return t, tip, result.message[:160]
-        return t, tip, ""
+            return t, tip, result.message[:160], others
+        return t, tip, "", others
 
     def run() -> CompanionRun:
-        grid, stiff, failed = companion(True)
+        grid, stiff, failed, others = companion(True)
         if tip_deflection is not None:
             return CompanionRun(stiff, grid, failed)
-        linear_grid, linear, linear_failed = companion(False)
+        linear_grid, linear, linear_failed, linear_others = companion(False)
         n = min(len(grid), len(linear_grid))     # one output grid, each cut where it failed
+        if sensors:
+            m = min([finite_length(stiff[:n]), finite_length(linear[:n])]
+                    + [finite_length(v[:n]) for v in (*others.values(),
+                                                      *linear_others.values())])
+            pair.update(times=grid[:m], stiff={k: v[:m] for k, v in others.items()},
+                        linear={k: v[:m] for k, v in linear_others.items()})
         return CompanionRun(stiff[:n], grid[:n], failed or linear_failed, linear[:n])
 
     checked = (np.zeros(0) if tip_deflection is None
                else np.asarray(tip_deflection, dtype=float))
-    return companion_estimate(times, checked, threshold, run, "the AMM companion",
-                              cannot_run="the AMM companion cannot run this case",
-                              start=start)
+    estimate = companion_estimate(times, checked, threshold, run, "the AMM companion",
+                                  cannot_run="the AMM companion cannot run this case",
+                                  start=start)
+    if pair and len(pair["times"]):
+        # the pair's change in each output, on its own grid (the unstiffened companion
+        # stands for the checked run there, as for the tip)
+        estimate = estimate._replace(outputs=compare_outputs(
+            pair["times"], pair["linear"], pair["times"], pair["stiff"], 1.0))
+    return estimate

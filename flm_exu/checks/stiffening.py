@@ -101,7 +101,7 @@ def replayed_drive(drive: Drive, times, torques) -> Drive:
 
 def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_times,
              tip_deflection=None, *, threshold: float = 0.1,
-             settings=None, initial=None) -> StiffeningEstimate:
+             settings=None, initial=None, outputs: bool = False) -> StiffeningEstimate:
     """Estimate the tip-deflection error of a linear model that lacks geometric stiffening.
 
     Parameters
@@ -126,6 +126,10 @@ def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_time
         stiffening, range and recursion switches are set here.
     initial : InitialState, optional
         The state the run started from (the companions start from it too).
+    outputs : bool
+        Also estimate the other outputs' (``root_strain``, ``tip_acceleration``,
+        ``hub_torque``) as the pair's change in each (the estimate's ``outputs``; without
+        ``tip_deflection`` only).
 
     Returns
     -------
@@ -143,7 +147,7 @@ def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_time
 
     return stiffening_pair(amm.simulate, _default_settings(), params, drive, t_end,
                            tip_deflection_times, tip_deflection, threshold=threshold,
-                           settings=settings, initial=initial)
+                           settings=settings, initial=initial, outputs=outputs)
 
 
 def stiffening_error(params: LinkParams, drive: Drive, t_end: float, tip_deflection_times,

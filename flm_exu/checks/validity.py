@@ -27,7 +27,7 @@ change. The returned arrays are always finite.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
@@ -36,8 +36,8 @@ from ..results import EnergyRecord, SimulationResult
 
 _ADD = np.add.reduce      # (values, None): the sum of all elements, without np.sum's wrapper
 
-__all__ = ["CompanionCheck", "CompanionEstimate", "ValidityLimits", "compare_tips", "finalize",
-           "finite_length", "finite_rows"]
+__all__ = ["CompanionCheck", "CompanionEstimate", "ValidityLimits", "compare_outputs",
+           "compare_tips", "finalize", "finite_length", "finite_rows", "time_step_coverage"]
 
 
 class CompanionEstimate(NamedTuple):
@@ -60,6 +60,12 @@ class CompanionEstimate(NamedTuple):
         there; 0: it could not run at all): the checked run cannot be vouched for beyond it,
         and :func:`finalize` fails it from there on. None: the whole run (also for a
         deliberate skip, whose ``note`` says why).
+    outputs : dict or None
+        The same estimate for the outputs beside the tip that the companion also gives
+        (:data:`flm_exu.results.SimulationResult.VOUCHED_BY_CHECKS`: ``root_strain``,
+        ``tip_acceleration``, ``hub_torque``): output name -> factor · max |y − y_c| / max
+        |y_c| over the compared times [-]; None when the companion gives only the tip (then
+        the check vouches for none of them, unless ``note`` is a deliberate skip).
     """
 
     relative_error: float
@@ -67,10 +73,38 @@ class CompanionEstimate(NamedTuple):
     wall_time: float = 0.0
     note: str = ""
     valid_until: float | None = None
+    outputs: dict | None = None
 
     @property
     def available(self) -> bool:
         return self.note == ""
+
+
+def compare_outputs(times: np.ndarray, checked: dict, companion_times: np.ndarray,
+                    companion: dict, factor: float = 1.0) -> dict:
+    """Each output's estimate of a companion check [-]: factor · max |y − y_c| / max |y_c|
+    at ``times`` [s] (the checked samples inside the companion's span; the companion's
+    ``companion`` histories at ``companion_times`` interpolated there, exact where the grids
+    share a sample); 0 where both are zero, inf where only the companion is. ``checked``
+    holds the run's histories at ``times``; an output either lacks is left out."""
+    times = np.asarray(times, dtype=float)
+    companion_times = np.asarray(companion_times, dtype=float)
+    found = {}
+    if len(companion_times) == 0:
+        return found
+    inside = times <= companion_times[-1] + 1e-12
+    for name, values in checked.items():
+        other = companion.get(name)
+        if values is None or other is None:
+            continue
+        n = min(len(companion_times), len(other))
+        mine = np.asarray(values, dtype=float)[:len(times)][inside[:len(values)]]
+        theirs = np.interp(times[:len(mine)], companion_times[:n],
+                           np.asarray(other, dtype=float)[:n])
+        peak = float(np.max(np.abs(theirs), initial=0.0))
+        gap = factor * float(np.max(np.abs(mine - theirs), initial=0.0))
+        found[name] = (gap / peak if peak > 0.0 else (0.0 if gap == 0.0 else math.inf))
+    return found
 
 
 def compare_tips(times: np.ndarray, tip, companion, peak: float, threshold: float, *,
@@ -159,6 +193,15 @@ class ValidityLimits:
     companions : tuple of CompanionCheck
         Further checks against companion runs (the ANCF's mesh, the AMM's mode truncation),
         checked in this order after the stiffening.
+    unvouched : dict
+        Outputs of :data:`~flm_exu.results.SimulationResult.VOUCHED_BY_CHECKS` that no check
+        of this run can vouch for, whatever the companions find: output name -> why, and
+        what to do instead (the CMS's strain at the clamp of its solid; the Exudyn models'
+        accelerations, which no check estimates against the time step).
+    exact : dict
+        Outputs of ``VOUCHED_BY_CHECKS`` that are exact given the vouched ones: output name
+        -> why (the Exudyn models' hub torque through a rigid joint without rotor inertia
+        or friction: the drive's torque less the bearing's).
     """
 
     max_deflection: float | None
@@ -171,6 +214,8 @@ class ValidityLimits:
     stiffening_estimate: Callable[..., Any] | tuple | None = None
     stiffening_advice: str = ""
     companions: tuple = ()
+    unvouched: dict = field(default_factory=dict)
+    exact: dict = field(default_factory=dict)
 
 
 def _series(result: SimulationResult) -> list[np.ndarray]:
@@ -186,7 +231,7 @@ def _series(result: SimulationResult) -> list[np.ndarray]:
 
 def finite_rows(result: SimulationResult) -> int:
     """Number of leading samples at which every history of ``result`` is finite."""
-    n_all = n = len(result.t)
+    n_all = len(result.t)
     with np.errstate(over="ignore", invalid="ignore"):
         return _finite_rows(_series(result), n_all)
 
@@ -286,13 +331,16 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
         stats["companion_note"] = (f"skipped: the tip's peak is below {_NEGLIGIBLE_TIP:g} of "
                                    f"the endpoint's travel L max|θ|")
         checks = ()
+    estimates = []          # (check, what it found) of each companion check that ran
     for check in checks:
         if cut == 0:
             break
-        k, text, more = _companion_check(t[:cut], tip[:cut], check.estimate, check.bound,
-                                         check.name, f"{check.source}, beyond {check.setting}",
-                                         check.advice)
+        k, text, more, found = _companion_check(t[:cut], tip[:cut], check.estimate,
+                                                check.bound, check.name,
+                                                f"{check.source}, beyond {check.setting}",
+                                                check.advice)
         stats.update(more)
+        estimates.append((check, found))
         if k is not None:
             events.append((k, text, check.name))
             cut = k
@@ -313,6 +361,8 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
                 cut = k
     events.sort(key=lambda event: event[0])
     problems = [text for _, text, _ in events]
+    stats["coverage"] = _coverage(result, limits, estimates,
+                                  skipped=stats.get("companion_note", ""))
     result.stats = dict(result.stats, **stats,
                         validity="ok" if not problems else problems[0][:60])
     if problems or not result.success:
@@ -330,6 +380,106 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
     return result
 
 
+def _coverage(result: SimulationResult, limits: ValidityLimits, estimates: list,
+              skipped: str = "") -> dict:
+    """Which outputs of ``result`` its checks vouch for (``stats["coverage"]``, read as
+    :attr:`SimulationResult.coverage`): output name -> ``{"vouched", "by", "estimate",
+    "bound", "note"}``.
+
+    The outputs of :data:`~flm_exu.results.SimulationResult.VOUCHED_WITH_RUN` (hub, rotor,
+    tip, the link's shape) are what every check of the run looks at: they are vouched for
+    over the returned part. Each output of :data:`~flm_exu.results.SimulationResult.
+    VOUCHED_BY_CHECKS` the result gives is vouched for only when (1) the model names no
+    reason it cannot be (``limits.unvouched``), (2) the companion checks ran, and (3) every
+    one that ran estimated that output within the check's bound, or was deliberately
+    skipped as unable to matter (a note "skipped: ..."), at least one with a number.
+    """
+    coverage = {}
+    for name in SimulationResult.VOUCHED_WITH_RUN:
+        coverage[name] = {"vouched": True, "by": "the run's checks", "estimate": None,
+                          "bound": None, "note": ""}
+    for name in SimulationResult.VOUCHED_BY_CHECKS:
+        if getattr(result, name, None) is None:
+            continue
+        entry = {"vouched": False, "by": "", "estimate": None, "bound": None, "note": ""}
+        coverage[name] = entry
+        if name in limits.unvouched:
+            entry["note"] = limits.unvouched[name]
+            continue
+        if name in limits.exact:
+            entry.update(vouched=True, by=limits.exact[name], estimate=0.0)
+            continue
+        if skipped:
+            entry["note"] = (f"not estimated: the companion checks were {skipped}; no "
+                             f"check estimates an output of a tip this small")
+            continue
+        worst, by, missing, exceeded = None, [], "", ""
+        for check, found in estimates:
+            value = (found.outputs or {}).get(name)
+            if value is None:
+                if not found.note.startswith("skipped"):
+                    missing = missing or (
+                        f"not estimated by the {check.name} check ("
+                        + (found.note or "its companion gives the tip only") + ")")
+                continue
+            by.append(check.name)
+            worst = value if worst is None else max(worst, value)
+            if not value <= check.bound and not exceeded:
+                size = f"{value:.3g}" if math.isfinite(value) else "more than 10 times"
+                exceeded = (f"its error is estimated at {size} of its peak by the "
+                            f"{check.name} check, beyond {check.setting} = {check.bound:g}; "
+                            f"{check.advice}")
+                entry["bound"] = check.bound
+        entry["estimate"] = None if worst is None or not math.isfinite(worst) else worst
+        entry["by"] = ", ".join(by)
+        if exceeded or missing:
+            entry["note"] = exceeded or missing
+        elif worst is None:
+            entry["note"] = ("not estimated: no check of this run estimates it (the "
+                             f"companion checks are off; see {limits.owner})")
+        else:
+            entry["vouched"] = True
+            entry["bound"] = min(check.bound for check, found in estimates
+                                 if (found.outputs or {}).get(name) is not None)
+    return coverage
+
+
+def time_step_coverage(params, drive) -> tuple[dict, dict]:
+    """What the checks of an Exudyn model's run can say of the outputs beside the tip,
+    whatever its companions find: (``ValidityLimits.unvouched``: output name -> why not, and
+    what to do instead; ``ValidityLimits.exact``: output name -> why it is exact).
+
+    No check estimates the time step's error (the step check bounds the first flexible
+    mode's phase a priori), so an output made of the integrator's accelerations or
+    multipliers is not vouched for: ``tip_acceleration`` always (the generalized-α
+    accelerations are off for a few steps after every jump of the torque, and by 5-15 %
+    elsewhere in an independent tester's runs), ``hub_torque`` where it is more than the
+    drive's torque less the bearing's (a joint spring: the rotor/spring mode, 44 % off at
+    the default step on the full drive train; a rotor inertia on a rigid joint: G² I_r θ̈;
+    friction; a prescribed motion's constraint). Where it is just that, G u − G² c_b θ̇ of
+    the vouched hub rate, it is exact."""
+    advice = ("read it from the 'amm' model, whose checks estimate it, or compare a run at "
+              "half the step yourself")
+    reasons = {"tip_acceleration": ("no check estimates its time-step error (the "
+                                    "accelerations of the fixed-step integrator); " + advice)}
+    why = []
+    if drive.prescribed:
+        why.append("the multiplier of the prescribed motion's constraint")
+    elif params.joint_stiffness is not None:
+        why.append("the joint spring's torque rides the rotor/spring mode, which no check "
+                   "resolves")
+    elif params.reflected_rotor_inertia != 0.0:
+        why.append("it includes the rotor's inertia times the hub's acceleration")
+    if params.friction_torque != 0.0 and not drive.prescribed:
+        why.append("it includes the friction's constraint force")
+    if why:
+        reasons["hub_torque"] = ("no check estimates its time-step error ("
+                                 + "; ".join(why) + "); " + advice)
+        return reasons, {}
+    return reasons, {"hub_torque": "the drive (exact: its torque less the bearing's at the "
+                                   "vouched hub rate)"}
+
+
 #: a tip whose peak is below this fraction of the endpoint's travel L max|θ| is negligible
 #: for the companion checks (its error, whatever its fraction of that peak, is below 1e-4 of
 #: the endpoint's travel at their bound of 0.1)
@@ -345,21 +495,26 @@ def _negligible_tip(result: SimulationResult, tip: np.ndarray, cut: int) -> bool
 
 
 def _companion_check(t: np.ndarray, tip: np.ndarray, found, bound: float, name: str,
-                     beyond: str, advice: str) -> tuple[int | None, str, dict]:
-    """First sample beyond a companion check's bound (None if none), the message, and stats
-    (``<name>_error``, ``<name>_note``, ``<name>_time``). ``found``: a
+                     beyond: str, advice: str
+                     ) -> tuple[int | None, str, dict, CompanionEstimate]:
+    """First sample beyond a companion check's bound (None if none), the message, stats
+    (``<name>_error``, ``<name>_note``, ``<name>_time``, ``<name>_outputs``) and the
+    estimate itself. ``found``: a
     :class:`CompanionEstimate` or a callable (t, tip, bound) giving one; ``beyond``: the
     message's middle, after "tip deflection off by up to X of its peak ..."."""
     if callable(found):
         found = found(t, tip, bound)
+    if not isinstance(found, CompanionEstimate):
+        found = CompanionEstimate(*found)
     error, first = float(found[0]), found[1]
     note = getattr(found, "note", "")
     valid_until = getattr(found, "valid_until", None)
     stats = {f"{name}_error": error if np.isfinite(error) else None}
     if note:
         stats[f"{name}_note"] = note
-    if hasattr(found, "wall_time"):
-        stats[f"{name}_time"] = float(found.wall_time)
+    stats[f"{name}_time"] = float(found.wall_time)
+    if found.outputs is not None:
+        stats[f"{name}_outputs"] = {key: float(value) for key, value in found.outputs.items()}
     if first is not None and np.isfinite(error) and first <= t[-1]:
         k = max(1, int(np.searchsorted(t, first - 1e-12)))
         # beyond 10 peaks the number only says how fast the two runs part (a linear model
@@ -369,7 +524,7 @@ def _companion_check(t: np.ndarray, tip: np.ndarray, found, bound: float, name: 
         text = (f"tip deflection {size} {beyond} = {bound:g} from t = "
                 f"{t[min(k, len(t) - 1)]:.6g} s on (valid until t = "
                 f"{t[max(k - 1, 0)]:.6g} s); {advice}")
-        return k, text, stats
+        return k, text, stats, found
     if valid_until is not None and valid_until < t[-1] - 1e-12:
         # a companion failed: nothing vouches for the run beyond where it ended (for the
         # stiffening, the same regime, e.g. a heavy payload's centrifugal softening, makes
@@ -378,8 +533,8 @@ def _companion_check(t: np.ndarray, tip: np.ndarray, found, bound: float, name: 
         what = name.replace("_", " ")
         text = (f"the {what} error cannot be estimated beyond t = {valid_until:.6g} s "
                 f"({note}): nothing vouches for this run's tip there; {advice}")
-        return k, text, stats
-    return None, "", stats
+        return k, text, stats, found
+    return None, "", stats, found
 
 
 def _companion_checks(limits: ValidityLimits) -> tuple:

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ..results import OutputNotVouched, SimulationError
 from .runs import DiscreteController, Run, chain_order, ringing_frequency, RINGING_DELAY
 from .setup import RigSetup
 
@@ -81,6 +82,43 @@ class RigResult:
     message: str = ""
     result: Any = None
     deflection_raw: Any = None
+
+    #: the rig's outputs (the model result's outputs of the same names)
+    OUTPUTS = ("hub_angle", "deflection_angle")
+
+    @property
+    def vouched(self) -> tuple[str, ...]:
+        """The rig's outputs (``hub_angle``, ``deflection_angle``) the model's checks vouch
+        for (:attr:`flm_exu.results.SimulationResult.coverage`; the CMS's θ12 is its
+        solid's strain at the clamp, which no check estimates). The maker's lumped model
+        has no checks: none."""
+        if self.result is None:
+            return ()
+        out = []
+        for name in self.OUTPUTS:
+            try:
+                self.result.check(name)
+            except SimulationError:
+                continue
+            out.append(name)
+        return tuple(out)
+
+    def check(self, *outputs: str) -> "RigResult":
+        """Return self, or raise :class:`~flm_exu.results.SimulationError` if the model's
+        run failed, or :class:`~flm_exu.results.OutputNotVouched` if a named rig output
+        (``"hub_angle"``, ``"deflection_angle"``) is not vouched for (the maker's lumped
+        model, which has no checks: any named output)."""
+        for name in outputs:
+            if name not in self.OUTPUTS:
+                raise ValueError(f"RigResult.check: {name!r} is not a rig output; valid: "
+                                 f"{', '.join(self.OUTPUTS)}")
+        if self.result is None:
+            if outputs:
+                raise OutputNotVouched(f"{self.model}: the maker's lumped model has no "
+                                       f"checks; nothing vouches for its {outputs[0]}")
+            return self
+        self.result.check(*outputs)
+        return self
 
     def __repr__(self) -> str:
         return (f"RigResult({self.name!r}, {self.model}, {'ok' if self.success else 'FAILED'}, "

@@ -21,6 +21,7 @@ from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
 from ...params import LinkParams
 from ...results import SimulationResult
 from .drives import DrivePlan, integrate, replayed
+from .integrators import sensor_histories
 from .kernels import _integrate_smooth
 from .settings import _MAX_MODES, AMMSettings
 from .stepping import _spectrum, _step_memo
@@ -58,14 +59,26 @@ def _first_order_stiffening(system: AMMSystem, t: np.ndarray, rate: np.ndarray) 
     return kappa * (omega * integral + float(np.max(rate2)))
 
 
+#: the outputs beside the tip a companion run is compared by (the result's own names)
+_SENSORS = SimulationResult.VOUCHED_BY_CHECKS
+
+
+def _checked_outputs(result: SimulationResult, t: np.ndarray) -> tuple:
+    """The checked run's outputs beside the tip at its first ``len(t)`` samples, for
+    :func:`~flm_exu.checks.companion.companion_estimate`'s ``outputs``."""
+    return t, {name: np.asarray(getattr(result, name))[:len(t)] for name in _SENSORS
+               if getattr(result, name) is not None}
+
+
 def _companion_tip(system: AMMSystem, settings: AMMSettings, plan: DrivePlan, t_end: float,
                    h: float | None, companion: AMMSystem | None = None,
-                   initial=None) -> np.ndarray:
+                   initial=None) -> tuple[np.ndarray, dict]:
     """Tip deflection [m] at the run's samples of a companion of a run on the run's grid
-    (``plan``: the run's drive plan, or its replay): by default the stiffened one (the same
-    basis, modes and step, ``geometric_stiffening=True``; its system is cached like the
-    run's own); a given ``companion`` (more modes) takes the smaller of the run's step and
-    its stability limit."""
+    (``plan``: the run's drive plan, or its replay), and its other outputs there
+    (:data:`_SENSORS`): by default the stiffened one (the same basis, modes and step,
+    ``geometric_stiffening=True``; its system is cached like the run's own); a given
+    ``companion`` (more modes) takes the smaller of the run's step and its stability
+    limit."""
     grid = plan.grid
     if companion is None:
         companion = system.stiffened_companion
@@ -85,17 +98,20 @@ def _companion_tip(system: AMMSystem, settings: AMMSettings, plan: DrivePlan, t_
         nq, n = companion.n_coordinates, companion.mass.shape[0]
         m = 2 * nq + 2
         Y = np.zeros((len(out_index), m))
+        u = np.zeros(len(out_index))
         filled, _, _ = _integrate_smooth(
             initial_vector(companion, initial)[0], knots, out_index, u_a, slope, h,
-            *companion.kernel_arrays, Y,
-            np.zeros(len(out_index)), np.zeros((4, m)), np.zeros(m), np.zeros(nq),
+            *companion.kernel_arrays, Y, u, np.zeros((4, m)), np.zeros(m), np.zeros(nq),
             np.zeros(n))
-        return Y[:filled, nq - n:nq] @ companion.tip_value
-    return np.asarray(integrate(plan, companion, companion.settings, t_end,
-                                h, initial).result.tip_deflection)
+        Y = Y[:filled]
+        return Y[:, nq - n:nq] @ companion.tip_value, sensor_histories(companion, Y,
+                                                                       u[:filled])
+    result = integrate(plan, companion, companion.settings, t_end, h, initial).result
+    return (np.asarray(result.tip_deflection),
+            {name: np.asarray(getattr(result, name)) for name in _SENSORS})
 
 
-def _stiffening_estimate(plan, h: float | None, hub_rate: np.ndarray, simulate: Callable):
+def _stiffening_estimate(plan, h: float | None, result: SimulationResult, simulate: Callable):
     """The stiffening check of a run without geometric stiffening, for ``finalize``: a
     callable (t, tip, threshold) -> :class:`flm_exu.checks.companion.StiffeningEstimate`.
     ``plan`` is the run's :class:`~flm_exu.models.amm.model.AMMPlan`, ``simulate`` the
@@ -103,6 +119,8 @@ def _stiffening_estimate(plan, h: float | None, hub_rate: np.ndarray, simulate: 
     system, settings, dplan = plan.system, plan.settings, plan.drive_plan
     # under feedback the companion replays the torques the controller held (open loop)
     companion_plan = replayed(dplan, plan.replay_grid)
+
+    hub_rate = result.hub_rate
 
     def estimate(t, tip, threshold):
         start = time.perf_counter()
@@ -121,14 +139,18 @@ def _stiffening_estimate(plan, h: float | None, hub_rate: np.ndarray, simulate: 
             return stiffening_pair(simulate, AMMSettings(n_modes=COMPANION_MODES,
                                                          shapes="auto"),
                                    system.params, dplan.drive, plan.t_end, t,
-                                   threshold=threshold, initial=plan.initial)
+                                   threshold=threshold, initial=plan.initial,
+                                   outputs=True)
 
         def run():
-            return CompanionRun(_companion_tip(system, settings, companion_plan, plan.t_end,
-                                               h, initial=plan.initial)[:len(t)])
+            values, outputs = _companion_tip(system, settings, companion_plan, plan.t_end,
+                                             h, initial=plan.initial)
+            return CompanionRun(values[:len(t)],
+                                outputs={k: v[:len(t)] for k, v in outputs.items()})
 
         return companion_estimate(t, tip, threshold, run, "the stiffened companion",
-                                  diverged="the stiffened companion diverged", start=start)
+                                  diverged="the stiffened companion diverged", start=start,
+                                  outputs=_checked_outputs(result, t))
 
     return estimate
 
@@ -141,7 +163,7 @@ def _truncation_modes(n: int) -> int:
     return min(n + min(n, 4), _MAX_MODES)
 
 
-def _truncation_estimate(plan, h: float | None, simulate: Callable):
+def _truncation_estimate(plan, h: float | None, result: SimulationResult, simulate: Callable):
     """The mode-truncation check of a run, for ``finalize``: a callable (t, tip, threshold)
     -> :class:`flm_exu.checks.validity.CompanionEstimate` (see
     ``AMMSettings.max_truncation_error``); ``plan`` and ``simulate`` as for the stiffening.
@@ -161,20 +183,27 @@ def _truncation_estimate(plan, h: float | None, simulate: Callable):
         def run():
             if coarse_output(t) and plan.replay_grid is None:
                 # on its own 1 ms grid: a few samples would miss the tip's peak
-                result = simulate(system.params, dplan.drive, plan.t_end, companion,
-                                  plan.initial)
-                return CompanionRun(np.asarray(result.tip_deflection),
-                                    np.asarray(result.t, dtype=float),
-                                    None if result.success else (result.message[:160] or None))
+                finer = simulate(system.params, dplan.drive, plan.t_end, companion,
+                                 plan.initial)
+                return CompanionRun(np.asarray(finer.tip_deflection),
+                                    np.asarray(finer.t, dtype=float),
+                                    None if finer.success else (finer.message[:160] or None),
+                                    outputs={name: np.asarray(getattr(finer, name))
+                                             for name in _SENSORS})
             # the run's own grid (or, under feedback, its held torques open loop)
             richer = build_system(system.params, companion, system.shapes)
-            values = _companion_tip(system, settings, replayed(dplan, plan.replay_grid),
-                                    plan.t_end, h, richer, plan.initial)[:len(t)]
-            return CompanionRun(values, np.asarray(t, dtype=float)[:len(values)])
+            values, outputs = _companion_tip(system, settings,
+                                             replayed(dplan, plan.replay_grid), plan.t_end,
+                                             h, richer, plan.initial)
+            values = values[:len(t)]
+            return CompanionRun(values, np.asarray(t, dtype=float)[:len(values)],
+                                outputs={k: v[:len(values)] for k, v in outputs.items()})
 
-        # e_n <= d + e_2n <= d + e_n/4 for an error that falls >= 4-fold per doubling
+        # e_n <= d + e_2n <= d + e_n/4 for an error that falls >= 4-fold per doubling (the
+        # sensors' too: measured on the paper link, 2 to 8 modes, tests/test_coverage.py)
         return companion_estimate(t, tip, threshold, run, f"the {more}-mode companion",
-                                  factor=4.0 / 3.0, start=start)
+                                  factor=4.0 / 3.0, start=start,
+                                  outputs=_checked_outputs(result, t))
 
     return estimate
 
@@ -201,17 +230,26 @@ def validity_limits(plan, result: SimulationResult, simulate: Callable) -> Valid
     h = result.stats.get("step", plan.step)
     stiffening_estimate = None
     if not settings.geometric_stiffening and settings.max_stiffening_error is not None:
-        stiffening_estimate = _stiffening_estimate(plan, h, result.hub_rate, simulate)
+        stiffening_estimate = _stiffening_estimate(plan, h, result, simulate)
     companions = ()
     if settings.max_truncation_error is not None:
         more = _truncation_modes(settings.n_modes)
         companions = (CompanionCheck(
             "truncation", settings.max_truncation_error,
-            _truncation_estimate(plan, h, simulate),
+            _truncation_estimate(plan, h, result, simulate),
             f"from the mode truncation (estimate: its change against {more} modes)",
             "AMMSettings.max_truncation_error",
             f"{settings.n_modes} modes do not resolve this run; raise AMMSettings.n_modes "
             f"(e.g. to {more}), or set max_truncation_error=None to accept the truncation"),)
+    unvouched = {}
+    if settings.max_truncation_error is None:
+        # the sensors converge more slowly in the modes than the tip: on the paper link
+        # with 2 modes the root strain is 37 % off where the tip is 6 % off
+        unvouched = dict.fromkeys(SimulationResult.VOUCHED_BY_CHECKS, (
+            "not estimated: the mode truncation, which decides the accuracy of the "
+            "outputs beside the tip (2 modes on the paper link: the root strain 37 % off "
+            "where the tip is 6 % off), is not checked (AMMSettings.max_truncation_error="
+            "None); set it (default 0.1) to have them estimated"))
     # the hub rate reached (for a prescribed motion, the motion's own rate)
     rate = float(np.max(np.abs(result.hub_rate), initial=0.0))
     spin = ""
@@ -240,4 +278,4 @@ def validity_limits(plan, result: SimulationResult, simulate: Callable) -> Valid
         stiffening_advice=("set AMMSettings.geometric_stiffening=True (the same run with the "
                            "stiffening term; or the 'ancf' model), or "
                            "AMMSettings.max_stiffening_error=None to accept the linear result"),
-        companions=companions)
+        companions=companions, unvouched=unvouched)

@@ -175,12 +175,10 @@ def _torque_result(system: AMMSystem, settings: AMMSettings, drive: Drive, knots
         _output_accel(np.ascontiguousarray(Y), u, stuck, *model, a0, friction, *scratch)
     p = system.params
     h_idx = 1 if system.has_rotor else 0
+    hub_torque = _hub_torque(system, Y, u, friction, a0)
     if system.has_rotor:
-        hub_torque = p.joint_stiffness * (Y[:, 0] - Y[:, 1])
         joint = 0.5 * p.joint_stiffness * (Y[:, 0] - Y[:, 1]) ** 2
     else:
-        hub_torque = (p.gear_ratio * (u + friction - p.bearing_damping * p.gear_ratio
-                                      * Y[:, nq]) - system.rotor_inertia * a0)
         joint = np.zeros(len(t))
     message = _status_message(status, settings, stats, detail)
     link, outputs = _torque_link_histories(system, settings, Y, u, friction, stuck)
@@ -189,6 +187,34 @@ def _torque_result(system: AMMSystem, settings: AMMSettings, drive: Drive, knots
                        stats, {"friction_torque": friction, "stuck": stuck.astype(float)},
                        link, outputs)
     return result
+
+
+def _hub_torque(system: AMMSystem, Y: np.ndarray, u, friction, a0) -> np.ndarray:
+    """The torque the drive applies to the hub [N m] at the stored states Y: the joint
+    spring's K_s(α/G − θ), or through a rigid joint G(u + T_f − G c_b θ̇) − G² I_r θ̈ (u
+    the input, T_f the friction torque, a0 = θ̈ at each state)."""
+    p = system.params
+    if system.has_rotor:
+        return p.joint_stiffness * (Y[:, 0] - Y[:, 1])
+    nq = system.n_coordinates
+    return (p.gear_ratio * (u + friction - p.bearing_damping * p.gear_ratio * Y[:, nq])
+            - system.rotor_inertia * a0)
+
+
+def sensor_histories(system: AMMSystem, Y: np.ndarray, u: np.ndarray) -> dict:
+    """``root_strain``, ``tip_acceleration`` and ``hub_torque`` at the stored states Y of a
+    friction-free torque run (``u`` [N m] the input at each), as its result gives them:
+    what a companion run on the fast path (the kernel's states only) is compared by."""
+    rows = len(Y)
+    stuck, friction, a0 = np.zeros(rows, dtype=bool), np.zeros(rows), np.zeros(rows)
+    if not system.has_rotor and system.rotor_inertia != 0.0:
+        nq = system.n_coordinates
+        _output_accel(np.ascontiguousarray(Y), u, stuck, *system.kernel_arrays, a0,
+                      friction, np.zeros(nq), np.zeros(system.mass.shape[0]))
+    _, outputs = _torque_link_histories(system, system.settings, Y, u, friction, stuck)
+    return {"root_strain": outputs["root_strain"],
+            "tip_acceleration": outputs["tip_acceleration"],
+            "hub_torque": _hub_torque(system, Y, u, friction, a0)}
 
 
 def _step_grid(knots: np.ndarray, h: float) -> np.ndarray:

@@ -13,14 +13,18 @@ from ...checks import stiffening
 from ...drives import Drive
 from ...params import LinkParams
 from ...checks.companion import CompanionRun, companion_estimate
-from ...checks.validity import CompanionCheck, ValidityLimits
+from ...checks.validity import CompanionCheck, ValidityLimits, time_step_coverage
 from .collect import ANCFPlan
 from .settings import _MAX_ELEMENTS, ANCFSettings
 
 __all__ = ["validity_limits"]
 
 
-def validity_limits(plan: ANCFPlan, simulate: Callable) -> ValidityLimits:
+#: the outputs beside the tip the mesh companion is compared by
+_SENSORS = ("root_strain", "tip_acceleration", "hub_torque")
+
+
+def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> ValidityLimits:
     """The validity range of a run (:meth:`ANCFSettings.validity_limits`), with the mesh
     check (``ANCFSettings.max_mesh_error``) when the run recorded its steps.
 
@@ -34,7 +38,8 @@ def validity_limits(plan: ANCFPlan, simulate: Callable) -> ValidityLimits:
     """
     p, settings, drive, t_end, model = (plan.params, plan.settings, plan.drive, plan.t_end,
                                         plan.model)
-    limits = settings.validity_limits()
+    unvouched, exact = time_step_coverage(p, drive)
+    limits = replace(settings.validity_limits(), unvouched=unvouched, exact=exact)
     full = plan.outcome.full_tip if plan.outcome is not None else None
     if settings.max_mesh_error is not None and full is not None:
         # under feedback the companion replays the torque this run applied
@@ -44,7 +49,8 @@ def validity_limits(plan: ANCFPlan, simulate: Callable) -> ValidityLimits:
             "mesh", settings.max_mesh_error,
             _mesh_estimate(p, settings,
                            stiffening.replayed_drive(drive, *(replay or (None, None))),
-                           t_end, *full, simulate=simulate, initial=plan.initial),
+                           t_end, *full, simulate=simulate, initial=plan.initial,
+                           result=result),
             "from the mesh (estimate: its change against a companion mesh of half as many "
             "elements, twice as many for one element)", "ANCFSettings.max_mesh_error",
             "the mesh does not resolve this run; raise ANCFSettings.n_elements (e.g. to "
@@ -55,7 +61,8 @@ def validity_limits(plan: ANCFPlan, simulate: Callable) -> ValidityLimits:
 
 
 def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_end: float,
-                   times: np.ndarray, tip: np.ndarray, *, simulate: Callable, initial=None):
+                   times: np.ndarray, tip: np.ndarray, *, simulate: Callable, initial=None,
+                   result=None):
     """The mesh check of a run, for ``finalize``: a callable (t, tip, threshold) ->
     :class:`flm_exu.checks.validity.CompanionEstimate` comparing the run's tip at every step
     (``times`` [s], ``tip`` [m]) with a companion of half as many elements (see
@@ -88,9 +95,18 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
             return CompanionRun(tip=np.asarray(coarse.tip_deflection)[:m], times=grid[:m],
                                 failed="" if coarse.success else coarse.message[:160],
                                 reference=np.interp(grid[:m], times, tip),
-                                peak=float(np.max(np.abs(tip[:checked]), initial=0.0)))
+                                peak=float(np.max(np.abs(tip[:checked]), initial=0.0)),
+                                outputs={name: np.asarray(getattr(coarse, name))[:m]
+                                         for name in _SENSORS
+                                         if getattr(coarse, name) is not None})
 
+        # the sensors at the run's output samples (root strain and tip acceleration converge
+        # as the tip does, or faster: the change against half the mesh is 4-22 times their
+        # error on the paper link, tests/test_coverage.py)
+        sensors_checked = None if result is None else (t, {
+            name: np.asarray(getattr(result, name))[:len(t)] for name in _SENSORS
+            if getattr(result, name) is not None})
         return companion_estimate(t, _tip, threshold, run, f"the {other}-element companion",
-                                  factor=factor)
+                                  factor=factor, outputs=sensors_checked)
 
     return estimate

@@ -114,7 +114,7 @@ class ANCF(base.Model):
     def validity_limits(self, plan: ANCFPlan, result: SimulationResult):
         """The settings' limits and the mesh check
         (:func:`flm_exu.models.ancf.checks.validity_limits`)."""
-        return mesh_and_limits(plan, simulate)
+        return mesh_and_limits(plan, simulate, result)
 
     def natural_frequencies(self, params, n, settings):
         return natural_frequencies(params, n, settings)

@@ -41,7 +41,7 @@ import numpy as np
 from ...drives import Drive
 from ...params import LinkParams
 from ...results import EnergyRecord, SimulationResult
-from ...checks.validity import CompanionEstimate, ValidityLimits
+from ...checks.validity import CompanionEstimate, ValidityLimits, time_step_coverage
 from .basis import ModeBasis
 from .settings import CMSSettings
 from .stations import _sensors, _tip_positions, station_operator
@@ -219,11 +219,12 @@ def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: 
                                      f"skipped: first-order estimate {first:.3g} <= "
                                      f"{stiffening.FIRST_ORDER_SKIP:g} x max_stiffening_error")
         return stiffening.estimate(params, drive, t_end, t, threshold=threshold,
-                                   initial=initial)
+                                   initial=initial, outputs=True)
 
     rate = np.abs(np.asarray(hub_rate, dtype=float))
     rate = rate[np.isfinite(rate)]
     omega_c = 2 * np.pi * _first_in_plane(basis)
+    unvouched, exact = time_step_coverage(params, drive)
     return ValidityLimits(
         max_deflection=settings.max_deflection,
         max_energy_residual=settings.max_energy_residual, owner="CMSSettings",
@@ -243,4 +244,9 @@ def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: 
         stiffening_advice=("the floating-frame body has constant reduced matrices; use the "
                            "'ancf' model (geometrically exact) for this tip history, or set "
                            "CMSSettings.max_stiffening_error=None to accept the linear result "
-                           "(hub angles stay accurate)"))
+                           "(hub angles stay accurate)"),
+        exact=exact, unvouched={**unvouched, "root_strain": (
+            "no check estimates the solid's mesh error at the clamp, where the strain is "
+            "read (a wide strip bends there as a plate: 4.7 % above the beam's on the "
+            "Quanser strip, tests/test_rig_outputs.py); read it from the 'ancf' or 'amm' "
+            "model, whose checks estimate it")})
