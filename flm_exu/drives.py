@@ -17,11 +17,13 @@ end a step exactly there, so that a step never straddles a jump of the input.
 
 from __future__ import annotations
 
+import dis
 import math
 import numbers
 from abc import ABC, abstractmethod
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
-from types import MappingProxyType
+from copy import deepcopy
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from types import CodeType, FunctionType, MappingProxyType, ModuleType
 from typing import Any, Callable
 
 import numpy as np
@@ -282,6 +284,59 @@ class ShapedTorque(TorqueDrive):
                 "times": list(self.times), "amplitudes": list(self.amplitudes)}
 
 
+_IMMUTABLE = (type(None), bool, int, float, complex, str, bytes, numbers.Number, range,
+              type, ModuleType)
+
+
+def _immutable(value: Any, depth: int = 0) -> bool:
+    """Whether ``value`` cannot change: a number, a string, a read-only array, a module or
+    class, a tuple or frozenset of such, or a function that keeps no state."""
+    if depth > 4:
+        return False
+    if isinstance(value, _IMMUTABLE) or isinstance(value, np.generic):
+        return True
+    if isinstance(value, np.ndarray):
+        return not value.flags.writeable and value.dtype != object
+    if isinstance(value, (tuple, frozenset)):
+        return all(_immutable(item, depth + 1) for item in value)
+    if isinstance(value, FunctionType):
+        return _keeps_no_state(value, depth + 1)
+    return False
+
+
+def _keeps_no_state(function: Any, depth: int = 0) -> bool:
+    """Whether ``function`` is a plain Python function that keeps no state of its own: it
+    rebinds no free or global name (no ``nonlocal``/``global`` assignment) and its closure
+    cells and defaults are immutable (:func:`_immutable`). What it does to the objects of its
+    module is not looked at (a module-level list it appends to would escape)."""
+    if not isinstance(function, FunctionType):
+        return False
+    code = function.__code__
+    for instruction in dis.get_instructions(code):
+        if instruction.opname in ("STORE_DEREF", "DELETE_DEREF", "STORE_GLOBAL",
+                                  "DELETE_GLOBAL"):
+            if instruction.opname.endswith("DEREF") and instruction.argval in code.co_cellvars:
+                continue       # a variable of its own that an inner function reads
+            return False
+    for const in code.co_consts:   # nested functions (a lambda inside) rebind nothing either
+        if isinstance(const, CodeType) and any(
+                i.opname in ("STORE_DEREF", "STORE_GLOBAL")
+                and i.argval not in const.co_cellvars for i in dis.get_instructions(const)):
+            return False
+    cells = [cell.cell_contents for cell in (function.__closure__ or ())
+             if _filled(cell)]
+    defaults = list(function.__defaults__ or ()) + list((function.__kwdefaults__ or {}).values())
+    return all(_immutable(value, depth) for value in cells + defaults)
+
+
+def _filled(cell) -> bool:
+    try:
+        cell.cell_contents
+    except ValueError:        # an empty cell (a name bound later)
+        return False
+    return True
+
+
 @dataclass(frozen=True)
 class Feedback(TorqueDrive):
     """A sampled-data controller: the motor torque from the model's outputs (zero-order hold).
@@ -360,6 +415,28 @@ class Feedback(TorqueDrive):
         if self.saturation is not None:
             object.__setattr__(self, "saturation", _real("Feedback", "saturation",
                                                          self.saturation, low=0.0, unit="N m"))
+
+    def fresh(self) -> "Feedback | None":
+        """This feedback with a controller that starts anew, for a companion run that closes
+        the same loop (the validity checks' companions), or None where the controller cannot
+        be run again without touching the one the run used.
+
+        A controller with a ``reset()`` method is deep-copied (the copy is reset at its first
+        sample, as every run resets it): the run's controller and its end state are left as
+        the run left them. A plain function that keeps no state is called again as it is:
+        it rebinds no ``nonlocal`` or global name, and its closure and defaults hold only
+        immutable values (numbers, strings, tuples of them, read-only arrays, modules,
+        classes, functions of the same kind). Anything else (a callable object without
+        ``reset()``, a closure over a list or a writable array) may keep state that a second
+        loop would corrupt: None, and the companions replay the torque the run applied."""
+        controller = self.controller
+        if callable(getattr(controller, "reset", None)):
+            try:
+                copy = deepcopy(controller)
+            except Exception:     # noqa: BLE001  (an uncopyable controller: replay instead)
+                return None
+            return replace(self, controller=copy)
+        return self if _keeps_no_state(controller) else None
 
     def torque(self, t):
         raise TypeError("a Feedback drive has no torque(t): its torque depends on the state. "

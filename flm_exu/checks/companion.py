@@ -264,12 +264,14 @@ def stiffening_pair(simulate: Callable, default, params, drive, t_end: float,
     if times.size == 0:
         return StiffeningEstimate(0.0, None, 0.0)
     if getattr(drive, "feedback", False):
-        # a companion run would call the user's controller again (a stateful controller
-        # would see a second closed loop): the models replay the applied torque instead
-        return StiffeningEstimate(math.nan, None, 0.0,
-                                  "not estimated under a Feedback drive (the companion runs "
-                                  "would call the controller again; replay the applied "
-                                  "torque: stiffening.replayed_drive)")
+        # the companions close the same loop with a controller that starts anew; one that
+        # cannot run again (state a second loop would corrupt) is not called again
+        drive = drive.fresh()
+        if drive is None:
+            return StiffeningEstimate(math.nan, None, 0.0,
+                                      "not estimated under this Feedback drive (its "
+                                      "controller cannot run again: give it a reset(), or "
+                                      "replay the applied torque: stiffening.replayed_drive)")
     step = _output_step(times)
 
     sensors = outputs and tip_deflection is None

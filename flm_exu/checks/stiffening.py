@@ -61,7 +61,7 @@ from .companion import (COARSEST_OUTPUT, COMPANION_MODES, StiffeningEstimate, co
 from .companion import companion_settings as _companion_settings
 
 __all__ = ["StiffeningEstimate", "estimate", "stiffening_error", "companion_settings",
-           "replayed_drive", "COMPANION_MODES", "COARSEST_OUTPUT", "coarse_output"]
+           "companion_drive", "replayed_drive", "COMPANION_MODES", "COARSEST_OUTPUT", "coarse_output"]
 
 
 def companion_settings(settings=None, *, geometric_stiffening: bool, output_step=None):
@@ -80,6 +80,19 @@ def _default_settings():
     from ..models.amm import AMMSettings
 
     return AMMSettings(n_modes=COMPANION_MODES, shapes="auto")
+
+
+def companion_drive(drive: Drive, times, torques) -> Drive:
+    """The drive a companion runs for a checked run under ``drive``: the drive itself; for a
+    :class:`~flm_exu.drives.Feedback` the same loop with a controller that starts anew
+    (:meth:`~flm_exu.drives.Feedback.fresh`: the companion then sees how the loop answers
+    its own error), or where the controller cannot run again the torque the run applied
+    (:func:`replayed_drive`)."""
+    if getattr(drive, "feedback", False):
+        fresh = drive.fresh()
+        if fresh is not None:
+            return fresh
+    return replayed_drive(drive, times, torques)
 
 
 def replayed_drive(drive: Drive, times, torques) -> Drive:
@@ -140,8 +153,10 @@ def estimate(params: LinkParams, drive: Drive, t_end: float, tip_deflection_time
         peak is the stiffened companion's over that grid, and ``first_time`` is a time of
         that grid. ``valid_until`` is set (and ``note`` says why) when a companion failed
         or diverged: the estimate covers the part before; 0 if one could not run at all.
-        Under a :class:`~flm_exu.drives.Feedback` drive ``relative_error`` is nan with a
-        ``note`` (give the applied torque with :func:`replayed_drive`).
+        Under a :class:`~flm_exu.drives.Feedback` drive the companions close the same loop
+        with a controller that starts anew (:meth:`~flm_exu.drives.Feedback.fresh`); for a
+        controller that cannot run again ``relative_error`` is nan with a ``note`` (give
+        the applied torque with :func:`replayed_drive`).
     """
     from ..models import amm
 

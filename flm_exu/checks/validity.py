@@ -276,7 +276,7 @@ def _first_exceeding(values: np.ndarray, bound: float) -> int | None:
 
 
 #: the names :func:`finalize` gives the check that failed a run (``stats["failed_check"]``)
-CHECK_NAMES = ("divergence", "max_deflection", "stiffening", "truncation", "mesh",
+CHECK_NAMES = ("divergence", "max_deflection", "stiffening", "truncation", "mesh", "step",
                "energy_residual", "solver")
 
 
@@ -444,7 +444,7 @@ def _coverage(result: SimulationResult, limits: ValidityLimits, estimates: list,
     return coverage
 
 
-def time_step_coverage(params, drive) -> tuple[dict, dict]:
+def time_step_coverage(params, drive, step_checked: bool = False) -> tuple[dict, dict]:
     """What the checks of an Exudyn model's run can say of the outputs beside the tip,
     whatever its companions find: (``ValidityLimits.unvouched``: output name -> why not, and
     what to do instead; ``ValidityLimits.exact``: output name -> why it is exact).
@@ -457,11 +457,13 @@ def time_step_coverage(params, drive) -> tuple[dict, dict]:
     drive's torque less the bearing's (a joint spring: the rotor/spring mode, 44 % off at
     the default step on the full drive train; a rotor inertia on a rigid joint: G² I_r θ̈;
     friction; a prescribed motion's constraint). Where it is just that, G u − G² c_b θ̇ of
-    the vouched hub rate, it is exact."""
+    the vouched hub rate, it is exact. ``step_checked``: a step companion compares them
+    (:mod:`flm_exu.checks.step`, under a Feedback): its estimate decides instead."""
     advice = ("read it from the 'amm' model, whose checks estimate it, or compare a run at "
               "half the step yourself")
-    reasons = {"tip_acceleration": ("no check estimates its time-step error (the "
-                                    "accelerations of the fixed-step integrator); " + advice)}
+    reasons = {} if step_checked else {
+        "tip_acceleration": ("no check estimates its time-step error (the accelerations of "
+                             "the fixed-step integrator); " + advice)}
     why = []
     if drive.prescribed:
         why.append("the multiplier of the prescribed motion's constraint")
@@ -473,8 +475,9 @@ def time_step_coverage(params, drive) -> tuple[dict, dict]:
     if params.friction_torque != 0.0 and not drive.prescribed:
         why.append("it includes the friction's constraint force")
     if why:
-        reasons["hub_torque"] = ("no check estimates its time-step error ("
-                                 + "; ".join(why) + "); " + advice)
+        if not step_checked:
+            reasons["hub_torque"] = ("no check estimates its time-step error ("
+                                     + "; ".join(why) + "); " + advice)
         return reasons, {}
     return reasons, {"hub_torque": "the drive (exact: its torque less the bearing's at the "
                                    "vouched hub rate)"}

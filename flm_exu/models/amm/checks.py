@@ -20,7 +20,7 @@ from ...checks.companion import (COARSEST_OUTPUT, COMPANION_MODES, CompanionRun,
 from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
 from ...params import LinkParams
 from ...results import SimulationResult
-from .drives import DrivePlan, integrate, replayed
+from .drives import DrivePlan, companion_plan, integrate
 from .integrators import sensor_histories
 from .kernels import _integrate_smooth
 from .settings import _MAX_MODES, AMMSettings
@@ -91,7 +91,7 @@ def _companion_tip(system: AMMSystem, settings: AMMSettings, plan: DrivePlan, t_
         # they only carry the part of the tip the run lacks)
         lam_max = float(np.max(np.abs(_spectrum(companion, plan.drive, grid[0]))))
         h = min(h, settings.step_safety / lam_max) if lam_max > 0 else h
-    if (h is not None and not plan.prescribed
+    if (h is not None and plan.kind == "torque"
             and system.params.friction_torque == 0.0):
         # the default path: the kernel alone, no energies or result assembled
         knots, out_index, u_a, slope = grid
@@ -117,8 +117,9 @@ def _stiffening_estimate(plan, h: float | None, result: SimulationResult, simula
     ``plan`` is the run's :class:`~flm_exu.models.amm.model.AMMPlan`, ``simulate`` the
     model's run (for the 4-mode pair)."""
     system, settings, dplan = plan.system, plan.settings, plan.drive_plan
-    # under feedback the companion replays the torques the controller held (open loop)
-    companion_plan = replayed(dplan, plan.replay_grid)
+    # under feedback the companion closes the same loop (or, for a controller that cannot
+    # run again, replays the torques it held)
+    loop_plan = companion_plan(dplan, plan.replay_grid)
 
     hub_rate = result.hub_rate
 
@@ -143,7 +144,7 @@ def _stiffening_estimate(plan, h: float | None, result: SimulationResult, simula
                                    outputs=True)
 
         def run():
-            values, outputs = _companion_tip(system, settings, companion_plan, plan.t_end,
+            values, outputs = _companion_tip(system, settings, loop_plan, plan.t_end,
                                              h, initial=plan.initial)
             return CompanionRun(values[:len(t)],
                                 outputs={k: v[:len(t)] for k, v in outputs.items()})
@@ -190,11 +191,11 @@ def _truncation_estimate(plan, h: float | None, result: SimulationResult, simula
                                     None if finer.success else (finer.message[:160] or None),
                                     outputs={name: np.asarray(getattr(finer, name))
                                              for name in _SENSORS})
-            # the run's own grid (or, under feedback, its held torques open loop)
+            # the run's own grid (under feedback: the same loop, or the held torques)
             richer = build_system(system.params, companion, system.shapes)
             values, outputs = _companion_tip(system, settings,
-                                             replayed(dplan, plan.replay_grid), plan.t_end,
-                                             h, richer, plan.initial)
+                                             companion_plan(dplan, plan.replay_grid),
+                                             plan.t_end, h, richer, plan.initial)
             values = values[:len(t)]
             return CompanionRun(values, np.asarray(t, dtype=float)[:len(values)],
                                 outputs={k: v[:len(values)] for k, v in outputs.items()})

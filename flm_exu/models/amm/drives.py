@@ -105,11 +105,16 @@ class Integrated(NamedTuple):
     replay_grid: tuple | None = None
 
 
-def replayed(plan: DrivePlan, replay_grid: tuple | None) -> DrivePlan:
+def companion_plan(plan: DrivePlan, replay_grid: tuple | None) -> DrivePlan:
     """The plan a companion of a run under ``plan`` follows: the plan itself, or under
-    feedback the torques the run held (``replay_grid``), open loop."""
+    feedback the same loop with a controller that starts anew (:meth:`flm_exu.drives.
+    Feedback.fresh`), or where the controller cannot run again the torques the run held
+    (``replay_grid``), open loop."""
     if plan.kind != "feedback":
         return plan
+    fresh = plan.drive.fresh()
+    if fresh is not None:
+        return DrivePlan(fresh, "feedback", plan.grid)
     return DrivePlan(_Replay(), "torque", replay_grid)
 
 

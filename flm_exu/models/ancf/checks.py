@@ -13,6 +13,7 @@ from ...checks import stiffening
 from ...drives import Drive
 from ...params import LinkParams
 from ...checks.companion import CompanionRun, companion_estimate
+from ...checks.step import step_advice, step_estimate
 from ...checks.validity import CompanionCheck, ValidityLimits, time_step_coverage
 from .collect import ANCFPlan
 from .settings import _MAX_ELEMENTS, ANCFSettings
@@ -38,26 +39,47 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
     """
     p, settings, drive, t_end, model = (plan.params, plan.settings, plan.drive, plan.t_end,
                                         plan.model)
-    unvouched, exact = time_step_coverage(p, drive)
-    limits = replace(settings.validity_limits(), unvouched=unvouched, exact=exact)
     full = plan.outcome.full_tip if plan.outcome is not None else None
+    loop = X.kind_of(drive).reads_outputs
+    step_checked = (loop and settings.max_step_error is not None and full is not None
+                    and result is not None)
+    unvouched, exact = time_step_coverage(p, drive, step_checked)
+    limits = replace(settings.validity_limits(), unvouched=unvouched, exact=exact)
+    companions = ()
+    # under feedback the companions close the same loop with a controller that starts
+    # anew, or replay the torque this run applied where the controller cannot run again
+    fresh = drive.fresh() if loop else None
+    replay = (X.applied_torque_table(model.mbs, model.drive, full[0])
+              if loop and fresh is None and full is not None else None)
+    companion_drive = fresh or stiffening.replayed_drive(drive, *(replay or (None, None)))
     if settings.max_mesh_error is not None and full is not None:
-        # under feedback the companion replays the torque this run applied
-        replay = (X.applied_torque_table(model.mbs, model.drive, full[0])
-                  if X.kind_of(drive).reads_outputs else None)
         mesh = CompanionCheck(
             "mesh", settings.max_mesh_error,
-            _mesh_estimate(p, settings,
-                           stiffening.replayed_drive(drive, *(replay or (None, None))),
-                           t_end, *full, simulate=simulate, initial=plan.initial,
-                           result=result),
+            _mesh_estimate(p, settings, companion_drive, t_end, *full, simulate=simulate,
+                           initial=plan.initial, result=result),
             "from the mesh (estimate: its change against a companion mesh of half as many "
             "elements, twice as many for one element)", "ANCFSettings.max_mesh_error",
             "the mesh does not resolve this run; raise ANCFSettings.n_elements (e.g. to "
             f"{min(2 * settings.n_elements, _MAX_ELEMENTS)}), or set max_mesh_error=None to "
             "accept this mesh")
-        limits = replace(limits, companions=(mesh,))
-    return limits
+        companions += (mesh,)
+    if step_checked:
+        step_settings = dict(max_mesh_error=None, max_step_error=None, max_phase_error=None,
+                             max_energy_residual=None,
+                             output_step=None if settings.output_step is None
+                             else min(settings.output_step, stiffening.COARSEST_OUTPUT))
+
+        def run_at(dt):
+            return simulate(p, companion_drive, t_end,
+                            replace(settings, dt=dt, **step_settings), plan.initial)
+
+        companions += (CompanionCheck(
+            "step", settings.max_step_error,
+            step_estimate(settings.dt, drive.sample_time, run_at, result),
+            "from the step under feedback (estimate: its change against the same closed loop "
+            "at twice the step, or half)", "ANCFSettings.max_step_error",
+            step_advice(settings.dt, "ANCFSettings")),)
+    return replace(limits, companions=companions)
 
 
 def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_end: float,

@@ -157,6 +157,15 @@ class ANCFSettings:
         switches the check off (as ``max_step_fraction=None`` does; also for a mode above the
         output's Nyquist frequency, whose phase the samples do not show). The same check as
         ``CMSSettings.max_phase_error``.
+    max_step_error : float or None
+        Under a :class:`~flm_exu.drives.Feedback` drive: the largest estimated error of the
+        step, as a fraction of the tip's peak (and of each other output's, which then
+        vouches for them), 0 < value ≤ 10; None switches the check off. The closed loop has
+        modes no rule knows before the run, so a companion closes the same loop at twice
+        the step (half the step where twice would not divide the sample time, or fails) and
+        its change bounds the error (:mod:`flm_exu.checks.step`: d/3, 4d/3). Default 0.1.
+        Cost: the companion, about half the run (twice it at half the step). Open loop the
+        a-priori ``max_phase_error`` holds the step instead.
     """
 
     n_elements: int = 8
@@ -174,6 +183,7 @@ class ANCFSettings:
     n_stations: int = 21
     max_mesh_error: float | None = 0.1
     max_phase_error: float | None = 0.1
+    max_step_error: float | None = 0.1
 
     def __post_init__(self) -> None:
         owner = "ANCFSettings"
@@ -198,6 +208,7 @@ class ANCFSettings:
         setv("n_stations", C.integer, low=2, high=100_000)
         setv("max_mesh_error", C.real, optional=True, high=10.0, **positive)
         setv("max_phase_error", C.real, optional=True, high=10.0, **positive)
+        setv("max_step_error", C.real, optional=True, high=10.0, **positive)
 
     def validity_limits(self) -> ValidityLimits:
         """The validity range every run of this model is checked against (no deflection

@@ -10,11 +10,12 @@ is the frame around them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from .. import base
 from ...drives import Drive
 from ...params import LinkParams
+from ...checks.validity import CompanionCheck
 from ...results import SimulationResult
 from .basis import ModeBasis, preparation, prepare
 from .plant import linear_plant, mode_shapes, natural_frequencies
@@ -95,8 +96,31 @@ class CMS(base.Model):
         applied (its valid rows: ``result.success`` is the solver's, not yet finalized)."""
         rows = valid_rows(plan.model, plan.settings, plan.t_end, result.success)
         drive = companion_drive(plan.model, plan.drive, plan.settings, plan.t_end, rows)
-        return _validity_limits(plan.settings, plan.basis, result.hub_rate, plan.params,
-                                drive, plan.t_end, plan.initial)
+        settings = plan.settings
+        step_checked = plan.drive.feedback and settings.max_step_error is not None
+        limits = _validity_limits(settings, plan.basis, result.hub_rate, plan.params, drive,
+                                  plan.t_end, plan.initial, step_checked)
+        if not step_checked:
+            return limits
+        from ...checks.step import step_advice, step_estimate
+
+        step_settings = replace(settings, max_step_error=None, max_phase_error=None,
+                                max_energy_residual=None, max_stiffening_error=None,
+                                max_deflection=None,
+                                output_step=None if settings.output_step is None
+                                else min(settings.output_step, 1e-3))
+
+        def run_at(dt):
+            return simulate(plan.params, drive, plan.t_end, replace(step_settings, dt=dt),
+                            plan.initial)
+
+        step = CompanionCheck(
+            "step", settings.max_step_error,
+            step_estimate(settings.dt, plan.drive.sample_time, run_at, result),
+            "from the step under feedback (estimate: its change against the same closed loop "
+            "at twice the step, or half)", "CMSSettings.max_step_error",
+            step_advice(settings.dt, "CMSSettings"))
+        return replace(limits, companions=limits.companions + (step,))
 
     def natural_frequencies(self, params, n, settings):
         return natural_frequencies(params, n, settings)

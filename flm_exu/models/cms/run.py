@@ -202,8 +202,10 @@ def _energies(b: "_Body", interface, q: np.ndarray, qt: np.ndarray,
 
 
 def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: LinkParams,
-                     drive: Drive, t_end: float, initial=None) -> ValidityLimits:
-    """The model's validity range, with advice that names this run's hub rate."""
+                     drive: Drive, t_end: float, initial=None,
+                     step_checked: bool = False) -> ValidityLimits:
+    """The model's validity range, with advice that names this run's hub rate
+    (``step_checked``: a step companion will compare the outputs beside the tip)."""
     from ...checks import stiffening
 
     def stiffening_estimate(t, tip, threshold):
@@ -224,7 +226,7 @@ def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: 
     rate = np.abs(np.asarray(hub_rate, dtype=float))
     rate = rate[np.isfinite(rate)]
     omega_c = 2 * np.pi * _first_in_plane(basis)
-    unvouched, exact = time_step_coverage(params, drive)
+    unvouched, exact = time_step_coverage(params, drive, step_checked)
     return ValidityLimits(
         max_deflection=settings.max_deflection,
         max_energy_residual=settings.max_energy_residual, owner="CMSSettings",

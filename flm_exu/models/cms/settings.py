@@ -193,6 +193,16 @@ class CMSSettings:
         cannot see it (the trapezoidal rule conserves energy at any step). Default 0.1; None
         switches the check off (also for a mode above the output's Nyquist frequency, whose phase
         the samples do not show).
+    max_step_error : float or None
+        Under a :class:`~flm_exu.drives.Feedback` drive: the largest estimated error of the
+        step, as a fraction of the tip's peak (and of each other output's, which then
+        vouches for them), 0 < value ≤ 10; None switches the check off. The closed loop has
+        modes no rule knows before the run, so a companion closes the same loop at twice
+        the step (half the step where twice would not divide the sample time, or fails) and
+        its change bounds the error (:mod:`flm_exu.checks.step`). Default 0.1. Cost: the
+        companion, about half the run (twice it at half the step). Open loop the a-priori
+        ``max_phase_error`` holds the step instead. The same check as
+        ``ANCFSettings.max_step_error``.
     """
 
     mesh: str = "hex"
@@ -214,6 +224,7 @@ class CMSSettings:
     use_cache: bool = True
     n_stations: int = 21
     max_phase_error: float | None = 0.1
+    max_step_error: float | None = 0.1
 
     def __post_init__(self) -> None:
         owner = "CMSSettings"
@@ -241,6 +252,7 @@ class CMSSettings:
         setv("use_cache", C.boolean)
         setv("n_stations", C.integer, low=2, high=10_000)
         setv("max_phase_error", C.real, optional=True, high=10.0, **positive)
+        setv("max_step_error", C.real, optional=True, high=10.0, **positive)
         if self.cache_dir is not None and not isinstance(self.cache_dir, (str, os.PathLike)):
             raise SettingsTypeError(f"CMSSettings.cache_dir must be a path or None, got "
                                     f"{self.cache_dir!r} ({type(self.cache_dir).__name__})")

@@ -234,11 +234,14 @@ def add_drive(mbs, ground, body: _Body, basis: ModeBasis, params: LinkParams,
 def companion_drive(model: CMSModel, drive: Drive, settings: CMSSettings, t_end: float,
                     rows: int) -> Drive:
     """The drive the stiffening companions run (:func:`flm_exu.checks.stiffening.estimate`):
-    the run's own, or under a Feedback the torque this run applied, replayed
-    (:func:`flm_exu.checks.stiffening.replayed_drive`) from its first ``rows`` step rows."""
+    the run's own, or under a Feedback the same loop with a controller that starts anew,
+    or where the controller cannot run again the torque this run applied, replayed from its
+    first ``rows`` step rows (:func:`flm_exu.checks.stiffening.companion_drive`)."""
     from .. import exudyn_adapter as ex
     from ...checks import stiffening
 
+    if drive.feedback and drive.fresh() is not None:
+        return stiffening.companion_drive(drive, None, None)
     replay = (ex.applied_torque_table(model.mbs, model.drive,
                                       ex.step_times(settings.dt, t_end, rows))
               if drive.feedback else None)
