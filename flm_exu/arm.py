@@ -29,7 +29,7 @@ import numpy as np
 from . import _checks
 from .params import LinkParams
 
-__all__ = ["ArmParams", "rigid_dynamics", "rigid_simulate", "MAX_SEGMENTS"]
+__all__ = ["ArmParams", "check_drives", "rigid_dynamics", "rigid_simulate", "MAX_SEGMENTS"]
 
 _OWNER = "ArmParams"
 #: the most segments an arm may have (the models' cost grows with each)
@@ -164,6 +164,40 @@ class ArmParams:
                        joint_angles=arm.get("joint_angles"))
         except (TypeError, ValueError) as exc:
             raise type(exc)(f"preset {path}: {exc}") from None
+
+
+def check_drives(arm: ArmParams, drives: Any) -> tuple:
+    """``drives`` as a tuple of one :class:`~flm_exu.drives.Drive` per joint of ``arm``
+    (a single drive is accepted for a one-segment arm), each recordable (``to_dict``).
+
+    Raises
+    ------
+    TypeError, ValueError
+        Naming what is wrong: not a sequence, the wrong number, an element not a Drive.
+    """
+    from .drives import Drive
+
+    n = arm.n_joints
+    if isinstance(drives, Drive):
+        if n == 1:
+            drives = (drives,)
+        else:
+            raise TypeError(f"an arm of {n} joints needs one drive per joint, a tuple of {n} "
+                            f"drives; got one {type(drives).__name__}")
+    try:
+        drives = tuple(drives)
+    except TypeError:
+        raise TypeError(f"drives must be a tuple of {n} drives (one per joint), got "
+                        f"{type(drives).__name__}") from None
+    if len(drives) != n:
+        raise ValueError(f"drives has {len(drives)} drive(s) for an arm of {n} joints: give "
+                         f"one per joint")
+    for i, d in enumerate(drives):
+        if not isinstance(d, Drive):
+            raise TypeError(f"drives[{i}] must be a Drive (BangBang(), TabulatedTorque(...), "
+                            f"...), got {type(d).__name__}")
+        d.to_dict()          # a drive the result cannot record is refused before any solver
+    return drives
 
 
 # ------------------------------------------------------------------------ the rigid chain

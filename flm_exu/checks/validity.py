@@ -37,7 +37,7 @@ from ..results import EnergyRecord, SimulationResult
 _ADD = np.add.reduce      # (values, None): the sum of all elements, without np.sum's wrapper
 
 __all__ = ["CompanionCheck", "CompanionEstimate", "ValidityLimits", "compare_tips", "finalize",
-           "finite_length", "finite_rows"]
+           "finalize_arm", "finite_length", "finite_rows"]
 
 
 class CompanionEstimate(NamedTuple):
@@ -254,6 +254,8 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
         ("stiffening", "truncation", "mesh"), "energy_residual", or "solver" (the solver
         failed and no check did).
     """
+    if not isinstance(result, SimulationResult):
+        return finalize_arm(result, limits)
     n_all = len(result.t)
     n = finite_rows(result)
     t = np.asarray(result.t)
@@ -321,6 +323,55 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
         result.stats["failed_check"] = events[0][2] if events else "solver"
         if cut < n_all:
             _truncate(result, cut)
+        solver = result.message if not result.success else ""
+        text = "; ".join(problems) if problems else solver
+        if problems and solver:
+            text += f" (the solver then reported: {solver})"
+        result.success = False
+        result.message = text
+    return result
+
+
+def finalize_arm(result, limits: ValidityLimits):
+    """:func:`finalize` for an arm's :class:`~flm_exu.arm_results.ArmResult`: the
+    divergence and energy-balance checks (1 and 4 of the module), the same rule and messages.
+
+    Not yet for arms: the companion checks (the mesh check of the ``ancf`` model; each
+    link's mesh is only noted in ``stats["mesh_note"]`` by the model) and the deflection
+    range (no arm model is linear in the deformation yet).
+    """
+    n_all = len(result.t)
+    n = _finite_rows(result.arrays(), n_all)
+    t = np.asarray(result.t)
+    events: list[tuple[int, str, str]] = []
+    if n < n_all:
+        when = f"t = {t[n]:.6g} s" if n < len(t) else "the end"
+        events.append((n, f"the state is not finite from {when} on (it diverged); "
+                          f"{limits.divergence_advice}", "divergence"))
+    cut = n
+    if cut > 0 and limits.max_energy_residual is not None:
+        residual = np.asarray(result.energy.residual)[:cut]
+        scale = result.energy.scale(cut)
+        if scale > 0:
+            floor = max(roundoff_energy(s, len(residual)) for s in result.params.segments)
+            bound = max(limits.max_energy_residual * scale, floor)
+            k = _first_exceeding(residual, bound)
+            if k is not None:
+                worst = float(np.max(np.abs(residual)) / scale)
+                events.append((k,
+                    f"energy balance violated: |residual| exceeds {limits.owner}."
+                    f"max_energy_residual = {limits.max_energy_residual:g} of the peak input "
+                    f"work plus the peak change of gravity's potential from t = {t[k]:.6g} s "
+                    f"on (worst {worst:.3g}): the discretisation does not resolve this run; "
+                    f"{limits.residual_advice}", "energy_residual"))
+                cut = k
+    events.sort(key=lambda event: event[0])
+    problems = [text for _, text, _ in events]
+    result.stats = dict(result.stats, validity="ok" if not problems else problems[0][:60])
+    if problems or not result.success:
+        result.stats["failed_check"] = events[0][2] if events else "solver"
+        if cut < n_all:
+            result.truncate(cut)
         solver = result.message if not result.success else ""
         text = "; ".join(problems) if problems else solver
         if problems and solver:

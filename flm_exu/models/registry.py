@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from .. import _checks
+from ..arm import ArmParams, check_drives
 from ..drives import Drive
 from ..initial import check_initial
 from ..params import LinkParams
@@ -214,11 +215,12 @@ def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
     ----------
     model_name : str
         ``"amm"``, ``"cms"`` or ``"ancf"`` (see ``MODELS``).
-    params : LinkParams
-        The physical system.
-    drive : Drive
+    params : LinkParams or ArmParams
+        The physical system: one link, or a serial arm of them (the models whose
+        ``systems`` include ArmParams: ``"ancf"``).
+    drive : Drive, or a tuple of Drive for an arm
         A motor torque (``BangBang``, ``TabulatedTorque``) or a prescribed hub motion
-        (``SpinUp``, ``CallableMotion``).
+        (``SpinUp``, ``CallableMotion``); for an arm one per joint (motor torques only yet).
     t_end : float
         End time [s], > 0; the run starts at t = 0.
     settings : dataclass, dict or None
@@ -231,7 +233,7 @@ def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
 
     Returns
     -------
-    SimulationResult
+    SimulationResult, or ArmResult for an arm (:class:`flm_exu.arm_results.ArmResult`)
         Always look at ``success``: when a validity check fails it is False, ``message`` says
         which limit the run left and what to change, and the arrays end where the model
         stops vouching for them (``valid_until``, before ``t_end``). ``r.check()`` raises
@@ -245,10 +247,17 @@ def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
     """
     entry = get_model(model_name)
     t_end = _check_common(params, t_end, entry.load().systems)
-    if not isinstance(drive, Drive):
-        raise TypeError(f"drive must be a Drive (BangBang(), SpinUp(...), ...), got "
-                        f"{type(drive).__name__}")
-    drive.to_dict()         # a drive the result cannot record is refused before any solver
+    if isinstance(params, ArmParams):
+        # an arm: one drive per joint (what kinds the model takes, it checks itself)
+        drive = check_drives(params, drive)
+        if initial is not None:
+            raise ValueError("simulate: an arm starts at rest in ArmParams.joint_angles "
+                             "(initial states are for a single link only yet)")
+    else:
+        if not isinstance(drive, Drive):
+            raise TypeError(f"drive must be a Drive (BangBang(), SpinUp(...), ...), got "
+                            f"{type(drive).__name__}")
+        drive.to_dict()     # a drive the result cannot record is refused before any solver
     result = entry.simulate(params, drive, t_end, settings, initial)
     if not result.success:
         warnings.warn(f"{model_name} run failed its checks; it is valid until "

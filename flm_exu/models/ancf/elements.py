@@ -42,8 +42,10 @@ class LinkParts:
 
 def add_link(mbs, hub_rigid_marker: int, length: float, n_elements: int, *,
              mass_per_length: float, bending_stiffness: float, axial_stiffness: float,
-             beta: float = 0.0, reduced_integration: bool = False) -> LinkParts:
-    """Add the ANCF link along the x axis from the origin, clamped to a rigid-body marker.
+             beta: float = 0.0, reduced_integration: bool = False,
+             start: tuple[float, float] = (0.0, 0.0), angle: float = 0.0) -> LinkParts:
+    """Add the ANCF link along the x axis from the origin (or from ``start`` at ``angle``),
+    clamped to a rigid-body marker.
 
     Parameters
     ----------
@@ -61,6 +63,11 @@ def add_link(mbs, hub_rigid_marker: int, length: float, n_elements: int, *,
     reduced_integration : bool
         The cable's ``useReducedOrderIntegration``: axial work on 4 Gauss points and bending
         on 2 instead of 5 and 3 (:func:`gauss_points`).
+    start : (float, float)
+        The clamped end's position [m] (an arm's link i starts at joint i).
+    angle : float
+        The undeformed link's direction from +x [rad]; the marker's body must have this
+        rotation there (the clamp holds the relative rotation at 0).
 
     Returns
     -------
@@ -71,8 +78,13 @@ def add_link(mbs, hub_rigid_marker: int, length: float, n_elements: int, *,
                        axialDamping=beta * axial_stiffness,
                        useReducedOrderIntegration=int(bool(reduced_integration)),
                        visualization=VCable2D(show=False))
-    beam = GenerateBeamElementsAlongLine(mbs, positionStart=[0.0, 0.0, 0.0],
-                                         positionEnd=[length, 0.0, 0.0],
+    x0, y0 = float(start[0]), float(start[1])
+    if x0 == 0.0 and y0 == 0.0 and angle == 0.0:
+        end = [length, 0.0, 0.0]             # the single link's, exactly
+    else:
+        end = [x0 + length * np.cos(angle), y0 + length * np.sin(angle), 0.0]
+    beam = GenerateBeamElementsAlongLine(mbs, positionStart=[x0, y0, 0.0],
+                                         positionEnd=end,
                                          numberOfElements=int(n_elements), beamTemplate=template)
     cables, nodes = list(beam["elements"]), list(beam["nodes"])
     root = mbs.AddMarker(MarkerBodyRigid(bodyNumber=cables[0], localPosition=[0.0, 0.0, 0.0]))

@@ -8,9 +8,11 @@ import math
 
 from .. import base
 from .. import exudyn_adapter as X
+from ...arm import ArmParams
 from ...drives import Drive
 from ...params import LinkParams
 from ...results import SimulationResult
+from .arm import ArmPlan, arm_memory_estimate, build_arm, check_arm_run, run_arm
 from .checks import validity_limits as mesh_and_limits
 from .collect import ANCFPlan, run_outcome
 from .plant import linear_plant, mode_shapes, natural_frequencies
@@ -71,13 +73,17 @@ class ANCF(base.Model):
     name = "ancf"
     description = "nonlinear ANCF cable finite elements (Exudyn)"
     Settings = ANCFSettings
+    #: a single link, or a serial arm of them (:mod:`flm_exu.models.ancf.arm`)
+    systems = (LinkParams, ArmParams)
     memory_advice = MEMORY_ADVICE
     initial_states = True
 
-    def build(self, params: LinkParams, drive: Drive, t_end: float,
-              settings: ANCFSettings, initial=None) -> ANCFPlan:
+    def build(self, params: LinkParams | ArmParams, drive: Drive, t_end: float,
+              settings: ANCFSettings, initial=None) -> ANCFPlan | ArmPlan:
         """Check the step against the drive and the first flexible mode, then assemble the
-        Exudyn system (:func:`~flm_exu.models.ancf.system.build_model`).
+        Exudyn system (:func:`~flm_exu.models.ancf.system.build_model`; for an ArmParams,
+        ``drive`` one drive per joint: :func:`~flm_exu.models.ancf.arm.check_arm_run` and
+        :func:`~flm_exu.models.ancf.arm.build_arm`).
 
         Raises
         ------
@@ -87,6 +93,13 @@ class ANCF(base.Model):
             t_end, or a Feedback asks for an output the model cannot give (checked before
             anything is solved).
         """
+        if isinstance(params, ArmParams):
+            if initial is not None:
+                raise self.missing("initial state for an arm", "start it from "
+                                   "ArmParams.joint_angles at rest")
+            drives = check_arm_run(params, drive, t_end, settings)
+            return ArmPlan(params=params, drive=drives, t_end=t_end, settings=settings,
+                           model=build_arm(params, settings, drives))
         p, dt = params, settings.dt
         f1 = _first_frequency(p) if settings.max_step_fraction is not None else None
         X.check_time_step("ANCFSettings.dt", dt, drive, t_end, f_max=f1,
@@ -104,7 +117,11 @@ class ANCF(base.Model):
 
     def run(self, plan: ANCFPlan) -> SimulationResult:
         """Solve the plan's system and collect the result; the plan keeps the outcome (every
-        step's tip, for the mesh check). A Feedback controller's error is raised here."""
+        step's tip, for the mesh check). A Feedback controller's error is raised here. An
+        arm's plan gives an :class:`~flm_exu.arm_results.ArmResult`."""
+        if isinstance(plan, ArmPlan):
+            plan.result = run_arm(plan)
+            return plan.result
         plan.outcome = run_outcome(plan.model, plan.params, plan.settings, plan.drive,
                                    plan.t_end)
         if plan.initial is not None:
@@ -113,19 +130,31 @@ class ANCF(base.Model):
 
     def validity_limits(self, plan: ANCFPlan, result: SimulationResult):
         """The settings' limits and the mesh check
-        (:func:`flm_exu.models.ancf.checks.validity_limits`)."""
+        (:func:`flm_exu.models.ancf.checks.validity_limits`); for an arm the settings'
+        limits only (the energy balance: no mesh check for arms yet)."""
+        if isinstance(plan, ArmPlan):
+            return plan.settings.validity_limits()
         return mesh_and_limits(plan, simulate)
 
+    def _single(self, params, hook: str) -> None:
+        if isinstance(params, ArmParams):
+            raise self.missing(f"{hook} for an arm", "arms are simulated only yet")
+
     def natural_frequencies(self, params, n, settings):
+        self._single(params, "natural frequencies")
         return natural_frequencies(params, n, settings)
 
     def mode_shapes(self, params, n, settings, stations):
+        self._single(params, "mode shapes")
         return mode_shapes(params, n, settings, stations)
 
     def memory_estimate(self, params, drive, t_end, settings):
+        if isinstance(params, ArmParams):
+            return arm_memory_estimate(params, drive, t_end, settings)
         return memory_estimate(params, drive, t_end, settings)
 
     def linear_plant(self, params, settings):
+        self._single(params, "linear plant")
         return linear_plant(params, settings)
 
 

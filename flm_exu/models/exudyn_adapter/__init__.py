@@ -28,6 +28,11 @@ Modules, lowest layer first (each imports only those above it)
     Reading the sensors back (:func:`sensor_data`, :func:`stored_rows`,
     :func:`drive_histories`, :func:`work_integral`, :func:`applied_torque_table`) and their
     memory (:func:`sensor_row_bytes`).
+:mod:`~.joints`
+    An arm's joints 2 … n, between two moving bodies (:func:`add_joint_drive`: the
+    relative motor torque with its reaction, the rotor riding on the parent, the relative
+    bearing damping), one pre-step for all joints (:func:`chain_pre_step`) and their
+    histories (:func:`joint_histories`).
 :mod:`~.linear`
     The linearised system (:func:`linear_system`, :func:`eigenfrequencies`,
     :func:`ode2_index`).
@@ -46,6 +51,7 @@ from .solver import (ANCF_NEWTON_FORCE_FRACTION, NEWTON_FORCE_FRACTION, RunStatu
 from .sensors import (applied_torque_table, drive_histories, sensor_data, sensor_row_bytes,
                       stored_rows, work_integral)
 from .linear import eigenfrequencies, linear_system, ode2_index
+from .joints import ChainDrive, JointParts, add_joint_drive, chain_pre_step, joint_histories
 
 __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "DriveKind", "RunStatus", "exu",
            "new_system", "quiet", "place_drive_initial", "stored_rows", "sensor_row_bytes", "kind_of",
@@ -56,4 +62,5 @@ __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "DriveKind", "RunStatus"
            "phase_check", "torque_scale", "newton_absolute_tolerance",
            "NEWTON_FORCE_FRACTION", "ANCF_NEWTON_FORCE_FRACTION",
            "sensor_data", "work_integral", "drive_histories", "applied_torque_table",
-           "add_user_sensor", "eigenfrequencies", "linear_system", "ode2_index"]
+           "add_user_sensor", "eigenfrequencies", "linear_system", "ode2_index",
+           "ChainDrive", "JointParts", "add_joint_drive", "chain_pre_step", "joint_histories"]

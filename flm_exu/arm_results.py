@@ -1,0 +1,181 @@
+"""The result of an arm's run (:class:`ArmResult`) and its energy record (:class:`ArmEnergy`).
+
+What :func:`flm_exu.simulate` returns for an :class:`~flm_exu.arm.ArmParams`: per joint the
+angles, rates and applied torques as (n_t, n) arrays, per link lists of the link's own
+histories, the end effector's path and the energy balance with gravity's potential. Not yet
+saved to or loaded from files (a single link's :class:`~flm_exu.results.SimulationResult`
+is).
+"""
+
+from __future__ import annotations
+
+import textwrap
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .results import EnergyRecord, SimulationError, package_versions
+
+__all__ = ["ArmEnergy", "ArmResult"]
+
+
+@dataclass
+class ArmEnergy(EnergyRecord):
+    """Energy histories of an arm [J], sampled at the result's times.
+
+    Attributes
+    ----------
+    kinetic : ndarray
+        Kinetic energy of all bodies (rotors, hubs, links, tip bodies).
+    strain : ndarray
+        Elastic strain energy of all links.
+    joint : ndarray
+        Energy in joint springs (joint 1's, the only one an arm may have yet; 0 when rigid).
+    dissipated : ndarray
+        Dissipated so far by friction, bearing and structural damping, all joints and links.
+    input_work : ndarray
+        Work done so far by all the joint drives, Σᵢ ∫ Gᵢ uᵢ q̇ᵢ dt.
+    gravity : ndarray
+        Gravity's potential Σ m g y (y = 0 at the base, g along −y); 0 without gravity.
+    """
+
+    gravity: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    FIELDS = ("kinetic", "strain", "joint", "dissipated", "input_work", "gravity")
+
+    @property
+    def mechanical(self) -> np.ndarray:
+        """Kinetic + strain + joint + gravity's potential [J]."""
+        return self.kinetic + self.strain + self.joint + self.gravity
+
+    def scale(self, cut: int | None = None) -> float:
+        """The energy the residual is measured against [J]: the peak |input work| plus the
+        peak |change of gravity's potential| (over the first ``cut`` samples; all by
+        default): the potential's datum is arbitrary, its change is not."""
+        work = np.abs(np.asarray(self.input_work)[:cut])
+        pot = np.asarray(self.gravity)[:cut]
+        change = np.abs(pot - pot[0]) if len(pot) else pot
+        return float(np.max(work, initial=0.0)) + float(np.max(change, initial=0.0))
+
+
+@dataclass
+class ArmResult:
+    """Time histories of one run of an arm, SI units.
+
+    Attributes
+    ----------
+    model : str
+        Registry name of the model (``"ancf"``).
+    t : ndarray
+        (n_t,) output times [s].
+    joint_angle, joint_rate : ndarray
+        (n_t, n) joint angles qᵢ [rad] (relative, as ``ArmParams.joint_angles``: q₁ hub 1's
+        angle from +x, qᵢ hub i's angle from the tangent of link i−1's tip) and their rates
+        [rad/s].
+    applied_torque : ndarray
+        (n_t, n) the drives' torques uᵢ [N m] (motor side, as the drives give them: joint i
+        gets Gᵢ uᵢ; the grid samples the integrator used).
+    tip_deflection : list of ndarray
+        Per link, (n_t,) transverse displacement of its tip in the frame turning with its hub
+        [m] (relative to its joint).
+    stations : list of ndarray
+        Per link, (n_x,) positions along the undeformed link [m] (clamp 0 to tip Lᵢ).
+    deflection : list of ndarray
+        Per link, (n_t, n_x) transverse displacement at ``stations`` in the hub's frame [m]
+        (last column: ``tip_deflection``).
+    root_strain : list of ndarray
+        Per link, (n_t,) bending strain at the clamp's surface, (thickness/2) κ(0) [-].
+    end_effector : ndarray
+        (n_t, 2) the last link's tip (the end of its cable), inertial frame [m].
+    energy : ArmEnergy
+        Energy histories [J]; ``energy.residual`` the balance's residual.
+    success, message, wall_time, setup_time, params, settings, drive, stats, extra, versions
+        As :class:`~flm_exu.results.SimulationResult` (``params`` the ArmParams, ``drive``
+        the list of the drives' ``to_dict()``). ``extra``: per joint (n_t, n) arrays
+        ``hub_angle`` (absolute φᵢ [rad]), ``bearing_torque``, ``friction_torque`` [N m];
+        ``dissipated_structural`` [J] (n_t,).
+    """
+
+    model: str
+    t: np.ndarray
+    joint_angle: np.ndarray
+    joint_rate: np.ndarray
+    applied_torque: np.ndarray
+    tip_deflection: list
+    stations: list
+    deflection: list
+    root_strain: list
+    end_effector: np.ndarray
+    energy: ArmEnergy
+    success: bool = True
+    message: str = ""
+    wall_time: float = 0.0
+    setup_time: float = 0.0
+    params: Any = None
+    settings: Any = None
+    drive: list = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+    versions: dict = field(default_factory=package_versions)
+
+    #: the (n_t, ...) arrays and per-link lists of (n_t, ...) arrays, cut together
+    SERIES = ("t", "joint_angle", "joint_rate", "applied_torque", "end_effector")
+    PER_LINK = ("tip_deflection", "deflection", "root_strain")
+
+    @property
+    def n_joints(self) -> int:
+        return int(np.shape(self.joint_angle)[1]) if np.ndim(self.joint_angle) == 2 else 0
+
+    @property
+    def energy_residual(self) -> np.ndarray:
+        """input_work − (mechanical − mechanical(0) + dissipated) [J]."""
+        return self.energy.residual
+
+    @property
+    def relative_energy_residual(self) -> float:
+        """max |energy_residual| / (peak |input work| + peak |change of the potential|) [-]."""
+        scale = self.energy.scale()
+        peak = float(np.max(np.abs(self.energy_residual), initial=0.0))
+        return peak / scale if scale > 0 else peak
+
+    @property
+    def valid_until(self) -> float:
+        """The last time the model vouches for [s] (NaN for an empty result)."""
+        return float(self.t[-1]) if len(self.t) else float("nan")
+
+    def check(self) -> "ArmResult":
+        """Return self, or raise :class:`~flm_exu.SimulationError` if the run failed."""
+        if not self.success:
+            raise SimulationError(f"{self.model}: {self.message}")
+        return self
+
+    def arrays(self) -> list:
+        """Every time history (for the finite check): the series, the per-link ones, the
+        energies and the extras."""
+        out = [np.asarray(getattr(self, n)) for n in self.SERIES]
+        for name in self.PER_LINK:
+            out += [np.asarray(a) for a in getattr(self, name)]
+        out += [np.asarray(getattr(self.energy, n)) for n in self.energy.FIELDS]
+        out += [np.asarray(v) for v in self.extra.values()]
+        return out
+
+    def truncate(self, n: int) -> None:
+        """Keep the first ``n`` samples of every history, in place."""
+        n_all = len(self.t)
+        for name in self.SERIES:
+            setattr(self, name, np.asarray(getattr(self, name))[:n])
+        for name in self.PER_LINK:
+            setattr(self, name, [np.asarray(a)[:n] for a in getattr(self, name)])
+        for name in self.energy.FIELDS:
+            setattr(self.energy, name, np.asarray(getattr(self.energy, name))[:n])
+        self.extra = {k: (np.asarray(v)[:n] if np.ndim(v) and np.shape(v)[0] == n_all
+                          else v) for k, v in self.extra.items()}
+
+    def __repr__(self) -> str:
+        span = f"{self.t[0]:g}..{self.t[-1]:g} s" if len(self.t) else "empty"
+        status = "ok" if self.success else (
+            f"FAILED, valid until {self.valid_until:g} s: "
+            f"{textwrap.shorten(self.message.split(';')[0], 120)}")
+        return (f"ArmResult(model={self.model!r}, {self.n_joints} joints, {status}, t={span}, "
+                f"{len(self.t)} samples, wall_time={self.wall_time:.3g} s)")

@@ -1,0 +1,236 @@
+r"""The drive of an arm's joint between two moving bodies (joints 2 … n of a serial chain).
+
+Joint 1 of an arm turns against the ground: it is the single link's drive train,
+:func:`~flm_exu.models.exudyn_adapter.add_drive`, unchanged. Joint i ≥ 2 turns hub i against
+the body it is mounted on (the tip body of link i−1, the *parent*): :func:`add_joint_drive`.
+
+The joint (rigid: no joint spring; no Coulomb friction yet), the conventions of
+:mod:`~flm_exu.models.exudyn_adapter.drives` and of :func:`flm_exu.arm.rigid_dynamics`
+--------------------------------------------------------------------------------------
+The rotor sits on the parent (its motor housing) and turns at ω_{i−1} + G q̇ᵢ, with qᵢ = φᵢ −
+φ_{i−1} the joint angle (φ the absolute rotations of hub i and of the parent). With the motor
+torque u on the rotor and its reaction on the housing, the virtual work u G δqᵢ gives the
+generalized forces +G u on φᵢ and −G u on φ_{i−1}: two ``LoadCoordinate``, the relative joint
+torque with its reaction. The bearing damps the rotor's rate relative to its housing:
+G² c_b q̇ᵢ, a ``CoordinateSpringDamper`` between the two rotation coordinates. The rotor's
+kinetic energy ½ I_r (G φ̇ᵢ + (1 − G) φ̇_{i−1})² couples both coordinates, so it is a constant
+mass matrix I_r a aᵀ, a = (1 − G, G), of an ``ObjectGenericODE2`` on the two nodes (for a
+rotor on the ground, joint 1, this is the G² I_r the hub body carries).
+
+The torque is sampled on the step grid as for the single link
+(:mod:`~flm_exu.models.exudyn_adapter.sampling`); Exudyn has one pre-step function per
+system, so :func:`chain_pre_step` installs one that sets every joint's load.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from exudyn.itemInterface import (CoordinateSpringDamper, LoadCoordinate, MarkerNodeCoordinate,
+                                  ObjectGenericODE2, SensorLoad, SensorNode, SensorObject)
+
+from ...drives import TorqueDrive
+from ...params import LinkParams
+from .drives import DriveParts
+from .sampling import _TorqueSamples, grid_torque_samples, last_step_sample
+from .sensors import sensor_data, work_integral
+from .system import OV, _interruptible, _sensor, exu
+
+__all__ = ["JointParts", "ChainDrive", "add_joint_drive", "chain_pre_step",
+           "joint_histories"]
+
+
+@dataclass
+class JointParts:
+    """The Exudyn items of one joint between two moving bodies (:func:`add_joint_drive`).
+
+    Attributes
+    ----------
+    params : LinkParams
+        The segment whose joint it is (G, I_r, c_b).
+    parent_node, hub_node : int
+        ``NodeRigidBody2D`` of the parent body and of hub i; coordinate 2 is each one's
+        rotation.
+    loads : (int, int)
+        ``LoadCoordinate`` on the hub (+G u) and on the parent (−G u).
+    bearing : int or None
+        The relative ``CoordinateSpringDamper`` (G² c_b), None without bearing damping.
+    sensors : dict
+        ``hub``, ``hub_t``, ``parent``, ``parent_t`` (node coordinates and rates), ``load``
+        (G u), ``bearing`` (its force G² c_b q̇), those that apply.
+    pre_step, last_step : callable
+        The load's per-step update (``pre_step(mbs, t)``) and the factory of the last,
+        shorter step's (``last_step(n)``), for :func:`chain_pre_step`.
+    """
+
+    params: LinkParams
+    parent_node: int
+    hub_node: int
+    loads: tuple
+    bearing: int | None = None
+    sensors: dict = field(default_factory=dict)
+    pre_step: Callable | None = None
+    last_step: Callable | None = None
+    keep_alive: list = field(default_factory=list)
+
+
+def add_joint_drive(mbs, parent_node: int, hub_node: int, params: LinkParams,
+                    drive: TorqueDrive, dt: float) -> JointParts:
+    """Add joint i's rotor, bearing and motor torque between ``parent_node`` and
+    ``hub_node`` (both ``NodeRigidBody2D``; see the module for the equations).
+
+    Parameters
+    ----------
+    mbs : exudyn.MainSystem
+        Not yet assembled.
+    parent_node, hub_node : int
+        The body the joint is mounted on (the motor housing, tip body of link i−1) and hub i.
+        Hub i's body must have the inertia I_h only: the rotor is added here.
+    params : LinkParams
+        Segment i (gear_ratio G, rotor_inertia I_r [kg m²], bearing_damping c_b
+        [N m s/rad]); a rigid joint without friction (the caller checks).
+    drive : TorqueDrive
+        The motor torque u(t) [N m] (motor side: the joint gets G u).
+    dt : float
+        Time step [s] the torque is sampled on.
+
+    Returns
+    -------
+    JointParts
+        Its ``pre_step`` is not installed: :func:`chain_pre_step` installs one for all.
+    """
+    p, G = params, params.gear_ratio
+    hub_m = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=hub_node, coordinate=2))
+    parent_m = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=parent_node, coordinate=2))
+    if p.rotor_inertia > 0:
+        a = np.zeros(6)
+        a[2], a[5] = 1.0 - G, G              # (parent, hub) rotation rates
+        mass = exu.MatrixContainer(p.rotor_inertia * np.outer(a, a))
+        zero = exu.MatrixContainer(np.zeros((6, 6)))
+        mbs.AddObject(ObjectGenericODE2(nodeNumbers=[parent_node, hub_node], massMatrix=mass,
+                                        stiffnessMatrix=zero, dampingMatrix=zero,
+                                        forceVector=[0.0] * 6))
+    u0 = G * float(grid_torque_samples(drive, dt, 0, 1)[0])
+    load_hub = mbs.AddLoad(LoadCoordinate(markerNumber=hub_m, load=u0))
+    load_parent = mbs.AddLoad(LoadCoordinate(markerNumber=parent_m, load=-u0))
+    parts = JointParts(params=p, parent_node=parent_node, hub_node=hub_node,
+                       loads=(load_hub, load_parent))
+    S = parts.sensors
+    S["hub"] = _sensor(mbs, SensorNode, hub_node, OV.Coordinates)
+    S["hub_t"] = _sensor(mbs, SensorNode, hub_node, OV.Coordinates_t)
+    S["parent"] = _sensor(mbs, SensorNode, parent_node, OV.Coordinates)
+    S["parent_t"] = _sensor(mbs, SensorNode, parent_node, OV.Coordinates_t)
+    S["load"] = mbs.AddSensor(SensorLoad(loadNumber=load_hub, storeInternal=True))
+    if p.bearing_damping > 0:
+        parts.bearing = mbs.AddObject(CoordinateSpringDamper(
+            markerNumbers=[parent_m, hub_m], stiffness=0.0, damping=G**2 * p.bearing_damping))
+        S["bearing"] = _sensor(mbs, SensorObject, parts.bearing, OV.Force)
+
+    samples = _TorqueSamples(drive, dt, G)
+    state = {"load": u0}
+
+    def set_load(mbs, value):
+        if value != state["load"]:
+            mbs.SetLoadParameter(load_hub, "load", value)
+            mbs.SetLoadParameter(load_parent, "load", -value)
+            state["load"] = value
+
+    def pre_step(mbs, t):
+        # t is the end time of the step (as for the single link's grid torque)
+        set_load(mbs, samples.value(round(t / dt)))
+        return True
+
+    def last_step(n):
+        def pre_step_last(mbs, t):
+            set_load(mbs, G * last_step_sample(drive, n * dt, t, state["load"] / G, dt))
+            return True
+        return pre_step_last
+
+    parts.pre_step, parts.last_step = pre_step, last_step
+    parts.keep_alive += [pre_step, samples]
+    return parts
+
+
+@dataclass
+class ChainDrive:
+    """What :func:`~flm_exu.models.exudyn_adapter.run_dynamic` needs of an arm's drives
+    (``drive_parts``): the one installed pre-step, the last step's, the errors."""
+
+    first: DriveParts
+    joints: list
+    pre_step: Callable | None = None
+    last_step: Callable | None = None
+    keep_alive: list = field(default_factory=list)
+
+    @property
+    def errors(self) -> list:
+        return self.first.errors
+
+
+def chain_pre_step(mbs, first: DriveParts, joints: list) -> ChainDrive:
+    """Install one pre-step function that updates joint 1's load (its own, from
+    :func:`~flm_exu.models.exudyn_adapter.add_drive`) and every other joint's; with joint 1
+    alone, its own function stays installed (the single link's system, unchanged)."""
+    chain = ChainDrive(first=first, joints=list(joints), pre_step=first.pre_step,
+                       last_step=first.last_step)
+    if not joints:
+        return chain
+    steps = ([first.pre_step] if first.pre_step is not None else []) + \
+        [j.pre_step for j in joints]
+
+    @_interruptible
+    def pre_step(mbs, t):
+        ok = True
+        for step in steps:
+            ok = step(mbs, t) and ok
+        return ok
+
+    def last_step(n):
+        lasts = ([first.last_step(n)] if first.last_step is not None else []) + \
+            [j.last_step(n) for j in joints]
+
+        @_interruptible
+        def pre_step_last(mbs, t):
+            ok = True
+            for step in lasts:
+                ok = step(mbs, t) and ok
+            return ok
+        return pre_step_last
+
+    chain.pre_step, chain.last_step = pre_step, last_step
+    chain.keep_alive.append(pre_step)
+    mbs.SetPreStepUserFunction(pre_step)
+    return chain
+
+
+def joint_histories(mbs, parts: JointParts, n_rows: int, parent_reference: float,
+                    hub_reference: float) -> dict[str, np.ndarray]:
+    """Joint i's histories on the step grid (n_rows = steps + 1).
+
+    ``parent_reference``, ``hub_reference``: the two nodes' reference rotations [rad] (the
+    sensors hold the displacement from them).
+
+    Returns
+    -------
+    dict of ndarray
+        ``angle`` qᵢ = φᵢ − φ_{i−1} [rad], ``rate`` [rad/s], ``hub_angle`` φᵢ, ``hub_rate``,
+        ``parent_rate`` [rad/s], ``applied_torque`` u [N m] (motor side), ``bearing_torque``
+        [N m] (motor side, on the rotor), ``rotor_kinetic`` ½ I_r (G φ̇ᵢ + (1 − G) φ̇_{i−1})²
+        [J], ``bearing_dissipated``, ``input_work`` (Σ ½(G u_k + G u_{k+1}) Δqᵢ) [J].
+    """
+    p, S, G = parts.params, parts.sensors, parts.params.gear_ratio
+    hub = sensor_data(mbs, S["hub"], 2, n_rows) + hub_reference
+    hub_t = sensor_data(mbs, S["hub_t"], 2, n_rows)
+    parent = sensor_data(mbs, S["parent"], 2, n_rows) + parent_reference
+    parent_t = sensor_data(mbs, S["parent_t"], 2, n_rows)
+    q, qd = hub - parent, hub_t - parent_t
+    load = sensor_data(mbs, S["load"], 0, n_rows)                      # G u
+    bear = (sensor_data(mbs, S["bearing"], 0, n_rows) if "bearing" in S
+            else np.zeros(n_rows))                                     # G² c_b q̇
+    rotor = G * hub_t + (1.0 - G) * parent_t
+    return {"angle": q, "rate": qd, "hub_angle": hub, "hub_rate": hub_t,
+            "parent_rate": parent_t, "applied_torque": load / G, "bearing_torque": -bear / G,
+            "rotor_kinetic": 0.5 * p.rotor_inertia * rotor**2,
+            "bearing_dissipated": work_integral(bear, q), "input_work": work_integral(load, q)}
