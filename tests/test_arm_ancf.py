@@ -68,9 +68,9 @@ def test_one_segment_arm_is_the_single_link_bit_for_bit():
 
 
 # ------------------------------------------------------------------ (b) rigid limit
-def _rigid_error(dt: float, factor: float = 1e4
+def _rigid_error(dt: float, factor: float = 1e4, gravity=None
                  ) -> tuple[np.ndarray, np.ndarray, ArmResult]:
-    arm = two_links(factor=factor)
+    arm = two_links(factor=factor, gravity=gravity)
     drives = (BangBang(0.3, 0.0, 0.15, 0.3), BangBang(-0.02, 0.05, 0.15, 0.25))
     r = simulate("ancf", arm, drives, 0.4, settings=dict(dt=dt, max_step_fraction=None))
     assert r.success, r.message
@@ -81,10 +81,13 @@ def _rigid_error(dt: float, factor: float = 1e4
     return np.abs(r.joint_angle - q).max(axis=0), travel, r
 
 
-def test_two_stiff_links_follow_the_rigid_chain():
-    # E x 1e4: the links' own deflection is ~1e-6 rad of the 0.1 to 0.34 rad travel;
-    # measured error 2.7e-6 and 3.1e-6 rad at dt = 5e-4 s (the step's O(dt^2) error)
-    error, travel, r = _rigid_error(5e-4)
+@pytest.mark.parametrize("gravity", [None, 9.81])
+def test_two_stiff_links_follow_the_rigid_chain(gravity):
+    # E x 1e4: the links' own deflection is ~3e-6 rad; measured error at dt = 5e-4 s:
+    # horizontal 2.7e-6 and 3.1e-6 rad of a 0.10 and 0.34 rad travel; falling under gravity
+    # 2.6e-6 and 5.7e-6 rad of 1.2 and 1.0 rad (the step's O(dt^2) error and the links'
+    # flexibility, see test_rigid_limit_error_is_the_steps)
+    error, travel, r = _rigid_error(5e-4, gravity=gravity)
     assert np.all(travel > 0.1)
     assert np.all(error < 1e-4 * travel), (error, travel)
     # the joint torques are the drives', motor side (joint 2's rotor geared 10:1)

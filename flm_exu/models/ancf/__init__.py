@@ -82,7 +82,9 @@ Modules
 and their formulas in numpy), :mod:`~.system` (:func:`build_model`: the assembled system),
 :mod:`~.collect` (:func:`run_model`: solve and collect), :mod:`~.checks` (the validity range
 and the mesh check), :mod:`~.plant` (linearisation: frequencies, mode shapes, plant) and
-:mod:`~.model` (:class:`~.model.ANCF`, the contract; :func:`simulate`; the memory estimate).
+:mod:`~.model` (:class:`~.model.ANCF`, the contract; :func:`simulate`; the memory estimate);
+:mod:`~.arm` (the same model of a serial arm, :class:`~flm_exu.arm.ArmParams`: the chain,
+its checks and its :class:`~flm_exu.arm_results.ArmResult`).
 """
 
 from .settings import ANCFSettings, SettingsTypeError, residual_roundoff_floor
@@ -91,6 +93,7 @@ from .elements import (LinkParts, add_link, gauss_points, link_fields, link_sens
 from .system import ANCFModel, build_model, exudyn_link_energies, link_history
 from .collect import ANCFPlan, RunOutcome, run_model
 from .plant import linear_plant, mode_shapes, natural_frequencies
+from .arm import ArmPlan, ArmSystem, build_arm, check_arm_run, run_arm
 from .model import ANCF, MEMORY_ADVICE, memory_estimate, simulate
 
 __all__ = ["ANCFSettings", "ANCFModel", "ANCFPlan", "RunOutcome", "ANCF", "LinkParts",
@@ -98,4 +101,5 @@ __all__ = ["ANCFSettings", "ANCFModel", "ANCFPlan", "RunOutcome", "ANCF", "LinkP
            "link_history", "link_shape", "link_sensors", "exudyn_link_energies",
            "static_tip_displacement", "residual_roundoff_floor", "simulate",
            "natural_frequencies", "mode_shapes", "linear_plant", "memory_estimate",
-           "MEMORY_ADVICE", "SettingsTypeError"]
+           "MEMORY_ADVICE", "SettingsTypeError", "ArmPlan", "ArmSystem", "build_arm",
+           "check_arm_run", "run_arm"]

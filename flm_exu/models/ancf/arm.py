@@ -65,7 +65,7 @@ from .elements import LinkParts, _gauss, _hermite, add_link, link_fields, link_s
 from .settings import ANCFSettings, _first_frequency, residual_roundoff_floor
 
 __all__ = ["ArmSystem", "ArmPlan", "check_arm_run", "build_arm", "run_arm",
-           "arm_newton_tolerance", "arm_memory_estimate"]
+           "arm_newton_tolerance"]
 
 _OWNER = "the ancf model of an arm"
 
@@ -202,16 +202,6 @@ def arm_newton_tolerance(arm: ArmParams, drives: tuple, t_end: float,
                                           fraction=X.ANCF_NEWTON_FORCE_FRACTION)
               for s, d in zip(arm.segments, drives)]
     return values[0] if arm.segments[0].friction_torque > 0 else max(values)
-
-
-def arm_memory_estimate(arm: ArmParams, drives, t_end: float, settings: ANCFSettings) -> int:
-    """Peak memory of an arm's run [bytes]: the single link's estimate summed over the
-    segments (each link's sensors and post-processing; the joints' few columns besides)."""
-    from .model import memory_estimate
-
-    drives = check_drives(arm, drives)
-    return int(sum(memory_estimate(s, d, t_end, settings)
-                   for s, d in zip(arm.segments, drives)))
 
 
 def build_arm(arm: ArmParams, settings: ANCFSettings, drives: tuple) -> ArmSystem:

@@ -8,11 +8,11 @@ import math
 
 from .. import base
 from .. import exudyn_adapter as X
-from ...arm import ArmParams
+from ...arm import ArmParams, check_drives
 from ...drives import Drive
 from ...params import LinkParams
 from ...results import SimulationResult
-from .arm import ArmPlan, arm_memory_estimate, build_arm, check_arm_run, run_arm
+from .arm import ArmPlan, build_arm, check_arm_run, run_arm
 from .checks import validity_limits as mesh_and_limits
 from .collect import ANCFPlan, run_outcome
 from .plant import linear_plant, mode_shapes, natural_frequencies
@@ -150,7 +150,11 @@ class ANCF(base.Model):
 
     def memory_estimate(self, params, drive, t_end, settings):
         if isinstance(params, ArmParams):
-            return arm_memory_estimate(params, drive, t_end, settings)
+            # each link's sensors and post-processing as the single link's (the joints'
+            # few columns besides)
+            drives = check_drives(params, drive)
+            return int(sum(memory_estimate(s, d, t_end, settings)
+                           for s, d in zip(params.segments, drives)))
         return memory_estimate(params, drive, t_end, settings)
 
     def linear_plant(self, params, settings):
