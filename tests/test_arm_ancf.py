@@ -136,11 +136,27 @@ def test_two_link_energy_balance_with_gravity():
         assert x[0] == 0.0 and np.all(d[:, 0] == 0.0)
         np.testing.assert_array_equal(d[:, -1], tip)
         assert np.abs(tip).max() > 1e-3
+    # the mesh check ran on both links (4 against 2 elements: d/3 = 3.5 % and 3.3 % of
+    # their tip peaks, measured)
+    assert all(e is not None and e < 0.1 for e in r.stats["mesh_errors"])
     # the end effector starts where the straight links put it
     phi = np.cumsum(arm.joint_angles)
     start = sum(s.length * np.array([math.cos(a), math.sin(a)])
                 for s, a in zip(arm.segments, phi))
     np.testing.assert_allclose(r.end_effector[0], start, atol=1e-12)
+
+
+def test_a_coarse_mesh_fails_the_arm_from_where_a_link_is_unresolved():
+    # 2 elements a link against 1: the worst link's tip off by 19 % of its peak (measured)
+    s1 = LINK.replace(length=0.5, payload_mass=0.1)
+    s2 = LINK.replace(length=0.4, payload_mass=0.02)
+    arm = ArmParams(segments=(s1, s2), gravity=9.81, joint_angles=(-0.3, 0.4))
+    drives = (BangBang(0.6, 0.05, 0.2, 0.35), BangBang(0.03, 0.1, 0.2, 0.3))
+    r = simulate("ancf", arm, drives, 0.5, settings=dict(n_elements=2))
+    assert not r.success and r.stats["failed_check"] == "mesh"
+    assert "worst link" in r.message and "n_elements" in r.message
+    assert 0.0 < r.t[-1] < 0.5 and len(r.tip_deflection[1]) == len(r.t)
+    assert r.energy.kinetic.shape == r.t.shape and r.joint_angle.shape == (len(r.t), 2)
 
 
 # ------------------------------------------------------------------ (d) pendulum
@@ -181,6 +197,28 @@ def test_bad_drives_refused_before_any_solve(drives, error, words):
         simulate("ancf", two_links(), drives, 0.1)
     for word in words:
         assert word in str(info.value)
+
+
+@pytest.mark.parametrize("change, elements", [
+    (dict(friction_torque=0.05, bearing_damping=1e-3), 4),
+    (dict(joint_stiffness=20.0, rotor_inertia=1e-5, gear_ratio=3.0), 8)])
+def test_joint_1_keeps_the_single_links_drive_train(change, elements):
+    # Coulomb friction (exact stiction) or a joint spring with its own rotor at joint 1 of a
+    # two-link arm under gravity: the balance holds (measured 3.8e-6 and 2.1e-4). On the
+    # spring the arm falls and whips (joint 2 swings 1.8 rad): 4 elements fail the mesh
+    # check (link 2 off by 62 % of its tip peak against 2), 8 pass (4.3 %)
+    s1 = LINK.replace(length=0.5, payload_mass=0.1, **change)
+    s2 = LINK.replace(length=0.4, payload_mass=0.02, rotor_inertia=1e-6, gear_ratio=5.0,
+                      hub_inertia=1e-4)
+    arm = ArmParams(segments=(s1, s2), gravity=9.81, joint_angles=(-0.3, 0.4))
+    drives = (BangBang(0.6, 0.05, 0.2, 0.35), BangBang(0.03, 0.1, 0.2, 0.3))
+    r = simulate("ancf", arm, drives, 0.5, settings=dict(n_elements=elements))
+    assert r.success, r.message
+    assert r.relative_energy_residual < 1e-3
+    if "joint_stiffness" in change:
+        assert r.energy.joint.max() > 0.01
+    else:
+        assert np.abs(r.extra["friction_torque"][:, 0]).max() == pytest.approx(0.05)
 
 
 @pytest.mark.parametrize("field, value", [("joint_stiffness", 10.0),

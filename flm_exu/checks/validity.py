@@ -334,11 +334,12 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
 
 def finalize_arm(result, limits: ValidityLimits):
     """:func:`finalize` for an arm's :class:`~flm_exu.arm_results.ArmResult`: the
-    divergence and energy-balance checks (1 and 4 of the module), the same rule and messages.
+    divergence check, the companion checks of ``limits.companions`` (the ``ancf`` model's
+    mesh check, per link: its estimate compares every link's tip itself) and the energy
+    balance (1, 3 and 4 of the module), the same rule and messages.
 
-    Not yet for arms: the companion checks (the mesh check of the ``ancf`` model; each
-    link's mesh is only noted in ``stats["mesh_note"]`` by the model) and the deflection
-    range (no arm model is linear in the deformation yet).
+    Not yet for arms: the deflection range (no arm model is linear in the deformation yet)
+    and the stiffening check.
     """
     n_all = len(result.t)
     n = _finite_rows(result.arrays(), n_all)
@@ -349,6 +350,17 @@ def finalize_arm(result, limits: ValidityLimits):
         events.append((n, f"the state is not finite from {when} on (it diverged); "
                           f"{limits.divergence_advice}", "divergence"))
     cut = n
+    stats = {}
+    for check in limits.companions:
+        if cut == 0:
+            break
+        k, text, more = _companion_check(t[:cut], None, check.estimate, check.bound,
+                                         check.name, f"{check.source}, beyond {check.setting}",
+                                         check.advice)
+        stats.update(more)
+        if k is not None:
+            events.append((k, text, check.name))
+            cut = k
     if cut > 0 and limits.max_energy_residual is not None:
         residual = np.asarray(result.energy.residual)[:cut]
         scale = result.energy.scale(cut)
@@ -367,7 +379,8 @@ def finalize_arm(result, limits: ValidityLimits):
                 cut = k
     events.sort(key=lambda event: event[0])
     problems = [text for _, text, _ in events]
-    result.stats = dict(result.stats, validity="ok" if not problems else problems[0][:60])
+    result.stats = dict(result.stats, **stats,
+                        validity="ok" if not problems else problems[0][:60])
     if problems or not result.success:
         result.stats["failed_check"] = events[0][2] if events else "solver"
         if cut < n_all:

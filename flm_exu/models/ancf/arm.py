@@ -41,14 +41,25 @@ Dissipated: friction and bearings (trapezoidal work of their torques on the join
 each cable's Kelvin–Voigt damping (the single link's discrete form). Input work: Σ trapezoidal
 work of Gᵢ uᵢ on qᵢ.
 
+Validity (:func:`arm_validity_limits`, :func:`flm_exu.checks.validity.finalize_arm`)
+-------------------------------------------------------------------------------------
+The divergence and energy-balance checks of the single link (the residual relative to the
+peak input work plus the peak change of gravity's potential), and its mesh check per link: a
+companion arm of half as many elements (twice for one), each link's tip deflection against
+the companion's on the output samples, the error bound d/3 (4d/3 against a finer one) relative
+to that link's tip peak; the worst link decides. A link whose tip peak is below 1e-3 of its
+travel Lᵢ max|φᵢ − φᵢ(0)| (a stiff link) is not checked, as the single link's rule.
+
 Not yet for arms: Feedback and prescribed drives, initial states, joint springs and friction
-beyond joint 1, the mesh companion check (``stats["mesh_note"]`` says so), linearisation.
+beyond joint 1, linearisation.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
 from exudyn.itemInterface import (GenericJoint, LoadMassProportional, MarkerBodyMass,
@@ -60,12 +71,14 @@ from .. import exudyn_adapter as X
 from ..beam_modes import kelvin_voigt_coefficient
 from ...arm import ArmParams, check_drives
 from ...arm_results import ArmEnergy, ArmResult
+from ...checks.companion import CompanionRun, companion_estimate
+from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
 from ...drives import TorqueDrive
 from .elements import LinkParts, _gauss, _hermite, add_link, link_fields, link_sensors, link_shape
-from .settings import ANCFSettings, _first_frequency, residual_roundoff_floor
+from .settings import _MAX_ELEMENTS, ANCFSettings, _first_frequency, residual_roundoff_floor
 
 __all__ = ["ArmSystem", "ArmPlan", "check_arm_run", "build_arm", "run_arm",
-           "arm_newton_tolerance"]
+           "arm_newton_tolerance", "arm_validity_limits"]
 
 _OWNER = "the ancf model of an arm"
 
@@ -484,12 +497,98 @@ def _collect(plan: ArmPlan, rows: int, status, atol: float, modified: bool) -> A
                                     p.thickness)["root_strain"])
     stats = dict(status.stats, n_elements=settings.n_elements, dt=dt,
                  integrator=settings.integrator, absolute_tolerance=atol,
-                 modified_newton=modified, n_joints=n,
-                 mesh_note=(f"not checked for arms yet: each link has {settings.n_elements} "
-                            f"elements; the single link's mesh check (a companion of half "
-                            f"as many) is not run for an arm"))
+                 modified_newton=modified, n_joints=n)
     return ArmResult(model="ancf", tip_deflection=tips, stations=stations, deflection=shapes,
                      root_strain=strains, energy=ArmEnergy(**energy), success=status.ok,
                      message=status.message, params=arm, settings=settings,
                      drive=[d.to_dict() for d in plan.drive], stats=stats, extra=extra,
                      **series)
+
+
+def arm_validity_limits(plan: ArmPlan, simulate: Callable) -> ValidityLimits:
+    """The validity range of an arm's run: the settings' limits and, with
+    ``ANCFSettings.max_mesh_error``, the mesh check per link (see the module).
+
+    Parameters
+    ----------
+    plan : ArmPlan
+        After the run (``plan.result`` set).
+    simulate : callable
+        ``simulate(arm, drives, t_end, settings)``: how the companion runs (the model's own,
+        passed in so that this module does not import the model).
+    """
+    settings = plan.settings
+    limits = settings.validity_limits()
+    if settings.max_mesh_error is None or plan.result is None:
+        return limits
+    n = settings.n_elements
+    other = n // 2 if n >= 2 else 2
+    mesh = CompanionCheck(
+        "mesh", settings.max_mesh_error, _mesh_estimate(plan, simulate, other),
+        f"in the worst link from the mesh (estimate: each link's tip against a companion arm "
+        f"of {other} element{'s' if other != 1 else ''} per link)",
+        "ANCFSettings.max_mesh_error",
+        "the mesh does not resolve this run; raise ANCFSettings.n_elements (e.g. to "
+        f"{min(2 * n, _MAX_ELEMENTS)}), or set max_mesh_error=None to accept this mesh")
+    return replace(limits, companions=(mesh,))
+
+
+#: a link's tip below this fraction of its travel L max|φ − φ(0)| is not mesh-checked (the
+#: single link's rule, flm_exu.checks.validity._NEGLIGIBLE_TIP)
+_NEGLIGIBLE_TIP = 1e-3
+
+
+def _mesh_estimate(plan: ArmPlan, simulate: Callable, other: int) -> Callable:
+    """The mesh check's estimate, for ``finalize_arm``: (t, tip, threshold) ->
+    CompanionEstimate, the worst link's (its ``tip`` argument unused: every link's tip is
+    the run's own). Per-link errors go to ``stats["mesh_errors"]``."""
+    result, settings = plan.result, plan.settings
+    factor = 1.0 / 3.0 if other < settings.n_elements else 4.0 / 3.0
+    companion = replace(settings, n_elements=other, max_mesh_error=None,
+                        max_energy_residual=None, max_phase_error=None)
+    cache: dict = {}
+
+    def coarse():
+        if "run" not in cache:
+            cache["run"] = simulate(plan.params, plan.drive, plan.t_end, companion)
+        return cache["run"]
+
+    def estimate(t, _tip, threshold):
+        start = time.perf_counter()
+        rows, end = len(t), float(t[-1]) + 1e-12
+        angles = np.asarray(result.extra["hub_angle"])[:rows]
+        found, errors = [], []
+        for i, s in enumerate(plan.params.segments):
+            tip = np.asarray(result.tip_deflection[i])[:rows]
+            travel = s.length * float(np.max(np.abs(angles[:, i] - angles[0, i]), initial=0.0))
+            if float(np.max(np.abs(tip), initial=0.0)) <= _NEGLIGIBLE_TIP * travel:
+                errors.append(None)             # a stiff link: nothing to decide
+                continue
+
+            def run(i=i, tip=tip) -> CompanionRun:
+                c = coarse()
+                grid = np.asarray(c.t, dtype=float)
+                m = int(np.searchsorted(grid, end, side="right"))
+                return CompanionRun(tip=np.asarray(c.tip_deflection[i])[:m], times=grid[:m],
+                                    failed="" if c.success else c.message[:160],
+                                    reference=np.interp(grid[:m], t, tip),
+                                    peak=float(np.max(np.abs(tip), initial=0.0)))
+
+            one = companion_estimate(t, tip, threshold, run,
+                                     f"the {other}-element companion arm", factor=factor,
+                                     start=start)
+            found.append(one)
+            errors.append(one.relative_error)
+        result.stats["mesh_errors"] = errors
+        if not found:
+            return CompanionEstimate(0.0, None, time.perf_counter() - start)
+        firsts = [f.first_time for f in found if f.first_time is not None]
+        untils = [f.valid_until for f in found if f.valid_until is not None]
+        notes = [f.note for f in found if f.note]
+        values = [f.relative_error for f in found]
+        worst = math.nan if any(math.isnan(v) for v in values) else max(values)
+        return CompanionEstimate(worst, min(firsts) if firsts else None,
+                                 time.perf_counter() - start, notes[0] if notes else "",
+                                 min(untils) if untils else None)
+
+    return estimate

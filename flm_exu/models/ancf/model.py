@@ -12,7 +12,7 @@ from ...arm import ArmParams, check_drives
 from ...drives import Drive
 from ...params import LinkParams
 from ...results import SimulationResult
-from .arm import ArmPlan, build_arm, check_arm_run, run_arm
+from .arm import ArmPlan, arm_validity_limits, build_arm, check_arm_run, run_arm
 from .checks import validity_limits as mesh_and_limits
 from .collect import ANCFPlan, run_outcome
 from .plant import linear_plant, mode_shapes, natural_frequencies
@@ -130,10 +130,10 @@ class ANCF(base.Model):
 
     def validity_limits(self, plan: ANCFPlan, result: SimulationResult):
         """The settings' limits and the mesh check
-        (:func:`flm_exu.models.ancf.checks.validity_limits`); for an arm the settings'
-        limits only (the energy balance: no mesh check for arms yet)."""
+        (:func:`flm_exu.models.ancf.checks.validity_limits`); for an arm, the same per
+        link (:func:`flm_exu.models.ancf.arm.arm_validity_limits`)."""
         if isinstance(plan, ArmPlan):
-            return plan.settings.validity_limits()
+            return arm_validity_limits(plan, simulate)
         return mesh_and_limits(plan, simulate)
 
     def _single(self, params, hook: str) -> None:
