@@ -63,8 +63,10 @@ def test_one_segment_arm_is_the_single_link_bit_for_bit():
     for a, b in same:
         np.testing.assert_array_equal(a, b)
     assert np.all(arm.energy.gravity == 0.0)
-    # the same residual, so the same energy check
+    # the same residual and the same mesh estimate (the same companion, compared alike):
+    # the same checks
     assert arm.relative_energy_residual == single.relative_energy_residual
+    assert arm.stats["mesh_error"] == single.stats["mesh_error"] > 0
 
 
 # ------------------------------------------------------------------ (b) rigid limit

@@ -45,10 +45,11 @@ Validity (:func:`arm_validity_limits`, :func:`flm_exu.checks.validity.finalize_a
 -------------------------------------------------------------------------------------
 The divergence and energy-balance checks of the single link (the residual relative to the
 peak input work plus the peak change of gravity's potential), and its mesh check per link: a
-companion arm of half as many elements (twice for one), each link's tip deflection against
-the companion's on the output samples, the error bound d/3 (4d/3 against a finer one) relative
-to that link's tip peak; the worst link decides. A link whose tip peak is below 1e-3 of its
-travel Lᵢ max|φᵢ − φᵢ(0)| (a stiff link) is not checked, as the single link's rule.
+companion arm of half as many elements (twice for one), each link's tip deflection at every
+step against the companion's on its step grid (as the single link's), the error bound d/3
+(4d/3 against a finer one) relative to that link's tip peak; the worst link decides. A link
+whose tip peak is below 1e-3 of its travel Lᵢ max|φᵢ − φᵢ(0)| (a stiff link) is not checked,
+as the single link's rule.
 
 Not yet for arms: Feedback and prescribed drives, initial states, joint springs and friction
 beyond joint 1, linearisation.
@@ -71,7 +72,7 @@ from .. import exudyn_adapter as X
 from ..beam_modes import kelvin_voigt_coefficient
 from ...arm import ArmParams, check_drives
 from ...arm_results import ArmEnergy, ArmResult
-from ...checks.companion import CompanionRun, companion_estimate
+from ...checks.companion import COARSEST_OUTPUT, CompanionRun, companion_estimate
 from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
 from ...drives import TorqueDrive
 from .elements import LinkParts, _gauss, _hermite, add_link, link_fields, link_sensors, link_shape
@@ -142,6 +143,9 @@ class ArmPlan:
     model : ArmSystem
     result : ArmResult or None
         Set by the run.
+    full_tips : (ndarray, list of ndarray) or None
+        Set by the run: (t [s], each link's tip deflection [m]) at every step, for the mesh
+        check (compared on the companion's step grid, as the single link's).
     """
 
     params: ArmParams
@@ -150,6 +154,7 @@ class ArmPlan:
     settings: ANCFSettings
     model: ArmSystem
     result: ArmResult | None = None
+    full_tips: tuple | None = None
 
 
 def check_arm_run(arm: ArmParams, drives, t_end: float, settings: ANCFSettings) -> tuple:
@@ -339,7 +344,7 @@ def run_arm(plan: ArmPlan) -> ArmResult:
     rows = steps + 1
     if not status.ok:
         rows = min(rows, X.stored_rows(model.mbs, _all_sensors(model)))
-    result = _collect(plan, rows, status, atol, modified)
+    result, plan.full_tips = _collect(plan, rows, status, atol, modified)
     result.wall_time = status.wall_time
     result.stats["solve_time"] = status.wall_time
     return result
@@ -386,11 +391,14 @@ def _empty(plan: ArmPlan, status, n: int) -> ArmResult:
                      drive=[d.to_dict() for d in plan.drive], stats=dict(status.stats))
 
 
-def _collect(plan: ArmPlan, rows: int, status, atol: float, modified: bool) -> ArmResult:
+def _collect(plan: ArmPlan, rows: int, status, atol: float, modified: bool
+             ) -> tuple[ArmResult, tuple | None]:
+    """The result from the first ``rows`` stored rows, and every step's tips (None for an
+    empty run)."""
     arm, settings, model, t_end = plan.params, plan.settings, plan.model, plan.t_end
     mbs, dt, n = model.mbs, settings.dt, arm.n_joints
     if rows == 0:
-        return _empty(plan, status, n)
+        return _empty(plan, status, n), None
     t = X.step_times(dt, t_end, rows)
     h = X.drive_histories(mbs, model.first, rows)
     p0 = arm.segments[0]
@@ -498,11 +506,12 @@ def _collect(plan: ArmPlan, rows: int, status, atol: float, modified: bool) -> A
     stats = dict(status.stats, n_elements=settings.n_elements, dt=dt,
                  integrator=settings.integrator, absolute_tolerance=atol,
                  modified_newton=modified, n_joints=n)
-    return ArmResult(model="ancf", tip_deflection=tips, stations=stations, deflection=shapes,
-                     root_strain=strains, energy=ArmEnergy(**energy), success=status.ok,
-                     message=status.message, params=arm, settings=settings,
-                     drive=[d.to_dict() for d in plan.drive], stats=stats, extra=extra,
-                     **series)
+    result = ArmResult(model="ancf", tip_deflection=tips, stations=stations,
+                       deflection=shapes, root_strain=strains, energy=ArmEnergy(**energy),
+                       success=status.ok, message=status.message, params=arm,
+                       settings=settings, drive=[d.to_dict() for d in plan.drive],
+                       stats=stats, extra=extra, **series)
+    return result, (t, tip_defl)
 
 
 def arm_validity_limits(plan: ArmPlan, simulate: Callable) -> ValidityLimits:
@@ -519,7 +528,7 @@ def arm_validity_limits(plan: ArmPlan, simulate: Callable) -> ValidityLimits:
     """
     settings = plan.settings
     limits = settings.validity_limits()
-    if settings.max_mesh_error is None or plan.result is None:
+    if settings.max_mesh_error is None or plan.result is None or plan.full_tips is None:
         return limits
     n = settings.n_elements
     other = n // 2 if n >= 2 else 2
@@ -544,8 +553,12 @@ def _mesh_estimate(plan: ArmPlan, simulate: Callable, other: int) -> Callable:
     the run's own). Per-link errors go to ``stats["mesh_errors"]``."""
     result, settings = plan.result, plan.settings
     factor = 1.0 / 3.0 if other < settings.n_elements else 4.0 / 3.0
+    # as the single link's (checks._mesh_estimate): sampled as the run, at least every 1 ms
+    step = settings.output_step
     companion = replace(settings, n_elements=other, max_mesh_error=None,
+                        output_step=None if step is None else min(step, COARSEST_OUTPUT),
                         max_energy_residual=None, max_phase_error=None)
+    times, full = plan.full_tips
     cache: dict = {}
 
     def coarse():
@@ -565,14 +578,16 @@ def _mesh_estimate(plan: ArmPlan, simulate: Callable, other: int) -> Callable:
                 errors.append(None)             # a stiff link: nothing to decide
                 continue
 
-            def run(i=i, tip=tip) -> CompanionRun:
+            def run(i=i) -> CompanionRun:
                 c = coarse()
                 grid = np.asarray(c.t, dtype=float)
                 m = int(np.searchsorted(grid, end, side="right"))
+                checked = int(np.searchsorted(times, end, side="right"))
+                # both on the companion's step grid: the run's every-step tip at its samples
                 return CompanionRun(tip=np.asarray(c.tip_deflection[i])[:m], times=grid[:m],
                                     failed="" if c.success else c.message[:160],
-                                    reference=np.interp(grid[:m], t, tip),
-                                    peak=float(np.max(np.abs(tip), initial=0.0)))
+                                    reference=np.interp(grid[:m], times, full[i]),
+                                    peak=float(np.max(np.abs(full[i][:checked]), initial=0.0)))
 
             one = companion_estimate(t, tip, threshold, run,
                                      f"the {other}-element companion arm", factor=factor,
