@@ -69,6 +69,25 @@ def test_one_segment_arm_is_the_single_link_bit_for_bit():
     assert arm.stats["mesh_error"] == single.stats["mesh_error"] > 0
 
 
+def test_a_turned_start_is_the_same_motion_turned():
+    # no gravity: the arm started at q1 = 1.1 rad moves as the one started at 0, turned by
+    # 1.1 rad (the chain built in its start configuration: the links' reference geometry,
+    # the hubs' and tip bodies' reference rotations); measured to 1e-11 of the peaks
+    drives = (BangBang(0.3, 0.0, 0.1, 0.2), BangBang(-0.05, 0.05, 0.1, 0.15))
+    a = simulate("ancf", two_links(angles=(0.0, -0.5)), drives, 0.25,
+                 settings=dict(n_elements=4))
+    b = simulate("ancf", two_links(angles=(1.1, -0.5)), drives, 0.25,
+                 settings=dict(n_elements=4))
+    assert a.success and b.success
+    np.testing.assert_allclose(b.joint_angle - [1.1, 0.0], a.joint_angle, rtol=0, atol=1e-10)
+    for x, y in zip(a.tip_deflection, b.tip_deflection):
+        assert np.abs(x).max() > 1e-4
+        np.testing.assert_allclose(y, x, rtol=0, atol=1e-9 * np.abs(x).max())
+    turn = np.array([[math.cos(1.1), -math.sin(1.1)], [math.sin(1.1), math.cos(1.1)]])
+    np.testing.assert_allclose(b.end_effector, a.end_effector @ turn.T, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(b.energy.kinetic, a.energy.kinetic, rtol=1e-9)
+
+
 # ------------------------------------------------------------------ (b) rigid limit
 def _rigid_error(dt: float, factor: float = 1e4, gravity=None
                  ) -> tuple[np.ndarray, np.ndarray, ArmResult]:

@@ -223,7 +223,23 @@ def arm_newton_tolerance(arm: ArmParams, drives: tuple, t_end: float,
 
 
 def build_arm(arm: ArmParams, settings: ANCFSettings, drives: tuple) -> ArmSystem:
-    """Build and assemble the Exudyn system of an arm (see the module)."""
+    """Build and assemble the Exudyn system of an arm (the chain of the module).
+
+    Parameters
+    ----------
+    arm : ArmParams
+        The segments, gravity g [m/s²] along −y (or None) and the start configuration
+        ``joint_angles`` [rad]; the links start undeformed and at rest there.
+    settings : ANCFSettings
+        ``n_elements`` per link, ``dt`` [s] (the torque samples), ``reduced_integration``.
+    drives : tuple of TorqueDrive
+        One per joint, checked (:func:`check_arm_run`).
+
+    Returns
+    -------
+    ArmSystem
+        Assembled, with its sensors (the chain's pre-step installed).
+    """
     SC, mbs, ground = X.new_system()
     segments, n = arm.segments, arm.n_joints
     g = arm.gravity
@@ -324,8 +340,24 @@ def _add_sensors(model: ArmSystem) -> None:
 
 
 def run_arm(plan: ArmPlan) -> ArmResult:
-    """Solve an arm's plan and collect its result (not yet finalized; ``wall_time`` the
-    solve)."""
+    """Solve an arm's plan and collect its result.
+
+    The solver set-up is the single link's (:func:`flm_exu.models.ancf.collect.run_outcome`)
+    with the arm's Newton tolerance (:func:`arm_newton_tolerance`) and full Newton when any
+    link's first mode is not resolved by the step (``ANCFSettings.modified_newton`` per
+    segment). Sets ``plan.full_tips`` (every step's tips, for the mesh check).
+
+    Parameters
+    ----------
+    plan : ArmPlan
+
+    Returns
+    -------
+    ArmResult
+        Not yet finalized (:func:`flm_exu.checks.validity.finalize_arm` follows in
+        ``Model.simulate``); ``success`` False with the solver's message when it stopped
+        early, the arrays then up to the last converged step; ``wall_time`` the solve [s].
+    """
     arm, settings, drives, t_end, model = (plan.params, plan.settings, plan.drive,
                                            plan.t_end, plan.model)
     p0, dt = arm.segments[0], settings.dt
