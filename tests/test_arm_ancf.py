@@ -42,14 +42,19 @@ def two_links(gravity=None, factor=None, angles=(0.3, -0.5)):
 
 
 # ------------------------------------------------------------------ (a) one segment
-def test_one_segment_arm_is_the_single_link_bit_for_bit():
-    # a rigid payload body (offset), a geared rotor and bearing damping: every branch of the
-    # single link's system that a torque run without friction takes
-    link = LINK.replace(payload_mass=0.05, payload_offset=0.01, payload_inertia=1e-6,
-                        rotor_inertia=1e-6, gear_ratio=3.0, bearing_damping=1e-3)
+@pytest.mark.parametrize("change, t_end", [
+    # a rigid payload body (offset), a geared rotor on the rigid joint, bearing damping
+    (dict(payload_mass=0.05, payload_offset=0.01, payload_inertia=1e-6, rotor_inertia=1e-6,
+          gear_ratio=3.0, bearing_damping=1e-3), 0.25),
+    # a point payload, Coulomb friction, an end off the step grid (a last, shorter step)
+    (dict(payload_mass=0.05, friction_torque=0.02, bearing_damping=1e-3), 0.2513),
+    # a joint spring with its own rotor
+    (dict(joint_stiffness=30.0, rotor_inertia=1e-5, gear_ratio=2.0), 0.25)])
+def test_one_segment_arm_is_the_single_link_bit_for_bit(change, t_end):
+    link = LINK.replace(**change)
     drive = BangBang(0.3, 0.02, 0.1, 0.18)
-    single = simulate("ancf", link, drive, 0.25)
-    arm = simulate("ancf", ArmParams(segments=(link,)), (drive,), 0.25)
+    single = simulate("ancf", link, drive, t_end)
+    arm = simulate("ancf", ArmParams(segments=(link,)), (drive,), t_end)
     assert single.success and arm.success, (single.message, arm.message)
     assert isinstance(arm, ArmResult)
     same = [(single.t, arm.t), (single.hub_angle, arm.joint_angle[:, 0]),
@@ -57,7 +62,9 @@ def test_one_segment_arm_is_the_single_link_bit_for_bit():
             (single.extra["applied_torque"], arm.applied_torque[:, 0]),
             (single.tip_deflection, arm.tip_deflection[0]),
             (single.deflection, arm.deflection[0]), (single.stations, arm.stations[0]),
-            (single.root_strain, arm.root_strain[0]), (single.tip_position, arm.end_effector)]
+            (single.root_strain, arm.root_strain[0]), (single.tip_position, arm.end_effector),
+            (single.extra["friction_torque"], arm.extra["friction_torque"][:, 0]),
+            (single.extra["bearing_torque"], arm.extra["bearing_torque"][:, 0])]
     same += [(getattr(single.energy, f), getattr(arm.energy, f))
              for f in ("kinetic", "strain", "joint", "dissipated", "input_work")]
     for a, b in same:
