@@ -134,7 +134,7 @@ class ANCF(base.Model):
         link (:func:`flm_exu.models.ancf.arm.arm_validity_limits`)."""
         if isinstance(plan, ArmPlan):
             return arm_validity_limits(plan, simulate)
-        return mesh_and_limits(plan, simulate)
+        return mesh_and_limits(plan, simulate, result)
 
     def _single(self, params, hook: str) -> None:
         if isinstance(params, ArmParams):
