@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from .results import EnergyRecord, SimulationError, package_versions
+from .results import (Coverage, EnergyRecord, OutputNotVouched, SimulationError,
+                      package_versions)
 
 __all__ = ["ArmEnergy", "ArmResult"]
 
@@ -122,6 +123,14 @@ class ArmResult:
     #: the (n_t, ...) arrays and per-link lists of (n_t, ...) arrays, cut together
     SERIES = ("t", "joint_angle", "joint_rate", "applied_torque", "end_effector")
     PER_LINK = ("tip_deflection", "deflection", "root_strain")
+    #: Outputs the run's checks look at (divergence, each link's mesh on its tip, the
+    #: energy balance): vouched for with the run over its returned part
+    VOUCHED_WITH_RUN = ("joint_angle", "joint_rate", "applied_torque", "tip_deflection",
+                        "deflection", "end_effector")
+    #: Outputs no check of an arm's run estimates yet
+    NOT_VOUCHED = {"root_strain": "not estimated for arms yet: the arm's mesh companion "
+                                  "compares each link's tip only; run the link alone "
+                                  "(a LinkParams) for a vouched root strain"}
 
     @property
     def n_joints(self) -> int:
@@ -144,11 +153,50 @@ class ArmResult:
         """The last time the model vouches for [s] (NaN for an empty result)."""
         return float(self.t[-1]) if len(self.t) else float("nan")
 
-    def check(self) -> "ArmResult":
-        """Return self, or raise :class:`~flm_exu.SimulationError` if the run failed."""
+    @property
+    def coverage(self) -> dict[str, Coverage]:
+        """Which outputs the run's checks vouch for: output name ->
+        :class:`~flm_exu.results.Coverage` (written by
+        :func:`flm_exu.checks.validity.finalize_arm`; see :data:`VOUCHED_WITH_RUN` and
+        :data:`NOT_VOUCHED`)."""
+        recorded = self.stats.get("coverage")
+        if not isinstance(recorded, dict):
+            return {name: Coverage(False, "", None, None, "not recorded")
+                    for name in self.VOUCHED_WITH_RUN + tuple(self.NOT_VOUCHED)}
+        return {str(k): Coverage(bool(v.get("vouched")), str(v.get("by", "")), v.get("estimate"),
+                                 v.get("bound"), str(v.get("note", "")))
+                for k, v in recorded.items()}
+
+    @property
+    def vouched(self) -> tuple[str, ...]:
+        """The outputs the run's checks vouch for (see :attr:`coverage`)."""
+        return tuple(name for name, entry in self.coverage.items() if entry.vouched)
+
+    def check(self, *outputs: str) -> "ArmResult":
+        """Return self, or raise if the run failed (:class:`~flm_exu.SimulationError`) or an
+        output named is not vouched for (:class:`~flm_exu.results.OutputNotVouched`)."""
         if not self.success:
             raise SimulationError(f"{self.model}: {self.message}")
+        coverage = self.coverage
+        for output in outputs:
+            entry = coverage.get(output)
+            if entry is None:
+                raise OutputNotVouched(f"{self.model}: {output!r} is not an output of an "
+                                       f"arm's result")
+            if not entry.vouched:
+                raise OutputNotVouched(f"{self.model}: {output} is not vouched for: "
+                                       f"{entry.note}")
         return self
+
+    @staticmethod
+    def recorded_coverage() -> dict:
+        """The coverage :func:`~flm_exu.checks.validity.finalize_arm` records
+        (``stats["coverage"]``)."""
+        out = {name: {"vouched": True, "by": "the run's checks", "estimate": None,
+                      "bound": None, "note": ""} for name in ArmResult.VOUCHED_WITH_RUN}
+        out.update({name: {"vouched": False, "by": "", "estimate": None, "bound": None,
+                           "note": note} for name, note in ArmResult.NOT_VOUCHED.items()})
+        return out
 
     def arrays(self) -> list:
         """Every time history (for the finite check): the series, the per-link ones, the

@@ -164,6 +164,13 @@ def test_two_link_energy_balance_with_gravity():
         assert x[0] == 0.0 and np.all(d[:, 0] == 0.0)
         np.testing.assert_array_equal(d[:, -1], tip)
         assert np.abs(tip).max() > 1e-3
+    # what the checks vouch for, and what not yet (the root strain: no estimate for arms)
+    assert {"joint_angle", "tip_deflection", "end_effector"} <= set(r.vouched)
+    r.check("joint_angle", "tip_deflection")
+    from flm_exu.results import OutputNotVouched
+
+    with pytest.raises(OutputNotVouched, match="root_strain"):
+        r.check("root_strain")
     # the mesh check ran on both links (4 against 2 elements: d/3 = 3.5 % and 3.3 % of
     # their tip peaks, measured)
     assert all(e is not None and e < 0.1 for e in r.stats["mesh_errors"])

@@ -389,8 +389,9 @@ def finalize_arm(result, limits: ValidityLimits):
     mesh check, per link: its estimate compares every link's tip itself) and the energy
     balance (1, 3 and 4 of the module), the same rule and messages.
 
-    Not yet for arms: the deflection range (no arm model is linear in the deformation yet)
-    and the stiffening check.
+    Not yet for arms: the deflection range (no arm model is linear in the deformation yet),
+    the stiffening check and estimates of the outputs beside the tips (the coverage recorded
+    says so: :meth:`~flm_exu.arm_results.ArmResult.recorded_coverage`).
     """
     n_all = len(result.t)
     n = _finite_rows(result.arrays(), n_all)
@@ -432,7 +433,8 @@ def finalize_arm(result, limits: ValidityLimits):
     events.sort(key=lambda event: event[0])
     problems = [text for _, text, _ in events]
     result.stats = dict(result.stats, **stats,
-                        validity="ok" if not problems else problems[0][:60])
+                        validity="ok" if not problems else problems[0][:60],
+                        coverage=result.recorded_coverage())
     if problems or not result.success:
         result.stats["failed_check"] = events[0][2] if events else "solver"
         if cut < n_all:

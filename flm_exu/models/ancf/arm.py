@@ -75,7 +75,7 @@ from ...arm_results import ArmEnergy, ArmResult
 from ...checks.companion import COARSEST_OUTPUT, CompanionRun, companion_estimate
 from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
 from ...drives import TorqueDrive
-from .elements import LinkParts, _gauss, _hermite, add_link, link_fields, link_sensors, link_shape
+from .elements import _gauss, _hermite, add_link, link_fields, link_sensors, link_shape
 from .settings import _MAX_ELEMENTS, ANCFSettings, _first_frequency, residual_roundoff_floor
 
 __all__ = ["ArmSystem", "ArmPlan", "check_arm_run", "build_arm", "run_arm",
@@ -168,7 +168,6 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: ANCFSettings) 
         Coulomb friction (naming the segment and the field), or the step does not suit a
         segment (as the single link's checks, per segment).
     """
-    n = arm.n_joints
     drives = check_drives(arm, drives)
     for i, d in enumerate(drives):
         if getattr(d, "feedback", False) or getattr(d, "prescribed", False) or \
@@ -433,7 +432,6 @@ def _collect(plan: ArmPlan, rows: int, status, atol: float, modified: bool
         return _empty(plan, status, n), None
     t = X.step_times(dt, t_end, rows)
     h = X.drive_histories(mbs, model.first, rows)
-    p0 = arm.segments[0]
     # joint 1: its coordinate is the displacement from the reference angle q1(0)
     hub_angle = [h["hub_angle"] + model.angles[0]]
     hub_rate = [h["hub_rate"]]
