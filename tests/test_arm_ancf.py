@@ -287,3 +287,29 @@ def test_three_links_tabulated_torques_off_grid_end():
     assert r.t[-1] == pytest.approx(0.30025)
     assert r.relative_energy_residual < 1e-3
     assert r.joint_angle.shape == (len(r.t), 3)
+
+
+@pytest.mark.slow
+def test_three_stiff_links_follow_the_rigid_chain_under_gravity():
+    # three segments, each joint's rotor geared differently on the housing before it, tip
+    # bodies with inertia: joint 3 hangs on link 2's tip body (the chain's indexing beyond
+    # two); measured 3.8e-6, 7.9e-6, 6.6e-6 rad over a 1.3, 1.1, 0.43 rad travel
+    def seg(**change):
+        return stiff(LINK).replace(**change)
+
+    arm = ArmParams(segments=(
+        seg(length=0.5, payload_mass=0.15, payload_inertia=5e-5, payload_offset=0.02),
+        seg(length=0.4, payload_mass=0.08, rotor_inertia=2e-6, gear_ratio=8.0,
+            hub_inertia=5e-5, payload_inertia=2e-5),
+        seg(length=0.3, payload_mass=0.03, rotor_inertia=1e-6, gear_ratio=5.0,
+            hub_inertia=2e-5)), gravity=9.81, joint_angles=(0.4, -0.6, 0.5))
+    drives = (BangBang(0.5, 0.0, 0.15, 0.3), BangBang(0.05, 0.05, 0.15, 0.25),
+              BangBang(-0.01, 0.0, 0.1, 0.2))
+    r = simulate("ancf", arm, drives, 0.4, settings=dict(max_step_fraction=None,
+                                                         n_elements=4))
+    assert r.success, r.message
+    gear = np.array([s.gear_ratio for s in arm.segments])
+    _, q, _ = rigid_simulate(arm, lambda t: gear * np.array([d.torque(t) for d in drives]),
+                             0.4, times=r.t)
+    travel = np.abs(q - q[0]).max(axis=0)
+    assert np.all(np.abs(r.joint_angle - q).max(axis=0) < 1e-4 * travel)
