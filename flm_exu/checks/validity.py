@@ -37,7 +37,8 @@ from ..results import EnergyRecord, SimulationResult
 _ADD = np.add.reduce      # (values, None): the sum of all elements, without np.sum's wrapper
 
 __all__ = ["CompanionCheck", "CompanionEstimate", "ValidityLimits", "compare_outputs",
-           "compare_tips", "finalize", "finite_length", "finite_rows", "time_step_coverage"]
+           "compare_tips", "finalize", "finalize_arm", "finite_length", "finite_rows",
+           "time_step_coverage"]
 
 
 class CompanionEstimate(NamedTuple):
@@ -299,6 +300,8 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
         ("stiffening", "truncation", "mesh"), "energy_residual", or "solver" (the solver
         failed and no check did).
     """
+    if not isinstance(result, SimulationResult):
+        return finalize_arm(result, limits)
     n_all = len(result.t)
     n = finite_rows(result)
     t = np.asarray(result.t)
@@ -371,6 +374,71 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
         result.stats["failed_check"] = events[0][2] if events else "solver"
         if cut < n_all:
             _truncate(result, cut)
+        solver = result.message if not result.success else ""
+        text = "; ".join(problems) if problems else solver
+        if problems and solver:
+            text += f" (the solver then reported: {solver})"
+        result.success = False
+        result.message = text
+    return result
+
+
+def finalize_arm(result, limits: ValidityLimits):
+    """:func:`finalize` for an arm's :class:`~flm_exu.arm_results.ArmResult`: the
+    divergence check, the companion checks of ``limits.companions`` (the ``ancf`` model's
+    mesh check, per link: its estimate compares every link's tip itself) and the energy
+    balance (1, 3 and 4 of the module), the same rule and messages.
+
+    Not yet for arms: the deflection range (no arm model is linear in the deformation yet),
+    the stiffening check and estimates of the outputs beside the tips (the coverage recorded
+    says so: :meth:`~flm_exu.arm_results.ArmResult.recorded_coverage`).
+    """
+    n_all = len(result.t)
+    n = _finite_rows(result.arrays(), n_all)
+    t = np.asarray(result.t)
+    events: list[tuple[int, str, str]] = []
+    if n < n_all:
+        when = f"t = {t[n]:.6g} s" if n < len(t) else "the end"
+        events.append((n, f"the state is not finite from {when} on (it diverged); "
+                          f"{limits.divergence_advice}", "divergence"))
+    cut = n
+    stats = {}
+    for check in limits.companions:
+        if cut == 0:
+            break
+        k, text, more, _ = _companion_check(t[:cut], None, check.estimate, check.bound,
+                                            check.name,
+                                            f"{check.source}, beyond {check.setting}",
+                                            check.advice)
+        stats.update(more)
+        if k is not None:
+            events.append((k, text, check.name))
+            cut = k
+    if cut > 0 and limits.max_energy_residual is not None:
+        residual = np.asarray(result.energy.residual)[:cut]
+        scale = result.energy.scale(cut)
+        if scale > 0:
+            floor = max(roundoff_energy(s, len(residual)) for s in result.params.segments)
+            bound = max(limits.max_energy_residual * scale, floor)
+            k = _first_exceeding(residual, bound)
+            if k is not None:
+                worst = float(np.max(np.abs(residual)) / scale)
+                events.append((k,
+                    f"energy balance violated: |residual| exceeds {limits.owner}."
+                    f"max_energy_residual = {limits.max_energy_residual:g} of the peak input "
+                    f"work plus the peak change of gravity's potential from t = {t[k]:.6g} s "
+                    f"on (worst {worst:.3g}): the discretisation does not resolve this run; "
+                    f"{limits.residual_advice}", "energy_residual"))
+                cut = k
+    events.sort(key=lambda event: event[0])
+    problems = [text for _, text, _ in events]
+    result.stats = dict(result.stats, **stats,
+                        validity="ok" if not problems else problems[0][:60],
+                        coverage=result.recorded_coverage())
+    if problems or not result.success:
+        result.stats["failed_check"] = events[0][2] if events else "solver"
+        if cut < n_all:
+            result.truncate(cut)
         solver = result.message if not result.success else ""
         text = "; ".join(problems) if problems else solver
         if problems and solver:
