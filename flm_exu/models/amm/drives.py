@@ -40,7 +40,7 @@ from .integrators import _open_loop_samples, _prescribed_result, _torque_result
 from .settings import AMMSettings
 from .system import AMMSystem
 
-__all__ = ["DrivePlan", "drive_plan", "integrate", "kind_of", "replayed"]
+__all__ = ["DrivePlan", "drive_plan", "integrate", "kind_of", "companion_plan"]
 
 #: the kinds of drive the AMM integrates
 KINDS = ("torque", "feedback", "prescribed")
