@@ -12,7 +12,10 @@ fixed order and keeps the samples *before* the first of these events:
    or the end of that estimate where a companion run failed (nothing vouches beyond it);
    then the same for each further companion check (``ValidityLimits.companions``: the
    ``ancf`` model's mesh, the ``amm`` model's mode truncation);
-4. an energy-balance residual beyond ``max_energy_residual`` of the run's peak input work
+4. an angular-momentum residual (a free hub: H(t) − H(0) − ∫τ dt, the Exudyn models)
+   whose implied hub drift exceeds ``max_momentum_error`` of the hub's travel (the Newton
+   iterations' residual acting as a torque: the energy balance cannot see it);
+5. an energy-balance residual beyond ``max_energy_residual`` of the run's peak input work
    (the discretisation no longer resolves the dynamics: the step or the mesh is too coarse).
 
 The range check runs on the finite part first, so a run that left the model's range and then
@@ -199,6 +202,13 @@ class ValidityLimits:
         of this run can vouch for, whatever the companions find: output name -> why, and
         what to do instead (the CMS's strain at the clamp of its solid; the Exudyn models'
         accelerations, which no check estimates against the time step).
+    max_momentum_error : float or None
+        Largest hub-angle drift the angular momentum balance's residual implies, as a
+        fraction of the hub's travel [-] (``extra["angular_momentum"]`` H and
+        ``extra["external_impulse"]`` ∫τ dt of a free hub: the drift ∫(H − H(0) − ∫τ) dt /
+        J, J the rigid inertia); None (or a result without those histories) skips it.
+    momentum_advice : str
+        What to do when the momentum balance fails.
     exact : dict
         Outputs of ``VOUCHED_BY_CHECKS`` that are exact given the vouched ones: output name
         -> why (the Exudyn models' hub torque through a rigid joint without rotor inertia
@@ -217,6 +227,8 @@ class ValidityLimits:
     companions: tuple = ()
     unvouched: dict = field(default_factory=dict)
     exact: dict = field(default_factory=dict)
+    max_momentum_error: float | None = None
+    momentum_advice: str = ""
 
 
 def _series(result: SimulationResult) -> list[np.ndarray]:
@@ -278,7 +290,7 @@ def _first_exceeding(values: np.ndarray, bound: float) -> int | None:
 
 #: the names :func:`finalize` gives the check that failed a run (``stats["failed_check"]``)
 CHECK_NAMES = ("divergence", "max_deflection", "stiffening", "truncation", "mesh", "step",
-               "energy_residual", "solver")
+               "momentum", "energy_residual", "solver")
 
 
 def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResult:
@@ -347,6 +359,12 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
         if k is not None:
             events.append((k, text, check.name))
             cut = k
+    if cut > 0 and limits.max_momentum_error is not None:
+        k, text, more = _momentum_check(result, cut, limits)
+        stats.update(more)
+        if k is not None:
+            events.append((k, text, "momentum"))
+            cut = k
     if cut > 0 and limits.max_energy_residual is not None:
         residual = np.asarray(result.energy.residual)[:cut]
         scale = result.energy.scale(cut)
@@ -414,6 +432,12 @@ def finalize_arm(result, limits: ValidityLimits):
         if k is not None:
             events.append((k, text, check.name))
             cut = k
+    if cut > 0 and limits.max_momentum_error is not None:
+        k, text, more = _momentum_check(result, cut, limits)
+        stats.update(more)
+        if k is not None:
+            events.append((k, text, "momentum"))
+            cut = k
     if cut > 0 and limits.max_energy_residual is not None:
         residual = np.asarray(result.energy.residual)[:cut]
         scale = result.energy.scale(cut)
@@ -446,6 +470,51 @@ def finalize_arm(result, limits: ValidityLimits):
         result.success = False
         result.message = text
     return result
+
+
+def momentum_drift(result: SimulationResult, cut: int | None = None) -> np.ndarray | None:
+    """The hub-angle drift the angular momentum balance's residual implies [rad], at each
+    sample: ∫₀ᵗ (H − H(0) − ∫₀ˢ τ) ds / J (J the rigid inertia about the pivot); None for a
+    result without ``extra["angular_momentum"]`` and ``extra["external_impulse"]``."""
+    H = result.extra.get("angular_momentum")
+    impulse = result.extra.get("external_impulse")
+    if H is None or impulse is None or result.params is None:
+        return None
+    t = np.asarray(result.t, dtype=float)[:cut]
+    residual = (np.asarray(H, dtype=float)[:cut] - float(H[0])
+                - np.asarray(impulse, dtype=float)[:cut])
+    drift = np.zeros(len(t))
+    if len(t) > 1:
+        drift[1:] = np.cumsum(0.5 * (residual[1:] + residual[:-1]) * np.diff(t))
+    return drift / result.params.rigid_inertia
+
+
+#: a hub travel below this [rad] counts as this for the momentum check's fraction (a drift of
+#: a thousandth of it is no error of a run whose hub does not move)
+_MOMENTUM_TRAVEL_FLOOR = 1e-6
+
+
+def _momentum_check(result: SimulationResult, cut: int, limits: ValidityLimits
+                    ) -> tuple[int | None, str, dict]:
+    """First sample where the momentum balance's drift exceeds ``max_momentum_error`` of
+    the hub's travel (None if none), the message, and ``stats["momentum_error"]``."""
+    drift = momentum_drift(result, cut)
+    if drift is None:
+        return None, "", {}
+    theta = np.asarray(result.hub_angle, dtype=float)[:cut]
+    travel = max(float(np.max(np.abs(theta - theta[0]), initial=0.0)), _MOMENTUM_TRAVEL_FLOOR)
+    relative = np.abs(drift) / travel
+    worst = float(np.max(relative, initial=0.0))
+    stats = {"momentum_error": worst if math.isfinite(worst) else None}
+    k = _first_exceeding(relative, limits.max_momentum_error)
+    if k is None:
+        return None, "", stats
+    t = np.asarray(result.t)
+    text = (f"angular momentum balance violated: H(t) − H(0) − ∫τ dt drifts the hub by "
+            f"{relative[k]:.3g} of its travel from t = {t[k]:.6g} s on (worst {worst:.3g}), "
+            f"beyond {limits.owner}.max_momentum_error = {limits.max_momentum_error:g} (the "
+            f"energy balance cannot see it); {limits.momentum_advice}")
+    return k, text, stats
 
 
 def _coverage(result: SimulationResult, limits: ValidityLimits, estimates: list,

@@ -65,7 +65,7 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
         companions += (mesh,)
     if step_checked:
         step_settings = dict(max_mesh_error=None, max_step_error=None, max_phase_error=None,
-                             max_energy_residual=None,
+                             max_energy_residual=None, max_momentum_error=None,
                              output_step=None if settings.output_step is None
                              else min(settings.output_step, stiffening.COARSEST_OUTPUT))
 
@@ -103,7 +103,8 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
     companion = replace(settings, n_elements=other, max_mesh_error=None,
                         output_step=None if step is None
                         else min(step, stiffening.COARSEST_OUTPUT),
-                        max_energy_residual=None, max_phase_error=None)
+                        max_energy_residual=None, max_phase_error=None,
+                        max_momentum_error=None)
 
     def estimate(t, _tip, threshold):
         end = float(t[-1]) + 1e-12

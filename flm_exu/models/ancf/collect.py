@@ -132,12 +132,18 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
               + 0.5 * EI * (fields["kappa"] ** 2 @ fields["kappa_w"]).sum(axis=1))
     kinetic = (p.mass_per_length * fields["ke_density"] + 0.5 * model.hub_inertia
                * h["hub_rate"] ** 2 + h["rotor_kinetic"])
+    # angular momentum about the pivot of the hub side (hub, link, payload)
+    momentum = p.mass_per_length * fields["am_density"] + model.hub_inertia * h["hub_rate"]
     pay_node, m_p, J_p = model.payload
     if pay_node is not None:
         v = X.sensor_data(mbs, S["payload_t"], None, rows)
         kinetic = kinetic + 0.5 * m_p * (v[:, 0] ** 2 + v[:, 1] ** 2) + 0.5 * J_p * v[:, 2] ** 2
+        r = (X.sensor_data(mbs, S["payload"], None, rows)[:, :2]
+             + np.asarray(mbs.GetNodeParameter(pay_node, "referenceCoordinates"))[:2])
+        momentum = momentum + m_p * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]) + J_p * v[:, 2]
     elif m_p > 0:
         kinetic = kinetic + 0.5 * m_p * (qd[:, -1, 0] ** 2 + qd[:, -1, 1] ** 2)
+        momentum = momentum + m_p * (q[:, -1, 0] * qd[:, -1, 1] - q[:, -1, 1] * qd[:, -1, 0])
     structural = np.zeros(rows)
     if model.beta > 0:
         # Kelvin-Voigt: the trapezoidal rule's discrete dissipation of a linear damper,
@@ -153,6 +159,8 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
                  applied_torque=h["applied_torque"], rotor_rate=h["rotor_rate"],
                  dissipated_friction=h["friction_dissipated"],
                  dissipated_bearing=h["bearing_dissipated"], dissipated_structural=structural)
+    if not drive.prescribed:
+        extra.update(X.momentum_histories(momentum, h["external_torque"], t))
     energy = dict(kinetic=kinetic, strain=strain, joint=h["joint_energy"],
                   dissipated=dissipated, input_work=h["input_work"])
     full_tip = (t, tip_deflection)

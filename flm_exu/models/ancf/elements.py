@@ -206,7 +206,9 @@ def link_fields(q_nodes: np.ndarray, qd_nodes: np.ndarray, le: float,
     Returns
     -------
     dict
-        ``ke_density`` (rows,) ∫ ½|ṙ|² dx [m³/s²] (times ρA: kinetic energy), ``eps``
+        ``ke_density`` (rows,) ∫ ½|ṙ|² dx [m³/s²] (times ρA: kinetic energy),
+        ``am_density`` (rows,) ∫ (r × ṙ)·e_z dx [m³/s] (times ρA: the link's angular
+        momentum about the origin, the pivot), ``eps``
         (rows, n, n_a) and ``eps_w`` (n_a,), ``kappa`` (rows, n, n_b) and ``kappa_w`` (n_b,):
         strains at the Gauss points and the Gauss weights [m].
     """
@@ -239,6 +241,9 @@ def link_fields(q_nodes: np.ndarray, qd_nodes: np.ndarray, le: float,
     xm, wm = _gauss(4, le)
     ((vx, vy),) = fields(qde, [_hermite(xm, le, 0)])
     ke = 0.5 * (wm @ (vx * vx + vy * vy)).reshape(rows, n).sum(axis=1)
+    # r × ṙ of cubic r and ṙ is of degree 6: the 4-point rule is exact for it too
+    ((px, py),) = fields(qe, [_hermite(xm, le, 0)])
+    am = (wm @ (px * vy - py * vx)).reshape(rows, n).sum(axis=1)
     n_axial, n_bending = gauss_points(reduced_integration)
     xa, wa = _gauss(n_axial, le)
     xb, wb = _gauss(n_bending, le)
@@ -248,7 +253,8 @@ def link_fields(q_nodes: np.ndarray, qd_nodes: np.ndarray, le: float,
     kappa = (rx1 * ry2 - ry1 * rx2) / (rx1 * rx1 + ry1 * ry1)
     eps = np.ascontiguousarray(eps.T).reshape(rows, n, len(xa))
     kappa = np.ascontiguousarray(kappa.T).reshape(rows, n, len(xb))
-    return {"ke_density": ke, "eps": eps, "eps_w": wa, "kappa": kappa, "kappa_w": wb}
+    return {"ke_density": ke, "am_density": am, "eps": eps, "eps_w": wa, "kappa": kappa,
+            "kappa_w": wb}
 
 
 def _station_weights(stations: np.ndarray, n: int, le: float) -> np.ndarray:

@@ -166,6 +166,16 @@ class ANCFSettings:
         its change bounds the error (:mod:`flm_exu.checks.step`: d/3, 4d/3). Default 0.1.
         Cost: the companion, about half the run (twice it at half the step). Open loop the
         a-priori ``max_phase_error`` holds the step instead.
+    max_momentum_error : float or None
+        Largest hub-angle drift the angular momentum balance's residual implies, as a
+        fraction of the hub's travel, 0 < value ≤ 10; None switches the check off. A free
+        hub's angular momentum about the pivot changes only by the torques on it, H(t) −
+        H(0) = ∫τ dt; a Newton residual left in every step acts as a torque the energy
+        balance cannot see (an independent tester's short bang-bang on a light hub, then 4 s
+        coasting, drifted the hub by 16 % of its travel at a tolerance of 1.3e-3 N). The
+        residual, integrated over the run and divided by the rigid inertia, is the hub's
+        drift; default 0.01. The default Newton tolerance keeps it far below (the paper
+        case: 8e-6); the advice is a tighter ``absolute_tolerance``.
     """
 
     n_elements: int = 8
@@ -184,6 +194,7 @@ class ANCFSettings:
     max_mesh_error: float | None = 0.1
     max_phase_error: float | None = 0.1
     max_step_error: float | None = 0.1
+    max_momentum_error: float | None = 0.01
 
     def __post_init__(self) -> None:
         owner = "ANCFSettings"
@@ -209,6 +220,7 @@ class ANCFSettings:
         setv("max_mesh_error", C.real, optional=True, high=10.0, **positive)
         setv("max_phase_error", C.real, optional=True, high=10.0, **positive)
         setv("max_step_error", C.real, optional=True, high=10.0, **positive)
+        setv("max_momentum_error", C.real, optional=True, high=10.0, **positive)
 
     def validity_limits(self) -> ValidityLimits:
         """The validity range every run of this model is checked against (no deflection
@@ -222,7 +234,11 @@ class ANCFSettings:
             divergence_advice=("reduce ANCFSettings.dt, use full Newton (newton='full'), or "
                                "raise n_elements (Newton may fail on a strongly bent link "
                                "that the mesh resolves too coarsely); a drive this strong "
-                               "may be beyond the link's strength"))
+                               "may be beyond the link's strength"),
+            max_momentum_error=self.max_momentum_error,
+            momentum_advice=("tighten ANCFSettings.absolute_tolerance (the Newton residual "
+                             "acts as a torque; e.g. a tenth of stats['absolute_tolerance']), "
+                             "or set max_momentum_error=None to accept the drift"))
 
     def newton_tolerance(self, params: LinkParams, drive: Drive | None, t_end: float) -> float:
         """The absolute Newton tolerance used for a run of ``params`` under ``drive`` [N]."""

@@ -221,6 +221,10 @@ def _add_sensors(model: ANCFModel) -> None:
         S["payload_t"] = mbs.AddSensor(SensorNode(nodeNumber=model.payload[0],
                                                     storeInternal=True,
                                                     outputVariableType=OV.Coordinates_t))
+        # its position (for the angular momentum about the pivot)
+        S["payload"] = mbs.AddSensor(SensorNode(nodeNumber=model.payload[0],
+                                                  storeInternal=True,
+                                                  outputVariableType=OV.Coordinates))
 
 
 def link_history(model: ANCFModel, rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -106,6 +106,7 @@ class CMS(base.Model):
 
         step_settings = replace(settings, max_step_error=None, max_phase_error=None,
                                 max_energy_residual=None, max_stiffening_error=None,
+                                max_momentum_error=None,
                                 max_deflection=None,
                                 output_step=None if settings.output_step is None
                                 else min(settings.output_step, 1e-3))

@@ -125,6 +125,10 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
     # (second-order central; see _sensors)
     qtt = _time_derivative(qt_all, spacing)[pick]
     hub_acceleration = _time_derivative(hist["hub_rate"], spacing)[pick]
+    momentum = {} if drive.prescribed else {
+        k: v[pick] for k, v in ex.momentum_histories(
+            _momentum(b, basis.interface, q_all, qt_all, hist["hub_rate"]),
+            hist["external_torque"], times).items()}
     hist = {k: v[pick] for k, v in hist.items()}
     q, qt = q_all[pick], qt_all[pick]
     theta = hist["hub_angle"]
@@ -155,7 +159,7 @@ def _collect(model: CMSModel, params: LinkParams, settings: CMSSettings, drive: 
         deflection=q @ shape.deflection.T + shape.offset, **sensors,
         extra={"modal_coordinates": q, "tip_z": tip[:, 2],
                "applied_torque": hist["applied_torque"],
-               "friction_torque": hist["friction_torque"]})
+               "friction_torque": hist["friction_torque"], **momentum})
 
 
 def _time_derivative(values: np.ndarray, dt) -> np.ndarray:
@@ -201,6 +205,21 @@ def _energies(b: "_Body", interface, q: np.ndarray, qt: np.ndarray,
     return out
 
 
+def _momentum(b: "_Body", interface, q: np.ndarray, qt: np.ndarray,
+              rate: np.ndarray) -> np.ndarray:
+    """Angular momentum of the body and the hub about the pivot [kg m²/s] at the given
+    states: ∂T/∂θ̇ of :func:`_energies`' kinetic energy, θ̇ J(q) − c(q)·q̇ (+ J_h θ̇)."""
+    a = np.asarray(interface.mXRefTildePsiTilde)[2, 2::3]
+    bb = np.asarray(interface.mPsiTildePsiTilde)[2::3, 2::3]
+    inertia = (float(np.asarray(interface.inertiaLocal)[2, 2]) + 2.0 * q @ a
+               + np.einsum("ij,jk,ik->i", q, bb, q))
+    coupling = np.asarray(interface.mXRefTildePsi)[2] + q @ np.asarray(interface.mPsiTildePsi)[2::3]
+    momentum = rate * inertia - np.sum(coupling * qt, axis=1)
+    if b.hub is not None:
+        momentum = momentum + b.hub_inertia * rate
+    return momentum
+
+
 def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: LinkParams,
                      drive: Drive, t_end: float, initial=None,
                      step_checked: bool = False) -> ValidityLimits:
@@ -243,6 +262,9 @@ def _validity_limits(settings: CMSSettings, basis: ModeBasis, hub_rate, params: 
                            "(max_deflection)"),
         max_stiffening_error=settings.max_stiffening_error,
         stiffening_estimate=stiffening_estimate,
+        max_momentum_error=settings.max_momentum_error,
+        momentum_advice=("tighten CMSSettings.absolute_tolerance (the Newton residual acts "
+                         "as a torque), or set max_momentum_error=None to accept the drift"),
         stiffening_advice=("the floating-frame body has constant reduced matrices; use the "
                            "'ancf' model (geometrically exact) for this tip history, or set "
                            "CMSSettings.max_stiffening_error=None to accept the linear result "

@@ -203,6 +203,16 @@ class CMSSettings:
         companion, about half the run (twice it at half the step). Open loop the a-priori
         ``max_phase_error`` holds the step instead. The same check as
         ``ANCFSettings.max_step_error``.
+    max_momentum_error : float or None
+        Largest hub-angle drift the angular momentum balance's residual implies, as a
+        fraction of the hub's travel, 0 < value ≤ 10; None switches the check off. A free
+        hub's angular momentum about the pivot changes only by the torques on it, H(t) −
+        H(0) = ∫τ dt; a Newton residual left in every step acts as a torque the energy
+        balance cannot see (an independent tester's short bang-bang on a light hub, then 4 s
+        coasting, drifted the hub by 16 % of its travel at a tolerance of 1.3e-3 N). The
+        residual, integrated over the run and divided by the rigid inertia, is the hub's
+        drift; default 0.01. The default Newton tolerance keeps it far below (the paper
+        case: 8e-6); the advice is a tighter ``absolute_tolerance``.
     """
 
     mesh: str = "hex"
@@ -225,6 +235,7 @@ class CMSSettings:
     n_stations: int = 21
     max_phase_error: float | None = 0.1
     max_step_error: float | None = 0.1
+    max_momentum_error: float | None = 0.01
 
     def __post_init__(self) -> None:
         owner = "CMSSettings"
@@ -253,6 +264,7 @@ class CMSSettings:
         setv("n_stations", C.integer, low=2, high=10_000)
         setv("max_phase_error", C.real, optional=True, high=10.0, **positive)
         setv("max_step_error", C.real, optional=True, high=10.0, **positive)
+        setv("max_momentum_error", C.real, optional=True, high=10.0, **positive)
         if self.cache_dir is not None and not isinstance(self.cache_dir, (str, os.PathLike)):
             raise SettingsTypeError(f"CMSSettings.cache_dir must be a path or None, got "
                                     f"{self.cache_dir!r} ({type(self.cache_dir).__name__})")

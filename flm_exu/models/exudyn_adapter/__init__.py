@@ -48,8 +48,8 @@ from .solver import (ANCF_NEWTON_FORCE_FRACTION, NEWTON_FORCE_FRACTION, RunStatu
                      phase_check, phase_error, run_dynamic, sensor_write_period,
                      solver_settings, step_lengths, step_times, suggested_step, time_steps,
                      torque_scale)
-from .sensors import (applied_torque_table, drive_histories, sensor_data, sensor_row_bytes,
-                      stored_rows, work_integral)
+from .sensors import (applied_torque_table, drive_histories, momentum_histories, sensor_data,
+                      sensor_row_bytes, stored_rows, work_integral)
 from .linear import eigenfrequencies, linear_system, ode2_index
 from .joints import ChainDrive, JointParts, add_joint_drive, chain_pre_step, joint_histories
 
@@ -62,5 +62,6 @@ __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "DriveKind", "RunStatus"
            "phase_check", "torque_scale", "newton_absolute_tolerance",
            "NEWTON_FORCE_FRACTION", "ANCF_NEWTON_FORCE_FRACTION",
            "sensor_data", "work_integral", "drive_histories", "applied_torque_table",
+           "momentum_histories",
            "add_user_sensor", "eigenfrequencies", "linear_system", "ode2_index",
            "ChainDrive", "JointParts", "add_joint_drive", "chain_pre_step", "joint_histories"]

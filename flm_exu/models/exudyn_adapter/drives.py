@@ -184,6 +184,11 @@ class DriveKind:
         """The peak torque that drives a run over its step grid [N m] (0: none)."""
         return 0.0
 
+    def torque_impulse(self, params: LinkParams, drive, t_end: float, dt: float):
+        """∫ G |u| dt over the step grid [N m s]: the impulse that drives a run, or None
+        where it is not known before the run (a controller, a motion's constraint)."""
+        return None
+
     def phase_frequency(self, params: LinkParams, drive, t_end: float) -> float:
         """First flexible frequency the phase check uses [Hz]: the hub free."""
         from ..beam_modes import BeamProblem, solve_modes
@@ -217,6 +222,11 @@ class _Torque(DriveKind):
         n = int(round(t_end / dt)) + 1
         return params.gear_ratio * np.max(np.abs(grid_torque_samples(drive, dt, 0, n)))
 
+    def torque_impulse(self, params, drive, t_end, dt):
+        n = int(round(t_end / dt)) + 1
+        u = np.abs(grid_torque_samples(drive, dt, 0, n))
+        return params.gear_ratio * float(dt * (u.sum() - 0.5 * (u[0] + u[-1])))
+
 
 class _Feedback(_Torque):
     """A sampled-data controller (:class:`~flm_exu.drives.Feedback`): the torque it holds
@@ -241,6 +251,9 @@ class _Feedback(_Torque):
         # one the tolerance falls back to its floor, 1e-6)
         limit = getattr(drive, "saturation", None)
         return params.gear_ratio * limit if limit is not None else 0.0
+
+    def torque_impulse(self, params, drive, t_end, dt):
+        return None
 
 
 class _Prescribed(DriveKind):

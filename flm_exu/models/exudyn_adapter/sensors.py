@@ -120,7 +120,10 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
         ``friction_torque`` T_f [N m] (motor side, acting on the rotor), ``bearing_torque`` [N m]
         (motor side), ``joint_energy`` ½ K_s(θ − φ)² [J], ``rotor_kinetic`` ½ G² I_r φ̇² [J] (0
         for a rigid joint: it is in the hub body), ``friction_dissipated``,
-        ``bearing_dissipated``, ``input_work`` [J] (∫ u α̇ dt; ∫ τ θ̇ dt prescribed).
+        ``bearing_dissipated``, ``input_work`` [J] (∫ u α̇ dt; ∫ τ θ̇ dt prescribed),
+        ``external_torque`` [N m] (the torque about the pivot on the hub side, the rotor
+        included for a rigid joint, as the integrator applied it: K_s(φ − θ), or
+        G u + G T_f − G² c_b θ̇; the constraint's torque is not in it).
     """
     p, S, G = parts.params, parts.sensors, parts.params.gear_ratio
     c = parts.hub_coordinate
@@ -165,6 +168,11 @@ def drive_histories(mbs, parts: DriveParts, n_rows: int) -> dict[str, np.ndarray
     out["bearing_torque"] = -bear / G
     out["friction_dissipated"] = work_integral(fric, phi)
     out["bearing_dissipated"] = work_integral(bear, phi)
+    # the torque about the pivot on the hub side (hub, link, payload; with a rigid joint the
+    # rotor too), as the integrator applied it: the spring's, or the load less friction and
+    # bearing; with it the angular momentum balance H(t) − H(0) = ∫ τ dt is checked
+    out["external_torque"] = (-spring if parts.rotor_node is not None
+                              else load - fric - bear)
     if parts.kind == "prescribed":
         tau = -sensor_data(mbs, S["constraint"], 0, n_rows)
         out["hub_torque"] = tau
@@ -205,3 +213,17 @@ def _held_rows(parts: DriveParts, n_rows: int) -> np.ndarray:
         index = np.minimum(np.arange(n_rows - 1) // parts.steps_per_sample, samples.size - 1)
         held[1:] = samples[index]
     return held
+
+
+def momentum_histories(momentum: np.ndarray, torque: np.ndarray, times: np.ndarray) -> dict:
+    """The angular momentum balance's histories on the step grid: ``angular_momentum`` H
+    [kg m²/s] of the hub side about the pivot and ``external_impulse`` ∫ τ dt [N m s] of the
+    torque about the pivot on it (the trapezoidal rule on the steps, as the integrator
+    applied it; :func:`flm_exu.checks.validity.finalize` holds H(t) − H(0) to it)."""
+    torque = np.asarray(torque, dtype=float)
+    times = np.asarray(times, dtype=float)
+    impulse = np.zeros(len(times))
+    if len(times) > 1:
+        impulse[1:] = np.cumsum(0.5 * (torque[1:] + torque[:-1]) * np.diff(times))
+    return {"angular_momentum": np.asarray(momentum, dtype=float), "external_impulse": impulse}
+

@@ -223,6 +223,9 @@ def check_time_step(owner: str, dt: float, drive: Drive, t_end: float,
 
 #: Newton absolute tolerance as a fraction of the run's force scale (see newton_absolute_tolerance)
 NEWTON_FORCE_FRACTION = 1e-3
+#: the Newton residual's impulse over a run, L t_end tol, at most this fraction of the drive's
+#: ∫ G |u| dt (see newton_absolute_tolerance)
+NEWTON_MOMENTUM_FRACTION = 1e-2
 #: the ANCF model's fraction: 1e-3 N on the paper case (0.3 N m over 0.9 m), 10 % fewer Newton
 #: iterations than 1e-3 of the scale at the same accuracy (benchmarks/bench_ancf.py)
 ANCF_NEWTON_FORCE_FRACTION = 3e-3
@@ -260,10 +263,25 @@ def newton_absolute_tolerance(params: LinkParams, drive: Drive | None, t_end: fl
     friction. With the exact stiction of :class:`_CoulombFriction` the same case moves by
     6e-5 of the tip peak at 3.3e-4 N against 2e-7 N, with 29 % fewer iterations: the drive's
     scale would now do; kept until the models' tolerance tests follow.)
+
+    Nor above ``NEWTON_MOMENTUM_FRACTION`` (1e-2) of the drive's impulse ∫ G|u| dt over
+    L t_end, where that impulse is known before the run (a torque given in time): the
+    residual acts as a spurious torque for the whole run, which the angular momentum
+    balance sees and the energy balance does not (:func:`flm_exu.checks.validity.finalize`).
     """
     friction = params.friction_torque > 0 and not kind_of(drive).imposed
     scale = 0.0 if friction else torque_scale(params, drive, t_end, dt) / params.length
-    return max(fraction * scale, float(floor), 1e-6)
+    tolerance = max(fraction * scale, float(floor), 1e-6)
+    impulse = kind_of(drive).torque_impulse(params, drive, t_end, dt) if drive else None
+    if impulse is not None and impulse > 0 and t_end > 0:
+        # the residual, a force up to the tolerance at up to L from the pivot, acts as a
+        # torque over the whole run: keep its impulse L t_end tol below 1e-2 of the drive's
+        # (a short bang-bang on a light hub, then 4 s coasting: 1.3e-3 N drifted the hub by
+        # 16 % of its travel; 5e-5 N by 0.07 %). The paper case is far inside (the cap is
+        # 2e-3 N against its 1e-3 N)
+        cap = NEWTON_MOMENTUM_FRACTION * impulse / (params.length * t_end)
+        tolerance = min(tolerance, max(cap, float(floor), 1e-6))
+    return tolerance
 
 
 def solver_settings(dt: float, t_end: float, *, integrator: str = "generalized_alpha",
