@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flm_exu import (BangBang, LinkParams, SimulationError, SpinUp, TabulatedTorque,
-                     natural_frequencies, simulate)
+                     ValidityWarning, natural_frequencies, simulate)
 from flm_exu.models.ancf import (ANCFSettings, build_model, exudyn_link_energies, run_model,
                           static_tip_displacement)
 from flm_exu.models.beam_modes import BeamProblem, solve_modes
@@ -29,6 +29,10 @@ CANTILEVER_TIP = np.array([-0.508537304, -1.207239855])
 # Hermite-cubic beam elements: eigenvalue error O(h^(2(p+1-m))) = O(h^4) for p = 3, m = 2
 # (Strang & Fix, An Analysis of the Finite Element Method, ch. 6); the same for displacements.
 EXPECTED_RATE = 4.0
+#: the energy-balance tests hold the balance, not the accuracy: on the undamped paper link
+#: the default step is 8.4 % off the tip of a run at dt/8 and dt = 1e-3 26 %, which the step
+#: check reports (tests/test_companion_checks.py): those tests switch it off
+BALANCE_ONLY = {"max_step_error": None}
 
 
 @pytest.fixture(scope="module")
@@ -127,13 +131,14 @@ def test_energy_balance_undamped_paper_case(table1):
     # integrator itself does), the discrete balance is exact for every linear force; what is
     # left is the mean-of-end-forces error of the nonlinear ANCF elastic forces, O(dt^2), and
     # the Newton tolerance. Measured 7.1e-6 at dt = 1e-3 (4.5e-7 at 2.5e-4): far below 1e-3.
-    r = simulate("ancf", p, BangBang(), 1.0, {"integrator": "trapezoidal", "dt": 1e-3}).check()
+    r = simulate("ancf", p, BangBang(), 1.0, {"integrator": "trapezoidal", "dt": 1e-3,
+                                              **BALANCE_ONLY}).check()
     assert _balance(r) < 1e-4
     assert np.all(r.energy.dissipated == 0)
     # Default generalized-alpha (rho 0.8): its numerical dissipation of the high modes is seen
     # by no sensor and appears in the residual; measured 1.1e-4 at the default dt = 5e-4
     # (1.6e-5 at 2.5e-4, 4.8e-4 at 1e-3: about dt^2), so 1e-3 holds with a margin of 9.
-    r = simulate("ancf", p, BangBang(), 1.0).check()
+    r = simulate("ancf", p, BangBang(), 1.0, BALANCE_ONLY).check()
     assert _balance(r) < 1e-3
 
 
@@ -143,7 +148,7 @@ def test_trapezoidal_residual_is_second_order_in_dt(table1):
     # default, drive-scaled 3e-4 N) does not hide the integrator's
     p = table1.replace(damping_ratio=0.0)
     res = [_balance(simulate("ancf", p, BangBang(), 1.0,
-                             {"integrator": "trapezoidal", "dt": dt,
+                             {"integrator": "trapezoidal", "dt": dt, **BALANCE_ONLY,
                               "absolute_tolerance": 1e-6}).check())
            for dt in (1e-3, 5e-4)]
     assert 3.0 < res[0] / res[1] < 5.5, res        # measured 7.1e-6 / 1.8e-6
@@ -234,10 +239,14 @@ def test_time_step_matters_for_the_undamped_tip(table1):
     # paper case) 7.4 %, at 2.5e-4 only 0.6 % (measured, 8 elements; the CMS model found the
     # same), as ANCFSettings.dt says. Here: 1e-3 vs 2.5e-4, measured 26 %.
     p = table1.replace(damping_ratio=0.0)
-    coarse = simulate("ancf", p, BangBang(), 1.0, {"dt": 1e-3}).check()
+    coarse = simulate("ancf", p, BangBang(), 1.0, {"dt": 1e-3, **BALANCE_ONLY}).check()
     fine = simulate("ancf", p, BangBang(), 1.0, {"dt": 2.5e-4}).check()
     peak = np.max(np.abs(fine.tip_deflection))
     assert np.max(np.abs(coarse.tip_deflection - fine.tip_deflection)) / peak > 0.1
+    # and the step check says so: the coarse run fails it (the fine one passed it above)
+    with pytest.warns(ValidityWarning):
+        checked = simulate("ancf", p, BangBang(), 1.0, {"dt": 1e-3})
+    assert not checked.success and checked.stats["failed_check"] == "step"
 
 
 def rel(x, y):
@@ -524,16 +533,19 @@ def test_energy_residual_bound(table1):
     r = simulate("ancf", table1, BangBang(), 1.0).check()
     assert r.relative_energy_residual < 1e-2 / 100 and r.stats["validity"] == "ok"
     undamped = table1.replace(damping_ratio=0.0)
-    r = simulate("ancf", undamped, BangBang(), 1.0, {"dt": 1e-3, "spectral_radius": 0.0})
+    r = simulate("ancf", undamped, BangBang(), 1.0, {"dt": 1e-3, "spectral_radius": 0.0,
+                                                     **BALANCE_ONLY})
     assert not r.success and "ANCFSettings.max_energy_residual" in r.message
     assert "reduce ANCFSettings.dt" in r.message and "trapezoidal" in r.message
     assert 0.45 < r.t[-1] < 1.0 and _finite(r)
     assert np.max(np.abs(r.energy_residual)) <= 1e-2 * np.max(np.abs(r.energy.input_work))
-    ok = simulate("ancf", undamped, BangBang(), 1.0, {"dt": 1e-3, "integrator": "trapezoidal"})
+    ok = simulate("ancf", undamped, BangBang(), 1.0, {"dt": 1e-3, "integrator": "trapezoidal",
+                                                      **BALANCE_ONLY})
     assert ok.check().relative_energy_residual < 1e-4
     # the bound is a setting (None: not checked)
     loose = simulate("ancf", undamped, BangBang(), 1.0,
-                     {"dt": 1e-3, "spectral_radius": 0.0, "max_energy_residual": None})
+                     {"dt": 1e-3, "spectral_radius": 0.0, "max_energy_residual": None,
+                      **BALANCE_ONLY})
     assert loose.success and len(loose.t) == 1001
 
 

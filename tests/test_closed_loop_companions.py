@@ -163,6 +163,9 @@ def test_stiff_saturated_pd_valid_part_is_within_the_bound():
     assert error <= 0.1                                  # measured 0.069
 
 
-def test_open_loop_runs_have_no_step_companion():
-    r = simulate("ancf", P, BangBang(), 0.3)
-    assert "step_error" not in r.stats
+def test_open_loop_runs_check_their_step_too():
+    """The a-priori phase rule knows only the first mode: after every run a companion at
+    twice the step estimates the step's error (the paper case: 0.70 % of the tip's peak,
+    true 0.39 %, tests/test_companion_checks.py)."""
+    r = simulate("ancf", P, BangBang(), 1.0)
+    assert 0.0039 <= r.stats["step_error"] < 0.02

@@ -278,10 +278,14 @@ def test_undamped_difference_to_amm_is_the_poisson_stiffening(undamped):
 #: more than the default max_stiffening_error (undamped paper case: estimate 0.34, true 0.28
 #: against the converged ANCF; flm_exu.checks.stiffening), which is not what these tests check
 _NO_STIFFENING_CHECK = {"max_stiffening_error": None}
+#: the energy balance tests hold the balance, not the accuracy: an undamped link at the
+#: default step is 7.7 % off the tip of a run at dt/8, which the step check reports (its
+#: estimate 0.12, beyond 0.1): those tests switch it off
+_BALANCE_ONLY = {"max_step_error": None}
 
 
 def test_energy_balance_undamped(undamped):
-    r = simulate("cms", undamped, BangBang(), 1.0, _NO_STIFFENING_CHECK).check()
+    r = simulate("cms", undamped, BangBang(), 1.0, _NO_STIFFENING_CHECK | _BALANCE_ONLY).check()
     scale = np.max(np.abs(r.energy.input_work))
     assert scale > 0.05
     np.testing.assert_array_equal(r.energy.dissipated, 0.0)
@@ -380,14 +384,14 @@ def test_energy_residual_bound():
     assert r.relative_energy_residual < 1e-2 / 100 and r.stats["validity"] == "ok"
     undamped = p.replace(damping_ratio=0.0)
     r = simulate("cms", undamped, BangBang(), 1.0, {"dt": 1e-3, "spectral_radius": 0.0,
-                                                    **_NO_STIFFENING_CHECK})
+                                                    **_NO_STIFFENING_CHECK, **_BALANCE_ONLY})
     assert not r.success and "CMSSettings.max_energy_residual" in r.message
     assert "reduce CMSSettings.dt" in r.message and "spectral_radius=1" in r.message
     assert 0.45 < r.t[-1] < 1.0
     scale = np.max(np.abs(r.energy.input_work))
     assert np.max(np.abs(r.energy_residual)) <= 1e-2 * scale
     ok = simulate("cms", undamped, BangBang(), 1.0, {"dt": 1e-3, "spectral_radius": 1.0,
-                                                     **_NO_STIFFENING_CHECK})
+                                                     **_NO_STIFFENING_CHECK, **_BALANCE_ONLY})
     assert ok.check().relative_energy_residual < 1e-3
 
 
@@ -617,6 +621,7 @@ def test_warm_cache_run_does_not_import_ngsolve(tmp_path):
             p = LinkParams.from_preset("paper_table1")
             for mesh, source in {list(runs)!r}:
                 s = {{"cache_dir": {str(tmp_path)!r}, "mesh_size": 0.018, "dt": 1e-3,
+                      "max_step_error": None,
                       "mesh": mesh}}
                 r = simulate("cms", p, BangBang(), 0.2, s).check()
                 assert r.stats["basis_source"] == source, (mesh, r.stats["basis_source"])
@@ -1021,8 +1026,11 @@ def test_square_sections_simulate(geometry, amplitude, tmp_path):
     length, width, thickness = geometry
     p = LinkParams(length=length, width=width, thickness=thickness, youngs_modulus=71e9,
                    density=2710.0)
+    # (the default step leaves these runs 35 % and 13 % off the tip of one at dt/8, which
+    # the step check reports: this test holds the planarity, not the accuracy)
     r = simulate("cms", p, BangBang(amplitude=amplitude, t_on=0.0, t_switch=0.15,
-                                    t_off=0.3), 0.3, {"cache_dir": str(tmp_path)}).check()
+                                    t_off=0.3), 0.3, {"cache_dir": str(tmp_path),
+                                                      "max_step_error": None}).check()
     tip = float(np.max(np.abs(r.tip_deflection)))
     assert tip > 0
     assert float(np.max(np.abs(r.extra["tip_z"]))) < 1e-3 * tip

@@ -100,9 +100,12 @@ def test_joint_spring_hub_torque():
     assert entry.vouched
     assert _relative(fine.hub_torque, reference.hub_torque) <= entry.estimate <= 0.1
     for model in ("ancf", "cms"):
+        # the step companion compares the hub torque: at the default step the rotor/spring
+        # mode is not resolved (the tester: 44-47 % off)
         r = simulate(model, SPRING, BangBang(), 0.3)
         assert not r.coverage["hub_torque"].vouched
-        assert "rotor/spring mode" in r.coverage["hub_torque"].note
+        assert "step check" in r.coverage["hub_torque"].note
+        assert r.coverage["hub_torque"].estimate > 0.1
 
 
 def test_ancf_mesh_estimate_bounds_the_root_strain():
@@ -116,13 +119,15 @@ def test_ancf_mesh_estimate_bounds_the_root_strain():
         r = simulate("ancf", P, drive, 1.0, settings={"n_elements": n})
         entry = r.coverage["root_strain"]
         true = _relative(r.root_strain, reference.root_strain)
-        assert entry.by == "mesh" and entry.estimate >= true, (n, entry, true)
+        assert entry.by == "mesh, step" and entry.estimate >= true, (n, entry, true)
         assert entry.vouched == (entry.estimate <= 0.1)
     assert r.coverage["root_strain"].vouched            # 8 elements
     r.check("root_strain", "deflection_angle", "hub_torque")
-    assert not r.coverage["tip_acceleration"].vouched
-    with pytest.raises(OutputNotVouched, match="time-step error"):
-        r.check("tip_acceleration")
+    # the tip acceleration: the step companion estimates its time-step error, the mesh
+    # companion its mesh error (measured against 32 elements at dt = 6.25e-5 s: true 2.2 %,
+    # estimate 4.9 %)
+    entry = r.coverage["tip_acceleration"]
+    assert entry.vouched and entry.by == "mesh, step" and 0.022 <= entry.estimate <= 0.1
 
 
 def test_cms_does_not_vouch_for_its_clamp_strain():

@@ -123,7 +123,9 @@ def test_a_spin_stops_against_coulomb_friction(model):
     omega = 1.0
     J = stiff.rigid_inertia
     t_stop = J * omega / (stiff.gear_ratio * stiff.friction_torque)
-    settings = {"amm": None, "ancf": {"n_elements": 8, "dt": 2.5e-4}, "cms": {"dt": 2.5e-4}}
+    # (the undamped link rings to the end: at 2.5e-4 s its tip's step estimate reaches the
+    # bound there)
+    settings = {"amm": None, "ancf": {"n_elements": 8, "dt": 1.25e-4}, "cms": {"dt": 1.25e-4}}
     r = simulate(model, stiff, FREE, 1.5 * t_stop, settings[model],
                  initial=InitialState(hub_rate=omega))
     assert r.success

@@ -347,7 +347,10 @@ def test_default_prepares_the_cms_bases_in_a_worker(tmp_path, monkeypatch, caplo
     same arrays wherever they are built: fixed eigensolver start vector), and no case ran
     in the worker (it imports no numba)."""
     p = LinkParams.from_preset("paper_table1")
-    cms = {"mesh_size": 0.018, "n_modes": 3, "dt": 1e-3}
+    # (these runs end as the bang-bang starts, t_on = 0.2 s: their tip is the first step's
+    # response, which the step check rightly reports as unresolved; this test is about the
+    # scheduling)
+    cms = {"mesh_size": 0.018, "n_modes": 3, "dt": 1e-3, "max_step_error": None}
     cases = ([Case("cms", p, BangBang(), 0.2, dict(cms, mesh_size=h), group="mesh",
                    tags={"h": h}) for h in (0.018, 0.015)]
              + [Case("cms", p, BangBang(), 0.2, dict(cms, n_modes=n), group="modes",

@@ -41,7 +41,7 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
                                         plan.model)
     full = plan.outcome.full_tip if plan.outcome is not None else None
     loop = X.kind_of(drive).reads_outputs
-    step_checked = (loop and settings.max_step_error is not None and full is not None
+    step_checked = (settings.max_step_error is not None and full is not None
                     and result is not None)
     unvouched, exact = time_step_coverage(p, drive, step_checked)
     limits = replace(settings.validity_limits(), unvouched=unvouched, exact=exact)
@@ -66,6 +66,7 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
     if step_checked:
         step_settings = dict(max_mesh_error=None, max_step_error=None, max_phase_error=None,
                              max_energy_residual=None, max_momentum_error=None,
+                             max_step_fraction=None,
                              output_step=None if settings.output_step is None
                              else min(settings.output_step, stiffening.COARSEST_OUTPUT))
 
@@ -75,9 +76,10 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
 
         companions += (CompanionCheck(
             "step", settings.max_step_error,
-            step_estimate(settings.dt, drive.sample_time, run_at, result),
-            "from the step under feedback (estimate: its change against the same closed loop "
-            "at twice the step, or half)", "ANCFSettings.max_step_error",
+            step_estimate(settings.dt, drive.sample_time if loop else None, run_at, result,
+                          output_step=settings.output_step),
+            "from the time step (estimate: its change against the same run at twice the "
+            "step, or half)", "ANCFSettings.max_step_error",
             step_advice(settings.dt, "ANCFSettings")),)
     return replace(limits, companions=companions)
 
@@ -104,7 +106,7 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
                         output_step=None if step is None
                         else min(step, stiffening.COARSEST_OUTPUT),
                         max_energy_residual=None, max_phase_error=None,
-                        max_momentum_error=None)
+                        max_momentum_error=None, max_step_error=None)
 
     def estimate(t, _tip, threshold):
         end = float(t[-1]) + 1e-12

@@ -97,7 +97,7 @@ class CMS(base.Model):
         rows = valid_rows(plan.model, plan.settings, plan.t_end, result.success)
         drive = companion_drive(plan.model, plan.drive, plan.settings, plan.t_end, rows)
         settings = plan.settings
-        step_checked = plan.drive.feedback and settings.max_step_error is not None
+        step_checked = settings.max_step_error is not None
         limits = _validity_limits(settings, plan.basis, result.hub_rate, plan.params, drive,
                                   plan.t_end, plan.initial, step_checked)
         if not step_checked:
@@ -117,9 +117,10 @@ class CMS(base.Model):
 
         step = CompanionCheck(
             "step", settings.max_step_error,
-            step_estimate(settings.dt, plan.drive.sample_time, run_at, result),
-            "from the step under feedback (estimate: its change against the same closed loop "
-            "at twice the step, or half)", "CMSSettings.max_step_error",
+            step_estimate(settings.dt, plan.drive.sample_time if plan.drive.feedback
+                          else None, run_at, result, output_step=settings.output_step),
+            "from the time step (estimate: its change against the same run at twice the "
+            "step, or half)", "CMSSettings.max_step_error",
             step_advice(settings.dt, "CMSSettings"))
         return replace(limits, companions=limits.companions + (step,))
 
