@@ -371,7 +371,9 @@ def test_friction_never_generates_energy(cache):
     p = P.replace(hub_inertia=0.04511, rotor_inertia=1.007e-6, joint_stiffness=14.99,
                   friction_torque=0.01, bearing_damping=1.238e-4)
     drive = BangBang(amplitude=0.02485, t_on=0.101, t_switch=0.115, t_off=0.223)
-    r = simulate("cms", p, drive, 0.3, {"cache_dir": cache}).check()
+    # (the balance, not the accuracy: the light rotor on its soft spring is not resolved by
+    # the default step, 0.39 of the tip's peak by the step check's estimate)
+    r = simulate("cms", p, drive, 0.3, {"cache_dir": cache, "max_step_error": None}).check()
     scale = np.max(np.abs(r.energy.input_work))
     assert np.min(np.diff(r.energy.dissipated)) >= -1e-12 * scale
     assert r.relative_energy_residual <= 1e-6
