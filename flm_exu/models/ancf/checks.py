@@ -58,7 +58,8 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
             _mesh_estimate(p, settings, companion_drive, t_end, *full, simulate=simulate,
                            initial=plan.initial, result=result),
             "from the mesh (estimate: its change against a companion mesh of half as many "
-            "elements, twice as many for one element)", "ANCFSettings.max_mesh_error",
+            "elements, twice as many for one element; near the bound, against twice as many "
+            "at the observed rate)", "ANCFSettings.max_mesh_error",
             "the mesh does not resolve this run; raise ANCFSettings.n_elements (e.g. to "
             f"{min(2 * settings.n_elements, _MAX_ELEMENTS)}), or set max_mesh_error=None to "
             "accept this mesh")
@@ -84,6 +85,10 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
     return replace(limits, companions=companions)
 
 
+#: a mesh estimate above this fraction of the bound is confirmed against a finer companion
+_CONFIRM = 0.5
+
+
 def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_end: float,
                    times: np.ndarray, tip: np.ndarray, *, simulate: Callable, initial=None,
                    result=None):
@@ -97,6 +102,7 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
     # e_n <= d/3 for an error that falls >= 4-fold per halving; against a finer companion
     # e_n <= d + e_2n <= d + e_n/4, i.e. e_n <= 4d/3
     factor = 1.0 / 3.0 if other < n else 4.0 / 3.0
+    finer = 2 * n if other < n and 2 * n <= _MAX_ELEMENTS else None
 
     # the tip history only: no checks of its own (a residual the run shares, e.g. of the
     # step, is the run's own finding, not the mesh's); a solver failure still ends it;
@@ -110,28 +116,50 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
 
     def estimate(t, _tip, threshold):
         end = float(t[-1]) + 1e-12
-
-        def run() -> CompanionRun:
-            coarse = simulate(params, drive, t_end, companion, initial)
-            grid = np.asarray(coarse.t, dtype=float)
-            m = int(np.searchsorted(grid, end, side="right"))
-            checked = int(np.searchsorted(times, end, side="right"))
-            # both on the companion's step grid: the run's every-step tip at its samples
-            return CompanionRun(tip=np.asarray(coarse.tip_deflection)[:m], times=grid[:m],
-                                failed="" if coarse.success else coarse.message[:160],
-                                reference=np.interp(grid[:m], times, tip),
-                                peak=float(np.max(np.abs(tip[:checked]), initial=0.0)),
-                                outputs={name: np.asarray(getattr(coarse, name))[:m]
-                                         for name in _SENSORS
-                                         if getattr(coarse, name) is not None})
-
         # the sensors at the run's output samples (root strain and tip acceleration converge
         # as the tip does, or faster: the change against half the mesh is 4-22 times their
         # error on the paper link, tests/test_coverage.py)
         sensors_checked = None if result is None else (t, {
             name: np.asarray(getattr(result, name))[:len(t)] for name in _SENSORS
             if getattr(result, name) is not None})
-        return companion_estimate(t, _tip, threshold, run, f"the {other}-element companion",
-                                  factor=factor, outputs=sensors_checked)
+
+        runs = {}        # elements -> the companion's run (each runs once)
+
+        def against(elements: int, factor: float):
+            def run() -> CompanionRun:
+                if elements not in runs:
+                    runs[elements] = simulate(params, drive, t_end,
+                                              replace(companion, n_elements=elements), initial)
+                other_run = runs[elements]
+                grid = np.asarray(other_run.t, dtype=float)
+                m = int(np.searchsorted(grid, end, side="right"))
+                checked = int(np.searchsorted(times, end, side="right"))
+                # both on the companion's step grid: the run's every-step tip at its samples
+                return CompanionRun(tip=np.asarray(other_run.tip_deflection)[:m],
+                                    times=grid[:m],
+                                    failed="" if other_run.success else other_run.message[:160],
+                                    reference=np.interp(grid[:m], times, tip),
+                                    peak=float(np.max(np.abs(tip[:checked]), initial=0.0)),
+                                    outputs={name: np.asarray(getattr(other_run, name))[:m]
+                                             for name in _SENSORS
+                                             if getattr(other_run, name) is not None})
+
+            return companion_estimate(t, _tip, threshold, run,
+                                      f"the {elements}-element companion", factor=factor,
+                                      outputs=sensors_checked)
+
+        found = against(other, factor)
+        if finer is None or not found.available or not (
+                found.relative_error > _CONFIRM * threshold):
+            return found
+        # near or beyond the bound: d/3 assumes the asymptotic rate, which a strongly bent
+        # or long link has not reached at 8 elements (an independent tester's 2 m link: d/3
+        # 0.093 against the true 0.127); a companion of twice the elements gives the observed
+        # rate, d_coarse / d_fine = 2^p, and the error e_n = d_fine / (1 − 2^−p)
+        coarse_change = found.relative_error / factor
+        fine_change = against(finer, 1.0).relative_error
+        rate = (1.0 / (1.0 - fine_change / coarse_change)
+                if 0.0 < fine_change < coarse_change else 2.0)
+        return against(finer, min(2.0, max(4.0 / 3.0, rate)))
 
     return estimate
