@@ -267,7 +267,7 @@ def test_joint_spring_and_friction_beyond_joint_1_refused(field, value):
 
 def test_other_models_and_hooks_refuse_an_arm():
     with pytest.raises(TypeError, match="LinkParams"):
-        simulate("amm", two_links(), (BangBang(), BangBang()), 0.1)
+        simulate("cms", two_links(), (BangBang(), BangBang()), 0.1)
     from flm_exu import natural_frequencies
     from flm_exu.models.base import HookMissing
 

@@ -403,13 +403,16 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
 
 def finalize_arm(result, limits: ValidityLimits):
     """:func:`finalize` for an arm's :class:`~flm_exu.arm_results.ArmResult`: the
-    divergence check, the companion checks of ``limits.companions`` (the ``ancf`` model's
-    mesh check, per link: its estimate compares every link's tip itself) and the energy
-    balance (1, 3 and 4 of the module), the same rule and messages.
+    divergence check, each link's deflection range (``limits.max_deflection`` × Lᵢ, the
+    ``amm`` arm; the message names the link), the companion checks of
+    ``limits.companions`` (the ``ancf`` model's mesh check, the ``amm`` model's truncation,
+    per link: the estimate compares every link's tip itself, and names the worst in
+    ``stats["<name>_worst_link"]``, 1-based, which the message then names) and the energy
+    balance (1 to 5 of the module but the stiffening and momentum), the same rule and
+    messages.
 
-    Not yet for arms: the deflection range (no arm model is linear in the deformation yet),
-    the stiffening check and estimates of the outputs beside the tips (the coverage recorded
-    says so: :meth:`~flm_exu.arm_results.ArmResult.recorded_coverage`).
+    Not yet for arms: the stiffening check and estimates of the outputs beside the tips (the
+    coverage recorded says so: :meth:`~flm_exu.arm_results.ArmResult.recorded_coverage`).
     """
     n_all = len(result.t)
     n = _finite_rows(result.arrays(), n_all)
@@ -421,6 +424,21 @@ def finalize_arm(result, limits: ValidityLimits):
                           f"{limits.divergence_advice}", "divergence"))
     cut = n
     stats = {}
+    if cut > 0 and limits.max_deflection is not None and result.params is not None:
+        first = None
+        for i, (s, tip) in enumerate(zip(result.params.segments, result.tip_deflection)):
+            bound = limits.max_deflection * s.length
+            k = _first_exceeding(np.asarray(tip)[:cut], bound)
+            if k is not None and (first is None or k < first[0]):
+                first = (k, i, bound)
+        if first is not None:
+            k, i, bound = first
+            events.append((k,
+                f"link {i + 1}'s tip deflection exceeds {limits.owner}.max_deflection = "
+                f"{limits.max_deflection:g} of its length (|w| > {bound:.4g} m) from t = "
+                f"{t[k]:.6g} s on: the model is linear in the deformation; "
+                f"{limits.range_advice}", "max_deflection"))
+            cut = k
     for check in limits.companions:
         if cut == 0:
             break
@@ -429,7 +447,10 @@ def finalize_arm(result, limits: ValidityLimits):
                                             f"{check.source}, beyond {check.setting}",
                                             check.advice)
         stats.update(more)
+        worst = result.stats.get(f"{check.name}_worst_link")
         if k is not None:
+            if worst is not None:
+                text = f"link {worst}: {text}"
             events.append((k, text, check.name))
             cut = k
     if cut > 0 and limits.max_momentum_error is not None:
@@ -456,11 +477,14 @@ def finalize_arm(result, limits: ValidityLimits):
                 cut = k
     events.sort(key=lambda event: event[0])
     problems = [text for _, text, _ in events]
-    result.stats = dict(result.stats, **stats,
-                        validity="ok" if not problems else problems[0][:60],
+    validity = (problems[0][:60] if problems else
+                "ok" if result.success else result.stats.get("validity", "ok"))
+    result.stats = dict(result.stats, **stats, validity=validity,
                         coverage=result.recorded_coverage())
     if problems or not result.success:
-        result.stats["failed_check"] = events[0][2] if events else "solver"
+        # a result already failed by its model's own checks keeps their name
+        result.stats["failed_check"] = (events[0][2] if events else
+                                        result.stats.get("failed_check", "solver"))
         if cut < n_all:
             result.truncate(cut)
         solver = result.message if not result.success else ""

@@ -14,6 +14,7 @@ from scipy.linalg import eigh
 
 from .. import base
 from ..._checks import integer, settings_instance
+from ...arm import ArmParams
 from ...drives import Drive
 from ...params import LinkParams
 from ...results import SimulationResult
@@ -76,10 +77,20 @@ class AMM(base.Model):
     description = "assumed-modes Euler-Lagrange model (numpy/scipy/numba)"
     Settings = AMMSettings
     initial_states = True
+    #: a single link, or a serial arm of them (:mod:`flm_exu.models.amm.arm`)
+    systems = (LinkParams, ArmParams)
 
     def build(self, params, drive, t_end, settings, initial=None) -> AMMPlan:
         """The basis, the system, the drive's plan and the RK4 step (ValueError naming the
-        setting when the run cannot be done as asked)."""
+        setting when the run cannot be done as asked); for an ArmParams, ``drive`` one per
+        joint (:func:`~flm_exu.models.amm.arm.build_arm_plan`)."""
+        if isinstance(params, ArmParams):
+            from .arm import build_arm_plan
+
+            if initial is not None:
+                raise self.missing("initial state for an arm", "start it from "
+                                   "ArmParams.joint_angles at rest")
+            return build_arm_plan(params, drive, t_end, settings)
         prescribed = kind_of(drive) == "prescribed"
         shapes = resolve_shapes(settings, prescribed)
         system = build_system(params, settings, shapes)
@@ -96,6 +107,10 @@ class AMM(base.Model):
     def run(self, plan: AMMPlan) -> SimulationResult:
         """Integrate the plan; with the automatic RK4 step, halve it while the energy
         residual shows a step error (see ``AMMSettings.dt``)."""
+        if not isinstance(plan, AMMPlan):
+            from .arm import run_arm
+
+            return run_arm(plan)
         settings, system, dplan, t_end = plan.settings, plan.system, plan.drive_plan, plan.t_end
         h = plan.step
         run = integrate(plan.drive_plan, system, settings, t_end, h, plan.initial)
@@ -132,18 +147,41 @@ class AMM(base.Model):
         return result
 
     def validity_limits(self, plan: AMMPlan, result: SimulationResult):
+        if not isinstance(plan, AMMPlan):
+            from .arm import arm_validity_limits
+
+            return arm_validity_limits(plan)
         return validity_limits(plan, result, simulate)
 
+    def _single(self, params, hook: str) -> None:
+        if isinstance(params, ArmParams):
+            raise self.missing(f"{hook} for an arm", "arms are simulated and their "
+                               "natural frequencies given only yet")
+
     def natural_frequencies(self, params, n, settings):
+        if isinstance(params, ArmParams):
+            from .arm import arm_frequencies, routes_single
+
+            if routes_single(params):
+                return natural_frequencies(params.segments[0], n, settings)
+            return arm_frequencies(params, n, settings)
         return natural_frequencies(params, n, settings)
 
     def mode_shapes(self, params, n, settings, stations):
+        self._single(params, "mode shapes")
         return mode_shapes(params, n, settings, stations)
 
     def memory_estimate(self, params, drive, t_end, settings):
+        if isinstance(params, ArmParams):
+            from .arm import memory_estimate as arm_memory, routes_single
+
+            if routes_single(params):
+                return memory_estimate(params.segments[0], tuple(drive)[0], t_end, settings)
+            return arm_memory(params, drive, t_end, settings)
         return memory_estimate(params, drive, t_end, settings)
 
     def linear_plant(self, params, settings):
+        self._single(params, "linear plant")
         from .plant import linear_plant
 
         return linear_plant(params, settings)

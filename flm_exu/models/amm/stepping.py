@@ -14,7 +14,7 @@ from .drives import kind_of
 from .settings import AMMSettings
 from .system import AMMSystem
 
-__all__ = ["step_size"]
+__all__ = ["step_size", "step_from_spectrum"]
 
 #: halvings of the automatic RK4 step allowed when a run's energy residual shows an error
 #: the a-priori step rule did not foresee (each halving cuts RK4's error ~16 x)
@@ -71,7 +71,14 @@ def step_size(system: AMMSystem, settings: AMMSettings, drive: Drive, t_end: flo
     (:func:`simulate` halves the automatic step while it exceeds a tenth of the bound).
     """
     knots = np.array([0.0, t_end]) if knots is None else knots
-    lam = _spectrum(system, drive, knots)
+    return step_from_spectrum(_spectrum(system, drive, knots), settings, t_end)
+
+
+def step_from_spectrum(lam: np.ndarray, settings: AMMSettings, t_end: float
+                       ) -> tuple[float, str]:
+    """:func:`step_size`'s rule on the eigenvalues ``lam`` [1/s] of the linearised damped
+    system (shared by the single link and the arm, :mod:`flm_exu.models.amm.arm`)."""
+    lam = np.asarray(lam)
     lam_max = float(np.max(np.abs(lam)))
     if settings.dt is not None:
         if settings.dt * lam_max > 2.5:

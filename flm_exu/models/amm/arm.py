@@ -1,0 +1,774 @@
+r"""The ``amm`` model of a serial arm (:class:`~flm_exu.arm.ArmParams`): assumed modes per
+link in the closed-form Lagrangian of planar flexible arms of De Luca & Siciliano (1991,
+"Closed-form dynamic model of planar multilink lightweight robots", IEEE Trans. SMC 21(4)).
+
+Kinematics (linear in the deformation, as the single link's AMM; no foreshortening)
+------------------------------------------------------------------------------------
+Link i lies in a frame turning with its hub at the absolute angle φᵢ from +x; its points are
+r = Pᵢ + x eᵢ + wᵢ(x) nᵢ, wᵢ(x, t) = Σ_k φᵢₖ(x) δᵢₖ(t) (φᵢₖ(0) = φᵢₖ'(0) = 0). Joint i+1
+sits at link i's deformed tip, Pᵢ₊₁ = Pᵢ + Lᵢ eᵢ + wᵢ(Lᵢ) nᵢ, on the tip body i, which turns
+with the tip's slope: φᵢ₊₁ = φᵢ + wᵢ'(Lᵢ) + qᵢ₊₁ (q₁ absolute, qᵢ relative to link i−1's tip
+tangent, as :class:`~flm_exu.arm_results.ArmResult` reports them). Tip body i: its centre at
+Pᵢ + (Lᵢ + e) eᵢ + (wᵢ(Lᵢ) + e wᵢ'(Lᵢ)) nᵢ (e = ``payload_offset``, the single link's
+linearised payload), turning at φ̇ᵢ + ẇᵢ'(Lᵢ). Hubs 2 … n are massless (their mass is the tip
+body before them) with ``hub_inertia``; rotor i rides on tip body i−1 (the ground for i = 1)
+turning at ω_{i−1} + Gᵢ q̇ᵢ, kinetic energy ½ I_r (ω_{i−1} + G q̇ᵢ)², as
+:func:`flm_exu.arm.rigid_dynamics`.
+
+Equations
+---------
+M(z) z̈ + h(z, ż) + K z + D ż = B G u + f_g(z), z = (q, δ), built each step by the compiled
+"sum over bodies of Jacobians" of :mod:`flm_exu.models.amm.arm_kernels` from each link's
+precomputed Gram matrix ∫ρA ψψᵀ (ψ = 1, x, φᵢₖ) and its tip body; K = blocks ∫EI φᵢ''φᵢ''ᵀ,
+D = βᵢ K (Kelvin–Voigt, βᵢ = 2ζ/ω₁ of link i as a single link: ``kelvin_voigt_coefficient``,
+as the ``ancf`` arm) plus the bearings Gᵢ² c_b on q̇ᵢ (relative at joints ≥ 2); gravity g along
+−y as a potential. Exact Lagrange equations of that kinetic energy (no term dropped beyond
+the kinematics' linearisation), so the energy balance measures the integrator alone.
+
+Mode shapes
+-----------
+Link i's clamped modes (:func:`flm_exu.models.beam_modes.solve_modes`, root "clamped") with
+its tip loaded by its tip body and, for i < n, the rest of the arm beyond lumped at the tip
+(the clamped-mass modes of De Luca & Siciliano), put in the beam problem's tip mass, offset
+and inertia. The choice (:data:`_LUMP`): "pinned", the default, the arm beyond as its mass
+at the tip with only hub i+1 and rotor i+1 turning with the tip's slope (the next joint is
+torque-driven, free in the modes); "locked", the arm beyond as one rigid body (joints
+locked: its mass, first moment and inertia about the tip in the straight configuration).
+Both are Ritz bases, the coupling between the links is in M(z); measured on a two-link arm
+with 2 modes per link, pinned gives the first frequency 0.05 % high and locked 3.1 % (see
+:data:`_LUMP`); with 4 modes both are within 0.2 %.
+
+Integrator
+----------
+Compiled fixed-step RK4 (as the single link's, ``AMMSettings.integrator="rk4"`` only): the
+step from the eigenvalues of the chain linearised about its start configuration
+(:func:`flm_exu.models.amm.stepping.step_from_spectrum`: stability, phase accuracy, output),
+steps ending on every output time and every drive's breakpoint; dissipated energy and input
+work are integrated with the state; the automatic step is halved (up to 4 times) while the
+energy residual exceeds a tenth of ``max_energy_residual``, as the single link's.
+
+A one-segment arm runs the single link's code path (:func:`flm_exu.models.amm.model.simulate`,
+its checks included) and is returned as an ArmResult: the single link's numbers bit for bit.
+
+Checks (:func:`flm_exu.checks.validity.finalize_arm`)
+----------------------------------------------------
+Divergence; each link's tip within ``max_deflection`` Lᵢ (naming the link); the missing
+centrifugal stiffening per link, from the first-order estimate κᵢ (ω₁ᵢ ∫φ̇ᵢ² dt + max φ̇ᵢ²)
+against ``max_stiffening_error`` (no stiffened companion yet: the single link's skip rule,
+conservative, used as the estimate); the mode truncation per link against a companion arm with ``n_modes + min(n_modes, 4)`` modes per
+link (bound 4d/3 relative to that link's tip peak, the worst link decides and is named);
+the energy balance. Not for arms yet (refused, or not checked): Feedback and prescribed
+drives, initial states, joint springs and Coulomb friction (any joint), geometric stiffening
+(and so a stiffened companion), ``integrator="adaptive"``, ``shapes="hub"``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from functools import lru_cache
+
+import numpy as np
+from scipy.linalg import eigvals
+
+from ..beam_modes import BeamProblem, _gauss, kelvin_voigt_coefficient, solve_modes
+from ...arm import ArmParams, check_drives
+from ...arm_results import ArmEnergy, ArmResult
+from ...checks.companion import CompanionRun, companion_estimate
+from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
+from ...drives import TorqueDrive
+from ...results import default_stations
+from .arm_kernels import _arm_mass, _arm_rk4, _arm_rows
+from .checks import _truncation_modes, divergence_advice
+from .drives import _output_times, _torque_segments
+from .settings import AMMSettings
+from .stepping import (_MAX_REFINEMENTS, _MAX_STEPS, _REFINE_TARGET, _check_step_count,
+                       _rk4_steps, step_from_spectrum)
+
+__all__ = ["ArmSystem", "AMMArmPlan", "check_arm_run", "build_arm_system", "build_arm_plan",
+           "run_arm", "arm_validity_limits", "arm_frequencies", "single_as_arm",
+           "routes_single", "memory_estimate"]
+
+_OWNER = "the amm model of an arm"
+#: how the arm beyond link i loads link i's modes: "pinned" (its mass at the tip, the next
+#: joint free: only hub i+1 and its rotor turn with the tip) or "locked" (one rigid body,
+#: joints locked: mass, first moment and inertia about the tip). Measured on the two-link
+#: bang-bang of tests/test_arm_amm.py against 8 modes per link: with 2 modes per link the
+#: first frequency 0.05 % high pinned, 3.1 % locked; the tips 13 % and 19 % of their peaks
+#: off pinned, 54 % and 16 % locked; with 4 modes 0.08 %, 0.19 % and 0.12 %, 0.13 %
+_LUMP = "pinned"
+
+
+@dataclass(frozen=True, eq=False)
+class ArmSystem:
+    """The AMM arm's constant arrays (:func:`build_arm_system`).
+
+    Attributes
+    ----------
+    params : ArmParams
+    settings : AMMSettings
+    n, m : int
+        Joints, modes per link; N = n + n m coordinates.
+    lengths : ndarray (n,)
+        Lᵢ [m].
+    gram : ndarray (n, m + 2, m + 2)
+        Each link's ∫ρA ψψᵀ dx + m_p ψ_c ψ_cᵀ, ψ = (1, x, φ₁ … φ_m) [kg, kg m, kg m², ...].
+    tip_value, tip_slope : ndarray (n, m)
+        φᵢₖ(Lᵢ), φᵢₖ'(Lᵢ).
+    rows : ndarray (n, N)
+        aᵢ: φᵢ = aᵢ · z.
+    rotations : ndarray (N, N)
+        The constant mass of the rotations (hubs, rotors, tip bodies' J_p) [kg m², ...].
+    stiffness, damping : ndarray (n, m, m)
+        Modal stiffness and Kelvin–Voigt damping blocks.
+    gear, bearing : ndarray (n,)
+        Gᵢ, c_b,ᵢ (motor side) [N m s/rad].
+    gravity : float
+        g [m/s²] (0 without).
+    modes : list of BeamModes
+        Each link's clamped modes with its tip load.
+    tip_loads : list of tuple
+        (mass [kg], offset [m], inertia about the centre [kg m²]) each link's modes carry.
+    betas : ndarray (n,)
+        Kelvin–Voigt coefficients [s].
+    """
+
+    params: ArmParams
+    settings: AMMSettings
+    n: int
+    m: int
+    lengths: np.ndarray
+    gram: np.ndarray
+    tip_value: np.ndarray
+    tip_slope: np.ndarray
+    rows: np.ndarray
+    rotations: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    gear: np.ndarray
+    bearing: np.ndarray
+    gravity: float
+    modes: list
+    tip_loads: list
+    betas: np.ndarray
+
+    @property
+    def N(self) -> int:
+        return self.n + self.n * self.m
+
+    def kernel_args(self) -> tuple:
+        """(n, m, L, Q, tip values, rows, g) for the kernels."""
+        return (self.n, self.m, self.lengths, self.gram, self.tip_value, self.rows,
+                self.gravity)
+
+    def mass_matrix(self, z) -> np.ndarray:
+        """M(z) [kg, kg m, kg m²]."""
+        M = np.zeros((self.N, self.N))
+        _arm_mass(np.ascontiguousarray(z, dtype=float), self.n, self.m, self.lengths,
+                  self.gram, self.tip_value, self.rows, self.rotations, M)
+        return M
+
+    def linear_matrices(self, z=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """M, D, K linearised about the configuration z (default: the start, undeformed),
+        gravity and velocity terms left out (free joints)."""
+        if z is None:
+            z = self.start()
+        N, n, m = self.N, self.n, self.m
+        K, D = np.zeros((N, N)), np.zeros((N, N))
+        for i in range(n):
+            sl = slice(n + i * m, n + (i + 1) * m)
+            K[sl, sl] = self.stiffness[i]
+            D[sl, sl] = self.damping[i]
+            D[i, i] += self.gear[i] ** 2 * self.bearing[i]
+        return self.mass_matrix(z), D, K
+
+    def start(self) -> np.ndarray:
+        z = np.zeros(self.N)
+        z[:self.n] = self.params.joint_angles
+        return z
+
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues λ of the linearised damped chain at its start [1/s]."""
+        M, D, K = self.linear_matrices()
+        N = self.N
+        A = np.zeros((2 * N, 2 * N))
+        A[:N, N:] = np.eye(N)
+        A[N:, :N] = -np.linalg.solve(M, K)
+        A[N:, N:] = -np.linalg.solve(M, D)
+        return eigvals(A)
+
+
+def _outboard(arm: ArmParams, i: int) -> tuple[float, float, float]:
+    """Link i's tip load for its modes: (mass [kg], centre's offset beyond the tip along the
+    link [m], inertia about that centre [kg m²]) of its tip body and, for i < n − 1, the arm
+    beyond in the straight configuration as :data:`_LUMP` says."""
+    segs = arm.segments
+    p = segs[i]
+    # (mass, first moment, inertia) about link i's tip, x along the straight arm
+    mass = p.payload_mass
+    first = p.payload_mass * p.payload_offset
+    inertia = p.payload_inertia + p.payload_mass * p.payload_offset ** 2
+    if i == arm.n_joints - 1:
+        return p.payload_mass, p.payload_offset, p.payload_inertia
+    if _LUMP == "pinned":
+        # joint i+1 free: the arm beyond translates with the tip (its mass there); only hub
+        # i+1 and its rotor, clamped to the tip body, turn with the tip's slope
+        inertia += segs[i + 1].hub_inertia + segs[i + 1].rotor_inertia
+        mass += sum(s.link_mass + s.payload_mass for s in segs[i + 1:])
+    else:
+        d = 0.0                       # joint j's distance from link i's tip
+        for s in segs[i + 1:]:
+            inertia += s.hub_inertia + s.rotor_inertia
+            for m_b, x, J in ((s.link_mass, d + 0.5 * s.length, s.link_mass * s.length ** 2
+                               / 12.0),
+                              (s.payload_mass, d + s.length + s.payload_offset,
+                               s.payload_inertia)):
+                mass += m_b
+                first += m_b * x
+                inertia += J + m_b * x ** 2
+            d += s.length
+    if mass <= 0.0:
+        return 0.0, 0.0, inertia
+    offset = first / mass
+    return mass, offset, max(inertia - mass * offset ** 2, 0.0)
+
+
+def check_arm_run(arm: ArmParams, drives, t_end: float, settings: AMMSettings) -> tuple:
+    """Check a multi-segment arm's run before anything is built; return the drives.
+
+    Raises
+    ------
+    TypeError, ValueError
+        When ``drives`` is not one motor torque per joint (a Feedback, a prescribed motion,
+        a torque not piecewise linear), a segment has a joint spring or Coulomb friction
+        (naming the segment and the field), or a setting the arm does not take yet is set
+        (``integrator="adaptive"``, ``shapes="hub"``, ``geometric_stiffening=True``).
+    """
+    drives = check_drives(arm, drives)
+    for i, d in enumerate(drives):
+        if getattr(d, "feedback", False) or getattr(d, "prescribed", False) or \
+                not isinstance(d, TorqueDrive):
+            what = ("a Feedback controller" if getattr(d, "feedback", False) else
+                    "a prescribed motion" if getattr(d, "prescribed", False) else
+                    type(d).__name__)
+            raise ValueError(f"drives[{i}] is {what} ({type(d).__name__}): {_OWNER} takes "
+                             f"motor torques only yet, one per joint (BangBang, "
+                             f"TabulatedTorque, ShapedTorque or another TorqueDrive)")
+        if not d.piecewise_linear:
+            raise ValueError(f"drives[{i}]: {_OWNER} takes piecewise-linear torques "
+                             f"(BangBang, TabulatedTorque, ShapedTorque of them); tabulate "
+                             f"{type(d).__name__} with TabulatedTorque(times, torques)")
+    for i, s in enumerate(arm.segments):
+        if not s.rigid_joint:
+            raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"
+                             f" N m/rad: {_OWNER} has no joint springs yet (a one-segment arm "
+                             f"without gravity has: it is the single link); use joint_stiffness=None (a rigid "
+                             f"joint) for segment {i}, or the 'ancf' model (joint 1)")
+        if s.friction_torque > 0:
+            raise ValueError(f"ArmParams.segments[{i}].friction_torque = "
+                             f"{s.friction_torque!r} N m: {_OWNER} has no Coulomb friction "
+                             f"yet; use friction_torque=0 for segment {i} (bearing_damping, "
+                             f"viscous, works at every joint), or the 'ancf' model (joint 1)")
+    if settings.integrator != "rk4":
+        raise ValueError(f"AMMSettings.integrator = {settings.integrator!r}: {_OWNER} runs "
+                         f"the compiled RK4 only yet; use integrator='rk4'")
+    if settings.shapes == "hub":
+        raise ValueError(f"AMMSettings.shapes = 'hub': {_OWNER} uses each link's clamped "
+                         f"modes with the arm beyond lumped at its tip; use shapes='auto' or "
+                         f"'clamped'")
+    if settings.geometric_stiffening:
+        raise ValueError(f"AMMSettings.geometric_stiffening = True: {_OWNER} has no "
+                         f"centrifugal stiffening yet (the axial force in a link of a chain "
+                         f"depends on the links beyond); use geometric_stiffening=False or "
+                         f"the 'ancf' model")
+    if settings.output_step > t_end:
+        raise ValueError(f"AMMSettings.output_step = {settings.output_step:g} s exceeds "
+                         f"t_end = {t_end:g} s")
+    return drives
+
+
+@lru_cache(maxsize=16)
+def build_arm_system(arm: ArmParams, settings: AMMSettings) -> ArmSystem:
+    """The arm's modes and constant arrays (cached: both arguments are frozen)."""
+    n, m = arm.n_joints, settings.n_modes
+    N = n + n * m
+    lengths = np.array([s.length for s in arm.segments], dtype=float)
+    gram = np.zeros((n, m + 2, m + 2))
+    tv, ts = np.zeros((n, m)), np.zeros((n, m))
+    Kb, Cb = np.zeros((n, m, m)), np.zeros((n, m, m))
+    modes, loads, betas = [], [], np.zeros(n)
+    for i, p in enumerate(arm.segments):
+        mass, offset, inertia = _outboard(arm, i)
+        problem = BeamProblem(length=p.length, bending_stiffness=p.bending_stiffness,
+                              mass_per_length=p.mass_per_length, root="clamped",
+                              tip_mass=mass, tip_inertia=inertia, tip_offset=offset)
+        md = solve_modes(problem, m)
+        modes.append(md)
+        loads.append((mass, offset, inertia))
+        x, wq = _gauss(p.length, 400)
+        psi = np.vstack([np.ones_like(x), x, md.shape(x)])
+        vL, sL = md.shape(p.length)[:, 0], md.shape(p.length, 1)[:, 0]
+        tv[i], ts[i] = vL, sL
+        e = p.payload_offset
+        centre = np.concatenate([[1.0, p.length + e], vL + e * sL])
+        gram[i] = (p.mass_per_length * (psi * wq) @ psi.T
+                   + p.payload_mass * np.outer(centre, centre))
+        ddv = md.shape(x, 2)
+        Kb[i] = p.bending_stiffness * (ddv * wq) @ ddv.T
+        betas[i] = kelvin_voigt_coefficient(p) if p.damping_ratio > 0 else 0.0
+        Cb[i] = betas[i] * Kb[i]
+    # the hubs' absolute angles φᵢ = aᵢ·z, the tip bodies' φᵢ + wᵢ'(Lᵢ), the rotors'
+    rows = np.zeros((n, N))
+    rot = np.zeros((N, N))
+    a = np.zeros(N)
+    for i, p in enumerate(arm.segments):
+        a = a.copy()
+        a[i] += 1.0
+        rows[i] = a
+        rotor = a.copy()
+        rotor[i] += p.gear_ratio - 1.0          # ω_{i−1} + G q̇ᵢ (rotor on the body before)
+        tip = a.copy()
+        tip[n + i * m:n + (i + 1) * m] += ts[i]
+        rot += (p.hub_inertia * np.outer(a, a) + p.rotor_inertia * np.outer(rotor, rotor)
+                + p.payload_inertia * np.outer(tip, tip))
+        a = tip
+    gear = np.array([s.gear_ratio for s in arm.segments], dtype=float)
+    bearing = np.array([s.bearing_damping for s in arm.segments], dtype=float)
+    system = ArmSystem(arm, settings, n, m, lengths, np.ascontiguousarray(gram), tv, ts,
+                       rows, rot, Kb, Cb, gear, bearing,
+                       0.0 if arm.gravity is None else float(arm.gravity), modes, loads,
+                       betas)
+    M = system.mass_matrix(system.start())
+    if np.linalg.eigvalsh(M)[0] <= 1e-12 * np.abs(M).max():
+        raise ValueError(f"{_OWNER}: the mass matrix at the start is singular (a joint "
+                         f"without inertia beyond it?); give each segment hub_inertia or "
+                         f"rotor_inertia > 0, or mass beyond its joint")
+    return system
+
+
+@dataclass
+class AMMArmPlan:
+    """An AMM arm run, built and checked.
+
+    Attributes
+    ----------
+    params : ArmParams
+    drive : tuple of TorqueDrive
+    t_end : float
+        [s].
+    settings : AMMSettings
+    system : ArmSystem or None
+        None for a one-segment arm (the single link's path: ``single``).
+    grid : tuple
+        (knots [s], output index, u_a (intervals, n) [N m], slope [N m/s]).
+    step : float
+        The RK4 step [s] before any refinement; ``rule`` what set it.
+    single : object
+        A one-segment arm: the single link's finalized SimulationResult after the run.
+    """
+
+    params: ArmParams
+    drive: tuple
+    t_end: float
+    settings: AMMSettings
+    system: ArmSystem | None
+    grid: tuple | None = None
+    step: float | None = None
+    rule: str | None = None
+    single: object = None
+    result: ArmResult | None = None
+    step_used: float | None = None
+
+
+def _arm_grid(drives: tuple, settings: AMMSettings, t_end: float) -> tuple:
+    """Output times and every drive's breakpoints as knots, each drive's torque table."""
+    outputs = _output_times(t_end, settings.output_step)
+    knots = outputs
+    for d in drives:
+        knots = np.union1d(knots, d.breakpoints(t_end))
+    keep = np.concatenate([[True], np.diff(knots) > 1e-12 * max(1.0, t_end)])
+    knots = knots[keep]
+    index = np.searchsorted(knots, outputs - 1e-12 * max(1.0, t_end))
+    tables = [_torque_segments(d, knots) for d in drives]
+    u_a = np.ascontiguousarray(np.column_stack([t[0] for t in tables]))
+    slope = np.ascontiguousarray(np.column_stack([t[1] for t in tables]))
+    return knots, index, u_a, slope
+
+
+def routes_single(arm: ArmParams) -> bool:
+    """Whether the arm runs the single link's code path: one segment, no gravity (the single
+    link has none)."""
+    return arm.n_joints == 1 and arm.gravity is None
+
+
+def build_arm_plan(arm: ArmParams, drives, t_end: float, settings: AMMSettings
+                   ) -> AMMArmPlan:
+    """Check and build an arm's run (a one-segment arm: the single link's, run later)."""
+    drives = check_drives(arm, drives)
+    if routes_single(arm):
+        return AMMArmPlan(arm, drives, t_end, settings, None)
+    drives = check_arm_run(arm, drives, t_end, settings)
+    system = build_arm_system(arm, settings)
+    grid = _arm_grid(drives, settings, t_end)
+    h, rule = step_from_spectrum(system.eigenvalues(), settings, t_end)
+    _check_step_count(_rk4_steps(grid[0], h), h, rule, t_end)
+    return AMMArmPlan(arm, drives, t_end, settings, system, grid, h, rule)
+
+
+def _integrate(system: ArmSystem, grid: tuple, h: float) -> tuple:
+    knots, index, u_a, slope = grid
+    N = system.N
+    y = np.zeros(2 * N + 2)
+    y[:N] = system.start()
+    Y = np.zeros((len(index), 2 * N + 2))
+    U = np.zeros((len(index), system.n))
+    with np.errstate(over="ignore", invalid="ignore"):
+        filled, status, steps = _arm_rk4(y, knots, index, u_a, slope, h,
+                                         *system.kernel_args(), system.rotations,
+                                         system.stiffness, system.damping, system.gear,
+                                         system.bearing, Y, U)
+    return Y[:filled], U[:filled], status, steps
+
+
+def _tips(system: ArmSystem, Y: np.ndarray) -> list:
+    n, m = system.n, system.m
+    return [Y[:, n + i * m:n + (i + 1) * m] @ system.tip_value[i] for i in range(n)]
+
+
+def _collect(plan: AMMArmPlan, Y, U, status, steps, h) -> ArmResult:
+    system, settings, arm = plan.system, plan.settings, plan.params
+    n, m, N = system.n, system.m, system.N
+    knots, index = plan.grid[:2]
+    rows = len(Y)
+    t = knots[index][:rows]
+    Y = np.ascontiguousarray(Y)
+    kinetic, potential, end = np.zeros(rows), np.zeros(rows), np.zeros((rows, 2))
+    with np.errstate(over="ignore", invalid="ignore"):
+        _arm_rows(Y, *system.kernel_args(), system.rotations, kinetic, potential, end)
+    strain = np.zeros(rows)
+    structural = np.zeros(rows)
+    tips, stations, shapes, strains = [], [], [], []
+    for i, p in enumerate(arm.segments):
+        sl = slice(n + i * m, n + (i + 1) * m)
+        d = Y[:, sl]
+        strain = strain + 0.5 * np.einsum("tk,kl,tl->t", d, system.stiffness[i], d)
+        x = default_stations(p.length, settings.n_stations)
+        v = system.modes[i].shape(x)
+        v[:, 0] = 0.0
+        v[:, -1] = system.tip_value[i]
+        tip = d @ system.tip_value[i]
+        shape = d @ v
+        shape[:, -1] = tip
+        tips.append(tip)
+        stations.append(x)
+        shapes.append(shape)
+        strains.append(0.5 * p.thickness * (d @ system.modes[i].shape(0.0, 2)[:, 0]))
+    q, qd = Y[:, :n], Y[:, N:N + n]
+    hub_angle = Y[:, :N] @ system.rows.T
+    bearing = -(system.gear * system.bearing) * qd
+    ok = status == 0
+    message = ("ok" if ok else "integration failed (non-finite state): the state diverged "
+               "after the last sample returned; " + divergence_advice(settings))
+    stats = {"integrator": "rk4", "step": h, "steps": int(steps), "step_rule": plan.rule,
+             "n_joints": n, "n_modes": m, "shapes": "clamped",
+             "tip_loads": [list(map(float, load)) for load in system.tip_loads]}
+    energy = ArmEnergy(kinetic=kinetic, strain=strain, joint=np.zeros(rows),
+                       dissipated=Y[:, 2 * N], input_work=Y[:, 2 * N + 1], gravity=potential)
+    extra = {"hub_angle": hub_angle, "hub_rate": Y[:, N:2 * N] @ system.rows.T,
+             "bearing_torque": bearing,
+             "friction_torque": np.zeros((rows, n)),
+             "dissipated_structural": structural,
+             "modal_coordinates": Y[:, n:N].copy()}
+    # the structural part of the dissipation: ∫ δ̇ᵀ βK δ̇ dt is in E_dissipated; the
+    # bearings' part by the trapezoidal rule on the samples, the rest structural
+    if rows > 1:
+        p_b = np.sum(system.gear ** 2 * system.bearing * qd ** 2, axis=1)
+        bearing_work = np.concatenate([[0.0], np.cumsum(0.5 * (p_b[1:] + p_b[:-1])
+                                                        * np.diff(t))])
+        extra["dissipated_structural"] = Y[:, 2 * N] - bearing_work
+    return ArmResult(model="amm", t=t, joint_angle=q.copy(), joint_rate=qd.copy(),
+                     applied_torque=U.copy(), tip_deflection=tips, stations=stations,
+                     deflection=shapes, root_strain=strains, end_effector=end,
+                     energy=energy, success=ok, message=message, params=arm,
+                     settings=settings, drive=[d.to_dict() for d in plan.drive],
+                     stats=stats, extra=extra)
+
+
+def _residual_error(result: ArmResult, settings: AMMSettings) -> float | None:
+    """The run's relative energy residual if the step may be to blame (None: a link left
+    the deflection range first; inf: diverged)."""
+    if not result.success:
+        return math.inf
+    bound = settings.max_deflection
+    if bound is not None:
+        for s, tip in zip(result.params.segments, result.tip_deflection):
+            if not float(np.max(np.abs(tip), initial=0.0)) <= bound * s.length:
+                return None
+    value = result.relative_energy_residual
+    return value if math.isfinite(value) else math.inf
+
+
+def run_arm(plan: AMMArmPlan) -> ArmResult:
+    """Integrate the plan (the automatic step halved while the energy residual shows a step
+    error, as the single link's); a one-segment arm runs the single link."""
+    if plan.system is None:
+        from .model import simulate as single
+
+        link, drive = plan.params.segments[0], plan.drive[0]
+        plan.single = single(link, drive, plan.t_end, plan.settings)
+        plan.result = single_as_arm(plan.single, plan.params, plan.drive, plan.t_end)
+        return plan.result
+    system, settings = plan.system, plan.settings
+    h = plan.step
+    Y, U, status, steps = _integrate(system, plan.grid, h)
+    result = _collect(plan, Y, U, status, steps, h)
+    refinements = 0
+    error = _residual_error(result, settings)
+    while (settings.dt is None and refinements < _MAX_REFINEMENTS and error is not None
+           and error > _REFINE_TARGET * settings.max_energy_residual
+           and _rk4_steps(plan.grid[0], 0.5 * h) <= _MAX_STEPS):
+        h, refinements = 0.5 * h, refinements + 1
+        del result
+        Y, U, status, steps = _integrate(system, plan.grid, h)
+        finer = _collect(plan, Y, U, status, steps, h)
+        finer_error = _residual_error(finer, settings)
+        result, improved = finer, finer_error is not None and finer_error < 0.5 * error
+        error = finer_error
+        if not improved:
+            break
+    result.stats["refinements"] = refinements
+    plan.step_used = h
+    plan.result = result
+    return result
+
+
+def single_as_arm(single, arm: ArmParams, drives: tuple, t_end: float) -> ArmResult:
+    """A single link's finalized :class:`~flm_exu.results.SimulationResult` as the
+    one-segment arm's ArmResult (the same arrays; the applied torque from the drive's table
+    on the same knots, as the kernels hold it: the input on the interval ending at each
+    sample)."""
+    rows = len(single.t)
+    t = np.asarray(single.t)
+    drive = drives[0]
+    settings = single.settings
+    from .drives import _knots
+
+    if rows > 1:
+        knots, _ = _knots(t_end, settings.output_step, drive)
+        u_a, slope = _torque_segments(drive, knots)
+        seg = np.clip(np.searchsorted(knots, t, side="left") - 1, 0, len(u_a) - 1)
+        applied = u_a[seg] + slope[seg] * (t - knots[seg])
+    else:
+        applied = np.asarray(drive.torque(t), dtype=float).reshape(rows)
+    p = arm.segments[0]
+    gravity = np.zeros(rows)          # no gravity: routes_single
+    e = single.energy
+    energy = ArmEnergy(kinetic=e.kinetic, strain=e.strain, joint=e.joint,
+                       dissipated=e.dissipated, input_work=e.input_work, gravity=gravity)
+    rate = np.asarray(single.hub_rate)
+    friction = np.asarray(single.extra.get("friction_torque", np.zeros(rows)))
+    extra = {"hub_angle": np.asarray(single.hub_angle)[:, None],
+             "bearing_torque": (-p.gear_ratio * p.bearing_damping * rate)[:, None],
+             "friction_torque": friction[:, None]}
+    for key, value in single.extra.items():
+        if key not in extra:
+            extra[key] = value
+    stats = dict(single.stats, n_joints=1, single_link=True)
+    return ArmResult(model="amm", t=t, joint_angle=np.asarray(single.hub_angle)[:, None],
+                     joint_rate=rate[:, None], applied_torque=np.asarray(applied)[:, None],
+                     tip_deflection=[np.asarray(single.tip_deflection)],
+                     stations=[np.asarray(single.stations)],
+                     deflection=[np.asarray(single.deflection)],
+                     root_strain=[np.asarray(single.root_strain)],
+                     end_effector=np.asarray(single.tip_position), energy=energy,
+                     success=single.success, message=single.message, params=arm,
+                     settings=settings, drive=[d.to_dict() for d in drives], stats=stats,
+                     extra=extra)
+
+
+# ------------------------------------------------------------------------ the checks
+#: a link's tip below this fraction of its travel L max|φ − φ(0)| is not truncation-checked
+#: (the single link's rule, flm_exu.checks.validity._NEGLIGIBLE_TIP)
+_NEGLIGIBLE_TIP = 1e-3
+
+
+def _truncation_estimate(plan: AMMArmPlan, more: int):
+    """The truncation check's estimate for ``finalize_arm``: (t, tip, threshold) ->
+    CompanionEstimate of the worst link; per-link errors in ``stats["truncation_errors"]``,
+    the worst link (1-based) in ``stats["truncation_worst_link"]``."""
+    result, settings = plan.result, plan.settings
+    companion_settings = replace(settings, n_modes=more, dt=None, max_truncation_error=None,
+                                 max_stiffening_error=None, max_deflection=None)
+    h_run = plan.step_used or plan.step
+    cache: dict = {}
+
+    def tips():
+        if "tips" not in cache:
+            richer = build_arm_system(plan.params, companion_settings)
+            lam = float(np.max(np.abs(richer.eigenvalues())))
+            h = min(h_run, settings.step_safety / lam) if lam > 0 else h_run
+            Y, _, status, _ = _integrate(richer, plan.grid, h)
+            cache["tips"] = (_tips(richer, Y), status)
+        return cache["tips"]
+
+    def estimate(t, _tip, threshold):
+        start = time.perf_counter()
+        rows = len(t)
+        angles = np.asarray(result.extra["hub_angle"])[:rows]
+        found, errors = [], []
+        for i, s in enumerate(plan.params.segments):
+            tip = np.asarray(result.tip_deflection[i])[:rows]
+            travel = s.length * float(np.max(np.abs(angles[:, i] - angles[0, i]), initial=0.0))
+            if float(np.max(np.abs(tip), initial=0.0)) <= _NEGLIGIBLE_TIP * travel:
+                errors.append(None)             # a stiff link: nothing to decide
+                continue
+
+            def run(i=i) -> CompanionRun:
+                values, status = tips()
+                # a diverged companion ends early: the shell says so
+                return CompanionRun(tip=np.asarray(values[i])[:rows])
+
+            one = companion_estimate(t, tip, threshold, run, f"the {more}-mode companion arm",
+                                     factor=4.0 / 3.0, start=start)
+            found.append((i, one))
+            errors.append(one.relative_error)
+        result.stats["truncation_errors"] = errors
+        if not found:
+            return CompanionEstimate(0.0, None, time.perf_counter() - start)
+        firsts = [(f.first_time, i) for i, f in found if f.first_time is not None]
+        untils = [f.valid_until for _, f in found if f.valid_until is not None]
+        notes = [f.note for _, f in found if f.note]
+        values = [f.relative_error for _, f in found]
+        worst = math.nan if any(math.isnan(v) for v in values) else max(values)
+        if firsts:
+            result.stats["truncation_worst_link"] = min(firsts)[1] + 1
+        elif not math.isnan(worst):
+            result.stats["truncation_worst_link"] = found[int(np.argmax(values))][0] + 1
+        return CompanionEstimate(worst, min(firsts)[0] if firsts else None,
+                                 time.perf_counter() - start, notes[0] if notes else "",
+                                 min(untils) if untils else None)
+
+    return estimate
+
+
+#: the stiffening estimate's source, for the message
+_STIFFENING_SOURCE = (
+    "in the worst link from the missing centrifugal stiffening (first-order estimate "
+    "κᵢ (ω₁ᵢ ∫φ̇ᵢ² dt + max φ̇ᵢ²) per link, κᵢ the largest eigenvalue of Kᵢ⁻¹K_gᵢ with the "
+    "link's tip load; conservative: 1 to 5.5 x the single link's companion estimate)")
+
+
+def _stiffening_sensitivity(system: ArmSystem) -> list:
+    """Per link (κ [s²], ω₁ [rad/s]): the largest relative modal stiffness change per unit
+    φ̇² from the centrifugal stiffening of the link with its tip load (the arm beyond
+    included), and the link's first clamped frequency with it."""
+    from scipy.linalg import eigh
+
+    from ..beam_modes import modal_integrals
+
+    out = []
+    for md in system.modes:
+        integrals = modal_integrals(md)
+        kappa = float(eigh(integrals.geometric_stiffness, integrals.stiffness,
+                           eigvals_only=True)[-1])
+        out.append((max(kappa, 0.0), float(md.omega[0])))
+    return out
+
+
+def _stiffening_estimate(plan: AMMArmPlan):
+    """The stiffening check of an arm (no geometric stiffening): (t, tip, threshold) ->
+    CompanionEstimate of the worst link from the first-order estimate (the single link's
+    skip rule, :func:`flm_exu.models.amm.checks._first_order_stiffening`, used here as the
+    estimate itself: the arm has no stiffened companion yet). Per-link values in
+    ``stats["stiffening_errors"]``."""
+    result = plan.result
+    sensitivity = _stiffening_sensitivity(plan.system)
+
+    def estimate(t, _tip, threshold):
+        start = time.perf_counter()
+        rows = len(t)
+        rates = np.asarray(result.extra["hub_rate"])[:rows]
+        errors, firsts = [], []
+        for i, (kappa, omega) in enumerate(sensitivity):
+            r2 = rates[:, i] ** 2
+            integral = np.concatenate([[0.0], np.cumsum(0.5 * (r2[1:] + r2[:-1])
+                                                        * np.diff(t))])
+            running = kappa * (omega * integral + np.maximum.accumulate(r2))
+            errors.append(float(running[-1]) if rows else 0.0)
+            above = np.flatnonzero(running > threshold)
+            if above.size:
+                firsts.append((float(t[above[0]]), i))
+        result.stats["stiffening_errors"] = errors
+        if not errors:
+            return CompanionEstimate(0.0, None, time.perf_counter() - start)
+        worst = int(np.argmax(errors))
+        result.stats["stiffening_worst_link"] = (min(firsts)[1] if firsts else worst) + 1
+        return CompanionEstimate(max(errors), min(firsts)[0] if firsts else None,
+                                 time.perf_counter() - start)
+
+    return estimate
+
+
+def arm_validity_limits(plan: AMMArmPlan) -> ValidityLimits:
+    """The range of an arm's run: the deflection range per link, the truncation companion
+    (``max_truncation_error``), the energy balance (a one-segment arm: none left, the single
+    link's checks ran)."""
+    settings = plan.settings
+    if plan.system is None:
+        return ValidityLimits(max_deflection=None, max_energy_residual=None, owner="AMMSettings",
+                              range_advice="", residual_advice="", divergence_advice="")
+    companions = ()
+    if settings.max_stiffening_error is not None:
+        companions += (CompanionCheck(
+            "stiffening", settings.max_stiffening_error, _stiffening_estimate(plan),
+            _STIFFENING_SOURCE, "AMMSettings.max_stiffening_error",
+            "the links turn fast enough for the centrifugal stiffening, which the amm arm "
+            "lacks, to matter; use the 'ancf' model, or set max_stiffening_error=None to "
+            "accept the linear result"),)
+    if settings.max_truncation_error is not None:
+        more = _truncation_modes(settings.n_modes)
+        if more > settings.n_modes:
+            companions += (CompanionCheck(
+                "truncation", settings.max_truncation_error, _truncation_estimate(plan, more),
+                f"in the worst link from the mode truncation (estimate: each link's tip "
+                f"against a companion arm of {more} modes per link)",
+                "AMMSettings.max_truncation_error",
+                f"{settings.n_modes} modes per link do not resolve this run; raise "
+                f"AMMSettings.n_modes (e.g. to {more}), or set max_truncation_error=None to "
+                f"accept the truncation"),)
+    return ValidityLimits(
+        max_deflection=settings.max_deflection,
+        max_energy_residual=settings.max_energy_residual,
+        owner="AMMSettings",
+        range_advice="use the 'ancf' model for large deflection",
+        residual_advice=("use a smaller AMMSettings.dt (or dt=None: the automatic step is "
+                         "refined until the residual is below a tenth of the bound)"),
+        divergence_advice=divergence_advice(settings), companions=companions)
+
+
+def arm_frequencies(arm: ArmParams, n: int, settings: AMMSettings | None = None
+                    ) -> np.ndarray:
+    """First ``n`` flexible natural frequencies [Hz] of the AMM arm linearised about its
+    ``joint_angles`` (undeformed, at rest), joints free, gravity and damping left out."""
+    settings = AMMSettings(n_modes=max(2, n)) if settings is None else settings
+    system = build_arm_system(arm.replace(gravity=None), settings)
+    M, _, K = system.linear_matrices()
+    from scipy.linalg import eigh
+
+    omega2 = eigh(K, M, eigvals_only=True)[arm.n_joints:]    # the n free joints' zeros
+    if len(omega2) < n:
+        raise ValueError(f"the amm arm with AMMSettings.n_modes = {settings.n_modes} has "
+                         f"{len(omega2)} flexible frequencies; ask for n <= {len(omega2)} or "
+                         f"raise n_modes")
+    return np.sqrt(np.clip(omega2[:n], 0.0, None)) / (2 * np.pi)
+
+
+def memory_estimate(arm: ArmParams, drives, t_end: float, settings: AMMSettings) -> int:
+    """Bytes of an arm run's arrays at their peak (the states and the histories at the
+    output samples; twice for the truncation companion)."""
+    n, m = arm.n_joints, settings.n_modes
+    N = n + n * m
+    samples = math.floor(t_end / settings.output_step + 1e-9) + 2
+    per_sample = 2 * (2 * N + 2) + 4 * n + 10 + n * (2 * settings.n_stations + 3)
+    return int(8 * samples * per_sample)

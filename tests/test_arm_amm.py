@@ -1,0 +1,375 @@
+"""The ``amm`` model of a serial arm (flm_exu.models.amm.arm): physics, not snapshots.
+
+References: the single link's own ``amm`` run (a one-segment arm without gravity runs its
+code path; the arm's own equations with one segment are the single link's clamped-basis
+equations); the rigid chain's equations of motion (flm_exu.arm.rigid_simulate: Lagrange's
+equations of rods, hubs, tip bodies and rotors, DOP853 to 1e-10) for very stiff links; the
+energy balance (work of the joint drives = change of kinetic, strain and gravity's potential
+energy + dissipation); the ``ancf`` arm (nonlinear cable elements, the reference model) in
+time and its eigenfrequencies linearised by Exudyn (flm_exu.models.exudyn_adapter.linear).
+
+Tolerances come from the discretisation: RK4's step error (fourth order) and, against the
+ANCF, its trapezoidal step's O(dt²) phase error and the AMM's missing centrifugal
+stiffening, which grows as the square of the joint rates (measured below).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from flm_exu import BangBang, Feedback, LinkParams, SpinUp, TabulatedTorque, simulate
+from flm_exu.arm import ArmParams, rigid_simulate
+from flm_exu.arm_results import ArmResult
+from flm_exu.models.amm import arm as amm_arm
+from flm_exu.models.amm.settings import AMMSettings
+
+LINK = LinkParams.from_preset("paper_table1")
+
+
+def stiff(link: LinkParams, factor: float = 1e4) -> LinkParams:
+    return link.replace(youngs_modulus=link.youngs_modulus * factor)
+
+
+def two_links(gravity=None, factor=None, angles=(0.3, -0.5)):
+    """The ANCF arm's test arm (tests/test_arm_ancf.py): link 1 carries the second motor's
+    housing (a rigid tip body, offset 2 cm), joint 2 a geared rotor (G = 10) on it."""
+    s1 = LINK.replace(length=0.6, payload_mass=0.2, payload_inertia=1e-4, payload_offset=0.02)
+    s2 = LINK.replace(length=0.5, payload_mass=0.05, rotor_inertia=2e-6, gear_ratio=10.0,
+                      hub_inertia=1e-4)
+    if factor is not None:
+        s1, s2 = stiff(s1, factor), stiff(s2, factor)
+    return ArmParams(segments=(s1, s2), gravity=gravity, joint_angles=angles)
+
+
+def drives(scale=1.0):
+    return (BangBang(0.3 * scale, 0.0, 0.15, 0.3), BangBang(-0.02 * scale, 0.05, 0.15, 0.25))
+
+
+# ------------------------------------------------------------------ (a) one segment
+@pytest.mark.parametrize("change", [
+    # a rigid payload body (offset), a geared rotor on the rigid joint, bearing damping
+    dict(payload_mass=0.05, payload_offset=0.01, payload_inertia=1e-6, rotor_inertia=1e-6,
+         gear_ratio=3.0, bearing_damping=1e-3),
+    # Coulomb friction and a joint spring with its own rotor (the single link's path only)
+    dict(payload_mass=0.05, friction_torque=0.02, joint_stiffness=30.0, rotor_inertia=1e-5,
+         gear_ratio=2.0)])
+def test_one_segment_arm_is_the_single_link_bit_for_bit(change):
+    link = LINK.replace(**change)
+    drive = BangBang(0.3, 0.02, 0.1, 0.18)
+    single = simulate("amm", link, drive, 0.25)
+    arm = simulate("amm", ArmParams(segments=(link,)), (drive,), 0.25)
+    assert isinstance(arm, ArmResult)
+    assert arm.success == single.success and arm.message == single.message
+    same = [(single.t, arm.t), (single.hub_angle, arm.joint_angle[:, 0]),
+            (single.hub_rate, arm.joint_rate[:, 0]),
+            (single.tip_deflection, arm.tip_deflection[0]),
+            (single.deflection, arm.deflection[0]), (single.stations, arm.stations[0]),
+            (single.root_strain, arm.root_strain[0]), (single.tip_position, arm.end_effector)]
+    same += [(getattr(single.energy, f), getattr(arm.energy, f))
+             for f in ("kinetic", "strain", "joint", "dissipated", "input_work")]
+    for a, b in same:
+        np.testing.assert_array_equal(a, b)
+    assert arm.relative_energy_residual == single.relative_energy_residual
+    # the torque the kernels held: the drive's, on the interval ending at each sample
+    held = np.concatenate([[drive.torque(0.0)], drive.torque(arm.t[1:] - 1e-9)])
+    np.testing.assert_array_equal(arm.applied_torque[:, 0], held)
+
+
+def test_the_arms_equations_with_one_segment_are_the_single_links():
+    # the arm's own path (Jacobians of the chain, Cholesky solve) on one segment against the
+    # single link's closed-form equations in the same clamped basis, step and grid: equal to
+    # round-off (measured 5e-15 of the peaks); a payload body with offset and inertia, a
+    # geared rotor, bearing and structural damping: every term of the kinetic energy
+    link = LINK.replace(payload_mass=0.05, payload_offset=0.01, payload_inertia=1e-6,
+                        rotor_inertia=1e-6, gear_ratio=3.0, bearing_damping=1e-3)
+    drive = BangBang(0.3, 0.02, 0.1, 0.18)
+    settings = AMMSettings(shapes="clamped", max_truncation_error=None,
+                           max_stiffening_error=None, max_deflection=None)
+    single = simulate("amm", link, drive, 0.25, settings=settings)
+    arm = ArmParams(segments=(link,))
+    system = amm_arm.build_arm_system(arm, settings)
+    plan = amm_arm.AMMArmPlan(arm, (drive,), 0.25, settings, system,
+                              amm_arm._arm_grid((drive,), settings, 0.25),
+                              step=single.stats["step"])
+    general = amm_arm.run_arm(plan)
+    assert single.success and general.success
+    assert general.stats["steps"] == single.stats["steps"]
+    for a, b in [(single.hub_angle, general.joint_angle[:, 0]),
+                 (single.tip_deflection, general.tip_deflection[0]),
+                 (single.energy.kinetic, general.energy.kinetic),
+                 (single.energy.dissipated, general.energy.dissipated),
+                 (single.energy.input_work, general.energy.input_work),
+                 (single.tip_position, general.end_effector),
+                 (single.root_strain, general.root_strain[0])]:
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.abs(a).max())
+
+
+# ------------------------------------------------------------------ (b) rigid limit
+@pytest.mark.parametrize("gravity", [None, 9.81])
+def test_two_stiff_links_follow_the_rigid_chain(gravity):
+    # E x 1e4: the links' own deflection is ~1.4e-6 m (2.4e-6 rad over 0.6 m); measured
+    # error 2.4e-6 and 2.1e-6 rad of a 0.10 and 0.34 rad travel (horizontal), 2.4e-6 and
+    # 2.0e-6 rad of 1.2 and 1.0 rad (falling under gravity): the links' flexibility, RK4's
+    # error at the stability step (9.8e-6 s) being far below it
+    arm = two_links(gravity=gravity, factor=1e4)
+    r = simulate("amm", arm, drives(), 0.4, settings=dict(max_truncation_error=None))
+    assert r.success, r.message
+    gear = np.array([s.gear_ratio for s in arm.segments])
+    _, q, _ = rigid_simulate(arm, lambda t: gear * np.array([d.torque(t) for d in drives()]),
+                             0.4, times=r.t)
+    travel = np.abs(q - q[0]).max(axis=0)
+    error = np.abs(r.joint_angle - q).max(axis=0)
+    assert np.all(travel > 0.1)
+    assert np.all(error < 5e-5 * travel), (error, travel)
+    tip_scale = [s.length * 1e-5 for s in arm.segments]
+    assert all(np.abs(w).max() < b for w, b in zip(r.tip_deflection, tip_scale))
+    assert r.applied_torque[:, 0].max() == pytest.approx(0.3)
+    assert r.applied_torque[:, 1].min() == pytest.approx(-0.02)
+    assert r.relative_energy_residual < 1e-6
+
+
+# ------------------------------------------------------------------ (c) energy balance
+def test_two_link_energy_balance_with_gravity():
+    # the ANCF arm's energy case: flexible links (0.5 and 0.4 m) starting straight in a
+    # vertical plane, sagging and ringing while both joints are driven; bearing damping at
+    # both joints (relative at joint 2), Kelvin-Voigt damping in both links
+    s1 = LINK.replace(length=0.5, payload_mass=0.1, payload_inertia=2e-5, payload_offset=0.01,
+                      bearing_damping=1e-3)
+    s2 = LINK.replace(length=0.4, payload_mass=0.02, rotor_inertia=1e-6, gear_ratio=5.0,
+                      hub_inertia=1e-4, bearing_damping=2e-4)
+    arm = ArmParams(segments=(s1, s2), gravity=9.81, joint_angles=(-0.3, 0.4))
+    r = simulate("amm", arm, (BangBang(0.6, 0.05, 0.2, 0.35), BangBang(0.03, 0.1, 0.2, 0.3)),
+                 0.5, settings=dict(n_modes=4, max_stiffening_error=None))
+    assert r.success, r.message
+    e = r.energy
+    change = np.abs(e.gravity - e.gravity[0]).max()
+    assert change > 0.1 and np.abs(e.input_work).max() > 0.1       # both matter
+    assert e.dissipated[-1] > 0.01 and e.strain.max() > 0.01
+    assert np.all(r.extra["dissipated_structural"][1:] > 0)
+    # measured 2.6e-7 of (peak work + peak potential change): RK4's error alone (the
+    # dissipation and work are integrated with the state)
+    assert r.relative_energy_residual < 1e-5
+    for x, d, tip in zip(r.stations, r.deflection, r.tip_deflection):
+        assert x[0] == 0.0 and np.all(d[:, 0] == 0.0)
+        np.testing.assert_array_equal(d[:, -1], tip)
+        assert np.abs(tip).max() > 1e-3
+    # the truncation check ran on both links (4 against 8 modes)
+    assert all(v is not None and v < 0.1 for v in r.stats["truncation_errors"])
+    phi = np.cumsum(arm.joint_angles)
+    start = sum(s.length * np.array([math.cos(a), math.sin(a)])
+                for s, a in zip(arm.segments, phi))
+    np.testing.assert_allclose(r.end_effector[0], start, atol=1e-12)
+    r.check("joint_angle", "tip_deflection")
+
+
+def test_a_turned_start_is_the_same_motion_turned():
+    # no gravity: the arm started at q1 = 1.1 rad moves as the one started at 0, turned
+    a = simulate("amm", two_links(angles=(0.0, -0.5)), drives(0.1), 0.25,
+                 settings=dict(n_modes=4))
+    b = simulate("amm", two_links(angles=(1.1, -0.5)), drives(0.1), 0.25,
+                 settings=dict(n_modes=4))
+    assert a.success and b.success
+    np.testing.assert_allclose(b.joint_angle - [1.1, 0.0], a.joint_angle, rtol=0, atol=1e-12)
+    for x, y in zip(a.tip_deflection, b.tip_deflection):
+        np.testing.assert_allclose(y, x, rtol=0, atol=1e-10 * np.abs(x).max())
+    turn = np.array([[math.cos(1.1), -math.sin(1.1)], [math.sin(1.1), math.cos(1.1)]])
+    np.testing.assert_allclose(b.end_effector, a.end_effector @ turn.T, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------ (d) against the ANCF
+def test_two_link_bang_bang_agrees_with_the_ancf_arm():
+    # a tenth of the rigid-limit case's torques (tip peaks 1.8e-3 and 1.2e-3 m, joint rates
+    # up to 0.35 and 0.67 rad/s): measured against the ANCF arm at its default 8 elements
+    # and dt = 5e-4 s, joints 0.48 % and 0.20 % of their travel, tips 2.1 % and 1.3 % of
+    # their peaks, nearly all the ANCF step's phase error (dt = 1e-4 s, 16 elements, at a
+    # hundredth of the torques: 0.033 %, 0.013 %, 0.14 %, 0.08 %; tests slow below)
+    pytest.importorskip("exudyn")
+    arm = two_links()
+    r = simulate("amm", arm, drives(0.1), 0.4, settings=dict(n_modes=4))
+    ref = simulate("ancf", arm, drives(0.1), 0.4)
+    assert r.success and ref.success, (r.message, ref.message)
+    np.testing.assert_array_equal(r.t, ref.t)
+    travel = np.abs(ref.joint_angle - ref.joint_angle[0]).max(axis=0)
+    assert np.all(np.abs(r.joint_angle - ref.joint_angle).max(axis=0) < 0.01 * travel)
+    for mine, theirs in zip(r.tip_deflection, ref.tip_deflection):
+        assert np.abs(mine - theirs).max() < 0.03 * np.abs(theirs).max()
+    np.testing.assert_allclose(r.end_effector, ref.end_effector, rtol=0, atol=2e-4)
+
+
+@pytest.mark.slow
+def test_small_motion_agrees_with_a_fine_ancf_arm():
+    # a hundredth of the torques (the stiffening negligible): against the ANCF arm at 16
+    # elements and dt = 1e-4 s, measured 3.3e-4 and 1.3e-4 of the joints' travel, 1.4e-3
+    # and 7.7e-4 of the tips' peaks
+    pytest.importorskip("exudyn")
+    arm = two_links()
+    r = simulate("amm", arm, drives(0.01), 0.4, settings=dict(n_modes=8,
+                                                              max_truncation_error=None))
+    ref = simulate("ancf", arm, drives(0.01), 0.4,
+                   settings=dict(n_elements=16, dt=1e-4, output_step=1e-3))
+    travel = np.abs(ref.joint_angle - ref.joint_angle[0]).max(axis=0)
+    assert np.all(np.abs(r.joint_angle - ref.joint_angle).max(axis=0) < 1e-3 * travel)
+    for mine, theirs in zip(r.tip_deflection, ref.tip_deflection):
+        assert np.abs(mine - theirs).max() < 5e-3 * np.abs(theirs).max()
+
+
+def test_fast_motion_fails_the_stiffening_estimate():
+    # the full torques: joint rates up to 3.4 and 6.7 rad/s; the AMM arm (no centrifugal
+    # stiffening) is then 8.6 % of its peak off the ANCF arm in link 1's tip (measured);
+    # the first-order estimate says 0.18 (link 1) and fails the run, naming the link
+    r = simulate("amm", two_links(), drives(), 0.4, settings=dict(n_modes=4))
+    assert not r.success and r.stats["failed_check"] == "stiffening"
+    assert r.message.startswith("link 1:") and "stiffening" in r.message
+    assert 0.1 < r.stats["stiffening_error"] < 0.3
+    assert 0.0 < r.t[-1] < 0.4 and len(r.tip_deflection[1]) == len(r.t)
+
+
+def test_two_modes_fail_the_truncation_check_naming_the_link():
+    # 2 modes per link against 4: the tips 13 % and 19 % of their peaks off 8 modes
+    # (measured), the companion's estimate 4/3 d above the bound on link 2
+    r = simulate("amm", two_links(), drives(0.1), 0.4, settings=dict(n_modes=2))
+    assert not r.success and r.stats["failed_check"] == "truncation"
+    assert r.message.startswith("link ") and "n_modes" in r.message
+    assert max(r.stats["truncation_errors"]) > 0.1
+
+
+def test_a_large_deflection_fails_the_range_naming_the_link():
+    # a soft second link (E / 100) under the full torque: its tip leaves 0.15 L first
+    s1, s2 = two_links().segments
+    soft = s2.replace(youngs_modulus=s2.youngs_modulus / 100)
+    r = simulate("amm", ArmParams(segments=(s1, soft), joint_angles=(0.3, -0.5)),
+                 (BangBang(0.3, 0.0, 0.15, 0.3), BangBang(0.05, 0.0, 0.15, 0.3)), 0.4,
+                 settings=dict(max_stiffening_error=None, max_truncation_error=None))
+    assert not r.success and r.stats["failed_check"] == "max_deflection"
+    assert r.message.startswith("link 2's tip deflection exceeds")
+    assert np.abs(r.tip_deflection[1]).max() <= 0.15 * soft.length
+
+
+# ------------------------------------------------------------------ (e) frequencies
+def test_flexible_frequencies_match_the_ancf_arms_eigenvalues():
+    # linearised about the start (free joints, no gravity): the AMM arm with 8 clamped modes
+    # per link against Exudyn's eigenvalues of the ANCF arm at 16 elements: measured
+    # 16.58525 / 16.58526, 28.72491 / 28.72480, 43.40282 / 43.40242, 71.0245 / 71.0215 Hz
+    # (ANCF's mesh error at 8 elements: 6e-7, 7e-6, 2e-5, 6e-5 of these)
+    pytest.importorskip("exudyn")
+    from flm_exu import natural_frequencies
+    from flm_exu.models.ancf.arm import build_arm
+    from flm_exu.models.ancf.settings import ANCFSettings
+    from flm_exu.models.exudyn_adapter.linear import eigenfrequencies
+
+    arm = two_links()
+    mine = natural_frequencies("amm", arm, 4, settings=dict(n_modes=8))
+    system = build_arm(arm, ANCFSettings(n_elements=16), (BangBang(0.0), BangBang(0.0)))
+    ref = eigenfrequencies(system.mbs, 1.0)[:4]
+    np.testing.assert_allclose(mine, ref, rtol=1e-4)
+    # 2 modes per link (the default): the first 0.05 % high, the fourth 11 % (a Ritz basis,
+    # from above)
+    two = natural_frequencies("amm", arm, 4)
+    assert np.all(two >= mine * (1 - 1e-9)) and two[0] < 1.001 * mine[0]
+
+
+# ------------------------------------------------------------------ (f) refusals
+@pytest.mark.parametrize("bad, error, words", [
+    ((BangBang(), Feedback(controller=lambda t, y: 0.0, outputs=("hub_angle",),
+                           sample_time=1e-3)),
+     ValueError, ["drives[1]", "Feedback", "motor torques only"]),
+    ((SpinUp(), BangBang()), ValueError, ["drives[0]", "prescribed motion"]),
+    ((BangBang(),), ValueError, ["1 drive(s)", "2 joints"]),
+    (BangBang(), TypeError, ["one drive per joint"]),
+])
+def test_bad_drives_refused_before_any_solve(bad, error, words):
+    with pytest.raises(error) as info:
+        simulate("amm", two_links(), bad, 0.1)
+    for word in words:
+        assert word in str(info.value)
+
+
+@pytest.mark.parametrize("index, field, value", [
+    (0, "joint_stiffness", 10.0), (1, "joint_stiffness", 10.0), (1, "friction_torque", 0.01),
+    (0, "friction_torque", 0.01)])
+def test_joint_springs_and_friction_refused(index, field, value):
+    arm = two_links()
+    segments = list(arm.segments)
+    change = {field: value}
+    if field == "joint_stiffness":
+        change["rotor_inertia"] = 1e-5
+    segments[index] = segments[index].replace(**change)
+    with pytest.raises(ValueError, match=rf"segments\[{index}\]\.{field}"):
+        simulate("amm", arm.replace(segments=tuple(segments)), (BangBang(), BangBang()), 0.1)
+
+
+@pytest.mark.parametrize("settings, word", [
+    (dict(integrator="adaptive"), "integrator"), (dict(shapes="hub"), "shapes"),
+    (dict(geometric_stiffening=True), "geometric_stiffening"),
+    (dict(output_step=0.2), "output_step")])
+def test_settings_the_arm_does_not_take_refused(settings, word):
+    with pytest.raises(ValueError, match=word):
+        simulate("amm", two_links(), (BangBang(), BangBang()), 0.1, settings=settings)
+
+
+def test_an_arm_under_gravity_with_one_segment_runs_the_arms_equations():
+    # the single link has no gravity: a one-segment arm in a vertical plane runs the arm's
+    # own equations; a stiff link released near the bottom swings as the compound pendulum
+    # T = 2π √(J_O / (m g d)) (1 + θ₀²/16) (measured 3e-6 off: the link's flexibility)
+    s = stiff(LINK, 100).replace(length=0.3, payload_mass=0.1, payload_offset=0.02,
+                                 payload_inertia=1e-5, damping_ratio=0.0)
+    a0, g = 0.02, 9.81
+    arm = ArmParams(segments=(s,), gravity=g, joint_angles=(-math.pi / 2 + a0,))
+    J = s.rigid_inertia
+    md = s.link_mass * s.length / 2 + s.payload_mass * s.payload_radius
+    period = 2 * math.pi * math.sqrt(J / (md * g)) * (1 + a0**2 / 16)
+    r = simulate("amm", arm, BangBang(0.0), 1.3 * period,
+                 settings=dict(output_step=1e-4, max_truncation_error=None))
+    assert r.success, r.message
+    x = r.joint_angle[:, 0] + math.pi / 2
+    k = np.flatnonzero(np.sign(x[:-1]) * np.sign(x[1:]) < 0)
+    crossing = r.t[k] - x[k] * (r.t[k + 1] - r.t[k]) / (x[k + 1] - x[k])
+    assert len(crossing) >= 3
+    assert (crossing[2] - crossing[0]) / period == pytest.approx(1.0, abs=2e-5)
+    assert r.relative_energy_residual < 1e-8
+
+
+def test_initial_state_refused_for_an_arm():
+    from flm_exu.initial import InitialState
+
+    with pytest.raises((ValueError, NotImplementedError), match="arm"):
+        simulate("amm", two_links(), (BangBang(), BangBang()), 0.1,
+                 initial=InitialState(hub_rate=1.0))
+
+
+@pytest.mark.slow
+def test_three_stiff_links_follow_the_rigid_chain_under_gravity():
+    # three segments, each joint's rotor geared differently, tip bodies with inertia: the
+    # chain's indexing beyond two links
+    def seg(**change):
+        return stiff(LINK).replace(**change)
+
+    arm = ArmParams(segments=(
+        seg(length=0.5, payload_mass=0.15, payload_inertia=5e-5, payload_offset=0.02),
+        seg(length=0.4, payload_mass=0.08, rotor_inertia=2e-6, gear_ratio=8.0,
+            hub_inertia=5e-5, payload_inertia=2e-5),
+        seg(length=0.3, payload_mass=0.03, rotor_inertia=1e-6, gear_ratio=5.0,
+            hub_inertia=2e-5)), gravity=9.81, joint_angles=(0.4, -0.6, 0.5))
+    d = (BangBang(0.5, 0.0, 0.15, 0.3), BangBang(0.05, 0.05, 0.15, 0.25),
+         BangBang(-0.01, 0.0, 0.1, 0.2))
+    r = simulate("amm", arm, d, 0.4, settings=dict(max_truncation_error=None))
+    assert r.success, r.message
+    gear = np.array([s.gear_ratio for s in arm.segments])
+    _, q, _ = rigid_simulate(arm, lambda t: gear * np.array([x.torque(t) for x in d]), 0.4,
+                             times=r.t)
+    travel = np.abs(q - q[0]).max(axis=0)
+    assert np.all(np.abs(r.joint_angle - q).max(axis=0) < 5e-5 * travel)
+
+
+@pytest.mark.slow
+def test_three_links_tabulated_torques_off_grid_end():
+    arm = ArmParams(segments=(LINK.replace(length=0.4, payload_mass=0.05),) * 3,
+                    gravity=9.81, joint_angles=(0.2, 0.3, -0.4))
+    drive = TabulatedTorque(times=(0.0, 0.1, 0.2, 0.3), torques=(0.0, 0.02, -0.02, 0.0))
+    r = simulate("amm", arm, (drive, drive, drive), 0.30025,
+                 settings=dict(n_modes=4, max_stiffening_error=None))
+    assert r.success, r.message
+    assert r.t[-1] == pytest.approx(0.30025)
+    assert r.relative_energy_residual < 1e-5
+    assert r.joint_angle.shape == (len(r.t), 3)
