@@ -76,16 +76,19 @@ def test_one_segment_arm_is_the_single_link_bit_for_bit(change):
     np.testing.assert_array_equal(arm.applied_torque[:, 0], held)
 
 
-def test_the_arms_equations_with_one_segment_are_the_single_links():
+@pytest.mark.parametrize("stiffening", [False, True])
+def test_the_arms_equations_with_one_segment_are_the_single_links(stiffening):
     # the arm's own path (Jacobians of the chain, Cholesky solve) on one segment against the
     # single link's closed-form equations in the same clamped basis, step and grid: equal to
-    # round-off (measured 5e-15 of the peaks); a payload body with offset and inertia, a
+    # round-off (measured 5e-15 of the peaks; 7e-14 with the foreshortening, which for one
+    # link is the single link's M̃ → M̃ − K_g); a payload body with offset and inertia, a
     # geared rotor, bearing and structural damping: every term of the kinetic energy
     link = LINK.replace(payload_mass=0.05, payload_offset=0.01, payload_inertia=1e-6,
                         rotor_inertia=1e-6, gear_ratio=3.0, bearing_damping=1e-3)
     drive = BangBang(0.3, 0.02, 0.1, 0.18)
     settings = AMMSettings(shapes="clamped", max_truncation_error=None,
-                           max_stiffening_error=None, max_deflection=None)
+                           max_stiffening_error=None, max_deflection=None,
+                           geometric_stiffening=stiffening)
     single = simulate("amm", link, drive, 0.25, settings=settings)
     arm = ArmParams(segments=(link,))
     system = amm_arm.build_arm_system(arm, settings)
@@ -95,14 +98,20 @@ def test_the_arms_equations_with_one_segment_are_the_single_links():
     general = amm_arm.run_arm(plan)
     assert single.success and general.success
     assert general.stats["steps"] == single.stats["steps"]
-    for a, b in [(single.hub_angle, general.joint_angle[:, 0]),
-                 (single.tip_deflection, general.tip_deflection[0]),
-                 (single.energy.kinetic, general.energy.kinetic),
-                 (single.energy.dissipated, general.energy.dissipated),
-                 (single.energy.input_work, general.energy.input_work),
-                 (single.tip_position, general.end_effector),
-                 (single.root_strain, general.root_strain[0])]:
+    pairs = [(single.hub_angle, general.joint_angle[:, 0]),
+             (single.tip_deflection, general.tip_deflection[0]),
+             (single.energy.kinetic, general.energy.kinetic),
+             (single.energy.dissipated, general.energy.dissipated),
+             (single.energy.input_work, general.energy.input_work),
+             (single.root_strain, general.root_strain[0])]
+    if not stiffening:
+        # (with the stiffening the arm's end effector is foreshortened, the single link's
+        # tip position is not)
+        pairs.append((single.tip_position, general.end_effector))
+    for a, b in pairs:
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.abs(a).max())
+    assert general.relative_energy_residual == pytest.approx(single.relative_energy_residual,
+                                                             rel=1e-6)
 
 
 # ------------------------------------------------------------------ (b) rigid limit
@@ -181,9 +190,10 @@ def test_a_turned_start_is_the_same_motion_turned():
 def test_two_link_bang_bang_agrees_with_the_ancf_arm():
     # a tenth of the rigid-limit case's torques (tip peaks 1.8e-3 and 1.2e-3 m, joint rates
     # up to 0.35 and 0.67 rad/s): measured against the ANCF arm at its default 8 elements
-    # and dt = 5e-4 s, joints 0.48 % and 0.20 % of their travel, tips 2.1 % and 1.3 % of
-    # their peaks, nearly all the ANCF step's phase error (dt = 1e-4 s, 16 elements, at a
-    # hundredth of the torques: 0.033 %, 0.013 %, 0.14 %, 0.08 %; tests slow below)
+    # and dt = 5e-4 s, joints 0.50 % and 0.21 % of their travel, tips 2.1 % and 1.5 % of
+    # their peaks (4 modes per link), nearly all the ANCF step's phase error (dt = 1e-4 s,
+    # 16 elements: 0.18 %, 0.06 %, 0.78 %, 0.37 %; at a hundredth of the torques 0.033 %,
+    # 0.013 %, 0.14 %, 0.08 %: tests slow below)
     pytest.importorskip("exudyn")
     arm = two_links()
     r = simulate("amm", arm, drives(0.1), 0.4, settings=dict(n_modes=4))
@@ -198,31 +208,44 @@ def test_two_link_bang_bang_agrees_with_the_ancf_arm():
 
 
 @pytest.mark.slow
-def test_small_motion_agrees_with_a_fine_ancf_arm():
-    # a hundredth of the torques (the stiffening negligible): against the ANCF arm at 16
-    # elements and dt = 1e-4 s, measured 3.3e-4 and 1.3e-4 of the joints' travel, 1.4e-3
-    # and 7.7e-4 of the tips' peaks
+@pytest.mark.parametrize("scale, stiffening, joints, tips", [
+    # a hundredth of the torques: measured 3.3e-4, 1.3e-4 of the joints' travel, 1.4e-3,
+    # 7.7e-4 of the tips' peaks (8 modes per link)
+    (0.01, False, 1e-3, 5e-3),
+    # a quarter, with the stiffening: 9.5e-4, 3.8e-4 and 3.9e-3, 1.7e-3 (6 modes; without
+    # it 3.3e-3, 1.1e-3 and 1.4e-2, 7.0e-3: the error that falls as the square of the
+    # torques with it, as the torques without)
+    (0.25, True, 2e-3, 8e-3)])
+def test_motion_agrees_with_a_fine_ancf_arm(scale, stiffening, joints, tips):
     pytest.importorskip("exudyn")
     arm = two_links()
-    r = simulate("amm", arm, drives(0.01), 0.4, settings=dict(n_modes=8,
-                                                              max_truncation_error=None))
-    ref = simulate("ancf", arm, drives(0.01), 0.4,
+    r = simulate("amm", arm, drives(scale), 0.4,
+                 settings=dict(n_modes=8 if scale < 0.1 else 6, max_truncation_error=None,
+                               geometric_stiffening=stiffening, max_stiffening_error=None))
+    ref = simulate("ancf", arm, drives(scale), 0.4,
                    settings=dict(n_elements=16, dt=1e-4, output_step=1e-3))
     travel = np.abs(ref.joint_angle - ref.joint_angle[0]).max(axis=0)
-    assert np.all(np.abs(r.joint_angle - ref.joint_angle).max(axis=0) < 1e-3 * travel)
+    assert np.all(np.abs(r.joint_angle - ref.joint_angle).max(axis=0) < joints * travel)
     for mine, theirs in zip(r.tip_deflection, ref.tip_deflection):
-        assert np.abs(mine - theirs).max() < 5e-3 * np.abs(theirs).max()
+        assert np.abs(mine - theirs).max() < tips * np.abs(theirs).max()
 
 
-def test_fast_motion_fails_the_stiffening_estimate():
-    # the full torques: joint rates up to 3.4 and 6.7 rad/s; the AMM arm (no centrifugal
-    # stiffening) is then 8.6 % of its peak off the ANCF arm in link 1's tip (measured);
-    # the first-order estimate says 0.18 (link 1) and fails the run, naming the link
+def test_fast_motion_fails_the_stiffening_check_and_passes_with_the_stiffening():
+    # the full torques: joint rates up to 3.4 and 6.7 rad/s, a tenth to a third of link 1's
+    # first clamped frequency with the arm beyond at its tip; against the ANCF arm at 16
+    # elements and dt = 1e-4 s link 1's tip is 9.0 % of its peak off without the centrifugal
+    # stiffening, 5.3 % with it (measured; 6 modes per link). The stiffened companion says
+    # 0.14 for link 1 and fails the run, naming the link; with the stiffening it passes
     r = simulate("amm", two_links(), drives(), 0.4, settings=dict(n_modes=4))
     assert not r.success and r.stats["failed_check"] == "stiffening"
-    assert r.message.startswith("link 1:") and "stiffening" in r.message
-    assert 0.1 < r.stats["stiffening_error"] < 0.3
+    assert r.message.startswith("link 1:") and "geometric_stiffening=True" in r.message
+    assert 0.1 < r.stats["stiffening_error"] < 0.2
     assert 0.0 < r.t[-1] < 0.4 and len(r.tip_deflection[1]) == len(r.t)
+    s = simulate("amm", two_links(), drives(), 0.4,
+                 settings=dict(n_modes=4, geometric_stiffening=True))
+    assert s.success, s.message
+    assert s.relative_energy_residual < 1e-6            # measured 1.5e-8
+    assert "stiffening_error" not in s.stats
 
 
 def test_two_modes_fail_the_truncation_check_naming_the_link():
@@ -301,7 +324,6 @@ def test_joint_springs_and_friction_refused(index, field, value):
 
 @pytest.mark.parametrize("settings, word", [
     (dict(integrator="adaptive"), "integrator"), (dict(shapes="hub"), "shapes"),
-    (dict(geometric_stiffening=True), "geometric_stiffening"),
     (dict(output_step=0.2), "output_step")])
 def test_settings_the_arm_does_not_take_refused(settings, word):
     with pytest.raises(ValueError, match=word):

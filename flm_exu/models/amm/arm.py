@@ -112,8 +112,10 @@ class ArmSystem:
         Joints, modes per link; N = n + n m coordinates.
     lengths : ndarray (n,)
         Lᵢ [m].
-    gram : ndarray (n, m + 2, m + 2)
-        Each link's ∫ρA ψψᵀ dx + m_p ψ_c ψ_cᵀ, ψ = (1, x, φ₁ … φ_m) [kg, kg m, kg m², ...].
+    gram : ndarray (n, m + 2 + ms, m + 2 + ms)
+        Each link's ∫ρA ψψᵀ dx + m_p ψ_c ψ_cᵀ, ψ = (1, x, φ₁ … φ_m) [kg, kg m, kg m², ...];
+        with the geometric stiffening (ms = m²) also the foreshortening's S_kl(x) =
+        ∫₀ˣ φ_k'φ_l' ds, kept against 1 and x only (see :mod:`.arm_kernels`).
     tip_value, tip_slope : ndarray (n, m)
         φᵢₖ(Lᵢ), φᵢₖ'(Lᵢ).
     rows : ndarray (n, N)
@@ -132,6 +134,8 @@ class ArmSystem:
         (mass [kg], offset [m], inertia about the centre [kg m²]) each link's modes carry.
     betas : ndarray (n,)
         Kelvin–Voigt coefficients [s].
+    shortening : ndarray (n, m, m)
+        S(Lᵢ) = ∫₀ᴸ φᵢ'φᵢ'ᵀ dx (used with the stiffening only).
     """
 
     params: ArmParams
@@ -152,21 +156,28 @@ class ArmSystem:
     modes: list
     tip_loads: list
     betas: np.ndarray
+    shortening: np.ndarray = None
 
     @property
     def N(self) -> int:
         return self.n + self.n * self.m
 
+    @property
+    def ms(self) -> int:
+        """Foreshortening basis functions per link: m² with the stiffening, else 0."""
+        return self.gram.shape[1] - 2 - self.m
+
     def kernel_args(self) -> tuple:
-        """(n, m, L, Q, tip values, rows, g) for the kernels."""
-        return (self.n, self.m, self.lengths, self.gram, self.tip_value, self.rows,
-                self.gravity)
+        """(n, m, ms, L, Q, tip values, S(L), rows, g) for the kernels."""
+        return (self.n, self.m, self.ms, self.lengths, self.gram, self.tip_value,
+                self.shortening, self.rows, self.gravity)
 
     def mass_matrix(self, z) -> np.ndarray:
         """M(z) [kg, kg m, kg m²]."""
         M = np.zeros((self.N, self.N))
-        _arm_mass(np.ascontiguousarray(z, dtype=float), self.n, self.m, self.lengths,
-                  self.gram, self.tip_value, self.rows, self.rotations, M)
+        n, m, ms, L, Q, tv, SL, A, _ = self.kernel_args()
+        _arm_mass(np.ascontiguousarray(z, dtype=float), n, m, ms, L, Q, tv, SL, A,
+                  self.rotations, M)
         return M
 
     def linear_matrices(self, z=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -243,7 +254,7 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: AMMSettings) -
         When ``drives`` is not one motor torque per joint (a Feedback, a prescribed motion,
         a torque not piecewise linear), a segment has a joint spring or Coulomb friction
         (naming the segment and the field), or a setting the arm does not take yet is set
-        (``integrator="adaptive"``, ``shapes="hub"``, ``geometric_stiffening=True``).
+        (``integrator="adaptive"``, ``shapes="hub"``).
     """
     drives = check_drives(arm, drives)
     for i, d in enumerate(drives):
@@ -277,11 +288,6 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: AMMSettings) -
         raise ValueError(f"AMMSettings.shapes = 'hub': {_OWNER} uses each link's clamped "
                          f"modes with the arm beyond lumped at its tip; use shapes='auto' or "
                          f"'clamped'")
-    if settings.geometric_stiffening:
-        raise ValueError(f"AMMSettings.geometric_stiffening = True: {_OWNER} has no "
-                         f"centrifugal stiffening yet (the axial force in a link of a chain "
-                         f"depends on the links beyond); use geometric_stiffening=False or "
-                         f"the 'ancf' model")
     if settings.output_step > t_end:
         raise ValueError(f"AMMSettings.output_step = {settings.output_step:g} s exceeds "
                          f"t_end = {t_end:g} s")
@@ -293,8 +299,10 @@ def build_arm_system(arm: ArmParams, settings: AMMSettings) -> ArmSystem:
     """The arm's modes and constant arrays (cached: both arguments are frozen)."""
     n, m = arm.n_joints, settings.n_modes
     N = n + n * m
+    ms = m * m if settings.geometric_stiffening else 0
     lengths = np.array([s.length for s in arm.segments], dtype=float)
-    gram = np.zeros((n, m + 2, m + 2))
+    gram = np.zeros((n, m + 2 + ms, m + 2 + ms))
+    SL = np.zeros((n, m, m))
     tv, ts = np.zeros((n, m)), np.zeros((n, m))
     Kb, Cb = np.zeros((n, m, m)), np.zeros((n, m, m))
     modes, loads, betas = [], [], np.zeros(n)
@@ -312,8 +320,20 @@ def build_arm_system(arm: ArmParams, settings: AMMSettings) -> ArmSystem:
         tv[i], ts[i] = vL, sL
         e = p.payload_offset
         centre = np.concatenate([[1.0, p.length + e], vL + e * sL])
-        gram[i] = (p.mass_per_length * (psi * wq) @ psi.T
-                   + p.payload_mass * np.outer(centre, centre))
+        gram[i, :m + 2, :m + 2] = (p.mass_per_length * (psi * wq) @ psi.T
+                                   + p.payload_mass * np.outer(centre, centre))
+        dv = md.shape(x, 1)
+        SL[i] = (dv * wq) @ dv.T
+        if ms:
+            # ∫ρA S dx = ∫ φ'φ'ᵀ ρA (L − x) dx, ∫ρA x S dx = ∫ φ'φ'ᵀ ρA (L² − x²)/2 dx; the
+            # tip body's centre at S(L) + e φ'(L)φ'(L)ᵀ, at L + e along the link
+            rA, Lp = p.mass_per_length, p.length
+            Sc = SL[i] + e * np.outer(sL, sL)
+            first = (dv * (wq * rA * (Lp - x))) @ dv.T + p.payload_mass * Sc
+            second = ((dv * (wq * rA * (Lp ** 2 - x ** 2) / 2)) @ dv.T
+                      + p.payload_mass * (Lp + e) * Sc)
+            gram[i, 0, m + 2:] = gram[i, m + 2:, 0] = first.ravel()
+            gram[i, 1, m + 2:] = gram[i, m + 2:, 1] = second.ravel()
         ddv = md.shape(x, 2)
         Kb[i] = p.bending_stiffness * (ddv * wq) @ ddv.T
         betas[i] = kelvin_voigt_coefficient(p) if p.damping_ratio > 0 else 0.0
@@ -338,7 +358,7 @@ def build_arm_system(arm: ArmParams, settings: AMMSettings) -> ArmSystem:
     system = ArmSystem(arm, settings, n, m, lengths, np.ascontiguousarray(gram), tv, ts,
                        rows, rot, Kb, Cb, gear, bearing,
                        0.0 if arm.gravity is None else float(arm.gravity), modes, loads,
-                       betas)
+                       betas, SL)
     M = system.mass_matrix(system.start())
     if np.linalg.eigvalsh(M)[0] <= 1e-12 * np.abs(M).max():
         raise ValueError(f"{_OWNER}: the mass matrix at the start is singular (a joint "
@@ -593,28 +613,28 @@ def single_as_arm(single, arm: ArmParams, drives: tuple, t_end: float) -> ArmRes
 _NEGLIGIBLE_TIP = 1e-3
 
 
-def _truncation_estimate(plan: AMMArmPlan, more: int):
-    """The truncation check's estimate for ``finalize_arm``: (t, tip, threshold) ->
-    CompanionEstimate of the worst link; per-link errors in ``stats["truncation_errors"]``,
-    the worst link (1-based) in ``stats["truncation_worst_link"]``."""
-    result, settings = plan.result, plan.settings
-    companion_settings = replace(settings, n_modes=more, dt=None, max_truncation_error=None,
-                                 max_stiffening_error=None, max_deflection=None)
-    h_run = plan.step_used or plan.step
+def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
+                       companion_tips, skip=None):
+    """A companion check's estimate for ``finalize_arm``: (t, tip, threshold) ->
+    CompanionEstimate, each link's tip against the companion's (``companion_tips()`` -> a
+    list of tips on the run's grid); the link that leaves the bound first decides (its
+    error, and ``stats["<name>_worst_link"]``, 1-based), else the largest; per-link errors in
+    ``stats["<name>_errors"]``. ``skip(t, threshold)`` -> a note to skip the check, or ""."""
+    result = plan.result
     cache: dict = {}
 
     def tips():
         if "tips" not in cache:
-            richer = build_arm_system(plan.params, companion_settings)
-            lam = float(np.max(np.abs(richer.eigenvalues())))
-            h = min(h_run, settings.step_safety / lam) if lam > 0 else h_run
-            Y, _, status, _ = _integrate(richer, plan.grid, h)
-            cache["tips"] = (_tips(richer, Y), status)
+            cache["tips"] = companion_tips()
         return cache["tips"]
 
     def estimate(t, _tip, threshold):
         start = time.perf_counter()
         rows = len(t)
+        if skip is not None:
+            note = skip(t, threshold)
+            if note:
+                return CompanionEstimate(math.nan, None, time.perf_counter() - start, note)
         angles = np.asarray(result.extra["hub_angle"])[:rows]
         found, errors = [], []
         for i, s in enumerate(plan.params.segments):
@@ -625,38 +645,62 @@ def _truncation_estimate(plan: AMMArmPlan, more: int):
                 continue
 
             def run(i=i) -> CompanionRun:
-                values, status = tips()
                 # a diverged companion ends early: the shell says so
-                return CompanionRun(tip=np.asarray(values[i])[:rows])
+                return CompanionRun(tip=np.asarray(tips()[i])[:rows])
 
-            one = companion_estimate(t, tip, threshold, run, f"the {more}-mode companion arm",
-                                     factor=4.0 / 3.0, start=start)
+            one = companion_estimate(t, tip, threshold, run, label, factor=factor,
+                                     start=start)
             found.append((i, one))
             errors.append(one.relative_error)
-        result.stats["truncation_errors"] = errors
+        result.stats[f"{name}_errors"] = errors
         if not found:
             return CompanionEstimate(0.0, None, time.perf_counter() - start)
-        firsts = [(f.first_time, i) for i, f in found if f.first_time is not None]
+        firsts = sorted(((f.first_time, i) for i, f in found if f.first_time is not None))
         untils = [f.valid_until for _, f in found if f.valid_until is not None]
         notes = [f.note for _, f in found if f.note]
         values = [f.relative_error for _, f in found]
-        worst = math.nan if any(math.isnan(v) for v in values) else max(values)
         if firsts:
-            result.stats["truncation_worst_link"] = min(firsts)[1] + 1
-        elif not math.isnan(worst):
-            result.stats["truncation_worst_link"] = found[int(np.argmax(values))][0] + 1
-        return CompanionEstimate(worst, min(firsts)[0] if firsts else None,
-                                 time.perf_counter() - start, notes[0] if notes else "",
-                                 min(untils) if untils else None)
+            first, link = firsts[0]
+            error = dict(found)[link].relative_error
+        else:
+            first = None
+            finite = [(v, i) for (i, _), v in zip(found, values) if not math.isnan(v)]
+            link = max(finite)[1] if finite else found[0][0]
+            error = math.nan if len(finite) < len(values) else max(values)
+        result.stats[f"{name}_worst_link"] = link + 1
+        return CompanionEstimate(error, first, time.perf_counter() - start,
+                                 notes[0] if notes else "", min(untils) if untils else None)
 
     return estimate
 
 
-#: the stiffening estimate's source, for the message
-_STIFFENING_SOURCE = (
-    "in the worst link from the missing centrifugal stiffening (first-order estimate "
-    "κᵢ (ω₁ᵢ ∫φ̇ᵢ² dt + max φ̇ᵢ²) per link, κᵢ the largest eigenvalue of Kᵢ⁻¹K_gᵢ with the "
-    "link's tip load; conservative: 1 to 5.5 x the single link's companion estimate)")
+def _companion_tips(plan: AMMArmPlan, settings: AMMSettings):
+    """``tips()`` of a companion arm with ``settings`` on the run's grid, with the run's step
+    or the companion's stability limit if smaller."""
+    h_run = plan.step_used or plan.step
+
+    def tips():
+        other = build_arm_system(plan.params, settings)
+        lam = float(np.max(np.abs(other.eigenvalues())))
+        h = min(h_run, plan.settings.step_safety / lam) if lam > 0 else h_run
+        Y, _, _, _ = _integrate(other, plan.grid, h)
+        return _tips(other, Y)
+
+    return tips
+
+
+def _truncation_estimate(plan: AMMArmPlan, more: int):
+    """The truncation check: each link's tip against a companion arm of ``more`` modes per
+    link (bound 4d/3, as the single link's)."""
+    companion = replace(plan.settings, n_modes=more, dt=None, max_truncation_error=None,
+                        max_stiffening_error=None, max_deflection=None)
+    return _per_link_estimate(plan, "truncation", f"the {more}-mode companion arm", 4.0 / 3.0,
+                              _companion_tips(plan, companion))
+
+
+#: the stiffening check is skipped when every link's first-order estimate is below this
+#: fraction of ``max_stiffening_error`` (the single link's rule)
+_STIFFENING_SKIP = 0.2
 
 
 def _stiffening_sensitivity(system: ArmSystem) -> list:
@@ -677,37 +721,31 @@ def _stiffening_sensitivity(system: ArmSystem) -> list:
 
 
 def _stiffening_estimate(plan: AMMArmPlan):
-    """The stiffening check of an arm (no geometric stiffening): (t, tip, threshold) ->
-    CompanionEstimate of the worst link from the first-order estimate (the single link's
-    skip rule, :func:`flm_exu.models.amm.checks._first_order_stiffening`, used here as the
-    estimate itself: the arm has no stiffened companion yet). Per-link values in
-    ``stats["stiffening_errors"]``."""
+    """The stiffening check of an arm without geometric stiffening: each link's tip against
+    the stiffened companion arm (same modes, grid and step), skipped where every link's
+    first-order estimate κᵢ (ω₁ᵢ ∫φ̇ᵢ² dt + max φ̇ᵢ²) is below a fifth of the bound (the
+    single link's rule; ``stats["stiffening_first_order"]``)."""
     result = plan.result
     sensitivity = _stiffening_sensitivity(plan.system)
 
-    def estimate(t, _tip, threshold):
-        start = time.perf_counter()
-        rows = len(t)
-        rates = np.asarray(result.extra["hub_rate"])[:rows]
-        errors, firsts = [], []
+    def skip(t, threshold):
+        rates = np.asarray(result.extra["hub_rate"])[:len(t)]
+        values = []
         for i, (kappa, omega) in enumerate(sensitivity):
             r2 = rates[:, i] ** 2
-            integral = np.concatenate([[0.0], np.cumsum(0.5 * (r2[1:] + r2[:-1])
-                                                        * np.diff(t))])
-            running = kappa * (omega * integral + np.maximum.accumulate(r2))
-            errors.append(float(running[-1]) if rows else 0.0)
-            above = np.flatnonzero(running > threshold)
-            if above.size:
-                firsts.append((float(t[above[0]]), i))
-        result.stats["stiffening_errors"] = errors
-        if not errors:
-            return CompanionEstimate(0.0, None, time.perf_counter() - start)
-        worst = int(np.argmax(errors))
-        result.stats["stiffening_worst_link"] = (min(firsts)[1] if firsts else worst) + 1
-        return CompanionEstimate(max(errors), min(firsts)[0] if firsts else None,
-                                 time.perf_counter() - start)
+            integral = (float(np.dot(0.5 * (r2[1:] + r2[:-1]), np.diff(t))) if len(t) > 1
+                        else 0.0)
+            values.append(kappa * (omega * integral + float(np.max(r2, initial=0.0))))
+        result.stats["stiffening_first_order"] = values
+        if max(values, default=0.0) <= _STIFFENING_SKIP * threshold:
+            return (f"skipped: first-order estimate {max(values, default=0.0):.3g} <= "
+                    f"{_STIFFENING_SKIP:g} x max_stiffening_error")
+        return ""
 
-    return estimate
+    stiffened = replace(plan.settings, geometric_stiffening=True, max_truncation_error=None,
+                        max_stiffening_error=None, max_deflection=None)
+    return _per_link_estimate(plan, "stiffening", "the stiffened companion arm", 1.0,
+                              _companion_tips(plan, stiffened), skip)
 
 
 def arm_validity_limits(plan: AMMArmPlan) -> ValidityLimits:
@@ -719,19 +757,20 @@ def arm_validity_limits(plan: AMMArmPlan) -> ValidityLimits:
         return ValidityLimits(max_deflection=None, max_energy_residual=None, owner="AMMSettings",
                               range_advice="", residual_advice="", divergence_advice="")
     companions = ()
-    if settings.max_stiffening_error is not None:
+    if settings.max_stiffening_error is not None and not settings.geometric_stiffening:
         companions += (CompanionCheck(
             "stiffening", settings.max_stiffening_error, _stiffening_estimate(plan),
-            _STIFFENING_SOURCE, "AMMSettings.max_stiffening_error",
-            "the links turn fast enough for the centrifugal stiffening, which the amm arm "
-            "lacks, to matter; use the 'ancf' model, or set max_stiffening_error=None to "
-            "accept the linear result"),)
+            "from the missing centrifugal stiffening (estimate: each link's tip against the "
+            "stiffened companion arm)", "AMMSettings.max_stiffening_error",
+            "the links turn fast enough for the centrifugal stiffening to matter; set "
+            "AMMSettings.geometric_stiffening=True (or use the 'ancf' model), or "
+            "max_stiffening_error=None to accept the linear result"),)
     if settings.max_truncation_error is not None:
         more = _truncation_modes(settings.n_modes)
         if more > settings.n_modes:
             companions += (CompanionCheck(
                 "truncation", settings.max_truncation_error, _truncation_estimate(plan, more),
-                f"in the worst link from the mode truncation (estimate: each link's tip "
+                f"from the mode truncation (estimate: each link's tip "
                 f"against a companion arm of {more} modes per link)",
                 "AMMSettings.max_truncation_error",
                 f"{settings.n_modes} modes per link do not resolve this run; raise "

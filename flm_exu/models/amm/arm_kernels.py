@@ -22,6 +22,14 @@ matrix (precomputed). Lagrange's equations of T = ½ żᵀ M(z) ż for bodies wh
 J(z) ż are exactly M z̈ + Σ m Jᵀ J̇ ż = Q (the ∂T/∂z terms cancel against Jᵀ's time
 derivative). The rotations (hubs, rotors, tip bodies' J_p) turn at constant rows of ż and
 add a constant matrix. Next joint: J_P ← Σ_α ψ_α(L) G_α, J̇_P ż ← Σ_α ψ_α(L) g_α.
+
+With the geometric stiffening the points also foreshorten, r ⊃ −½ Σ_kl S_kl(x) δ_k δ_l e
+(S(x) = ∫₀ˣ φ'φ'ᵀ ds; the tip body's centre −½ e (w'(L))² more): m² more basis functions,
+whose Gram entries are kept with 1 and x only (∫ρA S, ∫ρA x S and the tip body's), the
+terms of T of second order in δ; the dropped ones are of third and fourth order. Lagrange's
+equations stay exact for the kinetic energy so defined (Σ_αβ Q_αβ ṙ_α·ṙ_β / 2 with any
+constant symmetric Q), so the balance still measures the integrator alone; for one link it
+is the single link's M̃ → M̃ − K_g exactly.
 """
 
 from __future__ import annotations
@@ -37,13 +45,14 @@ _oneoff.watch_numba()   # compilation is a one-off cost (result.setup_time)
 
 
 @njit(cache=True)
-def _arm_terms(z, zd, n, m, L, Q, tv, A, grav, M, f, fg, JP, G, H, gb, pos):
+def _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, pos):
     """M(z) without the constant rotations (into M), the velocity-product forces Σ Jᵀ J̇ ż
     (into f) and gravity's generalised force (into fg) at (z, ż); returns gravity's
-    potential [J]. ``pos`` gets the last link's tip (the end effector) [m]. JP (2, N),
-    G and H (m + 2, 2, N), gb (m + 2, 2) are scratch."""
+    potential [J]. ``pos`` gets the last link's tip (the end effector) [m]. ``ms``: 0, or
+    m² with the foreshortening (basis functions S_kl, S(L) in SL). JP (2, N), G and H
+    (m + 2 + ms, 2, N), gb (m + 2 + ms, 2) are scratch."""
     N = z.shape[0]
-    nb = m + 2
+    nb = m + 2 + ms
     for a in range(N):
         f[a] = 0.0
         fg[a] = 0.0
@@ -84,15 +93,36 @@ def _arm_terms(z, zd, n, m, L, Q, tv, A, grav, M, f, fg, JP, G, H, gb, pos):
             G[2 + k, 1, off + k] += c
             gb[2 + k, 0] = om * om * d * s - 2.0 * om * dd * c
             gb[2 + k, 1] = -om * om * d * c - 2.0 * om * dd * s
-        # H_β = Σ_α Q_αβ G_α
-        for b in range(nb):
+        if ms > 0:
+            # the foreshortening −½ Σ S_kl(x) δ_k δ_l e: its Jacobian and velocity products
+            for k in range(m):
+                dk = z[off + k]
+                vk = zd[off + k]
+                for l in range(m):
+                    dl = z[off + l]
+                    vl = zd[off + l]
+                    j = 2 + m + k * m + l
+                    half = 0.5 * dk * dl
+                    for a in range(N):
+                        G[j, 0, a] = half * s * A[i, a]
+                        G[j, 1, a] = -half * c * A[i, a]
+                    G[j, 0, off + k] -= 0.5 * dl * c
+                    G[j, 1, off + k] -= 0.5 * dl * s
+                    G[j, 0, off + l] -= 0.5 * dk * c
+                    G[j, 1, off + l] -= 0.5 * dk * s
+                    cross = (vk * dl + dk * vl) * om
+                    gb[j, 0] = (-vk * vl + half * om * om) * c + cross * s
+                    gb[j, 1] = (-vk * vl + half * om * om) * s - cross * c
+        # the base block (1, x, φ_k): H_β = Σ_α Q_αβ G_α, M += Σ_β H_βᵀ G_β, f += Σ_β H_βᵀ g_β
+        nbb = m + 2
+        for b in range(nbb):
             for r in range(2):
                 for a in range(N):
                     acc = 0.0
-                    for al in range(nb):
+                    for al in range(nbb):
                         acc += Q[i, al, b] * G[al, r, a]
                     H[b, r, a] = acc
-        for b in range(nb):
+        for b in range(nbb):
             g0 = gb[b, 0]
             g1 = gb[b, 1]
             for a in range(N):
@@ -105,26 +135,71 @@ def _arm_terms(z, zd, n, m, L, Q, tv, A, grav, M, f, fg, JP, G, H, gb, pos):
                     M[a, e] += h0 * G[b, 0, e] + h1 * G[b, 1, e]
         for a in range(N):
             fg[a] -= grav * H[0, 1, a]
+        if ms > 0:
+            # the foreshortening's S_kl pair with 1 and x only: with Z_c = Σ_S Q_cβ G_β and
+            # w_c = Σ_S Q_cβ g_β (c = 0, 1), M += G_cᵀ Z_c + Z_cᵀ G_c and
+            # f += G_cᵀ w_c + Z_cᵀ g_c (H[0], H[1] reused as Z_0, Z_1)
+            for cc in range(2):
+                w0 = 0.0
+                w1 = 0.0
+                for r in range(2):
+                    for a in range(N):
+                        H[cc, r, a] = 0.0
+                for b in range(nbb, nb):
+                    q = Q[i, cc, b]
+                    w0 += q * gb[b, 0]
+                    w1 += q * gb[b, 1]
+                    for r in range(2):
+                        for a in range(N):
+                            H[cc, r, a] += q * G[b, r, a]
+                for a in range(N):
+                    z0 = H[cc, 0, a]
+                    z1 = H[cc, 1, a]
+                    c0 = G[cc, 0, a]
+                    c1 = G[cc, 1, a]
+                    f[a] += c0 * w0 + c1 * w1 + z0 * gb[cc, 0] + z1 * gb[cc, 1]
+                    for e in range(N):
+                        M[a, e] += (c0 * H[cc, 0, e] + c1 * H[cc, 1, e]
+                                    + z0 * G[cc, 0, e] + z1 * G[cc, 1, e])
+                if cc == 0:
+                    for a in range(N):
+                        fg[a] -= grav * H[0, 1, a]
         # potential g Σ_α Q₀α y_α, y = (P_y, sin φ, δ_k cos φ); the next joint at x = L
         pot = Q[i, 0, 0] * py + Q[i, 0, 1] * s
         wL = 0.0
+        uL = 0.0
         for k in range(m):
             pot += Q[i, 0, 2 + k] * z[off + k] * c
             wL += tv[i, k] * z[off + k]
+        if ms > 0:
+            for k in range(m):
+                for l in range(m):
+                    half = 0.5 * z[off + k] * z[off + l]
+                    pot -= Q[i, 0, 2 + m + k * m + l] * half * s
+                    uL += SL[i, k, l] * half
         V += grav * pot
-        px += L[i] * c - wL * s
-        py += L[i] * s + wL * c
+        px += (L[i] - uL) * c - wL * s
+        py += (L[i] - uL) * s + wL * c
         for r in range(2):
             for a in range(N):
                 acc = G[0, r, a] + L[i] * G[1, r, a]
                 for k in range(m):
                     acc += tv[i, k] * G[2 + k, r, a]
+                if ms > 0:
+                    for k in range(m):
+                        for l in range(m):
+                            acc += SL[i, k, l] * G[2 + m + k * m + l, r, a]
                 JP[r, a] = acc
         nbx = gb[0, 0] + L[i] * gb[1, 0]
         nby = gb[0, 1] + L[i] * gb[1, 1]
         for k in range(m):
             nbx += tv[i, k] * gb[2 + k, 0]
             nby += tv[i, k] * gb[2 + k, 1]
+        if ms > 0:
+            for k in range(m):
+                for l in range(m):
+                    nbx += SL[i, k, l] * gb[2 + m + k * m + l, 0]
+                    nby += SL[i, k, l] * gb[2 + m + k * m + l, 1]
         bx = nbx
         by = nby
     pos[0] = px
@@ -164,7 +239,7 @@ def _cholesky_solve(M, b, x):
 
 
 @njit(cache=True)
-def _arm_accel(y, u, n, m, L, Q, tv, A, grav, Mc, Kb, Cb, gear, cbear, qdd,
+def _arm_accel(y, u, n, m, ms, L, Q, tv, SL, A, grav, Mc, Kb, Cb, gear, cbear, qdd,
                M, f, fg, JP, G, H, gb, pos, rhs):
     """Accelerations z̈ (into qdd) at state y under the motor torques u (n) [N m];
     returns (input power, dissipated power) [W], or NaN powers if M is not positive
@@ -173,7 +248,7 @@ def _arm_accel(y, u, n, m, L, Q, tv, A, grav, Mc, Kb, Cb, gear, cbear, qdd,
     N = qdd.shape[0]
     z = y[:N]
     zd = y[N:2 * N]
-    _arm_terms(z, zd, n, m, L, Q, tv, A, grav, M, f, fg, JP, G, H, gb, pos)
+    _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, pos)
     p_in = 0.0
     p_diss = 0.0
     for a in range(N):
@@ -201,8 +276,8 @@ def _arm_accel(y, u, n, m, L, Q, tv, A, grav, Mc, Kb, Cb, gear, cbear, qdd,
 
 
 @njit(cache=True)
-def _arm_rk4(y, knots, out_index, u_a, slope, h_max, n, m, L, Q, tv, A, grav, Mc, Kb, Cb,
-             gear, cbear, Y, U):
+def _arm_rk4(y, knots, out_index, u_a, slope, h_max, n, m, ms, L, Q, tv, SL, A, grav, Mc,
+             Kb, Cb, gear, cbear, Y, U):
     """Fixed-step classical RK4 over the intervals between ``knots`` (each cut into equal
     steps ≤ h_max), the torques u = u_a + slope (t − knot) per interval (rows: intervals,
     columns: joints). ``y`` is advanced in place; Y[i], U[i] get the state and the input on
@@ -210,7 +285,7 @@ def _arm_rk4(y, knots, out_index, u_a, slope, h_max, n, m, L, Q, tv, A, grav, Mc
     1 non-finite, steps)."""
     mm = y.shape[0]
     N = (mm - 2) // 2
-    nb = m + 2
+    nb = m + 2 + ms
     k = np.zeros((4, mm))
     yt = np.zeros(mm)
     qdd = np.zeros(N)
@@ -253,8 +328,9 @@ def _arm_rk4(y, knots, out_index, u_a, slope, h_max, n, m, L, Q, tv, A, grav, Mc
                     tau = 0.5 * h
                 for j in range(n):
                     us[j] = u_a[kk, j] + slope[kk, j] * (t + tau - t_a)
-                p_in, p_diss = _arm_accel(yt, us, n, m, L, Q, tv, A, grav, Mc, Kb, Cb,
-                                          gear, cbear, qdd, M, f, fg, JP, G, H, gb, pos, rhs)
+                p_in, p_diss = _arm_accel(yt, us, n, m, ms, L, Q, tv, SL, A, grav, Mc, Kb,
+                                          Cb, gear, cbear, qdd, M, f, fg, JP, G, H, gb, pos,
+                                          rhs)
                 for i in range(N):
                     k[s, i] = yt[N + i]
                     k[s, N + i] = qdd[i]
@@ -280,11 +356,11 @@ def _arm_rk4(y, knots, out_index, u_a, slope, h_max, n, m, L, Q, tv, A, grav, Mc
 
 
 @njit(cache=True)
-def _arm_rows(Y, n, m, L, Q, tv, A, grav, Mc, kinetic, potential, end):
+def _arm_rows(Y, n, m, ms, L, Q, tv, SL, A, grav, Mc, kinetic, potential, end):
     """Per stored state: the kinetic energy ½ żᵀ M(z) ż, gravity's potential and the end
     effector (into kinetic, potential, end)."""
     N = (Y.shape[1] - 2) // 2
-    nb = m + 2
+    nb = m + 2 + ms
     M = np.zeros((N, N))
     f = np.zeros(N)
     fg = np.zeros(N)
@@ -296,8 +372,8 @@ def _arm_rows(Y, n, m, L, Q, tv, A, grav, Mc, kinetic, potential, end):
     for r in range(Y.shape[0]):
         z = Y[r, :N]
         zd = Y[r, N:2 * N]
-        potential[r] = _arm_terms(z, zd, n, m, L, Q, tv, A, grav, M, f, fg, JP, G, H, gb,
-                                  pos)
+        potential[r] = _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G,
+                                  H, gb, pos)
         T = 0.0
         for a in range(N):
             for b in range(N):
@@ -308,12 +384,13 @@ def _arm_rows(Y, n, m, L, Q, tv, A, grav, Mc, kinetic, potential, end):
 
 
 @njit(cache=True)
-def _arm_mass(z, n, m, L, Q, tv, A, Mc, M):
+def _arm_mass(z, n, m, ms, L, Q, tv, SL, A, Mc, M):
     """M(z) (into M), for the linearisation."""
     N = z.shape[0]
-    nb = m + 2
+    nb = m + 2 + ms
     zd = np.zeros(N)
-    _arm_terms(z, zd, n, m, L, Q, tv, A, 0.0, M, np.zeros(N), np.zeros(N), np.zeros((2, N)),
+    _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, 0.0, M, np.zeros(N), np.zeros(N),
+               np.zeros((2, N)),
                np.zeros((nb, 2, N)), np.zeros((nb, 2, N)), np.zeros((nb, 2)), np.zeros(2))
     for a in range(N):
         for b in range(N):
