@@ -156,7 +156,7 @@ def test_two_link_energy_balance_with_gravity():
     assert change > 0.1 and np.abs(e.input_work).max() > 0.1       # both matter
     assert e.dissipated[-1] > 0.01 and e.strain.max() > 0.01
     assert np.all(r.extra["dissipated_structural"][1:] > 0)
-    # measured 2.6e-7 of (peak work + peak potential change): RK4's error alone (the
+    # measured 4.6e-9 of (peak work + peak potential change): RK4's error alone (the
     # dissipation and work are integrated with the state)
     assert r.relative_energy_residual < 1e-5
     for x, d, tip in zip(r.stations, r.deflection, r.tip_deflection):
@@ -274,7 +274,8 @@ def test_flexible_frequencies_match_the_ancf_arms_eigenvalues():
     # linearised about the start (free joints, no gravity): the AMM arm with 8 clamped modes
     # per link against Exudyn's eigenvalues of the ANCF arm at 16 elements: measured
     # 16.58525 / 16.58526, 28.72491 / 28.72480, 43.40282 / 43.40242, 71.0245 / 71.0215 Hz
-    # (ANCF's mesh error at 8 elements: 6e-7, 7e-6, 2e-5, 6e-5 of these)
+    # (relative gaps 3e-7, 4e-6, 9e-6, 4e-5; the ANCF's own mesh error at 8 elements: 6e-6,
+    # 7e-6, 2e-5, 6e-5 of these)
     pytest.importorskip("exudyn")
     from flm_exu import natural_frequencies
     from flm_exu.models.ancf.arm import build_arm

@@ -2,8 +2,8 @@ r"""The ``amm`` model of a serial arm (:class:`~flm_exu.arm.ArmParams`): assumed
 link in the closed-form Lagrangian of planar flexible arms of De Luca & Siciliano (1991,
 "Closed-form dynamic model of planar multilink lightweight robots", IEEE Trans. SMC 21(4)).
 
-Kinematics (linear in the deformation, as the single link's AMM; no foreshortening)
-------------------------------------------------------------------------------------
+Kinematics (linear in the deformation, as the single link's AMM)
+----------------------------------------------------------------
 Link i lies in a frame turning with its hub at the absolute angle φᵢ from +x; its points are
 r = Pᵢ + x eᵢ + wᵢ(x) nᵢ, wᵢ(x, t) = Σ_k φᵢₖ(x) δᵢₖ(t) (φᵢₖ(0) = φᵢₖ'(0) = 0). Joint i+1
 sits at link i's deformed tip, Pᵢ₊₁ = Pᵢ + Lᵢ eᵢ + wᵢ(Lᵢ) nᵢ, on the tip body i, which turns
@@ -13,7 +13,12 @@ Pᵢ + (Lᵢ + e) eᵢ + (wᵢ(Lᵢ) + e wᵢ'(Lᵢ)) nᵢ (e = ``payload_offset
 linearised payload), turning at φ̇ᵢ + ẇᵢ'(Lᵢ). Hubs 2 … n are massless (their mass is the tip
 body before them) with ``hub_inertia``; rotor i rides on tip body i−1 (the ground for i = 1)
 turning at ω_{i−1} + Gᵢ q̇ᵢ, kinetic energy ½ I_r (ω_{i−1} + G q̇ᵢ)², as
-:func:`flm_exu.arm.rigid_dynamics`.
+:func:`flm_exu.arm.rigid_dynamics`. No foreshortening, unless ``geometric_stiffening``: then
+every point, the next joint and the tip body's centre move back along the link by
+uᵢ(x) = ½ δᵢᵀ Sᵢ(x) δᵢ, Sᵢ(x) = ∫₀ˣ φᵢ'φᵢ'ᵀ ds (the centre by ½ e wᵢ'(Lᵢ)² more), the terms
+of the kinetic energy of second order in δ kept (:mod:`~flm_exu.models.amm.arm_kernels`):
+the centrifugal stiffening by each link's own spin and by the pull of the arm beyond, and
+gravity's axial load; for one link exactly the single link's M̃ → M̃ − K_g.
 
 Equations
 ---------
@@ -23,7 +28,7 @@ precomputed Gram matrix ∫ρA ψψᵀ (ψ = 1, x, φᵢₖ) and its tip body; K
 D = βᵢ K (Kelvin–Voigt, βᵢ = 2ζ/ω₁ of link i as a single link: ``kelvin_voigt_coefficient``,
 as the ``ancf`` arm) plus the bearings Gᵢ² c_b on q̇ᵢ (relative at joints ≥ 2); gravity g along
 −y as a potential. Exact Lagrange equations of that kinetic energy (no term dropped beyond
-the kinematics' linearisation), so the energy balance measures the integrator alone.
+the kinematics), so the energy balance measures the integrator alone.
 
 Mode shapes
 -----------
@@ -47,19 +52,25 @@ steps ending on every output time and every drive's breakpoint; dissipated energ
 work are integrated with the state; the automatic step is halved (up to 4 times) while the
 energy residual exceeds a tenth of ``max_energy_residual``, as the single link's.
 
-A one-segment arm runs the single link's code path (:func:`flm_exu.models.amm.model.simulate`,
-its checks included) and is returned as an ArmResult: the single link's numbers bit for bit.
+A one-segment arm without gravity runs the single link's code path
+(:func:`flm_exu.models.amm.model.simulate`, its checks included) and is returned as an
+ArmResult: the single link's numbers bit for bit. Under gravity (the single link has none)
+it runs the arm's equations, which for one segment equal the single link's in the clamped
+basis to round-off (tests/test_arm_amm.py).
 
 Checks (:func:`flm_exu.checks.validity.finalize_arm`)
 ----------------------------------------------------
-Divergence; each link's tip within ``max_deflection`` Lᵢ (naming the link); the missing
-centrifugal stiffening per link, from the first-order estimate κᵢ (ω₁ᵢ ∫φ̇ᵢ² dt + max φ̇ᵢ²)
-against ``max_stiffening_error`` (no stiffened companion yet: the single link's skip rule,
-conservative, used as the estimate); the mode truncation per link against a companion arm with ``n_modes + min(n_modes, 4)`` modes per
-link (bound 4d/3 relative to that link's tip peak, the worst link decides and is named);
-the energy balance. Not for arms yet (refused, or not checked): Feedback and prescribed
-drives, initial states, joint springs and Coulomb friction (any joint), geometric stiffening
-(and so a stiffened companion), ``integrator="adaptive"``, ``shapes="hub"``.
+Divergence; each link's tip within ``max_deflection`` Lᵢ; without ``geometric_stiffening``
+the missing centrifugal stiffening per link (each link's tip against the stiffened companion
+arm on the run's grid and step, skipped where every link's first-order estimate
+κᵢ (ω₁ᵢ ∫φ̇ᵢ² dt + max φ̇ᵢ²) is below a fifth of ``max_stiffening_error``, the single link's
+rule); the mode truncation per link against a companion arm of ``n_modes + min(n_modes, 4)``
+modes per link (bound 4d/3 of that link's tip peak, as the single link's); the energy
+balance. The link that leaves a bound first decides and is named in the message. Not for
+arms yet (refused): Feedback and prescribed drives, initial states, joint springs and
+Coulomb friction (at any joint; a one-segment arm without gravity has them, as the single
+link), ``integrator="adaptive"``, ``shapes="hub"``; the outputs beside the tips (root
+strain) are not estimated (:data:`~flm_exu.arm_results.ArmResult.NOT_VOUCHED`).
 """
 
 from __future__ import annotations
@@ -274,8 +285,9 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: AMMSettings) -
         if not s.rigid_joint:
             raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"
                              f" N m/rad: {_OWNER} has no joint springs yet (a one-segment arm "
-                             f"without gravity has: it is the single link); use joint_stiffness=None (a rigid "
-                             f"joint) for segment {i}, or the 'ancf' model (joint 1)")
+                             f"without gravity has: it is the single link); use "
+                             f"joint_stiffness=None (a rigid joint) for segment {i}, or the "
+                             f"'ancf' model (joint 1)")
         if s.friction_torque > 0:
             raise ValueError(f"ArmParams.segments[{i}].friction_torque = "
                              f"{s.friction_torque!r} N m: {_OWNER} has no Coulomb friction "
@@ -386,6 +398,13 @@ class AMMArmPlan:
         The RK4 step [s] before any refinement; ``rule`` what set it.
     single : object
         A one-segment arm: the single link's finalized SimulationResult after the run.
+    single_simulate : callable or None
+        A one-segment arm: the single link's ``simulate(link, drive, t_end, settings)``
+        (the model's, passed in so that this module does not import the model).
+    result : ArmResult or None
+        Set by the run.
+    step_used : float or None
+        The RK4 step of the returned run [s] (after any refinement).
     """
 
     params: ArmParams
@@ -397,6 +416,7 @@ class AMMArmPlan:
     step: float | None = None
     rule: str | None = None
     single: object = None
+    single_simulate: object = None
     result: ArmResult | None = None
     step_used: float | None = None
 
@@ -422,12 +442,14 @@ def routes_single(arm: ArmParams) -> bool:
     return arm.n_joints == 1 and arm.gravity is None
 
 
-def build_arm_plan(arm: ArmParams, drives, t_end: float, settings: AMMSettings
-                   ) -> AMMArmPlan:
-    """Check and build an arm's run (a one-segment arm: the single link's, run later)."""
+def build_arm_plan(arm: ArmParams, drives, t_end: float, settings: AMMSettings,
+                   single_simulate=None) -> AMMArmPlan:
+    """Check and build an arm's run (a one-segment arm without gravity: the single link's
+    ``single_simulate``, run later)."""
     drives = check_drives(arm, drives)
     if routes_single(arm):
-        return AMMArmPlan(arm, drives, t_end, settings, None)
+        return AMMArmPlan(arm, drives, t_end, settings, None,
+                          single_simulate=single_simulate)
     drives = check_arm_run(arm, drives, t_end, settings)
     system = build_arm_system(arm, settings)
     grid = _arm_grid(drives, settings, t_end)
@@ -533,10 +555,8 @@ def run_arm(plan: AMMArmPlan) -> ArmResult:
     """Integrate the plan (the automatic step halved while the energy residual shows a step
     error, as the single link's); a one-segment arm runs the single link."""
     if plan.system is None:
-        from .model import simulate as single
-
         link, drive = plan.params.segments[0], plan.drive[0]
-        plan.single = single(link, drive, plan.t_end, plan.settings)
+        plan.single = plan.single_simulate(link, drive, plan.t_end, plan.settings)
         plan.result = single_as_arm(plan.single, plan.params, plan.drive, plan.t_end)
         return plan.result
     system, settings = plan.system, plan.settings

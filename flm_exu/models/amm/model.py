@@ -90,7 +90,7 @@ class AMM(base.Model):
             if initial is not None:
                 raise self.missing("initial state for an arm", "start it from "
                                    "ArmParams.joint_angles at rest")
-            return build_arm_plan(params, drive, t_end, settings)
+            return build_arm_plan(params, drive, t_end, settings, simulate)
         prescribed = kind_of(drive) == "prescribed"
         shapes = resolve_shapes(settings, prescribed)
         system = build_system(params, settings, shapes)
