@@ -67,7 +67,7 @@ class ArmResult:
     Attributes
     ----------
     model : str
-        Registry name of the model (``"ancf"``).
+        Registry name of the model (``"ancf"``, ``"amm"``).
     t : ndarray
         (n_t,) output times [s].
     joint_angle, joint_rate : ndarray
@@ -128,9 +128,10 @@ class ArmResult:
     VOUCHED_WITH_RUN = ("joint_angle", "joint_rate", "applied_torque", "tip_deflection",
                         "deflection", "end_effector")
     #: Outputs no check of an arm's run estimates yet
-    NOT_VOUCHED = {"root_strain": "not estimated for arms yet: the arm's mesh companion "
-                                  "compares each link's tip only; run the link alone "
-                                  "(a LinkParams) for a vouched root strain"}
+    NOT_VOUCHED = {"root_strain": "not estimated for arms yet: the arm's companion checks "
+                                  "(the mesh's, the truncation's, the stiffening's) compare "
+                                  "each link's tip only; run the link alone (a LinkParams) "
+                                  "for a vouched root strain"}
 
     @property
     def n_joints(self) -> int:

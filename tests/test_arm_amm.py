@@ -248,6 +248,45 @@ def test_fast_motion_fails_the_stiffening_check_and_passes_with_the_stiffening()
     assert "stiffening_error" not in s.stats
 
 
+def test_an_arm_falling_under_gravity_agrees_with_the_ancf_arm_with_the_stiffening():
+    # the energy case's arm released at rest, joints free: it falls through 1.5 and 0.7 rad
+    # in 0.5 s, the links loaded axially by gravity and the swing. Without the stiffening the
+    # stiffened companion finds link 1's tip 0.36 of its peak off (and the ANCF arm at 16
+    # elements, dt = 1e-4 s, 9.1 %); with it, measured against the ANCF arm at its defaults
+    # joints 6.0e-6 and 2.3e-5 of their travel, tips 0.59 % and 0.65 % of their peaks (the
+    # ANCF's step: at 16 elements and dt = 1e-4 s 1.2e-6, 8.3e-6, 0.059 %, 0.074 %)
+    pytest.importorskip("exudyn")
+    s1 = LINK.replace(length=0.5, payload_mass=0.1, payload_inertia=2e-5, payload_offset=0.01,
+                      bearing_damping=1e-3)
+    s2 = LINK.replace(length=0.4, payload_mass=0.02, rotor_inertia=1e-6, gear_ratio=5.0,
+                      hub_inertia=1e-4, bearing_damping=2e-4)
+    arm = ArmParams(segments=(s1, s2), gravity=9.81, joint_angles=(-0.3, 0.4))
+    rest = (BangBang(0.0), BangBang(0.0))
+    linear = simulate("amm", arm, rest, 0.5, settings=dict(n_modes=4))
+    assert not linear.success and linear.stats["failed_check"] == "stiffening"
+    r = simulate("amm", arm, rest, 0.5, settings=dict(n_modes=4, geometric_stiffening=True))
+    ref = simulate("ancf", arm, rest, 0.5)
+    assert r.success and ref.success, (r.message, ref.message)
+    travel = np.abs(ref.joint_angle - ref.joint_angle[0]).max(axis=0)
+    assert np.all(travel > 0.5)
+    assert np.all(np.abs(r.joint_angle - ref.joint_angle).max(axis=0) < 1e-4 * travel)
+    for mine, theirs in zip(r.tip_deflection, ref.tip_deflection):
+        assert np.abs(mine - theirs).max() < 0.01 * np.abs(theirs).max()
+    assert r.relative_energy_residual < 1e-8                 # measured 1.3e-12
+
+
+def test_an_arm_hanging_at_rest_passes_its_balance():
+    # hanging straight down, undriven: nothing moves but round-off, the balance's scale is
+    # round-off too (1e-16 J); its floor is the round-off of gravity's potential (of order
+    # 1 J from its datum at the base), which the residual stays below
+    s1, s2 = two_links().segments
+    arm = ArmParams(segments=(s1, s2), gravity=9.81, joint_angles=(-math.pi / 2, 0.0))
+    r = simulate("amm", arm, (BangBang(0.0), BangBang(0.0)), 0.2,
+                 settings=dict(geometric_stiffening=True, max_truncation_error=None))
+    assert r.success, r.message
+    assert np.abs(r.joint_angle - r.joint_angle[0]).max() < 1e-12
+
+
 def test_two_modes_fail_the_truncation_check_naming_the_link():
     # 2 modes per link against 4: the tips 13 % and 19 % of their peaks off 8 modes
     # (measured), the companion's estimate 4/3 d above the bound on link 2

@@ -464,6 +464,11 @@ def finalize_arm(result, limits: ValidityLimits):
         scale = result.energy.scale(cut)
         if scale > 0:
             floor = max(roundoff_energy(s, len(residual)) for s in result.params.segments)
+            # gravity's potential is of its datum's size (y = 0 at the base): its round-off
+            # decides a run that barely moves (an arm hanging at rest)
+            potential = np.asarray(result.energy.gravity)[:cut]
+            floor = max(floor, 1e3 * np.finfo(float).eps
+                        * float(np.max(np.abs(potential), initial=0.0)))
             bound = max(limits.max_energy_residual * scale, floor)
             k = _first_exceeding(residual, bound)
             if k is not None:

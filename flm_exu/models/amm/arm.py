@@ -62,9 +62,9 @@ Checks (:func:`flm_exu.checks.validity.finalize_arm`)
 ----------------------------------------------------
 Divergence; each link's tip within ``max_deflection`` Lᵢ; without ``geometric_stiffening``
 the missing centrifugal stiffening per link (each link's tip against the stiffened companion
-arm on the run's grid and step, skipped where every link's first-order estimate
-κᵢ (ω₁ᵢ ∫φ̇ᵢ² dt + max φ̇ᵢ²) is below a fifth of ``max_stiffening_error``, the single link's
-rule); the mode truncation per link against a companion arm of ``n_modes + min(n_modes, 4)``
+arm on the run's grid and step; not skipped on a first-order estimate as the single link's:
+the axial loads of a chain also come from the joints' accelerations and gravity); the mode
+truncation per link against a companion arm of ``n_modes + min(n_modes, 4)``
 modes per link (bound 4d/3 of that link's tip peak, as the single link's); the energy
 balance. The link that leaves a bound first decides and is named in the message. Not for
 arms yet (refused): Feedback and prescribed drives, initial states, joint springs and
@@ -634,12 +634,12 @@ _NEGLIGIBLE_TIP = 1e-3
 
 
 def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
-                       companion_tips, skip=None):
+                       companion_tips):
     """A companion check's estimate for ``finalize_arm``: (t, tip, threshold) ->
     CompanionEstimate, each link's tip against the companion's (``companion_tips()`` -> a
     list of tips on the run's grid); the link that leaves the bound first decides (its
     error, and ``stats["<name>_worst_link"]``, 1-based), else the largest; per-link errors in
-    ``stats["<name>_errors"]``. ``skip(t, threshold)`` -> a note to skip the check, or ""."""
+    ``stats["<name>_errors"]``."""
     result = plan.result
     cache: dict = {}
 
@@ -651,10 +651,6 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
     def estimate(t, _tip, threshold):
         start = time.perf_counter()
         rows = len(t)
-        if skip is not None:
-            note = skip(t, threshold)
-            if note:
-                return CompanionEstimate(math.nan, None, time.perf_counter() - start, note)
         angles = np.asarray(result.extra["hub_angle"])[:rows]
         found, errors = [], []
         for i, s in enumerate(plan.params.segments):
@@ -718,54 +714,16 @@ def _truncation_estimate(plan: AMMArmPlan, more: int):
                               _companion_tips(plan, companion))
 
 
-#: the stiffening check is skipped when every link's first-order estimate is below this
-#: fraction of ``max_stiffening_error`` (the single link's rule)
-_STIFFENING_SKIP = 0.2
-
-
-def _stiffening_sensitivity(system: ArmSystem) -> list:
-    """Per link (κ [s²], ω₁ [rad/s]): the largest relative modal stiffness change per unit
-    φ̇² from the centrifugal stiffening of the link with its tip load (the arm beyond
-    included), and the link's first clamped frequency with it."""
-    from scipy.linalg import eigh
-
-    from ..beam_modes import modal_integrals
-
-    out = []
-    for md in system.modes:
-        integrals = modal_integrals(md)
-        kappa = float(eigh(integrals.geometric_stiffness, integrals.stiffness,
-                           eigvals_only=True)[-1])
-        out.append((max(kappa, 0.0), float(md.omega[0])))
-    return out
-
-
 def _stiffening_estimate(plan: AMMArmPlan):
     """The stiffening check of an arm without geometric stiffening: each link's tip against
-    the stiffened companion arm (same modes, grid and step), skipped where every link's
-    first-order estimate κᵢ (ω₁ᵢ ∫φ̇ᵢ² dt + max φ̇ᵢ²) is below a fifth of the bound (the
-    single link's rule; ``stats["stiffening_first_order"]``)."""
-    result = plan.result
-    sensitivity = _stiffening_sensitivity(plan.system)
-
-    def skip(t, threshold):
-        rates = np.asarray(result.extra["hub_rate"])[:len(t)]
-        values = []
-        for i, (kappa, omega) in enumerate(sensitivity):
-            r2 = rates[:, i] ** 2
-            integral = (float(np.dot(0.5 * (r2[1:] + r2[:-1]), np.diff(t))) if len(t) > 1
-                        else 0.0)
-            values.append(kappa * (omega * integral + float(np.max(r2, initial=0.0))))
-        result.stats["stiffening_first_order"] = values
-        if max(values, default=0.0) <= _STIFFENING_SKIP * threshold:
-            return (f"skipped: first-order estimate {max(values, default=0.0):.3g} <= "
-                    f"{_STIFFENING_SKIP:g} x max_stiffening_error")
-        return ""
-
+    the stiffened companion arm (same modes, grid and step). Never skipped on a first-order
+    estimate as the single link's is: in a chain the axial loads also come from the joints'
+    accelerations and gravity, which the spin alone does not measure (a stiff link, whose
+    tip is negligible, is not checked, as in the truncation check)."""
     stiffened = replace(plan.settings, geometric_stiffening=True, max_truncation_error=None,
                         max_stiffening_error=None, max_deflection=None)
     return _per_link_estimate(plan, "stiffening", "the stiffened companion arm", 1.0,
-                              _companion_tips(plan, stiffened), skip)
+                              _companion_tips(plan, stiffened))
 
 
 def arm_validity_limits(plan: AMMArmPlan) -> ValidityLimits:
