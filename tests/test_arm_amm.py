@@ -425,6 +425,33 @@ def test_three_stiff_links_follow_the_rigid_chain_under_gravity():
 
 
 @pytest.mark.slow
+def test_three_flexible_links_agree_with_the_ancf_arm():
+    # the three-link arm above, flexible (the paper's strip), horizontal, a tenth of the
+    # torques, with the stiffening: against the ANCF arm at 16 elements and dt = 1e-4 s,
+    # measured joints 0.24 %, 0.13 %, 0.023 % of their travel, tips 0.22 %, 0.33 %, 1.6 % of
+    # their peaks (4.9e-3, 1.0e-3, 1.2e-4 m). At the full torques under gravity (link 1's tip
+    # 9.5 % of its length) 20 %, 21 %, 8.9 %: the AMM's limit at large deflection, the single
+    # link's too (its stiffened AMM 13 % off on a link at 5 % of its length, as the arm's
+    # path with one segment)
+    pytest.importorskip("exudyn")
+    arm = ArmParams(segments=(
+        LINK.replace(length=0.5, payload_mass=0.15, payload_inertia=5e-5, payload_offset=0.02),
+        LINK.replace(length=0.4, payload_mass=0.08, rotor_inertia=2e-6, gear_ratio=8.0,
+                     hub_inertia=5e-5, payload_inertia=2e-5),
+        LINK.replace(length=0.3, payload_mass=0.03, rotor_inertia=1e-6, gear_ratio=5.0,
+                     hub_inertia=2e-5)), joint_angles=(0.4, -0.6, 0.5))
+    d = (BangBang(0.05, 0.0, 0.15, 0.3), BangBang(0.005, 0.05, 0.15, 0.25),
+         BangBang(-0.001, 0.0, 0.1, 0.2))
+    r = simulate("amm", arm, d, 0.4, settings=dict(n_modes=4, geometric_stiffening=True))
+    ref = simulate("ancf", arm, d, 0.4, settings=dict(n_elements=16, dt=1e-4, output_step=1e-3))
+    assert r.success and ref.success, (r.message, ref.message)
+    travel = np.abs(ref.joint_angle - ref.joint_angle[0]).max(axis=0)
+    assert np.all(np.abs(r.joint_angle - ref.joint_angle).max(axis=0) < 5e-3 * travel)
+    for mine, theirs in zip(r.tip_deflection, ref.tip_deflection):
+        assert np.abs(mine - theirs).max() < 0.03 * np.abs(theirs).max()
+
+
+@pytest.mark.slow
 def test_three_links_tabulated_torques_off_grid_end():
     arm = ArmParams(segments=(LINK.replace(length=0.4, payload_mass=0.05),) * 3,
                     gravity=9.81, joint_angles=(0.2, 0.3, -0.4))
