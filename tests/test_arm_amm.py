@@ -328,7 +328,7 @@ def test_flexible_frequencies_match_the_ancf_arms_eigenvalues():
     np.testing.assert_allclose(mine, ref, rtol=1e-4)
     # 2 modes per link (the default): the first 0.05 % high, the fourth 11 % (a Ritz basis,
     # from above)
-    two = natural_frequencies("amm", arm, 4)
+    two = natural_frequencies("amm", arm, 4, settings=dict(n_modes=2))
     assert np.all(two >= mine * (1 - 1e-9)) and two[0] < 1.001 * mine[0]
 
 

@@ -105,7 +105,9 @@ integrator each drive kind reaches), :mod:`~flm_exu.models.amm.integrators` and
 :mod:`~flm_exu.models.amm.histories` (the result's assembly),
 :mod:`~flm_exu.models.amm.checks` (the validity range and the companion checks),
 :mod:`~flm_exu.models.amm.plant` (the linear plant) and :mod:`~flm_exu.models.amm.model`
-(the :class:`~flm_exu.models.base.Model`: build, run, validity limits).
+(the :class:`~flm_exu.models.base.Model`: build, run, validity limits). A serial arm
+(:class:`~flm_exu.arm.ArmParams`): :mod:`~flm_exu.models.amm.arm` (its modes, plan, run,
+result and checks) and :mod:`~flm_exu.models.amm.arm_kernels` (its compiled equations).
 """
 
 from .model import AMM, AMMPlan, memory_estimate, mode_shapes, natural_frequencies, simulate

@@ -609,6 +609,7 @@ def single_as_arm(single, arm: ArmParams, drives: tuple, t_end: float) -> ArmRes
     rate = np.asarray(single.hub_rate)
     friction = np.asarray(single.extra.get("friction_torque", np.zeros(rows)))
     extra = {"hub_angle": np.asarray(single.hub_angle)[:, None],
+             "hub_rate": rate[:, None],
              "bearing_torque": (-p.gear_ratio * p.bearing_damping * rate)[:, None],
              "friction_torque": friction[:, None]}
     for key, value in single.extra.items():
@@ -768,7 +769,8 @@ def arm_frequencies(arm: ArmParams, n: int, settings: AMMSettings | None = None
                     ) -> np.ndarray:
     """First ``n`` flexible natural frequencies [Hz] of the AMM arm linearised about its
     ``joint_angles`` (undeformed, at rest), joints free, gravity and damping left out."""
-    settings = AMMSettings(n_modes=max(2, n)) if settings is None else settings
+    # without settings n modes per link, enough for n frequencies (as the single link's)
+    settings = AMMSettings(n_modes=min(n, 40)) if settings is None else settings
     system = build_arm_system(arm.replace(gravity=None), settings)
     M, _, K = system.linear_matrices()
     from scipy.linalg import eigh
