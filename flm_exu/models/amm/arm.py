@@ -90,7 +90,7 @@ from ...checks.companion import CompanionRun, companion_estimate
 from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
 from ...drives import TorqueDrive
 from ...results import default_stations
-from .arm_kernels import _arm_mass, _arm_rk4, _arm_rows
+from .arm_kernels import _arm_rk4, _arm_rows
 from .checks import _truncation_modes, divergence_advice
 from .drives import _output_times, _torque_segments
 from .settings import AMMSettings
@@ -186,9 +186,10 @@ class ArmSystem:
     def mass_matrix(self, z) -> np.ndarray:
         """M(z) [kg, kg m, kg m²]."""
         M = np.zeros((self.N, self.N))
-        n, m, ms, L, Q, tv, SL, A, _ = self.kernel_args()
-        _arm_mass(np.ascontiguousarray(z, dtype=float), n, m, ms, L, Q, tv, SL, A,
-                  self.rotations, M)
+        Y = np.zeros((1, 2 * self.N + 2))
+        Y[0, :self.N] = z
+        _arm_rows(Y, *self.kernel_args(), self.rotations, np.zeros(1), np.zeros(1),
+                  np.zeros((1, 2)), M)
         return M
 
     def linear_matrices(self, z=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -487,7 +488,8 @@ def _collect(plan: AMMArmPlan, Y, U, status, steps, h) -> ArmResult:
     Y = np.ascontiguousarray(Y)
     kinetic, potential, end = np.zeros(rows), np.zeros(rows), np.zeros((rows, 2))
     with np.errstate(over="ignore", invalid="ignore"):
-        _arm_rows(Y, *system.kernel_args(), system.rotations, kinetic, potential, end)
+        _arm_rows(Y, *system.kernel_args(), system.rotations, kinetic, potential, end,
+                  np.zeros((N, N)))
     strain = np.zeros(rows)
     structural = np.zeros(rows)
     tips, stations, shapes, strains = [], [], [], []

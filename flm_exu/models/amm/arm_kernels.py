@@ -45,13 +45,14 @@ _oneoff.watch_numba()   # compilation is a one-off cost (result.setup_time)
 
 
 @njit(cache=True)
-def _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, pos):
+def _arm_terms(y, N, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, pos):
     """M(z) without the constant rotations (into M), the velocity-product forces Σ Jᵀ J̇ ż
-    (into f) and gravity's generalised force (into fg) at (z, ż); returns gravity's
+    (into f) and gravity's generalised force (into fg) at the state y = (z, ż, ...), z and
+    ż of N entries each (the whole state passed, not slices: one compiled signature for
+    every caller); returns gravity's
     potential [J]. ``pos`` gets the last link's tip (the end effector) [m]. ``ms``: 0, or
     m² with the foreshortening (basis functions S_kl, S(L) in SL). JP (2, N), G and H
     (m + 2 + ms, 2, N), gb (m + 2 + ms, 2) are scratch."""
-    N = z.shape[0]
     nb = m + 2 + ms
     for a in range(N):
         f[a] = 0.0
@@ -69,8 +70,8 @@ def _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, p
         phi = 0.0
         om = 0.0
         for a in range(N):
-            phi += A[i, a] * z[a]
-            om += A[i, a] * zd[a]
+            phi += A[i, a] * y[a]
+            om += A[i, a] * y[N + a]
         c = math.cos(phi)
         s = math.sin(phi)
         off = n + i * m
@@ -84,8 +85,8 @@ def _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, p
         gb[1, 0] = -om * om * c
         gb[1, 1] = -om * om * s
         for k in range(m):
-            d = z[off + k]
-            dd = zd[off + k]
+            d = y[off + k]
+            dd = y[N + off + k]
             for a in range(N):
                 G[2 + k, 0, a] = -d * c * A[i, a]
                 G[2 + k, 1, a] = -d * s * A[i, a]
@@ -96,11 +97,11 @@ def _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, p
         if ms > 0:
             # the foreshortening −½ Σ S_kl(x) δ_k δ_l e: its Jacobian and velocity products
             for k in range(m):
-                dk = z[off + k]
-                vk = zd[off + k]
+                dk = y[off + k]
+                vk = y[N + off + k]
                 for l in range(m):
-                    dl = z[off + l]
-                    vl = zd[off + l]
+                    dl = y[off + l]
+                    vl = y[N + off + l]
                     j = 2 + m + k * m + l
                     half = 0.5 * dk * dl
                     for a in range(N):
@@ -169,12 +170,12 @@ def _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, p
         wL = 0.0
         uL = 0.0
         for k in range(m):
-            pot += Q[i, 0, 2 + k] * z[off + k] * c
-            wL += tv[i, k] * z[off + k]
+            pot += Q[i, 0, 2 + k] * y[off + k] * c
+            wL += tv[i, k] * y[off + k]
         if ms > 0:
             for k in range(m):
                 for l in range(m):
-                    half = 0.5 * z[off + k] * z[off + l]
+                    half = 0.5 * y[off + k] * y[off + l]
                     pot -= Q[i, 0, 2 + m + k * m + l] * half * s
                     uL += SL[i, k, l] * half
         V += grav * pot
@@ -246,9 +247,7 @@ def _arm_accel(y, u, n, m, ms, L, Q, tv, SL, A, grav, Mc, Kb, Cb, gear, cbear, q
     definite. Mc the constant rotations' mass, Kb / Cb the links' modal stiffness and
     damping blocks (n, m, m), gear G and cbear c_b per joint."""
     N = qdd.shape[0]
-    z = y[:N]
-    zd = y[N:2 * N]
-    _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, pos)
+    _arm_terms(y, N, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G, H, gb, pos)
     p_in = 0.0
     p_diss = 0.0
     for a in range(N):
@@ -257,7 +256,7 @@ def _arm_accel(y, u, n, m, ms, L, Q, tv, SL, A, grav, Mc, Kb, Cb, gear, cbear, q
             M[a, b] += Mc[a, b]
     for i in range(n):
         # joint i: the drive's G u, the relative bearing G² c_b q̇ (motor side c_b G q̇)
-        rate = zd[i]
+        rate = y[N + i]
         rhs[i] += gear[i] * u[i] - gear[i] * gear[i] * cbear[i] * rate
         p_in += gear[i] * u[i] * rate
         p_diss += gear[i] * gear[i] * cbear[i] * rate * rate
@@ -266,10 +265,10 @@ def _arm_accel(y, u, n, m, ms, L, Q, tv, SL, A, grav, Mc, Kb, Cb, gear, cbear, q
             el = 0.0
             dm = 0.0
             for l in range(m):
-                el += Kb[i, k, l] * z[off + l]
-                dm += Cb[i, k, l] * zd[off + l]
+                el += Kb[i, k, l] * y[off + l]
+                dm += Cb[i, k, l] * y[N + off + l]
             rhs[off + k] -= el + dm
-            p_diss += zd[off + k] * dm
+            p_diss += y[N + off + k] * dm
     if not _cholesky_solve(M, rhs, qdd):
         return math.nan, math.nan
     return p_in, p_diss
@@ -356,12 +355,14 @@ def _arm_rk4(y, knots, out_index, u_a, slope, h_max, n, m, ms, L, Q, tv, SL, A, 
 
 
 @njit(cache=True)
-def _arm_rows(Y, n, m, ms, L, Q, tv, SL, A, grav, Mc, kinetic, potential, end):
+def _arm_rows(Y, n, m, ms, L, Q, tv, SL, A, grav, Mc, kinetic, potential, end, M):
     """Per stored state: the kinetic energy ½ żᵀ M(z) ż, gravity's potential and the end
-    effector (into kinetic, potential, end)."""
+    effector (into kinetic, potential, end); M (N, N) gets the last row's mass matrix (with
+    the rotations): the linearisation's, from a row (z, 0). One entry point for both (each
+    compiled kernel links and optimises the whole equations again: ~9 s from an empty
+    cache)."""
     N = (Y.shape[1] - 2) // 2
     nb = m + 2 + ms
-    M = np.zeros((N, N))
     f = np.zeros(N)
     fg = np.zeros(N)
     JP = np.zeros((2, N))
@@ -370,29 +371,14 @@ def _arm_rows(Y, n, m, ms, L, Q, tv, SL, A, grav, Mc, kinetic, potential, end):
     gb = np.zeros((nb, 2))
     pos = np.zeros(2)
     for r in range(Y.shape[0]):
-        z = Y[r, :N]
-        zd = Y[r, N:2 * N]
-        potential[r] = _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G,
+        y = Y[r]
+        potential[r] = _arm_terms(y, N, n, m, ms, L, Q, tv, SL, A, grav, M, f, fg, JP, G,
                                   H, gb, pos)
         T = 0.0
         for a in range(N):
             for b in range(N):
-                T += zd[a] * (M[a, b] + Mc[a, b]) * zd[b]
+                M[a, b] += Mc[a, b]
+                T += y[N + a] * M[a, b] * y[N + b]
         kinetic[r] = 0.5 * T
         end[r, 0] = pos[0]
         end[r, 1] = pos[1]
-
-
-@njit(cache=True)
-def _arm_mass(z, n, m, ms, L, Q, tv, SL, A, Mc, M):
-    """M(z) (into M), for the linearisation."""
-    N = z.shape[0]
-    nb = m + 2 + ms
-    zd = np.zeros(N)
-    _arm_terms(z, zd, n, m, ms, L, Q, tv, SL, A, 0.0, M, np.zeros(N), np.zeros(N),
-               np.zeros((2, N)),
-               np.zeros((nb, 2, N)), np.zeros((nb, 2, N)), np.zeros((nb, 2)), np.zeros(2))
-    for a in range(N):
-        for b in range(N):
-            M[a, b] += Mc[a, b]
-
