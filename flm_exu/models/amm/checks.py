@@ -104,11 +104,23 @@ def _companion_tip(system: AMMSystem, settings: AMMSettings, plan: DrivePlan, t_
             *companion.kernel_arrays, Y, u, np.zeros((4, m)), np.zeros(m), np.zeros(nq),
             np.zeros(n))
         Y = Y[:filled]
-        return Y[:, nq - n:nq] @ companion.tip_value, sensor_histories(companion, Y,
-                                                                       u[:filled])
+        outputs = sensor_histories(companion, Y, u[:filled])
+        outputs["_modes"] = _mode_contributions(Y[:, nq - n:nq], companion.tip_value)
+        return Y[:, nq - n:nq] @ companion.tip_value, outputs
     result = integrate(plan, companion, companion.settings, t_end, h, initial).result
-    return (np.asarray(result.tip_deflection),
-            {name: np.asarray(getattr(result, name)) for name in _SENSORS})
+    outputs = {name: np.asarray(getattr(result, name)) for name in _SENSORS}
+    modal = result.extra.get("modal_coordinates")
+    if modal is not None:
+        outputs["_modes"] = _mode_contributions(np.asarray(modal), companion.tip_value)
+    return np.asarray(result.tip_deflection), outputs
+
+
+def _mode_contributions(modal: np.ndarray, tip_value: np.ndarray) -> np.ndarray:
+    """Each mode's largest share of the tip over the run, max_t |δ_k(t) v_k(L)| [m] (how
+    fast the modes' contributions fall: the truncation check's rate)."""
+    if modal.size == 0:
+        return np.zeros(len(tip_value))
+    return np.max(np.abs(modal * tip_value[None, :]), axis=0)
 
 
 def _stiffening_estimate(plan, h: float | None, result: SimulationResult, simulate: Callable):
@@ -164,6 +176,11 @@ def _truncation_modes(n: int) -> int:
     return min(n + min(n, 4), _MAX_MODES)
 
 
+#: an estimate above this fraction of the bound is confirmed against a richer companion,
+#: unless the companion's last mode carries at most _FAST_DECAY of the one before's share
+_CONFIRM, _FAST_DECAY = 0.5, 0.25
+
+
 def _truncation_estimate(plan, h: float | None, result: SimulationResult, simulate: Callable):
     """The mode-truncation check of a run, for ``finalize``: a callable (t, tip, threshold)
     -> :class:`flm_exu.checks.validity.CompanionEstimate` (see
@@ -171,17 +188,26 @@ def _truncation_estimate(plan, h: float | None, result: SimulationResult, simula
     """
     system, settings, dplan = plan.system, plan.settings, plan.drive_plan
     more = _truncation_modes(settings.n_modes)
-    companion = replace(settings, n_modes=more, dt=None, max_truncation_error=None,
-                        max_stiffening_error=None, max_deflection=None,
-                        output_step=min(settings.output_step, COARSEST_OUTPUT))
+    most = _truncation_modes(more)
 
     def estimate(t, tip, threshold):
         start = time.perf_counter()
         if more == settings.n_modes:
             return CompanionEstimate(math.nan, None, 0.0,
                                      f"skipped: {more} modes, the most the model takes")
+        runs = {}        # modes -> the companion's CompanionRun (each runs once)
 
-        def run():
+        def companion_run(modes: int):
+            def run():
+                if modes not in runs:
+                    runs[modes] = _companion_run(modes)
+                return runs[modes]
+            return run
+
+        def _companion_run(modes: int) -> CompanionRun:
+            companion = replace(settings, n_modes=modes, dt=None, max_truncation_error=None,
+                                max_stiffening_error=None, max_deflection=None,
+                                output_step=min(settings.output_step, COARSEST_OUTPUT))
             if coarse_output(t) and plan.replay_grid is None:
                 # on its own 1 ms grid: a few samples would miss the tip's peak
                 finer = simulate(system.params, dplan.drive, plan.t_end, companion,
@@ -200,11 +226,32 @@ def _truncation_estimate(plan, h: float | None, result: SimulationResult, simula
             return CompanionRun(values, np.asarray(t, dtype=float)[:len(values)],
                                 outputs={k: v[:len(values)] for k, v in outputs.items()})
 
+        def against(modes: int, factor: float):
+            return companion_estimate(t, tip, threshold, companion_run(modes),
+                                      f"the {modes}-mode companion", factor=factor,
+                                      start=start, outputs=_checked_outputs(result, t))
+
         # e_n <= d + e_2n <= d + e_n/4 for an error that falls >= 4-fold per doubling (the
         # sensors' too: measured on the paper link, 2 to 8 modes, tests/test_coverage.py)
-        return companion_estimate(t, tip, threshold, run, f"the {more}-mode companion",
-                                  factor=4.0 / 3.0, start=start,
-                                  outputs=_checked_outputs(result, t))
+        found = against(more, 4.0 / 3.0)
+        if most == more or not found.available or not (
+                found.relative_error > _CONFIRM * threshold):
+            return found
+        modes = (runs[more].outputs or {}).get("_modes")
+        if modes is not None and len(modes) >= 2 and modes[-2] > 0 and \
+                modes[-1] <= _FAST_DECAY * modes[-2]:
+            # the companion's last modes already fall fast (the paper case: its 4th mode
+            # carries 0.03 of the 3rd's share of the tip): the 4-fold rate holds
+            return found
+        # near or beyond the bound: the modes' contributions may fall much more slowly (a
+        # heavy payload on a light hub: the tester's 0.55 m link, 4/3 d = 0.083 against the
+        # true 0.114). A second, richer companion gives the observed rate: with e_2n = r e_n,
+        # d1 = |w_n − w_2n| = (1 − r) e_n and d2 = |w_n − w_4n| = (1 − r²) e_n, so
+        # r = d2/d1 − 1 and e_n = d1 / (1 − r), between 4/3 (r = 1/4) and 3 (r = 2/3) d1
+        d1 = found.relative_error * 0.75
+        d2 = against(most, 1.0).relative_error
+        rate = min(2.0 / 3.0, max(0.25, d2 / d1 - 1.0)) if d1 > 0 else 2.0 / 3.0
+        return against(more, 1.0 / (1.0 - rate))
 
     return estimate
 
