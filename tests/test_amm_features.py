@@ -99,13 +99,14 @@ def test_stiffening_companion_agrees_with_the_estimate_module(table1):
 
 
 def test_stiffening_companion_is_skipped_where_it_cannot_matter(table1):
-    """A gentle move (0.05 N m: first-order estimate 0.004, a fifth of it would still be far
-    below 0.1) runs no companion; the companion run there agrees that the error is small."""
-    r = simulate("amm", table1, BangBang(0.05), 1.0)
+    """A gentle move (0.02 N m: first-order estimate 6.4e-4, a 19th of it, the worst seen on a
+    calibration set, would still be far below 0.1) runs no companion; the companion run
+    there agrees that the error is small."""
+    r = simulate("amm", table1, BangBang(0.02), 1.0)
     assert r.success and r.stats["stiffening_error"] is None
     assert r.stats["stiffening_note"].startswith("skipped")
     from flm_exu.checks import stiffening
-    e = stiffening.estimate(table1, BangBang(0.05), 1.0, r.t, r.tip_deflection,
+    e = stiffening.estimate(table1, BangBang(0.02), 1.0, r.t, r.tip_deflection,
                             settings=AMMSettings(geometric_stiffening=True))
     assert e.relative_error < 0.01
 

@@ -343,10 +343,11 @@ def test_long_heavy_link_under_a_small_torque():
     failed in the first step). The tip moves 1.1e-7 m = 1.2e-8 L: linear to ~(1e-8)^2, so
     twice the torque must give twice the response; a Newton error (an accepted residual that
     does not scale with the torque) would break that. Measured 1.6e-12 of the peak."""
-    # (linearity, not accuracy: the massless hub's response at the default step is 12 % off
-    # by the step check's estimate)
-    small = simulate("ancf", LONG_HEAVY, BangBang(amplitude=1e-3), 1.0, BALANCE_ONLY).check()
-    double = simulate("ancf", LONG_HEAVY, BangBang(amplitude=2e-3), 1.0, BALANCE_ONLY).check()
+    # (linearity, not accuracy: the massless hub's response at the default step and mesh is
+    # 12 % and 23 % off by the step and mesh checks' estimates)
+    linearity = dict(BALANCE_ONLY, max_mesh_error=None)
+    small = simulate("ancf", LONG_HEAVY, BangBang(amplitude=1e-3), 1.0, linearity).check()
+    double = simulate("ancf", LONG_HEAVY, BangBang(amplitude=2e-3), 1.0, linearity).check()
     assert np.max(np.abs(small.tip_deflection)) > 1e-8                  # it really moved
     assert rel(double.hub_angle, 2 * small.hub_angle) < 1e-8
     assert rel(double.tip_deflection, 2 * small.tip_deflection) < 1e-8

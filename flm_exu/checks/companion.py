@@ -179,13 +179,14 @@ def companion_estimate(t, tip, threshold: float, run: Callable[[], CompanionRun]
     companion_times = (np.asarray(t, dtype=float)[:len(found.tip)] if found.times is None
                        else np.asarray(found.times, dtype=float))
     n_ok = finite_length(np.asarray(found.tip, dtype=float))
+    checked_times, checked = outputs
+    # the histories both give (a companion may carry more: the AMM's modes' shares)
     companion_outputs = {name: np.asarray(values, dtype=float)[:n_ok]
-                         for name, values in found.outputs.items()}
+                         for name, values in found.outputs.items() if name in checked}
     for values in companion_outputs.values():      # a non-finite sensor ends the span too
         n_ok = min(n_ok, finite_length(values))
     if n_ok == 0:
         return estimate
-    checked_times, checked = outputs
     found_outputs = compare_outputs(checked_times, checked, companion_times[:n_ok],
                                     {k: v[:n_ok] for k, v in companion_outputs.items()},
                                     factor)

@@ -175,9 +175,10 @@ def stiffening_error(params: LinkParams, drive: Drive, t_end: float, tip_deflect
 
 
 #: the companions are skipped when the first-order estimate is below this fraction of the
-#: check's bound (as the AMM's own check: the estimate was 0.8 … 5.5 x the companion's
-#: error measured, flm_exu/models/amm/checks.py)
-FIRST_ORDER_SKIP = 0.2
+#: check's bound (as the AMM's own check, flm_exu/models/amm/checks.py: the estimate was
+#: 0.8 … 5.5 x the companion's error on the paper's cases, but 1/19 of the true error on a
+#: calibration set's 2 m link under 2.3 N m; at 0.02 a skipped run is within 0.04 even so)
+FIRST_ORDER_SKIP = 0.02
 
 
 def first_order(params: LinkParams, times, hub_rate) -> float:

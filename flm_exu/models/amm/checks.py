@@ -44,8 +44,9 @@ def _clamped_omega_lower_bound(p: LinkParams) -> float:
 
 
 #: the stiffening companion is skipped when the first-order estimate is below this fraction
-#: of ``max_stiffening_error`` (the estimate was 0.8 … 5.5 x the companion's error measured)
-_STIFFENING_SKIP = 0.2
+#: of ``max_stiffening_error`` (the estimate was 0.8 … 5.5 x the companion's error on the
+#: paper's cases, but 1/19 of the true error on a calibration set's 2 m link under 2.3 N m)
+_STIFFENING_SKIP = 0.02
 
 
 def _first_order_stiffening(system: AMMSystem, t: np.ndarray, rate: np.ndarray) -> float:

@@ -582,12 +582,15 @@ def _mesh_estimate(plan: ArmPlan, simulate: Callable, other: int) -> Callable:
     CompanionEstimate, the worst link's (its ``tip`` argument unused: every link's tip is
     the run's own). Per-link errors go to ``stats["mesh_errors"]``."""
     result, settings = plan.result, plan.settings
-    factor = 1.0 / 3.0 if other < settings.n_elements else 4.0 / 3.0
+    # the single link's factor (checks._mesh_estimate; its confirmation against a finer
+    # mesh near the bound is not here yet)
+    factor = 1.0 / 2.0 if other < settings.n_elements else 4.0 / 3.0
     # as the single link's (checks._mesh_estimate): sampled as the run, at least every 1 ms
     step = settings.output_step
     companion = replace(settings, n_elements=other, max_mesh_error=None,
                         output_step=None if step is None else min(step, COARSEST_OUTPUT),
-                        max_energy_residual=None, max_phase_error=None)
+                        max_energy_residual=None, max_phase_error=None,
+                        max_momentum_error=None, max_step_error=None)
     times, full = plan.full_tips
     cache: dict = {}
 

@@ -99,9 +99,11 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
     (:func:`flm_exu.checks.companion.companion_estimate`); ``simulate`` runs the companion."""
     n = settings.n_elements
     other = n // 2 if n >= 2 else 2
-    # e_n <= d/3 for an error that falls >= 4-fold per halving; against a finer companion
-    # e_n <= d + e_2n <= d + e_n/4, i.e. e_n <= 4d/3
-    factor = 1.0 / 3.0 if other < n else 4.0 / 3.0
+    # e_n <= d/2 for an error that falls >= 3-fold per halving (Hermite cubics fall 4-fold
+    # in their asymptotic range; a calibration set of 53 random links needed 0.53 at dt
+    # 1e-4 s: long lightly damped runs and large deflections converge more slowly); against
+    # a finer companion e_n <= d + e_2n <= d + e_n/4, i.e. e_n <= 4d/3
+    factor = 1.0 / 2.0 if other < n else 4.0 / 3.0
     finer = 2 * n if other < n and 2 * n <= _MAX_ELEMENTS else None
 
     # the tip history only: no checks of its own (a residual the run shares, e.g. of the

@@ -138,9 +138,12 @@ class ANCFSettings:
         Largest estimated mesh error of the tip deflection, as a fraction of its peak,
         0 < value ≤ 10; None switches the check off. After each run a companion with half as
         many elements (2 for a 1-element mesh) runs the same case, and the tip's change d(t)
-        bounds the error: e_n ≤ d/3 when the error falls at least 4-fold per halving (Hermite
-        cubics: ∝ h⁴ in the asymptotic range). A run whose estimate d/3 (4d/3 against a finer
-        companion) exceeds the bound fails from that time on, with advice to raise
+        bounds the error: e_n ≤ d/2 when the error falls at least 3-fold per halving (Hermite
+        cubics fall 4-fold in the asymptotic range; a calibration set of 53 random links at
+        dt 1e-4 s needed 0.53: long lightly damped runs and large deflections converge more
+        slowly). An estimate beyond half the bound is confirmed against a companion of twice
+        the elements at the observed rate, e = d_fine / (1 − 2^−p) (4/3 … 2 d_fine). A run
+        whose estimate exceeds the bound fails from that time on, with advice to raise
         ``n_elements``: the energy balance cannot see a coarse mesh (a coarse cable is still a
         consistent conservative system). Measured d/3 against the error e from 64 elements,
         8 elements, in % of the tip peak: paper case 0.40 (e 0.07), undamped 7.7 (1.8), 0.2 kg
@@ -158,14 +161,14 @@ class ANCFSettings:
         output's Nyquist frequency, whose phase the samples do not show). The same check as
         ``CMSSettings.max_phase_error``.
     max_step_error : float or None
-        Under a :class:`~flm_exu.drives.Feedback` drive: the largest estimated error of the
-        step, as a fraction of the tip's peak (and of each other output's, which then
-        vouches for them), 0 < value ≤ 10; None switches the check off. The closed loop has
-        modes no rule knows before the run, so a companion closes the same loop at twice
-        the step (half the step where twice would not divide the sample time, or fails) and
-        its change bounds the error (:mod:`flm_exu.checks.step`: d/3, 4d/3). Default 0.1.
-        Cost: the companion, about half the run (twice it at half the step). Open loop the
-        a-priori ``max_phase_error`` holds the step instead.
+        The largest estimated error of the time step, as a fraction of the tip's peak (and
+        of each other output's, which then vouches for them), 0 < value ≤ 10; None switches
+        the check off. The phase rule above knows only the first mode, not what a short
+        pulse or a closed loop excites, so after every run a companion runs the same case
+        (under feedback the same loop) at twice the step and 0.6 of its change bounds the
+        error; beyond the bound (or where twice the step cannot run) a companion at half
+        the step decides at the observed rate (:mod:`flm_exu.checks.step`). Default 0.1.
+        Cost: the companion, about half the run (twice it at half the step).
     max_momentum_error : float or None
         Largest hub-angle drift the angular momentum balance's residual implies, as a
         fraction of the hub's travel, 0 < value ≤ 10; None switches the check off. A free

@@ -194,15 +194,13 @@ class CMSSettings:
         switches the check off (also for a mode above the output's Nyquist frequency, whose phase
         the samples do not show).
     max_step_error : float or None
-        Under a :class:`~flm_exu.drives.Feedback` drive: the largest estimated error of the
-        step, as a fraction of the tip's peak (and of each other output's, which then
-        vouches for them), 0 < value ≤ 10; None switches the check off. The closed loop has
-        modes no rule knows before the run, so a companion closes the same loop at twice
-        the step (half the step where twice would not divide the sample time, or fails) and
-        its change bounds the error (:mod:`flm_exu.checks.step`). Default 0.1. Cost: the
-        companion, about half the run (twice it at half the step). Open loop the a-priori
-        ``max_phase_error`` holds the step instead. The same check as
-        ``ANCFSettings.max_step_error``.
+        The largest estimated error of the time step, as a fraction of the tip's peak (and
+        of each other output's, which then vouches for them), 0 < value ≤ 10; None switches
+        the check off. After every run a companion runs the same case (under feedback the
+        same loop) at twice the step and 0.6 of its change bounds the error; beyond the
+        bound a companion at half the step decides at the observed rate
+        (:mod:`flm_exu.checks.step`). Default 0.1. Cost: the companion, about half the run.
+        The same check as ``ANCFSettings.max_step_error``.
     max_momentum_error : float or None
         Largest hub-angle drift the angular momentum balance's residual implies, as a
         fraction of the hub's travel, 0 < value ≤ 10; None switches the check off. A free
