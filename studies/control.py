@@ -612,7 +612,9 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     window = c["residual_window"]
     rhp = pz.pivot(index="model", columns="payload [kg]", values="RHP zero, endpoint [rad/s]")
     rhp.columns = [f"{m:g} kg" for m in rhp.columns]
-    failures = [f"- {case.label()}: {msg}" for case, msg in run.failures]
+    # in a fixed order (the runner's is the order the cases finished in)
+    failures = [f"- {case.label()}: {msg}"
+                for case, msg in sorted(run.failures, key=lambda f: f[0].label())]
     K, L = law.gains
     lines = [
         "# Control study: linear plants, input shaping, PD and LQG",

@@ -60,6 +60,11 @@ SPIN_UP = {
 }
 
 
+
+def _failure_order(failure) -> str:
+    """The failed cases in a fixed order (the runner's is the order they finished in)."""
+    return failure[0].label()
+
 def _save(fig, out: Path, name: str, data, **layout) -> str:
     """Write the figure as PNG and PDF and its data as CSV; returns the name."""
     frame = data if isinstance(data, pd.DataFrame) else pd.DataFrame(
@@ -1058,7 +1063,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     expected = {case.key(): check for case, check, _ in run.expected_failures}
     failures = [f"- {case.label()}: {msg.split(';')[0]}"
                 + (f" (expected: its {expected[case.key()]} check)" if case.key() in expected
-                   else "") for case, msg in run.failures]
+                   else "") for case, msg in sorted(run.failures, key=_failure_order)]
 
     lines = [
         "# Validation: every external reference in one report",
