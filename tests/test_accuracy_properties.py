@@ -53,6 +53,7 @@ def cases(draw, max_length: float, max_time: float):
 def _reference(params, drive, t_end):
     return simulate("ancf", params, drive, t_end,
                     settings={"n_elements": 16, "dt": 1.25e-4, "max_mesh_error": None,
+                              "max_step_error": None, "max_momentum_error": None,
                               "max_phase_error": None})
 
 

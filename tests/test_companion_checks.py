@@ -86,17 +86,19 @@ def test_ancf_mesh_check_fails_an_unresolved_mesh():
     assert "n_elements" in coarse.message
     fine = simulate("ancf", THIN, BangBang(), 1.0, {"n_elements": 32}).check()
     reference = simulate("ancf", THIN, BangBang(), 1.0, {"n_elements": 64,
-                                                          "max_mesh_error": None})
+                                                          "max_mesh_error": None,
+                                                          "max_step_error": None})
     assert _tip_error(fine, reference) <= fine.stats["mesh_error"] < 0.1
 
 
 def test_ancf_mesh_estimate_bounds_the_error():
-    """Paper case, 8 elements: the estimate (the change against 4 elements, / 3) bounds the
+    """Paper case, 8 elements: the estimate (the change against 4 elements, / 2) bounds the
     error against 32 elements (measured 0.0039 against 0.00065; h⁴ gives 16x per halving
     where the estimate assumes 4x). One element is checked against two (4d/3)."""
     run = simulate("ancf", P, BangBang(), 1.0).check()
     reference = simulate("ancf", P, BangBang(), 1.0, {"n_elements": 32,
-                                                       "max_mesh_error": None})
+                                                       "max_mesh_error": None,
+                                                       "max_step_error": None})
     assert _tip_error(run, reference) < run.stats["mesh_error"] < 0.02
     one = simulate("ancf", P, BangBang(), 1.0, {"n_elements": 1})
     assert not one.success and one.stats["mesh_error"] > 1.0

@@ -110,11 +110,12 @@ def test_joint_spring_hub_torque():
 
 def test_ancf_mesh_estimate_bounds_the_root_strain():
     """The mesh companion (half the elements) estimates the root strain as it does the tip
-    (its change / 3): the change is 4.8-6.7 times the error against 32 elements on the
+    (its change / 2): the change is 4.8-6.7 times the error against 32 elements on the
     paper link (a convergence order near 2.5), so the estimate is above the error."""
     drive = BangBang(0.05, 0.1, 0.4, 0.7)
     reference = simulate("ancf", P, drive, 1.0, settings={"n_elements": 32,
-                                                           "max_mesh_error": None})
+                                                           "max_mesh_error": None,
+                                                           "max_step_error": None})
     for n in (4, 8):
         r = simulate("ancf", P, drive, 1.0, settings={"n_elements": n})
         entry = r.coverage["root_strain"]

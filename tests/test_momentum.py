@@ -48,6 +48,7 @@ def test_balance_holds(model, params, amplitude):
     assert r.stats["momentum_error"] < 1e-3
 
 
+@pytest.mark.slow
 def test_light_hub_coasting_is_right_at_the_default_tolerance():
     """The tester's case: the Newton tolerance now also keeps the residual's impulse below
     1e-2 of the drive's (4.9e-5 N here, was 1.26e-3 N); the hub's end angle is the tight
@@ -63,6 +64,7 @@ def test_light_hub_coasting_is_right_at_the_default_tolerance():
 
 
 def test_loose_newton_fails_the_momentum_check():
+    """(The default tolerance on the same case: 4.9e-5 N, right to 0.4 %, under -m slow.)"""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ValidityWarning)
         r = simulate("ancf", CASE1, CASE1_DRIVE, 4.3,

@@ -55,7 +55,8 @@ def _run(model, case, settings=None):
 @pytest.mark.parametrize("model, case, check", [
     ("amm", CASE1, "truncation"),
     ("ancf", CASE2, "mesh"),
-    ("ancf", CASE3, "step"),
+    # (the step check's cheap instances: tests/test_closed_loop_companions.py, test_ancf.py)
+    pytest.param("ancf", CASE3, "step", marks=pytest.mark.slow),
 ], ids=["1-amm-truncation", "2-ancf-mesh", "3-ancf-step"])
 def test_the_tester_case_now_fails_its_check(model, case, check):
     r = _run(model, case)
@@ -63,6 +64,7 @@ def test_the_tester_case_now_fails_its_check(model, case, check):
     assert r.stats[f"{check}_error"] > 0.1
 
 
+@pytest.mark.slow
 def test_the_amm_passes_case_1_with_the_modes_it_needs():
     """4 modes: hub 3.9 %, tip 5.7 % off the converged ANCF (the estimate 0.063 bounds the
     tip; 4/3 of the change alone said 0.055)."""
