@@ -27,8 +27,8 @@ from _timing import cold_start_seconds, median_walls_interleaved, wall  # noqa: 
 from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
 
 UNCHECKED = {"amm": {"max_stiffening_error": None, "max_truncation_error": None},
-             "cms": {"max_stiffening_error": None},
-             "ancf": {"max_mesh_error": None}}
+             "cms": {"max_stiffening_error": None, "max_step_error": None},
+             "ancf": {"max_mesh_error": None, "max_step_error": None}}
 
 COLD_AMM = """
 import json, time
