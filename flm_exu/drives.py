@@ -313,6 +313,8 @@ def _keeps_no_state(function: Any, depth: int = 0) -> bool:
         return False
     code = function.__code__
     for instruction in dis.get_instructions(code):
+        if instruction.opname in ("STORE_ATTR", "DELETE_ATTR"):
+            return False           # it sets an attribute: of itself, or of what it holds
         if instruction.opname in ("STORE_DEREF", "DELETE_DEREF", "STORE_GLOBAL",
                                   "DELETE_GLOBAL"):
             if instruction.opname.endswith("DEREF") and instruction.argval in code.co_cellvars:
@@ -320,13 +322,25 @@ def _keeps_no_state(function: Any, depth: int = 0) -> bool:
             return False
     for const in code.co_consts:   # nested functions (a lambda inside) rebind nothing either
         if isinstance(const, CodeType) and any(
-                i.opname in ("STORE_DEREF", "STORE_GLOBAL")
-                and i.argval not in const.co_cellvars for i in dis.get_instructions(const)):
+                (i.opname in ("STORE_DEREF", "STORE_GLOBAL")
+                 and i.argval not in const.co_cellvars) or i.opname == "STORE_ATTR"
+                for i in dis.get_instructions(const)):
             return False
     cells = [cell.cell_contents for cell in (function.__closure__ or ())
              if _filled(cell)]
     defaults = list(function.__defaults__ or ()) + list((function.__kwdefaults__ or {}).values())
     return all(_immutable(value, depth) for value in cells + defaults)
+
+
+def _functions_held(obj: Any) -> list:
+    """The plain functions an object holds in its attributes, directly or in a tuple, list
+    or dict there (what a deep copy shares with the original)."""
+    found = []
+    for value in vars(obj).values() if hasattr(obj, "__dict__") else ():
+        items = (value.values() if isinstance(value, dict)
+                 else value if isinstance(value, (tuple, list)) else (value,))
+        found += [item for item in items if isinstance(item, FunctionType)]
+    return found
 
 
 def _filled(cell) -> bool:
@@ -424,9 +438,11 @@ class Feedback(TorqueDrive):
         A controller with a ``reset()`` method is deep-copied (the copy is reset at its first
         sample, as every run resets it): the run's controller and its end state are left as
         the run left them. A plain function that keeps no state is called again as it is:
-        it rebinds no ``nonlocal`` or global name, and its closure and defaults hold only
-        immutable values (numbers, strings, tuples of them, read-only arrays, modules,
-        classes, functions of the same kind). Anything else (a callable object without
+        it rebinds no ``nonlocal`` or global name, sets no attribute, and its closure and
+        defaults hold only immutable values (numbers, strings, tuples of them, read-only
+        arrays, modules, classes, functions of the same kind). A copied controller that is
+        the controller itself, or holds functions (a LinearController's references) that
+        keep state, is none. Anything else (a callable object without
         ``reset()``, a closure over a list or a writable array) may keep state that a second
         loop would corrupt: None, and the companions replay the torque the run applied."""
         controller = self.controller
@@ -434,6 +450,12 @@ class Feedback(TorqueDrive):
             try:
                 copy = deepcopy(controller)
             except Exception:     # noqa: BLE001  (an uncopyable controller: replay instead)
+                return None
+            # a copy that is the controller itself (a function with a reset attribute, a
+            # __deepcopy__ returning self), or that calls the user's own functions (its
+            # references: a function is never copied) which keep state, is no fresh copy
+            if copy is controller or not all(
+                    _keeps_no_state(function) for function in _functions_held(copy)):
                 return None
             return replace(self, controller=copy)
         return self if _keeps_no_state(controller) else None

@@ -76,6 +76,42 @@ def test_fresh_copies_or_refuses():
     frozen.setflags(write=False)
     assert Feedback(_gain(frozen), ("hub_angle",), 1e-3).fresh() is not None
 
+    def counts_itself(t, y):           # state on its own attribute
+        counts_itself.n += 1
+        return 0.0
+
+    counts_itself.n = 0
+    assert Feedback(counts_itself, ("hub_angle",), 1e-3).fresh() is None
+
+    class CopiesToItself(Counting):    # a deep copy that is the controller itself
+        def __deepcopy__(self, memo):
+            return self
+
+    assert Feedback(CopiesToItself(), ("hub_angle", "hub_rate"), 1e-3).fresh() is None
+
+
+def test_a_linear_controllers_references_are_held_to_the_same_rule():
+    """A deep copy shares the user's reference functions: one that keeps state (counts its
+    calls) makes the copy no fresh controller; a plain schedule of t does not."""
+    import control as ct
+    from flm_exu.controllers import LinearController
+
+    gain = ct.ss([], [], [], [[-1.0, -0.1, 1.0]], inputs=["hub_angle", "hub_rate", "r"],
+                 outputs=["u"])
+    calls = []
+
+    def counted(t):
+        calls.append(t)
+        return 0.5
+
+    def schedule(t):
+        return 0.5 if t < 0.5 else 0.0
+
+    for reference, fresh in ((counted, False), (schedule, True)):
+        ctrl = LinearController(gain, 5e-3, references={"r": reference})
+        drive = Feedback(ctrl, ("hub_angle", "hub_rate"), 5e-3)
+        assert (drive.fresh() is not None) == fresh
+
 
 @pytest.mark.parametrize("model", ["amm", "cms", "ancf"])
 def test_the_run_keeps_its_controller(model):

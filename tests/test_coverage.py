@@ -136,10 +136,12 @@ def test_cms_does_not_vouch_for_its_clamp_strain():
     assert r.success
     assert not r.coverage["root_strain"].vouched
     assert "clamp" in r.coverage["root_strain"].note
-    # a rigid joint without rotor inertia: the drive's torque, vouched with the stiffening
-    # pair's (zero) change
-    assert r.coverage["hub_torque"].vouched
-    np.testing.assert_allclose(r.hub_torque[1:], 0.3 * np.sign(r.hub_torque[1:]), atol=0.31)
+    # the hub torque: the step companion's estimate (the drive's breakpoints on both grids)
+    assert r.coverage["hub_torque"].vouched and "step" in r.coverage["hub_torque"].by
+    # with the step check off, nothing estimates it (a torque sampled on the step grid
+    # differs from the drive's within a step)
+    off = simulate("cms", P, BangBang(), 0.3, {"max_step_error": None})
+    assert not off.coverage["hub_torque"].vouched
     with pytest.raises(OutputNotVouched, match="deflection_angle.*clamp"):
         r.check("deflection_angle")
 

@@ -613,40 +613,20 @@ def _coverage(result: SimulationResult, limits: ValidityLimits, estimates: list,
 def time_step_coverage(params, drive, step_checked: bool = False) -> tuple[dict, dict]:
     """What the checks of an Exudyn model's run can say of the outputs beside the tip,
     whatever its companions find: (``ValidityLimits.unvouched``: output name -> why not, and
-    what to do instead; ``ValidityLimits.exact``: output name -> why it is exact).
+    what to do instead; ``ValidityLimits.exact``: none).
 
-    No check estimates the time step's error (the step check bounds the first flexible
-    mode's phase a priori), so an output made of the integrator's accelerations or
-    multipliers is not vouched for: ``tip_acceleration`` always (the generalized-α
-    accelerations are off for a few steps after every jump of the torque, and by 5-15 %
-    elsewhere in an independent tester's runs), ``hub_torque`` where it is more than the
-    drive's torque less the bearing's (a joint spring: the rotor/spring mode, 44 % off at
-    the default step on the full drive train; a rotor inertia on a rigid joint: G² I_r θ̈;
-    friction; a prescribed motion's constraint). Where it is just that, G u − G² c_b θ̇ of
-    the vouched hub rate, it is exact. ``step_checked``: a step companion compares them
-    (:mod:`flm_exu.checks.step`, under a Feedback): its estimate decides instead."""
-    advice = ("read it from the 'amm' model, whose checks estimate it, or compare a run at "
-              "half the step yourself")
-    reasons = {} if step_checked else {
-        "tip_acceleration": ("no check estimates its time-step error (the accelerations of "
-                             "the fixed-step integrator); " + advice)}
-    why = []
-    if drive.prescribed:
-        why.append("the multiplier of the prescribed motion's constraint")
-    elif params.joint_stiffness is not None:
-        why.append("the joint spring's torque rides the rotor/spring mode, which no check "
-                   "resolves")
-    elif params.reflected_rotor_inertia != 0.0:
-        why.append("it includes the rotor's inertia times the hub's acceleration")
-    if params.friction_torque != 0.0 and not drive.prescribed:
-        why.append("it includes the friction's constraint force")
-    if why:
-        if not step_checked:
-            reasons["hub_torque"] = ("no check estimates its time-step error ("
-                                     + "; ".join(why) + "); " + advice)
-        return reasons, {}
-    return reasons, {"hub_torque": "the drive (exact: its torque less the bearing's at the "
-                                   "vouched hub rate)"}
+    The accelerations and the hub torque are the integrator's (its accelerations, its
+    multipliers, the torque as sampled on the step grid, which within a step differs from
+    the drive's: an adversarial tester's 5 ms pulse on a 1.5 ms step came out 47 % off);
+    only the step companion (:mod:`flm_exu.checks.step`) estimates their error.
+    ``step_checked``: it runs and its estimate decides; otherwise they are not vouched
+    for."""
+    if step_checked:
+        return {}, {}
+    advice = ("set max_step_error (default 0.1) to have its time-step error estimated, or read "
+              "it from the 'amm' model, whose checks estimate it")
+    why = "no check estimates its time-step error (max_step_error=None); "
+    return {"tip_acceleration": why + advice, "hub_torque": why + advice}, {}
 
 
 #: a tip whose peak is below this fraction of the endpoint's travel L max|θ| is negligible

@@ -256,7 +256,11 @@ def _filter_start_of(run: Run, setup: RigSetup):
 
 def _reference_signal(run: Run):
     """r(t) as logged (the sample at or just before t)."""
-    t0, dt, values = float(run.t[0]), run.sample_time, run.reference
+    t0, dt = float(run.t[0]), run.sample_time
+    # a read-only copy: the function keeps no state, so the checks' companions may call it
+    # again (flm_exu.drives.Feedback.fresh)
+    values = np.array(run.reference, dtype=float)
+    values.setflags(write=False)
 
     def r(t):
         k = min(max(int(math.floor((t - t0) / dt + 1e-6)), 0), len(values) - 1)
