@@ -31,7 +31,8 @@ import numpy as np
 from . import _checks
 from .params import LinkParams
 
-__all__ = ["ArmParams", "check_drives", "rigid_dynamics", "rigid_simulate", "MAX_SEGMENTS"]
+__all__ = ["ArmParams", "check_drives", "check_torque_drives", "rigid_dynamics", "rigid_simulate",
+           "MAX_SEGMENTS"]
 
 _OWNER = "ArmParams"
 #: the most segments an arm may have (the models' cost grows with each)
@@ -200,6 +201,23 @@ def check_drives(arm: ArmParams, drives: Any) -> tuple:
                             f"...), got {type(d).__name__}")
         d.to_dict()          # a drive the result cannot record is refused before any solver
     return drives
+
+
+def check_torque_drives(drives: tuple, owner: str) -> None:
+    """Refuse, naming the drive, any of ``drives`` that is not a motor torque given in time
+    (a Feedback controller, a prescribed motion, not a TorqueDrive): what the arm models
+    take yet. ``owner``: the model's name for the message."""
+    from .drives import TorqueDrive
+
+    for i, d in enumerate(drives):
+        if getattr(d, "feedback", False) or getattr(d, "prescribed", False) or \
+                not isinstance(d, TorqueDrive):
+            what = ("a Feedback controller" if getattr(d, "feedback", False) else
+                    "a prescribed motion" if getattr(d, "prescribed", False) else
+                    type(d).__name__)
+            raise ValueError(f"drives[{i}] is {what} ({type(d).__name__}): {owner} takes "
+                             f"motor torques only yet, one per joint (BangBang, "
+                             f"TabulatedTorque, ShapedTorque or another TorqueDrive)")
 
 
 # ------------------------------------------------------------------------ the rigid chain

@@ -51,10 +51,11 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from ..results import SimulationResult
 from .validity import CompanionEstimate, compare_outputs, compare_tips, finite_length
 
 #: the outputs beside the tip a companion run is compared by
-_SENSORS = ("root_strain", "tip_acceleration", "hub_torque")
+_SENSORS = SimulationResult.VOUCHED_BY_CHECKS
 
 __all__ = ["CompanionRun", "companion_estimate", "stiffening_pair", "companion_settings",
            "coarse_output", "COMPANION_MODES", "COARSEST_OUTPUT", "StiffeningEstimate"]

@@ -35,6 +35,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..results import SimulationResult
 from .companion import CompanionRun, companion_estimate
 
 __all__ = ["step_estimate", "step_advice", "STEP_SENSORS"]
@@ -45,7 +46,7 @@ __all__ = ["step_estimate", "step_advice", "STEP_SENSORS"]
 #: tester's saturated PD), e <= 2d against half of it (at least 2-fold)
 _COARSER, _FINER = 0.6, 2.0
 #: the outputs beside the tip the step companion is compared by
-STEP_SENSORS = ("root_strain", "tip_acceleration", "hub_torque")
+STEP_SENSORS = SimulationResult.VOUCHED_BY_CHECKS
 
 
 def _divides(step: float, sample_time: float) -> bool:

@@ -366,20 +366,11 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
             events.append((k, text, "momentum"))
             cut = k
     if cut > 0 and limits.max_energy_residual is not None:
-        residual = np.asarray(result.energy.residual)[:cut]
-        scale = result.energy.scale(cut)
-        if scale > 0:
-            bound = max(limits.max_energy_residual * scale,
-                        roundoff_energy(result.params, len(residual)))
-            k = _first_exceeding(residual, bound)
-            if k is not None:
-                worst = float(np.max(np.abs(residual)) / scale)
-                events.append((k,
-                    f"energy balance violated: |residual| exceeds {limits.owner}."
-                    f"max_energy_residual = {limits.max_energy_residual:g} of the peak input "
-                    f"work from t = {t[k]:.6g} s on (worst {worst:.3g}): the discretisation "
-                    f"does not resolve this run; {limits.residual_advice}", "energy_residual"))
-                cut = k
+        k, text = _energy_check(result, t, cut, limits,
+                                roundoff_energy(result.params, cut), "the peak input work")
+        if k is not None:
+            events.append((k, text, "energy_residual"))
+            cut = k
     events.sort(key=lambda event: event[0])
     problems = [text for _, text, _ in events]
     stats["coverage"] = _coverage(result, limits, estimates,
@@ -399,6 +390,25 @@ def finalize(result: SimulationResult, limits: ValidityLimits) -> SimulationResu
         result.success = False
         result.message = text
     return result
+
+
+def _energy_check(result, t: np.ndarray, cut: int, limits: ValidityLimits, floor: float,
+                  against: str) -> tuple[int | None, str]:
+    """The energy balance over the first ``cut`` samples: the first sample whose residual
+    exceeds ``max_energy_residual`` of the record's scale (and ``floor`` [J], round-off),
+    and the message (``against``: what the scale is, for it); (None, "") if none."""
+    residual = np.asarray(result.energy.residual)[:cut]
+    scale = result.energy.scale(cut)
+    if not scale > 0:
+        return None, ""
+    k = _first_exceeding(residual, max(limits.max_energy_residual * scale, floor))
+    if k is None:
+        return None, ""
+    worst = float(np.max(np.abs(residual)) / scale)
+    return k, (f"energy balance violated: |residual| exceeds {limits.owner}."
+               f"max_energy_residual = {limits.max_energy_residual:g} of {against} from "
+               f"t = {t[k]:.6g} s on (worst {worst:.3g}): the discretisation does not resolve "
+               f"this run; {limits.residual_advice}")
 
 
 def finalize_arm(result, limits: ValidityLimits):
@@ -453,33 +463,19 @@ def finalize_arm(result, limits: ValidityLimits):
                 text = f"link {worst}: {text}"
             events.append((k, text, check.name))
             cut = k
-    if cut > 0 and limits.max_momentum_error is not None:
-        k, text, more = _momentum_check(result, cut, limits)
-        stats.update(more)
-        if k is not None:
-            events.append((k, text, "momentum"))
-            cut = k
     if cut > 0 and limits.max_energy_residual is not None:
-        residual = np.asarray(result.energy.residual)[:cut]
-        scale = result.energy.scale(cut)
-        if scale > 0:
-            floor = max(roundoff_energy(s, len(residual)) for s in result.params.segments)
-            # gravity's potential is of its datum's size (y = 0 at the base): its round-off
-            # decides a run that barely moves (an arm hanging at rest)
-            potential = np.asarray(result.energy.gravity)[:cut]
-            floor = max(floor, 1e3 * np.finfo(float).eps
-                        * float(np.max(np.abs(potential), initial=0.0)))
-            bound = max(limits.max_energy_residual * scale, floor)
-            k = _first_exceeding(residual, bound)
-            if k is not None:
-                worst = float(np.max(np.abs(residual)) / scale)
-                events.append((k,
-                    f"energy balance violated: |residual| exceeds {limits.owner}."
-                    f"max_energy_residual = {limits.max_energy_residual:g} of the peak input "
-                    f"work plus the peak change of gravity's potential from t = {t[k]:.6g} s "
-                    f"on (worst {worst:.3g}): the discretisation does not resolve this run; "
-                    f"{limits.residual_advice}", "energy_residual"))
-                cut = k
+        floor = max(roundoff_energy(segment, cut) for segment in result.params.segments)
+        # gravity's potential is of its datum's size (y = 0 at the base): its round-off
+        # decides a run that barely moves (an arm hanging at rest)
+        potential = np.asarray(result.energy.gravity)[:cut]
+        floor = max(floor, 1e3 * np.finfo(float).eps
+                    * float(np.max(np.abs(potential), initial=0.0)))
+        k, text = _energy_check(result, t, cut, limits, floor,
+                                "the peak input work plus the peak change of gravity's "
+                                "potential")
+        if k is not None:
+            events.append((k, text, "energy_residual"))
+            cut = k
     events.sort(key=lambda event: event[0])
     problems = [text for _, text, _ in events]
     validity = (problems[0][:60] if problems else

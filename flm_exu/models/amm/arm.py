@@ -84,11 +84,10 @@ import numpy as np
 from scipy.linalg import eigvals
 
 from ..beam_modes import BeamProblem, _gauss, kelvin_voigt_coefficient, solve_modes
-from ...arm import ArmParams, check_drives
+from ...arm import ArmParams, check_drives, check_torque_drives
 from ...arm_results import ArmEnergy, ArmResult
 from ...checks.companion import CompanionRun, companion_estimate
 from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
-from ...drives import TorqueDrive
 from ...results import default_stations
 from .arm_kernels import _arm_rk4, _arm_rows
 from .checks import _truncation_modes, divergence_advice
@@ -269,15 +268,8 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: AMMSettings) -
         (``integrator="adaptive"``, ``shapes="hub"``).
     """
     drives = check_drives(arm, drives)
+    check_torque_drives(drives, _OWNER)
     for i, d in enumerate(drives):
-        if getattr(d, "feedback", False) or getattr(d, "prescribed", False) or \
-                not isinstance(d, TorqueDrive):
-            what = ("a Feedback controller" if getattr(d, "feedback", False) else
-                    "a prescribed motion" if getattr(d, "prescribed", False) else
-                    type(d).__name__)
-            raise ValueError(f"drives[{i}] is {what} ({type(d).__name__}): {_OWNER} takes "
-                             f"motor torques only yet, one per joint (BangBang, "
-                             f"TabulatedTorque, ShapedTorque or another TorqueDrive)")
         if not d.piecewise_linear:
             raise ValueError(f"drives[{i}]: {_OWNER} takes piecewise-linear torques "
                              f"(BangBang, TabulatedTorque, ShapedTorque of them); tabulate "

@@ -70,11 +70,10 @@ from exudyn.itemInterface import (GenericJoint, LoadMassProportional, MarkerBody
 
 from .. import exudyn_adapter as X
 from ..beam_modes import kelvin_voigt_coefficient
-from ...arm import ArmParams, check_drives
+from ...arm import ArmParams, check_drives, check_torque_drives
 from ...arm_results import ArmEnergy, ArmResult
 from ...checks.companion import COARSEST_OUTPUT, CompanionRun, companion_estimate
 from ...checks.validity import CompanionCheck, CompanionEstimate, ValidityLimits
-from ...drives import TorqueDrive
 from .elements import _gauss, _hermite, add_link, link_fields, link_sensors, link_shape
 from .settings import _MAX_ELEMENTS, ANCFSettings, _first_frequency, residual_roundoff_floor
 
@@ -169,15 +168,7 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: ANCFSettings) 
         segment (as the single link's checks, per segment).
     """
     drives = check_drives(arm, drives)
-    for i, d in enumerate(drives):
-        if getattr(d, "feedback", False) or getattr(d, "prescribed", False) or \
-                not isinstance(d, TorqueDrive):
-            what = ("a Feedback controller" if getattr(d, "feedback", False) else
-                    "a prescribed motion" if getattr(d, "prescribed", False) else
-                    type(d).__name__)
-            raise ValueError(f"drives[{i}] is {what} ({type(d).__name__}): {_OWNER} takes "
-                             f"motor torques only yet, one per joint (BangBang, "
-                             f"TabulatedTorque, ShapedTorque or another TorqueDrive)")
+    check_torque_drives(drives, _OWNER)
     for i, s in enumerate(arm.segments[1:], start=1):
         if not s.rigid_joint:
             raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"

@@ -15,6 +15,7 @@ from ...params import LinkParams
 from ...checks.companion import CompanionRun, companion_estimate
 from ...checks.step import step_advice, step_estimate
 from ...checks.validity import CompanionCheck, ValidityLimits, time_step_coverage
+from ...results import SimulationResult
 from .collect import ANCFPlan
 from .settings import _MAX_ELEMENTS, ANCFSettings
 
@@ -22,7 +23,7 @@ __all__ = ["validity_limits"]
 
 
 #: the outputs beside the tip the mesh companion is compared by
-_SENSORS = ("root_strain", "tip_acceleration", "hub_torque")
+_SENSORS = SimulationResult.VOUCHED_BY_CHECKS
 
 
 def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> ValidityLimits:
