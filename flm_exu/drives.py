@@ -743,22 +743,34 @@ class SpinUp(PrescribedMotion):
                                                  unit="s"))
 
     def angle(self, t):
-        t = np.asarray(t, dtype=float)
         w, T = self.omega, self.t_ramp
+        if type(t) is float:
+            # the scalar path: Exudyn's constraint calls this at every Newton iteration,
+            # where numpy's per-call cost was half the solve; same formula, same rounding
+            if t <= T:
+                return (w / T) * (0.5 * t**2 + (T / (2 * math.pi)) ** 2
+                                  * (math.cos(2 * math.pi * t / T) - 1))
+            return w * (t - 0.5 * T)
+        t = np.asarray(t, dtype=float)
         ramp = (w / T) * (0.5 * t**2 + (T / (2 * np.pi)) ** 2 * (np.cos(2 * np.pi * t / T) - 1))
         out = np.where(t <= T, ramp, w * (t - 0.5 * T))
         return float(out) if out.ndim == 0 else out
 
     def rate(self, t):
-        t = np.asarray(t, dtype=float)
         w, T = self.omega, self.t_ramp
+        if type(t) is float:
+            return (w / T) * (t - (T / (2 * math.pi)) * math.sin(2 * math.pi * t / T)) \
+                if t <= T else w
+        t = np.asarray(t, dtype=float)
         ramp = (w / T) * (t - (T / (2 * np.pi)) * np.sin(2 * np.pi * t / T))
         out = np.where(t <= T, ramp, w)
         return float(out) if out.ndim == 0 else out
 
     def acceleration(self, t):
-        t = np.asarray(t, dtype=float)
         w, T = self.omega, self.t_ramp
+        if type(t) is float:
+            return (w / T) * (1 - math.cos(2 * math.pi * t / T)) if t <= T else 0.0
+        t = np.asarray(t, dtype=float)
         out = np.where(t <= T, (w / T) * (1 - np.cos(2 * np.pi * t / T)), 0.0)
         return float(out) if out.ndim == 0 else out
 

@@ -131,6 +131,12 @@ def test_spin_up_is_consistent():
     np.testing.assert_allclose(np.gradient(motion.rate(t), dt)[1:-1],
                                motion.acceleration(t)[1:-1], atol=2e-2)
     assert motion.rate(1.5) == 4.0 and motion.angle(2.0) == pytest.approx(4.0 * 1.5)
+    # a float takes the scalar path Exudyn's constraint calls (math, not numpy): the same
+    # formula, so the two agree to the last bits' rounding (libm's cos against numpy's)
+    for fn in (motion.angle, motion.rate, motion.acceleration):
+        scalar = np.array([fn(float(x)) for x in t])
+        assert all(type(fn(float(x))) is float for x in t[::100])
+        np.testing.assert_allclose(scalar, fn(t), rtol=1e-14, atol=1e-14)
     with pytest.raises(ValueError, match="t_ramp"):
         SpinUp(omega=1.0, t_ramp=0.0)
 
