@@ -147,6 +147,10 @@ class BangBang(TorqueDrive):
                              f"{self.t_on}, t_switch={self.t_switch}, t_off={self.t_off} s")
 
     def torque(self, t):
+        if type(t) is float:     # the scalar path a solver's user function takes (exact)
+            if self.t_on <= t < self.t_switch:
+                return self.amplitude
+            return -self.amplitude if self.t_switch <= t < self.t_off else 0.0
         t = np.asarray(t, dtype=float)
         u = np.where((t >= self.t_on) & (t < self.t_switch), self.amplitude, 0.0)
         u = np.where((t >= self.t_switch) & (t < self.t_off), -self.amplitude, u)

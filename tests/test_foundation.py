@@ -116,6 +116,9 @@ def test_bang_bang_is_the_papers_input():
     assert (u.amplitude, u.t_on, u.t_switch, u.t_off) == (0.3, 0.2, 0.5, 0.8)
     np.testing.assert_array_equal(u.torque([0.1, 0.2, 0.49, 0.5, 0.79, 0.8, 0.9]),
                                   [0, 0.3, 0.3, -0.3, -0.3, 0, 0])
+    # a float takes the solvers' scalar path: the same switching, exactly
+    assert [u.torque(t) for t in (0.1, 0.2, 0.49, 0.5, 0.79, 0.8, 0.9)] == \
+        [0, 0.3, 0.3, -0.3, -0.3, 0, 0]
     np.testing.assert_array_equal(u.breakpoints(1.0), [0.2, 0.5, 0.8])
     with pytest.raises(ValueError, match="t_on <= t_switch"):
         BangBang(t_switch=0.1)
