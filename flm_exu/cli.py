@@ -69,6 +69,20 @@ def _given(what: str):
     return parse
 
 
+_NONE = object()   # "none" given for an optional parameter (None itself means: not given)
+
+
+def _float_or_none(text: str):
+    """argparse type of an optional LinkParams field: a number, or ``none`` (unset it: the
+    preset's value replaced by the field's None, e.g. a rigid joint)."""
+    if text.strip().lower() == "none":
+        return _NONE
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number or 'none'") from None
+
+
 class _HelpFormatter(argparse.HelpFormatter):
     """Help with each option's default, unless it says its own or has none (None, off)."""
 
@@ -181,10 +195,14 @@ def _parser() -> argparse.ArgumentParser:
     for f in dataclasses.fields(LinkParams):
         value = getattr(paper, f.name)
         shown = "rigid" if value is None else f"{value:g}"
-        sim.add_argument("--" + f.name.replace("_", "-"), type=float, default=None,
+        optional = "None" in str(f.type)
+        meaning = {"joint_stiffness": "a rigid joint"}.get(f.name, "derived from the others")
+        sim.add_argument("--" + f.name.replace("_", "-"),
+                         type=_float_or_none if optional else float, default=None,
                          metavar=f.name.upper(),
                          help=f"override LinkParams.{f.name} [{units.get(f.name, '-')}] "
-                         f"(default: the preset's; paper_table1: {shown})")
+                         f"(default: the preset's; paper_table1: {shown})"
+                         + (f"; 'none': {meaning}" if optional else ""))
     sim.add_argument("--setting", action="append", default=[], metavar="NAME=VALUE",
                      help="a model setting, e.g. --setting n_modes=4 (repeatable; default: "
                      "the model's settings)")
@@ -549,6 +567,7 @@ def _cmd_simulate(args, phase: _Phase) -> int:
     params = LinkParams.from_preset(args.preset)
     changes = {f.name: getattr(args, f.name) for f in dataclasses.fields(LinkParams)
                if getattr(args, f.name, None) is not None}
+    changes = {k: None if v is _NONE else v for k, v in changes.items()}
     params = params.replace(**changes)
     drive = _drive_from_args(args)
     settings = _settings_from_args(args.setting)

@@ -41,6 +41,20 @@ def test_simulate_with_plot_and_save(tmp_path, capsys):
     assert (tmp_path / "run.npz").is_file()
 
 
+def test_simulate_unsets_an_optional_parameter_with_none(tmp_path, capsys):
+    # paper_table1 gives A and I (Table I); 'none' replaces them by the rectangle's
+    # w t and w t³/12 (0.019 m x 3.2 mm: I = 5.188e-11 m⁴, not Table I's 5.253e-11)
+    from flm_exu.results import SimulationResult
+    code = main(["simulate", "--model", "amm", "--t-end", "0.3", "--second-moment", "none",
+                 "--area", "NONE", "--save", str(tmp_path / "run.npz")])
+    assert code == 0, capsys.readouterr().err
+    params = SimulationResult.load(tmp_path / "run.npz").params
+    assert params.second_moment == pytest.approx(0.019 * 0.0032**3 / 12, rel=1e-12)
+    assert params.area == pytest.approx(0.019 * 0.0032, rel=1e-12)
+    code, _, err = call(capsys, "simulate", "--model", "amm", "--second-moment", "nothing")
+    assert_one_line(code, err, words=["--second-moment", "'none'"])
+
+
 def test_run_study_amm_only(tmp_path):
     out = run_cli("run", "paper", "--coarse", "--models", "amm", "--quiet", "--jobs", "1",
                   "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "cache"))
