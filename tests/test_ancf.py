@@ -511,15 +511,14 @@ def test_violent_drive_fails_with_its_valid_part_and_no_banner(table1, capfd):
     """A 1e4 N m bang-bang (3e4 times the paper's) made Newton
     fail at t = 0.2015 s and returned 0 samples (the CLI then read hub_angle[-1]: IndexError),
     with Exudyn's "DYNAMIC SOLVER FAILED" banner on stdout. Now: success False, the finite
-    part before the failure, a message with advice, nothing on stdout, in well under a
-    second (measured 0.04 s)."""
+    part before the failure, a message with advice, nothing on stdout (measured 0.04 s; no
+    time is asserted here: a test's wall time depends on the machine's load)."""
     r = simulate("ancf", table1, BangBang(amplitude=1e4), 1.0)
     assert not r.success
     assert 100 < len(r.t) < 1001 and len(r.t) == len(r.hub_angle) == len(r.energy.kinetic)
     assert _finite(r) and r.t[-1] < 0.21
     assert "ANCFSettings" in r.message and ("reduce ANCFSettings.dt" in r.message)
     assert "Newton did not converge" in r.message      # the solver's own report is kept
-    assert r.wall_time < 5.0
     out = capfd.readouterr().out
     assert "SOLVER FAILED" not in out and out.strip() == ""
     with pytest.raises(SimulationError):

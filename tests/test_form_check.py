@@ -88,12 +88,20 @@ def test_heavy_payload_estimate_against_the_converged_beam():
 
 
 @pytest.mark.parametrize("stiffening", [False, True])
-def test_paper_case_is_decided_by_the_bound_at_no_cost(stiffening):
+def test_paper_case_is_decided_by_the_bound_at_no_cost(stiffening, monkeypatch):
+    from flm_exu.models import registry
+
+    original = registry.ModelEntry.simulate
+
+    def no_companion(entry, *args, **kwargs):
+        assert entry.name != "ancf", "the form check ran its ancf companion"
+        return original(entry, *args, **kwargs)
+    # the companion is the registry's ancf model: a call of it fails the test (not timed)
+    monkeypatch.setattr(registry.ModelEntry, "simulate", no_companion)
     r = simulate("amm", P, BangBang(), 1.0, {"geometric_stiffening": stiffening}).check()
     note = r.stats["form_note"]
     assert note.startswith("skipped: the a-priori bound")
     assert float(note.split("bound ")[1].split(" ")[0]) < 0.06     # 0.051 / 0.050
-    assert r.stats["form_time"] < 0.05 * r.wall_time + 1e-3         # no companion ran
 
 
 def test_a_quasi_static_spin_up_needs_no_companion():

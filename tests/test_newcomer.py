@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -253,14 +254,17 @@ def test_numba_compilation_is_setup_not_wall_time(tmp_path):
 def test_a_cms_basis_built_for_the_run_is_setup_time(tmp_path):
     settings = {"mesh_size": 0.02, "n_modes": 2, "cache_dir": str(tmp_path),
                 "max_stiffening_error": None}
+    start = time.perf_counter()
     built = simulate("cms", P, BangBang(), 0.3, settings)
+    elapsed = time.perf_counter() - start
     assert built.success and built.stats["basis_source"] == "built"
     # the build, and the AMM companion's numba if this process had not loaded it yet
     assert built.setup_time >= built.stats["basis_time"] > 0
     cached = simulate("cms", P, BangBang(), 0.3, settings)
     assert cached.stats["basis_source"] == "cache" and cached.setup_time == 0.0
-    # the run's own time: about the same once its one-off part is out
-    assert built.wall_time < 3 * cached.wall_time + 0.5
+    # the build is not in the run's own time: both fit in the call's elapsed time (were the
+    # build counted in wall_time too, their sum would exceed it by the build's time)
+    assert built.wall_time + built.stats["basis_time"] <= elapsed + 1e-3
 
 
 def test_timings_file_has_both_columns(tmp_path):

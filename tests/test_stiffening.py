@@ -66,7 +66,6 @@ def test_cms_paper_case_passes(cache):
     r = simulate("cms", p, d, 1.0, {"cache_dir": cache})
     assert r.success, r.message
     assert 0.02 < r.stats["stiffening_error"] < 0.06
-    assert r.stats["stiffening_time"] < 2.0     # a few ms warm; the first call loads numba
 
 
 def test_cms_settings_field_is_checked():
