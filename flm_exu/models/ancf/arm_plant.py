@@ -1,4 +1,5 @@
-r"""The ANCF arm linearised about rest in a configuration (:func:`linear_arm_plant`), its
+r"""The ANCF arm linearised about its static equilibrium in a configuration (rest without
+gravity; :func:`linear_arm_plant`), its
 flexible frequencies (:func:`arm_frequencies`) and its equilibrium (:func:`arm_equilibrium`).
 
 Exudyn's own linearisation of the assembled chain
@@ -16,9 +17,17 @@ element from its Hermite functions; r' = eᵢ, r'' = 0 at the reference). The sa
 definitions as the run's histories (:func:`flm_exu.models.ancf.arm.arm_reader`), to first
 order.
 
-Only horizontal arms: under gravity the equilibrium carries constraint forces (the clamps'
-moments, the pivots' forces), whose stiffness λ · ∂²g/∂q² Exudyn's linearisation leaves
-out; such an arm is refused (use the ``amm`` model).
+Under gravity, about the static equilibrium held by the joint torques it needs
+(:func:`flm_exu.models.exudyn_adapter.loaded_equilibrium`: Newton's method on the assembled
+chain's static residual with the n joint angles held at the configuration, the holding
+torques the n unknowns beside them; the cables sag, exactly as the nonlinear ANCF has them)
+and Exudyn's linearisation there with what it leaves out added
+(:func:`flm_exu.models.exudyn_adapter.loaded_linear_system`: the stiffness of the
+constraint forces that hold the sagged arm, the pivots' forces and the clamps' moments,
+∂(C_qᵀλ)/∂q by central differences; the prestressed cables' own stiffness is in Exudyn's
+Jacobian at the deformed state). The outputs are then the run's own definitions
+(:func:`flm_exu.models.ancf.arm.arm_reader`) differentiated at the equilibrium, and no
+joint is free of stiffness (gravity's), so no pole is set to 0.
 """
 
 from __future__ import annotations
@@ -29,8 +38,8 @@ from .. import exudyn_adapter as X
 from ...arm import ArmParams
 from ...outputs import arm_outputs, parse_arm_output
 from ..plant import ArmEquilibrium, ArmPlant, rigid_modes_first
-from .arm import build_arm
-from .elements import _hermite
+from .arm import arm_reader, build_arm
+from .elements import _hermite, link_shape
 from .settings import ANCFSettings, _first_frequency
 
 __all__ = ["linear_arm_plant", "arm_frequencies", "arm_equilibrium"]
@@ -38,30 +47,18 @@ __all__ = ["linear_arm_plant", "arm_frequencies", "arm_equilibrium"]
 _OWNER = "the ancf model of an arm"
 
 
-def _refuse_gravity(arm: ArmParams, what: str) -> None:
-    if arm.gravity is not None:
-        raise NotImplementedError(
-            f"{_OWNER} has no {what} under gravity (ArmParams.gravity = {arm.gravity!r}): "
-            f"Exudyn's linearisation leaves out the stiffness of the constraint forces that "
-            f"hold the sagged arm; use the 'amm' model (linearize('amm', arm, ...), "
-            f"flm_exu.control.arm_equilibrium('amm', arm, ...)) or gravity=None")
+def _check(arm: ArmParams) -> None:
     for i, s in enumerate(arm.segments):
         if not s.rigid_joint and i > 0:
             raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"
                              f" N m/rad: {_OWNER} has a joint spring at joint 1 only")
 
 
-def _system(arm: ArmParams, settings: ANCFSettings):
-    model = build_arm(arm, settings, None, plant=True)
-    return model, X.linear_system(model.mbs)
-
-
-def linear_arm_plant(arm: ArmParams, settings: ANCFSettings) -> ArmPlant:
-    """The ANCF arm linearised about rest in ``arm.joint_angles`` (see the module)."""
-    _refuse_gravity(arm, "linear plant")
-    model, (M, C, K, G) = _system(arm, settings)
+def _inputs_and_rows(model, arm: ArmParams) -> tuple[np.ndarray, dict]:
+    """B (the generalised forces of unit motor torques) and every arm output's rows on the
+    ODE2 coordinates, linearised about the straight links."""
     mbs, n = model.mbs, arm.n_joints
-    size = M.shape[0]
+    size = int(mbs.systemData.ODE2Size())
 
     def row(node, coordinate, value=1.0):
         r = np.zeros(size)
@@ -102,16 +99,78 @@ def linear_arm_plant(arm: ArmParams, settings: ANCFSettings) -> ArmPlant:
                   + w[3] * row(k1, 2 + a) for a in (0, 1)]
             outputs[name] = (0.5 * arm.segments[i].thickness * (c * r2[1] - s * r2[0]),
                              zero, zero)
-    T = _null_space(G, size)
+    return B, outputs
+
+
+def _loaded(arm: ArmParams, settings: ANCFSettings):
+    """The chain under gravity at its static equilibrium: (model, B, rows, the adapter's
+    LoadedEquilibrium, the ArmEquilibrium); the system's current state left there."""
+    model = build_arm(arm, settings, None, plant=True)
+    B, outputs = _inputs_and_rows(model, arm)
+    n = arm.n_joints
+    held = np.array([outputs[f"joint_angle_{i + 1}"][0] for i in range(n)])
+    state = X.loaded_equilibrium(model.mbs, B, held,
+                                 scale=sum(s.length for s in arm.segments), owner=_OWNER)
+    names = arm_outputs(n, ("tip_deflection", "root_strain"))
+    values, grads = X.output_rows(model.mbs, arm_reader(model, arm, names), names,
+                                  state.coordinates)
+    zero = np.zeros_like(state.coordinates)
+    for name in names:
+        outputs[name] = (grads[name], zero, zero)
+    return model, B, outputs, state, _report(model, arm, settings, state, values)
+
+
+def _report(model, arm: ArmParams, settings: ANCFSettings, state, values) -> ArmEquilibrium:
+    """The ArmEquilibrium of the loaded chain (its current state the equilibrium)."""
+    mbs, OV = model.mbs, X.OV
+    n = arm.n_joints
+    gears = np.array([s.gear_ratio for s in arm.segments])
+    stations, shapes = [], []
+    for i, (p, link) in enumerate(zip(arm.segments, model.links)):
+        hub = np.asarray(mbs.GetNodeParameter(model.hubs[i], "referenceCoordinates"), float) \
+            + np.asarray(mbs.GetNodeOutput(model.hubs[i], OV.Coordinates), float)
+        q = np.array([np.asarray(mbs.GetNodeParameter(k, "referenceCoordinates"), float)
+                      + np.asarray(mbs.GetNodeOutput(k, OV.Coordinates), float)
+                      for k in link.nodes])[None]
+        q[:, :, :2] -= hub[:2]
+        x, shape = link_shape(q, np.array([hub[2]]), link, p.length, settings.n_stations)
+        shape = shape[0]
+        shape[-1] = values[f"tip_deflection_{i + 1}"]
+        stations.append(x)
+        shapes.append(shape)
+    return ArmEquilibrium(
+        configuration=np.array(arm.joint_angles, dtype=float), holding_torque=state.inputs,
+        joint_torque=gears * state.inputs,
+        tip_deflection=np.array([values[f"tip_deflection_{i + 1}"] for i in range(n)]),
+        root_strain=np.array([values[f"root_strain_{i + 1}"] for i in range(n)]),
+        stations=stations, deflection=shapes, gravity=arm.gravity)
+
+
+def linear_arm_plant(arm: ArmParams, settings: ANCFSettings) -> ArmPlant:
+    """The ANCF arm linearised about its static equilibrium in ``arm.joint_angles`` (rest
+    without gravity; see the module)."""
+    _check(arm)
+    n = arm.n_joints
+    if arm.gravity is None:
+        model = build_arm(arm, settings, None, plant=True)
+        B, outputs = _inputs_and_rows(model, arm)
+        M, C, K, G = X.linear_system(model.mbs)
+        equilibrium, free, about = _rest(arm, settings), n, "rest"
+    else:
+        model, B, outputs, state, equilibrium = _loaded(arm, settings)
+        M, C, K, G = X.loaded_linear_system(model.mbs, state)
+        free = 0
+        about = (f"the static equilibrium under gravity (Newton iterations: "
+                 f"{state.iterations}; the constraint forces' stiffness added)")
+    T = _null_space(G, M.shape[0])
     project = lambda a: T.T @ a @ T  # noqa: E731
     rows = {name: tuple(r @ T for r in triple) for name, triple in outputs.items()}
     Mr, Cr, Kr, Br, rows, coordinates = rigid_modes_first(
-        project(M), project(C), project(K), T.T @ B, rows, n)
-    equilibrium = _rest(arm, settings)
+        project(M), project(C), project(K), T.T @ B, rows, free)
     return ArmPlant(mass=Mr, damping=Cr, stiffness=Kr, input=Br, outputs=rows,
                     coordinates=coordinates, model="ancf",
                     notes=f"ancf arm, {settings.n_elements} elements per link, Exudyn's "
-                          f"linearisation about rest, friction left out",
+                          f"linearisation about {about}, friction left out",
                     equilibrium=equilibrium)
 
 
@@ -150,6 +209,9 @@ def _rest(arm: ArmParams, settings: ANCFSettings) -> ArmEquilibrium:
 
 
 def arm_equilibrium(arm: ArmParams, settings: ANCFSettings) -> ArmEquilibrium:
-    """Rest, for a horizontal arm; refused under gravity (see the module)."""
-    _refuse_gravity(arm, "equilibrium")
-    return _rest(arm, settings)
+    """The ANCF arm's static equilibrium at rest in ``arm.joint_angles``: rest without
+    gravity, under gravity the sagged chain and its holding torques (see the module)."""
+    _check(arm)
+    if arm.gravity is None:
+        return _rest(arm, settings)
+    return _loaded(arm, settings)[-1]

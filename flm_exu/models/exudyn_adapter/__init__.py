@@ -36,7 +36,9 @@ Modules, lowest layer first (each imports only those above it)
     histories (:func:`joint_histories`).
 :mod:`~.linear`
     The linearised system (:func:`linear_system`, :func:`eigenfrequencies`,
-    :func:`ode2_index`).
+    :func:`ode2_index`; about a loaded equilibrium held by given inputs, the constraint
+    forces' and loads' stiffness included: :func:`loaded_equilibrium`,
+    :func:`loaded_linear_system`, :func:`output_rows`).
 """
 
 from .system import INTEGRATORS, OV, Ground, add_user_sensor, exu, new_system, quiet
@@ -51,7 +53,8 @@ from .solver import (ANCF_NEWTON_FORCE_FRACTION, NEWTON_FORCE_FRACTION, RunStatu
                      torque_scale)
 from .sensors import (applied_torque_table, drive_histories, momentum_histories, sensor_data,
                       sensor_row_bytes, stored_rows, work_integral)
-from .linear import eigenfrequencies, linear_system, ode2_index
+from .linear import (LoadedEquilibrium, StaticResidual, eigenfrequencies, linear_system,
+                     loaded_equilibrium, loaded_linear_system, ode2_index, output_rows)
 from .joints import (ChainDrive, JointParts, add_joint_drive, add_joint_motion,
                      chain_feedback, chain_pre_step, joint_histories)
 
@@ -66,5 +69,7 @@ __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "DriveKind", "RunStatus"
            "sensor_data", "work_integral", "drive_histories", "applied_torque_table",
            "momentum_histories",
            "add_user_sensor", "eigenfrequencies", "linear_system", "ode2_index",
+           "StaticResidual", "LoadedEquilibrium", "loaded_equilibrium", "loaded_linear_system",
+           "output_rows",
            "ChainDrive", "JointParts", "add_joint_drive", "add_joint_motion", "chain_feedback",
            "chain_pre_step", "joint_histories"]
