@@ -1,5 +1,5 @@
-r"""The CMS arm linearised about rest in a configuration (:func:`linear_arm_plant`) and its
-equilibrium (:func:`arm_equilibrium`).
+r"""The CMS arm linearised about its static equilibrium in a configuration (rest without
+gravity; :func:`linear_arm_plant`) and that equilibrium (:func:`arm_equilibrium`).
 
 Exudyn's own linearisation of the assembled chain
 (:func:`flm_exu.models.exudyn_adapter.linear_system`: the reduced bodies with their
@@ -19,9 +19,22 @@ qᵢ = frame i's rotation − housing i−1's (q₁ frame 1's), the tip face's c
 frame (its y row on link i's modal coordinates), the root strain (tᵢ/2) κ(0) · q (offered as
 in the runs; the cms never vouches for it).
 
-Only horizontal arms: under gravity the equilibrium carries constraint forces (the clamps'
-moments, the pivots' forces), whose stiffness λ · ∂²g/∂q² Exudyn's linearisation leaves
-out; such an arm is refused (use the ``amm`` model).
+Under gravity, as the ANCF arm's (:mod:`flm_exu.models.ancf.arm_plant`): the static
+equilibrium with the n joint angles held by the torques they need
+(:func:`flm_exu.models.exudyn_adapter.loaded_equilibrium`, Newton's method on the chain's
+static residual: the links sag in their modes, the frames turn with the tip faces' slopes)
+and Exudyn's linearisation there with what it leaves out added
+(:func:`flm_exu.models.exudyn_adapter.loaded_linear_system`: the stiffness of the
+constraint forces, the pivots' forces and the clamps' moments, and of gravity's point
+force on each body, whose generalised force turns with the frame and the modes; both by
+central differences). The outputs are the run's own (:func:`flm_exu.models.cms.arm.arm_reader`)
+differentiated at the equilibrium; no pole is set to 0. An offset payload is refused under
+gravity, as the run refuses it (:func:`flm_exu.models.cms.arm.check_arm_run`). Validity
+under gravity: the reduced bodies are linear in their deformation, so gravity's axial loads
+do not stiffen them (a two-link arm of the Table I link sagging 6 % of its length: first
+flexible frequency 14.8 Hz, the ANCF's 17.3 Hz); a plant whose stiffening estimate
+(:func:`stiffening_estimate`) exceeds ``CMSSettings.max_stiffening_error`` is refused, so is
+a sag beyond ``max_deflection`` of a link's length.
 """
 
 from __future__ import annotations
@@ -33,49 +46,41 @@ from ...outputs import arm_outputs, parse_arm_output
 from ..plant import ArmEquilibrium, ArmPlant, rigid_modes_first
 from .settings import CMSSettings, check_mesh_size
 
-__all__ = ["linear_arm_plant", "arm_equilibrium"]
+__all__ = ["linear_arm_plant", "arm_equilibrium", "stiffening_estimate"]
 
 _OWNER = "the cms model of an arm"
 
 
 def _refuse(arm: ArmParams, settings: CMSSettings, what: str) -> None:
-    """Refuse, before anything is meshed, what the plant cannot be: gravity (as the ANCF
-    arm's, the same reason), a joint spring beyond joint 1, an offset payload beyond segment
-    0 (the run refuses it: :func:`flm_exu.models.cms.arm.check_arm_run`), a mesh that does
-    not fit a segment."""
-    if arm.gravity is not None:
-        raise NotImplementedError(
-            f"{_OWNER} has no {what} under gravity (ArmParams.gravity = {arm.gravity!r}): "
-            f"Exudyn's linearisation leaves out the stiffness of the constraint forces that "
-            f"hold the sagged arm; use the 'amm' model (linearize('amm', arm, ...), "
-            f"flm_exu.control.arm_equilibrium('amm', arm, ...)) or gravity=None")
+    """Refuse, before anything is meshed, what the plant cannot be: a joint spring beyond
+    joint 1, an offset payload beyond segment 0 or under gravity (the run refuses it:
+    :func:`flm_exu.models.cms.arm.check_arm_run`), a mesh that does not fit a segment."""
     for i, s in enumerate(arm.segments):
         if not s.rigid_joint and i > 0:
             raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"
                              f" N m/rad: {_OWNER} has a joint spring at joint 1 only")
-        if s.payload_offset > 0 and i > 0:
+        if s.payload_offset > 0 and (i > 0 or arm.gravity is not None):
+            where = ("its frame translates" if i > 0 else "gravity acts on its first moment")
             raise ValueError(f"ArmParams.segments[{i}].payload_offset = {s.payload_offset!r} "
-                             f"m: {_OWNER} holds an offset payload only on segment 0 (its "
-                             f"frame does not translate); use payload_offset=0 for segment "
-                             f"{i}, or the 'ancf' or 'amm' model")
+                             f"m: {_OWNER} holds an offset payload only on segment 0 without "
+                             f"gravity (here {where}, as the run refuses it); use "
+                             f"payload_offset=0 for segment {i}, or the 'ancf' or 'amm' model")
         try:
             check_mesh_size(s, settings)
         except ValueError as exc:
             raise ValueError(f"ArmParams.segments[{i}]: {exc}") from None
 
 
-def linear_arm_plant(arm: ArmParams, settings: CMSSettings) -> ArmPlant:
-    """The CMS arm linearised about rest in ``arm.joint_angles`` (see the module)."""
+def _inputs_and_rows(model, arm: ArmParams, settings: CMSSettings) -> tuple[np.ndarray, dict]:
+    """B (the generalised forces of unit motor torques) and every arm output's rows on the
+    ODE2 coordinates (linear in them, see the module)."""
     from .. import exudyn_adapter as ex
-    from .arm import _HOUSING_COORDINATE, _face, build_arm
+    from .arm import _HOUSING_COORDINATE, _face
     from .stations import station_operator
     from .system import HUB_COORDINATE
 
-    _refuse(arm, settings, "linear plant")
-    model = build_arm(arm, settings, None, plant=True)
-    M, C, K, G = ex.linear_system(model.mbs)
     mbs, n = model.mbs, arm.n_joints
-    size = M.shape[0]
+    size = int(mbs.systemData.ODE2Size())
 
     def row(node, coordinate, value=1.0):
         r = np.zeros(size)
@@ -116,17 +121,145 @@ def linear_arm_plant(arm: ArmParams, settings: CMSSettings) -> ArmPlant:
             outputs[name] = (modal_row(links[i], 0.5 * arm.segments[i].thickness
                                        * np.asarray(shape.curvature, dtype=float)),
                              zero, zero)
-    T = _null_space(G, size)
+    return B, outputs
+
+
+def _loaded(arm: ArmParams, settings: CMSSettings):
+    """The chain under gravity at its static equilibrium: (model, B, rows, the adapter's
+    LoadedEquilibrium, the ArmEquilibrium); the system's current state left there."""
+    from .. import exudyn_adapter as ex
+    from .arm import arm_reader, build_arm
+
+    model = build_arm(arm, settings, None, plant=True)
+    B, outputs = _inputs_and_rows(model, arm, settings)
+    n = arm.n_joints
+    held = np.array([outputs[f"joint_angle_{i + 1}"][0] for i in range(n)])
+    state = ex.loaded_equilibrium(model.mbs, B, held,
+                                  scale=sum(s.length for s in arm.segments), owner=_OWNER)
+    # the tip and strain are linear in the modal coordinates (their rows stand); their
+    # values at the sag from the run's own reader
+    names = arm_outputs(n, ("tip_deflection", "root_strain"))
+    values, _ = ex.output_rows(model.mbs, arm_reader(model, arm, names, settings), names,
+                               state.coordinates, step=None)
+    if settings.max_deflection is not None:
+        for i, s in enumerate(arm.segments):
+            sag = abs(values[f"tip_deflection_{i + 1}"])
+            if sag > settings.max_deflection * s.length:
+                raise ValueError(
+                    f"{_OWNER}: link {i + 1} sags {sag:.3g} m under gravity, beyond "
+                    f"CMSSettings.max_deflection = {settings.max_deflection:g} of its length "
+                    f"{s.length:g} m (the reduced body is linear in its deformation); use "
+                    f"the 'ancf' model (geometrically exact) or stiffer links")
+    return model, B, outputs, state, _report(model, arm, settings, state, values)
+
+
+def stiffening_estimate(arm: ArmParams) -> float:
+    """The relative error of the CMS arm's flexible frequencies under gravity from the
+    stress stiffening it lacks (a reduced body is linear in its deformation: the axial loads
+    that gravity puts on the links, their own weight and the arm beyond, do not stiffen
+    its bending), estimated as the ``amm`` arm's plant (4 modes per link) with and without
+    ``geometric_stiffening`` (:mod:`flm_exu.models.amm.arm_plant`): the largest relative
+    change of its first n flexible frequencies (n the joints; the pendulum poles skipped).
+    The cms tracks the unstiffened AMM under gravity to its mesh's gap
+    (tests/test_arm_plants_gravity.py); the stiffened AMM tracks the ANCF (which carries
+    the prestress) to ~1e-3 at sags of 1 % of the length. A joint spring is left out of the
+    estimate (the AMM arm has none; it moves no axial load).
+
+    Returns
+    -------
+    float
+        The estimate [-]; 0 without gravity.
+    """
+    from scipy.linalg import eigh
+
+    from ..amm.arm_plant import linear_arm_plant as amm_plant
+    from ..amm.settings import AMMSettings
+
+    if arm.gravity is None:
+        return 0.0
+    n = arm.n_joints
+    rigid = arm.replace(segments=tuple(s.replace(joint_stiffness=None)
+                                       for s in arm.segments))
+    f = []
+    for stiffening in (False, True):
+        plant = amm_plant(rigid, AMMSettings(n_modes=4, geometric_stiffening=stiffening))
+        w2 = eigh(plant.stiffness, plant.mass, eigvals_only=True)
+        f.append(np.sort(np.sqrt(np.abs(w2)))[n:2 * n])
+    return float(np.max(np.abs(f[1] / f[0] - 1.0)))
+
+
+def _check_stiffening(arm: ArmParams, settings: CMSSettings) -> None:
+    """Refuse a plant under gravity whose missing stress stiffening moves its flexible
+    frequencies beyond ``CMSSettings.max_stiffening_error`` (:func:`stiffening_estimate`)."""
+    bound = settings.max_stiffening_error
+    if arm.gravity is None or bound is None:
+        return
+    estimate = stiffening_estimate(arm)
+    if estimate > bound:
+        raise ValueError(
+            f"{_OWNER}: under gravity the links' axial loads stiffen their bending, which the "
+            f"reduced bodies lack; estimated {estimate:.3g} of the first flexible "
+            f"frequencies (the amm arm with and without geometric_stiffening), beyond "
+            f"CMSSettings.max_stiffening_error = {bound:g}; use the 'ancf' model (its cables "
+            f"carry the prestress), or max_stiffening_error=None to accept the linear body")
+
+
+def _report(model, arm: ArmParams, settings: CMSSettings, state, values) -> ArmEquilibrium:
+    """The ArmEquilibrium of the loaded chain: each link's sag at its stations from its
+    modal coordinates (the run's shape operator)."""
+    from .. import exudyn_adapter as ex
+    from .stations import station_operator
+
+    n = arm.n_joints
+    gears = np.array([s.gear_ratio for s in arm.segments])
+    stations, shapes = [], []
+    for i, (p, link) in enumerate(zip(arm.segments, model.links)):
+        shape = station_operator(link.basis, p, settings)
+        start = ex.ode2_index(model.mbs, link.modal, 0)
+        q = state.coordinates[start:start + shape.deflection.shape[1]]
+        deflection = shape.deflection @ q + shape.offset
+        deflection[-1] = values[f"tip_deflection_{i + 1}"]
+        stations.append(np.asarray(shape.stations, dtype=float))
+        shapes.append(deflection)
+    return ArmEquilibrium(
+        configuration=np.array(arm.joint_angles, dtype=float), holding_torque=state.inputs,
+        joint_torque=gears * state.inputs,
+        tip_deflection=np.array([values[f"tip_deflection_{i + 1}"] for i in range(n)]),
+        root_strain=np.array([values[f"root_strain_{i + 1}"] for i in range(n)]),
+        stations=stations, deflection=shapes, gravity=arm.gravity)
+
+
+def linear_arm_plant(arm: ArmParams, settings: CMSSettings) -> ArmPlant:
+    """The CMS arm linearised about its static equilibrium in ``arm.joint_angles`` (rest
+    without gravity; see the module)."""
+    from .. import exudyn_adapter as ex
+    from .arm import build_arm
+
+    _refuse(arm, settings, "linear plant")
+    _check_stiffening(arm, settings)
+    if arm.gravity is None:
+        model = build_arm(arm, settings, None, plant=True)
+        B, outputs = _inputs_and_rows(model, arm, settings)
+        M, C, K, G = ex.linear_system(model.mbs)
+        equilibrium = _rest(arm, settings, [link.basis for link in model.links])
+        free = sum(1 for s in arm.segments if s.rigid_joint)
+        about = "rest"
+    else:
+        model, B, outputs, state, equilibrium = _loaded(arm, settings)
+        M, C, K, G = ex.loaded_linear_system(model.mbs, state)
+        free = 0
+        about = (f"the static equilibrium under gravity (Newton iterations: "
+                 f"{state.iterations}; the constraint forces' and gravity's stiffness added)")
+    T = _null_space(G, M.shape[0])
     project = lambda a: T.T @ a @ T  # noqa: E731
     rows = {name: tuple(r @ T for r in triple) for name, triple in outputs.items()}
-    free = sum(1 for s in arm.segments if s.rigid_joint)
     Mr, Cr, Kr, Br, rows, coordinates = rigid_modes_first(
         project(M), project(C), project(K), T.T @ B, rows, free)
     return ArmPlant(mass=Mr, damping=Cr, stiffness=Kr, input=Br, outputs=rows,
                     coordinates=coordinates, model="cms",
                     notes=f"cms arm, {settings.n_modes} Craig-Bampton modes per link, "
-                          f"Exudyn's linearisation about rest, friction left out",
-                    equilibrium=_rest(arm, settings, [link.basis for link in links]))
+                          f"Exudyn's linearisation about {about}, friction left out",
+                    equilibrium=equilibrium)
 
 
 def _null_space(G: np.ndarray, size: int) -> np.ndarray:
@@ -148,6 +281,9 @@ def _rest(arm: ArmParams, settings: CMSSettings, bases=None) -> ArmEquilibrium:
 
 
 def arm_equilibrium(arm: ArmParams, settings: CMSSettings) -> ArmEquilibrium:
-    """Rest, for a horizontal arm; refused under gravity (see the module)."""
+    """The CMS arm's static equilibrium at rest in ``arm.joint_angles``: rest without
+    gravity, under gravity the sagged chain and its holding torques (see the module)."""
     _refuse(arm, settings, "equilibrium")
-    return _rest(arm, settings)
+    if arm.gravity is None:
+        return _rest(arm, settings)
+    return _loaded(arm, settings)[-1]

@@ -296,8 +296,9 @@ def loaded_linear_system(mbs, equilibrium: LoadedEquilibrium
 def output_rows(mbs, read, names, coordinates: np.ndarray, step: float = _STEP
                 ) -> tuple[dict, dict]:
     """The outputs ``read(mbs) -> {name: value}`` (on the system's current state) at the
-    ODE2 coordinates q₀ and their gradients there by central differences (the outputs as
-    a run computes them, linearised about the equilibrium).
+    ODE2 coordinates q₀ and their gradients there by central differences of ``step`` (the
+    outputs as a run computes them, linearised about the equilibrium; ``step=None``: the
+    values only, the rows empty).
 
     Returns
     -------
@@ -316,10 +317,10 @@ def output_rows(mbs, read, names, coordinates: np.ndarray, step: float = _STEP
 
     N = len(q0)
     grad = np.zeros((len(names), N))
-    for j in range(N):
+    for j in range(N if step is not None else 0):
         e = np.zeros(N)
         e[j] = step
         grad[:, j] = (at(q0 + e) - at(q0 - e)) / (2 * step)
     values = at(q0)
     return ({name: float(v) for name, v in zip(names, values)},
-            {name: grad[k] for k, name in enumerate(names)})
+            {} if step is None else {name: grad[k] for k, name in enumerate(names)})
