@@ -262,12 +262,10 @@ def test_bad_arm_feedback_refused_before_any_solve(no_solver, drive, words):
 
 def test_bad_plants_refused_before_any_mesh(no_solver):
     arm = two_links()
-    with pytest.raises(NotImplementedError, match="gravity"):
+    # under gravity these soft links would stiffen (the plant lacks it): refused before the
+    # mesh (tests/test_arm_plants_gravity.py holds the plants under gravity)
+    with pytest.raises(ValueError, match="max_stiffening_error"):
         linearize("cms", arm.replace(gravity=9.81), settings=COARSE)
-    with pytest.raises(NotImplementedError, match="gravity"):
-        from flm_exu.control import arm_equilibrium
-
-        arm_equilibrium("cms", arm.replace(gravity=9.81), settings=COARSE)
     spring = arm.replace(segments=(arm.segments[0], arm.segments[1].replace(
         joint_stiffness=10.0)))
     with pytest.raises(ValueError, match=r"segments\[1\]\.joint_stiffness"):

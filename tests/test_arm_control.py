@@ -315,9 +315,9 @@ def test_bad_feedback_and_plants_refused():
         linearize("amm", LINK, configuration=(0.1,))
     with pytest.raises(ValueError, match="tip_deflection_3"):
         linearize("amm", arm, outputs=("tip_deflection_3",))
-    for model in ("ancf", "cms"):
-        with pytest.raises(NotImplementedError, match="gravity"):
-            linearize(model, arm.replace(gravity=9.81))
+    # the cms arm holds no offset payload under gravity (its run refuses it too)
+    with pytest.raises(ValueError, match=r"segments\[0\]\.payload_offset"):
+        linearize("cms", arm.replace(gravity=9.81))
     spring = arm.replace(segments=(arm.segments[0], arm.segments[1].replace(
         joint_stiffness=10.0, rotor_inertia=1e-5)))
     with pytest.raises(ValueError, match=r"segments\[1\]\.joint_stiffness"):

@@ -1,0 +1,256 @@
+"""Linear plants of the ``ancf`` and ``cms`` arms under gravity (flm_exu.models.ancf.arm_plant,
+.cms.arm_plant, .exudyn_adapter.linear: the static equilibrium held by the joint torques and
+the tangent with the constraint forces' stiffness): physics, not snapshots.
+
+References, each beside its test: the compound pendulum's ω² = m g d / J_O (a stiff link
+hanging from a free hub; upright, the same pair on the real axis); the rigid chain's gravity
+torques g(q) (flm_exu.arm.rigid_dynamics, Lagrange's equations); the Euler–Bernoulli
+cantilever's tip sag q L⁴/(8EI) + P L³/(3EI) and clamp moment q L²/2 + P L; the cubic
+Hermite element's end moment, the exact one less the element's fixed-end moment q lₑ²/12;
+the ``amm`` arm's plant under gravity (tests/test_arm_control.py holds it to these closed
+forms), with its geometric stiffening for the ANCF (whose cables carry gravity's prestress)
+and without for the CMS (a reduced body linear in its deformation has none); the nonlinear
+ANCF arm's own free oscillation about the equilibrium.
+
+Tolerances come from the discretisation: the ANCF's round-off floor on a small eigenvalue
+is ε ω_max² (its cables' axial stiffness: a stiff link's pendulum pole on 4 elements 7e-7,
+on 16 elements 4e-5); the coarse CMS mesh (L/16 bricks, 4 modes a link, ν = 0) puts the
+flexible frequencies +5e-4 … +6.5e-3 above the 8-mode ``amm`` arm's (tests/test_arm_cms.py)
+and its solid has the section's rotary inertia, which the rod's J leaves out (−2e-6 on the
+pendulum); the generalized-α step's period error (ω dt)²/12.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from flm_exu import LinkParams, TabulatedTorque, linearize, simulate
+from flm_exu.arm import ArmParams, rigid_dynamics
+from flm_exu.control import arm_equilibrium
+
+pytest.importorskip("exudyn")
+
+LINK = LinkParams.from_preset("paper_table1")
+G = 9.81
+#: the coarse CMS mesh of tests/test_arm_cms_control.py (16 bricks along 0.6 m, a beam: ν = 0)
+COARSE = dict(mesh_size=0.0375, n_modes=4, poisson_ratio=0.0)
+#: a stiff 0.3 m link (E × 100) with a tip body: its pendulum is the rigid one to 4e-8
+#: (the amm arm, tests/test_arm_control.py)
+STIFF = LINK.replace(youngs_modulus=LINK.youngs_modulus * 100, length=0.3, payload_mass=0.1,
+                     payload_inertia=1e-5, damping_ratio=0.0)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def session_cache(tmp_path_factory):
+    import os
+
+    old = os.environ.get("FLM_EXU_CACHE")
+    os.environ["FLM_EXU_CACHE"] = str(tmp_path_factory.mktemp("arm_plants_gravity_cache"))
+    yield
+    if old is None:
+        del os.environ["FLM_EXU_CACHE"]
+    else:
+        os.environ["FLM_EXU_CACHE"] = old
+
+
+def settings_of(model):
+    return dict(n_elements=4) if model == "ancf" else COARSE
+
+
+def two_links(angles, factor=1.0, offset=0.0, gravity=G):
+    """tests/test_arm_control.py's two-link arm (the housing's offset for the ancf only: the
+    cms refuses an offset payload under gravity), undamped, E × ``factor``."""
+    s1 = LINK.replace(length=0.6, payload_mass=0.2, payload_inertia=1e-4, payload_offset=offset,
+                      damping_ratio=0.0)
+    s2 = LINK.replace(length=0.5, payload_mass=0.05, rotor_inertia=2e-6, gear_ratio=10.0,
+                      hub_inertia=1e-4, damping_ratio=0.0)
+    s1, s2 = (s.replace(youngs_modulus=s.youngs_modulus * factor) for s in (s1, s2))
+    return ArmParams(segments=(s1, s2), gravity=gravity, joint_angles=angles)
+
+
+def frequencies(plant):
+    """Undamped frequencies [Hz] of an undamped plant's poles (±iω or ±σ), ascending."""
+    return np.sort(np.abs(np.asarray(plant.poles())))[::2] / (2 * np.pi)
+
+
+# ------------------------------------------------------------------ the pendulum
+@pytest.mark.parametrize("model, offset, rtol", [
+    # ancf: measured +7e-7 hanging, -1e-6 upright (round-off ε ω_max², the cables' axial
+    # stiffness); cms: -2.0e-6 / -1.9e-6 (the solid's section rotary inertia ρ A t²/12 L,
+    # -1.7e-6 of the rod's J, and the coarse mesh)
+    ("ancf", 0.02, 5e-6),
+    ("cms", 0.0, 5e-6),
+])
+def test_a_hanging_stiff_link_is_the_rigid_pendulum_and_an_upright_one_falls(model, offset,
+                                                                              rtol):
+    # compound pendulum about the free hub: ω² = m g d / J_O, J_O = I_h + ρAL³/3 + I_p +
+    # m_p (L + e)² (LinkParams.rigid_inertia), m d = ρAL²/2 + m_p (L + e); upright, the
+    # same pair is ±√(m g d / J_O) on the real axis (it falls)
+    s = STIFF.replace(payload_offset=offset)
+    w = math.sqrt((s.link_mass * s.length / 2 + s.payload_mass * s.payload_radius) * G
+                  / s.rigid_inertia)
+    for q0, kind in ((-math.pi / 2, "imag"), (math.pi / 2, "real")):
+        plant = linearize(model, ArmParams(segments=(s,), gravity=G, joint_angles=(q0,)),
+                          settings=settings_of(model))
+        pair = sorted(plant.poles(), key=abs)[:2]
+        values = sorted(abs(getattr(p, kind)) for p in pair)
+        np.testing.assert_allclose(values, [w, w], rtol=rtol)
+        other = "real" if kind == "imag" else "imag"
+        assert max(abs(getattr(p, other)) for p in pair) < 1e-6 * w
+        # hanging or upright, the link holds itself: no torque, no sag
+        assert abs(plant.equilibrium.holding_torque[0]) < 1e-12
+        if kind == "real":
+            assert max(p.real for p in pair) > 0.99 * w        # an unstable pole
+
+
+# ------------------------------------------------------------------ the holding torques
+@pytest.mark.parametrize("model", ["ancf", "cms"])
+def test_holding_torques_are_the_rigid_chains_gravity_torques(model):
+    # links 10⁴ times stiffer: the sag moves the lever arms by O(w/L) = 7e-6 (link 1's tip
+    # slope turns link 2); measured 2.9e-6 / 5.2e-6 at (0.3, -0.5), 8.9e-6 / 1.3e-5 at
+    # (-1.2, 2.0), the ancf and cms alike (the amm arm: 3e-6, 5e-6)
+    for angles in ((0.3, -0.5), (-1.2, 2.0)):
+        arm = two_links(angles, factor=1e4, offset=0.02 if model == "ancf" else 0.0)
+        eq = arm_equilibrium(model, arm, settings=settings_of(model))
+        g = rigid_dynamics(arm, np.array(angles), np.zeros(2))[2]
+        np.testing.assert_allclose(eq.joint_torque, g, rtol=3e-5)
+        np.testing.assert_allclose(eq.holding_torque * np.array([1.0, 10.0]), eq.joint_torque)
+
+
+# ------------------------------------------------------------------ the cantilever
+@pytest.mark.parametrize("model, rtol", [
+    # ancf: the Hermite cubic's nodes are exact for the linear beam, the cable's geometric
+    # nonlinearity is O((w/L)²) = 1e-8 here (w/L = 9.4e-5; measured 1e-8); cms: the coarse
+    # mesh and the solid's shear (measured -2.9e-3)
+    ("ancf", 1e-5),
+    ("cms", 5e-3),
+])
+def test_a_link_held_horizontal_sags_as_the_cantilever(model, rtol):
+    # Euler–Bernoulli: w(L) = −(q L⁴/(8EI) + P L³/(3EI)), q = ρA g, P = m_p g (the tip body's
+    # weight at the tip); the clamp moment, which the joint holds, q L²/2 + P L
+    s = STIFF
+    eq = arm_equilibrium(model, ArmParams(segments=(s,), gravity=G), settings=settings_of(model))
+    q, P, L, EI = s.mass_per_length * G, s.payload_mass * G, s.length, s.bending_stiffness
+    assert eq.tip_deflection[0] == pytest.approx(-(q * L**4 / (8 * EI) + P * L**3 / (3 * EI)),
+                                                 rel=rtol)
+    assert eq.holding_torque[0] == pytest.approx(q * L**2 / 2 + P * L, rel=1e-6)
+    assert eq.deflection[0][-1] == eq.tip_deflection[0]
+    assert eq.deflection[0][0] == 0.0
+    if model == "ancf":
+        # the root strain (t/2) κ(0) of the first element: its end moment is the exact
+        # q L²/2 + P L less the element's fixed-end moment q lₑ²/12 (a cubic's curvature is
+        # linear, the moment under a uniform load quadratic); 4 elements: 2.1e-3 below the
+        # exact moment, this closed form measured to 1.2e-8
+        le = L / 4
+        moment = q * L**2 / 2 + P * L - q * le**2 / 12
+        assert eq.root_strain[0] == pytest.approx(-0.5 * s.thickness * moment / EI, rel=1e-5)
+
+
+# ------------------------------------------------------------------ a flexible arm
+def _gaps(model, settings, amm_settings, angles):
+    """The plant's frequencies relative to the 8-mode amm arm's, under gravity and
+    horizontal (the amm arm's first two, the joints', are 0 without gravity: skipped)."""
+    arm = two_links(angles, factor=10.0)
+    f_g = frequencies(linearize(model, arm, settings=settings))[:6]
+    a_g = frequencies(linearize("amm", arm, settings=amm_settings))[:6]
+    f_0 = frequencies(linearize(model, arm.replace(gravity=None), settings=settings))[2:6]
+    a_0 = frequencies(linearize("amm", arm.replace(gravity=None),
+                                settings=dict(n_modes=8)))[2:6]
+    return f_g / a_g - 1, f_0 / a_0 - 1, a_g
+
+
+@pytest.mark.parametrize("angles", [(-1.2, 0.5), (0.3, -0.5)])
+def test_the_cms_arm_under_gravity_is_the_amm_arm_without_stiffening(angles):
+    # both linear in the deformation: under gravity they part by the mesh's gap alone, the
+    # horizontal one (+5e-4 … +6.5e-3); measured: the gravity gap less the horizontal one
+    # within 4.3e-5 (flexible), the joints' pendulum poles 1e-5 / 5.4e-5 apart. Sags 0.7 % /
+    # 1.5 % of link 1 (E × 10)
+    gap, horizontal, _ = _gaps("cms", COARSE, dict(n_modes=8), angles)
+    np.testing.assert_allclose(gap[:2], 0.0, atol=1.5e-4)
+    np.testing.assert_allclose(gap[2:], horizontal, atol=1.5e-4)
+
+
+@pytest.mark.parametrize("angles", [(-1.2, 0.5), (0.3, -0.5)])
+def test_the_ancf_arm_under_gravity_is_the_stiffened_amm_arm(angles):
+    # the cables carry gravity's prestress: the ANCF plant follows the amm arm with its
+    # geometric stiffening (gravity's axial loads) to the AMM's own form error at these sags
+    # (0.7 % / 1.5 % of link 1: measured 2.4e-4 / 1.0e-3 on f₁, at most 1.5e-3), the
+    # unstiffened amm arm 4.8e-3 / 7.5e-3 off it on f₁
+    gap, horizontal, _ = _gaps("ancf", dict(n_elements=8),
+                               dict(n_modes=8, geometric_stiffening=True), angles)
+    np.testing.assert_allclose(horizontal, 0.0, atol=5e-5)      # the meshes' own gap
+    np.testing.assert_allclose(gap, 0.0, atol=2.5e-3)
+    plain = frequencies(linearize("amm", two_links(angles, factor=10.0),
+                                  settings=dict(n_modes=8)))[2]
+    ancf_f1 = frequencies(linearize("ancf", two_links(angles, factor=10.0),
+                                    settings=dict(n_elements=8)))[2]
+    assert abs(gap[2]) < 0.25 * abs(ancf_f1 / plain - 1)
+
+
+def test_the_nonlinear_ancf_arm_rings_at_its_plants_frequency():
+    # released straight at (−1.2, 0.5) rad under the holding torques, the arm rings about
+    # its equilibrium (amplitude the sag, 0.7 % of link 1); link 1's tip deflection fitted by
+    # three damped sinusoids and a cubic (the joints' slow swing): its first frequency is the
+    # plant's first flexible one to the step's (ω dt)²/12 = 9e-5 and the amplitude's
+    # O((w/L)²) (measured -1.8e-4 at dt = 1e-4 s, -1.1e-4 at 5e-5 s)
+    from scipy.optimize import least_squares
+
+    arm = two_links((-1.2, 0.5), factor=10.0, offset=0.02)
+    settings = dict(n_elements=4, dt=1e-4, max_mesh_error=None)   # the same mesh as its plant
+    plant = linearize("ancf", arm, settings=dict(n_elements=4))
+    f = frequencies(plant)[2:5]
+    t_end = 0.25
+    drives = tuple(TabulatedTorque(times=(0.0, t_end), torques=(float(u), float(u)))
+                   for u in plant.equilibrium.holding_torque)
+    run = simulate("ancf", arm, drives, t_end, settings=settings)
+    assert run.success, run.message
+    t, y = run.t, run.tip_deflection[0]
+
+    def residual(p):
+        cols = [t**k for k in range(4)]
+        for w, s in zip(p[::2], p[1::2]):
+            e = np.exp(-s * t)
+            cols += [e * np.cos(w * t), e * np.sin(w * t)]
+        A = np.column_stack(cols)
+        return A @ np.linalg.lstsq(A, y, rcond=None)[0] - y
+
+    start = np.ravel([[2 * np.pi * fk * 1.01, 1.0] for fk in f])     # 1 % off
+    fit = least_squares(residual, start, x_scale=np.maximum(np.abs(start), 1.0))
+    assert np.sqrt(np.mean(fit.fun**2)) < 0.02 * np.ptp(y)
+    assert fit.x[0] / (2 * np.pi) == pytest.approx(f[0], rel=5e-4)
+    # and the ring is about the equilibrium's sag
+    assert np.mean(y) == pytest.approx(plant.equilibrium.tip_deflection[0], rel=0.05)
+
+
+# ------------------------------------------------------------------ validity
+def test_the_cms_plant_refuses_where_gravity_would_stiffen_its_links(monkeypatch):
+    # the Table I links sag 1.5 % … 14 % of their length: the amm arm with and without its
+    # geometric stiffening part by 0.58 on f₁ (the ANCF: the unstiffened plant 30 % low);
+    # refused before any mesh, with the advice
+    from flm_exu.models.cms import arm as cms_arm
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a refused plant meshed its links")
+
+    monkeypatch.setattr(cms_arm, "build_arm", refuse)
+    monkeypatch.setattr(cms_arm, "mode_basis", refuse)
+    arm = two_links((0.3, -0.5))
+    with pytest.raises(ValueError) as info:
+        linearize("cms", arm, settings=COARSE)
+    for word in ("max_stiffening_error", "'ancf'", "stiffen"):
+        assert word in str(info.value)
+    from flm_exu.models.cms.arm_plant import stiffening_estimate
+
+    assert stiffening_estimate(arm) > 0.1
+    assert stiffening_estimate(arm.replace(gravity=None)) == 0.0
+    # E × 10: 5e-3 / 8.5e-3 (the cms plant against the ancf's: 4.5e-3 / 7.9e-3 on f₁)
+    assert stiffening_estimate(two_links((0.3, -0.5), factor=10.0)) < 0.02
+
+
+def test_the_cms_plant_refuses_an_offset_payload_under_gravity():
+    arm = two_links((0.3, -0.5), factor=10.0, offset=0.02)
+    with pytest.raises(ValueError, match=r"segments\[0\]\.payload_offset"):
+        linearize("cms", arm, settings=COARSE)
+    with pytest.raises(ValueError, match=r"segments\[0\]\.payload_offset"):
+        arm_equilibrium("cms", arm, settings=COARSE)
