@@ -345,8 +345,9 @@ def test_bad_settings_and_hooks_refused(no_solver):
         simulate("cms", two_links(), drives(), 0.1, initial=InitialState(hub_rate=1.0))
     from flm_exu import linearize
 
-    # the plant (tests/test_arm_cms_control.py) is refused under gravity, before any mesh
-    with pytest.raises(NotImplementedError, match="gravity"):
+    # the plant (tests/test_arm_plants_gravity.py) of soft links under gravity lacks their
+    # stress stiffening: refused before any mesh
+    with pytest.raises(ValueError, match="max_stiffening_error"):
         linearize("cms", two_links(gravity=9.81))
 
 

@@ -167,10 +167,16 @@ def linearize(model: str, params: LinkParams, outputs=None, settings=None,
     joint below an unstable pair). The equilibrium is the returned system's
     ``equilibrium`` attribute (:class:`~flm_exu.models.plant.ArmEquilibrium`: the holding
     torques [N m] and static deflections [m]; also :func:`arm_equilibrium`). Joint springs
-    are refused; Coulomb friction is left out. The ``ancf`` arm's plant is Exudyn's
-    linearisation of the assembled chain (horizontal arms only: under gravity the
-    constraint forces' stiffness is not in Exudyn's linearisation, and it is refused); so is
-    the ``cms`` arm's (:mod:`flm_exu.models.cms.arm_plant`).
+    are refused (the ``ancf`` and ``cms`` arms take one at joint 1); Coulomb friction is
+    left out. The ``ancf`` arm's plant is Exudyn's linearisation of the assembled chain,
+    under gravity about the equilibrium Newton's method finds on the chain's static
+    residual with the joints held, the constraint forces' stiffness (which Exudyn's
+    linearisation lacks) added by central differences
+    (:mod:`flm_exu.models.exudyn_adapter.linear`); so is the ``cms`` arm's
+    (:mod:`flm_exu.models.cms.arm_plant`), gravity's point force's stiffness added too, and
+    refused where gravity's axial loads would stiffen its links beyond
+    ``CMSSettings.max_stiffening_error`` (its bodies are linear in their deformation: the
+    ``ancf`` carries that prestress).
 
     Returns
     -------

@@ -90,7 +90,7 @@ cannot run again replay every joint's load as the run held it (:func:`companion_
 The root strain stays not vouched for (above); a controller that reads it closes the loop on
 a measurement no check vouches for, and then no output is vouched for.
 
-The linear plant: :mod:`flm_exu.models.cms.arm_plant` (horizontal arms).
+The linear plant: :mod:`flm_exu.models.cms.arm_plant` (under gravity too).
 
 Joint springs and Coulomb friction at joints 2 … n: the shared joint drive's
 (:func:`flm_exu.models.exudyn_adapter.add_joint_drive`, as the ``ancf`` arm's).

@@ -2,9 +2,10 @@ r"""The assembled system linearised: about its initial state (:func:`linear_syst
 :func:`eigenfrequencies`), or about a loaded static equilibrium held by given inputs
 (:func:`loaded_equilibrium`, :func:`loaded_linear_system`, :func:`output_rows`).
 
-About a loaded equilibrium (under gravity) the constraints carry forces: the residual of
-the ODE2 equations is R(q, λ) = f(q) − C_q(q)ᵀ λ (Exudyn's sign, ``ComputeNewtonResidual``),
-and its tangent at fixed λ is
+About a loaded equilibrium (under gravity) the constraints carry forces: the ODE2 rows of
+the static residual (``MainSolverStatic.ComputeNewtonResidual``) are
+R(q, λ) = f(q) − C_q(q)ᵀ λ (f the elements' forces and the loads; λ with Exudyn's sign),
+and their tangent at fixed λ is
 
     K_t = −∂R/∂q = −∂f/∂q + ∂(C_qᵀ λ)/∂q.
 
@@ -116,6 +117,10 @@ class StaticResidual:
         self.mbs = mbs
         self.settings = exu.SimulationSettings()
         self.settings.linearSolver.solverType = exu.LinearSolverType.EXUdense
+        # no solve: nothing to write (no solution file in the working directory)
+        self.settings.staticSolver.verboseMode = 0
+        self.settings.solution.file.write = False
+        self.settings.solution.sensors.active = False
         self.solver = exu.MainSolverStatic()
         with quiet():
             self.solver.InitializeSolver(mbs, self.settings)
