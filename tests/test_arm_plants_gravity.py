@@ -236,10 +236,11 @@ def test_the_cms_plant_refuses_where_gravity_would_stiffen_its_links(monkeypatch
     monkeypatch.setattr(cms_arm, "build_arm", refuse)
     monkeypatch.setattr(cms_arm, "mode_basis", refuse)
     arm = two_links((0.3, -0.5))
-    with pytest.raises(ValueError) as info:
-        linearize("cms", arm, settings=COARSE)
-    for word in ("max_stiffening_error", "'ancf'", "stiffen"):
-        assert word in str(info.value)
+    for call in (linearize, arm_equilibrium):
+        with pytest.raises(ValueError) as info:
+            call("cms", arm, settings=COARSE)
+        for word in ("max_stiffening_error", "'ancf'", "stiffen"):
+            assert word in str(info.value)
     from flm_exu.models.cms.arm_plant import stiffening_estimate
 
     assert stiffening_estimate(arm) > 0.1
@@ -254,3 +255,16 @@ def test_the_cms_plant_refuses_an_offset_payload_under_gravity():
         linearize("cms", arm, settings=COARSE)
     with pytest.raises(ValueError, match=r"segments\[0\]\.payload_offset"):
         arm_equilibrium("cms", arm, settings=COARSE)
+
+
+def test_the_cms_plant_refuses_a_sag_beyond_its_linear_range():
+    # the Table I link at a quarter of its E sags 4 × 7.5 % = 30 % of its length held
+    # horizontal (q L⁴/(8EI) + 0): beyond CMSSettings.max_deflection = 0.15 (the stiffening
+    # estimate, 0.103, refuses it too: off here); the ancf takes it
+    s = LINK.replace(youngs_modulus=LINK.youngs_modulus / 4, damping_ratio=0.0)
+    arm = ArmParams(segments=(s,), gravity=G)
+    with pytest.raises(ValueError, match="max_deflection") as info:
+        arm_equilibrium("cms", arm, settings=dict(COARSE, max_stiffening_error=None))
+    assert "'ancf'" in str(info.value)
+    sag = arm_equilibrium("ancf", arm, settings=dict(n_elements=8)).tip_deflection[0]
+    assert -0.3 * s.length < sag < -0.15 * s.length     # foreshortened: below the linear 30 %

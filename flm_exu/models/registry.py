@@ -288,7 +288,9 @@ def natural_frequencies(model_name: str, params: LinkParams, n: int = 4,
     (:class:`~flm_exu.arm.ArmParams`), about rest in ``configuration`` (its n joint angles
     [rad]; default ``ArmParams.joint_angles``), joints free and gravity left out: the
     undamped flexible poles of ``linearize(model, arm, configuration=...)`` of the arm
-    without gravity.
+    without gravity (under gravity, the plant about the loaded equilibrium is
+    ``linearize(model, arm)``: its poles carry the sag, the pendulum and, in the ``ancf``,
+    gravity's prestress).
     """
     entry = get_model(model_name)
     _check_common(params, systems=entry.load().systems, model_name=model_name)

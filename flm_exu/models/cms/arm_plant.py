@@ -33,8 +33,9 @@ gravity, as the run refuses it (:func:`flm_exu.models.cms.arm.check_arm_run`). V
 under gravity: the reduced bodies are linear in their deformation, so gravity's axial loads
 do not stiffen them (a two-link arm of the Table I link sagging 6 % of its length: first
 flexible frequency 14.8 Hz, the ANCF's 17.3 Hz); a plant whose stiffening estimate
-(:func:`stiffening_estimate`) exceeds ``CMSSettings.max_stiffening_error`` is refused, so is
-a sag beyond ``max_deflection`` of a link's length.
+(:func:`stiffening_estimate`) exceeds ``CMSSettings.max_stiffening_error`` is refused (its
+equilibrium too: an axial load scales a beam-column's sag alike), so is a sag beyond
+``max_deflection`` of a link's length.
 """
 
 from __future__ import annotations
@@ -284,6 +285,8 @@ def arm_equilibrium(arm: ArmParams, settings: CMSSettings) -> ArmEquilibrium:
     """The CMS arm's static equilibrium at rest in ``arm.joint_angles``: rest without
     gravity, under gravity the sagged chain and its holding torques (see the module)."""
     _refuse(arm, settings, "equilibrium")
+    # the sag lacks the same stiffening (a beam-column's axial load scales its deflection)
+    _check_stiffening(arm, settings)
     if arm.gravity is None:
         return _rest(arm, settings)
     return _loaded(arm, settings)[-1]
