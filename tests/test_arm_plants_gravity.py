@@ -268,3 +268,39 @@ def test_the_cms_plant_refuses_a_sag_beyond_its_linear_range():
     assert "'ancf'" in str(info.value)
     sag = arm_equilibrium("ancf", arm, settings=dict(n_elements=8)).tip_deflection[0]
     assert -0.3 * s.length < sag < -0.15 * s.length     # foreshortened: below the linear 30 %
+
+
+@pytest.mark.parametrize("model", ["ancf", "cms"])
+def test_the_tangent_is_the_derivative_of_exudyns_static_residual(model):
+    # K_t = Exudyn's element Jacobian + the differences of the constraint forces and loads
+    # (exudyn_adapter.linear) is −∂R/∂q of the whole static residual at the equilibrium's λ:
+    # against its plain central differences (round-off ~1e-16 |f| / h on the stiff rows:
+    # measured 5.7e-11 / 4.8e-14 of the largest entry), and symmetric (a conservative chain:
+    # the Hessian of its Lagrangian; measured 7.6e-17 / 1.2e-15); Exudyn's own K lacks up to
+    # 4.2 / 77 of it (N/m, N m/rad: the pivots' and clamps' forces, the cms gravity's turn)
+    from flm_exu.models import exudyn_adapter as X
+
+    arm = two_links((0.3, -0.5), factor=10.0, offset=0.02 if model == "ancf" else 0.0)
+    if model == "ancf":
+        from flm_exu.models.ancf.arm_plant import _loaded
+        from flm_exu.models.ancf.settings import ANCFSettings
+
+        system, _, _, state, _ = _loaded(arm, ANCFSettings(n_elements=4))
+    else:
+        from flm_exu.models.cms.arm_plant import _loaded
+        from flm_exu.models.cms.settings import CMSSettings
+
+        system, _, _, state, _ = _loaded(arm, CMSSettings(**COARSE))
+    mbs = system.mbs
+    _, _, K, _ = X.loaded_linear_system(mbs, state)
+    residual = X.StaticResidual(mbs)
+    q, lam, N = state.coordinates, state.multipliers, len(state.coordinates)
+    h = 1e-6
+    plain = np.column_stack([
+        -(residual.residual(q + h * e, lam)[:N] - residual.residual(q - h * e, lam)[:N]) / (2 * h)
+        for e in np.eye(N)])
+    scale = np.abs(K).max()
+    assert np.abs(K - plain).max() < 1e-8 * scale
+    assert np.abs(K - K.T).max() < 1e-13 * scale
+    exudyn_only = residual.matrices(q)[2]
+    assert np.abs(K - exudyn_only).max() > 1.0
