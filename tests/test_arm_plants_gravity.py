@@ -147,6 +147,21 @@ def test_a_link_held_horizontal_sags_as_the_cantilever(model, rtol):
         assert eq.root_strain[0] == pytest.approx(-0.5 * s.thickness * moment / EI, rel=1e-5)
 
 
+
+def test_the_cms_sag_converges_to_the_cantilever_with_its_mesh():
+    # the coarse mesh's -2.9e-3 is the mesh's: halving it divides the gap by 4.5 (measured
+    # -2.87e-3, -6.3e-4; L/24: -1.7e-4), towards the beam (shear adds 7e-5 at t/L = 0.011)
+    s = STIFF
+    q, P, L, EI = s.mass_per_length * G, s.payload_mass * G, s.length, s.bending_stiffness
+    beam = -(q * L**4 / (8 * EI) + P * L**3 / (3 * EI))
+    gaps = [arm_equilibrium("cms", ArmParams(segments=(s,), gravity=G),
+                            settings=dict(COARSE, mesh_size=h)).tip_deflection[0] / beam - 1
+            for h in (0.0375, 0.01875, 0.0125)]
+    assert gaps[0] / gaps[1] > 3.5
+    assert gaps[1] / gaps[2] > 1.5**2
+    assert abs(gaps[2]) < 3e-4
+
+
 # ------------------------------------------------------------------ a flexible arm
 def _gaps(model, settings, amm_settings, angles):
     """The plant's frequencies relative to the 8-mode amm arm's, under gravity and
