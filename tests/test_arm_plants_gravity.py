@@ -104,6 +104,31 @@ def test_a_hanging_stiff_link_is_the_rigid_pendulum_and_an_upright_one_falls(mod
             assert max(p.real for p in pair) > 0.99 * w        # an unstable pole
 
 
+
+@pytest.mark.parametrize("model", ["ancf", "cms"])
+def test_a_stiff_two_link_arm_has_the_rigid_chains_pendulum_and_unstable_poles(model):
+    # the rigid chain linearised about rest: M s² + ∂g/∂q = 0 (flm_exu.arm.rigid_dynamics; ∂g/∂q
+    # by central differences of its closed form, ~1e-10): hanging two pendulum pairs, link 2
+    # upright on a hanging link 1 one pair on each axis, both upright two unstable pairs.
+    # E × 100 (unloaded links: no sag); measured within 1.1e-5 (ancf) / 6e-6 (cms)
+    for angles, unstable in (((-math.pi / 2, 0.0), 0), ((-math.pi / 2, math.pi), 1),
+                             ((math.pi / 2, 0.0), 2)):
+        arm = two_links(angles, factor=100.0, offset=0.02 if model == "ancf" else 0.0)
+        q = np.array(angles)
+        M = rigid_dynamics(arm, q, np.zeros(2))[0]
+        h = 1e-6
+        dg = np.column_stack([(rigid_dynamics(arm, q + h * e, np.zeros(2))[2]
+                               - rigid_dynamics(arm, q - h * e, np.zeros(2))[2]) / (2 * h)
+                              for e in np.eye(2)])
+        rigid = np.sort(np.linalg.eigvals(np.linalg.solve(M, -dg)).real)     # s² [1/s²]
+        poles = np.asarray(linearize(model, arm, settings=settings_of(model)).poles())
+        slow = poles[np.argsort(np.abs(poles))][:4]
+        s2 = np.sort((slow**2).real)
+        np.testing.assert_allclose(s2[::2], rigid, rtol=5e-5)
+        np.testing.assert_allclose(s2[1::2], rigid, rtol=5e-5)
+        assert int(np.sum(poles.real > 1e-3 * np.sqrt(np.abs(rigid)).min())) == unstable
+
+
 # ------------------------------------------------------------------ the holding torques
 @pytest.mark.parametrize("model", ["ancf", "cms"])
 def test_holding_torques_are_the_rigid_chains_gravity_torques(model):
@@ -203,14 +228,32 @@ def test_the_ancf_arm_under_gravity_is_the_stiffened_amm_arm(angles):
     assert abs(gap[2]) < 0.25 * abs(ancf_f1 / plain - 1)
 
 
+def _ring_frequency(t, y, f):
+    """The first frequency [Hz] of a ring y(t): three damped sinusoids and a cubic (the
+    joints' slow swing) fitted by least squares, started 1 % above the frequencies ``f``
+    [Hz]; the fit must leave less than 2 % of the ring's range."""
+    from scipy.optimize import least_squares
+
+    def residual(p):
+        cols = [t**k for k in range(4)]
+        for w, s in zip(p[::2], p[1::2]):
+            e = np.exp(-s * t)
+            cols += [e * np.cos(w * t), e * np.sin(w * t)]
+        A = np.column_stack(cols)
+        return A @ np.linalg.lstsq(A, y, rcond=None)[0] - y
+
+    start = np.ravel([[2 * np.pi * fk * 1.01, 1.0] for fk in f])
+    fit = least_squares(residual, start, x_scale=np.maximum(np.abs(start), 1.0))
+    assert np.sqrt(np.mean(fit.fun**2)) < 0.02 * np.ptp(y)
+    return fit.x[0] / (2 * np.pi)
+
+
 def test_the_nonlinear_ancf_arm_rings_at_its_plants_frequency():
     # released straight at (−1.2, 0.5) rad under the holding torques, the arm rings about
     # its equilibrium (amplitude the sag, 0.7 % of link 1); link 1's tip deflection fitted by
     # three damped sinusoids and a cubic (the joints' slow swing): its first frequency is the
     # plant's first flexible one to the step's (ω dt)²/12 = 9e-5 and the amplitude's
     # O((w/L)²) (measured -1.8e-4 at dt = 1e-4 s, -1.1e-4 at 5e-5 s)
-    from scipy.optimize import least_squares
-
     arm = two_links((-1.2, 0.5), factor=10.0, offset=0.02)
     settings = dict(n_elements=4, dt=1e-4, max_mesh_error=None)   # the same mesh as its plant
     plant = linearize("ancf", arm, settings=dict(n_elements=4))
@@ -221,19 +264,7 @@ def test_the_nonlinear_ancf_arm_rings_at_its_plants_frequency():
     run = simulate("ancf", arm, drives, t_end, settings=settings)
     assert run.success, run.message
     t, y = run.t, run.tip_deflection[0]
-
-    def residual(p):
-        cols = [t**k for k in range(4)]
-        for w, s in zip(p[::2], p[1::2]):
-            e = np.exp(-s * t)
-            cols += [e * np.cos(w * t), e * np.sin(w * t)]
-        A = np.column_stack(cols)
-        return A @ np.linalg.lstsq(A, y, rcond=None)[0] - y
-
-    start = np.ravel([[2 * np.pi * fk * 1.01, 1.0] for fk in f])     # 1 % off
-    fit = least_squares(residual, start, x_scale=np.maximum(np.abs(start), 1.0))
-    assert np.sqrt(np.mean(fit.fun**2)) < 0.02 * np.ptp(y)
-    assert fit.x[0] / (2 * np.pi) == pytest.approx(f[0], rel=5e-4)
+    assert _ring_frequency(t, y, f) == pytest.approx(f[0], rel=5e-4)
     # and the ring is about the equilibrium's sag
     assert np.mean(y) == pytest.approx(plant.equilibrium.tip_deflection[0], rel=0.05)
 
@@ -319,3 +350,25 @@ def test_the_tangent_is_the_derivative_of_exudyns_static_residual(model):
     assert np.abs(K - K.T).max() < 1e-13 * scale
     exudyn_only = residual.matrices(q)[2]
     assert np.abs(K - exudyn_only).max() > 1.0
+
+
+
+@pytest.mark.slow
+def test_the_rings_frequency_gap_is_the_steps():
+    # the ring of test_the_nonlinear_ancf_arm_rings_at_its_plants_frequency at dt and dt/2:
+    # the gap's change is the generalized-α period error's, ¾ (ω dt)²/12 = 6.8e-5 (measured
+    # 7.1e-5: -1.83e-4 -> -1.12e-4); what stays (-9e-5) is the ring's O((w/L)²)
+    arm = two_links((-1.2, 0.5), factor=10.0, offset=0.02)
+    plant = linearize("ancf", arm, settings=dict(n_elements=4))
+    f = frequencies(plant)[2:5]
+    t_end = 0.25
+    drives = tuple(TabulatedTorque(times=(0.0, t_end), torques=(float(u), float(u)))
+                   for u in plant.equilibrium.holding_torque)
+    gaps = []
+    for dt in (1e-4, 5e-5):
+        run = simulate("ancf", arm, drives, t_end,
+                       settings=dict(n_elements=4, dt=dt, max_mesh_error=None))
+        gaps.append(_ring_frequency(run.t, run.tip_deflection[0], f) / f[0] - 1)
+    w_dt = 2 * np.pi * f[0] * 1e-4
+    assert gaps[1] - gaps[0] == pytest.approx(0.75 * w_dt**2 / 12, rel=0.2)
+    assert abs(gaps[1]) < abs(gaps[0])
