@@ -131,7 +131,10 @@ def test_a_stiff_two_link_arm_has_the_rigid_chains_pendulum_and_unstable_poles(m
 
 # ------------------------------------------------------------------ the holding torques
 @pytest.mark.parametrize("model", ["ancf", "cms"])
-def test_holding_torques_are_the_rigid_chains_gravity_torques(model):
+def test_holding_torques_are_the_rigid_chains_gravity_torques(model, tmp_path, monkeypatch):
+    # Exudyn's static solver writes solution/coordinatesSolution.txt into the working folder
+    # unless told not to: the equilibrium writes nothing anywhere
+    monkeypatch.chdir(tmp_path)
     # links 10⁴ times stiffer: the sag moves the lever arms by O(w/L) = 7e-6 (link 1's tip
     # slope turns link 2); measured 2.9e-6 / 5.2e-6 at (0.3, -0.5), 8.9e-6 / 1.3e-5 at
     # (-1.2, 2.0), the ancf and cms alike (the amm arm: 3e-6, 5e-6)
@@ -141,6 +144,7 @@ def test_holding_torques_are_the_rigid_chains_gravity_torques(model):
         g = rigid_dynamics(arm, np.array(angles), np.zeros(2))[2]
         np.testing.assert_allclose(eq.joint_torque, g, rtol=3e-5)
         np.testing.assert_allclose(eq.holding_torque * np.array([1.0, 10.0]), eq.joint_torque)
+    assert list(tmp_path.iterdir()) == []
 
 
 # ------------------------------------------------------------------ the cantilever
