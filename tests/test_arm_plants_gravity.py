@@ -291,12 +291,27 @@ def test_the_cms_plant_refuses_where_gravity_would_stiffen_its_links(monkeypatch
             call("cms", arm, settings=COARSE)
         for word in ("max_stiffening_error", "'ancf'", "stiffen"):
             assert word in str(info.value)
-    from flm_exu.models.cms.arm_plant import stiffening_estimate
+    from flm_exu.models.amm.arm_plant import gravity_stiffening_estimate as stiffening_estimate
 
     assert stiffening_estimate(arm) > 0.1
     assert stiffening_estimate(arm.replace(gravity=None)) == 0.0
     # E × 10: 5e-3 / 8.5e-3 (the cms plant against the ancf's: 4.5e-3 / 7.9e-3 on f₁)
     assert stiffening_estimate(two_links((0.3, -0.5), factor=10.0)) < 0.02
+
+
+def test_the_unstiffened_amm_plant_refuses_where_gravity_would_stiffen_its_links():
+    # the same arm: the amm plant without geometric_stiffening is 30 % below the ancf's f₁
+    # (the adversarial tester's case, returned as right before); the stiffened one, or the
+    # user's acceptance, goes through
+    arm = two_links((0.3, -0.5))
+    with pytest.raises(ValueError) as info:
+        linearize("amm", arm, settings={"n_modes": 2})
+    for word in ("max_stiffening_error", "geometric_stiffening=True", "stiffen"):
+        assert word in str(info.value)
+    linearize("amm", arm, settings={"n_modes": 2, "geometric_stiffening": True})
+    linearize("amm", arm, settings={"n_modes": 2, "max_stiffening_error": None})
+    # no gravity, nothing to estimate
+    linearize("amm", arm.replace(gravity=None), settings={"n_modes": 2})
 
 
 def test_the_cms_plant_refuses_an_offset_payload_under_gravity():

@@ -33,7 +33,7 @@ from .arm import ArmSystem, build_arm_system, measurement_rows
 from .arm_kernels import _arm_rows
 from .settings import AMMSettings
 
-__all__ = ["arm_equilibrium", "linear_arm_plant"]
+__all__ = ["arm_equilibrium", "linear_arm_plant", "gravity_stiffening_estimate"]
 
 _OWNER = "the amm model of an arm"
 #: Newton iterations for the static sag (it converges in 1–3: V is nearly linear in δ)
@@ -164,6 +164,7 @@ def linear_arm_plant(arm: ArmParams, settings: AMMSettings) -> ArmPlant:
     rows on them. Coulomb friction is left out (as the single link's plant); joint springs
     are refused."""
     _check(arm)
+    _check_stiffening(arm, settings)
     system = build_arm_system(arm, settings)
     n, m, N = system.n, system.m, system.N
     z, torque, iterations = _equilibrium_state(system)
@@ -184,3 +185,54 @@ def linear_arm_plant(arm: ArmParams, settings: AMMSettings) -> ArmPlant:
                     notes=f"amm arm, {m} clamped modes per link, about the static "
                           f"equilibrium (Newton iterations: {iterations}), friction left out",
                     equilibrium=_report(system, z, torque, settings))
+
+
+def gravity_stiffening_estimate(arm: ArmParams) -> float:
+    """The relative error of a linear arm plant's flexible frequencies under gravity from the
+    stress stiffening it lacks (the AMM without ``geometric_stiffening``, and the CMS's
+    reduced bodies, are linear in the deformation: the axial loads that gravity puts on the
+    links, their own weight and the arm beyond, do not stiffen their bending), estimated as
+    the ``amm`` arm's plant (4 modes per link) with and without ``geometric_stiffening``:
+    the largest relative change of its first n flexible frequencies (n the joints; the
+    pendulum poles skipped).
+    The cms tracks the unstiffened AMM under gravity to its mesh's gap
+    (tests/test_arm_plants_gravity.py); the stiffened AMM tracks the ANCF (which carries
+    the prestress) to ~1e-3 at sags of 1 % of the length. A joint spring is left out of the
+    estimate (the AMM arm has none; it moves no axial load).
+
+    Returns
+    -------
+    float
+        The estimate [-]; 0 without gravity.
+    """
+    from scipy.linalg import eigh
+
+    if arm.gravity is None:
+        return 0.0
+    n = arm.n_joints
+    rigid = arm.replace(segments=tuple(s.replace(joint_stiffness=None)
+                                       for s in arm.segments))
+    f = []
+    for stiffening in (False, True):
+        plant = linear_arm_plant(rigid, AMMSettings(n_modes=4, geometric_stiffening=stiffening,
+                                                   max_stiffening_error=None))
+        w2 = eigh(plant.stiffness, plant.mass, eigvals_only=True)
+        f.append(np.sort(np.sqrt(np.abs(w2)))[n:2 * n])
+    return float(np.max(np.abs(f[1] / f[0] - 1.0)))
+
+
+def _check_stiffening(arm: ArmParams, settings: AMMSettings) -> None:
+    """Refuse a plant under gravity without ``geometric_stiffening`` whose missing stress
+    stiffening moves its flexible frequencies beyond ``AMMSettings.max_stiffening_error``
+    (:func:`gravity_stiffening_estimate`; measured: 30 % on the Table I arm at (0.3, −0.5))."""
+    bound = settings.max_stiffening_error
+    if arm.gravity is None or settings.geometric_stiffening or bound is None:
+        return
+    estimate = gravity_stiffening_estimate(arm)
+    if estimate > bound:
+        raise ValueError(
+            f"{_OWNER}: under gravity the links' axial loads stiffen their bending, which the "
+            f"plant without geometric_stiffening lacks; estimated {estimate:.3g} of the first "
+            f"flexible frequencies (with and without it), beyond "
+            f"AMMSettings.max_stiffening_error = {bound:g}; set geometric_stiffening=True, "
+            f"or max_stiffening_error=None to accept the linear plant")

@@ -47,7 +47,7 @@ from ...outputs import arm_outputs, parse_arm_output
 from ..plant import ArmEquilibrium, ArmPlant, rigid_modes_first
 from .settings import CMSSettings, check_mesh_size
 
-__all__ = ["linear_arm_plant", "arm_equilibrium", "stiffening_estimate"]
+__all__ = ["linear_arm_plant", "arm_equilibrium"]
 
 _OWNER = "the cms model of an arm"
 
@@ -154,48 +154,15 @@ def _loaded(arm: ArmParams, settings: CMSSettings):
     return model, B, outputs, state, _report(model, arm, settings, state, values)
 
 
-def stiffening_estimate(arm: ArmParams) -> float:
-    """The relative error of the CMS arm's flexible frequencies under gravity from the
-    stress stiffening it lacks (a reduced body is linear in its deformation: the axial loads
-    that gravity puts on the links, their own weight and the arm beyond, do not stiffen
-    its bending), estimated as the ``amm`` arm's plant (4 modes per link) with and without
-    ``geometric_stiffening`` (:mod:`flm_exu.models.amm.arm_plant`): the largest relative
-    change of its first n flexible frequencies (n the joints; the pendulum poles skipped).
-    The cms tracks the unstiffened AMM under gravity to its mesh's gap
-    (tests/test_arm_plants_gravity.py); the stiffened AMM tracks the ANCF (which carries
-    the prestress) to ~1e-3 at sags of 1 % of the length. A joint spring is left out of the
-    estimate (the AMM arm has none; it moves no axial load).
-
-    Returns
-    -------
-    float
-        The estimate [-]; 0 without gravity.
-    """
-    from scipy.linalg import eigh
-
-    from ..amm.arm_plant import linear_arm_plant as amm_plant
-    from ..amm.settings import AMMSettings
-
-    if arm.gravity is None:
-        return 0.0
-    n = arm.n_joints
-    rigid = arm.replace(segments=tuple(s.replace(joint_stiffness=None)
-                                       for s in arm.segments))
-    f = []
-    for stiffening in (False, True):
-        plant = amm_plant(rigid, AMMSettings(n_modes=4, geometric_stiffening=stiffening))
-        w2 = eigh(plant.stiffness, plant.mass, eigvals_only=True)
-        f.append(np.sort(np.sqrt(np.abs(w2)))[n:2 * n])
-    return float(np.max(np.abs(f[1] / f[0] - 1.0)))
-
-
 def _check_stiffening(arm: ArmParams, settings: CMSSettings) -> None:
     """Refuse a plant under gravity whose missing stress stiffening moves its flexible
     frequencies beyond ``CMSSettings.max_stiffening_error`` (:func:`stiffening_estimate`)."""
     bound = settings.max_stiffening_error
     if arm.gravity is None or bound is None:
         return
-    estimate = stiffening_estimate(arm)
+    from ..amm.arm_plant import gravity_stiffening_estimate   # the amm's (numba on demand)
+
+    estimate = gravity_stiffening_estimate(arm)
     if estimate > bound:
         raise ValueError(
             f"{_OWNER}: under gravity the links' axial loads stiffen their bending, which the "
