@@ -151,6 +151,18 @@ class ArmSystem:
         Kelvin–Voigt coefficients [s].
     shortening : ndarray (n, m, m)
         S(Lᵢ) = ∫₀ᴸ φᵢ'φᵢ'ᵀ dx (used with the stiffening only).
+    joint_cols : ndarray (n,) of int
+        The coordinate joint i's drive train acts on: i (a rigid joint), its rotor's ψᵢ
+        (a sprung joint: coordinates n + n m + r, r = 0 … n_r − 1), −1 (a prescribed joint,
+        an ideal drive: no rotor, bearing, spring or friction).
+    joint_par : ndarray (n, 4)
+        (Gᵢ, c_b,ᵢ [N m s/rad, motor side], K_s,ᵢ [N m/rad] (0: rigid), T_s,ᵢ [N m, motor
+        side] (0: none)) per joint, zeros but G for a prescribed joint.
+    prescribed : tuple of bool
+        Which joints are prescribed (the system is built for them: no rotor there, and the
+        modes of the link before see the arm beyond locked at that joint).
+    n_rotors : int
+        Sprung, not prescribed joints (their rotor coordinates).
     """
 
     params: ArmParams
@@ -172,10 +184,28 @@ class ArmSystem:
     tip_loads: list
     betas: np.ndarray
     shortening: np.ndarray = None
+    joint_cols: np.ndarray = None
+    joint_par: np.ndarray = None
+    prescribed: tuple = ()
+    n_rotors: int = 0
 
     @property
     def N(self) -> int:
-        return self.n + self.n * self.m
+        return self.n + self.n * self.m + self.n_rotors
+
+    def joint_args(self) -> tuple:
+        """(joint_cols, joint_par, start joint angles) for the RK4 kernel."""
+        return (self.joint_cols, self.joint_par,
+                np.asarray(self.params.joint_angles, dtype=float))
+
+    def joint_energy(self, Z: np.ndarray) -> np.ndarray:
+        """The joint springs' potential Σ ½ K_s (ψᵢ − qᵢ)² [J] at each row of Z (k, ≥ N)."""
+        energy = np.zeros(len(Z))
+        for i, c in enumerate(self.joint_cols):
+            k = self.joint_par[i, 2]
+            if c >= 0 and k > 0:
+                energy = energy + 0.5 * k * (Z[:, c] - Z[:, i]) ** 2
+        return energy
 
     @property
     def ms(self) -> int:
@@ -198,7 +228,8 @@ class ArmSystem:
 
     def linear_matrices(self, z=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """M, D, K linearised about the configuration z (default: the start, undeformed),
-        gravity and velocity terms left out (free joints)."""
+        gravity and velocity terms left out (free joints; friction left out, the springs
+        and bearings on each joint's drive coordinate)."""
         if z is None:
             z = self.start()
         N, n, m = self.N, self.n, self.m
@@ -207,18 +238,32 @@ class ArmSystem:
             sl = slice(n + i * m, n + (i + 1) * m)
             K[sl, sl] = self.stiffness[i]
             D[sl, sl] = self.damping[i]
-            D[i, i] += self.gear[i] ** 2 * self.bearing[i]
+            c = int(self.joint_cols[i])
+            if c >= 0:
+                G, cb, ks = self.joint_par[i, :3]
+                D[c, c] += G ** 2 * cb
+                if ks > 0:
+                    K[np.ix_([c, i], [c, i])] += ks * np.array([[1.0, -1.0], [-1.0, 1.0]])
         return self.mass_matrix(z), D, K
 
     def start(self) -> np.ndarray:
+        """z at the start: the joint angles, undeformed links, each rotor at its joint's
+        angle (the joint springs relaxed)."""
         z = np.zeros(self.N)
         z[:self.n] = self.params.joint_angles
+        for i, c in enumerate(self.joint_cols):
+            if c >= self.n:
+                z[c] = self.params.joint_angles[i]
         return z
 
     def eigenvalues(self) -> np.ndarray:
-        """Eigenvalues λ of the linearised damped chain at its start [1/s]."""
+        """Eigenvalues λ of the linearised damped chain at its start [1/s] (the prescribed
+        joints held)."""
         M, D, K = self.linear_matrices()
-        N = self.N
+        free = [a for a in range(self.N)
+                if not (a < self.n and self.joint_cols[a] < 0)]
+        M, D, K = (X[np.ix_(free, free)] for X in (M, D, K))
+        N = len(free)
         A = np.zeros((2 * N, 2 * N))
         A[:N, N:] = np.eye(N)
         A[N:, :N] = -np.linalg.solve(M, K)
@@ -226,10 +271,13 @@ class ArmSystem:
         return eigvals(A)
 
 
-def _outboard(arm: ArmParams, i: int) -> tuple[float, float, float]:
+def _outboard(arm: ArmParams, i: int, prescribed: tuple = ()) -> tuple[float, float, float]:
     """Link i's tip load for its modes: (mass [kg], centre's offset beyond the tip along the
     link [m], inertia about that centre [kg m²]) of its tip body and, for i < n − 1, the arm
-    beyond in the straight configuration as :data:`_LUMP` says."""
+    beyond in the straight configuration as :data:`_LUMP` says; a prescribed joint
+    (``prescribed[j]``, held by its motion) is locked whatever :data:`_LUMP` says: the
+    segments up to the next free joint turn with the tip as one rigid body (their
+    prescribed drives without rotor)."""
     segs = arm.segments
     p = segs[i]
     # (mass, first moment, inertia) about link i's tip, x along the straight arm
@@ -238,23 +286,27 @@ def _outboard(arm: ArmParams, i: int) -> tuple[float, float, float]:
     inertia = p.payload_inertia + p.payload_mass * p.payload_offset ** 2
     if i == arm.n_joints - 1:
         return p.payload_mass, p.payload_offset, p.payload_inertia
-    if _LUMP == "pinned":
-        # joint i+1 free: the arm beyond translates with the tip (its mass there); only hub
-        # i+1 and its rotor, clamped to the tip body, turn with the tip's slope
-        inertia += segs[i + 1].hub_inertia + segs[i + 1].rotor_inertia
-        mass += sum(s.link_mass + s.payload_mass for s in segs[i + 1:])
-    else:
-        d = 0.0                       # joint j's distance from link i's tip
-        for s in segs[i + 1:]:
-            inertia += s.hub_inertia + s.rotor_inertia
-            for m_b, x, J in ((s.link_mass, d + 0.5 * s.length, s.link_mass * s.length ** 2
-                               / 12.0),
-                              (s.payload_mass, d + s.length + s.payload_offset,
-                               s.payload_inertia)):
-                mass += m_b
-                first += m_b * x
-                inertia += J + m_b * x ** 2
-            d += s.length
+    d = 0.0                           # joint j's distance from link i's tip
+    for j in range(i + 1, arm.n_joints):
+        s = segs[j]
+        held = j < len(prescribed) and prescribed[j]
+        inertia += s.hub_inertia + (0.0 if held else s.rotor_inertia)
+        if _LUMP == "pinned" and not held:
+            # joint j free: the arm beyond translates with the joint (its mass there); only
+            # hub j and its rotor, clamped to the body before, turn with the tip's slope
+            rest = sum(t.link_mass + t.payload_mass for t in segs[j:])
+            mass += rest
+            first += rest * d
+            inertia += rest * d ** 2
+            break
+        for m_b, x, J in ((s.link_mass, d + 0.5 * s.length, s.link_mass * s.length ** 2
+                           / 12.0),
+                          (s.payload_mass, d + s.length + s.payload_offset,
+                           s.payload_inertia)):
+            mass += m_b
+            first += m_b * x
+            inertia += J + m_b * x ** 2
+        d += s.length
     if mass <= 0.0:
         return 0.0, 0.0, inertia
     offset = first / mass
@@ -264,37 +316,25 @@ def _outboard(arm: ArmParams, i: int) -> tuple[float, float, float]:
 def check_arm_run(arm: ArmParams, drives, t_end: float, settings: AMMSettings) -> tuple:
     """Check a multi-segment arm's run before anything is built; return the drives.
 
+    Any joint may be driven by a motor torque (piecewise linear in time) or a prescribed
+    motion (:class:`~flm_exu.drives.PrescribedMotion`, qᵢ(t) = qᵢ(0) + θ(t) from rest, as
+    the ``ancf`` arm's), or all by one Feedback; joint springs and Coulomb friction at any
+    joint.
+
     Raises
     ------
     TypeError, ValueError
-        When ``drives`` is not one motor torque per joint (a Feedback, a prescribed motion,
-        a torque not piecewise linear), a segment has a joint spring or Coulomb friction
-        (naming the segment and the field), or a setting the arm does not take yet is set
+        When ``drives`` is not one drive per joint (a torque not piecewise linear, a
+        motion not starting at rest), or a setting the arm does not take yet is set
         (``integrator="adaptive"``, ``shapes="hub"``).
     """
     drives = check_drives(arm, drives)
-    check_torque_drives(drives, _OWNER, refusal=(
-        "its equations have every joint angle free: a prescribed joint would take its "
-        "coordinate out of the free dynamics and report the torque its constraint "
-        "takes, which is not built for the AMM arm yet"))
+    check_torque_drives(drives, _OWNER, prescribed=True)
     for i, d in enumerate(() if is_feedback(drives) else drives):
-        if not d.piecewise_linear:
+        if not d.prescribed and not d.piecewise_linear:
             raise ValueError(f"drives[{i}]: {_OWNER} takes piecewise-linear torques "
                              f"(BangBang, TabulatedTorque, ShapedTorque of them); tabulate "
                              f"{type(d).__name__} with TabulatedTorque(times, torques)")
-    for i, s in enumerate(arm.segments):
-        if not s.rigid_joint:
-            raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"
-                             f" N m/rad: {_OWNER} has no joint springs yet (a one-segment arm "
-                             f"without gravity has: it is the single link); use "
-                             f"joint_stiffness=None (a rigid joint) for segment {i}, or the "
-                             f"'ancf' or 'cms' model (a joint spring at every joint)")
-        if s.friction_torque > 0:
-            raise ValueError(f"ArmParams.segments[{i}].friction_torque = "
-                             f"{s.friction_torque!r} N m: {_OWNER} has no Coulomb friction "
-                             f"yet; use friction_torque=0 for segment {i} (bearing_damping, "
-                             f"viscous, works at every joint), or the 'ancf' or 'cms' model "
-                             f"(Coulomb friction at every joint)")
     if settings.integrator != "rk4":
         raise ValueError(f"AMMSettings.integrator = {settings.integrator!r}: {_OWNER} runs "
                          f"the compiled RK4 only yet; use integrator='rk4'")
@@ -308,11 +348,36 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: AMMSettings) -
     return drives
 
 
+def prescribed_joints(drives) -> tuple:
+    """Which joints the (checked) drives prescribe: a tuple of bool, () under a Feedback."""
+    if is_feedback(drives):
+        return ()
+    return tuple(bool(d.prescribed) for d in drives)
+
+
 @lru_cache(maxsize=16)
-def build_arm_system(arm: ArmParams, settings: AMMSettings) -> ArmSystem:
-    """The arm's modes and constant arrays (cached: both arguments are frozen)."""
+def build_arm_system(arm: ArmParams, settings: AMMSettings,
+                     prescribed: tuple = ()) -> ArmSystem:
+    """The arm's modes and constant arrays (cached: the arguments are frozen); a rotor
+    coordinate for each sprung joint, none at the joints ``prescribed`` (a tuple of bool
+    per joint, () none: :func:`prescribed_joints`)."""
     n, m = arm.n_joints, settings.n_modes
-    N = n + n * m
+    held = tuple(bool(p) for p in prescribed) + (False,) * (n - len(prescribed))
+    cols = np.zeros(n, dtype=np.int64)
+    par = np.zeros((n, 4))
+    n_rotors = 0
+    for i, p in enumerate(arm.segments):
+        par[i, 0] = p.gear_ratio
+        if held[i]:
+            cols[i] = -1              # an ideal drive: its rotor, bearing, spring bypassed
+            continue
+        par[i, 1:] = (p.bearing_damping, p.joint_stiffness or 0.0, p.friction_torque)
+        if p.rigid_joint:
+            cols[i] = i
+        else:
+            cols[i] = n + n * m + n_rotors
+            n_rotors += 1
+    N = n + n * m + n_rotors
     ms = m * m if settings.geometric_stiffening else 0
     lengths = np.array([s.length for s in arm.segments], dtype=float)
     gram = np.zeros((n, m + 2 + ms, m + 2 + ms))
@@ -321,7 +386,7 @@ def build_arm_system(arm: ArmParams, settings: AMMSettings) -> ArmSystem:
     Kb, Cb = np.zeros((n, m, m)), np.zeros((n, m, m))
     modes, loads, betas = [], [], np.zeros(n)
     for i, p in enumerate(arm.segments):
-        mass, offset, inertia = _outboard(arm, i)
+        mass, offset, inertia = _outboard(arm, i, held)
         problem = BeamProblem(length=p.length, bending_stiffness=p.bending_stiffness,
                               mass_per_length=p.mass_per_length, root="clamped",
                               tip_mass=mass, tip_inertia=inertia, tip_offset=offset)
@@ -353,27 +418,32 @@ def build_arm_system(arm: ArmParams, settings: AMMSettings) -> ArmSystem:
         betas[i] = kelvin_voigt_coefficient(p) if p.damping_ratio > 0 else 0.0
         Cb[i] = betas[i] * Kb[i]
     # the hubs' absolute angles φᵢ = aᵢ·z, the tip bodies' φᵢ + wᵢ'(Lᵢ), the rotors'
+    # ω_{i−1} + G ψ̇ᵢ on the body before (ψᵢ = qᵢ at a rigid joint; none at a prescribed one)
     rows = np.zeros((n, N))
     rot = np.zeros((N, N))
     a = np.zeros(N)
     for i, p in enumerate(arm.segments):
+        housing = a
         a = a.copy()
         a[i] += 1.0
         rows[i] = a
-        rotor = a.copy()
-        rotor[i] += p.gear_ratio - 1.0          # ω_{i−1} + G q̇ᵢ (rotor on the body before)
         tip = a.copy()
         tip[n + i * m:n + (i + 1) * m] += ts[i]
-        rot += (p.hub_inertia * np.outer(a, a) + p.rotor_inertia * np.outer(rotor, rotor)
-                + p.payload_inertia * np.outer(tip, tip))
+        rot += (p.hub_inertia * np.outer(a, a) + p.payload_inertia * np.outer(tip, tip))
+        if cols[i] >= 0:
+            rotor = housing.copy()
+            rotor[cols[i]] += p.gear_ratio
+            rot += p.rotor_inertia * np.outer(rotor, rotor)
         a = tip
     gear = np.array([s.gear_ratio for s in arm.segments], dtype=float)
     bearing = np.array([s.bearing_damping for s in arm.segments], dtype=float)
     system = ArmSystem(arm, settings, n, m, lengths, np.ascontiguousarray(gram), tv, ts,
                        rows, rot, Kb, Cb, gear, bearing,
                        0.0 if arm.gravity is None else float(arm.gravity), modes, loads,
-                       betas, SL)
+                       betas, SL, cols, par, held, n_rotors)
     M = system.mass_matrix(system.start())
+    free = [a for a in range(N) if not (a < n and held[a])]
+    M = M[np.ix_(free, free)]
     if np.linalg.eigvalsh(M)[0] <= 1e-12 * np.abs(M).max():
         raise ValueError(f"{_OWNER}: the mass matrix at the start is singular (a joint "
                          f"without inertia beyond it?); give each segment hub_inertia or "
@@ -428,7 +498,9 @@ class AMMArmPlan:
 
 
 def _arm_grid(drives: tuple, settings: AMMSettings, t_end: float) -> tuple:
-    """Output times and every drive's breakpoints as knots, each drive's torque table."""
+    """Output times and every drive's breakpoints as knots, each torque drive's table (zero
+    for a prescribed joint), and the prescribed joints' motions: (knots, output index, u_a,
+    slope, motions), ``motions`` a drive or None per joint."""
     outputs = _output_times(t_end, settings.output_step)
     knots = outputs
     for d in drives:
@@ -436,10 +508,39 @@ def _arm_grid(drives: tuple, settings: AMMSettings, t_end: float) -> tuple:
     keep = np.concatenate([[True], np.diff(knots) > 1e-12 * max(1.0, t_end)])
     knots = knots[keep]
     index = np.searchsorted(knots, outputs - 1e-12 * max(1.0, t_end))
-    tables = [_torque_segments(d, knots) for d in drives]
+    zero = np.zeros(len(knots) - 1)
+    tables = [(zero, zero) if d.prescribed else _torque_segments(d, knots) for d in drives]
     u_a = np.ascontiguousarray(np.column_stack([t[0] for t in tables]))
     slope = np.ascontiguousarray(np.column_stack([t[1] for t in tables]))
-    return knots, index, u_a, slope
+    motions = tuple(d if d.prescribed else None for d in drives)
+    return knots, index, u_a, slope, motions
+
+
+def _motion_tables(knots: np.ndarray, h: float, motions: tuple, n: int) -> tuple:
+    """The prescribed motions at the RK4 nodes (each knot interval cut into the kernel's
+    equal steps ≤ h): (node times, values (nodes, n, 3) = angle change, rate, acceleration,
+    each interval's first node); placeholders without a prescribed joint. An interval's end
+    nodes take the acceleration from inside it (a motion's jump sits on a knot)."""
+    if not any(m is not None for m in motions):
+        return np.zeros(2), np.zeros((2, n, 3)), np.zeros(len(knots), dtype=np.int64)
+    times, inside, offsets = [], [], [0]
+    for a, b in zip(knots[:-1], knots[1:]):
+        n_sub = max(1, int(math.ceil((b - a) / h - 1e-9)))
+        t = a + (b - a) * np.arange(n_sub + 1) / n_sub
+        t[-1] = b
+        eps = 1e-9 * (b - a)
+        times.append(t)
+        inside.append(np.clip(t, a + eps, b - eps))
+        offsets.append(offsets[-1] + n_sub + 1)
+    t, ti = np.concatenate(times), np.concatenate(inside)
+    values = np.zeros((len(t), n, 3))
+    for j, d in enumerate(motions):
+        if d is not None:
+            values[:, j, 0] = np.broadcast_to(np.asarray(d.angle(t), dtype=float), t.shape)
+            values[:, j, 1] = np.broadcast_to(np.asarray(d.rate(t), dtype=float), t.shape)
+            values[:, j, 2] = np.broadcast_to(np.asarray(d.acceleration(ti), dtype=float),
+                                              t.shape)
+    return t, np.ascontiguousarray(values), np.array(offsets, dtype=np.int64)
 
 
 def _feedback_grid(drive, settings: AMMSettings, t_end: float) -> tuple:
@@ -490,7 +591,7 @@ def build_arm_plan(arm: ArmParams, drives, t_end: float, settings: AMMSettings,
         return AMMArmPlan(arm, drives, t_end, settings, None,
                           single_simulate=single_simulate)
     drives = check_arm_run(arm, drives, t_end, settings)
-    system = build_arm_system(arm, settings)
+    system = build_arm_system(arm, settings, prescribed_joints(drives))
     feedback = drives if is_feedback(drives) else None
     if feedback is not None:
         knots, index = _feedback_grid(feedback, settings, t_end)
@@ -503,22 +604,39 @@ def build_arm_plan(arm: ArmParams, drives, t_end: float, settings: AMMSettings,
     return AMMArmPlan(arm, drives, t_end, settings, system, grid, h, rule, feedback=feedback)
 
 
-def _integrate(system: ArmSystem, grid: tuple, h: float) -> tuple:
-    knots, index, u_a, slope = grid
-    N = system.N
+def _integrate(system: ArmSystem, grid: tuple, h: float, extra: dict | None = None) -> tuple:
+    """RK4 on the grid (knots, output index, u_a, slope[, motions]); (Y, U, status, steps),
+    and into ``extra`` (if given) each joint's friction torque at the outputs
+    ("friction", motor side [N m]) and the friction switches ("events")."""
+    knots, index, u_a, slope = grid[:4]
+    motions = grid[4] if len(grid) > 4 else (None,) * system.n
+    N, n = system.N, system.n
     y = np.zeros(2 * N + 2)
     y[:N] = system.start()
     Y = np.zeros((len(index), 2 * N + 2))
-    U = np.zeros((len(index), system.n))
+    U = np.zeros((len(index), n))
+    FR = np.zeros((len(index), n))
+    fst = _rest_friction(n)
     with np.errstate(over="ignore", invalid="ignore"):
-        filled, status, steps = _arm_rk4(y, knots, index, u_a, slope, h,
-                                         *system.kernel_args(), system.rotations,
-                                         system.stiffness, system.damping, system.gear,
-                                         system.bearing, Y, U)
+        filled, status, steps, events = _arm_rk4(
+            y, knots, index, u_a, slope, h, *system.kernel_args(), system.rotations,
+            system.stiffness, system.damping, *system.joint_args(),
+            *_motion_tables(knots, h, motions, n), fst, system.settings.max_events, Y, U, FR)
+    if extra is not None:
+        extra.update(friction=FR[:filled], events=int(events))
     return Y[:filled], U[:filled], status, steps
 
 
-def _integrate_feedback(system: ArmSystem, grid: tuple, h: float, drive) -> tuple:
+def _rest_friction(n: int) -> np.ndarray:
+    """The friction state (stick, slip sign, undecided) per joint of an arm at rest: every
+    rotor undecided (the first step decides whether it sticks)."""
+    fst = np.zeros((n, 3))
+    fst[:, 2] = 1.0
+    return fst
+
+
+def _integrate_feedback(system: ArmSystem, grid: tuple, h: float, drive,
+                        extra: dict | None = None) -> tuple:
     """RK4 under an arm's sampled controller (zero-order hold), as the single link's
     (:func:`flm_exu.models.amm.feedback._integrate_feedback`): steps end at every sample
     instant t_k; there ``drive.evaluate_joints(t_k, y)`` is called once with the arm's
@@ -539,6 +657,9 @@ def _integrate_feedback(system: ArmSystem, grid: tuple, h: float, drive) -> tupl
     y = np.zeros(2 * N + 2)
     y[:N] = system.start()
     Y, U = np.zeros((len(index), 2 * N + 2)), np.zeros((len(index), n))
+    FR, FRs = np.zeros((len(index), n)), np.zeros((width, n))
+    fst = _rest_friction(n)                 # carried from sample to sample
+    events = 0
     Ys, Us = np.zeros((width, 2 * N + 2)), np.zeros((width, n))
     local = np.zeros(width, dtype=np.int64)
     held = np.zeros((len(knots) - 1, n))
@@ -546,7 +667,9 @@ def _integrate_feedback(system: ArmSystem, grid: tuple, h: float, drive) -> tupl
     Y[0] = y
     filled, status, steps = 1, 0, 0
     args = (*system.kernel_args(), system.rotations, system.stiffness, system.damping,
-            system.gear, system.bearing)
+            *system.joint_args())
+    pt, pv = np.zeros(2), np.zeros((2, n, 3))        # (no prescribed joint under feedback)
+    poff = np.zeros(len(knots), dtype=np.int64)
     for k in range(len(samples)):
         a, b = int(bounds[k]), int(bounds[k + 1])
         u = drive.evaluate_joints(float(samples[k]), dict(zip(names, (rows @ y).tolist())), n)
@@ -554,14 +677,21 @@ def _integrate_feedback(system: ArmSystem, grid: tuple, h: float, drive) -> tupl
         count = int(last[k] - first[k])
         local[1:count + 1] = index[first[k]:last[k]] - a
         with np.errstate(over="ignore", invalid="ignore"):
-            got, status, done = _arm_rk4(y, knots[a:b + 1], local[:count + 1], held[a:b],
-                                         zero[a:b], h, *args, Ys, Us)
+            got, status, done, switches = _arm_rk4(
+                y, knots[a:b + 1], local[:count + 1], held[a:b], zero[a:b], h, *args, pt, pv,
+                poff[:b - a + 1], fst, system.settings.max_events - events, Ys, Us, FRs)
+        if k == 0:
+            FR[0] = FRs[0]
         Y[filled:filled + got - 1] = Ys[1:got]
         U[filled:filled + got - 1] = Us[1:got]
+        FR[filled:filled + got - 1] = FRs[1:got]
         filled += got - 1
         steps += done
+        events += switches
         if status != 0:
             break
+    if extra is not None:
+        extra.update(friction=FR[:filled], events=int(events))
     return Y[:filled], U[:filled], status, steps, held
 
 
@@ -570,8 +700,12 @@ def _tips(system: ArmSystem, Y: np.ndarray) -> list:
     return [Y[:, n + i * m:n + (i + 1) * m] @ system.tip_value[i] for i in range(n)]
 
 
-def _collect(plan: AMMArmPlan, Y, U, status, steps, h) -> ArmResult:
+def _collect(plan: AMMArmPlan, Y, U, status, steps, h, kernel: dict | None = None
+             ) -> ArmResult:
+    """The ArmResult of a run's samples; ``kernel``: what :func:`_integrate` gave besides
+    (each joint's friction torque at the samples, the friction switches)."""
     system, settings, arm = plan.system, plan.settings, plan.params
+    kernel = kernel or {}
     n, m, N = system.n, system.m, system.N
     knots, index = plan.grid[:2]
     rows = len(Y)
@@ -601,24 +735,39 @@ def _collect(plan: AMMArmPlan, Y, U, status, steps, h) -> ArmResult:
         strains.append(0.5 * p.thickness * (d @ system.modes[i].shape(0.0, 2)[:, 0]))
     q, qd = Y[:, :n], Y[:, N:N + n]
     hub_angle = Y[:, :N] @ system.rows.T
-    bearing = -(system.gear * system.bearing) * qd
+    # each joint's drive coordinate's rate ψ̇ (q̇ at a rigid joint, 0 at a prescribed one)
+    cols = system.joint_cols
+    drive_rate = np.where(cols >= 0, Y[:, N + np.maximum(cols, 0)], 0.0)
+    G, cb = system.joint_par[:, 0], system.joint_par[:, 1]
+    bearing = -(G * cb) * drive_rate
+    friction = np.asarray(kernel.get("friction", np.zeros((rows, n))))[:rows]
     ok = status == 0
-    message = ("ok" if ok else "integration failed (non-finite state): the state diverged "
-               "after the last sample returned; " + divergence_advice(settings))
+    if status == 2:
+        message = (f"more than max_events = {settings.max_events} stick/slip switches: "
+                   f"friction chatters; raise AMMSettings.max_events or check the segments' "
+                   f"friction_torque")
+    else:
+        message = ("ok" if ok else "integration failed (non-finite state): the state "
+                   "diverged after the last sample returned; " + divergence_advice(settings))
     stats = {"integrator": "rk4", "step": h, "steps": int(steps), "step_rule": plan.rule,
              "n_joints": n, "n_modes": m, "shapes": "clamped",
              "tip_loads": [list(map(float, load)) for load in system.tip_loads]}
-    energy = ArmEnergy(kinetic=kinetic, strain=strain, joint=np.zeros(rows),
+    if "events" in kernel:
+        stats["events"] = kernel["events"]
+    energy = ArmEnergy(kinetic=kinetic, strain=strain, joint=system.joint_energy(Y),
                        dissipated=Y[:, 2 * N], input_work=Y[:, 2 * N + 1], gravity=potential)
     extra = {"hub_angle": hub_angle, "hub_rate": Y[:, N:2 * N] @ system.rows.T,
              "bearing_torque": bearing,
-             "friction_torque": np.zeros((rows, n)),
+             "friction_torque": friction.copy(),
              "dissipated_structural": structural,
-             "modal_coordinates": Y[:, n:N].copy()}
+             "modal_coordinates": Y[:, n:n + n * m].copy()}
+    if system.n_rotors:
+        extra["rotor_angle"] = Y[:, n + n * m:N].copy()     # ψ of the sprung joints [rad]
     # the structural part of the dissipation: ∫ δ̇ᵀ βK δ̇ dt is in E_dissipated; the
-    # bearings' part by the trapezoidal rule on the samples, the rest structural
+    # bearings' and friction's part by the trapezoidal rule on the samples, the rest
+    # structural
     if rows > 1:
-        p_b = np.sum(system.gear ** 2 * system.bearing * qd ** 2, axis=1)
+        p_b = np.sum(G ** 2 * cb * drive_rate ** 2 - G * friction * drive_rate, axis=1)
         bearing_work = np.concatenate([[0.0], np.cumsum(0.5 * (p_b[1:] + p_b[:-1])
                                                         * np.diff(t))])
         extra["dissipated_structural"] = Y[:, 2 * N] - bearing_work
@@ -658,16 +807,19 @@ def run_arm(plan: AMMArmPlan) -> ArmResult:
         # the user's controller closes the loop once (a rerun would call it again for the
         # same samples: no step refinement, as the single link's); the companions close
         # it with a fresh copy, or replay the torques held here
-        Y, U, status, steps, held = _integrate_feedback(system, plan.grid, h, plan.feedback)
+        kernel: dict = {}
+        Y, U, status, steps, held = _integrate_feedback(system, plan.grid, h, plan.feedback,
+                                                        kernel)
         plan.replay_grid = (plan.grid[0], plan.grid[1], held, np.zeros_like(held))
-        result = _collect(plan, Y, U, status, steps, h)
+        result = _collect(plan, Y, U, status, steps, h, kernel)
         result.stats["refinements"] = 0
         result.stats["samples"] = int(len(plan.feedback.sample_times(plan.t_end)))
         plan.step_used = h
         plan.result = result
         return result
-    Y, U, status, steps = _integrate(system, plan.grid, h)
-    result = _collect(plan, Y, U, status, steps, h)
+    kernel: dict = {}
+    Y, U, status, steps = _integrate(system, plan.grid, h, kernel)
+    result = _collect(plan, Y, U, status, steps, h, kernel)
     refinements = 0
     error = _residual_error(result, settings)
     while (settings.dt is None and refinements < _MAX_REFINEMENTS and error is not None
@@ -675,8 +827,8 @@ def run_arm(plan: AMMArmPlan) -> ArmResult:
            and _rk4_steps(plan.grid[0], 0.5 * h) <= _MAX_STEPS):
         h, refinements = 0.5 * h, refinements + 1
         del result
-        Y, U, status, steps = _integrate(system, plan.grid, h)
-        finer = _collect(plan, Y, U, status, steps, h)
+        Y, U, status, steps = _integrate(system, plan.grid, h, kernel)
+        finer = _collect(plan, Y, U, status, steps, h, kernel)
         finer_error = _residual_error(finer, settings)
         result, improved = finer, finer_error is not None and finer_error < 0.5 * error
         error = finer_error
@@ -789,7 +941,8 @@ def _companion_tips(plan: AMMArmPlan, settings: AMMSettings):
     h_run = plan.step_used or plan.step
 
     def tips():
-        other = build_arm_system(plan.params, settings)
+        # the same joints: springs, friction and the prescribed ones (the grid's motions)
+        other = build_arm_system(plan.params, settings, plan.system.prescribed)
         lam = float(np.max(np.abs(other.eigenvalues())))
         h = min(h_run, plan.settings.step_safety / lam) if lam > 0 else h_run
         if plan.feedback is not None:
