@@ -18,7 +18,7 @@ import math
 import numpy as np
 import pytest
 
-from flm_exu import BangBang, Feedback, LinkParams, SpinUp, TabulatedTorque, simulate
+from flm_exu import BangBang, Feedback, LinkParams, TabulatedTorque, simulate
 from flm_exu.arm import ArmParams, rigid_simulate
 from flm_exu.arm_results import ArmResult
 from flm_exu.models.amm import arm as amm_arm
@@ -346,7 +346,7 @@ def test_flexible_frequencies_match_the_ancf_arms_eigenvalues():
     ((BangBang(), Feedback(controller=lambda t, y: 0.0, outputs=("hub_angle",),
                            sample_time=1e-3)),
      ValueError, ["drives[1]", "Feedback", "motor torques only"]),
-    ((SpinUp(), BangBang()), ValueError, ["drives[0]", "prescribed motion"]),
+    # (prescribed joints and joint springs / friction: tests/test_arm_amm_joints.py)
     ((BangBang(),), ValueError, ["1 drive(s)", "2 joints"]),
     (BangBang(), TypeError, ["one drive per joint"]),
 ])
@@ -355,20 +355,6 @@ def test_bad_drives_refused_before_any_solve(bad, error, words):
         simulate("amm", two_links(), bad, 0.1)
     for word in words:
         assert word in str(info.value)
-
-
-@pytest.mark.parametrize("index, field, value", [
-    (0, "joint_stiffness", 10.0), (1, "joint_stiffness", 10.0), (1, "friction_torque", 0.01),
-    (0, "friction_torque", 0.01)])
-def test_joint_springs_and_friction_refused(index, field, value):
-    arm = two_links()
-    segments = list(arm.segments)
-    change = {field: value}
-    if field == "joint_stiffness":
-        change["rotor_inertia"] = 1e-5
-    segments[index] = segments[index].replace(**change)
-    with pytest.raises(ValueError, match=rf"segments\[{index}\]\.{field}"):
-        simulate("amm", arm.replace(segments=tuple(segments)), (BangBang(), BangBang()), 0.1)
 
 
 @pytest.mark.parametrize("settings, word", [

@@ -20,6 +20,7 @@ cache in a temporary folder of this session.
 """
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -27,6 +28,7 @@ import pytest
 from flm_exu import BangBang, Feedback, LinkParams, SpinUp, simulate
 from flm_exu.arm import ArmParams, rigid_simulate
 from flm_exu.arm_results import ArmResult
+from flm_exu.drives import TorqueDrive
 from flm_exu.results import OutputNotVouched
 
 pytest.importorskip("exudyn")
@@ -273,18 +275,32 @@ def test_flexible_frequencies_match_the_amm_arm():
 
 
 # ------------------------------------------------------------------ (e) coverage
+@dataclass(frozen=True)
+class _SineTorque(TorqueDrive):
+    """u = a sin(ω t) [N m]: a torque that is not piecewise linear (the amm arm refuses it)."""
+
+    amplitude: float = 0.01
+    omega: float = 30.0
+
+    def torque(self, t):
+        return self.amplitude * np.sin(self.omega * np.asarray(t, dtype=float))
+
+    def breakpoints(self, t_end):
+        return np.zeros(0)
+
+
 def test_tips_not_vouched_where_the_stiffening_pair_cannot_run():
-    # Coulomb friction at joint 1: the cms arm runs it (the single link's drive train), the
-    # amm arm does not: the tips are declared not vouched for, with the reason
-    s1 = LINK.replace(length=0.5, payload_mass=0.1, friction_torque=0.01)
+    # a torque that is not piecewise linear at joint 2: the cms arm runs it, the amm arm
+    # does not (it asks for a table): the tips are declared not vouched for, with the reason
+    s1 = LINK.replace(length=0.5, payload_mass=0.1)
     s2 = LINK.replace(length=0.4, payload_mass=0.02, hub_inertia=1e-4)
     arm = ArmParams(segments=(s1, s2), joint_angles=(0.0, 0.3))
-    r = simulate("cms", arm, (BangBang(0.05, 0.0, 0.05, 0.1), BangBang(0.0)), 0.15,
+    r = simulate("cms", arm, (BangBang(0.05, 0.0, 0.05, 0.1), _SineTorque()), 0.15,
                  settings=dict(mesh_size=0.04, n_modes=4, dt=2.5e-4))
     assert r.success, r.message
     for name in ("tip_deflection", "deflection", "end_effector"):
         entry = r.coverage[name]
-        assert not entry.vouched and "amm" in entry.note and "friction_torque" in entry.note
+        assert not entry.vouched and "amm" in entry.note and "piecewise-linear" in entry.note
     assert r.coverage["joint_angle"].vouched
     with pytest.raises(OutputNotVouched, match="tip_deflection"):
         r.check("tip_deflection")

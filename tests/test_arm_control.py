@@ -279,7 +279,7 @@ def _never(t, y):
      ["Feedback.saturation", "3 limits"]),
     ((BangBang(), Feedback(_never, outputs=READS, sample_time=1e-3)),
      ["drives[1]", "Feedback", "pass it alone"]),
-    # a prescribed joint motion: the amm arm has none, the ancf arm's must start at rest
+    # a prescribed joint motion: the amm and ancf arms' must start at rest (the cms has none)
     ((CallableMotion(angle_fn=lambda t: 0.1, rate_fn=lambda t: 0.0,
                      acceleration_fn=lambda t: 0.0), BangBang()), ["drives[0]", "prescribed"]),
 ])

@@ -1,5 +1,6 @@
 """Joint springs and Coulomb friction at an arm's joints 2 … n (``ancf`` and ``cms`` arms;
-flm_exu.models.exudyn_adapter.add_joint_drive): physics, not snapshots.
+flm_exu.models.exudyn_adapter.add_joint_drive): physics, not snapshots. (The ``amm`` arm's:
+tests/test_arm_amm_joints.py, against these cases.)
 
 References: two inertias on a spring, ω² = K_s (1/J_r + 1/J_l) with J_r = G² I_r (the rotor
 at the gearbox output, its housing held) and J_l the stiff link's inertia about its joint
@@ -154,10 +155,3 @@ def test_cms_arm_energy_balance_with_joint_2_spring_and_friction(tmp_path, monke
     friction = r.extra["friction_torque"][:, 1]
     assert np.abs(friction).max() == pytest.approx(0.004, rel=1e-9)
 
-
-@pytest.mark.parametrize("field, value", [("joint_stiffness", 10.0),
-                                          ("friction_torque", 0.01)])
-def test_amm_arm_still_refuses_them(field, value):
-    arm = held_base_arm(**{field: value})
-    with pytest.raises(ValueError, match=rf"segments\[1\]\.{field}"):
-        simulate("amm", arm, (BangBang(), BangBang()), 0.1)

@@ -185,11 +185,9 @@ def test_bad_prescribed_joints_refused_before_any_solve(drives, words, monkeypat
         assert word in str(info.value)
 
 
-@pytest.mark.parametrize("model", ["amm", "cms"])
-def test_other_arm_models_still_refuse_prescribed_joints(model):
+def test_the_cms_arm_still_refuses_prescribed_joints():
+    # (the amm arm's prescribed joints: tests/test_arm_amm_joints.py)
     arm = ArmParams(segments=(LINK.replace(length=0.5), LINK.replace(length=0.4)))
     with pytest.raises(ValueError) as info:
-        simulate(model, arm, (SpinUp(), BangBang()), 0.1)
+        simulate("cms", arm, (SpinUp(), BangBang()), 0.1)
     assert "prescribed motion" in str(info.value) and "ancf arm takes" in str(info.value)
-    if model == "amm":
-        assert "not built for the AMM arm" in str(info.value)

@@ -50,7 +50,7 @@ def test_preset_reads_the_data_sheet(arm):
     # strip 2's lumped stiffness, the README's Ks = 3 EI / L
     EI = s2.youngs_modulus * s2.width * s2.thickness**3 / 12
     assert 3 * EI / s2.length == pytest.approx(6.86, rel=1e-3)
-    # no Coulomb friction: the arm models take none beyond joint 1 (the amm none at all)
+    # no Coulomb friction in the preset (joint 2's is published nowhere)
     assert s1.friction_torque == 0.0 and s2.friction_torque == 0.0
 
 

@@ -30,6 +30,27 @@ as the ``ancf`` arm) plus the bearings Gᵢ² c_b on q̇ᵢ (relative at joints 
 −y as a potential. Exact Lagrange equations of that kinetic energy (no term dropped beyond
 the kinematics), so the energy balance measures the integrator alone.
 
+Joints (as the single link's drive train, at any joint; ``ArmSystem.joint_cols``)
+--------------------------------------------------------------------------------
+A sprung joint (``joint_stiffness``) gets a rotor coordinate ψᵢ, the gearbox output's turn
+in its housing (tip body i−1, the ground for i = 1), appended to z: the rotor turns at
+ω_{i−1} + Gᵢ ψ̇ᵢ (kinetic energy ½ I_r (ω_{i−1} + G ψ̇)², its reaction on the housing in
+M(z)), the motor torque G u, the bearing G² c_b ψ̇ and Coulomb friction act on ψ, the
+spring K_s (ψᵢ − qᵢ) between rotor and joint (its potential in ``energy.joint``); a rigid
+joint has ψᵢ = qᵢ. Friction with stiction per joint, the single link's rule: a rotor that
+sticks is a held coordinate (ψ̈ = 0; its holding torque the held row's force / G), it slips
+once that exceeds T_s (several at once: the one that exceeds its T_s most first), a
+slipping rotor (friction −T_s sign) sticks or reverses where its rate reaches zero; the
+switches located inside the step (Illinois regula falsi to 1e-13 s), the friction's work
+in ``energy.dissipated``, the torque (motor side) in ``extra["friction_torque"]``. A
+prescribed joint (a :class:`~flm_exu.drives.PrescribedMotion`, qᵢ(t) = qᵢ(0) + θ(t) from
+rest, as the ``ancf`` arm's) is an ideal drive, its rotor, bearing, spring and friction
+bypassed: qᵢ is held, the free accelerations solve M_ff z̈_f = rhs_f − M_fh θ̈, the held
+row gives the torque its constraint takes (``applied_torque``, joint side) and its power
+τ q̇ is in the input work; the motion enters the compiled RK4 as its quintic Hermite
+interpolant between the RK4 nodes (exact there), and the modes of the link before see that
+joint locked (:func:`_outboard`).
+
 Mode shapes
 -----------
 Link i's clamped modes (:func:`flm_exu.models.beam_modes.solve_modes`, root "clamped") with
@@ -69,11 +90,11 @@ modes per link (bound 4d/3 of that link's tip peak, as the single link's); the e
 balance. The link that leaves a bound first decides and is named in the message. Under one
 arm's :class:`~flm_exu.drives.Feedback` (:func:`_integrate_feedback`: the controller sampled
 in Python between compiled RK4 stretches, no step refinement) the companions close the same
-loop with ``Feedback.fresh()`` or replay the torques held. Not for
-arms yet (refused): prescribed drives, initial states, joint springs and
-Coulomb friction (at any joint; a one-segment arm without gravity has them, as the single
-link), ``integrator="adaptive"``, ``shapes="hub"``; the outputs beside the tips (root
-strain) are not estimated (:data:`~flm_exu.arm_results.ArmResult.NOT_VOUCHED`).
+loop with ``Feedback.fresh()`` or replay the torques held. The
+companions run the same joints (springs, friction, the prescribed motions). Not for arms yet
+(refused): initial states, ``integrator="adaptive"``, ``shapes="hub"``, torques that are
+not piecewise linear; the outputs beside the tips (root strain) are not estimated
+(:data:`~flm_exu.arm_results.ArmResult.NOT_VOUCHED`).
 """
 
 from __future__ import annotations
@@ -1124,5 +1145,6 @@ def memory_estimate(arm: ArmParams, drives, t_end: float, settings: AMMSettings)
     n, m = arm.n_joints, settings.n_modes
     N = n + n * m
     samples = math.floor(t_end / settings.output_step + 1e-9) + 2
-    per_sample = 2 * (2 * N + 2) + 4 * n + 10 + n * (2 * settings.n_stations + 3)
+    N += sum(not s.rigid_joint for s in arm.segments)       # the sprung joints' rotors
+    per_sample = 2 * (2 * N + 2) + 5 * n + 10 + n * (2 * settings.n_stations + 3)
     return int(8 * samples * per_sample)

@@ -73,7 +73,7 @@ below 1e-3 of its travel (a stiff link) is not companion-checked (the single lin
 
 Coverage: the root strain is never vouched for (as the single link's cms: the solid's strain
 at the clamp has no estimate); where the stiffening pair cannot run this arm (the ``amm`` arm
-refuses joint springs, Coulomb friction and torques that are not piecewise linear) the tips,
+refuses torques that are not piecewise linear) the tips,
 shapes and end effector are declared not vouched for, with the reason.
 
 Feedback (the ANCF arm's machinery)
