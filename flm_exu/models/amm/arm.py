@@ -1032,9 +1032,12 @@ def _form_estimate(plan: AMMArmPlan):
                 drive = tuple(staircase(knots, held[:, j]) for j in range(arm.n_joints))
         f1 = float(arm_frequencies(arm, 1)[0])
         zeta = min(float(s.damping_ratio) for s in arm.segments)
-        dt = exact_companion_step(f1, zeta, drive if plan.feedback is not None and
-                                  not isinstance(drive, tuple) else drive[0],
-                                  plan.t_end, threshold)
+        if plan.feedback is not None and not isinstance(drive, tuple):
+            grid_drive = drive
+        else:
+            # a prescribed joint's breakpoints must lie on the ANCF's step grid
+            grid_drive = next((d for d in drive if d.prescribed), drive[0])
+        dt = exact_companion_step(f1, zeta, grid_drive, plan.t_end, threshold)
         exact = get_model("ancf").simulate(arm, drive, plan.t_end, dict(
             n_elements=_FORM_ELEMENTS, dt=dt, max_mesh_error=None, max_step_error=None,
             # (the step is phase-limited above, on the arm's own first frequency)

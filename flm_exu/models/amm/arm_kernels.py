@@ -296,6 +296,15 @@ def _arm_accel(y, u, fsl, held, hacc, n, m, ms, L, Q, tv, SL, A, grav, Mc, Kb, C
         if held[a] == 0:
             fidx[nf] = a
             nf += 1
+    if nf == N:
+        # nothing held: M solved in place (no copy, no constraint force)
+        if not _cholesky_solve(M, rhs, qdd):
+            for a in range(N):
+                qdd[a] = math.nan
+            return math.nan, math.nan
+        for a in range(N):
+            lam[a] = 0.0
+        return p_in, p_diss
     for r in range(nf):
         a = fidx[r]
         s = rhs[a]
@@ -368,7 +377,7 @@ def _motion(t, kk, pt, pv, poff, j, out):
               + a1 * (3.0 * s - 12.0 * s2 + 10.0 * s3))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _prescribe(y, t, kk, jcol, q0, pt, pv, poff, hacc, mo):
     """The prescribed joints' angles and rates at time t into the state y, their
     accelerations into hacc (mo: scratch of 3)."""
@@ -590,9 +599,38 @@ def _arm_rk4(y, knots, out_index, u_a, slope, h_max, n, m, ms, L, Q, tv, SL, A, 
                                     grav, Mc, Kb, Cb, jcol, jpar, q0, pt, pv, poff, fst, fsl,
                                     held, hacc, qdd, lam, M, f, fg, JP, G, H, gb, pos, rhs,
                                     Mf, xf, fidx, us, mo)
-                _arm_step(y, t, h, kk, t_a, u_a, slope, n, m, ms, L, Q, tv, SL, A, grav, Mc,
-                          Kb, Cb, jcol, jpar, q0, pt, pv, poff, fsl, held, hacc, k, yt, qdd,
-                          lam, M, f, fg, JP, G, H, gb, pos, rhs, Mf, xf, fidx, us, mo, y_new)
+                # the step (_arm_step written out: a call with its ~50 arguments per step
+                # cost ~40 % of a two-link arm's run)
+                for s in range(4):
+                    if s == 0:
+                        for i in range(mm):
+                            yt[i] = y[i]
+                        tau = 0.0
+                    elif s == 3:
+                        for i in range(mm):
+                            yt[i] = y[i] + h * k[2, i]
+                        tau = h
+                    else:
+                        for i in range(mm):
+                            yt[i] = y[i] + 0.5 * h * k[s - 1, i]
+                        tau = 0.5 * h
+                    if special:
+                        _prescribe(yt, t + tau, kk, jcol, q0, pt, pv, poff, hacc, mo)
+                    for j in range(n):
+                        us[j] = u_a[kk, j] + slope[kk, j] * (t + tau - t_a)
+                    p_in, p_diss = _arm_accel(yt, us, fsl, held, hacc, n, m, ms, L, Q, tv, SL,
+                                              A, grav, Mc, Kb, Cb, jcol, jpar, qdd, lam, M, f,
+                                              fg, JP, G, H, gb, pos, rhs, Mf, xf, fidx)
+                    for i in range(N):
+                        k[s, i] = yt[N + i]
+                        k[s, N + i] = qdd[i]
+                    k[s, 2 * N] = p_diss
+                    k[s, 2 * N + 1] = p_in
+                for i in range(mm):
+                    y_new[i] = y[i] + (h / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i]
+                                                   + k[3, i])
+                if special:
+                    _prescribe(y_new, t + h, kk, jcol, q0, pt, pv, poff, hacc, mo)
                 steps += 1
                 located = False
                 if frictional:
