@@ -179,6 +179,23 @@ def test_energy_balance_with_springs_and_friction_under_gravity(spring):
     assert r.energy.dissipated[-1] > 0.1 * r.energy.input_work.max()
 
 
+def test_energy_balance_with_springs_at_both_joints():
+    # a sprung joint 1 too (its rotor on the ground, geared 3:1), both frictional, horizontal:
+    # two rotor coordinates, both joints sticking and slipping; measured 1.2e-6
+    arm = energy_arm(2.0, gravity=None)
+    arm = arm.replace(segments=(arm.segments[0].replace(joint_stiffness=20.0,
+                                                        rotor_inertia=1e-5, gear_ratio=3.0),
+                                arm.segments[1]))
+    r = simulate("amm", arm, energy_drives(0.5), 0.5, settings=dict(UNCHECKED, n_modes=2))
+    assert r.success, r.message
+    assert r.extra["rotor_angle"].shape == (len(r.t), 2)
+    assert r.relative_energy_residual < 1e-5
+    for j, Ts in ((0, 0.03), (1, 0.004)):
+        slipping = np.isclose(np.abs(r.extra["friction_torque"][:, j]), Ts, rtol=1e-12)
+        assert 0.3 < slipping.mean() < 0.95
+    assert r.energy.joint.max() > 0.01
+
+
 # ------------------------------------------------------------------ (d) the single link
 def _one_segment(link, drive, t_end):
     """The single link's AMM and the arm's own equations on the same link (gravity 0: not
