@@ -493,6 +493,9 @@ def test_feedback_closes_the_loop_with_springs_and_friction():
                      acceleration_fn=lambda t: 0.0), BangBang()),
      ["drives[0]", "angle(0) = rate(0) = 0", "joint_angles"]),
     ((BangBang(), SpinUp(omega=1.0, t_ramp=0.1), BangBang()), ["3 drive(s)", "2 joints"]),
+    ((BangBang(), CallableMotion(angle_fn=lambda t: 0.0 if t < 0.05 else math.nan,
+                                 rate_fn=lambda t: 0.0, acceleration_fn=lambda t: 0.0)),
+     ["drives[1]", "not finite", "t = 0.05"]),
 ])
 def test_bad_drives_refused_before_any_solve(drives, words, monkeypatch):
     def no_run(*args, **kwargs):

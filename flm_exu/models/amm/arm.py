@@ -561,6 +561,11 @@ def _motion_tables(knots: np.ndarray, h: float, motions: tuple, n: int) -> tuple
             values[:, j, 1] = np.broadcast_to(np.asarray(d.rate(t), dtype=float), t.shape)
             values[:, j, 2] = np.broadcast_to(np.asarray(d.acceleration(ti), dtype=float),
                                               t.shape)
+            bad = ~np.all(np.isfinite(values[:, j]), axis=1)
+            if bad.any():
+                raise ValueError(f"drives[{j}] ({type(d).__name__}): its angle, rate or "
+                                 f"acceleration is not finite at t = {t[bad][0]:g} s; a "
+                                 f"prescribed joint motion must be finite over [0, t_end]")
     return t, np.ascontiguousarray(values), np.array(offsets, dtype=np.int64)
 
 
@@ -622,6 +627,8 @@ def build_arm_plan(arm: ArmParams, drives, t_end: float, settings: AMMSettings,
         grid = _arm_grid(drives, settings, t_end)
     h, rule = step_from_spectrum(system.eigenvalues(), settings, t_end)
     _check_step_count(_rk4_steps(grid[0], h), h, rule, t_end)
+    if len(grid) > 4:
+        _motion_tables(grid[0], h, grid[4], arm.n_joints)     # a motion not finite: refused
     return AMMArmPlan(arm, drives, t_end, settings, system, grid, h, rule, feedback=feedback)
 
 
