@@ -44,8 +44,9 @@ def _check(arm: ArmParams) -> None:
     for i, s in enumerate(arm.segments):
         if not s.rigid_joint:
             raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"
-                             f" N m/rad: {_OWNER} has no joint springs (its linear plant "
-                             f"neither); use joint_stiffness=None for segment {i}")
+                             f" N m/rad: the linear plant of {_OWNER} has no joint springs "
+                             f"yet (its simulations have); use joint_stiffness=None for "
+                             f"segment {i}")
 
 
 def _potential(system: ArmSystem, Z: np.ndarray) -> np.ndarray:
