@@ -17,7 +17,8 @@ from .drives import (BangBang, CallableMotion, Drive, Feedback, PrescribedMotion
                      SpinUp, TabulatedTorque, TorqueDrive)
 from .initial import InitialState
 from .params import LinkParams, available_presets
-from .models.registry import MODELS, natural_frequencies, simulate
+from .models.registry import (MODELS, CaseFailure, natural_frequencies, simulate,
+                              simulate_many)
 from . import shapes  # noqa: F401  (flm_exu.shapes.mode_shapes after `import flm_exu`)
 from .results import (Coverage, EnergyRecord, OutputNotVouched, SimulationError,
                       SimulationResult, ValidityWarning, default_stations)
@@ -29,7 +30,8 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - running from a bare
 
 __all__ = ["LinkParams", "available_presets", "BangBang", "TabulatedTorque", "SpinUp",
            "CallableMotion", "ShapedTorque", "Feedback", "Drive", "TorqueDrive",
-           "PrescribedMotion", "InitialState", "simulate", "linearize", "shape_input", "compare", "Comparison",
+           "PrescribedMotion", "InitialState", "simulate", "simulate_many", "CaseFailure",
+           "linearize", "shape_input", "compare", "Comparison",
            "default_stations",
            "natural_frequencies", "MODELS", "SimulationResult", "EnergyRecord",
            "SimulationError", "OutputNotVouched", "Coverage", "ValidityWarning",

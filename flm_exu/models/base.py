@@ -161,6 +161,26 @@ class Model(abc.ABC):
         result.wall_time = time.perf_counter() - start       # the checks included
         return _oneoff.split(result, one_off)
 
+    def simulate_many(self, cases: list, t_end: float, settings: Any,
+                      precheck: Any = None, stop_on_error: bool = False) -> list:
+        """Many runs of this model, from rest, one per ``(params, drive)`` in ``cases``:
+        for each the result :meth:`simulate` returns, or the exception it raises (raised at
+        once with ``stop_on_error``). ``precheck(params, drive)`` (the memory check of
+        :func:`flm_exu.simulate`) runs first for each case. Optional: by default a loop of
+        :meth:`simulate`; a model that can share work between cases overrides it with the
+        same results (:func:`flm_exu.models.registry.simulate_many`)."""
+        out = []
+        for params, drive in cases:
+            try:
+                if precheck is not None:
+                    precheck(params, drive)
+                out.append(self.simulate(params, drive, t_end, settings))
+            except Exception as exc:   # the study runner's rule: one case stops no other
+                if stop_on_error:
+                    raise
+                out.append(exc)
+        return out
+
     @abc.abstractmethod
     def build(self, params: Any, drive: Any, t_end: float, settings: Any) -> Any:
         """The run plan: everything the run needs, checked (ValueError naming the setting)."""

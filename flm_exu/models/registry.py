@@ -26,7 +26,8 @@ from ..params import LinkParams
 from ..results import SimulationResult, ValidityWarning
 from .base import HookMissing, Model
 
-__all__ = ["ModelEntry", "MODELS", "simulate", "natural_frequencies", "get_model",
+__all__ = ["ModelEntry", "MODELS", "simulate", "simulate_many", "CaseFailure",
+           "natural_frequencies", "get_model",
            "memory_limit", "check_memory", "HookMissing", "Model"]
 
 #: environment variable that overrides the memory a single run may plan to use
@@ -255,28 +256,191 @@ def simulate(model_name: str, params: LinkParams, drive: Drive, t_end: float,
     """
     entry = get_model(model_name)
     t_end = _check_common(params, t_end, entry.load().systems, model_name)
-    if isinstance(params, ArmParams):
-        # an arm: one drive per joint (what kinds the model takes, it checks itself)
-        drive = check_drives(params, drive)
-        if initial is not None:
-            raise ValueError("simulate: an arm starts at rest in ArmParams.joint_angles "
-                             "(initial states are for a single link only yet)")
-    else:
-        if not isinstance(drive, Drive):
-            raise TypeError(f"drive must be a Drive (BangBang(), SpinUp(...), ...), got "
-                            f"{type(drive).__name__}")
-        if getattr(drive, "feedback", False) and (
-                drive.for_arm or isinstance(drive.saturation, tuple)):
-            raise ValueError(f"simulate: this Feedback is an arm's (outputs "
-                             f"{drive.outputs!r}, saturation {drive.saturation!r}); a single "
-                             f"link's reads {', '.join(OUTPUTS)} with one saturation [N m]")
-        drive.to_dict()     # a drive the result cannot record is refused before any solver
+    drive = _check_drive(params, drive, initial)
     result = entry.simulate(params, drive, t_end, settings, initial)
     if not result.success:
         warnings.warn(f"{model_name} run failed its checks; it is valid until "
                       f"t = {result.valid_until:g} s of the {t_end:g} s asked for (the "
                       f"arrays end there): {result.message}", ValidityWarning, stacklevel=2)
     return result
+
+
+def _check_drive(params, drive, initial=None):
+    """The drive of one run checked against its parameter object (an arm: one per joint,
+    checked by :func:`~flm_exu.arm.check_drives`); returns it."""
+    if isinstance(params, ArmParams):
+        # an arm: one drive per joint (what kinds the model takes, it checks itself)
+        drive = check_drives(params, drive)
+        if initial is not None:
+            raise ValueError("simulate: an arm starts at rest in ArmParams.joint_angles "
+                             "(initial states are for a single link only yet)")
+        return drive
+    if not isinstance(drive, Drive):
+        raise TypeError(f"drive must be a Drive (BangBang(), SpinUp(...), ...), got "
+                        f"{type(drive).__name__}")
+    if getattr(drive, "feedback", False) and (
+            drive.for_arm or isinstance(drive.saturation, tuple)):
+        raise ValueError(f"simulate: this Feedback is an arm's (outputs "
+                         f"{drive.outputs!r}, saturation {drive.saturation!r}); a single "
+                         f"link's reads {', '.join(OUTPUTS)} with one saturation [N m]")
+    drive.to_dict()     # a drive the result cannot record is refused before any solver
+    return drive
+
+
+@dataclass
+class CaseFailure:
+    """A case of :func:`simulate_many` that raised instead of returning a result (with
+    ``errors="collect"``): it stands in the result list at the case's place.
+
+    A case that fails its *checks* is not one of these: it returns its
+    :class:`~flm_exu.results.SimulationResult` with ``success`` False, as :func:`simulate`
+    does. A CaseFailure is what :func:`simulate` would have raised for that case (a
+    refusal of the case's build, a solver's exception).
+
+    Attributes
+    ----------
+    index : int
+        The case's position in ``params_list``.
+    params, drive
+        The case's inputs.
+    exception : Exception
+        What :func:`simulate` raised for the case.
+    success : bool
+        Always False (so that ``[r.success for r in results]`` reads every entry).
+    message : str
+        ``"TypeName: text"`` of the exception.
+    """
+
+    index: int
+    params: Any
+    drive: Any
+    exception: BaseException
+    success: bool = False
+
+    @property
+    def message(self) -> str:
+        return f"{type(self.exception).__name__}: {self.exception}"
+
+    def check(self):
+        """Raise the case's exception again (as :meth:`SimulationResult.check` raises for a
+        failed run)."""
+        raise self.exception
+
+    def __repr__(self) -> str:
+        return f"CaseFailure(index={self.index}, {self.message[:120]!r})"
+
+
+_ERRORS = ("collect", "raise")
+
+
+def simulate_many(model_name: str, params_list, drive_or_drives, t_end: float,
+                  settings: Any = None, *, errors: str = "collect") -> list:
+    """Simulate many cases of one model in one call: the same results as one
+    :func:`simulate` per case.
+
+    Each entry is what ``simulate(model_name, params_list[i], drive_i, t_end, settings)``
+    returns: the same arrays, ``success``, ``message``, ``valid_until``, ``stats`` and
+    ``coverage`` (bit for bit; only the timings ``wall_time``, ``setup_time`` and the
+    checks' ``*_time`` stats differ). The ``amm`` model integrates the cases of a sweep
+    together (the compiled RK4 of every open-loop torque run from rest in one parallel call;
+    :func:`flm_exu.models.amm.many.simulate_many`); the Exudyn models run them one after
+    another.
+
+    Parameters
+    ----------
+    model_name : str
+        ``"amm"``, ``"cms"`` or ``"ancf"`` (see ``MODELS``).
+    params_list : sequence of LinkParams or ArmParams
+        The cases' physical systems, at least one.
+    drive_or_drives : Drive, or list of Drive
+        One drive for every case, or a ``list`` of one per case (same length as
+        ``params_list``); an arm's per-joint tuple counts as one drive.
+    t_end : float
+        End time of every case [s], > 0.
+    settings : dataclass, dict or None
+        The model's numerical settings for every case (as :func:`simulate`).
+    errors : {"collect", "raise"}
+        What a case that raises does: ``"collect"`` (default) puts a :class:`CaseFailure`
+        in its place and the other cases still run, as the study runner does;
+        ``"raise"`` raises it (the ``amm`` model builds every case before it integrates
+        any, so a case's refusal is raised before any solver runs).
+
+    Returns
+    -------
+    list
+        One entry per case, in order: a :class:`~flm_exu.results.SimulationResult` (an
+        :class:`~flm_exu.arm_results.ArmResult` for an arm), or a :class:`CaseFailure`.
+        Always look at each ``success``.
+
+    Raises
+    ------
+    ValueError, TypeError
+        Before any case runs, for bad input: an unknown model, an empty ``params_list``,
+        a drive list of another length, a case's parameters or drive of the wrong kind
+        (the message names ``params_list[i]`` or ``drive_or_drives[i]``), a bad ``t_end``,
+        ``settings`` or ``errors``.
+
+    Warns
+    -----
+    ValidityWarning
+        Once, naming the cases that failed their checks or raised.
+    """
+    entry = get_model(model_name)
+    if errors not in _ERRORS:
+        raise ValueError(f"simulate_many: errors must be one of {_ERRORS}, got {errors!r}")
+    if isinstance(params_list, (LinkParams, ArmParams)) or not isinstance(
+            params_list, (list, tuple)):
+        raise TypeError(f"simulate_many: params_list must be a list of LinkParams (or "
+                        f"ArmParams), one per case, got {type(params_list).__name__}; for "
+                        f"one case use simulate")
+    if len(params_list) == 0:
+        raise ValueError("simulate_many: params_list is empty; give at least one case")
+    n = len(params_list)
+    if isinstance(drive_or_drives, list):
+        if len(drive_or_drives) != n:
+            raise ValueError(f"simulate_many: drive_or_drives has {len(drive_or_drives)} "
+                             f"drives for {n} cases in params_list; give one drive for all "
+                             f"or a list of {n}")
+        drives = list(drive_or_drives)
+    else:
+        drives = [drive_or_drives] * n
+    model = entry.load()
+    t_end = _checks.real("simulate_many", "t_end", t_end, low=0.0, low_open=True,
+                         high=1e100, high_open=True, unit="s")
+    settings = entry.make_settings(settings)
+    cases = []
+    for i, (params, drive) in enumerate(zip(params_list, drives)):
+        try:
+            _check_common(params, t_end, model.systems, model_name)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"simulate_many: params_list[{i}]: {exc}") from None
+        try:
+            drive = _check_drive(params, drive)
+        except (TypeError, ValueError) as exc:
+            where = "drive_or_drives" + (f"[{i}]" if isinstance(drive_or_drives, list)
+                                         else "")
+            raise type(exc)(f"simulate_many: {where} (case {i}): {exc}") from None
+        cases.append((params, drive))
+    results = model.simulate_many(cases, t_end, settings,
+                                  lambda params, drive: check_memory(model, params, drive,
+                                                                     t_end, settings),
+                                  errors == "raise")
+    out = []
+    for i, ((params, drive), result) in enumerate(zip(cases, results)):
+        if isinstance(result, BaseException):
+            if errors == "raise":
+                raise result
+            result = CaseFailure(i, params, drive, result)
+        out.append(result)
+    failed = [i for i, r in enumerate(out) if not r.success]
+    if failed:
+        raised = [i for i in failed if isinstance(out[i], CaseFailure)]
+        shown = ", ".join(map(str, failed[:20])) + (", ..." if len(failed) > 20 else "")
+        warnings.warn(f"simulate_many: {len(failed)} of {n} {model_name} cases failed "
+                      f"(cases {shown}; {len(raised)} of them raised, a CaseFailure in "
+                      f"their place); each result's message says why and valid_until "
+                      f"where its arrays end", ValidityWarning, stacklevel=2)
+    return out
 
 
 def natural_frequencies(model_name: str, params: LinkParams, n: int = 4,

@@ -133,10 +133,12 @@ def _divergence_quiet(fn):
 
 @_divergence_quiet
 def integrate(plan: DrivePlan, system: AMMSystem, settings: AMMSettings, t_end: float,
-              h: float | None, initial=None) -> Integrated:
+              h: float | None, initial=None, samples=None) -> Integrated:
     """Run ``plan`` on ``system`` with the RK4 step ``h`` [s] (None: the adaptive
     integrator), from rest or from ``initial`` (an InitialState; torque and feedback
-    drives): the one place that sends each drive kind to its integrator."""
+    drives): the one place that sends each drive kind to its integrator. ``samples``: an
+    open-loop torque run's :class:`~flm_exu.models.amm.integrators.TorqueSamples` already
+    integrated (by :func:`flm_exu.models.amm.many.simulate_many`), only assembled here."""
     if plan.kind == "prescribed":
         return Integrated(_prescribed_result(system, settings, plan.drive, t_end, plan.grid,
                                              h))
@@ -146,8 +148,10 @@ def integrate(plan: DrivePlan, system: AMMSystem, settings: AMMSettings, t_end: 
                                               h, system.params.friction_torque == 0.0,
                                               initial)
     else:
-        samples, replay = _open_loop_samples(system, settings, plan.drive, t_end, plan.grid,
-                                             h, initial), None
+        if samples is None:
+            samples = _open_loop_samples(system, settings, plan.drive, t_end, plan.grid, h,
+                                         initial)
+        replay = None
     return Integrated(_torque_result(system, settings, plan.drive, knots, out_index, samples),
                       replay)
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from numba import njit, prange
 
 from ... import _oneoff
 
@@ -199,6 +199,22 @@ def _integrate_smooth(y, knots, out_index, u_a, slope, h_max, Mc, K, C, Minv, g,
             u_out[k_out] = ua + sl * (knots[kk + 1] - knots[kk])
             k_out += 1
     return k_out, status, steps
+
+
+@njit(cache=True, parallel=True)
+def _integrate_smooth_many(y, knots, out_index, u_a, slope, h_max, Mc, K, C, Minv, g, b, c,
+                           Y, u_out, k, yt, qdd, fd, filled, status, steps):
+    """:func:`_integrate_smooth` for many cases on one time grid, in parallel over the cases
+    (the first axis of every array but the grid's; ``filled``, ``status``, ``steps`` get
+    each case's returns). Each case runs the same compiled loop on its own rows, so its
+    numbers are the single run's, bit for bit (no reduction across cases, no fastmath)."""
+    for i in prange(y.shape[0]):
+        f, s, st = _integrate_smooth(y[i], knots, out_index, u_a, slope, h_max[i], Mc[i],
+                                     K[i], C[i], Minv[i], g[i], b[i], c[i], Y[i], u_out[i],
+                                     k[i], yt[i], qdd[i], fd[i])
+        filled[i] = f
+        status[i] = s
+        steps[i] = st
 
 
 @njit(cache=True)

@@ -68,6 +68,9 @@ class AMMPlan:
     rule: str | None = None
     replay_grid: tuple | None = None
     initial: object = None
+    #: the first integration, done already for many cases at once (TorqueSamples at
+    #: ``step``; :mod:`flm_exu.models.amm.many`), consumed by :meth:`AMM.run`
+    presolved: object = None
 
 
 class AMM(base.Model):
@@ -113,7 +116,8 @@ class AMM(base.Model):
             return run_arm(plan)
         settings, system, dplan, t_end = plan.settings, plan.system, plan.drive_plan, plan.t_end
         h = plan.step
-        run = integrate(plan.drive_plan, system, settings, t_end, h, plan.initial)
+        samples, plan.presolved = plan.presolved, None
+        run = integrate(plan.drive_plan, system, settings, t_end, h, plan.initial, samples)
         plan.replay_grid = run.replay_grid
         result = run.result
         del run
@@ -152,6 +156,13 @@ class AMM(base.Model):
 
             return arm_validity_limits(plan)
         return validity_limits(plan, result, simulate)
+
+    def simulate_many(self, cases, t_end, settings, precheck=None, stop_on_error=False):
+        """Many runs sharing the compiled integration (:func:`flm_exu.models.amm.many.
+        simulate_many`); the same results as :meth:`simulate` per case."""
+        from .many import simulate_many as many
+
+        return many(self, cases, t_end, settings, precheck, stop_on_error)
 
     def _single(self, params, hook: str) -> None:
         if isinstance(params, ArmParams):

@@ -1,0 +1,154 @@
+"""Many AMM runs in one call (:func:`simulate_many`, behind
+:func:`flm_exu.simulate_many`): every case is built first, the open-loop torque runs from
+rest on the compiled RK4 are then integrated together, in one parallel numba call per group
+of cases that share a kernel signature (the time grid, the number of coordinates and of
+modes: :func:`_group_key`), and each case is finished as :meth:`~flm_exu.models.base.Model.
+simulate` finishes it (the result assembled, the step refined if its residual asks for it,
+the checks with their companions, the timings).
+
+Bit for bit: the batched kernel (:func:`~flm_exu.models.amm.kernels._integrate_smooth_many`)
+calls the single run's compiled loop on each case's own rows, and everything after it is
+the single run's code. Other cases (friction, a joint spring's stick/slip path,
+Feedback, prescribed motions, the adaptive integrator, arms) run their own integration, as
+in :func:`flm_exu.simulate`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ... import _oneoff
+from ...checks.validity import finalize
+from ...initial import check_initial
+from .integrators import TorqueSamples
+from .kernels import _integrate_smooth_many
+
+__all__ = ["simulate_many"]
+
+
+def _batchable(plan) -> bool:
+    """Whether the plan's first integration is the compiled smooth RK4 from rest (the
+    default path: an open-loop torque, no friction)."""
+    from .model import AMMPlan
+
+    return (isinstance(plan, AMMPlan) and plan.settings.integrator == "rk4"
+            and plan.drive_plan.kind == "torque" and plan.initial is None
+            and plan.params.friction_torque == 0.0 and plan.step is not None)
+
+
+def _group_key(plan) -> tuple:
+    """Cases that can share one batched call: the same grid (knots, outputs, torque table:
+    the same arrays, or equal ones) and the same numbers of coordinates and modes."""
+    knots, out_index, u_a, slope = plan.drive_plan.grid
+    system = plan.system
+    return (knots.tobytes(), out_index.tobytes(), u_a.tobytes(), slope.tobytes(),
+            system.n_coordinates, system.mass.shape[0])
+
+
+def _integrate_group(plans: list) -> tuple[list, float]:
+    """The smooth RK4 of every plan in ``plans`` (one group) in one parallel call: each
+    plan's :class:`~flm_exu.models.amm.integrators.TorqueSamples`, as
+    :func:`~flm_exu.models.amm.integrators._open_loop_samples` gives them, and the one-off
+    time [s] (the batched kernel's compilation or cache load) the call took."""
+    from .system import initial_vector
+
+    knots, out_index, u_a, slope = plans[0].drive_plan.grid
+    first = plans[0].system
+    nq, n = first.n_coordinates, first.mass.shape[0]
+    m, n_out, count = 2 * nq + 2, len(out_index), len(plans)
+    arrays = [p.system.kernel_arrays for p in plans]
+    stacked = [np.ascontiguousarray(np.stack([a[j] for a in arrays]), dtype=float)
+               for j in range(7)]
+    y0 = np.stack([initial_vector(p.system, None)[0] for p in plans])
+    steps_h = np.array([p.step for p in plans], dtype=float)
+    Y, u = np.zeros((count, n_out, m)), np.zeros((count, n_out))
+    filled = np.zeros(count, dtype=np.int64)
+    status, steps = np.zeros(count, dtype=np.int64), np.zeros(count, dtype=np.int64)
+    one_off = _oneoff.mark()
+    _integrate_smooth_many(y0, knots, out_index, u_a, slope, steps_h, *stacked, Y, u,
+                           np.zeros((count, 4, m)), np.zeros((count, m)),
+                           np.zeros((count, nq)), np.zeros((count, n)), filled, status,
+                           steps)
+    setup = _oneoff.mark() - one_off
+    samples = []
+    for i, plan in enumerate(plans):
+        rows = int(filled[i])
+        # a copy per case: a result must not hold the whole group's array alive
+        stats = {"integrator": "rk4", "step": plan.step, "steps": int(steps[i]),
+                 "events": 0}
+        samples.append(TorqueSamples(Y[i, :rows].copy(), u[i, :rows].copy(),
+                                     np.zeros(rows, dtype=bool), None, None, int(status[i]),
+                                     stats))
+    return samples, setup
+
+
+def simulate_many(model, cases: list, t_end: float, settings, precheck=None,
+                  stop_on_error: bool = False) -> list:
+    """The AMM's :meth:`~flm_exu.models.base.Model.simulate_many`: for each ``(params,
+    drive)`` in ``cases`` the result :meth:`~flm_exu.models.base.Model.simulate` gives
+    (from rest), or the exception it raises (at once with ``stop_on_error``).
+
+    ``wall_time`` of each result is its own build and finish plus its share of its group's
+    batched integration (the group's time over its cases); ``setup_time`` its one-off
+    costs (the batched kernel's compilation goes to the group's first case).
+    """
+    count = len(cases)
+    out: list = [None] * count
+    plans: dict[int, object] = {}
+    own = np.zeros(count)            # [s] each case's own time so far (one-off costs apart)
+    setup = np.zeros(count)          # [s] its one-off costs
+
+    def failed(i: int, exc: Exception) -> None:
+        if stop_on_error:
+            raise exc
+        out[i] = exc
+        plans.pop(i, None)
+
+    # 1. build every case (the refusals of a case come before any solver runs)
+    for i, (params, drive) in enumerate(cases):
+        start, one_off = time.perf_counter(), _oneoff.mark()
+        try:
+            if precheck is not None:
+                precheck(params, drive)
+            check_initial(None, params, drive, getattr(settings, "max_deflection", None))
+            plans[i] = model.build(params, drive, t_end, settings)
+        except Exception as exc:   # one case stops no other (errors="collect")
+            failed(i, exc)
+        spent = _oneoff.mark() - one_off
+        setup[i] += spent
+        own[i] += time.perf_counter() - start - spent
+    # 2. the first integration of the default path, per group in one parallel call
+    groups: dict[tuple, list[int]] = {}
+    for i, plan in plans.items():
+        if _batchable(plan):
+            groups.setdefault(_group_key(plan), []).append(i)
+    for members in groups.values():
+        start = time.perf_counter()
+        try:
+            samples, one_off = _integrate_group([plans[i] for i in members])
+        except Exception:    # pragma: no cover - then each case integrates on its own
+            continue
+        share = (time.perf_counter() - start - one_off) / len(members)
+        for i, sample in zip(members, samples):
+            plans[i].presolved = sample
+            own[i] += share
+        setup[members[0]] += one_off
+    # 3. finish each case as Model.simulate does
+    for i in sorted(plans):
+        plan = plans.pop(i)
+        start, one_off = time.perf_counter(), _oneoff.mark()
+        try:
+            result = model.run(plan)
+            result = finalize(result, model.validity_limits(plan, result))
+        except Exception as exc:
+            failed(i, exc)
+            continue
+        finally:
+            del plan
+        spent = _oneoff.mark() - one_off
+        result.wall_time = float(own[i] + time.perf_counter() - start - spent)
+        result.setup_time = float(setup[i] + spent)
+        out[i] = result
+    return out
