@@ -222,6 +222,51 @@ def _boundary_matrix(problem: BeamProblem, lam) -> np.ndarray:
     return np.stack(rows, axis=-2)
 
 
+def _point_bases(lam: np.ndarray, xi: float) -> list[tuple[float, float, float, float]]:
+    """``_basis(lam, xi, 1.0, k) / lam**k`` for k = 0..3 at a 0-d ``lam``: the powers and
+    functions evaluated by numpy on the types :func:`_boundary_matrix` gives them at one
+    point, the products in Python floats (IEEE, as numpy's), so bit for bit the same values
+    without its array assembly (the root polish evaluates ~20 points a root)."""
+    x = np.asarray(xi, float)
+    bx = np.multiply.outer(lam, x)
+    b = lam.reshape(lam.shape)
+    c, s = float(np.cos(bx)), float(np.sin(bx))
+    decay, grow = float(np.exp(-bx)), float(np.exp(np.multiply.outer(lam, x - 1.0)))
+    out = []
+    for k, (t0, t1) in enumerate(((c, s), (-s, c), (-c, -s), (s, -c))):
+        bk, nbk = float(b**k), float((-b) ** k)
+        dk = float((lam[..., None] ** k)[0])
+        out.append((bk * t0 / dk, bk * t1 / dk, nbk * decay / dk, bk * grow / dk))
+    return out
+
+
+def _point_row(a: float, b: float, phi_a, phi_b, c: float = 0.0, phi_c=(0.0,) * 4) -> list:
+    """:func:`_row` for scalar weights, entry by entry (the same operations)."""
+    scale = abs(a) + abs(b) + abs(c)
+    return [(a * pa + b * pb + c * pc) / scale for pa, pb, pc in zip(phi_a, phi_b, phi_c)]
+
+
+def _point_determinant(problem: BeamProblem, lam: float) -> float:
+    """``det(_boundary_matrix(problem, lam))`` at one point ``lam`` = βL, bit for bit (the
+    same operations on the same values), several times cheaper: what Brent's polish of a
+    root evaluates (tests/test_beam_modes.py holds the two equal)."""
+    lam = np.asarray(lam, float)
+    jh, jr, kj, mu, jp, st = problem._groups
+    phi0, phi1 = _point_bases(lam, 0.0), _point_bases(lam, 1.0)
+    l2, l3, lv = float(lam**2), float(lam**3), float(lam)
+    if problem.root == "clamped":
+        root_row = list(phi0[1])
+    elif problem._has_spring:
+        spring = 1.0 - jr * float(lam**4) / kj
+        root_row = _point_row(spring, (jh * spring + jr) * l3, phi0[2], phi0[1])
+    else:
+        root_row = _point_row(1.0, jh * l3, phi0[2], phi0[1])
+    matrix = np.array([phi0[0], root_row,
+                       _point_row(1.0, -jp * l3, phi1[2], phi1[1], -st * l2, phi1[0]),
+                       _point_row(1.0, mu * lv, phi1[3], phi1[0], st * l2, phi1[1])])
+    return float(np.linalg.det(matrix))
+
+
 def frequency_determinant(problem: BeamProblem, beta):
     """Scaled, pole-free frequency determinant; zero at the natural wavenumbers.
 
@@ -289,7 +334,7 @@ def _scan_roots(problem: BeamProblem, lo: float, hi: float, step: float) -> np.n
 
     grid = np.linspace(lo, hi, int(math.ceil((hi - lo) / step)) + 1)
     d = np.linalg.det(_boundary_matrix(problem, grid))
-    f = lambda lam: float(np.linalg.det(_boundary_matrix(problem, lam)))  # noqa: E731
+    f = lambda lam: _point_determinant(problem, lam)  # noqa: E731
     roots = list(grid[d == 0.0])
     for i in np.flatnonzero(d[:-1] * d[1:] < 0.0):
         roots.append(brentq(f, grid[i], grid[i + 1], xtol=1e-15, rtol=4 * np.finfo(float).eps))
@@ -395,10 +440,20 @@ class BeamModes:
         return v
 
 
+@lru_cache(maxsize=4)
+def _legendre_nodes(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """numpy's Gauss–Legendre nodes and weights on [-1, 1] (read-only; computed once: an
+    eigenvalue problem, 0.6 ms a call, twice for every new parameter set)."""
+    t, w = np.polynomial.legendre.leggauss(order)
+    t.setflags(write=False)
+    w.setflags(write=False)
+    return t, w
+
+
 def _gauss(length: float, n_points: int) -> tuple[np.ndarray, np.ndarray]:
     """Composite Gauss–Legendre nodes and weights on [0, length], >= n_points points."""
     panels = max(1, -(-n_points // _GAUSS_ORDER))
-    t, w = np.polynomial.legendre.leggauss(_GAUSS_ORDER)
+    t, w = _legendre_nodes(_GAUSS_ORDER)
     h = length / panels
     x = (np.arange(panels)[:, None] + 0.5 * (t + 1.0)) * h
     return x.ravel(), np.tile(w * h / 2, panels)
