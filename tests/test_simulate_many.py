@@ -21,7 +21,7 @@ from flm_exu import (BangBang, CaseFailure, LinkParams, TabulatedTorque, TorqueD
 from flm_exu.models.amm import many as amm_many
 from flm_exu.models.amm.system import build_system
 from flm_exu.models.beam_modes import (BeamProblem, _boundary_matrix, _point_determinant,
-                                       solve_modes)
+                                       _point_matrix, solve_modes)
 
 ARRAYS = ("t", "hub_angle", "hub_rate", "rotor_angle", "tip_deflection", "tip_position",
           "hub_torque", "stations", "deflection", "root_strain", "tip_acceleration",
@@ -210,7 +210,8 @@ def test_exudyn_models_loop(table1):
 # ------------------------------------------------------- the mode solve's one-point polish
 def test_point_determinant_is_the_array_one():
     """Brent's polish evaluates the frequency determinant at one point with
-    beam_modes._point_determinant, which must be det(_boundary_matrix) there bit for bit
+    beam_modes._point_determinant (and the mode's coefficients come from _point_matrix),
+    which must be det(_boundary_matrix) (and the matrix) there bit for bit
     (the roots, and so every model's modes, are then unchanged): every root condition
     (clamped, free hub, joint spring), offset payloads, lam from 0.01 to 40."""
     rng = np.random.default_rng(7)
@@ -227,5 +228,7 @@ def test_point_determinant_is_the_array_one():
                                   joint_stiffness=rng.uniform(1, 500),
                                   rotor_inertia=rng.uniform(1e-5, 1e-2), **common)
         for lam in np.concatenate([rng.uniform(0.01, 3, 20), rng.uniform(3, 40, 40)]):
-            full = float(np.linalg.det(_boundary_matrix(problem, float(lam))))
+            matrix = _boundary_matrix(problem, np.float64(lam))
+            assert np.array_equal(_point_matrix(problem, np.float64(lam)), matrix)
+            full = float(np.linalg.det(matrix))
             assert _point_determinant(problem, float(lam)) == full, (problem, lam)

@@ -249,7 +249,12 @@ def _point_row(a: float, b: float, phi_a, phi_b, c: float = 0.0, phi_c=(0.0,) * 
 def _point_determinant(problem: BeamProblem, lam: float) -> float:
     """``det(_boundary_matrix(problem, lam))`` at one point ``lam`` = βL, bit for bit (the
     same operations on the same values), several times cheaper: what Brent's polish of a
-    root evaluates (tests/test_beam_modes.py holds the two equal)."""
+    root evaluates (tests/test_simulate_many.py holds the two equal)."""
+    return float(np.linalg.det(_point_matrix(problem, lam)))
+
+
+def _point_matrix(problem: BeamProblem, lam: float) -> np.ndarray:
+    """``_boundary_matrix(problem, lam)`` at one point ``lam`` (4, 4), bit for bit."""
     lam = np.asarray(lam, float)
     jh, jr, kj, mu, jp, st = problem._groups
     phi0, phi1 = _point_bases(lam, 0.0), _point_bases(lam, 1.0)
@@ -264,7 +269,7 @@ def _point_determinant(problem: BeamProblem, lam: float) -> float:
     matrix = np.array([phi0[0], root_row,
                        _point_row(1.0, -jp * l3, phi1[2], phi1[1], -st * l2, phi1[0]),
                        _point_row(1.0, mu * lv, phi1[3], phi1[0], st * l2, phi1[1])])
-    return float(np.linalg.det(matrix))
+    return matrix
 
 
 def frequency_determinant(problem: BeamProblem, beta):
@@ -487,7 +492,7 @@ def solve_modes(problem: BeamProblem, n: int) -> BeamModes:
     lam = _roots(pb, n)
     beta = lam / L
     omega = beta**2 * math.sqrt(pb.bending_stiffness / rA)
-    coef = np.array([np.linalg.svd(_boundary_matrix(pb, l))[2][-1] for l in lam])
+    coef = np.array([np.linalg.svd(_point_matrix(pb, l))[2][-1] for l in lam])
 
     def at(x, k):  # (n,) values of the k-th derivative at one point
         return np.einsum("nk,nk->n", _basis(beta, x, L, k), coef)

@@ -1,0 +1,133 @@
+"""A sweep in one call against one call per case: ``simulate_many`` ÷ N ``simulate``.
+
+The sweep: the paper link (``paper_table1``), ``BangBang()``, 1 s, the default settings
+(every check on), over the paper study's ranges: length 0.5 … 1.5 m × payload 0 … 0.2 kg
+(N = 1000: 40 × 25; ``--quick``: 10 × 10). Both sides compute every case from nothing (the
+mode-shape and system caches are emptied before each timed call, as for a sweep's new
+parameters). Interleaved in one process: the sweep is cut into blocks, and for each block
+``simulate_many(block)`` and the loop of ``simulate`` take turns (their order alternating),
+so that both see the same load; the ratio is of the sums. The load average is printed.
+
+Then what bounds the ratio: one block profiled (cProfile) through ``simulate_many``, the
+shares of its time in the compiled kernels (the batched and the companions' own), the mode
+solves (``beam_modes.solve_modes``: the frequency equation's roots, the FE cross-check's
+eigenvalues, the grid scan and Brent's polish), the ``ancf`` companions of the model-form
+check, and the rest (result assembly, the checks' bookkeeping).
+
+    python benchmarks/bench_many.py [--quick]
+"""
+
+import cProfile
+import os
+import pstats
+import sys
+import time
+import warnings
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from flm_exu import BangBang, LinkParams, ValidityWarning, simulate, simulate_many  # noqa: E402
+from flm_exu.models.amm.system import build_system  # noqa: E402
+from flm_exu.models.beam_modes import solve_modes  # noqa: E402
+
+T_END = 1.0
+
+
+def _fresh():
+    build_system.cache_clear()
+    solve_modes.cache_clear()
+
+
+def sweep(n_length: int, n_payload: int) -> list:
+    p = LinkParams.from_preset("paper_table1")
+    return [p.replace(length=float(L), payload_mass=float(m))
+            for L in np.linspace(0.5, 1.5, n_length) for m in np.linspace(0.0, 0.2, n_payload)]
+
+
+def timed_many(block):
+    _fresh()
+    start = time.perf_counter()
+    results = simulate_many("amm", block, BangBang(), T_END)
+    return time.perf_counter() - start, results
+
+
+def timed_loop(block):
+    _fresh()
+    start = time.perf_counter()
+    results = [simulate("amm", q, BangBang(), T_END) for q in block]
+    return time.perf_counter() - start, results
+
+
+def _cumulative(stats: pstats.Stats, file_part: str, function: str) -> float:
+    return sum(v[3] for k, v in stats.stats.items() if k[2] == function and file_part in k[0])
+
+
+def shares(block) -> dict:
+    """Where simulate_many spends its time on ``block`` (cProfile, cumulative times)."""
+    _fresh()
+    profile = cProfile.Profile()
+    profile.enable()
+    simulate_many("amm", block, BangBang(), T_END)
+    profile.disable()
+    stats = pstats.Stats(profile)
+    total = stats.total_tt
+    parts = {
+        "kernels (batched + companions')": _cumulative(stats, "kernels.py",
+                                                       "_integrate_smooth_many")
+        + _cumulative(stats, "kernels.py", "_integrate_smooth")
+        + _cumulative(stats, "kernels.py", "_integrate_friction"),
+        "mode solves (solve_modes)": _cumulative(stats, "beam_modes.py", "solve_modes"),
+        "  of which the FE cross-check (_fe_lambdas)": _cumulative(stats, "beam_modes.py",
+                                                                  "_fe_lambdas"),
+        "  of which Brent's polish (brentq)": _cumulative(stats, "_zeros_py.py", "brentq"),
+        "ancf form companions (ancf run)": _cumulative(stats, "ancf/model.py", "run"),
+    }
+    parts["rest (assembly, checks' bookkeeping)"] = total - sum(
+        v for k, v in parts.items() if not k.startswith("  ") and k != "total")
+    return {k: v / total for k, v in parts.items()} | {"total [s]": total}
+
+
+def main(quick: bool) -> None:
+    warnings.simplefilter("ignore", ValidityWarning)
+    cases = sweep(10, 10) if quick else sweep(40, 25)
+    blocks = [cases[i::10] for i in range(10)]        # each block spans the whole sweep
+    # warm-up: imports, numba's kernels (compiled or loaded), the ancf's first run
+    simulate_many("amm", blocks[0][:3], BangBang(), T_END)
+    timed_loop(blocks[0][:3])
+    load_before = os.getloadavg()
+    many = loop = 0.0
+    agree = True
+    for i, block in enumerate(blocks):
+        order = (timed_many, timed_loop) if i % 2 == 0 else (timed_loop, timed_many)
+        walls = {}
+        for fn in order:
+            walls[fn.__name__], results = fn(block)
+            if fn is timed_many:
+                batch = results
+            else:
+                single = results
+        many += walls["timed_many"]
+        loop += walls["timed_loop"]
+        agree &= all(np.array_equal(a.tip_deflection, b.tip_deflection)
+                     and a.success == b.success and a.message == b.message
+                     for a, b in zip(batch, single))
+    load_after = os.getloadavg()
+    failed = sum(not r.success for r in batch)
+    print(f"N = {len(cases)} AMM cases (paper_table1, length 0.5-1.5 m x payload 0-0.2 kg, "
+          f"BangBang, {T_END:g} s, default settings); {len(blocks)} interleaved blocks")
+    print(f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f} (2 cores)")
+    print(f"simulate_many: {many:.2f} s ({1e3 * many / len(cases):.1f} ms a case)")
+    print(f"N x simulate:  {loop:.2f} s ({1e3 * loop / len(cases):.1f} ms a case)")
+    print(f"ratio simulate_many / N x simulate: {many / loop:.3f} (target <= 0.1); results "
+          f"bit for bit equal: {agree}; {failed} of the last block's {len(batch)} failed "
+          f"their checks")
+    print("\nwhere simulate_many's time goes (one block, cProfile):")
+    for name, value in shares(blocks[1]).items():
+        print(f"  {name:48s} {value:.3f}" if not name.startswith("total")
+              else f"  {name:48s} {value:.2f}")
+
+
+if __name__ == "__main__":
+    main("--quick" in sys.argv)
