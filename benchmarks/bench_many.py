@@ -8,18 +8,17 @@ parameters). Interleaved in one process: the sweep is cut into blocks, and for e
 ``simulate_many(block)`` and the loop of ``simulate`` take turns (their order alternating),
 so that both see the same load; the ratio is of the sums. The load average is printed.
 
-Then what bounds the ratio: one block profiled (cProfile) through ``simulate_many``, the
-shares of its time in the compiled kernels (the batched and the companions' own), the mode
+Then what bounds the ratio: the sweep once more through ``simulate_many`` with wall-clock
+timers around the compiled kernels (the batched call and the companions' own), the mode
 solves (``beam_modes.solve_modes``: the frequency equation's roots, the FE cross-check's
-eigenvalues, the grid scan and Brent's polish), the ``ancf`` companions of the model-form
-check, and the rest (result assembly, the checks' bookkeeping).
+eigenvalues, the grid scan and Brent's polish, the normalisation), the modal integrals, the
+``ancf`` companions of the model-form check, and the rest (plans, result assembly, the
+checks' bookkeeping).
 
     python benchmarks/bench_many.py [--quick]
 """
 
-import cProfile
 import os
-import pstats
 import sys
 import time
 import warnings
@@ -60,32 +59,50 @@ def timed_loop(block):
     return time.perf_counter() - start, results
 
 
-def _cumulative(stats: pstats.Stats, file_part: str, function: str) -> float:
-    return sum(v[3] for k, v in stats.stats.items() if k[2] == function and file_part in k[0])
-
-
 def shares(block) -> dict:
-    """Where simulate_many spends its time on ``block`` (cProfile, cumulative times)."""
+    """Where simulate_many spends its wall time on ``block``: wall-clock timers wrapped
+    around the compiled kernels, the mode solves and the ``ancf`` companions (by name, in
+    the modules that call them; cProfile's per-call cost would inflate the many small
+    calls of the mode solve), as fractions of the call's wall time."""
+    from flm_exu.models.amm import checks, integrators, many, system
+    from flm_exu.models.ancf.model import ANCF
+
+    spent = {"kernels": 0.0, "modes": 0.0, "integrals": 0.0, "ancf": 0.0}
+    saved = []
+
+    def timed(owner, name, key):
+        original = getattr(owner, name)
+
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                spent[key] += time.perf_counter() - start
+        saved.append((owner, name, original))
+        setattr(owner, name, wrapper)
+
+    for owner in (many,):
+        timed(owner, "_integrate_smooth_many", "kernels")
+    for owner in (checks, integrators):
+        timed(owner, "_integrate_smooth", "kernels")
+    timed(integrators, "_integrate_friction", "kernels")
+    timed(system, "solve_modes", "modes")
+    timed(system, "modal_integrals", "integrals")
+    timed(ANCF, "run", "ancf")
     _fresh()
-    profile = cProfile.Profile()
-    profile.enable()
-    simulate_many("amm", block, BangBang(), T_END)
-    profile.disable()
-    stats = pstats.Stats(profile)
-    total = stats.total_tt
-    parts = {
-        "kernels (batched + companions')": _cumulative(stats, "kernels.py",
-                                                       "_integrate_smooth_many")
-        + _cumulative(stats, "kernels.py", "_integrate_smooth")
-        + _cumulative(stats, "kernels.py", "_integrate_friction"),
-        "mode solves (solve_modes)": _cumulative(stats, "beam_modes.py", "solve_modes"),
-        "  of which the FE cross-check (_fe_lambdas)": _cumulative(stats, "beam_modes.py",
-                                                                  "_fe_lambdas"),
-        "  of which Brent's polish (brentq)": _cumulative(stats, "_zeros_py.py", "brentq"),
-        "ancf form companions (ancf run)": _cumulative(stats, "ancf/model.py", "run"),
-    }
-    parts["rest (assembly, checks' bookkeeping)"] = total - sum(
-        v for k, v in parts.items() if not k.startswith("  ") and k != "total")
+    try:
+        start = time.perf_counter()
+        simulate_many("amm", block, BangBang(), T_END)
+        total = time.perf_counter() - start
+    finally:
+        for owner, name, original in saved:
+            setattr(owner, name, original)
+    parts = {"compiled kernels (batched, companions')": spent["kernels"],
+             "mode solves (beam_modes.solve_modes)": spent["modes"],
+             "modal integrals (beam_modes.modal_integrals)": spent["integrals"],
+             "ancf companions of the form check": spent["ancf"]}
+    parts["the rest (build, assembly, checks' bookkeeping)"] = total - sum(parts.values())
     return {k: v / total for k, v in parts.items()} | {"total [s]": total}
 
 
@@ -123,8 +140,8 @@ def main(quick: bool) -> None:
     print(f"ratio simulate_many / N x simulate: {many / loop:.3f} (target <= 0.1); results "
           f"bit for bit equal: {agree}; {failed} of the last block's {len(batch)} failed "
           f"their checks")
-    print("\nwhere simulate_many's time goes (one block, cProfile):")
-    for name, value in shares(blocks[1]).items():
+    print("\nwhere simulate_many's time goes (the whole sweep again, wall-clock timers):")
+    for name, value in shares(cases).items():
         print(f"  {name:48s} {value:.3f}" if not name.startswith("total")
               else f"  {name:48s} {value:.2f}")
 
