@@ -93,7 +93,7 @@ def _many(*args, **kwargs):
 
 
 # ----------------------------------------------------------------------- the same results
-def test_sweep_equals_simulate_bit_for_bit(table1, batched):
+def test_sweep_equals_simulate_bit_for_bit(table1, batched, monkeypatch):
     """A length x payload sweep of the paper link (its checks on: some pass, some fail
     the stiffening or truncation check) plus the features that change the kernel's
     signature (a joint spring: one more coordinate; 3 modes) is each case's simulate, bit
@@ -108,6 +108,12 @@ def test_sweep_equals_simulate_bit_for_bit(table1, batched):
     for r, s in zip(results, singles):
         assert_same_result(r, s)
     assert {r.success for r in results} == {True, False}    # both kinds are compared
+    # a group cut into chunks (the states held at once are bounded): the same results
+    monkeypatch.setattr(amm_many, "_CHUNK_BYTES", 1)
+    batched.clear()
+    for r, s in zip(_many("amm", cases[:3], BangBang(), t_end), singles):
+        assert_same_result(r, s)
+    assert batched == [1, 1, 1]
     # more modes, a friction case (its own stick/slip integration, not batched)
     cases = [table1.replace(length=0.8), table1.replace(friction_torque=0.02)]
     results = _many("amm", cases, BangBang(), 0.4, {"n_modes": 3})

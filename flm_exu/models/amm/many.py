@@ -84,6 +84,28 @@ def _integrate_group(plans: list) -> tuple[list, float]:
     return samples, setup
 
 
+#: the states of one batched call are held at once: at most this many bytes of them
+_CHUNK_BYTES = 32 * 2**20
+
+
+def _finish(model, i: int, plans: dict, out: list, own, setup, failed) -> None:
+    """Case ``i``: run (its first integration done, or not), finalize, its timings."""
+    plan = plans.pop(i)
+    start, one_off = time.perf_counter(), _oneoff.mark()
+    try:
+        result = model.run(plan)
+        result = finalize(result, model.validity_limits(plan, result))
+    except Exception as exc:
+        failed(i, exc)
+        return
+    finally:
+        del plan
+    spent = _oneoff.mark() - one_off
+    result.wall_time = float(own[i] + time.perf_counter() - start - spent)
+    result.setup_time = float(setup[i] + spent)
+    out[i] = result
+
+
 def simulate_many(model, cases: list, t_end: float, settings, precheck=None,
                   stop_on_error: bool = False) -> list:
     """The AMM's :meth:`~flm_exu.models.base.Model.simulate_many`: for each ``(params,
@@ -119,36 +141,32 @@ def simulate_many(model, cases: list, t_end: float, settings, precheck=None,
         spent = _oneoff.mark() - one_off
         setup[i] += spent
         own[i] += time.perf_counter() - start - spent
-    # 2. the first integration of the default path, per group in one parallel call
+    # 2. per group (and chunk) of the default path: one parallel call, then each case of it
+    #    finished as Model.simulate does; then the cases that integrate on their own
     groups: dict[tuple, list[int]] = {}
     for i, plan in plans.items():
         if _batchable(plan):
             groups.setdefault(_group_key(plan), []).append(i)
+    order = []
     for members in groups.values():
-        start = time.perf_counter()
-        try:
-            samples, one_off = _integrate_group([plans[i] for i in members])
-        except Exception:    # pragma: no cover - then each case integrates on its own
-            continue
-        share = (time.perf_counter() - start - one_off) / len(members)
-        for i, sample in zip(members, samples):
-            plans[i].presolved = sample
-            own[i] += share
-        setup[members[0]] += one_off
-    # 3. finish each case as Model.simulate does
-    for i in sorted(plans):
-        plan = plans.pop(i)
-        start, one_off = time.perf_counter(), _oneoff.mark()
-        try:
-            result = model.run(plan)
-            result = finalize(result, model.validity_limits(plan, result))
-        except Exception as exc:
-            failed(i, exc)
-            continue
-        finally:
-            del plan
-        spent = _oneoff.mark() - one_off
-        result.wall_time = float(own[i] + time.perf_counter() - start - spent)
-        result.setup_time = float(setup[i] + spent)
-        out[i] = result
+        m = 2 * plans[members[0]].system.n_coordinates + 2
+        per_case = 8 * m * len(plans[members[0]].drive_plan.grid[1])
+        size = max(1, _CHUNK_BYTES // per_case)    # the states held at once stay bounded
+        order += [members[k:k + size] for k in range(0, len(members), size)]
+    batched = {i for chunk in order for i in chunk}
+    order += [[i] for i in sorted(plans) if i not in batched]
+    for chunk in order:
+        if chunk[0] in batched:
+            start = time.perf_counter()
+            try:
+                samples, one_off = _integrate_group([plans[i] for i in chunk])
+            except Exception:  # pragma: no cover - then each case integrates on its own
+                samples, one_off = [None] * len(chunk), 0.0
+            share = (time.perf_counter() - start - one_off) / len(chunk)
+            for i, sample in zip(chunk, samples):
+                plans[i].presolved = sample
+                own[i] += share
+            setup[chunk[0]] += one_off
+        for i in chunk:
+            _finish(model, i, plans, out, own, setup, failed)
     return out
