@@ -6,7 +6,9 @@ The sweep: the paper link (``paper_table1``), ``BangBang()``, 1 s, the default s
 mode-shape and system caches are emptied before each timed call, as for a sweep's new
 parameters). Interleaved in one process: the sweep is cut into blocks, and for each block
 ``simulate_many(block)`` and the loop of ``simulate`` take turns (their order alternating),
-so that both see the same load; the ratio is of the sums. The load average is printed.
+so that both see the same load; the ratio is of the sums, of the wall time and of the
+process's CPU time (on a shared machine the wall time follows the load; the CPU time much
+less). The load average is printed.
 
 Then what bounds the ratio: the sweep once more through ``simulate_many`` with wall-clock
 timers around the compiled kernels (the batched call and the companions' own), the mode
@@ -47,16 +49,16 @@ def sweep(n_length: int, n_payload: int) -> list:
 
 def timed_many(block):
     _fresh()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     results = simulate_many("amm", block, BangBang(), T_END)
-    return time.perf_counter() - start, results
+    return (time.perf_counter() - start, time.process_time() - cpu), results
 
 
 def timed_loop(block):
     _fresh()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     results = [simulate("amm", q, BangBang(), T_END) for q in block]
-    return time.perf_counter() - start, results
+    return (time.perf_counter() - start, time.process_time() - cpu), results
 
 
 def shares(block) -> dict:
@@ -114,13 +116,14 @@ def main(quick: bool) -> None:
     simulate_many("amm", blocks[0][:3], BangBang(), T_END)
     timed_loop(blocks[0][:3])
     load_before = os.getloadavg()
-    many = loop = 0.0
+    many, loop = np.zeros(2), np.zeros(2)     # (wall, CPU) [s]
     agree = True
     for i, block in enumerate(blocks):
         order = (timed_many, timed_loop) if i % 2 == 0 else (timed_loop, timed_many)
         walls = {}
         for fn in order:
-            walls[fn.__name__], results = fn(block)
+            times, results = fn(block)
+            walls[fn.__name__] = np.array(times)
             if fn is timed_many:
                 batch = results
             else:
@@ -135,11 +138,13 @@ def main(quick: bool) -> None:
     print(f"N = {len(cases)} AMM cases (paper_table1, length 0.5-1.5 m x payload 0-0.2 kg, "
           f"BangBang, {T_END:g} s, default settings); {len(blocks)} interleaved blocks")
     print(f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f} (2 cores)")
-    print(f"simulate_many: {many:.2f} s ({1e3 * many / len(cases):.1f} ms a case)")
-    print(f"N x simulate:  {loop:.2f} s ({1e3 * loop / len(cases):.1f} ms a case)")
-    print(f"ratio simulate_many / N x simulate: {many / loop:.3f} (target <= 0.1); results "
-          f"bit for bit equal: {agree}; {failed} of the last block's {len(batch)} failed "
-          f"their checks")
+    for name, (wall, cpu) in (("simulate_many", many), ("N x simulate ", loop)):
+        print(f"{name}: {wall:.2f} s wall, {cpu:.2f} s CPU ({1e3 * wall / len(cases):.1f} / "
+              f"{1e3 * cpu / len(cases):.1f} ms a case)")
+    print(f"ratio simulate_many / N x simulate: {many[0] / loop[0]:.3f} wall, "
+          f"{many[1] / loop[1]:.3f} CPU (the process's, both threads of the batched kernel "
+          f"counted; target <= 0.1); results bit for bit equal: {agree}; {failed} of the "
+          f"last block's {len(batch)} failed their checks")
     print("\nwhere simulate_many's time goes (the whole sweep again, wall-clock timers):")
     for name, value in shares(cases).items():
         print(f"  {name:48s} {value:.3f}" if not name.startswith("total")

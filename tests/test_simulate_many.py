@@ -18,6 +18,7 @@ import pytest
 import flm_exu
 from flm_exu import (BangBang, CaseFailure, LinkParams, TabulatedTorque, TorqueDrive,
                      ValidityWarning, simulate, simulate_many)
+from flm_exu.models import beam_modes
 from flm_exu.models.amm import many as amm_many
 from flm_exu.models.amm.system import build_system
 from flm_exu.models.beam_modes import (BeamProblem, _boundary_matrix, _point_determinant,
@@ -66,7 +67,10 @@ def _fresh():
 
 @pytest.fixture
 def batched(monkeypatch):
-    """The cases the amm's batched integration took (a list of group sizes)."""
+    """The cases the amm's batched integration took (a list of group sizes); every group
+    batched, however little its work (the default leaves small groups to integrate on
+    their own: test_small_groups_integrate_on_their_own)."""
+    monkeypatch.setattr(amm_many, "_PARALLEL_WORK", 0.0)
     sizes = []
     original = amm_many._integrate_group
 
@@ -102,8 +106,14 @@ def test_sweep_equals_simulate_bit_for_bit(table1, batched, monkeypatch):
              for m in (0.0, 0.03)]
     cases.append(table1.replace(joint_stiffness=100.0, rotor_inertia=1e-4))
     t_end = 0.6
+    scans = []
+    original = beam_modes._scan_roots
+    monkeypatch.setattr(beam_modes, "_scan_roots", lambda *a: scans.append(a) or original(*a))
     results = _many("amm", cases, BangBang(), t_end)
+    in_many, scans[:] = len(scans), []
     singles = _singles("amm", cases, [BangBang()] * len(cases), t_end)
+    # the runs' and truncation companions' roots were polished together, not one by one
+    assert in_many <= len(scans) - 2 * len(cases)
     assert sorted(batched) == [1, 4]        # two signatures: 2 + 1 coordinates, and + rotor
     for r, s in zip(results, singles):
         assert_same_result(r, s)
@@ -133,6 +143,18 @@ def test_mixed_drives(table1, batched):
     assert sorted(batched) == [1, 1, 2]
     # the drive is each case's own: the rigid limit's final angle scales with the amplitude
     assert results[0].hub_angle[-1] != results[1].hub_angle[-1]
+
+
+def test_small_groups_integrate_on_their_own(table1, monkeypatch):
+    """Below _PARALLEL_WORK a group is not sent to the threads (their cost exceeds its
+    kernel's): each case integrates as simulate does, with the same results."""
+    sizes = []
+    monkeypatch.setattr(amm_many, "_integrate_group", lambda plans: sizes.append(plans))
+    cases = [table1.replace(length=L) for L in (0.8, 0.9)]
+    for r, s in zip(_many("amm", cases, BangBang(), 0.3),
+                    _singles("amm", cases, [BangBang()] * 2, 0.3)):
+        assert_same_result(r, s)
+    assert sizes == []
 
 
 @dataclass(frozen=True)

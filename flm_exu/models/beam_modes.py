@@ -333,34 +333,62 @@ def _fe_lambdas(problem: BeamProblem, n: int, n_elements: int) -> tuple[np.ndarr
     return flexible ** 0.25, round_off
 
 
+#: Brent's tolerances of the roots' polish (scipy's brentq)
+_XTOL, _RTOL = 1e-15, 4 * np.finfo(float).eps
+
+
+def _scan_grid(problem: BeamProblem, lo: float, hi: float, step: float):
+    """The scan's grid on [lo, hi] (spacing <= step), the determinant on it, the grid's exact
+    zeros and the brackets of its sign changes (left ends' indices)."""
+    grid = np.linspace(lo, hi, int(math.ceil((hi - lo) / step)) + 1)
+    d = np.linalg.det(_boundary_matrix(problem, grid))
+    return grid, list(grid[d == 0.0]), np.flatnonzero(d[:-1] * d[1:] < 0.0)
+
+
 def _scan_roots(problem: BeamProblem, lo: float, hi: float, step: float) -> np.ndarray:
     """All sign changes of the determinant on [lo, hi] (grid of spacing <= step), polished."""
     from scipy.optimize import brentq    # here: scipy.optimize is 0.3 s to import
 
-    grid = np.linspace(lo, hi, int(math.ceil((hi - lo) / step)) + 1)
-    d = np.linalg.det(_boundary_matrix(problem, grid))
+    grid, roots, brackets = _scan_grid(problem, lo, hi, step)
     f = lambda lam: _point_determinant(problem, lam)  # noqa: E731
-    roots = list(grid[d == 0.0])
-    for i in np.flatnonzero(d[:-1] * d[1:] < 0.0):
-        roots.append(brentq(f, grid[i], grid[i + 1], xtol=1e-15, rtol=4 * np.finfo(float).eps))
+    for i in brackets:
+        roots.append(brentq(f, grid[i], grid[i + 1], xtol=_XTOL, rtol=_RTOL))
     return np.sort(roots)
+
+
+def _scan_interval(fe: np.ndarray, round_off: np.ndarray, n: int, n_el: int):
+    """(lower, upper, lo, hi): the bounds the first n roots must keep and the interval
+    scanned, from the FE cross-check's roots ``fe`` (n + 1) and their round-off."""
+    # Exact roots lie below the FE ones by the discretisation error, measured up to
+    # 5e-3 (lam h)^4 (h = 1 / n_el; bound 5e-2), give or take the eigensolver's round-off;
+    # and, the FE errors being far below the gaps, above the next lower FE root.
+    upper = fe[:n] * (1 + round_off[:n])
+    lower = fe[:n] * (1 - 5e-2 * (fe[:n] / n_el) ** 4 - round_off[:n])
+    lower[1:] = np.maximum(lower[1:], fe[:n - 1] * (1 - round_off[:n - 1]))
+    # Stay clear of beta = 0 (degenerate basis, a free hub's rigid mode) even where the
+    # round-off bound of a very low FE root is loose, and of the (n+1)-th root.
+    lo = max(0.5 * lower[0], 1e-2 * fe[0])
+    return lower, upper, lo, min(upper[-1], 0.5 * (fe[n - 1] + fe[n]))
+
+
+#: first attempts of :func:`_roots` done already for many problems at once
+#: (:func:`presolve_roots`): (problem, n) -> (fe, round_off, roots), consumed by _roots
+_PRESOLVED: dict = {}
 
 
 def _roots(problem: BeamProblem, n: int) -> np.ndarray:
     """First n flexible beta L, cross-checked against the FE model; refine and retry on mismatch."""
     step, n_el = 0.02, 4 * n + 20
+    presolved = _PRESOLVED.pop((problem, n), None)
     for _ in range(3):
-        fe, round_off = _fe_lambdas(problem, n + 1, n_el)
-        # Exact roots lie below the FE ones by the discretisation error, measured up to
-        # 5e-3 (lam h)^4 (h = 1 / n_el; bound 5e-2), give or take the eigensolver's round-off;
-        # and, the FE errors being far below the gaps, above the next lower FE root.
-        upper = fe[:n] * (1 + round_off[:n])
-        lower = fe[:n] * (1 - 5e-2 * (fe[:n] / n_el) ** 4 - round_off[:n])
-        lower[1:] = np.maximum(lower[1:], fe[:n - 1] * (1 - round_off[:n - 1]))
-        # Stay clear of beta = 0 (degenerate basis, a free hub's rigid mode) even where the
-        # round-off bound of a very low FE root is loose, and of the (n+1)-th root.
-        lo = max(0.5 * lower[0], 1e-2 * fe[0])
-        roots = _scan_roots(problem, lo, min(upper[-1], 0.5 * (fe[n - 1] + fe[n])), step)
+        if presolved is not None:        # the first attempt, as computed by presolve_roots
+            fe, round_off, roots = presolved
+            presolved = None
+            lower, upper, _, _ = _scan_interval(fe, round_off, n, n_el)
+        else:
+            fe, round_off = _fe_lambdas(problem, n + 1, n_el)
+            lower, upper, lo, hi = _scan_interval(fe, round_off, n, n_el)
+            roots = _scan_roots(problem, lo, hi, step)
         if len(roots) == n and np.all(roots <= upper) and np.all(roots > lower):
             return roots
         step, n_el = step / 10, 2 * n_el
@@ -368,6 +396,148 @@ def _roots(problem: BeamProblem, n: int) -> np.ndarray:
         f"beam_modes: the frequency determinant's roots ({len(roots)} found, beta L = {roots}) do "
         f"not match the first {n} flexible FE roots (beta L = {fe[:n]}) even on a grid of step "
         f"{step * 10:g}; close or degenerate roots? problem = {problem}")
+
+
+def _kind(problem: BeamProblem) -> str:
+    return ("clamped" if problem.root == "clamped"
+            else "spring" if problem._has_spring else "hub")
+
+
+def _points_matrices(kind: str, groups, lam: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) boundary matrices at N points ``lam``, each of its own problem (``groups``:
+    the six dimensionless groups, arrays (N,), of problems of one ``kind``), each bit for bit
+    :func:`_point_matrix`'s: the same operations on the same values (a numpy scalar's ``**``
+    is libm's ``pow``, an array's squares by a product: ``np.float_power`` where the point's
+    is a scalar's)."""
+    jh, jr, kj, mu, jp, st = groups
+    bases = []
+    for xi in (0.0, 1.0):
+        bx = lam * xi
+        c, s = np.cos(bx), np.sin(bx)
+        decay, grow = np.exp(-bx), np.exp(lam * (xi - 1.0))
+        values = []
+        for k, (t0, t1) in enumerate(((c, s), (-s, c), (-c, -s), (s, -c))):
+            bk, nbk = lam**k, np.float_power(-lam, float(k))
+            values.append((bk * t0 / bk, bk * t1 / bk, nbk * decay / bk, bk * grow / bk))
+        bases.append(values)
+    phi0, phi1 = bases
+    l2, l3 = lam**2, lam**3
+
+    def row(a, b, phi_a, phi_b, c=0.0, phi_c=(0.0,) * 4):
+        scale = np.abs(a) + np.abs(b) + np.abs(c)
+        return [(a * x + b * y + c * z) / scale for x, y, z in zip(phi_a, phi_b, phi_c)]
+
+    one = np.ones_like(lam)
+    if kind == "clamped":
+        root_row = list(phi0[1])
+    elif kind == "spring":
+        spring = 1.0 - jr * lam**4 / kj
+        root_row = row(spring, (jh * spring + jr) * l3, phi0[2], phi0[1])
+    else:
+        root_row = row(one, jh * l3, phi0[2], phi0[1])
+    rows = [list(phi0[0]), root_row, row(one, -jp * l3, phi1[2], phi1[1], -st * l2, phi1[0]),
+            row(one, mu * lam, phi1[3], phi1[0], st * l2, phi1[1])]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def _brent_many(f, xa: np.ndarray, xb: np.ndarray, maxiter: int = 100) -> np.ndarray:
+    """scipy's ``brentq`` (its C code's arithmetic, step by step, xtol ``_XTOL``, rtol
+    ``_RTOL``) on many brackets [xa, xb] at once, bit for bit the same roots: each bracket
+    keeps its own state, and ``f(index, x)`` evaluates the functions of the brackets
+    ``index`` at ``x`` in one call. Raises RuntimeError where a bracket does not converge
+    (its caller then polishes one by one)."""
+    xpre, xcur = np.array(xa, float), np.array(xb, float)
+    count = len(xpre)
+    fpre, fcur = f(np.arange(count), xpre), f(np.arange(count), xcur)
+    root, done = np.full(count, np.nan), (fpre == 0) | (fcur == 0)
+    root[fcur == 0] = xcur[fcur == 0]
+    root[fpre == 0] = xpre[fpre == 0]
+    if np.any(~done & (np.signbit(fpre) == np.signbit(fcur))):
+        raise RuntimeError("_brent_many: a bracket without a sign change")
+    xblk, fblk, spre, scur = (np.zeros(count) for _ in range(4))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(maxiter):
+            a = np.flatnonzero(~done)
+            if a.size == 0:
+                return root
+            xp, xc, xk, fp, fc, fk = xpre[a], xcur[a], xblk[a], fpre[a], fcur[a], fblk[a]
+            # a sign change between the last two: the bracket is (xpre, xcur)
+            new = (fp != 0) & (fc != 0) & (np.signbit(fp) != np.signbit(fc))
+            xk, fk = np.where(new, xp, xk), np.where(new, fp, fk)
+            sp, sc = np.where(new, xc - xp, spre[a]), np.where(new, xc - xp, scur[a])
+            swap = np.abs(fk) < np.abs(fc)
+            xp, xc, xk = np.where(swap, xc, xp), np.where(swap, xk, xc), np.where(swap, xc, xk)
+            fp, fc, fk = np.where(swap, fc, fp), np.where(swap, fk, fc), np.where(swap, fc, fk)
+            delta = (_XTOL + _RTOL * np.abs(xc)) / 2
+            sbis = (xk - xc) / 2
+            converged = (fc == 0) | (np.abs(sbis) < delta)
+            dpre, dblk = (fp - fc) / (xp - xc), (fk - fc) / (xk - xc)
+            stry = np.where(xp == xk, -fc * (xc - xp) / (fc - fp),             # interpolate
+                            -fc * (fk * dblk - fp * dpre) / (dblk * dpre * (fk - fp)))
+            good = ((np.abs(sp) > delta) & (np.abs(fc) < np.abs(fp))
+                    & (2 * np.abs(stry) < np.minimum(np.abs(sp), 3 * np.abs(sbis) - delta)))
+            sp, sc = np.where(good, sc, sbis), np.where(good, stry, sbis)
+            root[a[converged]] = xc[converged]
+            done[a[converged]] = True
+            go, idx = ~converged, a[~converged]
+            xpre[idx], fpre[idx], xblk[idx], fblk[idx] = xc[go], fc[go], xk[go], fk[go]
+            spre[idx], scur[idx] = sp[go], sc[go]
+            xcur[idx] = np.where(np.abs(sc[go]) > delta[go], xc[go] + sc[go],
+                                 xc[go] + np.where(sbis[go] > 0, delta[go], -delta[go]))
+            if idx.size:
+                fcur[idx] = f(idx, xcur[idx])
+    if not np.all(done):
+        raise RuntimeError("_brent_many: not converged")
+    return root
+
+
+def presolve_roots(pairs) -> list:
+    """The first attempt of :func:`_roots` for many ``(problem, n)`` at once (their FE
+    cross-checks and scans one by one, every bracket's polish together: :func:`_brent_many`
+    on :func:`_points_matrices`), left for :func:`solve_modes` to use: the same roots, bit
+    for bit, as each solved alone. Returns the keys added (for :func:`forget_presolved`);
+    a problem whose scan cannot be done here is left to its own solve."""
+    jobs = []
+    for problem, n in dict.fromkeys(pairs):
+        if (problem, n) in _PRESOLVED:
+            continue
+        try:
+            n_el = 4 * n + 20
+            fe, round_off = _fe_lambdas(problem, n + 1, n_el)
+            _, _, lo, hi = _scan_interval(fe, round_off, n, n_el)
+            grid, zeros, brackets = _scan_grid(problem, lo, hi, 0.02)
+        except Exception:         # its own solve says what is wrong
+            continue
+        jobs.append((problem, n, fe, round_off, grid, zeros, brackets))
+    polished = {}
+    for kind in ("clamped", "hub", "spring"):
+        rows = [(j, i) for j, job in enumerate(jobs) if _kind(job[0]) == kind for i in job[6]]
+        if not rows:
+            continue
+        owner = np.array([j for j, _ in rows])
+        groups = np.array([job[0]._groups for job in jobs])[owner].T
+        xa = np.array([jobs[j][4][i] for j, i in rows])
+        xb = np.array([jobs[j][4][i + 1] for j, i in rows])
+        try:
+            roots = _brent_many(
+                lambda idx, x: np.linalg.det(_points_matrices(kind, groups[:, idx], x)), xa, xb)
+        except (RuntimeError, FloatingPointError):
+            continue              # these problems polish their roots on their own
+        for (j, _), value in zip(rows, roots):
+            polished.setdefault(j, []).append(value)
+    added = []
+    for j, (problem, n, fe, round_off, _, zeros, brackets) in enumerate(jobs):
+        if len(brackets) and j not in polished:
+            continue
+        _PRESOLVED[(problem, n)] = (fe, round_off, np.sort(zeros + polished.get(j, [])))
+        added.append((problem, n))
+    return added
+
+
+def forget_presolved(keys) -> None:
+    """Drop what :func:`presolve_roots` added and no solve has used."""
+    for key in keys:
+        _PRESOLVED.pop(key, None)
 
 
 @dataclass(frozen=True, eq=False)

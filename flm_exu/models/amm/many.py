@@ -1,12 +1,16 @@
 """Many AMM runs in one call (:func:`simulate_many`, behind
-:func:`flm_exu.simulate_many`): every case is built first, the open-loop torque runs from
+:func:`flm_exu.simulate_many`): the roots of every case's mode shapes (its run's and its
+truncation companion's) are polished together (:func:`flm_exu.models.beam_modes.
+presolve_roots`, one lock-step Brent over all brackets), every case is built, the open-loop
+torque runs from
 rest on the compiled RK4 are then integrated together, in one parallel numba call per group
 of cases that share a kernel signature (the time grid, the number of coordinates and of
 modes: :func:`_group_key`), and each case is finished as :meth:`~flm_exu.models.base.Model.
 simulate` finishes it (the result assembled, the step refined if its residual asks for it,
 the checks with their companions, the timings).
 
-Bit for bit: the batched kernel (:func:`~flm_exu.models.amm.kernels._integrate_smooth_many`)
+Bit for bit: the lock-step Brent is scipy's ``brentq`` arithmetic on the one-point
+determinant's values; the batched kernel (:func:`~flm_exu.models.amm.kernels._integrate_smooth_many`)
 calls the single run's compiled loop on each case's own rows, and everything after it is
 the single run's code. Other cases (friction, a joint spring's stick/slip path,
 Feedback, prescribed motions, the adaptive integrator, arms) run their own integration, as
@@ -22,8 +26,10 @@ import numpy as np
 from ... import _oneoff
 from ...checks.validity import finalize
 from ...initial import check_initial
+from ..beam_modes import BeamProblem, forget_presolved, presolve_roots
 from .integrators import TorqueSamples
 from .kernels import _integrate_smooth_many
+from .stepping import _rk4_steps
 
 __all__ = ["simulate_many"]
 
@@ -87,6 +93,19 @@ def _integrate_group(plans: list) -> tuple[list, float]:
 #: the states of one batched call are held at once: at most this many bytes of them
 _CHUNK_BYTES = 32 * 2**20
 
+#: a batched call runs (on numba's threads) only for this much RK4 work or more [steps x
+#: state size², ~4 ns each on one core: ~80 ms]; below it each case integrates on its own.
+#: Measured on the paper sweep (benchmarks/bench_many.py, 2 cores at load 7-8, blocks of 10
+#: cases): the threads' start and OpenMP's spin after the call cost more CPU than the 5 % of
+#: a case its kernel takes (CPU 2.0-2.6 s with the call, 1.9 s without, 2.3 s for the loop)
+_PARALLEL_WORK = 2e7
+
+
+def _work(plan) -> float:
+    """The RK4 work of a plan's run [steps x state size²]."""
+    m = 2 * plan.system.n_coordinates + 2
+    return _rk4_steps(plan.drive_plan.grid[0], plan.step) * m * m
+
 
 def _finish(model, i: int, plans: dict, out: list, own, setup, failed) -> None:
     """Case ``i``: run (its first integration done, or not), finalize, its timings."""
@@ -128,6 +147,47 @@ def simulate_many(model, cases: list, t_end: float, settings, precheck=None,
         out[i] = exc
         plans.pop(i, None)
 
+    # 0. the mode shapes' roots of every case (its run's and its truncation companion's)
+    #    polished together (beam_modes.presolve_roots: the same roots, bit for bit)
+    start = time.perf_counter()
+    presolved = presolve_roots(_mode_problems(cases, settings))
+    share = (time.perf_counter() - start) / count
+    own += share
+    try:
+        _simulate_all(model, cases, t_end, settings, precheck, failed, plans, out, own,
+                      setup)
+    finally:
+        forget_presolved(presolved)
+    return out
+
+
+def _mode_problems(cases: list, settings) -> list:
+    """(BeamProblem, n) of each single-link case's run and, with the truncation check, of
+    its companion (what their builds will solve); none for an arm or bad parameters (their
+    own build says what is wrong)."""
+    from ...params import LinkParams
+    from .checks import _truncation_modes
+    from .drives import kind_of
+    from .system import resolve_shapes
+
+    pairs = []
+    for params, drive in cases:
+        try:
+            if not isinstance(params, LinkParams):
+                continue
+            shapes = resolve_shapes(settings, kind_of(drive) == "prescribed")
+            problem = BeamProblem.from_params(params, root=shapes)
+        except Exception:
+            continue
+        pairs.append((problem, settings.n_modes))
+        if settings.max_truncation_error is not None:
+            pairs.append((problem, _truncation_modes(settings.n_modes)))
+    return pairs
+
+
+def _simulate_all(model, cases, t_end, settings, precheck, failed, plans, out, own,
+                  setup) -> None:
+    """Steps 1 and 2 of :func:`simulate_many`."""
     # 1. build every case (the refusals of a case come before any solver runs)
     for i, (params, drive) in enumerate(cases):
         start, one_off = time.perf_counter(), _oneoff.mark()
@@ -156,7 +216,7 @@ def simulate_many(model, cases: list, t_end: float, settings, precheck=None,
     batched = {i for chunk in order for i in chunk}
     order += [[i] for i in sorted(plans) if i not in batched]
     for chunk in order:
-        if chunk[0] in batched:
+        if chunk[0] in batched and sum(_work(plans[i]) for i in chunk) >= _PARALLEL_WORK:
             start = time.perf_counter()
             try:
                 samples, one_off = _integrate_group([plans[i] for i in chunk])
@@ -169,4 +229,3 @@ def simulate_many(model, cases: list, t_end: float, settings, precheck=None,
             setup[chunk[0]] += one_off
         for i in chunk:
             _finish(model, i, plans, out, own, setup, failed)
-    return out
