@@ -69,7 +69,7 @@ def shares(block) -> dict:
     from flm_exu.models.amm import checks, integrators, many, system
     from flm_exu.models.ancf.model import ANCF
 
-    spent = {"kernels": 0.0, "modes": 0.0, "integrals": 0.0, "ancf": 0.0}
+    spent = {"kernels": 0.0, "presolve": 0.0, "modes": 0.0, "integrals": 0.0, "ancf": 0.0}
     saved = []
 
     def timed(owner, name, key):
@@ -84,8 +84,8 @@ def shares(block) -> dict:
         saved.append((owner, name, original))
         setattr(owner, name, wrapper)
 
-    for owner in (many,):
-        timed(owner, "_integrate_smooth_many", "kernels")
+    timed(many, "_integrate_smooth_many", "kernels")
+    timed(many, "presolve_roots", "presolve")
     for owner in (checks, integrators):
         timed(owner, "_integrate_smooth", "kernels")
     timed(integrators, "_integrate_friction", "kernels")
@@ -101,6 +101,7 @@ def shares(block) -> dict:
         for owner, name, original in saved:
             setattr(owner, name, original)
     parts = {"compiled kernels (batched, companions')": spent["kernels"],
+             "roots presolved together (presolve_roots)": spent["presolve"],
              "mode solves (beam_modes.solve_modes)": spent["modes"],
              "modal integrals (beam_modes.modal_integrals)": spent["integrals"],
              "ancf companions of the form check": spent["ancf"]}

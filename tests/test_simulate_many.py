@@ -260,3 +260,31 @@ def test_point_determinant_is_the_array_one():
             assert np.array_equal(_point_matrix(problem, np.float64(lam)), matrix)
             full = float(np.linalg.det(matrix))
             assert _point_determinant(problem, float(lam)) == full, (problem, lam)
+
+
+def test_presolved_roots_are_the_solved_ones():
+    """beam_modes.presolve_roots (every bracket's polish in one lock-step Brent) leaves the
+    roots each problem's own solve finds (scipy's brentq one bracket at a time), bit for
+    bit: every root condition, 1 to 8 modes; and the solve uses them (nothing left)."""
+    rng = np.random.default_rng(3)
+    pairs = []
+    for i in range(24):
+        common = dict(length=rng.uniform(0.3, 2.0), bending_stiffness=rng.uniform(0.5, 5.0),
+                      mass_per_length=rng.uniform(0.05, 0.5), tip_mass=rng.uniform(0, 1),
+                      tip_inertia=rng.uniform(0, 1e-3), tip_offset=rng.uniform(0, 0.1))
+        if i % 3 == 0:
+            problem = BeamProblem(root="clamped", **common)
+        elif i % 3 == 1:
+            problem = BeamProblem(hub_inertia=rng.uniform(1e-4, 0.1), **common)
+        else:
+            problem = BeamProblem(hub_inertia=rng.uniform(1e-4, 0.1),
+                                  joint_stiffness=rng.uniform(1, 500),
+                                  rotor_inertia=rng.uniform(1e-5, 1e-2), **common)
+        pairs.append((problem, 1 + i % 8))
+    alone = [beam_modes._roots(problem, n) for problem, n in pairs]
+    added = beam_modes.presolve_roots(pairs)
+    assert sorted(map(id, added)) and len(added) == len(pairs)
+    together = [beam_modes._roots(problem, n) for problem, n in pairs]
+    assert beam_modes._PRESOLVED == {}
+    for a, b in zip(alone, together):
+        assert np.array_equal(a, b)

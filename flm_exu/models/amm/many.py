@@ -34,12 +34,11 @@ from .stepping import _rk4_steps
 __all__ = ["simulate_many"]
 
 
-def _batchable(plan) -> bool:
-    """Whether the plan's first integration is the compiled smooth RK4 from rest (the
-    default path: an open-loop torque, no friction)."""
-    from .model import AMMPlan
-
-    return (isinstance(plan, AMMPlan) and plan.settings.integrator == "rk4"
+def _batchable(plan, plan_type: type) -> bool:
+    """Whether the plan (a single link's is a ``plan_type``, the model's AMMPlan) starts
+    with the compiled smooth RK4 from rest (the default path: an open-loop torque, no
+    friction)."""
+    return (isinstance(plan, plan_type) and plan.settings.integrator == "rk4"
             and plan.drive_plan.kind == "torque" and plan.initial is None
             and plan.params.friction_torque == 0.0 and plan.step is not None)
 
@@ -126,10 +125,12 @@ def _finish(model, i: int, plans: dict, out: list, own, setup, failed) -> None:
 
 
 def simulate_many(model, cases: list, t_end: float, settings, precheck=None,
-                  stop_on_error: bool = False) -> list:
+                  stop_on_error: bool = False, plan_type: type = type(None)) -> list:
     """The AMM's :meth:`~flm_exu.models.base.Model.simulate_many`: for each ``(params,
     drive)`` in ``cases`` the result :meth:`~flm_exu.models.base.Model.simulate` gives
     (from rest), or the exception it raises (at once with ``stop_on_error``).
+    ``plan_type``: the model's single-link plan class (AMMPlan; not imported here, which
+    the model module imports).
 
     ``wall_time`` of each result is its own build and finish plus its share of its group's
     batched integration (the group's time over its cases); ``setup_time`` its one-off
@@ -155,7 +156,7 @@ def simulate_many(model, cases: list, t_end: float, settings, precheck=None,
     own += share
     try:
         _simulate_all(model, cases, t_end, settings, precheck, failed, plans, out, own,
-                      setup)
+                      setup, plan_type)
     finally:
         forget_presolved(presolved)
     return out
@@ -186,7 +187,7 @@ def _mode_problems(cases: list, settings) -> list:
 
 
 def _simulate_all(model, cases, t_end, settings, precheck, failed, plans, out, own,
-                  setup) -> None:
+                  setup, plan_type) -> None:
     """Steps 1 and 2 of :func:`simulate_many`."""
     # 1. build every case (the refusals of a case come before any solver runs)
     for i, (params, drive) in enumerate(cases):
@@ -205,7 +206,7 @@ def _simulate_all(model, cases, t_end, settings, precheck, failed, plans, out, o
     #    finished as Model.simulate does; then the cases that integrate on their own
     groups: dict[tuple, list[int]] = {}
     for i, plan in plans.items():
-        if _batchable(plan):
+        if _batchable(plan, plan_type):
             groups.setdefault(_group_key(plan), []).append(i)
     order = []
     for members in groups.values():

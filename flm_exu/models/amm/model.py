@@ -162,7 +162,7 @@ class AMM(base.Model):
         simulate_many`); the same results as :meth:`simulate` per case."""
         from .many import simulate_many as many
 
-        return many(self, cases, t_end, settings, precheck, stop_on_error)
+        return many(self, cases, t_end, settings, precheck, stop_on_error, AMMPlan)
 
     def _single(self, params, hook: str) -> None:
         if isinstance(params, ArmParams):
