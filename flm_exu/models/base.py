@@ -33,7 +33,9 @@ Optional hooks, declared here once
     :class:`HookMissing`, from :meth:`Model.missing`, naming the model, the hook and what to
     use instead); :meth:`Model.memory_estimate` (default None: the run is not checked
     against the memory); :meth:`Model.preparation` and :meth:`Model.prepare` (default: no
-    one-off work worth scheduling apart from the runs).
+    one-off work worth scheduling apart from the runs); :meth:`Model.simulate_many`
+    (default: a loop of :meth:`Model.simulate`; a model that shares work between the cases
+    of a sweep overrides it with the same results).
 
 The frame every run follows
 ---------------------------

@@ -341,10 +341,12 @@ def simulate_many(model_name: str, params_list, drive_or_drives, t_end: float,
     Each entry is what ``simulate(model_name, params_list[i], drive_i, t_end, settings)``
     returns: the same arrays, ``success``, ``message``, ``valid_until``, ``stats`` and
     ``coverage`` (bit for bit; only the timings ``wall_time``, ``setup_time`` and the
-    checks' ``*_time`` stats differ). The ``amm`` model integrates the cases of a sweep
-    together (the compiled RK4 of every open-loop torque run from rest in one parallel call;
-    :func:`flm_exu.models.amm.many.simulate_many`); the Exudyn models run them one after
-    another.
+    checks' ``*_time`` stats differ). The ``amm`` model shares work between the cases (their
+    mode shapes' roots polished together, the compiled RK4 of large groups of open-loop
+    torque runs in one parallel call: :mod:`flm_exu.models.amm.many`); the Exudyn models
+    run them one after another. Measured on a 1000-case sweep: 0.81 of the wall time of one
+    :func:`simulate` per case (``benchmarks/bench_many.py``; docs/design.md, "Sweeps: what
+    they cost").
 
     Parameters
     ----------
