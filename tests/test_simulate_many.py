@@ -145,6 +145,31 @@ def test_mixed_drives(table1, batched):
     assert results[0].hub_angle[-1] != results[1].hub_angle[-1]
 
 
+def test_other_drives_and_an_arm(table1, batched):
+    """A prescribed hub motion, a Feedback (a stateless PD, one object for two cases) and
+    a two-link arm (ArmResult) run their own paths inside the sweep: each is its simulate."""
+    from flm_exu import Feedback, SpinUp
+    from flm_exu.arm import ArmParams
+
+    pd = Feedback(lambda t, y: 2.0 * (0.3 - y["hub_angle"]) - 0.3 * y["hub_rate"],
+                  outputs=("hub_angle", "hub_rate"), sample_time=1e-3)
+    drives = [SpinUp(omega=2.0, t_ramp=0.5), pd, pd, BangBang()]
+    cases = [table1, table1, table1.replace(length=0.7), table1.replace(length=0.7)]
+    for r, s in zip(_many("amm", cases, drives, 0.3), _singles("amm", cases, drives, 0.3)):
+        assert_same_result(r, s)
+    assert batched == [1]
+    arm = ArmParams(segments=(table1.replace(length=0.5, payload_mass=0.1),
+                              table1.replace(length=0.4)))
+    drives = [(BangBang(amplitude=0.1), BangBang(amplitude=0.0))]
+    r, s = _many("amm", [arm], drives, 0.2)[0], _singles("amm", [arm], drives, 0.2)[0]
+    assert type(r).__name__ == "ArmResult" and r.success == s.success
+    for name in ("t", "joint_angle", "joint_rate", "applied_torque", "tip_deflection",
+                 "root_strain", "end_effector"):
+        _same(getattr(r, name), getattr(s, name), name)
+    assert r.message == s.message
+    _same(r.stats, s.stats, "stats")
+
+
 def test_small_groups_integrate_on_their_own(table1, monkeypatch):
     """Below _PARALLEL_WORK a group is not sent to the threads (their cost exceeds its
     kernel's): each case integrates as simulate does, with the same results."""
