@@ -124,8 +124,8 @@ __all__ = ["CMSArmSystem", "CMSArmPlan", "check_arm_run", "build_arm", "run_arm"
            "joint_drive"]
 
 _OWNER = "the cms model of an arm"
-#: the housing's rotation among its NodeRigidBody2D coordinates
-_HOUSING_COORDINATE = 2
+#: the housing's rotation: its Node1D's one coordinate
+_HOUSING_COORDINATE = 0
 #: the step companions' factors (flm_exu.checks.step: e <= 0.6 d against twice the step,
 #: e <= 2 d against half of it)
 _COARSER, _FINER = 0.6, 2.0
@@ -307,6 +307,82 @@ def _rotation(angle: float) -> list:
     return [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
 
 
+def face_rotation(basis: ModeBasis) -> np.ndarray:
+    """The tip face's rotation about z per unit modal coordinate, (m,) [rad]: the linearised
+    least-squares rotation of the face nodes' displacements about their weighted centre,
+    θ = J⁻¹ Σ wₖ dₖ × uₖ with J = Σ wₖ (|dₖ|² I − dₖ dₖᵀ) (dₖ a node's offset from the
+    centre), its z component. What ``MarkerSuperElementRigid`` reads of a face to first
+    order (the linear solid's own rotation; they differ by O(θ³))."""
+    interface, nodes, w = basis.interface, basis.tip_nodes, basis.tip_weights
+    rows = (3 * np.asarray(nodes)[:, None] + np.arange(3)).ravel()
+    x_ref = np.asarray(interface.xRef)[rows].reshape(-1, 3)
+    modes = np.asarray(interface.modeBasis)[rows].reshape(len(nodes), 3, -1)
+    d = x_ref - w @ x_ref
+    J = np.einsum("k,ki,kj->ij", w, d, d)
+    J = np.trace(J) * np.eye(3) - J
+    moment = np.einsum("k,ki,kjm->ijm", w, d, modes)        # Σ w d_i u_j per mode
+    torque = np.stack([moment[1, 2] - moment[2, 1], moment[2, 0] - moment[0, 2],
+                       moment[0, 1] - moment[1, 0]])
+    return np.linalg.solve(J, torque)[2]
+
+
+def pivot_weights(basis: ModeBasis) -> tuple[np.ndarray, np.ndarray]:
+    """Face nodes and weights of a point that is the tip face's weighted centre in the plane
+    of motion, exactly: Σ w = 1, Σ wₖ (x̄ₖ, ȳₖ) and Σ wₖ Ψₖ (x, y rows, each mode) those of
+    the face's own area weights, on as few of its nodes as a QR with column pivoting of the
+    conditions (rows scaled to 1) needs for a residual below 1e-12 (for the 15-node face of
+    the default mesh with 4 modes: 7). Exudyn's ``MarkerSuperElementPosition`` costs about
+    1 µs per node and Newton iteration, the arm's largest constraint cost after the clamp."""
+    from scipy.linalg import qr
+
+    interface, nodes, w = basis.interface, np.asarray(basis.tip_nodes), basis.tip_weights
+    rows = (3 * nodes[:, None] + np.arange(3)).ravel()
+    x_ref = np.asarray(interface.xRef)[rows].reshape(-1, 3)
+    modes = np.asarray(interface.modeBasis)[rows].reshape(len(nodes), 3, -1)
+    C = np.vstack([np.ones(len(nodes)), x_ref[:, 0], x_ref[:, 1]]
+                  + [modes[:, d, j] for d in range(2) for j in range(modes.shape[2])])
+    scale = np.max(np.abs(C), axis=1)
+    keep = scale > 0
+    C = C[keep] / scale[keep, None]
+    b = C @ w
+    _, _, order = qr(C, pivoting=True, mode="economic")
+    for r in range(1, len(nodes)):
+        chosen = np.sort(order[:r])
+        found = np.linalg.lstsq(C[:, chosen], b, rcond=None)[0]
+        if np.max(np.abs(C[:, chosen] @ found - b)) <= 1e-12:
+            return nodes[chosen], found
+    return nodes, np.asarray(w, dtype=float)
+
+
+def _add_housing(mbs, basis: ModeBasis, body: int, phi: float) -> tuple[int, int]:
+    """Housing i on link i's tip face (see the module): its rotation coordinate (a massless
+    ``Node1D``) held to the face's, φᵢ + ρ · q (:func:`face_rotation`), by one linear
+    ``CoordinateVectorConstraint``; joint i+1's pivot the face's centre
+    (``MarkerSuperElementPosition``, :func:`pivot_weights`). Returns (housing node, pivot
+    marker)."""
+    from exudyn.itemInterface import (CoordinateVectorConstraint, MarkerNodeCoordinates,
+                                      MarkerObjectODE2Coordinates, MarkerSuperElementPosition,
+                                      Node1D, ObjectRotationalMass1D)
+
+    housing = mbs.AddNode(Node1D(referenceCoordinates=[float(phi)],
+                                 initialCoordinates=[0.0], initialVelocities=[0.0]))
+    mbs.AddObject(ObjectRotationalMass1D(nodeNumber=housing, inertia=0.0))
+    rho = face_rotation(basis)
+    # the body's coordinates: its frame node's six (rot_z at HUB_COORDINATE), then the modes
+    X0 = np.zeros((1, 6 + len(rho)))
+    X0[0, HUB_COORDINATE] = 1.0
+    X0[0, 6:] = rho
+    mbs.AddObject(CoordinateVectorConstraint(
+        markerNumbers=[mbs.AddMarker(MarkerObjectODE2Coordinates(objectNumber=body)),
+                       mbs.AddMarker(MarkerNodeCoordinates(nodeNumber=housing))],
+        scalingMarker0=X0, scalingMarker1=np.ones((1, 1)), offset=[0.0]))
+    nodes, weights = pivot_weights(basis)
+    pivot = mbs.AddMarker(MarkerSuperElementPosition(
+        bodyNumber=body, meshNodeNumbers=[int(k) for k in nodes],
+        weightingFactors=[float(v) for v in weights]))
+    return housing, pivot
+
+
 def _face(basis: ModeBasis) -> tuple[np.ndarray, np.ndarray]:
     """The tip face's weighted reference centre (3,) and mode rows (3, m), in the frame."""
     interface, nodes, w = basis.interface, basis.tip_nodes, basis.tip_weights
@@ -341,13 +417,10 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
     CMSArmSystem
         Assembled, with its sensors (the chain's pre-step installed).
     """
-    from exudyn.itemInterface import (CoordinateConstraint, GenericJoint, LoadForceVector,
-                                      MarkerBodyPosition, MarkerBodyRigid,
+    from exudyn.itemInterface import (CoordinateConstraint, LoadForceVector,
                                       MarkerNodeCoordinate, MarkerNodePosition,
-                                      MarkerSuperElementPosition, MarkerSuperElementRigid,
-                                      NodeRigidBody2D, ObjectGenericODE2, ObjectRigidBody,
-                                      ObjectRigidBody2D, RevoluteJoint2D, SensorNode,
-                                      VGenericJoint)
+                                      MarkerSuperElementPosition, ObjectGenericODE2,
+                                      ObjectRigidBody, RevoluteJoint2D, SensorNode)
     from .. import exudyn_adapter as ex
 
     from ...drives import BangBang
@@ -412,22 +485,7 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
         A = np.asarray(_rotation(phi))
         face = pivot + A @ centre_local
         if i < n - 1:
-            # housing i: massless, clamped to the tip face; joint i+1's pivot at its centre
-            housing = mbs.AddNode(NodeRigidBody2D(referenceCoordinates=[
-                float(face[0]), float(face[1]), float(phi)]))
-            h_body = mbs.AddObject(ObjectRigidBody2D(nodeNumber=housing, mass=0.0,
-                                                     inertia=0.0))
-            m_face = mbs.AddMarker(MarkerSuperElementRigid(
-                bodyNumber=body, offset=[0.0, 0.0, 0.0],
-                meshNodeNumbers=[int(k) for k in basis.tip_nodes],
-                weightingFactors=[float(w) for w in basis.tip_weights]))
-            m_house = mbs.AddMarker(MarkerBodyRigid(bodyNumber=h_body,
-                                                    localPosition=[0.0, 0.0, 0.0]))
-            mbs.AddObject(GenericJoint(markerNumbers=[m_face, m_house],
-                                       constrainedAxes=[1, 1, 0, 0, 0, 1],
-                                       visualization=VGenericJoint(show=False)))
-            parent_pivot = mbs.AddMarker(MarkerBodyPosition(bodyNumber=h_body,
-                                                            localPosition=[0.0, 0.0, 0.0]))
+            housing, parent_pivot = _add_housing(mbs, basis, body, phi)
             link.housing, link.housing_angle = housing, float(phi)
         for name, kind in (("q", ex.OV.Coordinates), ("q_t", ex.OV.Coordinates_t)):
             link.sensors[name] = mbs.AddSensor(SensorNode(nodeNumber=modal, storeInternal=True,
@@ -481,7 +539,9 @@ def arm_reader(model: CMSArmSystem, arm: ArmParams, names: tuple,
         if i == 0:
             return own
         parent = model.links[i - 1]
-        other = mbs.GetNodeOutput(parent.housing, kind)[_HOUSING_COORDINATE]
+        # a Node1D's output is a scalar
+        other = float(np.atleast_1d(mbs.GetNodeOutput(parent.housing, kind))[
+            _HOUSING_COORDINATE])
         if kind == OV.Coordinates:
             other = other + parent.housing_angle
         return own - other
