@@ -129,9 +129,9 @@ def test_the_arms_chain_with_one_segment_is_the_single_links_system(monkeypatch)
 # ------------------------------------------------------------------ (b) rigid limit
 @pytest.mark.parametrize("gravity", [None, 9.81])
 def test_two_stiff_links_follow_the_rigid_chain(gravity):
-    # E x 1e4 (the links' deflection ~1e-6 m): measured at dt = 5e-4 s, horizontal 8.4e-6
-    # and 2.5e-5 rad of a 0.11 and 0.35 rad travel (7.7e-5, 7.1e-5 of it); falling under
-    # gravity 4.5e-6 and 1.1e-5 rad of 1.2 and 1.05 rad. What is left is modified Newton's
+    # E x 1e4 (the links' deflection ~1e-6 m): measured at dt = 5e-4 s, horizontal 3.9e-6
+    # and 1.4e-5 rad of a 0.11 and 0.35 rad travel (3.5e-5, 3.9e-5 of it); falling under
+    # gravity 6.2e-6 and 1.3e-5 rad of 1.2 and 1.05 rad. What is left is modified Newton's
     # relative tolerance (1e-5): with 1e-10 and full Newton 2.7e-6 and 4.2e-6 rad
     # horizontal, the ANCF arm's (2.7e-6, 3.1e-6: the step's O(dt^2) error)
     arm = two_links(gravity=gravity, factor=1e4)
@@ -147,7 +147,7 @@ def test_two_stiff_links_follow_the_rigid_chain(gravity):
     # the joint torques are the drives', motor side (joint 2's rotor geared 10:1)
     assert r.applied_torque[:, 0].max() == pytest.approx(0.3)
     assert r.applied_torque[:, 1].min() == pytest.approx(-0.02)
-    assert r.relative_energy_residual < 1e-4                   # measured 2.5e-5, 2.3e-5
+    assert r.relative_energy_residual < 1e-4                   # measured 3.4e-5, 6.3e-6
     # stiff links: the companion checks have nothing to decide (tips below 1e-3 of travel)
     assert r.stats["stiffening_errors"] == [None, None]
     # the end effector starts where the straight links put it
@@ -181,9 +181,10 @@ def test_two_link_energy_balance_with_gravity():
     change = np.abs(e.gravity - e.gravity[0]).max()
     assert change > 0.5 and np.abs(e.input_work).max() > 0.1       # both matter
     assert e.dissipated[-1] > 0.01 and e.strain.max() > 0.05
-    # measured 1.3e-3 of (peak work + peak potential change) at dt = 5e-4 s: the
-    # trapezoidal rule's error on this strongly nonlinear swing (1.7e-4 at 2.5e-4 s; with
-    # the Newton tolerance at 1e-10 unchanged, 1.2e-3)
+    # measured 1.9e-3 of (peak work + peak potential change) at dt = 5e-4 s: the
+    # trapezoidal rule's error on this strongly nonlinear swing, 1.2e-3 (with the Newton
+    # tolerance at 1e-10 and full Newton; 1.1e-4 at 2.5e-4 s), and modified Newton's
+    # relative tolerance 1e-5 (6.7e-4 at 2.5e-4 s)
     scale = np.abs(e.input_work).max() + change
     assert np.abs(e.residual).max() < 3e-3 * scale
     # the step companion ran on both links (measured 0.010 and 0.040 of their tip peaks)

@@ -327,18 +327,31 @@ def face_rotation(basis: ModeBasis) -> np.ndarray:
 
 
 def pivot_weights(basis: ModeBasis) -> tuple[np.ndarray, np.ndarray]:
-    """Face nodes and weights of a point that is the tip face's weighted centre in the plane
-    of motion, exactly: Σ w = 1, Σ wₖ (x̄ₖ, ȳₖ) and Σ wₖ Ψₖ (x, y rows, each mode) those of
-    the face's own area weights, on as few of its nodes as a QR with column pivoting of the
-    conditions (rows scaled to 1) needs for a residual below 1e-12 (for the 15-node face of
-    the default mesh with 4 modes: 7). Exudyn's ``MarkerSuperElementPosition`` costs about
-    1 µs per node and Newton iteration, the arm's largest constraint cost after the clamp."""
+    """Face nodes and weights of joint i+1's pivot on link i's tip face: the face's centre
+    node where the mesh has one (27-node bricks always do: the link's axis at its end), else
+    a point that is the face's weighted centre in the plane of motion exactly (Σ w = 1,
+    Σ wₖ (x̄ₖ, ȳₖ) and Σ wₖ Ψₖ (x, y rows, each mode) those of the face's area weights) on as
+    few of its nodes as a QR with column pivoting of the conditions (rows scaled to 1) needs
+    for a residual below 1e-12 (the default mesh's 15-node face, 4 modes: 7).
+
+    Exudyn's ``MarkerSuperElementPosition`` costs about 1 µs per node and Newton iteration,
+    the arm's largest constraint cost once the clamp is linear (the 7-node centre: 25 % more
+    solve time on the two-link arm of benchmarks/bench_arm.py than the centre node). The two
+    pivots differ by the section's Poisson warping only: on that arm with ν = 0 by 1e-8 of
+    the joints' travel and the tips' peaks, with ν = 0.33 by 5.8e-5 / 2.7e-5 of the joints'
+    travel and 2.5e-4 / 2.3e-4 of the tips' peaks (measured), a hundredth of the arm's gap
+    to the ``ancf`` arm."""
     from scipy.linalg import qr
 
     interface, nodes, w = basis.interface, np.asarray(basis.tip_nodes), basis.tip_weights
     rows = (3 * nodes[:, None] + np.arange(3)).ravel()
     x_ref = np.asarray(interface.xRef)[rows].reshape(-1, 3)
     modes = np.asarray(interface.modeBasis)[rows].reshape(len(nodes), 3, -1)
+    centre = w @ x_ref
+    size = float(np.max(np.ptp(x_ref, axis=0)))
+    at_centre = np.flatnonzero(np.linalg.norm(x_ref - centre, axis=1) <= 1e-9 * size)
+    if len(at_centre):
+        return nodes[at_centre[:1]], np.ones(1)
     C = np.vstack([np.ones(len(nodes)), x_ref[:, 0], x_ref[:, 1]]
                   + [modes[:, d, j] for d in range(2) for j in range(modes.shape[2])])
     scale = np.max(np.abs(C), axis=1)
