@@ -306,8 +306,8 @@ def check_torque_drives(drives: tuple, owner: str, prescribed: bool = False,
             raise ValueError(f"drives[{i}] is a prescribed motion ({type(d).__name__}): "
                              f"{owner} has no prescribed joint motion ({why}); it takes "
                              f"motor torques only, one per joint, or one Feedback (a stiff "
-                             f"PD per joint tracks a motion); the ancf arm takes prescribed "
-                             f"joint motions")
+                             f"PD per joint tracks a motion); the ancf and cms arms take "
+                             f"prescribed joint motions")
         if not isinstance(d, TorqueDrive):
             raise ValueError(f"drives[{i}] is {type(d).__name__}: {owner} takes motor "
                              f"torques only yet, one per joint (BangBang, TabulatedTorque, "

@@ -325,7 +325,8 @@ def test_bad_arms_refused_before_any_solver(no_solver, change, words):
 @pytest.mark.parametrize("d, error, words", [
     ((BangBang(), Feedback(controller=lambda t, y: 0.0, outputs=("hub_angle",),
                            sample_time=1e-3)), ValueError, ["drives[1]", "Feedback"]),
-    ((SpinUp(), BangBang()), ValueError, ["drives[0]", "prescribed motion"]),
+    # a prescribed joint's breakpoints on the step grid (tests/test_arm_cms_prescribed.py)
+    ((BangBang(), SpinUp(omega=1.0, t_ramp=0.0123)), ValueError, ["breakpoint"]),
     ((BangBang(),), ValueError, ["1 drive(s)", "2 joints"]),
     ((BangBang(), "torque"), TypeError, ["drives[1]", "Drive"]),
 ])

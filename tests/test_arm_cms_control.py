@@ -20,8 +20,8 @@ import math
 import numpy as np
 import pytest
 
-from flm_exu import (BangBang, Feedback, LinkParams, SpinUp, TabulatedTorque, linearize,
-                     natural_frequencies, simulate)
+from flm_exu import (BangBang, CallableMotion, Feedback, LinkParams, SpinUp, TabulatedTorque,
+                     linearize, natural_frequencies, simulate)
 from flm_exu.arm import ArmParams, rigid_dynamics
 from flm_exu.outputs import arm_outputs
 
@@ -251,7 +251,11 @@ def no_solver(monkeypatch):
     (Feedback(_never, outputs=READS, sample_time=7e-4), ["CMSSettings.dt"]),
     ((BangBang(), Feedback(_never, outputs=READS, sample_time=1e-3)),
      ["drives[1]", "Feedback", "pass it alone"]),
-    ((SpinUp(), BangBang()), ["drives[0]", "prescribed", "the ancf arm takes prescribed joint motions"]),
+    # prescribed joint motions (tests/test_arm_cms_prescribed.py): from rest, on the grid
+    ((CallableMotion(angle_fn=lambda t: 0.1 + t, rate_fn=lambda t: 1.0,
+                     acceleration_fn=lambda t: 0.0), BangBang()),
+     ["drives[0]", "angle(0) = rate(0) = 0", "joint_angles"]),
+    ((BangBang(), SpinUp(omega=1.0, t_ramp=0.0123)), ["breakpoint", "CMSSettings.dt"]),
 ])
 def test_bad_arm_feedback_refused_before_any_solve(no_solver, drive, words):
     with pytest.raises(ValueError) as info:

@@ -1,4 +1,5 @@
-"""Prescribed joint motions on the ``ancf`` arm (flm_exu.models.ancf.arm): physics.
+"""Prescribed joint motions on the ``ancf`` arm (flm_exu.models.ancf.arm): physics (the
+``cms`` arm's: tests/test_arm_cms_prescribed.py).
 
 References: the rigid chain's inverse dynamics τ = M(q) q̈ + c(q, q̇) + g(q)
 (flm_exu.arm.rigid_dynamics) for very stiff links with every joint prescribed; the energy
@@ -185,11 +186,11 @@ def test_bad_prescribed_joints_refused_before_any_solve(drives, words, monkeypat
         assert word in str(info.value)
 
 
-@pytest.mark.parametrize("model", ["amm", "cms"])
-def test_other_arm_models_still_refuse_prescribed_joints(model):
+def test_the_amm_arm_still_refuses_prescribed_joints():
+    # (the cms arm takes them: tests/test_arm_cms_prescribed.py)
     arm = ArmParams(segments=(LINK.replace(length=0.5), LINK.replace(length=0.4)))
     with pytest.raises(ValueError) as info:
-        simulate(model, arm, (SpinUp(), BangBang()), 0.1)
-    assert "prescribed motion" in str(info.value) and "ancf arm takes" in str(info.value)
-    if model == "amm":
-        assert "not built for the AMM arm" in str(info.value)
+        simulate("amm", arm, (SpinUp(), BangBang()), 0.1)
+    assert "prescribed motion" in str(info.value)
+    assert "ancf and cms arms take" in str(info.value)
+    assert "not built for the AMM arm" in str(info.value)

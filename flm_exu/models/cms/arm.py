@@ -126,6 +126,9 @@ __all__ = ["CMSArmSystem", "CMSArmPlan", "check_arm_run", "build_arm", "run_arm"
 _OWNER = "the cms model of an arm"
 #: the housing's rotation: its Node1D's one coordinate
 _HOUSING_COORDINATE = 0
+#: generalized-α's ρ∞ for an arm with a prescribed joint where the settings give 1 (see
+#: arm_spectral_radius)
+_PRESCRIBED_SPECTRAL_RADIUS = 0.8
 #: the step companions' factors (flm_exu.checks.step: e <= 0.6 d against twice the step,
 #: e <= 2 d against half of it)
 _COARSER, _FINER = 0.6, 2.0
@@ -246,7 +249,7 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: CMSSettings) -
         ``CMSSettings.dt``, ``max_phase_error``).
     """
     drives = check_drives(arm, drives)
-    check_torque_drives(drives, _OWNER)
+    check_torque_drives(drives, _OWNER, prescribed=True)
     for i, s in enumerate(arm.segments):
         if s.payload_offset > 0 and (i > 0 or arm.gravity is not None):
             where = (f"segment {i}'s frame rides on the joint before it" if i > 0 else
@@ -441,6 +444,8 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
     feedback = drives if is_feedback(drives) and not plant else None
     if feedback is not None or plant:
         drives = (BangBang(0.0),) * arm.n_joints    # the loads, set by the controller
+    # a prescribed joint is an ideal drive: no rotor, bearing, spring or friction
+    imposed = [ex.kind_of(d).imposed for d in drives]
     SC, mbs, ground = ex.new_system()
     bases: dict = {}
     links: list[_Link] = []
@@ -467,7 +472,8 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
                                                               marker]))
         hub = None
         if i == 0:
-            inertia = ex.hub_body_inertia(p)
+            # hub 1 carries a rigid joint's rotor (the single link's), not a prescribed one's
+            inertia = p.hub_inertia if imposed[0] else ex.hub_body_inertia(p)
             if inertia > 0:
                 hub = mbs.AddObject(ObjectRigidBody(
                     nodeNumber=frame, mass=_HUB_MASS,
@@ -508,7 +514,11 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
     first = ex.add_drive(mbs, ground, links[0].frame, HUB_COORDINATE, arm.segments[0],
                          drives[0], settings.dt, owner="CMSSettings.dt",
                          **({"plant": True} if plant else {}))
-    joints = [ex.add_joint_drive(mbs, links[i - 1].housing, links[i].frame, arm.segments[i],
+    joints = [ex.add_joint_motion(mbs, links[i - 1].housing, links[i].frame, arm.segments[i],
+                                  drives[i], parent_coordinate=_HOUSING_COORDINATE,
+                                  hub_coordinate=HUB_COORDINATE)
+              if imposed[i] else
+              ex.add_joint_drive(mbs, links[i - 1].housing, links[i].frame, arm.segments[i],
                                  drives[i], settings.dt, parent_coordinate=_HOUSING_COORDINATE,
                                  hub_coordinate=HUB_COORDINATE) for i in range(1, n)]
     chain = ex.chain_pre_step(mbs, first, joints)
@@ -591,6 +601,19 @@ def arm_newton_tolerances(arm: ArmParams, drives: tuple, t_end: float,
     return rtol, atol
 
 
+def arm_spectral_radius(drives, settings: CMSSettings) -> float:
+    """Generalized-α's ρ∞ of an arm's run: ``CMSSettings.spectral_radius``, but its default
+    1 is taken as ``_PRESCRIBED_SPECTRAL_RADIUS`` (0.8, the ``ancf`` arm's default there)
+    when a joint is prescribed: at ρ∞ = 1 the chain's constraint multipliers are not damped,
+    and the torque a prescribed joint reports oscillated step to step (on
+    tests/test_arm_prescribed.py's stiff arm joint 2's at 64 times the rigid chain's peak,
+    its angle exact all along; at 0.95, 0.9 and 0.8 within 6e-4 of it: measured)."""
+    radius = float(settings.spectral_radius)
+    if radius == 1.0 and any(_prescribed(drives)):
+        return _PRESCRIBED_SPECTRAL_RADIUS
+    return radius
+
+
 def run_arm(plan: CMSArmPlan) -> ArmResult:
     """Solve an arm's plan and collect its result (a one-segment arm without gravity: the
     single link's run, as an ArmResult).
@@ -614,14 +637,16 @@ def run_arm(plan: CMSArmPlan) -> ArmResult:
                                            plan.t_end, plan.model)
     dt = settings.dt
     rtol, atol = arm_newton_tolerances(arm, drives, t_end, settings)
+    radius = arm_spectral_radius(drives, settings)
     sim, solver_type = ex.solver_settings(
-        dt, t_end, integrator=settings.integrator, spectral_radius=settings.spectral_radius,
+        dt, t_end, integrator=settings.integrator, spectral_radius=radius,
         relative_tolerance=rtol, absolute_tolerance=atol,
         modified_newton=settings.newton == "modified",
         sparse=settings.n_modes * arm.n_joints > _DENSE_MAX_MODES)
     status = ex.run_dynamic(model.mbs, sim, solver_type, owner="CMSSettings",
                             drive_parts=model.chain, dt=dt)
-    status.stats = dict(status.stats, relative_tolerance=rtol, absolute_tolerance=atol)
+    status.stats = dict(status.stats, relative_tolerance=rtol, absolute_tolerance=atol,
+                        spectral_radius=radius)
     whole, last = ex.time_steps(dt, t_end)
     rows = whole + (2 if last else 1)
     if not status.ok:
@@ -847,6 +872,45 @@ def companion_drives(plan: CMSArmPlan):
     return tuple(TabulatedTorque(times=tuple(times), torques=tuple(u)) for u in tables)
 
 
+def _prescribed(drives) -> list[bool]:
+    """Per joint: whether its drive is a prescribed motion (none under a Feedback)."""
+    return [] if is_feedback(drives) else [bool(d.prescribed) for d in drives]
+
+
+def amm_companion(plan: CMSArmPlan) -> tuple[ArmParams, object]:
+    """The arm and drives the stiffening pair's ``amm`` arm runs: :func:`companion_drives`
+    on the run's own arm; a prescribed joint (the ``amm`` arm has none: its joint angles are
+    free) as the torque its constraint took at every step (τᵢ, joint side, a
+    :class:`~flm_exu.drives.TabulatedTorque`, piecewise linear as the trapezoidal rule
+    integrated it) on an ideal drive, the segment's rotor, bearing, joint spring and
+    friction left out and G = 1, as the run bypassed them. Replayed open loop, the ``amm``
+    arm's joints follow the motion to the two models' difference; the pair's estimate is
+    the stiffening's effect on the tips under that loading, with and without, as for a
+    torque drive."""
+    flags = _prescribed(plan.drive)
+    if not any(flags):
+        return plan.params, companion_drives(plan)
+    from .. import exudyn_adapter as ex
+    from ...drives import TabulatedTorque
+
+    mbs, model, rows = plan.model.mbs, plan.model, plan.rows
+    times = ex.step_times(plan.settings.dt, plan.t_end, rows)
+    segments, drives = list(plan.params.segments), list(plan.drive)
+    for i, prescribed in enumerate(flags):
+        if not prescribed:
+            continue
+        if i == 0:
+            tau = ex.drive_histories(mbs, model.first, rows)["applied_torque"]
+        else:
+            tau = -ex.sensor_data(mbs, model.joints[i - 1].sensors["constraint"], 0, rows)
+        segments[i] = segments[i].replace(gear_ratio=1.0, rotor_inertia=0.0,
+                                          bearing_damping=0.0, friction_torque=0.0,
+                                          joint_stiffness=None)
+        drives[i] = TabulatedTorque(times=tuple(float(t) for t in times),
+                                    torques=tuple(float(u) for u in tau))
+    return plan.params.replace(segments=tuple(segments)), tuple(drives)
+
+
 def _per_link_estimate(plan: CMSArmPlan, name: str, label: str, factor: float,
                        companion: Callable):
     """A companion check's estimate for ``finalize_arm``: (t, tip, threshold) ->
@@ -890,7 +954,7 @@ def _amm_refusal(plan: CMSArmPlan) -> str:
     from ...checks.stiffening import companion_settings
 
     try:
-        amm_check(plan.params, companion_drives(plan), plan.t_end,
+        amm_check(*amm_companion(plan), plan.t_end,
                   companion_settings(geometric_stiffening=True))
     except (TypeError, ValueError) as exc:
         return str(exc)
@@ -910,11 +974,11 @@ def _stiffening_estimate(plan: CMSArmPlan):
 
     def companion():
         found = {}
+        arm, drives = amm_companion(plan)
         for stiffened in (True, False):
             settings = companion_settings(geometric_stiffening=stiffened, output_step=step)
             settings = replace(settings, max_truncation_error=None)
-            found[stiffened] = amm_simulate(plan.params, companion_drives(plan), plan.t_end,
-                                            settings)
+            found[stiffened] = amm_simulate(arm, drives, plan.t_end, settings)
         stiff, linear = found[True], found[False]
         n = min(len(stiff.t), len(linear.t))
         failed = "; ".join(r.message[:160] for r in (stiff, linear) if not r.success)
@@ -943,6 +1007,13 @@ def _step_estimate(plan: CMSArmPlan):
     if is_feedback(plan.drive) and plan.drive.fresh() is not None:
         # the same loop at twice the step: its steps must keep the sample instants
         coarse_ok = coarse_ok and _divides(2.0 * dt, float(plan.drive.sample_time))
+    if not is_feedback(plan.drive):
+        from .. import exudyn_adapter as ex
+
+        # a prescribed motion's breakpoints must lie on the companion's grid too
+        coarse_ok = coarse_ok and all(
+            ex.kind_of(d).off_grid(d, 2.0 * dt, plan.t_end, "CMSSettings.dt") is None
+            for d in plan.drive if d.prescribed)
     result = plan.result
 
     def runs_at(step):

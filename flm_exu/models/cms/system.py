@@ -41,8 +41,11 @@ HUB_COORDINATE = 5
 _HUB_MASS = 1e-3
 
 
-def _add_body(mbs, ground, basis: ModeBasis, params: LinkParams, beta: float) -> _Body:
-    """The reduced body with its frame clamped to the hub: planar, turning about z."""
+def _add_body(mbs, ground, basis: ModeBasis, params: LinkParams, beta: float,
+              prescribed: bool = False) -> _Body:
+    """The reduced body with its frame clamped to the hub: planar, turning about z. Under a
+    ``prescribed`` hub motion (an ideal drive) the hub has its own inertia I_h only, the
+    rotor bypassed as in the ``ancf`` model (the reported hub torque is the constraint's)."""
     from exudyn.itemInterface import (CoordinateConstraint, MarkerNodeCoordinate,
                                       MarkerSuperElementPosition, ObjectRigidBody)
     from .. import exudyn_adapter as ex
@@ -59,7 +62,7 @@ def _add_body(mbs, ground, basis: ModeBasis, params: LinkParams, beta: float) ->
         marker = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=frame, coordinate=i))
         constraints.append(mbs.AddObject(CoordinateConstraint(
             markerNumbers=[ground.coordinate_marker, marker])))
-    inertia = ex.hub_body_inertia(params)
+    inertia = params.hub_inertia if prescribed else ex.hub_body_inertia(params)
     hub = None
     if inertia > 0:
         # the hub is a rigid body on the same node: its inertia adds to the frame's
@@ -111,7 +114,7 @@ def build_model(params: LinkParams, settings: CMSSettings, drive: Drive,
     basis = basis if basis is not None else mode_basis(params, settings)
     beta = kelvin_voigt_coefficient(params)
     SC, mbs, ground = ex.new_system()
-    b = _add_body(mbs, ground, basis, params, beta)
+    b = _add_body(mbs, ground, basis, params, beta, prescribed=drive.prescribed)
     parts = add_drive(mbs, ground, b, basis, params, settings, drive)
     sensors = {}
     for name, kind in (("q", ex.OV.Coordinates), ("q_t", ex.OV.Coordinates_t)):
