@@ -12,6 +12,19 @@ one-segment arm runs too) under the first, each model with the same modes / elem
 bases cached). Printed per model: the arm's wall time over the link's, checked (the default
 validity checks) and unchecked, the steps each took, and the load average.
 
+Measured (2 cores; arm ÷ link, checked / unchecked):
+
+- load 3.0–3.2 (before issue #24's cms work): ``ancf`` 1.29 / 1.91, ``cms`` 6.15 / 6.74,
+  ``amm`` 81 / 28;
+- load 6.6–7.1, after the cms arm's housings were clamped linearly (one
+  ``CoordinateVectorConstraint`` on the face rotation, the pivot on the face's centre node):
+  ``amm`` 47.2 / 12.6, ``cms`` 3.65 / 2.85, ``ancf`` 1.26 / 2.41 (this much load moves the
+  ratios: the cms alone, the old code at load 6.3 in the same hour, 5.12 / 7.92, the new at
+  6.4, 3.72 / 2.62). The cms arm's bound: Exudyn's solve 2.7× the link's (2.0× a Newton
+  iteration: two reduced bodies; 1.33× the iterations: the first Jacobian goes stale as the
+  chain turns), the checked run's ``amm`` stiffening pair and step companion besides
+  (docs/design.md, "Arms").
+
     python benchmarks/bench_arm.py [--repeats 5] [--models cms ...]
 """
 

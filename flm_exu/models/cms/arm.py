@@ -18,14 +18,18 @@ link i along φᵢ = q₁ + … + qᵢ from joint i at Pᵢ):
 - **hub i**: hub 1 is the single link's (a rigid body of inertia I_h, + G² I_r with a rigid
   joint, on frame 1); hubs 2 … n are massless (their mass is the tip body before them, in
   link i−1's solid, as :func:`flm_exu.arm.rigid_dynamics`) with I_h on frame i's rot_z.
-- **housing i** (i < n, the next motor's stator): a massless ``NodeRigidBody2D`` clamped
-  (``GenericJoint``: x, y, rot_z) to link i's tip face (``MarkerSuperElementRigid`` on the face
-  nodes with their area weights: the face's mean position and its least-squares rotation).
-  Joint i+1's pivot is its centre, the face centre (a ``RevoluteJoint2D`` to frame i+1's
-  position): Pᵢ₊₁ = Pᵢ + Lᵢ (cos φᵢ, sin φᵢ) at the start, so qᵢ₊₁ is hub i+1's angle from
-  the tip face's rotation, the solid's counterpart of the tip tangent. The tip body's mass,
-  inertia and offset stay in link i's solid (the modes include them); the housing only carries
-  the joint's reaction, its bearing and its rotor.
+- **housing i** (i < n, the next motor's stator): a massless ``Node1D``, the housing's
+  rotation, held to link i's tip face's by one linear ``CoordinateVectorConstraint``:
+  θ_h = φᵢ + ρ · q, ρ the face's linearised least-squares rotation per mode
+  (:func:`face_rotation`, what a ``MarkerSuperElementRigid`` reads of the face to first
+  order). Joint i+1's pivot is the face's centre (a ``MarkerSuperElementPosition`` on its
+  centre node, :func:`pivot_weights`; a ``RevoluteJoint2D`` to frame i+1's position): Pᵢ₊₁
+  = Pᵢ + Lᵢ (cos φᵢ, sin φᵢ) at the start, so qᵢ₊₁ is hub i+1's angle from the tip face's
+  rotation, the solid's counterpart of the tip tangent. The tip body's mass, inertia and
+  offset stay in link i's solid (the modes include them); the housing only carries the
+  joint's reaction, its bearing and its rotor. (It was a massless ``NodeRigidBody2D``
+  clamped by a ``GenericJoint`` to a ``MarkerSuperElementRigid`` on the face: the same
+  results to 3e-7 rad, but that marker's reaction forces took half of Exudyn's solve.)
 - **joint drives**: joint 1 the single link's drive train against the ground
   (:func:`flm_exu.models.exudyn_adapter.add_drive`: rotor, joint spring, bearing, Coulomb
   friction, torque); joints 2 … n the relative torque between housing i−1 and frame i with its
@@ -34,6 +38,15 @@ link i along φᵢ = q₁ + … + qᵢ from joint i at Pᵢ):
   (:func:`flm_exu.models.exudyn_adapter.add_joint_drive`), with a joint spring's rotor on its
   own coordinate and Coulomb friction with stiction at the rotor bearing (as the ``ancf``
   arm's).
+- **prescribed joints** (as the ``ancf`` arm's): a joint whose drive is a
+  :class:`~flm_exu.drives.PrescribedMotion` θ(t) follows qᵢ(t) = qᵢ(0) + θ(t) by a
+  coordinate constraint: joint 1 the single link's prescribed hub
+  (:func:`flm_exu.models.exudyn_adapter.add_drive`, hub 1 then of inertia I_h only), joints
+  2 … n between housing i−1 and frame i
+  (:func:`flm_exu.models.exudyn_adapter.add_joint_motion`). An ideal drive: that joint's
+  rotor, bearing, spring and friction are left out; the torque its constraint takes is
+  ``applied_torque[:, i]`` and its work ∫ τᵢ dqᵢ is in the input work. Torques and motions
+  may be mixed; the settings' ρ∞ = 1 is then taken as 0.8 (:func:`arm_spectral_radius`).
 - **gravity**: on each reduced body as the force m g at a point that moves with its first
   moment, m r_c = m p + A (m χ + S_Ψ q) (χ the centre of mass at rest, S_Ψ = Φₜᵀ M Ψ the
   modes' first moments: the body's mass integral in its frame, what its kinetic energy is
@@ -70,6 +83,9 @@ gravity); the time step per link (``max_step_error``: the same arm at twice the 
 each link's change, or at half the step, twice it, as :mod:`flm_exu.checks.step`); the energy
 balance. The link that leaves a bound first decides and is named. A link whose tip peak is
 below 1e-3 of its travel (a stiff link) is not companion-checked (the single link's rule).
+With prescribed joints the ``amm`` pair (which has none) replays the torque each one's
+constraint took on an ideal drive (:func:`amm_companion`); the step companion at 2 dt runs
+only where the motions' breakpoints lie on its grid (else at dt/2).
 
 Coverage: the root strain is never vouched for (as the single link's cms: the solid's strain
 at the clamp has no estimate); where the stiffening pair cannot run this arm (the ``amm`` arm
@@ -95,8 +111,8 @@ The linear plant: :mod:`flm_exu.models.cms.arm_plant` (horizontal arms).
 Joint springs and Coulomb friction at joints 2 … n: the shared joint drive's
 (:func:`flm_exu.models.exudyn_adapter.add_joint_drive`, as the ``ancf`` arm's).
 
-Not yet for arms: prescribed drives, initial states, the plant and natural frequencies with a
-joint spring beyond joint 1, the momentum balance (arms record no angular momentum) and mode shapes.
+Not yet for arms: initial states, the plant and natural frequencies with a joint spring
+beyond joint 1, the momentum balance (arms record no angular momentum) and mode shapes.
 """
 
 from __future__ import annotations
@@ -185,8 +201,8 @@ class CMSArmPlan:
     Attributes
     ----------
     params : ArmParams
-    drive : tuple of TorqueDrive
-        One per joint.
+    drive : tuple of TorqueDrive or PrescribedMotion, or Feedback
+        One per joint (or one Feedback for all).
     t_end : float
         [s].
     settings : CMSSettings
@@ -240,9 +256,10 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: CMSSettings) -
     Raises
     ------
     TypeError, ValueError
-        When ``drives`` is not one motor torque per joint nor one arm's Feedback
-        (:func:`flm_exu.arm.check_arm_feedback`: its outputs, its saturation per joint; a
-        Feedback in a tuple, a prescribed motion),
+        When ``drives`` is not one motor torque or prescribed motion (from rest: θ(0) =
+        θ̇(0) = 0) per joint nor one arm's Feedback (:func:`flm_exu.arm.check_arm_feedback`:
+        its outputs, its saturation per joint; a Feedback in a tuple), a motion's
+        breakpoints are off the step grid,
         the output step exceeds ``t_end``, a segment's mesh size or
         slenderness does not fit (:func:`~flm_exu.models.cms.settings.check_mesh_size`, per
         segment), or the step does not suit a segment's drive (the single link's checks:
@@ -419,8 +436,9 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
         ``joint_angles`` [rad]; the links start undeformed and at rest there.
     settings : CMSSettings
         The mesh, ``n_modes``, ``dt`` [s] (the torque samples).
-    drives : tuple of TorqueDrive, or Feedback
-        One per joint, checked (:func:`check_arm_run`); or one arm's Feedback for all joints
+    drives : tuple of TorqueDrive or PrescribedMotion, or Feedback
+        One per joint, checked (:func:`check_arm_run`): a torque, or a prescribed motion of
+        the joint angle (a constraint, see the module); or one arm's Feedback for all joints
         (zero torque loads built, the sampled controller installed:
         :func:`flm_exu.models.exudyn_adapter.chain_feedback` reading :func:`arm_reader`).
     plant : bool
