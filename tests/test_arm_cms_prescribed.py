@@ -204,3 +204,53 @@ def test_bad_prescribed_joints_refused_before_any_solve(drives, words, monkeypat
         simulate("cms", arm, drives, 0.1, settings=COARSE)
     for word in words:
         assert word in str(info.value)
+
+
+def test_the_housing_turns_with_the_tip_face_and_pivots_on_its_centre():
+    # the housing's clamp (cms.arm.face_rotation, one linear constraint) against what
+    # Exudyn's MarkerSuperElementRigid on the face's nodes and area weights reads (the
+    # former clamp), mode by mode at a small amplitude (they differ at O(θ²)); joint i+1's
+    # pivot (pivot_weights: the face's centre node) against the face's weighted centre at
+    # ν = 0, where the solid does not warp the section (exact to round-off)
+    from exudyn.itemInterface import MarkerSuperElementPosition, MarkerSuperElementRigid
+
+    from flm_exu.models import exudyn_adapter as ex
+    from flm_exu.models.cms import CMSSettings
+    from flm_exu.models.cms.arm import face_rotation, pivot_weights
+    from flm_exu.models.cms.basis import mode_basis
+
+    link = LINK.replace(length=0.6, payload_mass=0.2, payload_inertia=1e-4)
+    basis = mode_basis(link, CMSSettings(**COARSE))
+    rho = face_rotation(basis)
+    nodes, weights = pivot_weights(basis)
+    assert len(nodes) == 1 and weights[0] == 1.0           # 27-node bricks: the centre node
+    m = len(rho)
+    for k in range(m):
+        _, mbs, _ = ex.new_system()
+        items = basis.interface.AddObjectFFRFreducedOrder(
+            mbs, positionRef=[0.0, 0.0, 0.0], initialVelocity=[0.0, 0.0, 0.0],
+            initialAngularVelocity=[0.0, 0.0, 0.0], gravity=[0.0, 0.0, 0.0])
+        body, modal = items["oFFRFreducedOrder"], items["nGenericODE2"]
+        amplitude = 1e-4 / max(abs(rho[k]), 1.0)
+        q = np.zeros(m)
+        q[k] = amplitude
+        mbs.SetNodeParameter(modal, "initialCoordinates", [float(v) for v in q])
+        face = mbs.AddMarker(MarkerSuperElementRigid(
+            bodyNumber=body, offset=[0.0, 0.0, 0.0],
+            meshNodeNumbers=[int(i) for i in basis.tip_nodes],
+            weightingFactors=[float(w) for w in basis.tip_weights]))
+        centre = mbs.AddMarker(MarkerSuperElementPosition(
+            bodyNumber=body, meshNodeNumbers=[int(i) for i in basis.tip_nodes],
+            weightingFactors=[float(w) for w in basis.tip_weights]))
+        pivot = mbs.AddMarker(MarkerSuperElementPosition(
+            bodyNumber=body, meshNodeNumbers=[int(i) for i in nodes],
+            weightingFactors=[float(w) for w in weights]))
+        mbs.Assemble()
+        turned = float(mbs.GetMarkerOutput(face, ex.OV.Rotation)[2])
+        # measured 7.1e-11 of the rotation (1e-4 rad) for every mode
+        assert turned == pytest.approx(rho[k] * amplitude, rel=1e-8, abs=1e-15)
+        a = np.asarray(mbs.GetMarkerOutput(centre, ex.OV.Position))[:2]
+        b = np.asarray(mbs.GetMarkerOutput(pivot, ex.OV.Position))[:2]
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-14 * link.length)  # measured 1e-16 m
+    # the in-plane bending modes do turn the face
+    assert np.max(np.abs(rho)) > 1.0
