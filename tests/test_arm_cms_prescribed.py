@@ -254,3 +254,35 @@ def test_the_housing_turns_with_the_tip_face_and_pivots_on_its_centre():
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-14 * link.length)  # measured 1e-16 m
     # the in-plane bending modes do turn the face
     assert np.max(np.abs(rho)) > 1.0
+
+
+def test_the_housing_holds_the_tip_faces_rotation_all_along_a_run():
+    # the clamp's offset convention (the housing's reference angle against the frame's in
+    # the constraint's coordinates): in a run from joint angles (0.3, -0.5) under torques,
+    # housing 1's rotation is frame 1's φ₁ + ρ · q₁ at every step, to the constraint's
+    # round-off (measured 1.3e-16 rad, the face turning by up to 4e-3 rad)
+    from flm_exu.models import exudyn_adapter as ex
+    from flm_exu.models.cms import CMSSettings
+    from flm_exu.models.cms.arm import build_arm, face_rotation
+
+    s1 = LINK.replace(length=0.6, payload_mass=0.2, payload_inertia=1e-4)
+    s2 = LINK.replace(length=0.5, payload_mass=0.05, rotor_inertia=2e-6, gear_ratio=10.0,
+                      hub_inertia=1e-4)
+    arm = ArmParams(segments=(s1, s2), joint_angles=(0.3, -0.5))
+    settings = CMSSettings(**COARSE)
+    drives = (BangBang(0.03, 0.0, 0.05, 0.1), BangBang(-0.002, 0.02, 0.05, 0.08))
+    model = build_arm(arm, settings, drives)
+    sim, solver = ex.solver_settings(settings.dt, 0.1, spectral_radius=1.0,
+                                     relative_tolerance=1e-10, absolute_tolerance=1e-10,
+                                     sparse=False)
+    status = ex.run_dynamic(model.mbs, sim, solver, drive_parts=model.chain, dt=settings.dt)
+    assert status.ok, status.message
+    rows = 201
+    link, joint = model.links[0], model.joints[0]
+    housing = ex.sensor_data(model.mbs, joint.sensors["parent"], 0, rows) + link.housing_angle
+    frame = ex.sensor_data(model.mbs, model.first.sensors["hub"], 5, rows) + link.angle
+    q = ex.sensor_data(model.mbs, link.sensors["q"], None, rows)
+    face = frame + q @ face_rotation(link.basis)
+    assert np.abs(q @ face_rotation(link.basis)).max() > 1e-3     # the face does turn
+    np.testing.assert_allclose(housing, face, rtol=0, atol=1e-12)
+    assert housing[0] == pytest.approx(0.3, abs=1e-15)
