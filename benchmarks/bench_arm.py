@@ -12,7 +12,20 @@ one-segment arm runs too) under the first, each model with the same modes / elem
 bases cached). Printed per model: the arm's wall time over the link's, checked (the default
 validity checks) and unchecked, the steps each took, and the load average.
 
-    python benchmarks/bench_arm.py [--repeats 5]
+Measured (2 cores; arm ÷ link, checked / unchecked):
+
+- load 3.0–3.2 (before issue #24's cms work): ``ancf`` 1.29 / 1.91, ``cms`` 6.15 / 6.74,
+  ``amm`` 81 / 28;
+- load 6.6–7.1, after the cms arm's housings were clamped linearly (one
+  ``CoordinateVectorConstraint`` on the face rotation, the pivot on the face's centre node):
+  ``amm`` 47.2 / 12.6, ``cms`` 3.65 / 2.85, ``ancf`` 1.26 / 2.41 (this much load moves the
+  ratios: the cms alone, the old code at load 6.3 in the same hour, 5.12 / 7.92, the new at
+  6.4, 3.72 / 2.62). The cms arm's bound: Exudyn's solve 2.7× the link's (2.0× a Newton
+  iteration: two reduced bodies; 1.33× the iterations: the first Jacobian goes stale as the
+  chain turns), the checked run's ``amm`` stiffening pair and step companion besides
+  (docs/design.md, "Arms").
+
+    python benchmarks/bench_arm.py [--repeats 5] [--models cms ...]
 """
 
 from __future__ import annotations
@@ -51,9 +64,11 @@ def cases():
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--models", nargs="+", default=["amm", "cms", "ancf"],
+                        choices=["amm", "cms", "ancf"])
     args = parser.parse_args()
     runs, steps = {}, {}
-    for model in ("amm", "cms", "ancf"):
+    for model in args.models:
         for what, (params, drive) in cases().items():
             for checks in ("checked", "unchecked"):
                 settings = dict(SETTINGS[model], **(UNCHECKED[model] if checks == "unchecked"
@@ -75,7 +90,7 @@ def main() -> None:
           f"{load_after:.1f} after; {os.cpu_count()} cores")
     print(f"{'model':6s} {'arm ÷ link checked':>19s} {'unchecked':>10s} "
           f"{'steps link / arm':>17s} {'link checked [ms]':>18s}")
-    for model in ("amm", "cms", "ancf"):
+    for model in args.models:
         ratio = {c: median[(model, "two-link arm", c)] / median[(model, "one link", c)]
                  for c in ("checked", "unchecked")}
         print(f"{model:6s} {ratio['checked']:19.3g} {ratio['unchecked']:10.3g} "

@@ -18,14 +18,18 @@ link i along φᵢ = q₁ + … + qᵢ from joint i at Pᵢ):
 - **hub i**: hub 1 is the single link's (a rigid body of inertia I_h, + G² I_r with a rigid
   joint, on frame 1); hubs 2 … n are massless (their mass is the tip body before them, in
   link i−1's solid, as :func:`flm_exu.arm.rigid_dynamics`) with I_h on frame i's rot_z.
-- **housing i** (i < n, the next motor's stator): a massless ``NodeRigidBody2D`` clamped
-  (``GenericJoint``: x, y, rot_z) to link i's tip face (``MarkerSuperElementRigid`` on the face
-  nodes with their area weights: the face's mean position and its least-squares rotation).
-  Joint i+1's pivot is its centre, the face centre (a ``RevoluteJoint2D`` to frame i+1's
-  position): Pᵢ₊₁ = Pᵢ + Lᵢ (cos φᵢ, sin φᵢ) at the start, so qᵢ₊₁ is hub i+1's angle from
-  the tip face's rotation, the solid's counterpart of the tip tangent. The tip body's mass,
-  inertia and offset stay in link i's solid (the modes include them); the housing only carries
-  the joint's reaction, its bearing and its rotor.
+- **housing i** (i < n, the next motor's stator): a massless ``Node1D``, the housing's
+  rotation, held to link i's tip face's by one linear ``CoordinateVectorConstraint``:
+  θ_h = φᵢ + ρ · q, ρ the face's linearised least-squares rotation per mode
+  (:func:`face_rotation`, what a ``MarkerSuperElementRigid`` reads of the face to first
+  order). Joint i+1's pivot is the face's centre (a ``MarkerSuperElementPosition`` on its
+  centre node, :func:`pivot_weights`; a ``RevoluteJoint2D`` to frame i+1's position): Pᵢ₊₁
+  = Pᵢ + Lᵢ (cos φᵢ, sin φᵢ) at the start, so qᵢ₊₁ is hub i+1's angle from the tip face's
+  rotation, the solid's counterpart of the tip tangent. The tip body's mass, inertia and
+  offset stay in link i's solid (the modes include them); the housing only carries the
+  joint's reaction, its bearing and its rotor. (It was a massless ``NodeRigidBody2D``
+  clamped by a ``GenericJoint`` to a ``MarkerSuperElementRigid`` on the face: the same
+  results to 3e-7 rad, but that marker's reaction forces took half of Exudyn's solve.)
 - **joint drives**: joint 1 the single link's drive train against the ground
   (:func:`flm_exu.models.exudyn_adapter.add_drive`: rotor, joint spring, bearing, Coulomb
   friction, torque); joints 2 … n the relative torque between housing i−1 and frame i with its
@@ -34,6 +38,15 @@ link i along φᵢ = q₁ + … + qᵢ from joint i at Pᵢ):
   (:func:`flm_exu.models.exudyn_adapter.add_joint_drive`), with a joint spring's rotor on its
   own coordinate and Coulomb friction with stiction at the rotor bearing (as the ``ancf``
   arm's).
+- **prescribed joints** (as the ``ancf`` arm's): a joint whose drive is a
+  :class:`~flm_exu.drives.PrescribedMotion` θ(t) follows qᵢ(t) = qᵢ(0) + θ(t) by a
+  coordinate constraint: joint 1 the single link's prescribed hub
+  (:func:`flm_exu.models.exudyn_adapter.add_drive`, hub 1 then of inertia I_h only), joints
+  2 … n between housing i−1 and frame i
+  (:func:`flm_exu.models.exudyn_adapter.add_joint_motion`). An ideal drive: that joint's
+  rotor, bearing, spring and friction are left out; the torque its constraint takes is
+  ``applied_torque[:, i]`` and its work ∫ τᵢ dqᵢ is in the input work. Torques and motions
+  may be mixed; the settings' ρ∞ = 1 is then taken as 0.8 (:func:`arm_spectral_radius`).
 - **gravity**: on each reduced body as the force m g at a point that moves with its first
   moment, m r_c = m p + A (m χ + S_Ψ q) (χ the centre of mass at rest, S_Ψ = Φₜᵀ M Ψ the
   modes' first moments: the body's mass integral in its frame, what its kinetic energy is
@@ -70,6 +83,9 @@ gravity); the time step per link (``max_step_error``: the same arm at twice the 
 each link's change, or at half the step, twice it, as :mod:`flm_exu.checks.step`); the energy
 balance. The link that leaves a bound first decides and is named. A link whose tip peak is
 below 1e-3 of its travel (a stiff link) is not companion-checked (the single link's rule).
+With prescribed joints the ``amm`` pair (which has none) replays the torque each one's
+constraint took on an ideal drive (:func:`amm_companion`); the step companion at 2 dt runs
+only where the motions' breakpoints lie on its grid (else at dt/2).
 
 Coverage: the root strain is never vouched for (as the single link's cms: the solid's strain
 at the clamp has no estimate); where the stiffening pair cannot run this arm (the ``amm`` arm
@@ -95,8 +111,8 @@ The linear plant: :mod:`flm_exu.models.cms.arm_plant` (under gravity too).
 Joint springs and Coulomb friction at joints 2 … n: the shared joint drive's
 (:func:`flm_exu.models.exudyn_adapter.add_joint_drive`, as the ``ancf`` arm's).
 
-Not yet for arms: prescribed drives, initial states, the plant and natural frequencies with a
-joint spring beyond joint 1, the momentum balance (arms record no angular momentum) and mode shapes.
+Not yet for arms: initial states, the plant and natural frequencies with a joint spring
+beyond joint 1, the momentum balance (arms record no angular momentum) and mode shapes.
 """
 
 from __future__ import annotations
@@ -124,8 +140,11 @@ __all__ = ["CMSArmSystem", "CMSArmPlan", "check_arm_run", "build_arm", "run_arm"
            "joint_drive"]
 
 _OWNER = "the cms model of an arm"
-#: the housing's rotation among its NodeRigidBody2D coordinates
-_HOUSING_COORDINATE = 2
+#: the housing's rotation: its Node1D's one coordinate
+_HOUSING_COORDINATE = 0
+#: generalized-α's ρ∞ for an arm with a prescribed joint where the settings give 1 (see
+#: arm_spectral_radius)
+_PRESCRIBED_SPECTRAL_RADIUS = 0.8
 #: the step companions' factors (flm_exu.checks.step: e <= 0.6 d against twice the step,
 #: e <= 2 d against half of it)
 _COARSER, _FINER = 0.6, 2.0
@@ -182,8 +201,8 @@ class CMSArmPlan:
     Attributes
     ----------
     params : ArmParams
-    drive : tuple of TorqueDrive
-        One per joint.
+    drive : tuple of TorqueDrive or PrescribedMotion, or Feedback
+        One per joint (or one Feedback for all).
     t_end : float
         [s].
     settings : CMSSettings
@@ -237,16 +256,17 @@ def check_arm_run(arm: ArmParams, drives, t_end: float, settings: CMSSettings) -
     Raises
     ------
     TypeError, ValueError
-        When ``drives`` is not one motor torque per joint nor one arm's Feedback
-        (:func:`flm_exu.arm.check_arm_feedback`: its outputs, its saturation per joint; a
-        Feedback in a tuple, a prescribed motion),
+        When ``drives`` is not one motor torque or prescribed motion (from rest: θ(0) =
+        θ̇(0) = 0) per joint nor one arm's Feedback (:func:`flm_exu.arm.check_arm_feedback`:
+        its outputs, its saturation per joint; a Feedback in a tuple), a motion's
+        breakpoints are off the step grid,
         the output step exceeds ``t_end``, a segment's mesh size or
         slenderness does not fit (:func:`~flm_exu.models.cms.settings.check_mesh_size`, per
         segment), or the step does not suit a segment's drive (the single link's checks:
         ``CMSSettings.dt``, ``max_phase_error``).
     """
     drives = check_drives(arm, drives)
-    check_torque_drives(drives, _OWNER)
+    check_torque_drives(drives, _OWNER, prescribed=True)
     for i, s in enumerate(arm.segments):
         if s.payload_offset > 0 and (i > 0 or arm.gravity is not None):
             where = (f"segment {i}'s frame rides on the joint before it" if i > 0 else
@@ -307,6 +327,95 @@ def _rotation(angle: float) -> list:
     return [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
 
 
+def face_rotation(basis: ModeBasis) -> np.ndarray:
+    """The tip face's rotation about z per unit modal coordinate, (m,) [rad]: the linearised
+    least-squares rotation of the face nodes' displacements about their weighted centre,
+    θ = J⁻¹ Σ wₖ dₖ × uₖ with J = Σ wₖ (|dₖ|² I − dₖ dₖᵀ) (dₖ a node's offset from the
+    centre), its z component. What ``MarkerSuperElementRigid`` reads of a face to first
+    order (the linear solid's own rotation; they differ by O(θ³))."""
+    interface, nodes, w = basis.interface, basis.tip_nodes, basis.tip_weights
+    rows = (3 * np.asarray(nodes)[:, None] + np.arange(3)).ravel()
+    x_ref = np.asarray(interface.xRef)[rows].reshape(-1, 3)
+    modes = np.asarray(interface.modeBasis)[rows].reshape(len(nodes), 3, -1)
+    d = x_ref - w @ x_ref
+    J = np.einsum("k,ki,kj->ij", w, d, d)
+    J = np.trace(J) * np.eye(3) - J
+    moment = np.einsum("k,ki,kjm->ijm", w, d, modes)        # Σ w d_i u_j per mode
+    torque = np.stack([moment[1, 2] - moment[2, 1], moment[2, 0] - moment[0, 2],
+                       moment[0, 1] - moment[1, 0]])
+    return np.linalg.solve(J, torque)[2]
+
+
+def pivot_weights(basis: ModeBasis) -> tuple[np.ndarray, np.ndarray]:
+    """Face nodes and weights of joint i+1's pivot on link i's tip face: the face's centre
+    node where the mesh has one (27-node bricks always do: the link's axis at its end), else
+    a point that is the face's weighted centre in the plane of motion exactly (Σ w = 1,
+    Σ wₖ (x̄ₖ, ȳₖ) and Σ wₖ Ψₖ (x, y rows, each mode) those of the face's area weights) on as
+    few of its nodes as a QR with column pivoting of the conditions (rows scaled to 1) needs
+    for a residual below 1e-12 (the default mesh's 15-node face, 4 modes: 7).
+
+    Exudyn's ``MarkerSuperElementPosition`` costs about 1 µs per node and Newton iteration,
+    the arm's largest constraint cost once the clamp is linear (the 7-node centre: 25 % more
+    solve time on the two-link arm of benchmarks/bench_arm.py than the centre node). The two
+    pivots differ by the section's Poisson warping only: on that arm with ν = 0 by 1e-8 of
+    the joints' travel and the tips' peaks, with ν = 0.33 by 5.8e-5 / 2.7e-5 of the joints'
+    travel and 2.5e-4 / 2.3e-4 of the tips' peaks (measured), a hundredth of the arm's gap
+    to the ``ancf`` arm."""
+    from scipy.linalg import qr
+
+    interface, nodes, w = basis.interface, np.asarray(basis.tip_nodes), basis.tip_weights
+    rows = (3 * nodes[:, None] + np.arange(3)).ravel()
+    x_ref = np.asarray(interface.xRef)[rows].reshape(-1, 3)
+    modes = np.asarray(interface.modeBasis)[rows].reshape(len(nodes), 3, -1)
+    centre = w @ x_ref
+    size = float(np.max(np.ptp(x_ref, axis=0)))
+    at_centre = np.flatnonzero(np.linalg.norm(x_ref - centre, axis=1) <= 1e-9 * size)
+    if len(at_centre):
+        return nodes[at_centre[:1]], np.ones(1)
+    C = np.vstack([np.ones(len(nodes)), x_ref[:, 0], x_ref[:, 1]]
+                  + [modes[:, d, j] for d in range(2) for j in range(modes.shape[2])])
+    scale = np.max(np.abs(C), axis=1)
+    keep = scale > 0
+    C = C[keep] / scale[keep, None]
+    b = C @ w
+    _, _, order = qr(C, pivoting=True, mode="economic")
+    for r in range(1, len(nodes)):
+        chosen = np.sort(order[:r])
+        found = np.linalg.lstsq(C[:, chosen], b, rcond=None)[0]
+        if np.max(np.abs(C[:, chosen] @ found - b)) <= 1e-12:
+            return nodes[chosen], found
+    return nodes, np.asarray(w, dtype=float)
+
+
+def _add_housing(mbs, basis: ModeBasis, body: int, phi: float) -> tuple[int, int]:
+    """Housing i on link i's tip face (see the module): its rotation coordinate (a massless
+    ``Node1D``) held to the face's, φᵢ + ρ · q (:func:`face_rotation`), by one linear
+    ``CoordinateVectorConstraint``; joint i+1's pivot the face's centre
+    (``MarkerSuperElementPosition``, :func:`pivot_weights`). Returns (housing node, pivot
+    marker)."""
+    from exudyn.itemInterface import (CoordinateVectorConstraint, MarkerNodeCoordinates,
+                                      MarkerObjectODE2Coordinates, MarkerSuperElementPosition,
+                                      Node1D, ObjectRotationalMass1D)
+
+    housing = mbs.AddNode(Node1D(referenceCoordinates=[float(phi)],
+                                 initialCoordinates=[0.0], initialVelocities=[0.0]))
+    mbs.AddObject(ObjectRotationalMass1D(nodeNumber=housing, inertia=0.0))
+    rho = face_rotation(basis)
+    # the body's coordinates: its frame node's six (rot_z at HUB_COORDINATE), then the modes
+    X0 = np.zeros((1, 6 + len(rho)))
+    X0[0, HUB_COORDINATE] = 1.0
+    X0[0, 6:] = rho
+    mbs.AddObject(CoordinateVectorConstraint(
+        markerNumbers=[mbs.AddMarker(MarkerObjectODE2Coordinates(objectNumber=body)),
+                       mbs.AddMarker(MarkerNodeCoordinates(nodeNumber=housing))],
+        scalingMarker0=X0, scalingMarker1=np.ones((1, 1)), offset=[0.0]))
+    nodes, weights = pivot_weights(basis)
+    pivot = mbs.AddMarker(MarkerSuperElementPosition(
+        bodyNumber=body, meshNodeNumbers=[int(k) for k in nodes],
+        weightingFactors=[float(v) for v in weights]))
+    return housing, pivot
+
+
 def _face(basis: ModeBasis) -> tuple[np.ndarray, np.ndarray]:
     """The tip face's weighted reference centre (3,) and mode rows (3, m), in the frame."""
     interface, nodes, w = basis.interface, basis.tip_nodes, basis.tip_weights
@@ -327,8 +436,9 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
         ``joint_angles`` [rad]; the links start undeformed and at rest there.
     settings : CMSSettings
         The mesh, ``n_modes``, ``dt`` [s] (the torque samples).
-    drives : tuple of TorqueDrive, or Feedback
-        One per joint, checked (:func:`check_arm_run`); or one arm's Feedback for all joints
+    drives : tuple of TorqueDrive or PrescribedMotion, or Feedback
+        One per joint, checked (:func:`check_arm_run`): a torque, or a prescribed motion of
+        the joint angle (a constraint, see the module); or one arm's Feedback for all joints
         (zero torque loads built, the sampled controller installed:
         :func:`flm_exu.models.exudyn_adapter.chain_feedback` reading :func:`arm_reader`).
     plant : bool
@@ -341,13 +451,10 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
     CMSArmSystem
         Assembled, with its sensors (the chain's pre-step installed).
     """
-    from exudyn.itemInterface import (CoordinateConstraint, GenericJoint, LoadForceVector,
-                                      MarkerBodyPosition, MarkerBodyRigid,
+    from exudyn.itemInterface import (CoordinateConstraint, LoadForceVector,
                                       MarkerNodeCoordinate, MarkerNodePosition,
-                                      MarkerSuperElementPosition, MarkerSuperElementRigid,
-                                      NodeRigidBody2D, ObjectGenericODE2, ObjectRigidBody,
-                                      ObjectRigidBody2D, RevoluteJoint2D, SensorNode,
-                                      VGenericJoint)
+                                      MarkerSuperElementPosition, ObjectGenericODE2,
+                                      ObjectRigidBody, RevoluteJoint2D, SensorNode)
     from .. import exudyn_adapter as ex
 
     from ...drives import BangBang
@@ -355,6 +462,8 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
     feedback = drives if is_feedback(drives) and not plant else None
     if feedback is not None or plant:
         drives = (BangBang(0.0),) * arm.n_joints    # the loads, set by the controller
+    # a prescribed joint is an ideal drive: no rotor, bearing, spring or friction
+    imposed = [ex.kind_of(d).imposed for d in drives]
     SC, mbs, ground = ex.new_system()
     bases: dict = {}
     links: list[_Link] = []
@@ -381,7 +490,8 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
                                                               marker]))
         hub = None
         if i == 0:
-            inertia = ex.hub_body_inertia(p)
+            # hub 1 carries a rigid joint's rotor (the single link's), not a prescribed one's
+            inertia = p.hub_inertia if imposed[0] else ex.hub_body_inertia(p)
             if inertia > 0:
                 hub = mbs.AddObject(ObjectRigidBody(
                     nodeNumber=frame, mass=_HUB_MASS,
@@ -412,22 +522,7 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
         A = np.asarray(_rotation(phi))
         face = pivot + A @ centre_local
         if i < n - 1:
-            # housing i: massless, clamped to the tip face; joint i+1's pivot at its centre
-            housing = mbs.AddNode(NodeRigidBody2D(referenceCoordinates=[
-                float(face[0]), float(face[1]), float(phi)]))
-            h_body = mbs.AddObject(ObjectRigidBody2D(nodeNumber=housing, mass=0.0,
-                                                     inertia=0.0))
-            m_face = mbs.AddMarker(MarkerSuperElementRigid(
-                bodyNumber=body, offset=[0.0, 0.0, 0.0],
-                meshNodeNumbers=[int(k) for k in basis.tip_nodes],
-                weightingFactors=[float(w) for w in basis.tip_weights]))
-            m_house = mbs.AddMarker(MarkerBodyRigid(bodyNumber=h_body,
-                                                    localPosition=[0.0, 0.0, 0.0]))
-            mbs.AddObject(GenericJoint(markerNumbers=[m_face, m_house],
-                                       constrainedAxes=[1, 1, 0, 0, 0, 1],
-                                       visualization=VGenericJoint(show=False)))
-            parent_pivot = mbs.AddMarker(MarkerBodyPosition(bodyNumber=h_body,
-                                                            localPosition=[0.0, 0.0, 0.0]))
+            housing, parent_pivot = _add_housing(mbs, basis, body, phi)
             link.housing, link.housing_angle = housing, float(phi)
         for name, kind in (("q", ex.OV.Coordinates), ("q_t", ex.OV.Coordinates_t)):
             link.sensors[name] = mbs.AddSensor(SensorNode(nodeNumber=modal, storeInternal=True,
@@ -437,7 +532,11 @@ def build_arm(arm: ArmParams, settings: CMSSettings, drives: tuple,
     first = ex.add_drive(mbs, ground, links[0].frame, HUB_COORDINATE, arm.segments[0],
                          drives[0], settings.dt, owner="CMSSettings.dt",
                          **({"plant": True} if plant else {}))
-    joints = [ex.add_joint_drive(mbs, links[i - 1].housing, links[i].frame, arm.segments[i],
+    joints = [ex.add_joint_motion(mbs, links[i - 1].housing, links[i].frame, arm.segments[i],
+                                  drives[i], parent_coordinate=_HOUSING_COORDINATE,
+                                  hub_coordinate=HUB_COORDINATE)
+              if imposed[i] else
+              ex.add_joint_drive(mbs, links[i - 1].housing, links[i].frame, arm.segments[i],
                                  drives[i], settings.dt, parent_coordinate=_HOUSING_COORDINATE,
                                  hub_coordinate=HUB_COORDINATE) for i in range(1, n)]
     chain = ex.chain_pre_step(mbs, first, joints)
@@ -481,7 +580,9 @@ def arm_reader(model: CMSArmSystem, arm: ArmParams, names: tuple,
         if i == 0:
             return own
         parent = model.links[i - 1]
-        other = mbs.GetNodeOutput(parent.housing, kind)[_HOUSING_COORDINATE]
+        # a Node1D's output is a scalar
+        other = float(np.atleast_1d(mbs.GetNodeOutput(parent.housing, kind))[
+            _HOUSING_COORDINATE])
         if kind == OV.Coordinates:
             other = other + parent.housing_angle
         return own - other
@@ -518,6 +619,19 @@ def arm_newton_tolerances(arm: ArmParams, drives: tuple, t_end: float,
     return rtol, atol
 
 
+def arm_spectral_radius(drives, settings: CMSSettings) -> float:
+    """Generalized-α's ρ∞ of an arm's run: ``CMSSettings.spectral_radius``, but its default
+    1 is taken as ``_PRESCRIBED_SPECTRAL_RADIUS`` (0.8, the ``ancf`` arm's default there)
+    when a joint is prescribed: at ρ∞ = 1 the chain's constraint multipliers are not damped,
+    and the torque a prescribed joint reports oscillated step to step (on
+    tests/test_arm_prescribed.py's stiff arm joint 2's at 64 times the rigid chain's peak,
+    its angle exact all along; at 0.95, 0.9 and 0.8 within 6e-4 of it: measured)."""
+    radius = float(settings.spectral_radius)
+    if radius == 1.0 and any(_prescribed(drives)):
+        return _PRESCRIBED_SPECTRAL_RADIUS
+    return radius
+
+
 def run_arm(plan: CMSArmPlan) -> ArmResult:
     """Solve an arm's plan and collect its result (a one-segment arm without gravity: the
     single link's run, as an ArmResult).
@@ -541,14 +655,16 @@ def run_arm(plan: CMSArmPlan) -> ArmResult:
                                            plan.t_end, plan.model)
     dt = settings.dt
     rtol, atol = arm_newton_tolerances(arm, drives, t_end, settings)
+    radius = arm_spectral_radius(drives, settings)
     sim, solver_type = ex.solver_settings(
-        dt, t_end, integrator=settings.integrator, spectral_radius=settings.spectral_radius,
+        dt, t_end, integrator=settings.integrator, spectral_radius=radius,
         relative_tolerance=rtol, absolute_tolerance=atol,
         modified_newton=settings.newton == "modified",
         sparse=settings.n_modes * arm.n_joints > _DENSE_MAX_MODES)
     status = ex.run_dynamic(model.mbs, sim, solver_type, owner="CMSSettings",
                             drive_parts=model.chain, dt=dt)
-    status.stats = dict(status.stats, relative_tolerance=rtol, absolute_tolerance=atol)
+    status.stats = dict(status.stats, relative_tolerance=rtol, absolute_tolerance=atol,
+                        spectral_radius=radius)
     whole, last = ex.time_steps(dt, t_end)
     rows = whole + (2 if last else 1)
     if not status.ok:
@@ -774,6 +890,45 @@ def companion_drives(plan: CMSArmPlan):
     return tuple(TabulatedTorque(times=tuple(times), torques=tuple(u)) for u in tables)
 
 
+def _prescribed(drives) -> list[bool]:
+    """Per joint: whether its drive is a prescribed motion (none under a Feedback)."""
+    return [] if is_feedback(drives) else [bool(d.prescribed) for d in drives]
+
+
+def amm_companion(plan: CMSArmPlan) -> tuple[ArmParams, object]:
+    """The arm and drives the stiffening pair's ``amm`` arm runs: :func:`companion_drives`
+    on the run's own arm; a prescribed joint (the ``amm`` arm has none: its joint angles are
+    free) as the torque its constraint took at every step (τᵢ, joint side, a
+    :class:`~flm_exu.drives.TabulatedTorque`, piecewise linear as the trapezoidal rule
+    integrated it) on an ideal drive, the segment's rotor, bearing, joint spring and
+    friction left out and G = 1, as the run bypassed them. Replayed open loop, the ``amm``
+    arm's joints follow the motion to the two models' difference; the pair's estimate is
+    the stiffening's effect on the tips under that loading, with and without, as for a
+    torque drive."""
+    flags = _prescribed(plan.drive)
+    if not any(flags):
+        return plan.params, companion_drives(plan)
+    from .. import exudyn_adapter as ex
+    from ...drives import TabulatedTorque
+
+    mbs, model, rows = plan.model.mbs, plan.model, plan.rows
+    times = ex.step_times(plan.settings.dt, plan.t_end, rows)
+    segments, drives = list(plan.params.segments), list(plan.drive)
+    for i, prescribed in enumerate(flags):
+        if not prescribed:
+            continue
+        if i == 0:
+            tau = ex.drive_histories(mbs, model.first, rows)["applied_torque"]
+        else:
+            tau = -ex.sensor_data(mbs, model.joints[i - 1].sensors["constraint"], 0, rows)
+        segments[i] = segments[i].replace(gear_ratio=1.0, rotor_inertia=0.0,
+                                          bearing_damping=0.0, friction_torque=0.0,
+                                          joint_stiffness=None)
+        drives[i] = TabulatedTorque(times=tuple(float(t) for t in times),
+                                    torques=tuple(float(u) for u in tau))
+    return plan.params.replace(segments=tuple(segments)), tuple(drives)
+
+
 def _per_link_estimate(plan: CMSArmPlan, name: str, label: str, factor: float,
                        companion: Callable):
     """A companion check's estimate for ``finalize_arm``: (t, tip, threshold) ->
@@ -817,7 +972,7 @@ def _amm_refusal(plan: CMSArmPlan) -> str:
     from ...checks.stiffening import companion_settings
 
     try:
-        amm_check(plan.params, companion_drives(plan), plan.t_end,
+        amm_check(*amm_companion(plan), plan.t_end,
                   companion_settings(geometric_stiffening=True))
     except (TypeError, ValueError) as exc:
         return str(exc)
@@ -837,11 +992,11 @@ def _stiffening_estimate(plan: CMSArmPlan):
 
     def companion():
         found = {}
+        arm, drives = amm_companion(plan)
         for stiffened in (True, False):
             settings = companion_settings(geometric_stiffening=stiffened, output_step=step)
             settings = replace(settings, max_truncation_error=None)
-            found[stiffened] = amm_simulate(plan.params, companion_drives(plan), plan.t_end,
-                                            settings)
+            found[stiffened] = amm_simulate(arm, drives, plan.t_end, settings)
         stiff, linear = found[True], found[False]
         n = min(len(stiff.t), len(linear.t))
         failed = "; ".join(r.message[:160] for r in (stiff, linear) if not r.success)
@@ -870,6 +1025,13 @@ def _step_estimate(plan: CMSArmPlan):
     if is_feedback(plan.drive) and plan.drive.fresh() is not None:
         # the same loop at twice the step: its steps must keep the sample instants
         coarse_ok = coarse_ok and _divides(2.0 * dt, float(plan.drive.sample_time))
+    if not is_feedback(plan.drive):
+        from .. import exudyn_adapter as ex
+
+        # a prescribed motion's breakpoints must lie on the companion's grid too
+        coarse_ok = coarse_ok and all(
+            ex.kind_of(d).off_grid(d, 2.0 * dt, plan.t_end, "CMSSettings.dt") is None
+            for d in plan.drive if d.prescribed)
     result = plan.result
 
     def runs_at(step):
