@@ -270,10 +270,7 @@ def test_bad_plants_refused_before_any_mesh(no_solver):
     # mesh (tests/test_arm_plants_gravity.py holds the plants under gravity)
     with pytest.raises(ValueError, match="max_stiffening_error"):
         linearize("cms", arm.replace(gravity=9.81), settings=COARSE)
-    spring = arm.replace(segments=(arm.segments[0], arm.segments[1].replace(
-        joint_stiffness=10.0)))
-    with pytest.raises(ValueError, match=r"segments\[1\]\.joint_stiffness"):
-        linearize("cms", spring, settings=COARSE)
+    # joint springs at any joint: tests/test_arm_plant_springs.py
     offset = arm.replace(segments=(arm.segments[0], arm.segments[1].replace(
         payload_offset=0.01)))
     with pytest.raises(ValueError, match=r"segments\[1\]\.payload_offset"):

@@ -318,7 +318,4 @@ def test_bad_feedback_and_plants_refused():
     # the cms arm holds no offset payload under gravity (its run refuses it too)
     with pytest.raises(ValueError, match=r"segments\[0\]\.payload_offset"):
         linearize("cms", arm.replace(gravity=9.81))
-    spring = arm.replace(segments=(arm.segments[0], arm.segments[1].replace(
-        joint_stiffness=10.0, rotor_inertia=1e-5)))
-    with pytest.raises(ValueError, match=r"segments\[1\]\.joint_stiffness"):
-        linearize("amm", spring)
+    # joint springs at any joint: tests/test_arm_plant_springs.py

@@ -193,6 +193,10 @@ class ArmEquilibrium:
         Per link, positions along it [m] and the static deflection there [m].
     gravity : float or None
         g [m/s²] of the arm (None: a horizontal plane, the equilibrium is rest).
+    rotor_angle : ndarray (n,) or None
+        Each joint's rotor, the gearbox output's angle in its housing [rad] (joint side):
+        qᵢ at a rigid joint, qᵢ + Gᵢ uᵢ / K_s at a sprung one (its spring carries the
+        holding torque).
     """
 
     configuration: np.ndarray
@@ -203,6 +207,7 @@ class ArmEquilibrium:
     stations: list
     deflection: list
     gravity: float | None = None
+    rotor_angle: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -7,7 +7,11 @@ gravity the links sag to δ₀ and the joints need the torques u₀:
 
     K_δ δ₀ + ∂V/∂δ (q₀, δ₀) = 0,      Gᵢ u₀ᵢ = ∂V/∂qᵢ (q₀, δ₀)
 
-(δ₀ by Newton's method from 0; no joint springs, so K has no q rows). About (z₀, u₀) the
+(δ₀ by Newton's method from 0). A sprung joint (its rotor coordinate ψᵢ, the gearbox
+output's turn in its housing: :class:`~flm_exu.models.amm.arm.ArmSystem`) passes the holding
+torque through its spring, which V does not see (the rotor turns about its own axis):
+K_s (ψ₀ᵢ − q₀ᵢ) = Gᵢ u₀ᵢ, so ψ₀ᵢ = q₀ᵢ + Gᵢ u₀ᵢ / K_s, the spring pre-loaded (a run starts
+with it relaxed, ψ = q: at rest there only without gravity). About (z₀, u₀) the
 velocity terms h, quadratic in ż, and M(z) z̈ vanish to first order, so
 
     M(z₀) Δz̈ + D Δż + (K + ∂²V/∂z²(z₀)) Δz = B G Δu
@@ -38,15 +42,6 @@ __all__ = ["arm_equilibrium", "linear_arm_plant", "gravity_stiffening_estimate"]
 _OWNER = "the amm model of an arm"
 #: Newton iterations for the static sag (it converges in 1–3: V is nearly linear in δ)
 _MAX_NEWTON = 20
-
-
-def _check(arm: ArmParams) -> None:
-    for i, s in enumerate(arm.segments):
-        if not s.rigid_joint:
-            raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"
-                             f" N m/rad: the linear plant of {_OWNER} has no joint springs "
-                             f"yet (its simulations have); use joint_stiffness=None for "
-                             f"segment {i}")
 
 
 def _potential(system: ArmSystem, Z: np.ndarray) -> np.ndarray:
@@ -96,12 +91,8 @@ def _hessian(system: ArmSystem, z: np.ndarray) -> np.ndarray:
 
 
 def _stiffness(system: ArmSystem) -> np.ndarray:
-    n, m, N = system.n, system.m, system.N
-    K = np.zeros((N, N))
-    for i in range(n):
-        sl = slice(n + i * m, n + (i + 1) * m)
-        K[sl, sl] = system.stiffness[i]
-    return K
+    """The links' modal blocks and the joint springs K_s on (ψᵢ, qᵢ) [N m/rad, ...]."""
+    return system.linear_matrices(system.start())[2]
 
 
 def _equilibrium_state(system: ArmSystem) -> tuple[np.ndarray, np.ndarray, int]:
@@ -125,7 +116,11 @@ def _equilibrium_state(system: ArmSystem) -> tuple[np.ndarray, np.ndarray, int]:
     else:
         raise RuntimeError(f"{_OWNER}: the static sag did not converge in {_MAX_NEWTON} "
                            f"Newton iterations (links too soft for their weight?)")
-    torque = _gradient(system, z)[:n] / system.gear
+    g = _gradient(system, z)[:n]
+    torque = g / system.gear
+    for i, c in enumerate(system.joint_cols):
+        if c >= n:                    # the spring carries G u: K_s (ψ − q) = ∂V/∂qᵢ
+            z[c] = z[i] + g[i] / system.joint_par[i, 2]
     return z, torque, iterations
 
 
@@ -144,15 +139,16 @@ def _report(system: ArmSystem, z: np.ndarray, torque: np.ndarray,
         strains.append(float(0.5 * p.thickness * (d @ system.modes[i].shape(0.0, 2)[:, 0])))
         stations.append(x)
         shapes.append(v)
+    rotor = np.array([z[c] if c >= n else z[i] for i, c in enumerate(system.joint_cols)])
     return ArmEquilibrium(configuration=np.array(arm.joint_angles, dtype=float),
                           holding_torque=torque, joint_torque=system.gear * torque,
+                          rotor_angle=rotor,
                           tip_deflection=np.array(tips), root_strain=np.array(strains),
                           stations=stations, deflection=shapes, gravity=arm.gravity)
 
 
 def arm_equilibrium(arm: ArmParams, settings: AMMSettings) -> ArmEquilibrium:
     """The AMM arm's static equilibrium at rest in ``arm.joint_angles`` (see the module)."""
-    _check(arm)
     system = build_arm_system(arm, settings)
     z, torque, _ = _equilibrium_state(system)
     return _report(system, z, torque, settings)
@@ -160,11 +156,12 @@ def arm_equilibrium(arm: ArmParams, settings: AMMSettings) -> ArmEquilibrium:
 
 def linear_arm_plant(arm: ArmParams, settings: AMMSettings) -> ArmPlant:
     """The AMM arm linearised about its static equilibrium in ``arm.joint_angles`` (see the
-    module): coordinates ``q_1`` … ``q_n`` and each link's modal ``delta_i_k``; inputs the n
-    motor torques (Gᵢ on qᵢ); every arm output (:func:`flm_exu.outputs.arm_outputs`) as
-    rows on them. Coulomb friction is left out (as the single link's plant); joint springs
-    are refused."""
-    _check(arm)
+    module): coordinates ``q_1`` … ``q_n``, each link's modal ``delta_i_k`` and, for each
+    sprung joint i, its rotor ``phi_i`` (the gearbox output's angle in its housing [rad], as
+    the single link's ``phi``; the spring K_s on phi_i − q_i); inputs the n motor torques
+    (Gᵢ on qᵢ, or on phi_i at a sprung joint); every arm output
+    (:func:`flm_exu.outputs.arm_outputs`) as rows on them. Coulomb friction is left out (as
+    the single link's plant)."""
     _check_stiffening(arm, settings)
     system = build_arm_system(arm, settings)
     n, m, N = system.n, system.m, system.N
@@ -174,13 +171,14 @@ def linear_arm_plant(arm: ArmParams, settings: AMMSettings) -> ArmPlant:
         K = K + _hessian(system, z)
     M, D, _ = system.linear_matrices(z)
     B = np.zeros((N, n))
-    B[np.arange(n), np.arange(n)] = system.gear
+    B[system.joint_cols, np.arange(n)] = system.gear       # on the rotor at a sprung joint
     names = arm_outputs(n)
     rows = measurement_rows(system, names)
     zero = np.zeros(N)
     outputs = {name: (row[:N], row[N:2 * N], zero) for name, row in zip(names, rows)}
     coordinates = tuple(f"q_{i + 1}" for i in range(n)) + tuple(
-        f"delta_{i + 1}_{k + 1}" for i in range(n) for k in range(m))
+        f"delta_{i + 1}_{k + 1}" for i in range(n) for k in range(m)) + tuple(
+        f"phi_{i + 1}" for i, c in enumerate(system.joint_cols) if c >= n)
     return ArmPlant(mass=M, damping=D, stiffness=K, input=B, outputs=outputs,
                     coordinates=coordinates, model="amm",
                     notes=f"amm arm, {m} clamped modes per link, about the static "
@@ -198,8 +196,8 @@ def gravity_stiffening_estimate(arm: ArmParams) -> float:
     pendulum poles skipped).
     The cms tracks the unstiffened AMM under gravity to its mesh's gap
     (tests/test_arm_plants_gravity.py); the stiffened AMM tracks the ANCF (which carries
-    the prestress) to ~1e-3 at sags of 1 % of the length. A joint spring is left out of the
-    estimate (the AMM arm has none; it moves no axial load).
+    the prestress) to ~1e-3 at sags of 1 % of the length. The joint springs are left out of
+    the estimate (they carry no axial load).
 
     Returns
     -------

@@ -47,11 +47,13 @@ __all__ = ["linear_arm_plant", "arm_frequencies", "arm_equilibrium"]
 _OWNER = "the ancf model of an arm"
 
 
-def _check(arm: ArmParams) -> None:
-    for i, s in enumerate(arm.segments):
-        if not s.rigid_joint and i > 0:
-            raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"
-                             f" N m/rad: {_OWNER} has a joint spring at joint 1 only")
+def _plant_arm(arm: ArmParams) -> ArmParams:
+    """The arm the plant is built of: Coulomb friction left out at every joint (not
+    differentiable at rest; joint 1's drive leaves it out itself, the joints beyond would
+    add their stick constraint)."""
+    if all(s.friction_torque == 0 for s in arm.segments):
+        return arm
+    return arm.replace(segments=tuple(s.replace(friction_torque=0.0) for s in arm.segments))
 
 
 def _inputs_and_rows(model, arm: ArmParams) -> tuple[np.ndarray, dict]:
@@ -70,8 +72,11 @@ def _inputs_and_rows(model, arm: ArmParams) -> tuple[np.ndarray, dict]:
     B[:, 0] = row(model.first.drive_node, model.first.drive_coordinate,
                   arm.segments[0].gear_ratio)
     for i in range(1, n):
-        g = arm.segments[i].gear_ratio
-        B[:, i] = row(model.hubs[i], 2, g) - row(parents[i], 2, g)
+        # the torque on the drive coordinate (the rotor with a joint spring, else hub i),
+        # its reaction on the housing
+        g, joint = arm.segments[i].gear_ratio, model.joints[i - 1]
+        B[:, i] = (row(joint.drive_node, joint.drive_coordinate, g)
+                   - row(joint.parent_node, joint.parent_coordinate, g))
     zero = np.zeros(size)
     outputs = {}
     for name in arm_outputs(n):
@@ -143,13 +148,17 @@ def _report(model, arm: ArmParams, settings: ANCFSettings, state, values) -> Arm
         joint_torque=gears * state.inputs,
         tip_deflection=np.array([values[f"tip_deflection_{i + 1}"] for i in range(n)]),
         root_strain=np.array([values[f"root_strain_{i + 1}"] for i in range(n)]),
-        stations=stations, deflection=shapes, gravity=arm.gravity)
+        stations=stations, deflection=shapes, gravity=arm.gravity,
+        rotor_angle=X.rotor_angles(mbs, [model.first, *model.joints], arm.joint_angles,
+                                   state.coordinates))
 
 
 def linear_arm_plant(arm: ArmParams, settings: ANCFSettings) -> ArmPlant:
     """The ANCF arm linearised about its static equilibrium in ``arm.joint_angles`` (rest
-    without gravity; see the module)."""
-    _check(arm)
+    without gravity; see the module). With a joint spring the torque acts on its rotor
+    (the single link's convention); under gravity the spring carries the holding torque, its
+    rotor at qᵢ + Gᵢ uᵢ / K_s (``equilibrium.rotor_angle``); friction is left out."""
+    arm = _plant_arm(arm)
     n = arm.n_joints
     if arm.gravity is None:
         model = build_arm(arm, settings, None, plant=True)
@@ -205,7 +214,7 @@ def _rest(arm: ArmParams, settings: ANCFSettings) -> ArmEquilibrium:
                           holding_torque=np.zeros(n), joint_torque=np.zeros(n),
                           tip_deflection=np.zeros(n), root_strain=np.zeros(n),
                           stations=stations, deflection=[np.zeros_like(x) for x in stations],
-                          gravity=None)
+                          gravity=None, rotor_angle=np.array(arm.joint_angles, dtype=float))
 
 
 def arm_equilibrium(arm: ArmParams, settings: ANCFSettings) -> ArmEquilibrium:

@@ -53,13 +53,10 @@ _OWNER = "the cms model of an arm"
 
 
 def _refuse(arm: ArmParams, settings: CMSSettings, what: str) -> None:
-    """Refuse, before anything is meshed, what the plant cannot be: a joint spring beyond
-    joint 1, an offset payload beyond segment 0 or under gravity (the run refuses it:
+    """Refuse, before anything is meshed, what the plant cannot be: an offset payload beyond
+    segment 0 or under gravity (the run refuses it:
     :func:`flm_exu.models.cms.arm.check_arm_run`), a mesh that does not fit a segment."""
     for i, s in enumerate(arm.segments):
-        if not s.rigid_joint and i > 0:
-            raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = {s.joint_stiffness!r}"
-                             f" N m/rad: {_OWNER} has a joint spring at joint 1 only")
         if s.payload_offset > 0 and (i > 0 or arm.gravity is not None):
             where = ("its frame translates" if i > 0 else "gravity acts on its first moment")
             raise ValueError(f"ArmParams.segments[{i}].payload_offset = {s.payload_offset!r} "
@@ -70,6 +67,15 @@ def _refuse(arm: ArmParams, settings: CMSSettings, what: str) -> None:
             check_mesh_size(s, settings)
         except ValueError as exc:
             raise ValueError(f"ArmParams.segments[{i}]: {exc}") from None
+
+
+def _plant_arm(arm: ArmParams) -> ArmParams:
+    """The arm the plant is built of: Coulomb friction left out at every joint (not
+    differentiable at rest; joint 1's drive leaves it out itself, the joints beyond would
+    add their stick constraint)."""
+    if all(s.friction_torque == 0 for s in arm.segments):
+        return arm
+    return arm.replace(segments=tuple(s.replace(friction_torque=0.0) for s in arm.segments))
 
 
 def _inputs_and_rows(model, arm: ArmParams, settings: CMSSettings) -> tuple[np.ndarray, dict]:
@@ -103,7 +109,11 @@ def _inputs_and_rows(model, arm: ArmParams, settings: CMSSettings) -> tuple[np.n
     B[:, 0] = row(model.first.drive_node, model.first.drive_coordinate,
                   arm.segments[0].gear_ratio)
     for i in range(1, n):
-        B[:, i] = arm.segments[i].gear_ratio * angle[i]
+        # the torque on the drive coordinate (the rotor with a joint spring, else frame i),
+        # its reaction on housing i−1
+        g, joint = arm.segments[i].gear_ratio, model.joints[i - 1]
+        B[:, i] = (row(joint.drive_node, joint.drive_coordinate, g)
+                   - row(joint.parent_node, joint.parent_coordinate, g))
     zero = np.zeros(size)
     outputs = {}
     for name in arm_outputs(n):
@@ -194,7 +204,9 @@ def _report(model, arm: ArmParams, settings: CMSSettings, state, values) -> ArmE
         joint_torque=gears * state.inputs,
         tip_deflection=np.array([values[f"tip_deflection_{i + 1}"] for i in range(n)]),
         root_strain=np.array([values[f"root_strain_{i + 1}"] for i in range(n)]),
-        stations=stations, deflection=shapes, gravity=arm.gravity)
+        stations=stations, deflection=shapes, gravity=arm.gravity,
+        rotor_angle=ex.rotor_angles(model.mbs, [model.first, *model.joints], arm.joint_angles,
+                                    state.coordinates))
 
 
 def linear_arm_plant(arm: ArmParams, settings: CMSSettings) -> ArmPlant:
@@ -203,6 +215,7 @@ def linear_arm_plant(arm: ArmParams, settings: CMSSettings) -> ArmPlant:
     from .. import exudyn_adapter as ex
     from .arm import build_arm
 
+    arm = _plant_arm(arm)
     _refuse(arm, settings, "linear plant")
     _check_stiffening(arm, settings)
     if arm.gravity is None:
@@ -210,7 +223,7 @@ def linear_arm_plant(arm: ArmParams, settings: CMSSettings) -> ArmPlant:
         B, outputs = _inputs_and_rows(model, arm, settings)
         M, C, K, G = ex.linear_system(model.mbs)
         equilibrium = _rest(arm, settings, [link.basis for link in model.links])
-        free = sum(1 for s in arm.segments if s.rigid_joint)
+        free = arm.n_joints    # a sprung joint turns with its rotor: n rigid motions still
         about = "rest"
     else:
         model, B, outputs, state, equilibrium = _loaded(arm, settings)
@@ -245,12 +258,13 @@ def _rest(arm: ArmParams, settings: CMSSettings, bases=None) -> ArmEquilibrium:
                           holding_torque=np.zeros(n), joint_torque=np.zeros(n),
                           tip_deflection=np.zeros(n), root_strain=np.zeros(n),
                           stations=stations, deflection=[np.zeros_like(x) for x in stations],
-                          gravity=None)
+                          gravity=None, rotor_angle=np.array(arm.joint_angles, dtype=float))
 
 
 def arm_equilibrium(arm: ArmParams, settings: CMSSettings) -> ArmEquilibrium:
     """The CMS arm's static equilibrium at rest in ``arm.joint_angles``: rest without
     gravity, under gravity the sagged chain and its holding torques (see the module)."""
+    arm = _plant_arm(arm)
     _refuse(arm, settings, "equilibrium")
     # the sag lacks the same stiffening (a beam-column's axial load scales its deflection)
     _check_stiffening(arm, settings)

@@ -54,7 +54,8 @@ from .solver import (ANCF_NEWTON_FORCE_FRACTION, NEWTON_FORCE_FRACTION, RunStatu
 from .sensors import (applied_torque_table, drive_histories, momentum_histories, sensor_data,
                       sensor_row_bytes, stored_rows, work_integral)
 from .linear import (LoadedEquilibrium, StaticResidual, eigenfrequencies, linear_system,
-                     loaded_equilibrium, loaded_linear_system, ode2_index, output_rows)
+                     loaded_equilibrium, loaded_linear_system, ode2_index, output_rows,
+                     rotor_angles)
 from .joints import (ChainDrive, JointParts, add_joint_drive, add_joint_motion,
                      chain_feedback, chain_pre_step, joint_histories)
 
@@ -70,6 +71,6 @@ __all__ = ["OV", "INTEGRATORS", "Ground", "DriveParts", "DriveKind", "RunStatus"
            "momentum_histories",
            "add_user_sensor", "eigenfrequencies", "linear_system", "ode2_index",
            "StaticResidual", "LoadedEquilibrium", "loaded_equilibrium", "loaded_linear_system",
-           "output_rows",
+           "output_rows", "rotor_angles",
            "ChainDrive", "JointParts", "add_joint_drive", "add_joint_motion", "chain_feedback",
            "chain_pre_step", "joint_histories"]

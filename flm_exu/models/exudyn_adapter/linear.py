@@ -38,7 +38,8 @@ import numpy as np
 from .system import exu, quiet
 
 __all__ = ["ode2_index", "linear_system", "eigenfrequencies", "StaticResidual",
-           "LoadedEquilibrium", "loaded_equilibrium", "loaded_linear_system", "output_rows"]
+           "LoadedEquilibrium", "loaded_equilibrium", "loaded_linear_system", "output_rows",
+           "rotor_angles"]
 
 #: central-difference step of the loaded linearisation, in every coordinate [m, rad, -]
 _STEP = 1e-6
@@ -329,3 +330,29 @@ def output_rows(mbs, read, names, coordinates: np.ndarray, step: float = _STEP
     values = at(q0)
     return ({name: float(v) for name, v in zip(names, values)},
             {} if step is None else {name: grad[k] for k, name in enumerate(names)})
+
+
+def rotor_angles(mbs, drives, joint_angles, coordinates: np.ndarray) -> np.ndarray:
+    """Each joint's rotor, the gearbox output's angle in its housing [rad], at the ODE2
+    coordinates q (displacements from the reference, as :class:`LoadedEquilibrium` has them):
+    the joint angle qᵢ plus its spring's stretch, the rotor's displacement less the hub's
+    (both start at 0 in a run: the spring relaxed); qᵢ at a joint without a spring.
+
+    Parameters
+    ----------
+    mbs : exudyn.MainSystem
+        Assembled.
+    drives : sequence
+        Per joint its drive train's parts (joint 1's ``DriveParts``, the others'
+        ``JointParts``: ``rotor_node``, ``hub_node``, ``hub_coordinate``).
+    joint_angles : sequence of float
+        The joint angles qᵢ [rad] there.
+    coordinates : ndarray (n_ode2,)
+    """
+    q = np.asarray(coordinates, dtype=float)
+    out = np.array(joint_angles, dtype=float)
+    for i, parts in enumerate(drives):
+        if getattr(parts, "rotor_node", None) is not None:
+            out[i] += (q[ode2_index(mbs, parts.rotor_node, 0)]
+                       - q[ode2_index(mbs, parts.hub_node, parts.hub_coordinate)])
+    return out
