@@ -220,7 +220,7 @@ def _rest(arm: ArmParams, settings: ANCFSettings) -> ArmEquilibrium:
 def arm_equilibrium(arm: ArmParams, settings: ANCFSettings) -> ArmEquilibrium:
     """The ANCF arm's static equilibrium at rest in ``arm.joint_angles``: rest without
     gravity, under gravity the sagged chain and its holding torques (see the module)."""
-    _check(arm)
+    arm = _plant_arm(arm)
     if arm.gravity is None:
         return _rest(arm, settings)
     return _loaded(arm, settings)[-1]
