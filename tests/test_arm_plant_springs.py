@@ -100,10 +100,11 @@ def test_the_amm_plant_names_its_rotors_and_drives_them():
     # at low frequency the free chain turns rigidly, joint angles / torques → G M⁻¹ / s²
     # with M the rigid chain's (the springs don't act on a rigid motion)
     arm = two_links(factor=1e4)
-    plant = linearize("amm", arm, outputs=arm_outputs(2, "joint_angle"), settings=SETTINGS["amm"])
+    plant = linearize("amm", arm, outputs=arm_outputs(2, "joint_angle"),
+                      settings=dict(n_modes=4))
     assert plant.state_labels[-2:] == ["phi_1_dot", "phi_2_dot"]
     assert list(plant.input_labels) == ["torque_1", "torque_2"]
-    s = 1e-2j                          # far below the first spring mode (~45 rad/s)
+    s = 1e-2j                          # far below the first spring mode (101 rad/s)
     H = np.array(plant(s)) * s ** 2
     M = rigid_dynamics(arm, np.array(arm.joint_angles), np.zeros(2))[0]
     expected = np.linalg.solve(M, np.diag([3.0, 10.0]))
@@ -135,7 +136,7 @@ def test_the_three_models_plants_poles_agree_with_springs_at_both_joints():
     assert amm[0] < 0.9 * rigid[0]
 
 
-# ------------------------------------------------------------------ the plant is the run's linearisation
+# ------------------------------------------------------------------ the run's linearisation
 RAMPS = (TabulatedTorque((0.0, 0.02, 0.1, 0.12), (0.0, 1e-5, 1e-5, 0.0)),
          TabulatedTorque((0.0, 0.03, 0.06, 0.09), (0.0, -3e-6, -3e-6, 0.0)))
 
@@ -196,9 +197,11 @@ def test_the_exudyn_plants_are_the_limit_of_their_small_amplitude_runs(model):
 @pytest.mark.parametrize("model", ["amm", "ancf", "cms"])
 def test_under_gravity_the_springs_carry_the_holding_torques(model, tmp_path, monkeypatch):
     # links E × 1e4: the sag moves the lever arms by O(w/L) ~ 7e-6 (tests/test_arm_plants_
-    # gravity.py: 2.9e-6 / 5.2e-6 at (0.3, -0.5) without springs; measured the same with
-    # them in all three: the springs move no weight). The rotor sits at q + G u / K_s: the
-    # spring, relaxed at the run's start, pre-loaded by the holding torque
+    # gravity.py: 2.9e-6 / 5.2e-6 at (0.3, -0.5) without springs; measured with them
+    # 2.8e-6 / 5.1e-6 there and 8.5e-6 / 1.3e-5 at (-1.2, 2.0) in all three: the springs
+    # move no weight). The rotor sits at q + G u / K_s, the spring (relaxed at a run's
+    # start) pre-loaded by the holding torque: measured to round-off (1.3e-15) in the ancf
+    # and cms, whose Newton finds the rotor free (the amm sets it from ∂V/∂q)
     monkeypatch.chdir(tmp_path)
     settings = dict(n_modes=4, geometric_stiffening=True) if model == "amm" else \
         dict(n_elements=4) if model == "ancf" else COARSE
@@ -209,24 +212,23 @@ def test_under_gravity_the_springs_carry_the_holding_torques(model, tmp_path, mo
         np.testing.assert_allclose(eq.joint_torque, g, rtol=3e-5)
         np.testing.assert_allclose(eq.joint_torque, eq.holding_torque * np.array([3.0, 10.0]))
         deflection = eq.rotor_angle - np.array(angles)
-        np.testing.assert_allclose(deflection, eq.joint_torque / np.array(K_S), rtol=1e-8,
-                                   atol=1e-12)
+        np.testing.assert_allclose(deflection, eq.joint_torque / np.array(K_S), rtol=1e-10)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_under_gravity_the_three_models_plants_agree():
     # links E × 30 (sag 0.5 % of link 1: the amm's stiffening tracks the ancf's prestress to
-    # ~1e-3, tests/test_arm_plants_gravity.py), springs at both joints, pre-loaded. Measured:
-    # the pendulum pair 1.3e-4 / 8e-5 apart (the ancf's round-off floor on small
-    # eigenvalues; 2.9e-4 / 1.7e-4 without springs), the flexible poles 1e-8 … 1.2e-4; the
-    # coarse cms 5e-5 … 1.3e-3 (its mesh) from the amm's
+    # ~1e-3, tests/test_arm_plants_gravity.py), springs at both joints, pre-loaded. Measured
+    # against the amm's: the ancf's pendulum pair −3.8e-5 / −3.8e-5 (its round-off floor on
+    # small eigenvalues), its flexible poles 1.8e-8, 3.3e-8, 1.2e-4, 4.5e-6 (the cubic
+    # cables' h⁴ error on the third); the coarse cms 1.2e-5 … 1.3e-3 (its mesh)
     arm = two_links(factor=30.0, gravity=9.81)
     poles = {}
     for m, s in (("amm", dict(n_modes=8, geometric_stiffening=True)), ("ancf", {}),
                  ("cms", dict(COARSE, max_stiffening_error=None))):
         plant = linearize(m, arm, settings=s)
         poles[m] = np.sort(np.abs(plant.poles()))[::2][:6]
-    np.testing.assert_allclose(poles["ancf"][:2], poles["amm"][:2], rtol=1e-3)
+    np.testing.assert_allclose(poles["ancf"][:2], poles["amm"][:2], rtol=2e-4)
     np.testing.assert_allclose(poles["ancf"][2:], poles["amm"][2:], rtol=5e-4)
     np.testing.assert_allclose(poles["cms"], poles["amm"], rtol=5e-3)
 

@@ -167,8 +167,11 @@ def linearize(model: str, params: LinkParams, outputs=None, settings=None,
     joint below an unstable pair). The equilibrium is the returned system's
     ``equilibrium`` attribute (:class:`~flm_exu.models.plant.ArmEquilibrium`: the holding
     torques [N m] and static deflections [m]; also :func:`arm_equilibrium`). Joint springs
-    are refused (the ``ancf`` and ``cms`` arms take one at joint 1); Coulomb friction is
-    left out. The ``ancf`` arm's plant is Exudyn's linearisation of the assembled chain,
+    at any joint: the motor torque acts on the rotor (as the single link's plant; the
+    ``amm`` plant's states ``phi_i`` are the sprung joints' rotors, the gearbox output's
+    angle in its housing), under gravity the spring pre-loaded by the holding torque, the
+    rotor at qᵢ + Gᵢ uᵢ / K_s (``equilibrium.rotor_angle``; a run starts with the spring
+    relaxed). Coulomb friction is left out. The ``ancf`` arm's plant is Exudyn's linearisation of the assembled chain,
     under gravity about the equilibrium Newton's method finds on the chain's static
     residual with the joints held, the constraint forces' stiffness (which Exudyn's
     linearisation lacks) added by central differences
