@@ -233,11 +233,16 @@ def test_under_gravity_the_three_models_plants_agree():
     np.testing.assert_allclose(poles["cms"], poles["amm"], rtol=5e-3)
 
 
-def test_friction_is_left_out_of_the_plant():
+@pytest.mark.parametrize("springs", [K_S, (None, None)])
+def test_friction_is_left_out_of_the_plant(springs):
     # Coulomb friction has no linearisation at rest (the single link's plant leaves it out):
-    # the plants with friction at both joints are those without, in every model
+    # the plants with friction at both joints are those without, in every model. Built with
+    # it, the ancf and cms joints ≥ 2 carry their stick constraint, which locks joint 2's
+    # rotor to its housing (measured before the fix, on main too: with springs the first
+    # flexible pole 112 rad/s instead of 88.7; without, joint 2 locked, one rigid motion
+    # gone: 0, 30.9, 128.6 rad/s instead of 0, 0, 106.1)
     for model in ("amm", "ancf", "cms"):
-        arm = two_links()
+        arm = two_links(springs=springs)
         rough = arm.replace(segments=tuple(s.replace(friction_torque=1e-3)
                                            for s in arm.segments))
         np.testing.assert_allclose(frequencies(plant_of(model, rough)),

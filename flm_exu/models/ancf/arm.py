@@ -70,7 +70,7 @@ Under one arm's :class:`~flm_exu.drives.Feedback` the joints' loads are set by o
 companion closes the same loop (``Feedback.fresh()``) or replays every joint's load
 (:func:`companion_drives`). The linear plant: :mod:`flm_exu.models.ancf.arm_plant`.
 
-Not yet for arms: initial states; the linear plant with a joint spring beyond joint 1.
+Not yet for arms: initial states.
 """
 
 from __future__ import annotations

@@ -8,7 +8,9 @@ damping β K, hubs, rotors on their housings, tip bodies, bearing damping), buil
 in the configuration (:func:`flm_exu.models.ancf.arm.build_arm` with ``plant=True``: no
 friction, zero loads); the joints, clamps and tip-body constraints eliminated on the null
 space of their Jacobian, and the n free joints' rigid motions put first with exactly zero
-stiffness (:func:`flm_exu.models.plant.rigid_modes_first`: 2n poles at 0).
+stiffness (:func:`flm_exu.models.plant.rigid_modes_first`: 2n poles at 0). Joint springs at
+any joint: the torque on the rotor (the joint drive's ``Node1D``), its reaction on the
+housing; friction left out (:func:`_plant_arm`).
 
 Outputs as rows on the nodal coordinates, linearised about the straight links (link i
 along φᵢ from its pivot Pᵢ): qᵢ = θᵢ − θ_{tip body i−1} (q₁ = θ₁); wᵢ(Lᵢ) = nᵢ · (Δr_tip −

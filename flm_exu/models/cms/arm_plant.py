@@ -8,7 +8,9 @@ damping), built as for a run in the configuration (:func:`flm_exu.models.cms.arm
 with ``plant=True``: no friction, zero loads); the frames' planar coordinate constraints,
 the pivots, the housings' clamps to the tip faces eliminated on the null space of their
 Jacobian, and the free joints' rigid motions put first with exactly zero stiffness
-(:func:`flm_exu.models.plant.rigid_modes_first`: 2 poles at 0 per joint without a spring).
+(:func:`flm_exu.models.plant.rigid_modes_first`: 2n poles at 0, a sprung joint turning
+with its rotor). Joint springs at any joint: the torque on the rotor (the joint drive's
+``Node1D``), its reaction on the housing; friction left out (:func:`_plant_arm`).
 As the ANCF arm's plant (:mod:`flm_exu.models.ancf.arm_plant`), on the same chain the runs
 and :func:`flm_exu.models.cms.arm.arm_frequencies` (``natural_frequencies("cms", arm)``)
 use: its undamped flexible poles are those frequencies (tests/test_arm_cms_control.py).
