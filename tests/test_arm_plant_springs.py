@@ -216,6 +216,55 @@ def test_under_gravity_the_springs_carry_the_holding_torques(model, tmp_path, mo
     assert list(tmp_path.iterdir()) == []
 
 
+def test_under_gravity_the_amm_plant_is_its_run_released_about_the_equilibrium():
+    # the run starts with the springs relaxed (ψ = q) and the links straight; driven by the
+    # constant holding torques it rings about the equilibrium, which the plant, started
+    # from x₀ = (start − z₀, 0), must reproduce: the rotors G u/K_s behind their equilibrium
+    # (the pre-load), the links δ₀ above their sag. Stiff springs (K_s 2000, 400 N m/rad:
+    # deflections 3.4e-5 … 1.7e-4 rad), links E × 30, nearly hanging (−1.2, 0.3), g/4 (the
+    # amplitude ~1e-3 rad), 0.25 s. Measured at the automatic step: joints 1.1e-3 / 2.8e-3,
+    # tips 1.3e-3 / 3.0e-3 of their peaks, mostly the RK4 step's phase (at dt = 2e-5 s
+    # 6.2e-4 / 2.1e-3, 4.5e-4 / 7.0e-4: the amplitude's nonlinearity, ×3 at g); the plant
+    # started with its rotors at their equilibrium instead (no pre-load released) is off by
+    # 8.5e-2 … 0.65
+    import control as ct
+
+    from flm_exu.models.amm.arm import build_arm_system
+    from flm_exu.models.amm.arm_plant import _equilibrium_state
+    from flm_exu.models.amm.settings import AMMSettings
+
+    angles = (-1.2, 0.3)
+    arm = two_links(factor=30.0, springs=(2000.0, 400.0), gravity=9.81 / 4, angles=angles)
+    settings = dict(n_modes=4, geometric_stiffening=True)
+    names = arm_outputs(2, ("joint_angle", "tip_deflection"))
+    plant = linearize("amm", arm, outputs=names, settings=settings)
+    system = build_arm_system(arm, AMMSettings(**settings))
+    z0, u0, _ = _equilibrium_state(system)
+    np.testing.assert_allclose(u0, plant.equilibrium.holding_torque, rtol=1e-12)
+    t_end = 0.25
+    drives = tuple(TabulatedTorque((0.0, t_end), (u, u)) for u in u0)
+    r = simulate("amm", arm, drives, t_end, settings=dict(
+        settings, output_step=1e-3, max_truncation_error=None, max_form_error=None))
+    assert r.success, r.message
+    eq = plant.equilibrium
+    runs = [r.joint_angle[:, 0] - angles[0], r.joint_angle[:, 1] - angles[1],
+            r.tip_deflection[0] - eq.tip_deflection[0],
+            r.tip_deflection[1] - eq.tip_deflection[1]]
+
+    def errors(x0):
+        y = ct.initial_response(plant, T=r.t, X0=x0).outputs
+        return np.array([np.abs(lin - run).max() / np.abs(run).max()
+                         for lin, run in zip(y, runs)])
+
+    x0 = np.concatenate([system.start() - z0, np.zeros_like(z0)])
+    e = errors(x0)
+    assert e.max() < 1e-2, e
+    no_preload = x0.copy()
+    rotors = [plant.state_labels.index(f"phi_{i + 1}") for i in range(2)]
+    no_preload[rotors] = 0.0
+    assert errors(no_preload).max() > 30 * e.max(), (errors(no_preload), e)
+
+
 def test_under_gravity_the_three_models_plants_agree():
     # links E × 30 (sag 0.5 % of link 1: the amm's stiffening tracks the ancf's prestress to
     # ~1e-3, tests/test_arm_plants_gravity.py), springs at both joints, pre-loaded. Measured
