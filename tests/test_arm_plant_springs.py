@@ -118,7 +118,7 @@ def test_the_three_models_plants_poles_agree_with_springs_at_both_joints():
     # (spring and link) poles, the first five (14 … 50 Hz). Measured: ancf (8 elements a
     # link) 8e-7 … 2.5e-5 from the 8-mode amm arm (its cubic cables' h⁴ error grows with
     # the mode: 1.7e-4 on the sixth, 95 Hz; README: the arms' frequencies 3e-7 … 4e-5
-    # apart), the coarse cms +3e-4 … +2.5e-3 above it (its mesh stiff: +5e-4 … +7e-3
+    # apart), the coarse cms +3.1e-4 … +1.8e-3 above it (its mesh stiff: +5e-4 … +7e-3
     # without springs, tests/test_arm_cms.py)
     arm = two_links()
     w = {m: frequencies(plant_of(m, arm)) for m in ("amm", "ancf", "cms")}
