@@ -134,6 +134,14 @@ def test_the_three_models_plants_poles_agree_with_springs_at_both_joints():
     rigid = frequencies(plant_of("amm", two_links(springs=(None, None))))[2:12]
     assert np.all(w["amm"][2:12] <= rigid * (1 + 1e-12))
     assert amm[0] < 0.9 * rigid[0]
+    # natural_frequencies (joints free, no plant) of the same sprung arm: the plants' poles
+    # in every model (the cms refused a spring beyond joint 1 before; its eigenvalues count
+    # one rigid motion per joint, a rigid joint's angle or a sprung joint's rotor)
+    from flm_exu import natural_frequencies
+
+    for m in ("amm", "ancf", "cms"):
+        f = natural_frequencies(m, arm, 5, SETTINGS[m] or None)
+        np.testing.assert_allclose(2 * np.pi * f, w[m][2:7], rtol=1e-6, err_msg=m)
 
 
 # ------------------------------------------------------------------ the run's linearisation

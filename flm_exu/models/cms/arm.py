@@ -111,8 +111,8 @@ The linear plant: :mod:`flm_exu.models.cms.arm_plant` (under gravity too).
 Joint springs and Coulomb friction at joints 2 … n: the shared joint drive's
 (:func:`flm_exu.models.exudyn_adapter.add_joint_drive`, as the ``ancf`` arm's).
 
-Not yet for arms: initial states, the plant and natural frequencies with a joint spring
-beyond joint 1, the momentum balance (arms record no angular momentum) and mode shapes.
+Not yet for arms: initial states, the momentum balance (arms record no angular momentum)
+and mode shapes.
 """
 
 from __future__ import annotations
@@ -1146,7 +1146,8 @@ def arm_frequencies(arm: ArmParams, n: int, settings: CMSSettings | None = None
     out (undamped, slip-free).
 
     The assembled chain's ``ComputeODE2Eigenvalues`` (its joints removed by the nullspace of
-    their Jacobian), the rigid joint modes (one per joint without a spring) dropped. Without
+    their Jacobian), the n rigid motions dropped (one per joint: a rigid joint's angle, or a
+    sprung joint's rotor). Without
     settings each link's basis has max(6, n) modes.
     """
     from ...drives import BangBang
@@ -1162,11 +1163,9 @@ def arm_frequencies(arm: ArmParams, n: int, settings: CMSSettings | None = None
             check_mesh_size(s, settings)
         except ValueError as exc:
             raise ValueError(f"ArmParams.segments[{i}]: {exc}") from None
-        if i > 0 and not s.rigid_joint:
-            raise ValueError(f"ArmParams.segments[{i}].joint_stiffness = "
-                             f"{s.joint_stiffness!r} N m/rad: {_OWNER} has a joint spring at "
-                             f"joint 1 only yet; use joint_stiffness=None for segment {i}")
-    rigid = sum(1 for s in arm.segments if s.rigid_joint)
+    # one rigid motion per joint: a rigid joint's angle, or a sprung joint's rotor turning
+    # freely with the arm
+    rigid = arm.n_joints
     available = settings.n_modes * arm.n_joints
     if n > available:
         raise ValueError(f"the cms arm with CMSSettings.n_modes = {settings.n_modes} per link "
