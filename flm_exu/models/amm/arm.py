@@ -94,6 +94,7 @@ from ...checks.companion import CompanionRun, companion_estimate, worst_link_est
 from ...checks.validity import (_NEGLIGIBLE_TIP, CompanionCheck, CompanionEstimate,
                                 ValidityLimits)
 from ...results import default_stations
+from . import arm_fast
 from .arm_kernels import _arm_rk4, _arm_rows
 from .checks import _truncation_modes, divergence_advice
 from .drives import _output_times, _torque_segments
@@ -503,6 +504,15 @@ def build_arm_plan(arm: ArmParams, drives, t_end: float, settings: AMMSettings,
     return AMMArmPlan(arm, drives, t_end, settings, system, grid, h, rule, feedback=feedback)
 
 
+def _kernels(system: ArmSystem) -> tuple:
+    """(RK4 loop, output rows) for the system: the fast path (:mod:`.arm_fast`, the same
+    equations assembled in each link's frame) where it covers the arm, else the general
+    kernels of :mod:`.arm_kernels`."""
+    if arm_fast.covers(system):
+        return arm_fast.fast_rk4, arm_fast.fast_rows
+    return _arm_rk4, _arm_rows
+
+
 def _integrate(system: ArmSystem, grid: tuple, h: float) -> tuple:
     knots, index, u_a, slope = grid
     N = system.N
@@ -511,7 +521,7 @@ def _integrate(system: ArmSystem, grid: tuple, h: float) -> tuple:
     Y = np.zeros((len(index), 2 * N + 2))
     U = np.zeros((len(index), system.n))
     with np.errstate(over="ignore", invalid="ignore"):
-        filled, status, steps = _arm_rk4(y, knots, index, u_a, slope, h,
+        filled, status, steps = _kernels(system)[0](y, knots, index, u_a, slope, h,
                                          *system.kernel_args(), system.rotations,
                                          system.stiffness, system.damping, system.gear,
                                          system.bearing, Y, U)
@@ -547,6 +557,7 @@ def _integrate_feedback(system: ArmSystem, grid: tuple, h: float, drive) -> tupl
     filled, status, steps = 1, 0, 0
     args = (*system.kernel_args(), system.rotations, system.stiffness, system.damping,
             system.gear, system.bearing)
+    rk4 = _kernels(system)[0]
     for k in range(len(samples)):
         a, b = int(bounds[k]), int(bounds[k + 1])
         u = drive.evaluate_joints(float(samples[k]), dict(zip(names, (rows @ y).tolist())), n)
@@ -554,8 +565,8 @@ def _integrate_feedback(system: ArmSystem, grid: tuple, h: float, drive) -> tupl
         count = int(last[k] - first[k])
         local[1:count + 1] = index[first[k]:last[k]] - a
         with np.errstate(over="ignore", invalid="ignore"):
-            got, status, done = _arm_rk4(y, knots[a:b + 1], local[:count + 1], held[a:b],
-                                         zero[a:b], h, *args, Ys, Us)
+            got, status, done = rk4(y, knots[a:b + 1], local[:count + 1], held[a:b],
+                                    zero[a:b], h, *args, Ys, Us)
         Y[filled:filled + got - 1] = Ys[1:got]
         U[filled:filled + got - 1] = Us[1:got]
         filled += got - 1
@@ -579,8 +590,8 @@ def _collect(plan: AMMArmPlan, Y, U, status, steps, h) -> ArmResult:
     Y = np.ascontiguousarray(Y)
     kinetic, potential, end = np.zeros(rows), np.zeros(rows), np.zeros((rows, 2))
     with np.errstate(over="ignore", invalid="ignore"):
-        _arm_rows(Y, *system.kernel_args(), system.rotations, kinetic, potential, end,
-                  np.zeros((N, N)))
+        _kernels(system)[1](Y, *system.kernel_args(), system.rotations, kinetic,
+                            potential, end, np.zeros((N, N)))
     strain = np.zeros(rows)
     structural = np.zeros(rows)
     tips, stations, shapes, strains = [], [], [], []
@@ -739,17 +750,18 @@ def single_as_arm(single, arm: ArmParams, drives: tuple, t_end: float) -> ArmRes
 def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
                        companion_tips, checked_tips=None):
     """A companion check's estimate for ``finalize_arm``: (t, tip, threshold) ->
-    CompanionEstimate, each link's tip against the companion's (``companion_tips()`` -> a
-    list of tips on the run's grid); the link that leaves the bound first decides (its
+    CompanionEstimate, each link's tip against the companion's (``companion_tips(rows)`` -> a
+    list of tips on the run's grid, at least its first ``rows`` samples: the part checked);
+    the link that leaves the bound first decides (its
     error, and ``stats["<name>_worst_link"]``, 1-based), else the largest; per-link errors in
-    ``stats["<name>_errors"]``. ``checked_tips()``: the tips compared, if not the run's own
-    (the form check's stiffened stand-in)."""
+    ``stats["<name>_errors"]``. ``checked_tips(rows)``: the tips compared, if not the run's
+    own (the form check's stiffened stand-in)."""
     result = plan.result
     cache: dict = {}
 
-    def tips():
+    def tips(rows):
         if "tips" not in cache:
-            cache["tips"] = companion_tips()
+            cache["tips"] = companion_tips(rows)
         return cache["tips"]
 
     def estimate(t, _tip, threshold):
@@ -757,7 +769,7 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
         rows = len(t)
         angles = np.asarray(result.extra["hub_angle"])[:rows]
         found, errors = [], []
-        checked = result.tip_deflection if checked_tips is None else checked_tips()
+        checked = result.tip_deflection if checked_tips is None else checked_tips(rows)
         for i, s in enumerate(plan.params.segments):
             tip = np.asarray(checked[i])[:rows]
             if len(tip) < rows or not np.all(np.isfinite(tip)):
@@ -771,7 +783,7 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
 
             def run(i=i) -> CompanionRun:
                 # a diverged companion ends early: the shell says so
-                return CompanionRun(tip=np.asarray(tips()[i])[:rows])
+                return CompanionRun(tip=np.asarray(tips(rows)[i])[:rows])
 
             one = companion_estimate(t, tip, threshold, run, label, factor=factor,
                                      start=start)
@@ -783,12 +795,27 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
     return estimate
 
 
+def _grid_until(grid: tuple, rows: int | None) -> tuple:
+    """The grid (knots, output index, ...) up to its output sample ``rows`` − 1 (None or
+    all rows: the grid itself); the knot tables after it (u_a, slope) cut alike."""
+    knots, index = grid[0], grid[1]
+    if rows is None or rows >= len(index) or rows < 1:
+        return grid
+    last = int(index[rows - 1])
+    if last < 1:
+        return grid
+    return (knots[:last + 1], index[:rows]) + tuple(table[:last] for table in grid[2:])
+
+
 def _companion_tips(plan: AMMArmPlan, settings: AMMSettings):
-    """``tips()`` of a companion arm with ``settings`` on the run's grid, with the run's step
-    or the companion's stability limit if smaller."""
+    """``tips(rows)`` of a companion arm with ``settings`` on the run's grid, with the run's
+    step or the companion's stability limit if smaller, as far as the run's first ``rows``
+    samples (the part checked: a run cut early by the deflection range or an earlier check
+    needs no more of its companion, whose first rows do not depend on what follows, the
+    steps being cut per knot interval)."""
     h_run = plan.step_used or plan.step
 
-    def tips():
+    def tips(rows=None):
         other = build_arm_system(plan.params, settings)
         lam = float(np.max(np.abs(other.eigenvalues())))
         h = min(h_run, plan.settings.step_safety / lam) if lam > 0 else h_run
@@ -798,11 +825,11 @@ def _companion_tips(plan: AMMArmPlan, settings: AMMSettings):
             # cannot run again the torques the run held
             fresh = plan.feedback.fresh()
             if fresh is not None:
-                Y = _integrate_feedback(other, plan.grid, h, fresh)[0]
+                Y = _integrate_feedback(other, _grid_until(plan.grid, rows), h, fresh)[0]
             else:
-                Y = _integrate(other, plan.replay_grid, h)[0]
+                Y = _integrate(other, _grid_until(plan.replay_grid, rows), h)[0]
         else:
-            Y, _, _, _ = _integrate(other, plan.grid, h)
+            Y, _, _, _ = _integrate(other, _grid_until(plan.grid, rows), h)
         return _tips(other, Y)
 
     return tips
@@ -847,7 +874,8 @@ def _form_estimate(plan: AMMArmPlan):
     result, arm = plan.result, plan.params
     threshold = plan.settings.max_form_error
 
-    def companion_tips():
+    def companion_tips(rows=None):
+        # (the whole run: the ANCF companion's step depends on the run's length)
         from ..registry import get_model
 
         drive = plan.drive
