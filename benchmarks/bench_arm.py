@@ -12,7 +12,7 @@ one-segment arm runs too) under the first, each model with the same modes / elem
 bases cached). Printed per model: the arm's wall time over the link's, checked (the default
 validity checks) and unchecked, the steps each took, and the load average.
 
-    python benchmarks/bench_arm.py [--repeats 5]
+    python benchmarks/bench_arm.py [--repeats 5] [--models amm cms ancf]
 """
 
 from __future__ import annotations
@@ -51,9 +51,11 @@ def cases():
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--models", nargs="+", default=["amm", "cms", "ancf"],
+                        choices=["amm", "cms", "ancf"])
     args = parser.parse_args()
     runs, steps = {}, {}
-    for model in ("amm", "cms", "ancf"):
+    for model in args.models:
         for what, (params, drive) in cases().items():
             for checks in ("checked", "unchecked"):
                 settings = dict(SETTINGS[model], **(UNCHECKED[model] if checks == "unchecked"
@@ -75,7 +77,7 @@ def main() -> None:
           f"{load_after:.1f} after; {os.cpu_count()} cores")
     print(f"{'model':6s} {'arm ÷ link checked':>19s} {'unchecked':>10s} "
           f"{'steps link / arm':>17s} {'link checked [ms]':>18s}")
-    for model in ("amm", "cms", "ancf"):
+    for model in args.models:
         ratio = {c: median[(model, "two-link arm", c)] / median[(model, "one link", c)]
                  for c in ("checked", "unchecked")}
         print(f"{model:6s} {ratio['checked']:19.3g} {ratio['unchecked']:10.3g} "
