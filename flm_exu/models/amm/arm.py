@@ -24,7 +24,9 @@ Equations
 ---------
 M(z) z̈ + h(z, ż) + K z + D ż = B G u + f_g(z), z = (q, δ), built each step by the compiled
 "sum over bodies of Jacobians" of :mod:`flm_exu.models.amm.arm_kernels` from each link's
-precomputed Gram matrix ∫ρA ψψᵀ (ψ = 1, x, φᵢₖ) and its tip body; K = blocks ∫EI φᵢ''φᵢ''ᵀ,
+precomputed Gram matrix ∫ρA ψψᵀ (ψ = 1, x, φᵢₖ) and its tip body (for rigid joints
+without friction the same sums in each link's frame, :mod:`flm_exu.models.amm.arm_fast`,
+equal to round-off and 2-3x cheaper: :func:`_kernels`); K = blocks ∫EI φᵢ''φᵢ''ᵀ,
 D = βᵢ K (Kelvin–Voigt, βᵢ = 2ζ/ω₁ of link i as a single link: ``kelvin_voigt_coefficient``,
 as the ``ancf`` arm) plus the bearings Gᵢ² c_b on q̇ᵢ (relative at joints ≥ 2); gravity g along
 −y as a potential. Exact Lagrange equations of that kinetic energy (no term dropped beyond
@@ -66,7 +68,7 @@ arm on the run's grid and step; not skipped on a first-order estimate as the sin
 the axial loads of a chain also come from the joints' accelerations and gravity); the mode
 truncation per link against a companion arm of ``n_modes + min(n_modes, 4)``
 modes per link (bound 4d/3 of that link's tip peak, as the single link's); the energy
-balance. The link that leaves a bound first decides and is named in the message. Under one
+balance. The companions run only as far as the part checked (:func:`_grid_until`). The link that leaves a bound first decides and is named in the message. Under one
 arm's :class:`~flm_exu.drives.Feedback` (:func:`_integrate_feedback`: the controller sampled
 in Python between compiled RK4 stretches, no step refinement) the companions close the same
 loop with ``Feedback.fresh()`` or replay the torques held. Not for
