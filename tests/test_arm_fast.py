@@ -122,3 +122,22 @@ def test_a_run_refused_early_by_its_range_runs_its_companions_only_that_far(monk
     companions = [end for _, end in seen[1:]]
     assert len(companions) >= 1 and max(companions) <= t_cut
     assert seen[0] == (2, pytest.approx(0.4))                 # the run itself: all of it
+
+
+def test_a_truncation_companion_beyond_the_step_limit_is_refused_before_any_solve():
+    """The Quanser arm's stiff steel strips with ζ₁ = 0.11 (quanser_2dsfl_arm): the 8-mode
+    companion of a 4-mode run has the Kelvin–Voigt eigenvalue −β ω₈² ≈ −3.8e6 1/s (β = 2ζ₁/ω₁
+    of each link alone), RK4 stable at 0.5/|λ| = 1.3e-7 s: 15 s need 1.1e8 steps (hours), over
+    the limit the run itself is held to (stepping._MAX_STEPS); refused with the way out."""
+    from flm_exu.models.amm.stepping import _MAX_STEPS
+
+    arm = ArmParams.from_preset("quanser_2dsfl_arm")
+    d = (BangBang(0.02, 0.0, 0.1, 0.2), BangBang(0.005, 0.0, 0.1, 0.2))
+    settings = AMMSettings(n_modes=4, geometric_stiffening=True)
+    with pytest.raises(ValueError, match="max_truncation_error.*8 modes per link.*1e\\+08"):
+        amm_arm.build_arm_plan(arm, d, 15.0, settings)
+    # the same run without the check, or short enough, is planned (its own 6e-6 s step)
+    plan = amm_arm.build_arm_plan(arm, d, 15.0, AMMSettings(
+        n_modes=4, geometric_stiffening=True, max_truncation_error=None))
+    assert 15.0 / plan.step < _MAX_STEPS and plan.step > 1e-6
+    amm_arm.build_arm_plan(arm, d, 1.0, settings)

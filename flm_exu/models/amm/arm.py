@@ -503,6 +503,7 @@ def build_arm_plan(arm: ArmParams, drives, t_end: float, settings: AMMSettings,
         grid = _arm_grid(drives, settings, t_end)
     h, rule = step_from_spectrum(system.eigenvalues(), settings, t_end)
     _check_step_count(_rk4_steps(grid[0], h), h, rule, t_end)
+    _check_truncation_steps(arm, settings, grid[0], h, t_end)
     return AMMArmPlan(arm, drives, t_end, settings, system, grid, h, rule, feedback=feedback)
 
 
@@ -837,12 +838,42 @@ def _companion_tips(plan: AMMArmPlan, settings: AMMSettings):
     return tips
 
 
+def _truncation_settings(settings: AMMSettings, more: int) -> AMMSettings:
+    """The truncation companion arm's settings: ``more`` modes per link, its own step, no
+    checks of its own."""
+    return replace(settings, n_modes=more, dt=None, max_truncation_error=None,
+                   max_form_error=None, max_stiffening_error=None, max_deflection=None)
+
+
+def _check_truncation_steps(arm: ArmParams, settings: AMMSettings, knots, h: float,
+                            t_end: float) -> None:
+    """Refuse, before anything is solved, a run whose truncation companion arm would take
+    more than the RK4 step limit (the run's own is :func:`_check_step_count`'s): its higher
+    modes set its step (the Quanser arm's stiff steel strips with ζ₁ = 0.11: the 8-mode
+    companion's Kelvin–Voigt eigenvalue −β ω₈² of 3.8e6 1/s, a step of 1.3e-7 s, 7.6e6
+    steps and ~6 min a simulated second)."""
+    if settings.max_truncation_error is None:
+        return
+    more = _truncation_modes(settings.n_modes)
+    if more <= settings.n_modes:
+        return
+    other = build_arm_system(arm, _truncation_settings(settings, more))
+    lam = float(np.max(np.abs(other.eigenvalues())))
+    hc = min(h, settings.step_safety / lam) if lam > 0 else h
+    steps = _rk4_steps(knots, hc)
+    if steps > _MAX_STEPS:
+        raise ValueError(
+            f"AMMSettings.max_truncation_error: the truncation check's companion arm "
+            f"({more} modes per link) needs {steps:.3g} RK4 steps of {hc:.3g} s (its highest "
+            f"mode's |lambda| = {lam:.4g} 1/s) for t_end = {t_end:g} s, more than the limit "
+            f"of {_MAX_STEPS:.0e}; use fewer AMMSettings.n_modes, a shorter t_end, the "
+            f"'ancf' model, or max_truncation_error=None to accept the truncation unchecked")
+
+
 def _truncation_estimate(plan: AMMArmPlan, more: int):
     """The truncation check: each link's tip against a companion arm of ``more`` modes per
     link (bound 4d/3, as the single link's)."""
-    companion = replace(plan.settings, n_modes=more, dt=None, max_truncation_error=None,
-                        max_form_error=None,
-                        max_stiffening_error=None, max_deflection=None)
+    companion = _truncation_settings(plan.settings, more)
     return _per_link_estimate(plan, "truncation", f"the {more}-mode companion arm", 4.0 / 3.0,
                               _companion_tips(plan, companion))
 
