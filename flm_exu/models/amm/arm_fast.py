@@ -21,7 +21,8 @@ Gram rows against 1 and x, c = 0, 1)
 
 (sym(x ⊗ y) = x yᵀ + y xᵀ; Q₀δ, Q₁δ the rows Q_{0,2+k}, Q_{1,2+k}; the foreshortening's terms
 only with ``ms`` > 0), ~10 flops per entry of the lower triangle, on the link's support only
-(joints 1 … i and the modes of links 1 … i: nothing beyond link i moves link i). The
+(joints 1 … i and the modes of links 1 … i: nothing beyond link i moves link i; in the
+rows of link i's own modes only the products with U_e, U_n, U_a are not zero). The
 velocity-product and gravity terms and the next joint's Jacobian collapse likewise. The
 mass matrix is then solved by the same dense Cholesky (:func:`_cholesky_lower`, reading the
 lower triangle only).
@@ -197,9 +198,10 @@ def _fast_terms(y, N, n, m, ms, L, Q, tv, SL, A, grav, Mc, sup, ns, M, f, fg, JP
                     r0 += Q[i, 0, 2 + m + k * m + l] * y[off + l]
                 Ue[off + k] -= r0
         q00 = Q[i, 0, 0]
-        top = off + m            # the support: joints 0 … i, then coordinates n … top − 1
         for r in range(cnt):
             a = sup[i, r]
+            if a >= off:
+                break            # (ascending: the link's own modes come last, below)
             pea = Pe[a]
             pna = Pn[a]
             aa = A[i, a]
@@ -210,12 +212,23 @@ def _fast_terms(y, N, n, m, ms, L, Q, tv, SL, A, grav, Mc, sup, ns, M, f, fg, JP
             for b in range(min(a, i) + 1):
                 M[a, b] += (ce_a * Pe[b] + cn_a * Pn[b] + pea * Ue[b] + pna * Un[b]
                             + aa * Ua[b] + uaa * A[i, b])
-            for b in range(n, min(a, top - 1) + 1):
+            for b in range(n, a + 1):
                 M[a, b] += (ce_a * Pe[b] + cn_a * Pn[b] + pea * Ue[b] + pna * Un[b]
                             + aa * Ua[b] + uaa * A[i, b])
+        # the link's own modes: P_e, P_n and a vanish there (nothing before the link moves
+        # with its modes), so their rows keep only the products with the row's U_e, U_n,
+        # U_a, and their block only Q_δδ (the same sums as above less exact zeros)
         for k in range(m):
+            a = off + k
+            uea = Ue[a]
+            una = Un[a]
+            uaa = Ua[a]
+            for b in range(i + 1):
+                M[a, b] += uea * Pe[b] + una * Pn[b] + uaa * A[i, b]
+            for b in range(n, off):
+                M[a, b] += uea * Pe[b] + una * Pn[b] + uaa * A[i, b]
             for l in range(k + 1):
-                M[off + k, off + l] += Q[i, 2 + k, 2 + l]
+                M[a, off + l] += Q[i, 2 + k, 2 + l]
         # gravity: −g Σ_α Q_α0 G_α[y] = −g (Q₀₀ J_Py + (Q₀₁ c − Q₀δ·δ s − ½ δᵀQ⁰δ c) a
         # + c ε(Q₀δ) − s ε(Q⁰δ))
         if grav != 0.0:
