@@ -279,7 +279,7 @@ def _never(t, y):
      ["Feedback.saturation", "3 limits"]),
     ((BangBang(), Feedback(_never, outputs=READS, sample_time=1e-3)),
      ["drives[1]", "Feedback", "pass it alone"]),
-    # a prescribed joint motion: the amm arm has none, the ancf arm's must start at rest
+    # a prescribed joint motion: the amm and ancf arms' must start at rest (the cms has none)
     ((CallableMotion(angle_fn=lambda t: 0.1, rate_fn=lambda t: 0.0,
                      acceleration_fn=lambda t: 0.0), BangBang()), ["drives[0]", "prescribed"]),
 ])
@@ -315,9 +315,9 @@ def test_bad_feedback_and_plants_refused():
         linearize("amm", LINK, configuration=(0.1,))
     with pytest.raises(ValueError, match="tip_deflection_3"):
         linearize("amm", arm, outputs=("tip_deflection_3",))
-    for model in ("ancf", "cms"):
-        with pytest.raises(NotImplementedError, match="gravity"):
-            linearize(model, arm.replace(gravity=9.81))
+    # the cms arm holds no offset payload under gravity (its run refuses it too)
+    with pytest.raises(ValueError, match=r"segments\[0\]\.payload_offset"):
+        linearize("cms", arm.replace(gravity=9.81))
     spring = arm.replace(segments=(arm.segments[0], arm.segments[1].replace(
         joint_stiffness=10.0, rotor_inertia=1e-5)))
     with pytest.raises(ValueError, match=r"segments\[1\]\.joint_stiffness"):

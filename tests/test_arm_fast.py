@@ -31,16 +31,19 @@ def three_links():
 
 
 def _run(kernel, plan):
+    """The RK4 kernel on the plan's grid and step, as amm.arm._integrate calls it."""
     system = plan.system
-    knots, index, u_a, slope = plan.grid
-    N = system.N
+    knots, index, u_a, slope = plan.grid[:4]
+    N, n = system.N, system.n
     y = np.zeros(2 * N + 2)
     y[:N] = system.start()
     Y = np.zeros((len(index), 2 * N + 2))
-    U = np.zeros((len(index), system.n))
+    U = np.zeros((len(index), n))
+    FR = np.zeros((len(index), n))
     out = kernel(y, knots, index, u_a, slope, plan.step, *system.kernel_args(),
-                 system.rotations, system.stiffness, system.damping, system.gear,
-                 system.bearing, Y, U)
+                 system.rotations, system.stiffness, system.damping, *system.joint_args(),
+                 *amm_arm._motion_tables(knots, plan.step, (None,) * n, n),
+                 amm_arm._rest_friction(n), system.settings.max_events, Y, U, FR)
     return Y, U, out
 
 
@@ -106,9 +109,9 @@ def test_a_run_refused_early_by_its_range_runs_its_companions_only_that_far(monk
     seen = []
     integrate = amm_arm._integrate
 
-    def spy(system, grid, h):
+    def spy(system, grid, h, *more):
         seen.append((system.m, float(grid[0][-1])))
-        return integrate(system, grid, h)
+        return integrate(system, grid, h, *more)
 
     off = dict(n_modes=2, max_stiffening_error=None, max_truncation_error=None,
                max_form_error=None)

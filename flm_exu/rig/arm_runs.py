@@ -20,8 +20,8 @@ What such a replay can show and what it cannot:
 - the ringing frequencies, where the joints hold still (the rig's friction holds them);
 - the joint angles only as far as the torque balance is modelled: an open-loop torque
   integrates every error of the friction model into the angle, and nothing pulls it back.
-  Joint 1's Coulomb friction is identified (stage 1); joint 2's is published nowhere and
-  no arm model takes friction there (the ``amm`` none at all), while the holds show it
+  Joint 1's Coulomb friction is identified (stage 1); joint 2's is published nowhere (every
+  arm model takes friction there, but no number for it exists), while the holds show it
   holding a steady torque: the joint angles drift, and the report says by how much.
 
 :func:`replay_arm` runs one piece, :func:`compare_arm` measures it against the recording.

@@ -50,11 +50,13 @@ __all__ = ["covers", "fast_rk4", "fast_rows"]
 
 def covers(system) -> bool:
     """Whether the fast path integrates this :class:`~flm_exu.models.amm.arm.ArmSystem`:
-    every joint rigid and without Coulomb friction (the equations of
-    :mod:`~flm_exu.models.amm.arm_kernels` as they are without joint springs, friction or
-    prescribed joints)."""
-    segments = system.params.segments
-    return all(s.rigid_joint and s.friction_torque == 0.0 for s in segments)
+    every joint's drive train on its own joint angle (no rotor coordinate of a joint spring,
+    no prescribed joint) and no Coulomb friction: the general kernel's equations without
+    held coordinates or friction switches."""
+    cols = np.asarray(system.joint_cols)
+    par = np.asarray(system.joint_par)
+    return (system.n_rotors == 0 and np.array_equal(cols, np.arange(system.n))
+            and not np.any(par[:, 2:] > 0.0))
 
 
 @njit(cache=True)
@@ -352,20 +354,29 @@ def _fast_accel(y, u, n, m, ms, L, Q, tv, SL, A, grav, Mc, Kb, Cb, gear, cbear, 
             rhs[off + k] -= el + dm
             p_diss += y[N + off + k] * dm
     if not _cholesky_lower(M, rhs, qdd, dinv):
+        for a in range(N):
+            qdd[a] = math.nan
         return math.nan, math.nan
     return p_in, p_diss
 
 
 @njit(cache=True)
 def fast_rk4(y, knots, out_index, u_a, slope, h_max, n, m, ms, L, Q, tv, SL, A, grav, Mc,
-             Kb, Cb, gear, cbear, Y, U):
+             Kb, Cb, jcol, jpar, q0, pt, pv, poff, fst, max_events, Y, U, FR):
     """``_arm_rk4`` of :mod:`.arm_kernels` (the same arguments, steps and results) on the
-    fast equations: fixed-step RK4 over the knot intervals (each cut into equal steps ≤
-    h_max), torques u_a + slope (t − knot); returns (outputs filled, status 0 ok / 1
-    non-finite, steps)."""
+    fast equations, for the arms :func:`covers` takes: fixed-step RK4 over the knot
+    intervals (each cut into equal steps ≤ h_max), torques u_a + slope (t − knot), joint i's
+    gear and bearing ``jpar[i, :2]``; nothing held, no friction (FR zero, ``fst``, ``q0``,
+    the motion tables ``pt``, ``pv``, ``poff`` and ``max_events`` unused). Returns (outputs
+    filled, status 0 ok / 1 non-finite, steps, 0 switches)."""
     mm = y.shape[0]
     N = (mm - 2) // 2
     sup, ns = _support(n, m)
+    gear = np.zeros(n)
+    cbear = np.zeros(n)
+    for j in range(n):
+        gear[j] = jpar[j, 0]
+        cbear[j] = jpar[j, 1]
     k = np.zeros((4, mm))
     yt = np.zeros(mm)
     qdd = np.zeros(N)
@@ -383,59 +394,60 @@ def fast_rk4(y, knots, out_index, u_a, slope, h_max, n, m, ms, L, Q, tv, SL, A, 
     dinv = np.zeros(N)
     us = np.zeros(n)
     n_out = out_index.shape[0]
-    for i in range(mm):
-        Y[0, i] = y[i]
-    for j in range(n):
-        U[0, j] = u_a[0, j]
-    k_out = 1
+    k_out = 0
     steps = 0
     status = 0
-    for kk in range(knots.shape[0] - 1):
-        t, t_end, t_a = knots[kk], knots[kk + 1], knots[kk]
-        n_sub = max(1, int(math.ceil((t_end - t) / h_max - 1e-9)))
-        h_nom = (t_end - t) / n_sub
-        while t_end - t > 1e-14:
-            h = min(h_nom, t_end - t)
-            for s in range(4):
-                if s == 0:
-                    for i in range(mm):
-                        yt[i] = y[i]
-                    tau = 0.0
-                elif s == 3:
-                    for i in range(mm):
-                        yt[i] = y[i] + h * k[2, i]
-                    tau = h
-                else:
-                    for i in range(mm):
-                        yt[i] = y[i] + 0.5 * h * k[s - 1, i]
-                    tau = 0.5 * h
-                for j in range(n):
-                    us[j] = u_a[kk, j] + slope[kk, j] * (t + tau - t_a)
-                p_in, p_diss = _fast_accel(yt, us, n, m, ms, L, Q, tv, SL, A, grav, Mc, Kb,
-                                           Cb, gear, cbear, qdd, sup, ns, M, f, fg, JP, Pe,
-                                           Pn, Ue, Un, Ua, pos, rhs, dinv)
-                for i in range(N):
-                    k[s, i] = yt[N + i]
-                    k[s, N + i] = qdd[i]
-                k[s, 2 * N] = p_diss
-                k[s, 2 * N + 1] = p_in
+    for kk in range(-1, knots.shape[0] - 1):
+        if kk >= 0:
+            t, t_end, t_a = knots[kk], knots[kk + 1], knots[kk]
+            n_sub = max(1, int(math.ceil((t_end - t) / h_max - 1e-9)))
+            h_nom = (t_end - t) / n_sub
+            while t_end - t > 1e-14:
+                h = min(h_nom, t_end - t)
+                for s in range(4):
+                    if s == 0:
+                        for i in range(mm):
+                            yt[i] = y[i]
+                        tau = 0.0
+                    elif s == 3:
+                        for i in range(mm):
+                            yt[i] = y[i] + h * k[2, i]
+                        tau = h
+                    else:
+                        for i in range(mm):
+                            yt[i] = y[i] + 0.5 * h * k[s - 1, i]
+                        tau = 0.5 * h
+                    for j in range(n):
+                        us[j] = u_a[kk, j] + slope[kk, j] * (t + tau - t_a)
+                    p_in, p_diss = _fast_accel(yt, us, n, m, ms, L, Q, tv, SL, A, grav, Mc,
+                                               Kb, Cb, gear, cbear, qdd, sup, ns, M, f, fg,
+                                               JP, Pe, Pn, Ue, Un, Ua, pos, rhs, dinv)
+                    for i in range(N):
+                        k[s, i] = yt[N + i]
+                        k[s, N + i] = qdd[i]
+                    k[s, 2 * N] = p_diss
+                    k[s, 2 * N + 1] = p_in
+                for i in range(mm):
+                    y[i] = y[i] + (h / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i]
+                                               + k[3, i])
+                steps += 1
+                t += h
+            finite = True
             for i in range(mm):
-                y[i] = y[i] + (h / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
-            steps += 1
-            t += h
-        finite = True
-        for i in range(mm):
-            finite = finite and math.isfinite(y[i])
-        if not finite:
-            status = 1
-            break
+                finite = finite and math.isfinite(y[i])
+            if not finite:
+                status = 1
+                break
         if k_out < n_out and out_index[k_out] == kk + 1:
+            kq = max(kk, 0)
+            tq = knots[kk + 1]
             for i in range(mm):
                 Y[k_out, i] = y[i]
             for j in range(n):
-                U[k_out, j] = u_a[kk, j] + slope[kk, j] * (knots[kk + 1] - knots[kk])
+                U[k_out, j] = u_a[kq, j] + slope[kq, j] * (tq - knots[kq])
+                FR[k_out, j] = 0.0
             k_out += 1
-    return k_out, status, steps
+    return k_out, status, steps, 0
 
 
 @njit(cache=True)
