@@ -27,9 +27,9 @@ velocity-product and gravity terms and the next joint's Jacobian collapse likewi
 mass matrix is then solved by the same dense Cholesky (:func:`_cholesky_lower`, reading the
 lower triangle only).
 
-Covered (:func:`covers`): what the general kernel integrates today, rigid joints without
-friction under torque drives or an arm's Feedback; anything else stays with
-:mod:`~flm_exu.models.amm.arm_kernels`. The signatures of :func:`fast_rk4` and
+Covered (:func:`covers`): rigid joints without friction, none prescribed, under torque
+drives or an arm's Feedback (nothing held, no friction switches); joint springs, friction
+and prescribed joints stay with :mod:`~flm_exu.models.amm.arm_kernels`. The signatures of :func:`fast_rk4` and
 :func:`fast_rows` are those of ``_arm_rk4`` and ``_arm_rows``, so a caller only picks the
 function.
 """
