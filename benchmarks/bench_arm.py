@@ -12,10 +12,10 @@ one-segment arm runs too) under the first, each model with the same modes / elem
 bases cached). Printed per model: the arm's wall time over the link's, checked (the default
 validity checks) and unchecked, the steps each took, and the load average.
 
-Measured (``--models amm``, 21 rounds, load 6.0-6.2 on 2 cores, the same hour): ``amm`` 26.9
-checked / 21.5 unchecked with its fast path (``amm/arm_fast.py``), main's general kernel
-75.4 / 45.6; at load 3.5, 29.4 / 15 (81 / 28 before, load 3). What bounds it
-(``bench_arm_kernels.py``): the arm's RK4 kernel alone is 47x the single link's (28x a step:
+Measured (``--models amm``, 15 rounds, load 4.8-5.1 on 2 cores, the same hour): ``amm`` 22.0
+checked / 19.2 unchecked with its fast path (``amm/arm_fast.py``), main's general kernel
+62.8 / 42.6; at load 6, 26.9 / 21.5 against 75.4 / 45.6 (81 / 28 before, load 3). What bounds it
+(``bench_arm_kernels.py``): the arm's RK4 kernel alone is 54x the single link's (32x a step:
 M(z) of 10 coordinates assembled and factored at every stage, against the link's constant
 M⁻¹; 2500 steps against 1500), and checked its 8-mode truncation companion (10000 steps,
 N = 18) is about 2/3 of the run. Short runs are timed unfairly at a high load (a 1 ms call

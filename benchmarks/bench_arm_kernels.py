@@ -43,17 +43,21 @@ def arm_call(kernel, settings: AMMSettings, run_step: float):
     system = plan.system
     lam = float(np.max(np.abs(system.eigenvalues())))
     h = min(run_step, settings.step_safety / lam)        # as _companion_tips
-    knots, index, u_a, slope = plan.grid
+    knots, index, u_a, slope = plan.grid[:4]
+    n = system.n
+    tables = amm_arm._motion_tables(knots, h, (None,) * n, n)
 
-    def call():
+    def call():                      # as amm.arm._integrate
         N = system.N
         y = np.zeros(2 * N + 2)
         y[:N] = system.start()
         Y = np.zeros((len(index), 2 * N + 2))
-        U = np.zeros((len(index), system.n))
+        U = np.zeros((len(index), n))
+        FR = np.zeros((len(index), n))
         return kernel(y, knots, index, u_a, slope, h, *system.kernel_args(),
-                      system.rotations, system.stiffness, system.damping, system.gear,
-                      system.bearing, Y, U)[2]
+                      system.rotations, system.stiffness, system.damping,
+                      *system.joint_args(), *tables, amm_arm._rest_friction(n),
+                      system.settings.max_events, Y, U, FR)[2]
 
     return call
 
