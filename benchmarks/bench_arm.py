@@ -12,14 +12,26 @@ one-segment arm runs too) under the first, each model with the same modes / elem
 bases cached). Printed per model: the arm's wall time over the link's, checked (the default
 validity checks) and unchecked, the steps each took, and the load average.
 
-Measured (``--models amm``, 15 rounds, load 4.8-5.1 on 2 cores, the same hour): ``amm`` 22.0
-checked / 19.2 unchecked with its fast path (``amm/arm_fast.py``), main's general kernel
-62.8 / 42.6; at load 6, 26.9 / 21.5 against 75.4 / 45.6 (81 / 28 before, load 3). What bounds it
-(``bench_arm_kernels.py``): the arm's RK4 kernel alone is 54x the single link's (32x a step:
-M(z) of 10 coordinates assembled and factored at every stage, against the link's constant
-M⁻¹; 2500 steps against 1500), and checked its 8-mode truncation companion (10000 steps,
-N = 18) is about 2/3 of the run. Short runs are timed unfairly at a high load (a 1 ms call
-is rarely preempted): the unchecked ratio moves by ±40 % between rounds of the same code.
+Measured (2 cores; arm ÷ link, checked / unchecked):
+
+- load 3.0–3.2 (before issue #24's cms work): ``ancf`` 1.29 / 1.91, ``cms`` 6.15 / 6.74,
+  ``amm`` 81 / 28;
+- load 6.6–7.1, after the cms arm's housings were clamped linearly (one
+  ``CoordinateVectorConstraint`` on the face rotation, the pivot on the face's centre node):
+  ``amm`` 47.2 / 12.6, ``cms`` 3.65 / 2.85, ``ancf`` 1.26 / 2.41 (this much load moves the
+  ratios: the cms alone, the old code at load 6.3 in the same hour, 5.12 / 7.92, the new at
+  6.4, 3.72 / 2.62). The cms arm's bound: Exudyn's solve 2.7× the link's (2.0× a Newton
+  iteration: two reduced bodies; 1.33× the iterations: the first Jacobian goes stale as the
+  chain turns), the checked run's ``amm`` stiffening pair and step companion besides
+  (docs/design.md, "Arms");
+- ``--models amm``, 15 rounds, load 4.8–5.1, with the amm arm's fast path
+  (``amm/arm_fast.py``): ``amm`` 22.0 / 19.2, the general kernel in the same hour 62.8 / 42.6
+  (at load 6, 26.9 / 21.5 against 75.4 / 45.6). What bounds it (``bench_arm_kernels.py``):
+  the arm's RK4 kernel alone is 54× the single link's (32× a step: M(z) of 10 coordinates
+  assembled and factored at every stage, against the link's constant M⁻¹; 2500 steps
+  against 1500), and checked its 8-mode truncation companion (10000 steps, N = 18) is about
+  2/3 of the run. Short runs are timed unfairly at a high load (a 1 ms call is rarely
+  preempted): the unchecked ratio moves by ±40 % between rounds of the same code.
 
     python benchmarks/bench_arm.py [--repeats 5] [--models amm cms ancf]
 """

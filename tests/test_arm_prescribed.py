@@ -1,4 +1,5 @@
-"""Prescribed joint motions on the ``ancf`` arm (flm_exu.models.ancf.arm): physics.
+"""Prescribed joint motions on the ``ancf`` arm (flm_exu.models.ancf.arm): physics (the
+``cms`` arm's: tests/test_arm_cms_prescribed.py).
 
 References: the rigid chain's inverse dynamics τ = M(q) q̈ + c(q, q̇) + g(q)
 (flm_exu.arm.rigid_dynamics) for very stiff links with every joint prescribed; the energy
@@ -11,7 +12,6 @@ A prescribed joint is an ideal drive (as the single link's prescribed hub): its 
 bearing are left out, so the rigid reference has those joints' rotor inertia 0.
 """
 
-import math
 
 import numpy as np
 import pytest
@@ -185,9 +185,3 @@ def test_bad_prescribed_joints_refused_before_any_solve(drives, words, monkeypat
         assert word in str(info.value)
 
 
-def test_the_cms_arm_still_refuses_prescribed_joints():
-    # (the amm arm's prescribed joints: tests/test_arm_amm_joints.py)
-    arm = ArmParams(segments=(LINK.replace(length=0.5), LINK.replace(length=0.4)))
-    with pytest.raises(ValueError) as info:
-        simulate("cms", arm, (SpinUp(), BangBang()), 0.1)
-    assert "prescribed motion" in str(info.value) and "ancf arm takes" in str(info.value)
