@@ -23,9 +23,17 @@ Measured (2 cores; arm ÷ link, checked / unchecked):
   6.4, 3.72 / 2.62). The cms arm's bound: Exudyn's solve 2.7× the link's (2.0× a Newton
   iteration: two reduced bodies; 1.33× the iterations: the first Jacobian goes stale as the
   chain turns), the checked run's ``amm`` stiffening pair and step companion besides
-  (docs/design.md, "Arms").
+  (docs/design.md, "Arms");
+- ``--models amm``, 15 rounds, load 4.8–5.1, with the amm arm's fast path
+  (``amm/arm_fast.py``): ``amm`` 22.0 / 19.2, the general kernel in the same hour 62.8 / 42.6
+  (at load 6, 26.9 / 21.5 against 75.4 / 45.6). What bounds it (``bench_arm_kernels.py``):
+  the arm's RK4 kernel alone is 54× the single link's (32× a step: M(z) of 10 coordinates
+  assembled and factored at every stage, against the link's constant M⁻¹; 2500 steps
+  against 1500), and checked its 8-mode truncation companion (10000 steps, N = 18) is about
+  2/3 of the run. Short runs are timed unfairly at a high load (a 1 ms call is rarely
+  preempted): the unchecked ratio moves by ±40 % between rounds of the same code.
 
-    python benchmarks/bench_arm.py [--repeats 5] [--models cms ...]
+    python benchmarks/bench_arm.py [--repeats 5] [--models amm cms ancf]
 """
 
 from __future__ import annotations

@@ -24,7 +24,9 @@ Equations
 ---------
 M(z) z̈ + h(z, ż) + K z + D ż = B G u + f_g(z), z = (q, δ), built each step by the compiled
 "sum over bodies of Jacobians" of :mod:`flm_exu.models.amm.arm_kernels` from each link's
-precomputed Gram matrix ∫ρA ψψᵀ (ψ = 1, x, φᵢₖ) and its tip body; K = blocks ∫EI φᵢ''φᵢ''ᵀ,
+precomputed Gram matrix ∫ρA ψψᵀ (ψ = 1, x, φᵢₖ) and its tip body (for rigid joints
+without friction the same sums in each link's frame, :mod:`flm_exu.models.amm.arm_fast`,
+equal to round-off and 2-3x cheaper: :func:`_kernels`); K = blocks ∫EI φᵢ''φᵢ''ᵀ,
 D = βᵢ K (Kelvin–Voigt, βᵢ = 2ζ/ω₁ of link i as a single link: ``kelvin_voigt_coefficient``,
 as the ``ancf`` arm) plus the bearings Gᵢ² c_b on q̇ᵢ (relative at joints ≥ 2); gravity g along
 −y as a potential. Exact Lagrange equations of that kinetic energy (no term dropped beyond
@@ -87,7 +89,8 @@ arm on the run's grid and step; not skipped on a first-order estimate as the sin
 the axial loads of a chain also come from the joints' accelerations and gravity); the mode
 truncation per link against a companion arm of ``n_modes + min(n_modes, 4)``
 modes per link (bound 4d/3 of that link's tip peak, as the single link's); the energy
-balance. The link that leaves a bound first decides and is named in the message. Under one
+balance. The companions run only as far as the part checked (:func:`_grid_until`). The
+link that leaves a bound first decides and is named in the message. Under one
 arm's :class:`~flm_exu.drives.Feedback` (:func:`_integrate_feedback`: the controller sampled
 in Python between compiled RK4 stretches, no step refinement) the companions close the same
 loop with ``Feedback.fresh()`` or replay the torques held. The
@@ -115,6 +118,7 @@ from ...checks.companion import CompanionRun, companion_estimate, worst_link_est
 from ...checks.validity import (_NEGLIGIBLE_TIP, CompanionCheck, CompanionEstimate,
                                 ValidityLimits)
 from ...results import default_stations
+from . import arm_fast
 from .arm_kernels import _arm_rk4, _arm_rows
 from .checks import _truncation_modes, divergence_advice
 from .drives import _output_times, _torque_segments
@@ -629,7 +633,18 @@ def build_arm_plan(arm: ArmParams, drives, t_end: float, settings: AMMSettings,
     _check_step_count(_rk4_steps(grid[0], h), h, rule, t_end)
     if len(grid) > 4:
         _motion_tables(grid[0], h, grid[4], arm.n_joints)     # a motion not finite: refused
+    _check_truncation_steps(arm, settings, grid[0], h, t_end, system.prescribed)
     return AMMArmPlan(arm, drives, t_end, settings, system, grid, h, rule, feedback=feedback)
+
+
+def _kernels(system: ArmSystem) -> tuple:
+    """(RK4 loop, output rows) for the system: the fast path (:mod:`.arm_fast`, the same
+    equations assembled in each link's frame, the same signatures) where it covers the arm
+    (rigid joints without friction, none prescribed), else the general kernels of
+    :mod:`.arm_kernels`."""
+    if arm_fast.covers(system):
+        return arm_fast.fast_rk4, arm_fast.fast_rows
+    return _arm_rk4, _arm_rows
 
 
 def _integrate(system: ArmSystem, grid: tuple, h: float, extra: dict | None = None) -> tuple:
@@ -646,7 +661,7 @@ def _integrate(system: ArmSystem, grid: tuple, h: float, extra: dict | None = No
     FR = np.zeros((len(index), n))
     fst = _rest_friction(n)
     with np.errstate(over="ignore", invalid="ignore"):
-        filled, status, steps, events = _arm_rk4(
+        filled, status, steps, events = _kernels(system)[0](
             y, knots, index, u_a, slope, h, *system.kernel_args(), system.rotations,
             system.stiffness, system.damping, *system.joint_args(),
             *_motion_tables(knots, h, motions, n), fst, system.settings.max_events, Y, U, FR)
@@ -698,6 +713,7 @@ def _integrate_feedback(system: ArmSystem, grid: tuple, h: float, drive,
             *system.joint_args())
     pt, pv = np.zeros(2), np.zeros((2, n, 3))        # (no prescribed joint under feedback)
     poff = np.zeros(len(knots), dtype=np.int64)
+    rk4 = _kernels(system)[0]
     for k in range(len(samples)):
         a, b = int(bounds[k]), int(bounds[k + 1])
         u = drive.evaluate_joints(float(samples[k]), dict(zip(names, (rows @ y).tolist())), n)
@@ -705,7 +721,7 @@ def _integrate_feedback(system: ArmSystem, grid: tuple, h: float, drive,
         count = int(last[k] - first[k])
         local[1:count + 1] = index[first[k]:last[k]] - a
         with np.errstate(over="ignore", invalid="ignore"):
-            got, status, done, switches = _arm_rk4(
+            got, status, done, switches = rk4(
                 y, knots[a:b + 1], local[:count + 1], held[a:b], zero[a:b], h, *args, pt, pv,
                 poff[:b - a + 1], fst, system.settings.max_events - events, Ys, Us, FRs)
         if k == 0:
@@ -741,8 +757,8 @@ def _collect(plan: AMMArmPlan, Y, U, status, steps, h, kernel: dict | None = Non
     Y = np.ascontiguousarray(Y)
     kinetic, potential, end = np.zeros(rows), np.zeros(rows), np.zeros((rows, 2))
     with np.errstate(over="ignore", invalid="ignore"):
-        _arm_rows(Y, *system.kernel_args(), system.rotations, kinetic, potential, end,
-                  np.zeros((N, N)))
+        _kernels(system)[1](Y, *system.kernel_args(), system.rotations, kinetic,
+                            potential, end, np.zeros((N, N)))
     strain = np.zeros(rows)
     structural = np.zeros(rows)
     tips, stations, shapes, strains = [], [], [], []
@@ -919,17 +935,18 @@ def single_as_arm(single, arm: ArmParams, drives: tuple, t_end: float) -> ArmRes
 def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
                        companion_tips, checked_tips=None):
     """A companion check's estimate for ``finalize_arm``: (t, tip, threshold) ->
-    CompanionEstimate, each link's tip against the companion's (``companion_tips()`` -> a
-    list of tips on the run's grid); the link that leaves the bound first decides (its
+    CompanionEstimate, each link's tip against the companion's (``companion_tips(rows)`` -> a
+    list of tips on the run's grid, at least its first ``rows`` samples: the part checked);
+    the link that leaves the bound first decides (its
     error, and ``stats["<name>_worst_link"]``, 1-based), else the largest; per-link errors in
-    ``stats["<name>_errors"]``. ``checked_tips()``: the tips compared, if not the run's own
-    (the form check's stiffened stand-in)."""
+    ``stats["<name>_errors"]``. ``checked_tips(rows)``: the tips compared, if not the run's
+    own (the form check's stiffened stand-in)."""
     result = plan.result
     cache: dict = {}
 
-    def tips():
+    def tips(rows):
         if "tips" not in cache:
-            cache["tips"] = companion_tips()
+            cache["tips"] = companion_tips(rows)
         return cache["tips"]
 
     def estimate(t, _tip, threshold):
@@ -937,7 +954,7 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
         rows = len(t)
         angles = np.asarray(result.extra["hub_angle"])[:rows]
         found, errors = [], []
-        checked = result.tip_deflection if checked_tips is None else checked_tips()
+        checked = result.tip_deflection if checked_tips is None else checked_tips(rows)
         for i, s in enumerate(plan.params.segments):
             tip = np.asarray(checked[i])[:rows]
             if len(tip) < rows or not np.all(np.isfinite(tip)):
@@ -951,7 +968,7 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
 
             def run(i=i) -> CompanionRun:
                 # a diverged companion ends early: the shell says so
-                return CompanionRun(tip=np.asarray(tips()[i])[:rows])
+                return CompanionRun(tip=np.asarray(tips(rows)[i])[:rows])
 
             one = companion_estimate(t, tip, threshold, run, label, factor=factor,
                                      start=start)
@@ -963,12 +980,29 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
     return estimate
 
 
+def _grid_until(grid: tuple, rows: int | None) -> tuple:
+    """The grid (knots, output index, ...) up to its output sample ``rows`` − 1 (None or
+    all rows: the grid itself); the knot tables after it (u_a, slope) cut alike."""
+    knots, index = grid[0], grid[1]
+    if rows is None or rows >= len(index) or rows < 1:
+        return grid
+    last = int(index[rows - 1])
+    if last < 1:
+        return grid
+    # (a prescribed grid's motions, grid[4], are functions of time: kept whole)
+    return (knots[:last + 1], index[:rows]) + tuple(table[:last] for table in grid[2:4]) \
+        + tuple(grid[4:])
+
+
 def _companion_tips(plan: AMMArmPlan, settings: AMMSettings):
-    """``tips()`` of a companion arm with ``settings`` on the run's grid, with the run's step
-    or the companion's stability limit if smaller."""
+    """``tips(rows)`` of a companion arm with ``settings`` on the run's grid, with the run's
+    step or the companion's stability limit if smaller, as far as the run's first ``rows``
+    samples (the part checked: a run cut early by the deflection range or an earlier check
+    needs no more of its companion, whose first rows do not depend on what follows, the
+    steps being cut per knot interval)."""
     h_run = plan.step_used or plan.step
 
-    def tips():
+    def tips(rows=None):
         # the same joints: springs, friction and the prescribed ones (the grid's motions)
         other = build_arm_system(plan.params, settings, plan.system.prescribed)
         lam = float(np.max(np.abs(other.eigenvalues())))
@@ -979,22 +1013,52 @@ def _companion_tips(plan: AMMArmPlan, settings: AMMSettings):
             # cannot run again the torques the run held
             fresh = plan.feedback.fresh()
             if fresh is not None:
-                Y = _integrate_feedback(other, plan.grid, h, fresh)[0]
+                Y = _integrate_feedback(other, _grid_until(plan.grid, rows), h, fresh)[0]
             else:
-                Y = _integrate(other, plan.replay_grid, h)[0]
+                Y = _integrate(other, _grid_until(plan.replay_grid, rows), h)[0]
         else:
-            Y, _, _, _ = _integrate(other, plan.grid, h)
+            Y, _, _, _ = _integrate(other, _grid_until(plan.grid, rows), h)
         return _tips(other, Y)
 
     return tips
 
 
+def _truncation_settings(settings: AMMSettings, more: int) -> AMMSettings:
+    """The truncation companion arm's settings: ``more`` modes per link, its own step, no
+    checks of its own."""
+    return replace(settings, n_modes=more, dt=None, max_truncation_error=None,
+                   max_form_error=None, max_stiffening_error=None, max_deflection=None)
+
+
+def _check_truncation_steps(arm: ArmParams, settings: AMMSettings, knots, h: float,
+                            t_end: float, prescribed: tuple = ()) -> None:
+    """Refuse, before anything is solved, a run whose truncation companion arm would take
+    more than the RK4 step limit (the run's own is :func:`_check_step_count`'s): its higher
+    modes set its step (the Quanser arm's stiff steel strips with ζ₁ = 0.11: the 8-mode
+    companion's Kelvin–Voigt eigenvalue −β ω₈² of 3.8e6 1/s, a step of 1.3e-7 s, 7.6e6
+    steps and ~6 min a simulated second)."""
+    if settings.max_truncation_error is None:
+        return
+    more = _truncation_modes(settings.n_modes)
+    if more <= settings.n_modes:
+        return
+    other = build_arm_system(arm, _truncation_settings(settings, more), prescribed)
+    lam = float(np.max(np.abs(other.eigenvalues())))
+    hc = min(h, settings.step_safety / lam) if lam > 0 else h
+    steps = _rk4_steps(knots, hc)
+    if steps > _MAX_STEPS:
+        raise ValueError(
+            f"AMMSettings.max_truncation_error: the truncation check's companion arm "
+            f"({more} modes per link) needs {steps:.3g} RK4 steps of {hc:.3g} s (its highest "
+            f"mode's |lambda| = {lam:.4g} 1/s) for t_end = {t_end:g} s, more than the limit "
+            f"of {_MAX_STEPS:.0e}; use fewer AMMSettings.n_modes, a shorter t_end, the "
+            f"'ancf' model, or max_truncation_error=None to accept the truncation unchecked")
+
+
 def _truncation_estimate(plan: AMMArmPlan, more: int):
     """The truncation check: each link's tip against a companion arm of ``more`` modes per
     link (bound 4d/3, as the single link's)."""
-    companion = replace(plan.settings, n_modes=more, dt=None, max_truncation_error=None,
-                        max_form_error=None,
-                        max_stiffening_error=None, max_deflection=None)
+    companion = _truncation_settings(plan.settings, more)
     return _per_link_estimate(plan, "truncation", f"the {more}-mode companion arm", 4.0 / 3.0,
                               _companion_tips(plan, companion))
 
@@ -1028,7 +1092,8 @@ def _form_estimate(plan: AMMArmPlan):
     result, arm = plan.result, plan.params
     threshold = plan.settings.max_form_error
 
-    def companion_tips():
+    def companion_tips(rows=None):
+        # (the whole run: the ANCF companion's step depends on the run's length)
         from ..registry import get_model
 
         drive = plan.drive
