@@ -81,10 +81,15 @@ def test_ancf_mesh_check_fails_an_unresolved_mesh():
     """A 0.8 mm strip under the paper's bang-bang bends far more than Table I's link: with
     the default 8 elements its tip was 47 % of the peak off the 64-element run (16: 6 %,
     32: 1 %) and the run a success (a coarse cable is still conservative: residual 1e-4).
-    The mesh check fails it; 32 elements pass and agree with 64 within the bound."""
+    The mesh check fails it (32 elements pass: the next test, under -m slow)."""
     coarse = simulate("ancf", THIN, BangBang(), 1.0)
     assert not coarse.success and "ANCFSettings.max_mesh_error" in coarse.message
     assert "n_elements" in coarse.message
+
+
+@pytest.mark.slow
+def test_ancf_mesh_check_passes_the_resolved_mesh_within_its_bound():
+    """The strip above at 32 elements passes and agrees with 64 within the bound (20 s)."""
     fine = simulate("ancf", THIN, BangBang(), 1.0, {"n_elements": 32}).check()
     reference = simulate("ancf", THIN, BangBang(), 1.0, {"n_elements": 64,
                                                           "max_mesh_error": None,
