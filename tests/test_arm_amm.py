@@ -244,11 +244,12 @@ def test_fast_motion_fails_the_stiffening_check_and_passes_with_the_stiffening()
     # first clamped frequency with the arm beyond at its tip; against the ANCF arm at 16
     # elements and dt = 1e-4 s link 1's tip is 9.0 % of its peak off without the centrifugal
     # stiffening, 5.3 % with it (measured; 6 modes per link). The stiffened companion says
-    # 0.14 for link 1 and fails the run, naming the link; with the stiffening it passes
+    # 0.14 for link 1's tip (0.22 for its joint's rate, which the check compares too) and
+    # fails the run, naming the link; with the stiffening it passes
     r = simulate("amm", two_links(), drives(), 0.4, settings=dict(n_modes=4))
     assert not r.success and r.stats["failed_check"] == "stiffening"
     assert r.message.startswith("link 1:") and "geometric_stiffening=True" in r.message
-    assert 0.1 < r.stats["stiffening_error"] < 0.2
+    assert 0.1 < r.stats["stiffening_error"] < 0.3
     assert 0.0 < r.t[-1] < 0.4 and len(r.tip_deflection[1]) == len(r.t)
     s = simulate("amm", two_links(), drives(), 0.4,
                  settings=dict(n_modes=4, geometric_stiffening=True))

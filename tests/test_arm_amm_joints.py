@@ -507,3 +507,27 @@ def test_bad_drives_refused_before_any_solve(drives, words, monkeypatch):
         simulate("amm", arm, drives, 0.1)
     for word in words:
         assert word in str(info.value)
+
+
+# ------------------------------------------------------------------ the joints checked too
+def test_the_truncation_check_compares_the_joints_rates_not_only_the_tips():
+    """The adversarial tester's stiff, geared, sprung arm under sine torques (0.28 s): with 4
+    modes per link its tips were 0.033 / 0.067 of their peaks off the converged ancf arm (16
+    elements, dt 2.5e-5 s) but joint_rate_2 0.192 of its peak (joint 2 turns with link 1's
+    tip slope, which converges slower in the modes than the tip), and the run was a success
+    vouching for it; 8 modes: all within 0.3 %. The check now compares each joint's travel
+    and rate with the companion's too, and names the output that decided."""
+    t = np.linspace(0.0, 1.0, 401)
+    s1 = LINK.replace(length=0.8, payload_mass=0.05, rotor_inertia=2e-5, gear_ratio=50.0,
+                      joint_stiffness=200.0, friction_torque=0.002)
+    s2 = LINK.replace(length=0.35, payload_mass=0.02, rotor_inertia=1e-6, gear_ratio=20.0,
+                      hub_inertia=3e-5, joint_stiffness=100.0, friction_torque=0.0008)
+    arm = ArmParams(segments=(s1, s2), joint_angles=(0.0, 0.6))
+    drives = tuple(TabulatedTorque(tuple(t), tuple(a * np.sin(2 * np.pi * f * t)))
+                   for a, f in ((0.006, 6.0), (0.0012, 9.0)))
+    r = simulate("amm", arm, drives, 0.28, {"n_modes": 4, "geometric_stiffening": True})
+    assert not r.success
+    assert "link 2: joint_rate_2 off by up to" in r.message
+    # the estimate (the 8-mode companion, x 4/3) bounds the true 0.192
+    assert r.stats["truncation_errors"][1] > 0.192
+    assert r.stats["truncation_output_2"] == "joint_rate_2"

@@ -167,6 +167,12 @@ def test_an_arm_with_a_heavy_first_tip_is_caught_in_both_links():
                               LINK.replace(length=0.3, payload_mass=0.1, hub_inertia=1e-4)))
     r = simulate("amm", arm, (BangBang(0.25), BangBang(0.02)), 1.0,
                  settings={"geometric_stiffening": True, "n_modes": 4})
+    # the truncation check, comparing the joints too, fails it first (joint_rate_2 0.12 off
+    # the 8-mode companion); the form check judges the whole run without it
+    assert not r.success and "link 2: joint_rate_2" in r.message
+    r = simulate("amm", arm, (BangBang(0.25), BangBang(0.02)), 1.0,
+                 settings={"geometric_stiffening": True, "n_modes": 4,
+                           "max_truncation_error": None})
     assert not r.success and r.message.startswith("link 1") and "max_form_error" in r.message
     assert r.stats["form_bounds"][0] > 0.1 and r.stats["form_errors"][0] > 0.15
 

@@ -464,6 +464,11 @@ def finalize_arm(result, limits: ValidityLimits):
         stats.update(more)
         worst = result.stats.get(f"{check.name}_worst_link")
         if k is not None:
+            # the output that decided, where the estimate compares joints too (the amm arm)
+            output = result.stats.get(f"{check.name}_output_{worst}")
+            if output and not output.startswith("tip_deflection") \
+                    and text.startswith("tip deflection"):
+                text = output + text[len("tip deflection"):]
             if worst is not None:
                 text = f"link {worst}: {text}"
             events.append((k, text, check.name))

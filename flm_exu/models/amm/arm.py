@@ -88,6 +88,7 @@ the missing centrifugal stiffening per link (each link's tip against the stiffen
 arm on the run's grid and step; not skipped on a first-order estimate as the single link's:
 the axial loads of a chain also come from the joints' accelerations and gravity); the mode
 truncation per link against a companion arm of ``n_modes + min(n_modes, 4)``
+(these two compare each link's joint travel and rate too, :func:`_joint_histories`)
 modes per link (bound 4d/3 of that link's tip peak, as the single link's); the energy
 balance. The companions run only as far as the part checked (:func:`_grid_until`). The
 link that leaves a bound first decides and is named in the message. Under one
@@ -972,12 +973,54 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
 
             one = companion_estimate(t, tip, threshold, run, label, factor=factor,
                                      start=start)
+            what = f"tip_deflection_{i + 1}"
+            # joint i's angle (its travel) and rate against the companion's too: joint i + 1
+            # turns with link i's tip slope, which converges slower in the modes than the
+            # tip (the adversarial tester's sprung, geared arm: its tips within 0.07 at 4
+            # modes, joint_rate_2 0.19 of its peak off)
+            joints = getattr(companion_tips, "joints", None)
+            if joints is not None and one.relative_error == one.relative_error:
+                tips(rows)
+                for output, mine, theirs in _joint_histories(result, joints, i, rows):
+                    other = companion_estimate(
+                        t, mine, threshold,
+                        lambda theirs=theirs: CompanionRun(tip=theirs), label,
+                        factor=factor, start=start)
+                    if _decides_before(other, one):
+                        one, what = other, output
+            result.stats[f"{name}_output_{i + 1}"] = what
             found.append((i, one))
             errors.append(one.relative_error)
         result.stats[f"{name}_errors"] = errors
         return worst_link_estimate(found, start, result.stats, name)
 
     return estimate
+
+
+def _joint_histories(result, joints, i: int, rows: int):
+    """(output name, the run's history, the companion's) of joint i's travel q − q(0) and
+    rate, for the per-link comparison; a joint that does not move (travel and rate below
+    1e-9 rad, rad/s: a prescribed or locked one) is left out."""
+    angles, rates = joints()
+    out = []
+    q, c = np.asarray(result.joint_angle)[:rows, i], np.asarray(angles)[:rows, i]
+    if len(c) == len(q) == rows:
+        if np.max(np.abs(q - q[0]), initial=0.0) > 1e-9:
+            out.append((f"joint_angle_{i + 1}", q - q[0], c - c[0]))
+        w, cw = np.asarray(result.joint_rate)[:rows, i], np.asarray(rates)[:rows, i]
+        if np.max(np.abs(w), initial=0.0) > 1e-9:
+            out.append((f"joint_rate_{i + 1}", w, cw))
+    return out
+
+
+def _decides_before(other, one) -> bool:
+    """Whether the estimate ``other`` decides over ``one`` (the same link's): it leaves the
+    bound earlier, or neither leaves it and its error is larger (nan decides)."""
+    if other.first_time is not None:
+        return one.first_time is None or other.first_time < one.first_time
+    if one.first_time is not None:
+        return False
+    return not other.relative_error <= one.relative_error
 
 
 def _grid_until(grid: tuple, rows: int | None) -> tuple:
@@ -1018,8 +1061,12 @@ def _companion_tips(plan: AMMArmPlan, settings: AMMSettings):
                 Y = _integrate(other, _grid_until(plan.replay_grid, rows), h)[0]
         else:
             Y, _, _, _ = _integrate(other, _grid_until(plan.grid, rows), h)
+        state["joints"] = (Y[:, :plan.system.n], Y[:, other.N:other.N + plan.system.n])
         return _tips(other, Y)
 
+    state: dict = {}
+    # the companion's joint angles and rates, once tips() has run (the joint comparison)
+    tips.joints = lambda: state["joints"]
     return tips
 
 
