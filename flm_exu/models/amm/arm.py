@@ -88,8 +88,8 @@ the missing centrifugal stiffening per link (each link's tip against the stiffen
 arm on the run's grid and step; not skipped on a first-order estimate as the single link's:
 the axial loads of a chain also come from the joints' accelerations and gravity); the mode
 truncation per link against a companion arm of ``n_modes + min(n_modes, 4)``
-(these two compare each link's joint travel and rate too, :func:`_joint_histories`)
-modes per link (bound 4d/3 of that link's tip peak, as the single link's); the energy
+modes per link (bound 4d/3 of that link's tip peak, as the single link's; these two compare
+each link's joint travel and rate too, :func:`_joint_histories`); the energy
 balance. The companions run only as far as the part checked (:func:`_grid_until`). The
 link that leaves a bound first decides and is named in the message. Under one
 arm's :class:`~flm_exu.drives.Feedback` (:func:`_integrate_feedback`: the controller sampled
