@@ -308,8 +308,12 @@ def test_the_unstiffened_amm_plant_refuses_where_gravity_would_stiffen_its_links
         linearize("amm", arm, settings={"n_modes": 2})
     for word in ("max_stiffening_error", "geometric_stiffening=True", "stiffen"):
         assert word in str(info.value)
-    linearize("amm", arm, settings={"n_modes": 2, "geometric_stiffening": True})
-    linearize("amm", arm, settings={"n_modes": 2, "max_stiffening_error": None})
+    # (its links sag 14 % of their length: the stiffened plant's form is refused too, H1
+    # below; accepted it goes through)
+    linearize("amm", arm, settings={"n_modes": 2, "geometric_stiffening": True,
+                                    "max_form_error": None})
+    linearize("amm", arm, settings={"n_modes": 2, "max_stiffening_error": None,
+                                    "max_form_error": None})
     # no gravity, nothing to estimate
     linearize("amm", arm.replace(gravity=None), settings={"n_modes": 2})
 
@@ -391,3 +395,37 @@ def test_the_rings_frequency_gap_is_the_steps():
     w_dt = 2 * np.pi * f[0] * 1e-4
     assert gaps[1] - gaps[0] == pytest.approx(0.75 * w_dt**2 / 12, rel=0.2)
     assert abs(gaps[1]) < abs(gaps[0])
+
+
+def test_the_amm_plant_refuses_a_sag_beyond_its_form():
+    """An adversarial tester's arm (link 1 0.6 m carrying 0.2 kg, held horizontal),
+    stiffened, 8 modes, against the converged ancf plant (8 and 32 elements agree to 1e-4):
+    g = 8, sag 0.124 L: f₁ +7.4 %, the third flexible pole +15 %; g = 9.81, 0.151 L: +11 % /
+    +25 %, returned as right before. The plant's form estimate 12 (sag/L)² refuses both,
+    the sag beyond max_deflection L is refused as such; a light sag passes."""
+    s1 = LINK.replace(length=0.6, payload_mass=0.2, payload_inertia=1e-4)
+    s2 = LINK.replace(length=0.5, payload_mass=0.05, rotor_inertia=2e-6, gear_ratio=10.0,
+                      hub_inertia=1e-4)
+    settings = {"n_modes": 4, "geometric_stiffening": True}
+    for g, words in ((8.0, "max_form_error"), (12.0, "max_deflection")):
+        arm = ArmParams(segments=(s1, s2), gravity=g, joint_angles=(0.0, 0.0))
+        for call in (linearize, arm_equilibrium):
+            with pytest.raises(ValueError, match=words):
+                call("amm", arm, settings=settings)
+    light = ArmParams(segments=(s1, s2), gravity=2.0, joint_angles=(0.0, 0.0))
+    plant = linearize("amm", light, settings=settings)       # sag 0.031 L: estimate 0.012
+    assert abs(plant.equilibrium.tip_deflection[0]) < 0.05 * 0.6
+
+
+def test_the_cms_plant_refuses_an_arm_softened_by_compression_near_upright():
+    """The same arm near upright (q₁ = π/2 − 0.05): the links' compression softens them,
+    which the reduced bodies lack; against the ancf arm (16 elements) the cms equilibrium's
+    sag was 15 % / 5.8 % off, its holding torques 2.5 % / 3.5 %, f₁ 5.7 %, and returned
+    (its stiffening estimate judged the frequencies only: below 0.1). The estimate now takes
+    the sag's change too (0.147) and refuses, before any mesh."""
+    s1 = LINK.replace(length=0.6, payload_mass=0.2, payload_inertia=1e-4)
+    s2 = LINK.replace(length=0.5, payload_mass=0.05, rotor_inertia=2e-6, gear_ratio=10.0,
+                      hub_inertia=1e-4)
+    arm = ArmParams(segments=(s1, s2), gravity=G, joint_angles=(np.pi / 2 - 0.05, 0.0))
+    with pytest.raises(ValueError, match="or of the sag"):
+        arm_equilibrium("cms", arm, settings=COARSE)

@@ -151,7 +151,9 @@ def arm_equilibrium(arm: ArmParams, settings: AMMSettings) -> ArmEquilibrium:
     """The AMM arm's static equilibrium at rest in ``arm.joint_angles`` (see the module)."""
     system = build_arm_system(arm, settings)
     z, torque, _ = _equilibrium_state(system)
-    return _report(system, z, torque, settings)
+    report = _report(system, z, torque, settings)
+    _check_sag(arm, settings, report)
+    return report
 
 
 def linear_arm_plant(arm: ArmParams, settings: AMMSettings) -> ArmPlant:
@@ -166,6 +168,8 @@ def linear_arm_plant(arm: ArmParams, settings: AMMSettings) -> ArmPlant:
     system = build_arm_system(arm, settings)
     n, m, N = system.n, system.m, system.N
     z, torque, iterations = _equilibrium_state(system)
+    equilibrium = _report(system, z, torque, settings)
+    _check_sag(arm, settings, equilibrium)
     K = _stiffness(system)
     if system.gravity != 0.0:
         K = K + _hessian(system, z)
@@ -183,7 +187,7 @@ def linear_arm_plant(arm: ArmParams, settings: AMMSettings) -> ArmPlant:
                     coordinates=coordinates, model="amm",
                     notes=f"amm arm, {m} clamped modes per link, about the static "
                           f"equilibrium (Newton iterations: {iterations}), friction left out",
-                    equilibrium=_report(system, z, torque, settings))
+                    equilibrium=equilibrium)
 
 
 def gravity_stiffening_estimate(arm: ArmParams) -> float:
@@ -211,13 +215,20 @@ def gravity_stiffening_estimate(arm: ArmParams) -> float:
     n = arm.n_joints
     rigid = arm.replace(segments=tuple(s.replace(joint_stiffness=None)
                                        for s in arm.segments))
-    f = []
+    f, sag = [], []
     for stiffening in (False, True):
         plant = linear_arm_plant(rigid, AMMSettings(n_modes=4, geometric_stiffening=stiffening,
-                                                   max_stiffening_error=None))
+                                                   max_stiffening_error=None,
+                                                   max_deflection=None, max_form_error=None))
         w2 = eigh(plant.stiffness, plant.mass, eigvals_only=True)
         f.append(np.sort(np.sqrt(np.abs(w2)))[n:2 * n])
-    return float(np.max(np.abs(f[1] / f[0] - 1.0)))
+        sag.append(np.asarray(plant.equilibrium.tip_deflection, dtype=float))
+    # the sag too: near upright the links' compression softens them, which moves the static
+    # sag ~2.7 times as much as f₁ (an adversarial tester's cms arm at q₁ = π/2 − 0.05: sag
+    # 15 % off the ancf's, holding torques 2.5–3.5 %, f₁ 5.7 %)
+    peak = float(np.max(np.abs(sag[1])))
+    sag_change = float(np.max(np.abs(sag[1] - sag[0]))) / peak if peak > 0 else 0.0
+    return max(float(np.max(np.abs(f[1] / f[0] - 1.0))), sag_change)
 
 
 def _check_stiffening(arm: ArmParams, settings: AMMSettings) -> None:
@@ -230,8 +241,45 @@ def _check_stiffening(arm: ArmParams, settings: AMMSettings) -> None:
     estimate = gravity_stiffening_estimate(arm)
     if estimate > bound:
         raise ValueError(
-            f"{_OWNER}: under gravity the links' axial loads stiffen their bending, which the "
-            f"plant without geometric_stiffening lacks; estimated {estimate:.3g} of the first "
-            f"flexible frequencies (with and without it), beyond "
+            f"{_OWNER}: under gravity the links' axial loads stiffen (or, compressed, soften) "
+            f"their bending, which the plant without geometric_stiffening lacks; estimated "
+            f"{estimate:.3g} of the first flexible frequencies or of the sag (with and "
+            f"without it), beyond "
             f"AMMSettings.max_stiffening_error = {bound:g}; set geometric_stiffening=True, "
             f"or max_stiffening_error=None to accept the linear plant")
+
+
+#: the plant's form error under gravity per squared sag slope ψ² = (sag / L)²: the stiffened
+#: AMM arm's poles against the converged ANCF arm's (an adversarial tester's Table I arm,
+#: 0.6 m carrying 0.2 kg, held horizontal, g = 8 … 12: f₁ 4.8 ψ², the third flexible pole
+#: 9.8 … 11.1 ψ²), with a margin: the linear-in-deformation equations drop terms of ψ²
+_FORM_SAG = 12.0
+
+
+def _check_sag(arm: ArmParams, settings: AMMSettings, equilibrium: ArmEquilibrium) -> None:
+    """Refuse an equilibrium (and its plant) whose links sag beyond ``max_deflection`` Lᵢ,
+    or whose sag makes the plant's small-deformation form err beyond ``max_form_error``
+    (estimate :data:`_FORM_SAG` ψ², ψ the largest sag over its link's length)."""
+    if arm.gravity is None:
+        return
+    sags = np.abs(np.asarray(equilibrium.tip_deflection, dtype=float))
+    lengths = np.array([s.length for s in arm.segments])
+    if settings.max_deflection is not None:
+        for i, (sag, length) in enumerate(zip(sags, lengths)):
+            if sag > settings.max_deflection * length:
+                raise ValueError(
+                    f"{_OWNER}: link {i + 1} sags {sag:.3g} m under gravity, beyond "
+                    f"AMMSettings.max_deflection = {settings.max_deflection:g} of its length "
+                    f"{length:g} m; use the 'ancf' model (geometrically exact) or stiffer "
+                    f"links")
+    psi = float(np.max(sags / lengths))
+    estimate = _FORM_SAG * psi**2
+    if settings.max_form_error is not None and estimate > settings.max_form_error:
+        i = int(np.argmax(sags / lengths))
+        raise ValueError(
+            f"{_OWNER}: link {i + 1} sags {sags[i]:.3g} m under gravity ({psi:.3g} of its "
+            f"length): the plant's small-deformation form errs by about {estimate:.3g} on "
+            f"its flexible poles ({_FORM_SAG:g} (sag/L)², measured against the ancf arm), "
+            f"beyond AMMSettings.max_form_error = {settings.max_form_error:g}; use the "
+            f"'ancf' model's plant (geometrically exact), stiffer links, or "
+            f"max_form_error=None to accept it")

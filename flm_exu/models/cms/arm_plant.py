@@ -177,9 +177,10 @@ def _check_stiffening(arm: ArmParams, settings: CMSSettings) -> None:
     estimate = gravity_stiffening_estimate(arm)
     if estimate > bound:
         raise ValueError(
-            f"{_OWNER}: under gravity the links' axial loads stiffen their bending, which the "
-            f"reduced bodies lack; estimated {estimate:.3g} of the first flexible "
-            f"frequencies (the amm arm with and without geometric_stiffening), beyond "
+            f"{_OWNER}: under gravity the links' axial loads stiffen (or, compressed, "
+            f"soften) their bending, which the reduced bodies lack; estimated "
+            f"{estimate:.3g} of the first flexible frequencies or of the sag (the amm arm "
+            f"with and without geometric_stiffening), beyond "
             f"CMSSettings.max_stiffening_error = {bound:g}; use the 'ancf' model (its cables "
             f"carry the prestress), or max_stiffening_error=None to accept the linear body")
 
