@@ -381,6 +381,11 @@ class LinkParams:
         """
         path, data = read_preset(name)
         field_names = {f.name for f in fields(cls)}
+        if "segments" in data or "arm" in data:
+            raise ValueError(f"preset {path}: an arm preset ([arm] and [[segments]] tables); "
+                             f"LinkParams holds one link: load it with "
+                             f"flm_exu.arm.ArmParams.from_preset({path.stem!r}) (the command "
+                             f"line's simulate runs single links)")
         if "params" in data:
             values = data["params"]
             if not isinstance(values, dict):

@@ -43,6 +43,13 @@ def test_replace_recomputes_rectangle_and_is_a_copy():
         p.length = 1.0
 
 
+def test_an_arm_preset_is_named_as_such_by_the_link():
+    # the newcomer's flm-study simulate --preset quanser_2dsfl_arm: "a nested array
+    # 'segments'"; now it says what the file is and how to load it
+    with pytest.raises(ValueError, match=r"an arm preset.*ArmParams.from_preset"):
+        LinkParams.from_preset("quanser_2dsfl_arm")
+
+
 def test_preset_from_user_file(tmp_path):
     path = tmp_path / "mine.toml"
     path.write_text('[params]\nlength = 0.5\nwidth = 0.02\nthickness = 0.002\n'
