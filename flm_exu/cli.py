@@ -196,7 +196,14 @@ def _parser() -> argparse.ArgumentParser:
         value = getattr(paper, f.name)
         shown = "rigid" if value is None else f"{value:g}"
         optional = "None" in str(f.type)
-        meaning = {"joint_stiffness": "a rigid joint"}.get(f.name, "derived from the others")
+        meaning = {"joint_stiffness": "a rigid joint",
+                   "width": "none with --thickness none: the section from area and "
+                            "second_moment",
+                   "thickness": "none with --width none: the section from area and "
+                                "second_moment",
+                   "area": "derived from width and thickness",
+                   "second_moment": "derived from width and thickness"}.get(
+                       f.name, "the field's default")
         sim.add_argument("--" + f.name.replace("_", "-"),
                          type=_float_or_none if optional else float, default=None,
                          metavar=f.name.upper(),
