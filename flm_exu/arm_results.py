@@ -175,15 +175,16 @@ class ArmResult:
 
     def check(self, *outputs: str) -> "ArmResult":
         """Return self, or raise if the run failed (:class:`~flm_exu.SimulationError`) or an
-        output named is not vouched for (:class:`~flm_exu.results.OutputNotVouched`)."""
+        output named is not vouched for (:class:`~flm_exu.results.OutputNotVouched`); a name
+        that is not an arm's output is a ValueError listing those it has."""
         if not self.success:
             raise SimulationError(f"{self.model}: {self.message}")
         coverage = self.coverage
         for output in outputs:
             entry = coverage.get(output)
             if entry is None:
-                raise OutputNotVouched(f"{self.model}: {output!r} is not an output of an "
-                                       f"arm's result")
+                raise ValueError(f"{self.model}: {output!r} is not an output of an arm's "
+                                 f"result; it has {', '.join(coverage)}")
             if not entry.vouched:
                 raise OutputNotVouched(f"{self.model}: {output} is not vouched for: "
                                        f"{entry.note}")
@@ -234,5 +235,7 @@ class ArmResult:
         status = "ok" if self.success else (
             f"FAILED, valid until {self.valid_until:g} s: "
             f"{textwrap.shorten(self.message.split(';')[0], 120)}")
+        unvouched = [name for name, entry in self.coverage.items() if not entry.vouched]
+        status += f", not vouched: {', '.join(unvouched)}" if unvouched else ""
         return (f"ArmResult(model={self.model!r}, {self.n_joints} joints, {status}, t={span}, "
                 f"{len(self.t)} samples, wall_time={self.wall_time:.3g} s)")

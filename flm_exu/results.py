@@ -317,6 +317,8 @@ class SimulationResult:
         OutputNotVouched
             A named output is not vouched for by the run's checks (the message says why,
             and what would vouch for it).
+        ValueError
+            A name that is not an output of the result (the message lists those it has).
         """
         if not self.success:
             raise SimulationError(f"{self.model}: {self.message}")
@@ -325,8 +327,8 @@ class SimulationResult:
             for name in sorted(self._ingredients(output)):
                 entry = coverage.get(name)
                 if entry is None:
-                    raise OutputNotVouched(f"{self.model}: {output!r} is not given by this "
-                                           f"result")
+                    raise ValueError(f"{self.model}: {output!r} is not an output of this "
+                                     f"result; it has {', '.join(coverage)}")
                 if not entry.vouched:
                     via = f" (through {name})" if name != output else ""
                     raise OutputNotVouched(f"{self.model}: {output}{via} is not vouched for: "

@@ -180,5 +180,23 @@ def test_coverage_survives_a_round_trip(tmp_path):
 
 def test_unknown_output_is_refused():
     r = simulate("amm", P, GENTLE, 0.2)
-    with pytest.raises(OutputNotVouched, match="not given"):
+    with pytest.raises(ValueError, match="not an output of this result"):
         r.check("tip_temperature")
+
+
+def test_an_unknown_output_name_is_bad_input_listing_the_outputs():
+    # the newcomer's r.check("hub_angle") on an arm raised OutputNotVouched ("not an
+    # output"): a typo is not an unvouched output
+    from flm_exu import BangBang, LinkParams, simulate
+    from flm_exu.arm import ArmParams
+
+    p = LinkParams.from_preset("paper_table1")
+    r = simulate("amm", p, BangBang(), 0.2)
+    with pytest.raises(ValueError, match="'hub_angel' is not an output.*hub_angle"):
+        r.check("hub_angel")
+    arm = ArmParams(segments=(p.replace(length=0.5), p.replace(length=0.4)))
+    a = simulate("amm", arm, (BangBang(0.02), BangBang(0.002)), 0.2,
+                 {"max_truncation_error": None})
+    with pytest.raises(ValueError, match="'hub_angle' is not an output.*joint_angle"):
+        a.check("hub_angle")
+    assert "not vouched: " in repr(a) and "root_strain" in repr(a)
