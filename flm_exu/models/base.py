@@ -179,6 +179,8 @@ class Model(abc.ABC):
                 out.append(self.simulate(params, drive, t_end, settings))
             except Exception as exc:   # the study runner's rule: one case stops no other
                 if stop_on_error:
+                    exc.add_note(f"simulate_many: in case {len(out)} (params_list"
+                                 f"[{len(out)}]); the cases before it ran")
                     raise
                 out.append(exc)
         return out

@@ -356,7 +356,11 @@ def simulate_many(model_name: str, params_list, drive_or_drives, t_end: float,
         The cases' physical systems, at least one.
     drive_or_drives : Drive, or list of Drive
         One drive for every case, or a ``list`` of one per case (same length as
-        ``params_list``); an arm's per-joint tuple counts as one drive.
+        ``params_list``); an arm's per-joint tuple counts as one drive. A ``Feedback``
+        controller with ``reset()`` (a LinearController) starts anew in every case, as in
+        every run; one that keeps state without it (a closure's or a global's) carries that
+        state from case to case, as consecutive :func:`simulate` calls do: give a list of
+        Feedbacks with a controller each to start every case anew.
     t_end : float
         End time of every case [s], > 0.
     settings : dataclass, dict or None
@@ -431,6 +435,7 @@ def simulate_many(model_name: str, params_list, drive_or_drives, t_end: float,
     for i, ((params, drive), result) in enumerate(zip(cases, results)):
         if isinstance(result, BaseException):
             if errors == "raise":
+                result.add_note(f"simulate_many: in case {i} (params_list[{i}])")
                 raise result
             result = CaseFailure(i, params, drive, result)
         out.append(result)
@@ -440,8 +445,9 @@ def simulate_many(model_name: str, params_list, drive_or_drives, t_end: float,
         shown = ", ".join(map(str, failed[:20])) + (", ..." if len(failed) > 20 else "")
         warnings.warn(f"simulate_many: {len(failed)} of {n} {model_name} cases failed "
                       f"(cases {shown}; {len(raised)} of them raised, a CaseFailure in "
-                      f"their place); each result's message says why and valid_until "
-                      f"where its arrays end", ValidityWarning, stacklevel=2)
+                      f"their place, its message the exception's); each failed result's "
+                      f"message says why and valid_until where its arrays end",
+                      ValidityWarning, stacklevel=2)
     return out
 
 
