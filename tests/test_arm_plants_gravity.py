@@ -429,3 +429,25 @@ def test_the_cms_plant_refuses_an_arm_softened_by_compression_near_upright():
     arm = ArmParams(segments=(s1, s2), gravity=G, joint_angles=(np.pi / 2 - 0.05, 0.0))
     with pytest.raises(ValueError, match="or of the sag"):
         arm_equilibrium("cms", arm, settings=COARSE)
+
+
+def test_the_ancf_plants_slow_poles_hold_at_a_fine_mesh():
+    """An adversarial tester's heavy arm (E × 10, 0.4 kg on link 2, q = (0, 0.3)): its slow
+    pendulum pole 0.1337 Hz and unstable pair 0.503 Hz (the amm, the cms and the ancf at 4
+    and 8 elements agree) went to 0.043 Hz / 0.523 Hz at 32 elements: the first-order form
+    on the FE coordinates (M⁻¹K) lost them to round-off, while the generalised problem
+    (K, M) held them at every mesh. On mass-normalised coordinates they hold."""
+    s1 = LINK.replace(length=0.6, payload_mass=0.2, payload_inertia=1e-4,
+                      youngs_modulus=LINK.youngs_modulus * 10)
+    s2 = LINK.replace(length=0.5, payload_mass=0.4, rotor_inertia=2e-6, gear_ratio=10.0,
+                      hub_inertia=1e-4, youngs_modulus=LINK.youngs_modulus * 10)
+    arm = ArmParams(segments=(s1, s2), gravity=G, joint_angles=(0.0, 0.3))
+
+    def slow(elements):
+        poles = np.asarray(linearize("ancf", arm, settings={"n_elements": elements}).poles())
+        return np.sort(np.abs(poles[np.abs(poles) < 2 * np.pi * 5])) / (2 * np.pi)
+
+    coarse, fine = slow(4), slow(32)
+    assert len(coarse) == len(fine) == 4
+    np.testing.assert_allclose(fine, coarse, rtol=1e-3)
+    np.testing.assert_allclose(coarse, [0.1336, 0.1336, 0.503, 0.503], rtol=2e-3)

@@ -104,7 +104,7 @@ def _linearize_arm(model: str, arm, outputs, settings, configuration):
                else check_arm_outputs("linearize.outputs", outputs, n))
     plant = entry.load().linear_arm_plant(arm, settings)
     A, B, C, D = plant.state_space_matrices(outputs)
-    states = list(plant.coordinates) + [f"{c}_dot" for c in plant.coordinates]
+    states = plant.state_names()
     system = ct.ss(A, B, C, D, inputs=[f"torque_{i + 1}" for i in range(n)],
                    outputs=list(outputs), states=states, name=f"{model}_arm_plant")
     system.equilibrium = plant.equilibrium

@@ -239,11 +239,50 @@ class ArmPlant:
     notes: str = ""
     equilibrium: Any = None
 
+    @property
+    def mass_normalised(self) -> bool:
+        """Whether the first-order form is on mass-normalised coordinates x = Lᵀq (M = L Lᵀ):
+        the Exudyn arms' (their FE coordinates' M spans many decades: eigenvalues of the
+        form on q, with M⁻¹K, lost the slow poles under gravity at fine meshes, an ANCF
+        arm's pendulum pole 0.134 Hz → 0.043 Hz at 32 elements, while the generalised
+        problem (K, M) held it at every mesh); the ``amm`` arm keeps its physical q."""
+        return self.model != "amm"
+
+    def state_names(self) -> list:
+        """The first-order form's state names: the coordinates and their ``_dot``, or, on
+        mass-normalised coordinates, ``x_k`` and ``x_k_dot``."""
+        names = ([f"x_{k + 1}" for k in range(len(self.coordinates))]
+                 if self.mass_normalised else list(self.coordinates))
+        return names + [f"{c}_dot" for c in names]
+
     def state_space_matrices(self, outputs) -> tuple[np.ndarray, ...]:
-        """(A, B, C, D) of the first-order form x = [q, q̇] for the named outputs."""
+        """(A, B, C, D) of the first-order form x = [q, q̇] (or, :attr:`mass_normalised`,
+        [Lᵀq, Lᵀq̇]) for the named outputs."""
         M, Cd, K = (np.asarray(a, float) for a in (self.mass, self.damping, self.stiffness))
         n = M.shape[0]
         b = np.asarray(self.input, float)
+        if self.mass_normalised:
+            from scipy.linalg import cholesky, solve_triangular
+
+            L = cholesky(0.5 * (M + M.T), lower=True)
+
+            def congruent(X):                       # L⁻¹ X L⁻ᵀ
+                Y = solve_triangular(L, X, lower=True)
+                return solve_triangular(L, Y.T, lower=True).T
+
+            S, Cs = congruent(K), congruent(Cd)
+            bs = solve_triangular(L, b, lower=True)
+            A = np.block([[np.zeros((n, n)), np.eye(n)], [-S, -Cs]])
+            B = np.vstack([np.zeros_like(bs), bs])
+            rows, feed = [], []
+            for name in outputs:
+                cq, cv, ca = (np.asarray(c, float) for c in self.outputs[name])
+                # y = c_q q + c_v q̇ + c_a q̈ with q = L⁻ᵀ x
+                cq, cv, ca = (solve_triangular(L, c, lower=True, trans="T")
+                              for c in (cq, cv, ca))
+                rows.append(np.concatenate([cq - ca @ S, cv - ca @ Cs]))
+                feed.append(ca @ bs)
+            return A, B, np.array(rows), np.array(feed)
         sol = np.linalg.solve(M, np.column_stack([K, Cd, b]))
         MinvK, MinvC, Minvb = sol[:, :n], sol[:, n:2 * n], sol[:, 2 * n:]
         A = np.block([[np.zeros((n, n)), np.eye(n)], [-MinvK, -MinvC]])
