@@ -7,7 +7,8 @@ for the paper case (Table I, ±0.3 N m bang-bang, 1 s, each model at its default
 compiled and the CMS basis cached), each model's wall time over the AMM's, each model's cost
 with its validity checks over the same run without them, and the one-off costs (the AMM's
 compilation in a fresh interpreter, the CMS basis build) over the AMM's checked run, together
-with the load average it was measured at.
+with the load average it was measured at; and the ANCF's checked cost with its mesh check
+decided by the run's own indicator (``ANCFSettings.mesh_indicator``).
 
     python benchmarks/bench_models.py [--repeats 5]
 """
@@ -29,6 +30,9 @@ from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
 UNCHECKED = {"amm": {"max_stiffening_error": None, "max_truncation_error": None},
              "cms": {"max_stiffening_error": None, "max_step_error": None},
              "ancf": {"max_mesh_error": None, "max_step_error": None}}
+#: the ANCF checked with the mesh indicator deciding its mesh check where it can (the
+#: paper case: no mesh companion; the step companion still runs)
+INDICATOR = {"mesh_indicator": True}
 
 COLD_AMM = """
 import json, time
@@ -48,6 +52,7 @@ def main() -> None:
     for model in ("amm", "cms", "ancf"):
         runs[f"{model} checked"] = (model, None)
         runs[f"{model} unchecked"] = (model, UNCHECKED[model])
+    runs["ancf indicator"] = ("ancf", INDICATOR)
     with tempfile.TemporaryDirectory() as cache:
         os.environ["FLM_EXU_CACHE"] = cache
         basis = wall(lambda: simulate("cms", p, BangBang(), 1.0))     # builds and caches
@@ -67,6 +72,8 @@ def main() -> None:
     for model in ("amm", "cms", "ancf"):
         checked, unchecked = median[f"{model} checked"], median[f"{model} unchecked"]
         print(f"{model:16s} {checked / base:14.3g} {checked / unchecked:20.3g}")
+    print(f"{'ancf, mesh_indicator=True':16s} {median['ancf indicator'] / base:14.3g} "
+          f"{median['ancf indicator'] / median['ancf unchecked']:20.3g}")
     print(f"one-off costs ÷ amm checked run: AMM compilation (first call in a fresh "
           f"interpreter) {cold / base:.3g}, CMS basis build {basis / base:.3g}")
     print(f"(for scale only, this machine now: amm checked {1e3 * base:.3g} ms)")

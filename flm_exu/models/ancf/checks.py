@@ -1,8 +1,12 @@
-"""The ANCF model's validity range for a run: its settings' limits and the mesh check (a
-companion run with half as many elements, :func:`_mesh_estimate`)."""
+"""The ANCF model's validity range for a run: its settings' limits and the mesh check (an
+a-posteriori indicator from the run's own curvature, :func:`mesh_indicator`, decides where it
+proves the error small; elsewhere a companion run with half as many elements,
+:func:`_mesh_estimate`)."""
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import replace
 from typing import Callable
 
@@ -14,12 +18,17 @@ from ...drives import Drive
 from ...params import LinkParams
 from ...checks.companion import CompanionRun, companion_estimate
 from ...checks.step import step_advice, step_estimate
-from ...checks.validity import CompanionCheck, ValidityLimits, time_step_coverage
+from ...checks.validity import (CompanionCheck, CompanionEstimate, ValidityLimits,
+                                time_step_coverage)
 from ...results import SimulationResult
 from .collect import ANCFPlan
 from .settings import _MAX_ELEMENTS, ANCFSettings
 
-__all__ = ["validity_limits"]
+#: the default mesh bound (ANCFSettings.max_mesh_error): a relaxed bound does not widen
+#: where the indicator decides
+_DEFAULT_BOUND = ANCFSettings().max_mesh_error
+
+__all__ = ["validity_limits", "mesh_indicator", "indicator_skips"]
 
 
 #: the outputs beside the tip the mesh companion is compared by
@@ -57,7 +66,11 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
         mesh = CompanionCheck(
             "mesh", settings.max_mesh_error,
             _mesh_estimate(p, settings, companion_drive, t_end, *full, simulate=simulate,
-                           initial=plan.initial, result=result),
+                           initial=plan.initial, result=result,
+                           fields=(plan.outcome.mesh_fields
+                                   if settings.mesh_indicator
+                                   and indicator_skips(p, drive, settings, plan.initial)
+                                   else None)),
             "from the mesh (estimate: its change against a companion mesh of half as many "
             "elements, twice as many for one element; near the bound, against twice as many "
             "at the observed rate)", "ANCFSettings.max_mesh_error",
@@ -89,14 +102,72 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
 #: a mesh estimate above this fraction of the bound is confirmed against a finer companion
 _CONFIRM = 0.5
 
+#: the indicator's weights (docs/calibration.md, "The ANCF mesh indicator"): the energy
+#: norm's relative error squared (an eigenvalue's relative error), the period error that
+#: accumulates over the run, and the energy norm's error times the deflection ψ (the
+#: geometric nonlinearity, which takes the tip's superconvergence away)
+_INDICATOR_WEIGHTS = (30.0, 3.0, 3.0)
+#: the calibrated constant: 1.25 times the largest true tip error / indicator on the set
+#: (2.47: a spin-up of a link on the full drive train, 4 elements; docs/calibration.md)
+_INDICATOR_TIP = 3.1
+#: the indicator decides only where the estimate is within this fraction of the bound
+#: (and of the default 0.1): the companion confirms beyond, as without it
+_INDICATOR_SHARE = 0.5
+#: the meshes the calibration covered from below (coarser: the companion runs)
+_INDICATOR_MIN_ELEMENTS = 4
+
+
+def indicator_skips(params: LinkParams, drive: Drive, settings: ANCFSettings,
+                    initial=None) -> bool:
+    """Whether the mesh indicator may decide a run (what its calibration covered): an open
+    loop from rest, at least :data:`_INDICATOR_MIN_ELEMENTS` elements, a free tip or a
+    point payload (a rigid payload body's moment at the tip is not recovered)."""
+    return (initial is None and not X.kind_of(drive).reads_outputs
+            and settings.n_elements >= _INDICATOR_MIN_ELEMENTS
+            and params.payload_inertia == 0.0 and params.payload_offset == 0.0)
+
+
+def mesh_indicator(fields: dict, end: float, deflection: float) -> float:
+    """The a-posteriori mesh indicator of a run up to ``end`` [s] [-], from its curvature
+    residuals (:func:`~flm_exu.models.ancf.elements.curvature_residuals`) and its largest
+    tip deflection over the length, ``deflection`` ψ [-]:
+
+        I = a η² + b ω_e ∫ ‖e‖² dt / max_t ‖κ_h‖² + c ψ η,   η = max_t ‖e‖ / max_t ‖κ_h‖,
+
+    e = κ* − κ_h the recovered curvature's difference (L² norms over the link), ω_e the
+    error field's own frequency [rad/s] (its rate's size over its size, over the run),
+    (a, b, c) = :data:`_INDICATOR_WEIGHTS`. A Hermite cable's tip is superconvergent in a
+    linear static bend (its error is the energy norm's squared); in a vibration the energy
+    norm's error squared is the relative error of the modes' eigenvalues, whose period
+    error accumulates (the second term); a large deflection takes the superconvergence
+    away (the third). Times :data:`_INDICATOR_TIP` it bounds the tip's mesh error relative
+    to its peak on the calibration set (docs/calibration.md)."""
+    times = fields["times"]
+    rows = int(np.searchsorted(times, end + 1e-12, side="right"))
+    if rows < 2:
+        return 0.0
+    error2, kappa2 = fields["error2"][:rows], fields["kappa2"][:rows]
+    peak2 = float(np.max(kappa2))
+    if not peak2 > 0.0:
+        return 0.0
+    size = float(np.sum(fields["nodal2"][1:rows]))
+    omega = math.sqrt(float(np.sum(fields["rate2"][1:rows])) / size) if size > 0.0 else 0.0
+    integral = float(np.dot(0.5 * (error2[1:] + error2[:-1]), np.diff(times[:rows])))
+    eta = math.sqrt(float(np.max(error2)) / peak2)
+    a, b, c = _INDICATOR_WEIGHTS
+    return a * eta * eta + b * omega * integral / peak2 + c * deflection * eta
+
 
 def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_end: float,
                    times: np.ndarray, tip: np.ndarray, *, simulate: Callable, initial=None,
-                   result=None):
+                   result=None, fields: dict | None = None):
     """The mesh check of a run, for ``finalize``: a callable (t, tip, threshold) ->
-    :class:`flm_exu.checks.validity.CompanionEstimate` comparing the run's tip at every step
-    (``times`` [s], ``tip`` [m]) with a companion of half as many elements (see
-    ``ANCFSettings.max_mesh_error``), through the one companion-check shell
+    :class:`flm_exu.checks.validity.CompanionEstimate`. Where the run's own indicator
+    (``fields``: its curvature residuals, :func:`mesh_indicator`) times its calibrated
+    constant is within :data:`_INDICATOR_SHARE` of the bound, that is the estimate (of the
+    tip only: the outputs beside it stay unvouched; nothing runs, the note says so); elsewhere (or ``fields`` None) it compares the
+    run's tip at every step (``times`` [s], ``tip`` [m]) with a companion of half as many
+    elements (see ``ANCFSettings.max_mesh_error``), through the one companion-check shell
     (:func:`flm_exu.checks.companion.companion_estimate`); ``simulate`` runs the companion."""
     n = settings.n_elements
     other = n // 2 if n >= 2 else 2
@@ -119,6 +190,23 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
 
     def estimate(t, _tip, threshold):
         end = float(t[-1]) + 1e-12
+        if fields is not None:
+            start = time.perf_counter()
+            checked = int(np.searchsorted(times, end, side="right"))
+            psi = float(np.max(np.abs(tip[:checked]), initial=0.0)) / params.length
+            indicator = mesh_indicator(fields, float(t[-1]), psi)
+            share = _INDICATOR_SHARE * min(threshold, _DEFAULT_BOUND)
+            if _INDICATOR_TIP * indicator <= share:
+                # the tip only (outputs None), and not a "skipped" note: the outputs beside
+                # the tip stay unvouched (on the set where it decides, the root strain's mesh
+                # error reached 0.15 of its peak, the tip acceleration's 0.37, the hub
+                # torque's on the full drive train 50 times the tip's estimate)
+                return CompanionEstimate(
+                    _INDICATOR_TIP * indicator, None, time.perf_counter() - start,
+                    f"decided by the a-posteriori mesh indicator (estimate "
+                    f"{_INDICATOR_TIP * indicator:.3g} <= {share:g}, no companion run), "
+                    f"which estimates the tip only; set ANCFSettings.mesh_indicator=False "
+                    f"to have the companion compare this output")
         # the sensors at the run's output samples (root strain and tip acceleration converge
         # as the tip does, or faster: the change against half the mesh is 4-22 times their
         # error on the paper link, tests/test_coverage.py)

@@ -11,7 +11,7 @@ from .. import exudyn_adapter as X
 from ...drives import Drive
 from ...params import LinkParams
 from ...results import EnergyRecord, SimulationResult
-from .elements import link_fields, link_sensors, link_shape
+from .elements import curvature_residuals, link_fields, link_sensors, link_shape
 from .settings import ANCFSettings
 from .system import ANCFModel, _all_sensors, link_history
 
@@ -30,10 +30,15 @@ class RunOutcome:
         (t [s], tip deflection [m]) at every step of the run, for the mesh check (its
         companion is compared on the step grid, not the output grid); None when no step
         was recorded.
+    mesh_fields : dict or None
+        The curvature residuals of every step (:func:`~flm_exu.models.ancf.elements.
+        curvature_residuals`), for the mesh check's a-posteriori indicator
+        (``ANCFSettings.mesh_indicator``); None without it.
     """
 
     result: SimulationResult
     full_tip: tuple[np.ndarray, np.ndarray] | None = None
+    mesh_fields: dict | None = None
 
 
 @dataclass
@@ -164,6 +169,10 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
     energy = dict(kinetic=kinetic, strain=strain, joint=h["joint_energy"],
                   dissipated=dissipated, input_work=h["input_work"])
     full_tip = (t, tip_deflection)
+    # the mesh indicator's fields, every step (a few numpy operations on the nodes)
+    mesh_fields = (curvature_residuals(q, model.link.element_length, pay_node is None, t)
+                   if settings.mesh_indicator and settings.max_mesh_error is not None
+                   else None)
     pick = np.arange(rows)
     if settings.output_step is not None:
         k = max(1, int(round(settings.output_step / dt)))
@@ -189,4 +198,4 @@ def _collect(model: ANCFModel, p: LinkParams, settings: ANCFSettings, drive: Dri
                               settings=settings,
                               drive=drive.to_dict(), stats=stats, extra=extra,
                               stations=stations, deflection=shape, **sensors, **series)
-    return RunOutcome(result, full_tip)       # every step's tip, for the mesh check
+    return RunOutcome(result, full_tip, mesh_fields)   # every step's, for the mesh check

@@ -15,7 +15,7 @@ from exudyn.itemInterface import (Cable2D, CoordinateConstraint, Force, GenericJ
 from .. import exudyn_adapter as X
 
 __all__ = ["LinkParts", "add_link", "gauss_points", "static_tip_displacement", "link_fields",
-           "link_shape", "link_sensors"]
+           "link_shape", "link_sensors", "curvature_residuals"]
 
 @dataclass
 class LinkParts:
@@ -343,3 +343,60 @@ def link_sensors(q_nodes: np.ndarray, tip_acceleration: np.ndarray, link: LinkPa
     normal = (-slope[:, 1] * a[:, 0] + slope[:, 0] * a[:, 1]) / np.hypot(slope[:, 0],
                                                                        slope[:, 1])
     return {"root_strain": 0.5 * thickness * kappa, "tip_acceleration": normal}
+
+
+def curvature_residuals(q_nodes: np.ndarray, le: float, free_tip: bool,
+                        times: np.ndarray) -> dict:
+    """The cable's curvature against its recovered (nodally averaged) curvature, per step:
+    the a-posteriori mesh indicator's fields (:func:`flm_exu.models.ancf.checks.
+    mesh_indicator`).
+
+    A cubic Hermite cable is C¹: its curvature κ = (r' × r'')/|r'|² is (nearly) linear in each
+    element and jumps at the nodes. The recovered curvature κ* takes at each interior node the
+    mean of its two elements' end values, at a free tip the natural boundary value 0 (no
+    moment: no rigid body there), at the clamp the first element's own; e = κ* − κ_h, linear
+    per element, measures the curvature's error (the energy norm's), at no cost beyond the
+    nodal coordinates every step stores.
+
+    Parameters
+    ----------
+    q_nodes : ndarray
+        (rows, n + 1, 4) absolute nodal coordinates (x, y, x', y') of every step [m, -].
+    le : float
+        Element length [m].
+    free_tip : bool
+        The tip carries no moment (no rigid payload body).
+    times : ndarray
+        (rows,) the steps' times [s].
+
+    Returns
+    -------
+    dict
+        ``times`` [s]; ``error2`` ∫ e² dx [1/m] and ``kappa2`` ∫ κ_h² dx [1/m] per step; ``nodal2``
+        Σ e² over the elements' end values [1/m²] and ``rate2`` Σ (Δe/Δt)² [1/(m² s²)] (0 at
+        the first step), whose ratio gives the error field's own frequency.
+    """
+    q = np.asarray(q_nodes, dtype=float)
+    q0, q1 = q[:, :-1], q[:, 1:]
+    ends = []
+    for xi, slope in ((0.0, q0[..., 2:]), (1.0, q1[..., 2:])):
+        d = _hermite(np.array([xi * le]), le, 2)[0]
+        r2 = d[0] * q0[..., :2] + d[1] * q0[..., 2:] + d[2] * q1[..., :2] + d[3] * q1[..., 2:]
+        ends.append((slope[..., 0] * r2[..., 1] - slope[..., 1] * r2[..., 0])
+                    / (slope[..., 0] ** 2 + slope[..., 1] ** 2))
+    left, right = ends                               # (rows, n) each element's end values
+    star = np.empty((len(q), left.shape[1] + 1))
+    star[:, 0] = left[:, 0]
+    star[:, 1:-1] = 0.5 * (right[:, :-1] + left[:, 1:])
+    star[:, -1] = 0.0 if free_tip else right[:, -1]
+    e0, e1 = star[:, :-1] - left, star[:, 1:] - right
+    error2 = le / 3.0 * (e0 * e0 + e0 * e1 + e1 * e1).sum(axis=1)
+    kappa2 = le / 3.0 * (left * left + left * right + right * right).sum(axis=1)
+    field = np.concatenate([e0, e1], axis=1)
+    times = np.asarray(times, dtype=float)
+    rate2 = np.zeros(len(q))
+    if len(q) > 1:
+        steps = np.diff(times)
+        rate2[1:] = ((np.diff(field, axis=0) / steps[:, None]) ** 2).sum(axis=1)
+    return {"times": times, "error2": error2, "kappa2": kappa2,
+            "nodal2": (field * field).sum(axis=1), "rate2": rate2}

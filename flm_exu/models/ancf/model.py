@@ -64,6 +64,8 @@ def memory_estimate(params: LinkParams, drive: Drive, t_end: float,
     # the element coordinates (2 x 8 n), the shape-function products (30 n) and the strain
     # and curvature fields with their temporaries (about 32 n), the drive histories
     work = 8 * (18 * (n + 1) + 78 * n + 40 + 4 * settings.n_stations)
+    if settings.mesh_indicator:
+        work += 8 * 12 * n       # the curvature residuals' fields (checks.mesh_indicator)
     return int(math.ceil(rows * (stored + work)))
 
 

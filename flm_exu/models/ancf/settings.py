@@ -151,6 +151,19 @@ class ANCFSettings:
         (11), 8 m link 20 (15), a 0.8 mm thin strip 37 (47: before the asymptotic range the
         error falls only 3.4-fold; the check still fails the run). Cost: the companion run,
         about half the run's own (``stats["mesh_time"]``).
+    mesh_indicator : bool
+        Let the run's own curvature decide the mesh check where it can (default False): the
+        a-posteriori indicator (:func:`flm_exu.models.ancf.checks.mesh_indicator`: the
+        curvature's jumps between the elements at the nodes and at the free tip, their
+        energy norm and the period error they cause over the run), times a constant
+        calibrated on 221 random links (docs/calibration.md), is the tip's estimate; within
+        half the bound (and of 0.1) no companion runs (``stats["mesh_note"]`` says so),
+        beyond it the companion above decides as without it. It estimates the tip only: the
+        root strain, the tip acceleration and the hub torque of a run it decides are not
+        vouched for (on the set where it decides their mesh errors reached 0.15 and 0.37 of
+        their peaks, the hub torque's on the full drive train 50 times the tip's estimate).
+        Only an open loop from rest, 4 elements or more, without a rigid payload body (what
+        the calibration covered); a single link (an arm runs its companion).
     max_phase_error : float or None
         Largest phase error [rad] the fixed step may leave in the first flexible mode over
         the run, 0 < value ≤ 10 (:func:`flm_exu.models.exudyn_adapter.phase_error`: the trapezoidal
@@ -195,6 +208,7 @@ class ANCFSettings:
     reduced_integration: bool = True
     n_stations: int = 21
     max_mesh_error: float | None = 0.1
+    mesh_indicator: bool = False
     max_phase_error: float | None = 0.1
     max_step_error: float | None = 0.1
     max_momentum_error: float | None = 0.01
@@ -221,6 +235,7 @@ class ANCFSettings:
         setv("reduced_integration", C.boolean)
         setv("n_stations", C.integer, low=2, high=100_000)
         setv("max_mesh_error", C.real, optional=True, high=10.0, **positive)
+        setv("mesh_indicator", C.boolean)
         setv("max_phase_error", C.real, optional=True, high=10.0, **positive)
         setv("max_step_error", C.real, optional=True, high=10.0, **positive)
         setv("max_momentum_error", C.real, optional=True, high=10.0, **positive)
