@@ -8,7 +8,8 @@ compiled and the CMS basis cached), each model's wall time over the AMM's, each 
 with its validity checks over the same run without them, and the one-off costs (the AMM's
 compilation in a fresh interpreter, the CMS basis build) over the AMM's checked run, together
 with the load average it was measured at; and the ANCF's checked cost with its mesh check
-decided by the run's own indicator (``ANCFSettings.mesh_indicator``).
+decided by the run's own indicator (``ANCFSettings.mesh_indicator``), and with its step
+check's too (``step_indicator``).
 
     python benchmarks/bench_models.py [--repeats 5]
 """
@@ -53,6 +54,7 @@ def main() -> None:
         runs[f"{model} checked"] = (model, None)
         runs[f"{model} unchecked"] = (model, UNCHECKED[model])
     runs["ancf indicator"] = ("ancf", INDICATOR)
+    runs["ancf indicators"] = ("ancf", dict(INDICATOR, step_indicator=True))
     with tempfile.TemporaryDirectory() as cache:
         os.environ["FLM_EXU_CACHE"] = cache
         basis = wall(lambda: simulate("cms", p, BangBang(), 1.0))     # builds and caches
@@ -74,6 +76,8 @@ def main() -> None:
         print(f"{model:16s} {checked / base:14.3g} {checked / unchecked:20.3g}")
     print(f"{'ancf, mesh_indicator=True':16s} {median['ancf indicator'] / base:14.3g} "
           f"{median['ancf indicator'] / median['ancf unchecked']:20.3g}")
+    print(f"{'ancf, both indicators':16s} {median['ancf indicators'] / base:14.3g} "
+          f"{median['ancf indicators'] / median['ancf unchecked']:20.3g}")
     print(f"one-off costs ÷ amm checked run: AMM compilation (first call in a fresh "
           f"interpreter) {cold / base:.3g}, CMS basis build {basis / base:.3g}")
     print(f"(for scale only, this machine now: amm checked {1e3 * base:.3g} ms)")

@@ -98,3 +98,35 @@ def test_indicator_decides_only_what_its_calibration_covered():
     assert not indicator_skips(P, BangBang(), s, InitialState(tip_deflection=1e-3))
     with pytest.raises(ValueError, match="mesh_indicator"):
         ANCFSettings(mesh_indicator="yes")
+
+
+# ------------------------------------------------------------------ the step indicator
+def test_step_indicator_decides_the_paper_case_and_bounds_its_error():
+    """Paper case, dt = 5e-4 s: the step indicator (dt²/12) ∫|w'''| dt / max|w|, times
+    3.9, gives 0.039 (no companion run) against the tip's true step error 0.0039 (the run at
+    dt/4, Richardson's 16/15 for a second-order rule); with both indicators on, no
+    companion runs and only the hub, rotor, tip and shape are vouched for."""
+    run = simulate("ancf", P, BangBang(), 1.0, {"step_indicator": True,
+                                                "max_mesh_error": None}).check()
+    assert run.stats["step_note"].startswith("decided by the a-posteriori step indicator")
+    fine = simulate("ancf", P, BangBang(), 1.0, {"dt": 1.25e-4, "max_mesh_error": None,
+                                                 "max_step_error": None})
+    true = _tip_error(run, fine) * 16 / 15
+    assert 0.003 < true < run.stats["step_error"] < 0.05
+    both = simulate("ancf", P, BangBang(), 1.0, {"step_indicator": True, **ON}).check()
+    assert both.stats["mesh_note"].startswith("decided") and both.stats["step_note"].startswith(
+        "decided")
+    assert set(both.vouched) == {"hub_angle", "hub_rate", "rotor_angle", "tip_deflection",
+                                 "tip_position", "deflection"}
+
+
+def test_step_indicator_leaves_a_short_pulse_to_the_companions():
+    """A 10 ms pulse of 1 N m rings the higher modes: the indicator cannot prove the step
+    (its estimate is beyond half the bound) and the step companions decide, as without
+    it (estimate 0.023)."""
+    drive = BangBang(1.0, 0.0, 0.01, 0.02)
+    with_indicator = simulate("ancf", P, drive, 0.5, {"step_indicator": True,
+                                                      "max_mesh_error": None})
+    without = simulate("ancf", P, drive, 0.5, {"max_mesh_error": None})
+    assert "step_note" not in with_indicator.stats
+    assert with_indicator.stats["step_error"] == without.stats["step_error"]

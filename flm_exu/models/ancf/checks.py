@@ -27,8 +27,9 @@ from .settings import _MAX_ELEMENTS, ANCFSettings
 #: the default mesh bound (ANCFSettings.max_mesh_error): a relaxed bound does not widen
 #: where the indicator decides
 _DEFAULT_BOUND = ANCFSettings().max_mesh_error
+_DEFAULT_STEP_BOUND = ANCFSettings().max_step_error
 
-__all__ = ["validity_limits", "mesh_indicator", "indicator_skips"]
+__all__ = ["validity_limits", "mesh_indicator", "indicator_skips", "step_indicator"]
 
 
 #: the outputs beside the tip the mesh companion is compared by
@@ -89,10 +90,13 @@ def validity_limits(plan: ANCFPlan, simulate: Callable, result=None) -> Validity
             return simulate(p, companion_drive, t_end,
                             replace(settings, dt=dt, **step_settings), plan.initial)
 
+        by_companion = step_estimate(settings.dt, drive.sample_time if loop else None,
+                                     run_at, result, output_step=settings.output_step)
         companions += (CompanionCheck(
             "step", settings.max_step_error,
-            step_estimate(settings.dt, drive.sample_time if loop else None, run_at, result,
-                          output_step=settings.output_step),
+            (_step_estimate(settings.dt, *full, by_companion)
+             if settings.step_indicator and indicator_skips(p, drive, settings, plan.initial)
+             else by_companion),
             "from the time step (estimate: its change against the same run at twice the "
             "step, or half)", "ANCFSettings.max_step_error",
             step_advice(settings.dt, "ANCFSettings")),)
@@ -252,5 +256,51 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
         rate = (1.0 / (1.0 - fine_change / coarse_change)
                 if 0.0 < fine_change < coarse_change else 2.0)
         return against(finer, min(2.0, max(4.0 / 3.0, rate)))
+
+    return estimate
+
+
+#: the step indicator's calibrated constant: 1.25 times the largest true tip error /
+#: indicator on the set (docs/calibration.md, "The ANCF step indicator")
+_STEP_INDICATOR = 3.9
+
+
+def step_indicator(dt: float, times: np.ndarray, tip: np.ndarray, end: float) -> float:
+    """The a-posteriori time-step indicator of a run up to ``end`` [s] [-], from its tip
+    deflection ``tip`` [m] at every step ``times`` [s] of size ``dt`` [s]:
+
+        S = (dt²/12) ∫ |d³w/dt³| dt / max |w|.
+
+    The trapezoidal rule (generalized-α at ρ∞ → 1) lengthens a mode's period by (ω dt)²/12,
+    so a mode of amplitude A at ω lags by A ω³ dt² t/12 after t; over the modes the tip's
+    third derivative (its third differences) sums A ω³, whatever the drive excites. Times
+    :data:`_STEP_INDICATOR` it bounds the tip's step error relative to its peak on the
+    calibration set."""
+    rows = int(np.searchsorted(times, end + 1e-12, side="right"))
+    w = np.asarray(tip, dtype=float)[:rows]
+    peak = float(np.max(np.abs(w), initial=0.0))
+    if rows < 4 or not peak > 0.0:
+        return 0.0
+    jerk_sum = float(np.add.reduce(np.abs(np.diff(w, 3)))) / dt ** 2      # the integral of |d3w/dt3|
+    return dt * dt / 12.0 * jerk_sum / peak
+
+
+def _step_estimate(dt: float, times: np.ndarray, tip: np.ndarray, by_companion: Callable):
+    """The step check with ``ANCFSettings.step_indicator``: where :func:`step_indicator`
+    times its constant is within :data:`_INDICATOR_SHARE` of the bound (and of 0.1), the
+    estimate of the tip only (no companion; the outputs beside the tip, whose step error
+    it does not bound, stay unvouched); elsewhere ``by_companion`` (the step companions)."""
+
+    def estimate(t, _tip, threshold):
+        start = time.perf_counter()
+        found = _STEP_INDICATOR * step_indicator(dt, times, tip, float(t[-1]))
+        share = _INDICATOR_SHARE * min(threshold, _DEFAULT_STEP_BOUND)
+        if found <= share:
+            return CompanionEstimate(
+                found, None, time.perf_counter() - start,
+                f"decided by the a-posteriori step indicator (estimate {found:.3g} <= "
+                f"{share:g}, no companion run), which estimates the tip only; set "
+                f"ANCFSettings.step_indicator=False to have the companion compare this output")
+        return by_companion(t, _tip, threshold)
 
     return estimate

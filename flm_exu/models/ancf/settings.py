@@ -182,6 +182,16 @@ class ANCFSettings:
         error; beyond the bound (or where twice the step cannot run) a companion at half
         the step decides at the observed rate (:mod:`flm_exu.checks.step`). Default 0.1.
         Cost: the companion, about half the run (twice it at half the step).
+    step_indicator : bool
+        Let the run's own tip decide the step check where it can (default False): the
+        a-posteriori indicator (:func:`flm_exu.models.ancf.checks.step_indicator`: (dt²/12)
+        ∫|d³w/dt³| dt over the tip's peak, the trapezoidal rule's period error summed over
+        the modes the tip shows), times a constant calibrated on random links
+        (docs/calibration.md), is the tip's estimate; within half the bound (and of 0.1) no
+        step companion runs, beyond it they decide as without it. It estimates the tip only:
+        the root strain, the tip acceleration and the hub torque of a run it decides are not
+        vouched for. Only where ``mesh_indicator`` may decide (an open loop from rest, 4
+        elements or more, no rigid payload body; a single link).
     max_momentum_error : float or None
         Largest hub-angle drift the angular momentum balance's residual implies, as a
         fraction of the hub's travel, 0 < value ≤ 10; None switches the check off. A free
@@ -211,6 +221,7 @@ class ANCFSettings:
     mesh_indicator: bool = False
     max_phase_error: float | None = 0.1
     max_step_error: float | None = 0.1
+    step_indicator: bool = False
     max_momentum_error: float | None = 0.01
 
     def __post_init__(self) -> None:
@@ -236,6 +247,7 @@ class ANCFSettings:
         setv("n_stations", C.integer, low=2, high=100_000)
         setv("max_mesh_error", C.real, optional=True, high=10.0, **positive)
         setv("mesh_indicator", C.boolean)
+        setv("step_indicator", C.boolean)
         setv("max_phase_error", C.real, optional=True, high=10.0, **positive)
         setv("max_step_error", C.real, optional=True, high=10.0, **positive)
         setv("max_momentum_error", C.real, optional=True, high=10.0, **positive)
