@@ -12,6 +12,11 @@ decided by the run's own indicator (``ANCFSettings.mesh_indicator``), and with i
 check's too (``step_indicator``).
 
     python benchmarks/bench_models.py [--repeats 5]
+
+Measured (2026-12-24, this 2-core machine shared, load average 4.0-4.4, 7 rounds, four
+runs): ANCF checked ÷ unchecked 2.28-2.48 with the default companions, 1.66-1.87 with
+``mesh_indicator=True`` (the step companion is what is left), 1.02-1.09 with both
+indicators (the paper case then runs no companion).
 """
 
 from __future__ import annotations
@@ -70,13 +75,13 @@ def main() -> None:
     print(f"paper case, 1 s simulated; medians of {args.repeats} interleaved rounds; "
           f"load average {load_before:.1f} before, {load_after:.1f} after; "
           f"{os.cpu_count()} cores")
-    print(f"{'run':16s} {'÷ amm checked':>14s} {'checked ÷ unchecked':>20s}")
+    print(f"{'run':26s} {'÷ amm checked':>14s} {'checked ÷ unchecked':>20s}")
     for model in ("amm", "cms", "ancf"):
         checked, unchecked = median[f"{model} checked"], median[f"{model} unchecked"]
-        print(f"{model:16s} {checked / base:14.3g} {checked / unchecked:20.3g}")
-    print(f"{'ancf, mesh_indicator=True':16s} {median['ancf indicator'] / base:14.3g} "
+        print(f"{model:26s} {checked / base:14.3g} {checked / unchecked:20.3g}")
+    print(f"{'ancf, mesh_indicator=True':26s} {median['ancf indicator'] / base:14.3g} "
           f"{median['ancf indicator'] / median['ancf unchecked']:20.3g}")
-    print(f"{'ancf, both indicators':16s} {median['ancf indicators'] / base:14.3g} "
+    print(f"{'ancf, both indicators':26s} {median['ancf indicators'] / base:14.3g} "
           f"{median['ancf indicators'] / median['ancf unchecked']:20.3g}")
     print(f"one-off costs ÷ amm checked run: AMM compilation (first call in a fresh "
           f"interpreter) {cold / base:.3g}, CMS basis build {basis / base:.3g}")

@@ -169,9 +169,10 @@ def _mesh_estimate(params: LinkParams, settings: ANCFSettings, drive: Drive, t_e
     :class:`flm_exu.checks.validity.CompanionEstimate`. Where the run's own indicator
     (``fields``: its curvature residuals, :func:`mesh_indicator`) times its calibrated
     constant is within :data:`_INDICATOR_SHARE` of the bound, that is the estimate (of the
-    tip only: the outputs beside it stay unvouched; nothing runs, the note says so); elsewhere (or ``fields`` None) it compares the
-    run's tip at every step (``times`` [s], ``tip`` [m]) with a companion of half as many
-    elements (see ``ANCFSettings.max_mesh_error``), through the one companion-check shell
+    tip only: the outputs beside it stay unvouched; nothing runs, the note says so);
+    elsewhere (or ``fields`` None) it compares the run's tip at every step (``times``
+    [s], ``tip`` [m]) with a companion of half as many elements (see
+    ``ANCFSettings.max_mesh_error``), through the one companion-check shell
     (:func:`flm_exu.checks.companion.companion_estimate`); ``simulate`` runs the companion."""
     n = settings.n_elements
     other = n // 2 if n >= 2 else 2
@@ -281,7 +282,8 @@ def step_indicator(dt: float, times: np.ndarray, tip: np.ndarray, end: float) ->
     peak = float(np.max(np.abs(w), initial=0.0))
     if rows < 4 or not peak > 0.0:
         return 0.0
-    jerk_sum = float(np.add.reduce(np.abs(np.diff(w, 3)))) / dt ** 2      # the integral of |d3w/dt3|
+    # the integral of |d³w/dt³| over the run, from the third differences
+    jerk_sum = float(np.add.reduce(np.abs(np.diff(w, 3)))) / dt ** 2
     return dt * dt / 12.0 * jerk_sum / peak
 
 
