@@ -7,9 +7,16 @@ for the paper case (Table I, ±0.3 N m bang-bang, 1 s, each model at its default
 compiled and the CMS basis cached), each model's wall time over the AMM's, each model's cost
 with its validity checks over the same run without them, and the one-off costs (the AMM's
 compilation in a fresh interpreter, the CMS basis build) over the AMM's checked run, together
-with the load average it was measured at.
+with the load average it was measured at; and the ANCF's checked cost with its mesh check
+decided by the run's own indicator (``ANCFSettings.mesh_indicator``), and with its step
+check's too (``step_indicator``).
 
     python benchmarks/bench_models.py [--repeats 5]
+
+Measured (2026-12-24, this 2-core machine shared, load average 4.0-4.4, 7 rounds, four
+runs): ANCF checked ÷ unchecked 2.28-2.48 with the default companions, 1.66-1.87 with
+``mesh_indicator=True`` (the step companion is what is left), 1.02-1.09 with both
+indicators (the paper case then runs no companion).
 """
 
 from __future__ import annotations
@@ -29,6 +36,9 @@ from flm_exu import BangBang, LinkParams, simulate  # noqa: E402
 UNCHECKED = {"amm": {"max_stiffening_error": None, "max_truncation_error": None},
              "cms": {"max_stiffening_error": None, "max_step_error": None},
              "ancf": {"max_mesh_error": None, "max_step_error": None}}
+#: the ANCF checked with the mesh indicator deciding its mesh check where it can (the
+#: paper case: no mesh companion; the step companion still runs)
+INDICATOR = {"mesh_indicator": True}
 
 COLD_AMM = """
 import json, time
@@ -48,6 +58,8 @@ def main() -> None:
     for model in ("amm", "cms", "ancf"):
         runs[f"{model} checked"] = (model, None)
         runs[f"{model} unchecked"] = (model, UNCHECKED[model])
+    runs["ancf indicator"] = ("ancf", INDICATOR)
+    runs["ancf indicators"] = ("ancf", dict(INDICATOR, step_indicator=True))
     with tempfile.TemporaryDirectory() as cache:
         os.environ["FLM_EXU_CACHE"] = cache
         basis = wall(lambda: simulate("cms", p, BangBang(), 1.0))     # builds and caches
@@ -63,10 +75,14 @@ def main() -> None:
     print(f"paper case, 1 s simulated; medians of {args.repeats} interleaved rounds; "
           f"load average {load_before:.1f} before, {load_after:.1f} after; "
           f"{os.cpu_count()} cores")
-    print(f"{'run':16s} {'÷ amm checked':>14s} {'checked ÷ unchecked':>20s}")
+    print(f"{'run':26s} {'÷ amm checked':>14s} {'checked ÷ unchecked':>20s}")
     for model in ("amm", "cms", "ancf"):
         checked, unchecked = median[f"{model} checked"], median[f"{model} unchecked"]
-        print(f"{model:16s} {checked / base:14.3g} {checked / unchecked:20.3g}")
+        print(f"{model:26s} {checked / base:14.3g} {checked / unchecked:20.3g}")
+    print(f"{'ancf, mesh_indicator=True':26s} {median['ancf indicator'] / base:14.3g} "
+          f"{median['ancf indicator'] / median['ancf unchecked']:20.3g}")
+    print(f"{'ancf, both indicators':26s} {median['ancf indicators'] / base:14.3g} "
+          f"{median['ancf indicators'] / median['ancf unchecked']:20.3g}")
     print(f"one-off costs ÷ amm checked run: AMM compilation (first call in a fresh "
           f"interpreter) {cold / base:.3g}, CMS basis build {basis / base:.3g}")
     print(f"(for scale only, this machine now: amm checked {1e3 * base:.3g} ms)")
