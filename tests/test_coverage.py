@@ -42,7 +42,9 @@ def amm_reference():
 
 
 def test_the_paper_modes_do_not_vouch_for_the_sensors(amm_reference):
-    r = simulate("amm", P, GENTLE, 1.5)
+    # the companion estimates the sensors (where the a-posteriori bound decides the tip, by
+    # default, it does not run: tests/test_truncation_bound.py)
+    r = simulate("amm", P, GENTLE, 1.5, settings={"truncation_bound": False})
     assert r.success
     cov = r.coverage
     for name in SimulationResult.VOUCHED_WITH_RUN:
@@ -64,7 +66,8 @@ def test_the_paper_modes_do_not_vouch_for_the_sensors(amm_reference):
 
 @pytest.mark.parametrize("n_modes", [4, 8])
 def test_truncation_estimates_bound_the_sensors(amm_reference, n_modes):
-    r = simulate("amm", P, GENTLE, 1.5, settings={"n_modes": n_modes})
+    r = simulate("amm", P, GENTLE, 1.5, settings={"n_modes": n_modes,
+                                                  "truncation_bound": False})
     for name in ("root_strain", "tip_acceleration"):
         true = _relative(getattr(r, name), getattr(amm_reference, name))
         entry = r.coverage[name]

@@ -169,6 +169,181 @@ def _stiffening_estimate(plan, h: float | None, result: SimulationResult, simula
     return estimate
 
 
+def _relief_statics(params: LinkParams) -> tuple[float, float, float]:
+    """Closed forms of the free hub's static (inertia-relief) flexibilities [SI], the sums
+    over all its flexible modes k ≥ 1 (M-normalised, frequencies Ω_k, hub-angle component
+    c_k, tip deflection v_k(L) in the hub frame) of the rigid joint's system:
+
+    * A = Σ v_k(L) c_k / Ω_k² [m/(N m)]: the tip under a unit hub torque held, the link
+      clamped in the hub frame that turns at α = 1/I₀ (I₀ the hub side's inertia) and bent
+      by its own inertia load −ρA α x, the payload's −m_p α (L + e) at the tip and its
+      moment −(m_p (L + e) e + J_p) α (the rigid mode takes no part in the hub-frame tip);
+    * B = Σ v_k(L)² / Ω_k² = L³/(3EI) [m/N]: a tip force with its reaction on the hub
+      turns nothing, the clamped cantilever's tip flexibility;
+    * C = Σ c_k² / Ω_k² [rad/(N m)]: the hub angle under the same torque once the rigid
+      rotation is removed, the work of the relief loads on their own deflection.
+    """
+    L, EI, rA = params.length, params.bending_stiffness, params.mass_per_length
+    m, e, J = params.payload_mass, params.payload_offset, params.payload_inertia
+    inertia = (params.hub_inertia + params.reflected_rotor_inertia + rA * L**3 / 3.0
+               + m * (L + e) ** 2 + J)
+    alpha = 1.0 / inertia
+    q1 = -rA * alpha                          # the load q(x) = q1 x [N/m²]
+    force = -m * alpha * (L + e)              # at the tip [N]
+    moment = force * e - J * alpha            # at the tip [N m]
+    # the cantilever's tip under q1 x, F and M (11 q1 L⁵/120, F L³/3, M L²/2, over EI), and
+    # the loads' work on their deflection (∫ x v dx = 11 L⁷/(420 EI) per unit q1², and
+    # Maxwell–Betti for the cross terms: v'(L) = q1 L⁴/8EI under q1 x)
+    tip = (11.0 * q1 * L**5 / 120.0 + force * L**3 / 3.0 + moment * L**2 / 2.0) / EI
+    work = (11.0 * q1**2 * L**7 / 420.0 + 2.0 * force * q1 * 11.0 * L**5 / 120.0
+            + 2.0 * moment * q1 * L**4 / 8.0 + force**2 * L**3 / 3.0
+            + force * moment * L**2 + moment**2 * L) / EI
+    return tip, L**3 / (3.0 * EI), work
+
+
+def _retained_statics(system: AMMSystem) -> tuple[float, float, float, float, float]:
+    """(Σ a_k/Ω_k², Σ v_k(L)²/Ω_k², Σ c_k²/Ω_k², Ω₁, Ω_n) [SI] over the run's own flexible modes
+    (its linearised free-hub system's eigenmodes, M-normalised: with the hub basis these are
+    the first n modes of the beam on the hub, exactly)."""
+    from scipy.linalg import eigh
+
+    M, _, K = system.linear_matrices()
+    omega2, V = eigh(K, M)
+    flexible = slice(1, None)                 # the rigid mode first (Ω = 0)
+    c = V[0, flexible]
+    tip = system.tip_value @ V[1:, flexible]
+    w2 = omega2[flexible]
+    return (float(np.sum(tip * c / w2)), float(np.sum(tip * tip / w2)),
+            float(np.sum(c * c / w2)), float(math.sqrt(max(w2[0], 0.0))),
+            float(math.sqrt(max(w2[-1], 0.0))))
+
+
+def _decay_envelope(tau: np.ndarray, sigma: float) -> np.ndarray:
+    """(1 + στ) e^(−στ) [-]: a bound on the free response x(τ) of every damped oscillator
+    with x(0) = 1, ẋ(0) = 0 whose slowest decay rate is at least σ [1/s] (underdamped:
+    x = e^(−ζΩτ)(cos ω_d τ + ζΩ sin(ω_d τ)/ω_d) and |sin z| ≤ |z|; overdamped, rates
+    s₁ < s₂: x = e^(−s₁τ)(s₂ − s₁ e^(−(s₂ − s₁)τ))/(s₂ − s₁) ≤ (1 + s₁τ) e^(−s₁τ));
+    decreasing in στ, so a lower bound of the rates gives a bound of them all."""
+    z = sigma * np.maximum(tau, 0.0)
+    return (1.0 + z) * np.exp(-z)
+
+
+#: the truncation bound's margin for the terms of the run's equations beyond the linear
+#: ones (the spin's centrifugal softening and stiffening of the omitted modes, and the
+#: retained modes' load on them through it): the bound is multiplied by 1 + _SPIN_MARGIN χ
+#: and the tip's peak times _SPIN_MARGIN χ/(1 − ν) added, χ = max θ̇² (1/Ω_n² + κ) the relative
+#: change of an omitted mode's stiffness by the spin (Ω_n the highest retained frequency;
+#: κ the stiffening's largest K⁻¹K_g, with geometric_stiffening only), and it decides only
+#: for χ ≤ _SPIN_LIMIT (docs/calibration.md)
+_SPIN_MARGIN, _SPIN_LIMIT = 10.0, 0.01
+#: the largest softening θ̇²/ω_c² of the first clamped mode at which the bound decides
+_SOFTENING_LIMIT = 0.1
+def truncation_bound(system: AMMSystem, grid: tuple, t: np.ndarray, tip: np.ndarray,
+                     hub_rate: np.ndarray) -> tuple[float, str]:
+    """A sound bound on the tip's mode-truncation error of a torque-driven run with the hub
+    basis, relative to the tip's peak [-], and why it is inf where it cannot decide.
+
+    Parameters
+    ----------
+    system : AMMSystem
+        The run's system (hub basis, rigid joint, no friction, no bearing damping).
+    grid : tuple
+        The run's drive grid (knots [s], output index, u_a [N m], slope [N m/s]): the torque
+        u(t) = u_a + slope (t − knot) on each knot interval, exactly.
+    t, tip : ndarray
+        The checked samples [s] and the run's tip deflection there [m].
+    hub_rate : ndarray
+        The run's hub rate at them [rad/s].
+
+    Returns
+    -------
+    bound : float
+        max_t |e(t)| / (max|tip| − max|e|), e the omitted modes' share of the tip (inf
+        where it cannot decide): relative to the converged tip's peak, at least the
+        denominator.
+    why : str
+        Empty, or why the bound does not apply.
+
+    Notes
+    -----
+    With the hub basis the run's n modes are the first n eigenmodes of the linearised
+    link on its hub, exactly; each omitted mode k > n obeys η̈ + 2ζ_kΩ_kη̇ + Ω_k²η = c_k u
+    (Kelvin–Voigt damping: 2ζ_kΩ_k = βΩ_k²), so η_k = (u(t) − ∫ r_k(t − s) du(s))/Ω_k²
+    with the free response r_k (|r_k(τ)| ≤ ρ(τ) of :func:`_decay_envelope`, rate
+    σ = min(βΩ_n²/2, 1/β)) and the tip's error e = Σ_{k>n} v_k(L) η_k obeys
+    |e(t)| ≤ |A_t| |u(t)| + √(B_t C_t) ∫ ρ(t − s) |du(s)| (Cauchy–Schwarz), A_t, B_t, C_t
+    the closed forms of :func:`_relief_statics` less the retained modes' sums. du holds
+    u(0) and every jump as atoms, the slopes as densities (bounded by ρ ≤ 1).
+    """
+    p = system.params
+    if system.shapes != "hub" or not p.rigid_joint or p.friction_torque != 0.0 or \
+            p.bearing_damping != 0.0:
+        return math.inf, "not the hub basis of a rigid, frictionless joint"
+    knots, _, u_a, slope = grid
+    if u_a is None or len(t) < 2:
+        return math.inf, "no torque table"
+    a_all, b_all, c_all = _relief_statics(p)
+    a_n, b_n, c_n, omega_1, omega_n = system.truncation_statics
+    tiny = 1e-9
+    a_tail = a_all - a_n
+    b_tail = max(b_all - b_n, 0.0) + tiny * b_all
+    c_tail = max(c_all - c_n, 0.0) + tiny * c_all
+    s_abs = math.sqrt(b_tail * c_tail)
+    a_tail = math.copysign(min(abs(a_tail) + tiny * abs(a_all), s_abs), a_tail)
+    # the spin's terms: the omitted modes' stiffness changes by θ̇² (their centrifugal
+    # softening, at most θ̇²/Ω_n² of it; with the stiffening term at most κ θ̇²), and the
+    # retained modes' deflection loads them through it
+    kappa = system.stiffening_sensitivity[0] if system.settings.geometric_stiffening else 0.0
+    rate2 = float(np.max(np.square(hub_rate[:len(t)]), initial=0.0))
+    chi = rate2 * (1.0 / omega_n**2 + kappa) if omega_n > 0 else math.inf
+    if not chi <= _SPIN_LIMIT:
+        return math.inf, f"the spin changes the modes' stiffness by {chi:.3g}"
+    # the retained modes soften by up to θ̇²/ω_c² (ω_c the first clamped frequency, from
+    # below by Dunkerley): what the omitted modes feed back into them is amplified by
+    # 1/(1 − ν); near ν = 1 the linear model itself fails (an undamped 0.75 m link spun at
+    # 0.96 ω_c was 0.55 % off 16 modes where the linear bound said 0.2 %)
+    nu = rate2 / _clamped_omega_lower_bound(p) ** 2
+    if not nu <= _SOFTENING_LIMIT:
+        return math.inf, f"the spin softens the first clamped mode by {nu:.3g}"
+    stiffness = np.diag(system.stiffness)
+    beta = float(np.trace(system.damping) / np.sum(stiffness)) if np.sum(stiffness) else 0.0
+    sigma = min(0.5 * beta * omega_n**2, 1.0 / beta) if beta > 0 else 0.0
+    t = np.asarray(t, dtype=float)
+    knots = np.asarray(knots, dtype=float)
+    u_a, slope = np.asarray(u_a, dtype=float), np.asarray(slope, dtype=float)
+    used = int(np.searchsorted(knots, t[-1], side="right"))     # intervals started
+    used = max(1, min(used, len(u_a)))
+    k0, u0, s0 = knots[:used], u_a[:used], slope[:used]
+    span = np.diff(knots[:used + 1]) if used < len(knots) else np.diff(knots)[:used]
+    ends = u0 + s0 * span
+    jumps = np.abs(u0 - np.concatenate(([0.0], ends[:-1])))
+    # at each sample the torque from the left (at a knot: before its jump, whose atom is
+    # then not yet counted; the omitted modes' coordinates are continuous there)
+    index = np.clip(np.searchsorted(k0, t, side="left") - 1, 0, used - 1)
+    u_t = np.abs(u0[index] + s0[index] * (t - k0[index]))
+    # ∫ ρ(t − s)|du(s)|: the atoms (u(0) and the jumps) decay as ρ of their age; the ramps'
+    # |u̇| ds with ρ ≤ 1 (their total variation so far)
+    atom = np.flatnonzero(jumps > 0.0)
+    atoms = np.zeros(len(t))
+    for chunk in np.array_split(atom, max(1, len(atom) * len(t) // _EXACT_WORK + 1)):
+        lag = t[:, None] - k0[None, chunk]
+        atoms += np.where(lag > 0.0, _decay_envelope(lag, sigma), 0.0) @ jumps[chunk]
+    ramp = np.concatenate(([0.0], np.cumsum(np.abs(s0) * span)))
+    ramps = ramp[index] + np.abs(s0[index]) * np.clip(t - k0[index], 0.0, span[index])
+    tip_peak = float(np.max(np.abs(tip[:len(t)])))
+    error = ((abs(a_tail) * u_t + s_abs * (atoms + ramps)) * (1.0 + _SPIN_MARGIN * chi)
+             + _SPIN_MARGIN * chi * tip_peak / (1.0 - nu))
+    worst = float(np.max(error))
+    peak = tip_peak - worst
+    if not peak > 0.0:
+        return math.inf, "the bound exceeds the tip"
+    return worst / peak, ""
+
+
+#: sample × jump products per block of the jumps' decay sum
+_EXACT_WORK = 400_000
+
+
 def _truncation_modes(n: int) -> int:
     """Modes of the truncation check's companion: twice the run's up to 4, then 4 more (the
     tip's truncation error falls as about n⁻⁷ beyond 4 modes: 8e-4 → 6e-6 from 4 to 8 on
@@ -180,6 +355,24 @@ def _truncation_modes(n: int) -> int:
 #: an estimate above this fraction of the bound is confirmed against a richer companion,
 #: unless the companion's last mode carries at most _FAST_DECAY of the one before's share
 _CONFIRM, _FAST_DECAY = 0.5, 0.25
+
+
+#: AMMSettings.max_truncation_error's default: a relaxed bound still gets the companion's
+#: estimate where the default's would (a study that keeps such runs lists them)
+_TRUNCATION_DEFAULT = 0.1
+
+
+def _bound_of(plan, t: np.ndarray, tip: np.ndarray, result: SimulationResult) -> float:
+    """:func:`truncation_bound` of a run (``plan``: its AMMPlan), inf where it does not
+    apply: a feedback (its torque answers the omitted modes) or prescribed drive, a run
+    that starts with the link deformed or the hub turning."""
+    dplan, initial = plan.drive_plan, plan.initial
+    if dplan.kind != "torque" or (initial is not None and (
+            not initial.link_at_rest or initial.hub_rate != 0.0)):
+        return math.inf
+    bound, _ = truncation_bound(plan.system, dplan.grid, t, tip,
+                                np.asarray(result.hub_rate, dtype=float))
+    return bound
 
 
 def _truncation_estimate(plan, h: float | None, result: SimulationResult, simulate: Callable):
@@ -196,6 +389,20 @@ def _truncation_estimate(plan, h: float | None, result: SimulationResult, simula
         if more == settings.n_modes:
             return CompanionEstimate(math.nan, None, 0.0,
                                      f"skipped: {more} modes, the most the model takes")
+        bound = _bound_of(plan, t, tip, result) if settings.truncation_bound else math.inf
+        limit = min(threshold, _TRUNCATION_DEFAULT)
+        if bound <= limit:
+            # the tip's error is bounded within the bound: no companion. The outputs beside
+            # the tip converge more slowly in the modes (the bound does not reach them): not
+            # estimated, unless exact (the hub torque of a bare rigid joint is the drive's)
+            exact = ({"hub_torque": 0.0} if system.params.reflected_rotor_inertia == 0.0
+                     and result.hub_torque is not None else None)
+            return CompanionEstimate(
+                bound, None, time.perf_counter() - start,
+                f"bounded: the a-posteriori bound {bound:.3g} <= {limit:g} decides the tip; "
+                f"the {more}-mode companion, which alone estimates the outputs beside it, "
+                f"did not run (set AMMSettings.truncation_bound=False to have them "
+                f"estimated)", outputs=exact)
         runs = {}        # modes -> the companion's CompanionRun (each runs once)
 
         def companion_run(modes: int):

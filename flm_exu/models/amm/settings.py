@@ -108,7 +108,19 @@ class AMMSettings:
         2 modes: the paper case 0.060 (estimate 0.080, passes), a 2 m link 0.21 (0.25, fails:
         its hub angle was 22 % off as a success); 4 modes 8e-4 and 0.055. The default 2
         modes are the paper's: the check says where they stop being enough.
-        ``stats["truncation_error"]`` and ``stats["truncation_time"]`` record it.
+        ``stats["truncation_error"]`` and ``stats["truncation_time"]`` record it. Where
+        ``truncation_bound`` is on and its a-posteriori bound decides, the bound is the
+        estimate and the companion does not run.
+    truncation_bound : bool
+        Decide the truncation check by its a-posteriori bound where that is within the
+        bound (default True; :func:`flm_exu.models.amm.checks.truncation_bound`: a torque
+        drive without feedback, the hub basis, a rigid frictionless joint without bearing
+        damping, a slow spin; the omitted modes' tip share from the closed-form static
+        flexibilities of the beam on its hub, docs/calibration.md): the paper case's bound
+        0.097 (the companion's estimate 0.079, the true error 0.060), at no companion's
+        cost. The bound reaches the tip only: the outputs beside it (``root_strain``,
+        ``tip_acceleration``) then are not vouched for by the truncation check; False runs
+        the companion always, which estimates them too.
     max_form_error : float or None
         Largest estimated tip-deflection error of the model's form, as a fraction of the
         tip's peak, 0 < value ≤ 10; None switches the check off. The AMM's equations are
@@ -144,6 +156,7 @@ class AMMSettings:
     n_stations: int = 21
     max_truncation_error: float | None = 0.1
     max_form_error: float | None = 0.1
+    truncation_bound: bool = True
 
     def __post_init__(self) -> None:
         # the class defaults themselves are valid: the registry builds AMMSettings() for
@@ -190,6 +203,7 @@ class AMMSettings:
         if self.max_form_error is not None:
             setv("max_form_error", real(owner, "max_form_error", self.max_form_error,
                                         low=0.0, low_open=True, high=10.0))
+        setv("truncation_bound", boolean(owner, "truncation_bound", self.truncation_bound))
 
 
 #: (field, default) of AMMSettings: an instance holding exactly these objects needs no checks

@@ -167,6 +167,14 @@ class AMMSystem:
         return max(kappa, 0.0), omega
 
     @cached_property
+    def truncation_statics(self) -> tuple[float, float, float, float, float]:
+        """The retained modes' static sums of the truncation bound
+        (:func:`flm_exu.models.amm.checks._retained_statics`), computed once per system."""
+        from .checks import _retained_statics
+
+        return _retained_statics(self)
+
+    @cached_property
     def _free_hub_eigenvalues(self) -> np.ndarray:
         return self._eigenvalues(False, 0.0)
 
