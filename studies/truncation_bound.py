@@ -59,6 +59,17 @@ def draw(rng: np.random.Generator, paper: LinkParams):
     return p, drive, t_end, settings
 
 
+def _near(rng: np.random.Generator, paper: LinkParams):
+    """The paper link, 0.6-1.6 m, payload 0 or up to 0.1 kg, the paper's bang-bang at
+    0.05-0.4 N m, 2 modes, the defaults' stiffening (off): the truncation near 0.1."""
+    p = dataclasses.replace(paper, length=float(rng.uniform(0.6, 1.6)),
+                            payload_mass=0.0 if rng.random() < 0.5 else
+                            float(rng.uniform(0.0, 0.1)))
+    drive = BangBang(float(rng.uniform(0.05, 0.4)), 0.2, 0.5, 0.8)
+    return p, drive, 1.0, {"n_modes": 2, "geometric_stiffening": False,
+                           "output_step": 1e-3}
+
+
 def relative(tip, reference) -> float:
     return float(np.max(np.abs(tip - reference)) / np.max(np.abs(reference)))
 
@@ -67,9 +78,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", type=int, default=60)
     parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument("--near", action="store_true",
+                        help="the paper link with 2 modes near the check's bound instead")
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     paper = LinkParams.from_preset("paper_table1")
+    if args.near:
+        global draw
+        draw = _near
     bound_of = checks._bound_of
     rows = []
     warnings.simplefilter("ignore")

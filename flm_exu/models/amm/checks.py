@@ -309,6 +309,7 @@ def truncation_bound(system: AMMSystem, grid: tuple, t: np.ndarray, tip: np.ndar
     beta = float(np.trace(system.damping) / np.sum(stiffness)) if np.sum(stiffness) else 0.0
     sigma = min(0.5 * beta * omega_n**2, 1.0 / beta) if beta > 0 else 0.0
     t = np.asarray(t, dtype=float)
+    n_samples = len(t)
     knots = np.asarray(knots, dtype=float)
     u_a, slope = np.asarray(u_a, dtype=float), np.asarray(slope, dtype=float)
     used = int(np.searchsorted(knots, t[-1], side="right"))     # intervals started
@@ -317,20 +318,26 @@ def truncation_bound(system: AMMSystem, grid: tuple, t: np.ndarray, tip: np.ndar
     span = np.diff(knots[:used + 1]) if used < len(knots) else np.diff(knots)[:used]
     ends = u0 + s0 * span
     jumps = np.abs(u0 - np.concatenate(([0.0], ends[:-1])))
+    atom = np.flatnonzero(jumps > 0.0)
+    if not atom.size and not np.any(s0):
+        return math.inf, "no torque"
+    if not np.any(s0):
+        # a torque held between its jumps: |u| is constant and the jumps' decay sum falls
+        # between them, so the largest bound is at a first sample after a jump
+        t = t[np.unique(np.minimum(np.searchsorted(t, k0[atom], side="right"), len(t) - 1))]
     # at each sample the torque from the left (at a knot: before its jump, whose atom is
     # then not yet counted; the omitted modes' coordinates are continuous there)
     index = np.clip(np.searchsorted(k0, t, side="left") - 1, 0, used - 1)
     u_t = np.abs(u0[index] + s0[index] * (t - k0[index]))
     # ∫ ρ(t − s)|du(s)|: the atoms (u(0) and the jumps) decay as ρ of their age; the ramps'
     # |u̇| ds with ρ ≤ 1 (their total variation so far)
-    atom = np.flatnonzero(jumps > 0.0)
     atoms = np.zeros(len(t))
     for chunk in np.array_split(atom, max(1, len(atom) * len(t) // _EXACT_WORK + 1)):
         lag = t[:, None] - k0[None, chunk]
         atoms += np.where(lag > 0.0, _decay_envelope(lag, sigma), 0.0) @ jumps[chunk]
     ramp = np.concatenate(([0.0], np.cumsum(np.abs(s0) * span)))
     ramps = ramp[index] + np.abs(s0[index]) * np.clip(t - k0[index], 0.0, span[index])
-    tip_peak = float(np.max(np.abs(tip[:len(t)])))
+    tip_peak = float(np.max(np.abs(tip[:n_samples])))
     error = ((abs(a_tail) * u_t + s_abs * (atoms + ramps)) * (1.0 + _SPIN_MARGIN * chi)
              + _SPIN_MARGIN * chi * tip_peak / (1.0 - nu))
     worst = float(np.max(error))
