@@ -6,8 +6,9 @@ two costs measured in the same process, interleaved, under the same load. This s
 for the paper case (Table I, ±0.3 N m bang-bang, 1 s, each model at its defaults, warm: numba
 compiled and the CMS basis cached), each model's wall time over the AMM's, each model's cost
 with its validity checks over the same run without them, and the one-off costs (the AMM's
-compilation in a fresh interpreter, the CMS basis build) over the AMM's checked run, together
-with the load average it was measured at.
+compilation in a fresh interpreter, the CMS basis build) over the AMM's checked run, and the
+AMM's checked run with its truncation companion always run (``truncation_bound=False``)
+over its unchecked run, together with the load average it was measured at.
 
     python benchmarks/bench_models.py [--repeats 5]
 """
@@ -48,6 +49,9 @@ def main() -> None:
     for model in ("amm", "cms", "ancf"):
         runs[f"{model} checked"] = (model, None)
         runs[f"{model} unchecked"] = (model, UNCHECKED[model])
+    # the AMM's checks with the truncation companion always run (before its a-posteriori
+    # bound decided the paper case)
+    runs["amm companion"] = ("amm", {"truncation_bound": False})
     with tempfile.TemporaryDirectory() as cache:
         os.environ["FLM_EXU_CACHE"] = cache
         basis = wall(lambda: simulate("cms", p, BangBang(), 1.0))     # builds and caches
@@ -67,6 +71,8 @@ def main() -> None:
     for model in ("amm", "cms", "ancf"):
         checked, unchecked = median[f"{model} checked"], median[f"{model} unchecked"]
         print(f"{model:16s} {checked / base:14.3g} {checked / unchecked:20.3g}")
+    print(f"amm checked with the truncation companion (truncation_bound=False) ÷ unchecked: "
+          f"{median['amm companion'] / median['amm unchecked']:.3g}")
     print(f"one-off costs ÷ amm checked run: AMM compilation (first call in a fresh "
           f"interpreter) {cold / base:.3g}, CMS basis build {basis / base:.3g}")
     print(f"(for scale only, this machine now: amm checked {1e3 * base:.3g} ms)")

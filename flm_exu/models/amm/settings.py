@@ -120,7 +120,8 @@ class AMMSettings:
         0.097 (the companion's estimate 0.079, the true error 0.060), at no companion's
         cost. The bound reaches the tip only: the outputs beside it (``root_strain``,
         ``tip_acceleration``) then are not vouched for by the truncation check; False runs
-        the companion always, which estimates them too.
+        the companion always, which estimates them too. (A single link's check: an arm's
+        runs its companion always.)
     max_form_error : float or None
         Largest estimated tip-deflection error of the model's form, as a fraction of the
         tip's peak, 0 < value ≤ 10; None switches the check off. The AMM's equations are
