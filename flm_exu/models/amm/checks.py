@@ -201,23 +201,6 @@ def _relief_statics(params: LinkParams) -> tuple[float, float, float]:
     return tip, L**3 / (3.0 * EI), work
 
 
-def _retained_statics(system: AMMSystem) -> tuple[float, float, float, float, float]:
-    """(Σ a_k/Ω_k², Σ v_k(L)²/Ω_k², Σ c_k²/Ω_k², Ω₁, Ω_n) [SI] over the run's own flexible modes
-    (its linearised free-hub system's eigenmodes, M-normalised: with the hub basis these are
-    the first n modes of the beam on the hub, exactly)."""
-    from scipy.linalg import eigh
-
-    M, _, K = system.linear_matrices()
-    omega2, V = eigh(K, M)
-    flexible = slice(1, None)                 # the rigid mode first (Ω = 0)
-    c = V[0, flexible]
-    tip = system.tip_value @ V[1:, flexible]
-    w2 = omega2[flexible]
-    return (float(np.sum(tip * c / w2)), float(np.sum(tip * tip / w2)),
-            float(np.sum(c * c / w2)), float(math.sqrt(max(w2[0], 0.0))),
-            float(math.sqrt(max(w2[-1], 0.0))))
-
-
 def _decay_envelope(tau: np.ndarray, sigma: float) -> np.ndarray:
     """(1 + στ) e^(−στ) [-]: a bound on the free response x(τ) of every damped oscillator
     with x(0) = 1, ẋ(0) = 0 whose slowest decay rate is at least σ [1/s] (underdamped:

@@ -3,6 +3,7 @@ built and cached by :func:`build_system`, and the basis a run uses (:func:`resol
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from functools import cached_property, lru_cache
 
@@ -169,9 +170,7 @@ class AMMSystem:
     @cached_property
     def truncation_statics(self) -> tuple[float, float, float, float, float]:
         """The retained modes' static sums of the truncation bound
-        (:func:`flm_exu.models.amm.checks._retained_statics`), computed once per system."""
-        from .checks import _retained_statics
-
+        (:func:`_retained_statics`), computed once per system."""
         return _retained_statics(self)
 
     @cached_property
@@ -349,3 +348,18 @@ def initial_vector(system: AMMSystem, initial) -> tuple[np.ndarray, np.ndarray]:
     friction = (np.array([0.0, 0.0, 1.0]) if rate == 0.0
                 else np.array([0.0, 1.0 if rate > 0 else -1.0, 0.0]))
     return y, friction
+
+
+def _retained_statics(system: AMMSystem) -> tuple[float, float, float, float, float]:
+    """(Σ a_k/Ω_k², Σ v_k(L)²/Ω_k², Σ c_k²/Ω_k², Ω₁, Ω_n) [SI] over the run's own flexible modes
+    (its linearised free-hub system's eigenmodes, M-normalised: with the hub basis these are
+    the first n modes of the beam on the hub, exactly)."""
+    M, _, K = system.linear_matrices()
+    omega2, V = eigh(K, M)
+    flexible = slice(1, None)                 # the rigid mode first (Ω = 0)
+    c = V[0, flexible]
+    tip = system.tip_value @ V[1:, flexible]
+    w2 = omega2[flexible]
+    return (float(np.sum(tip * c / w2)), float(np.sum(tip * tip / w2)),
+            float(np.sum(c * c / w2)), float(math.sqrt(max(w2[0], 0.0))),
+            float(math.sqrt(max(w2[-1], 0.0))))
