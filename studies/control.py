@@ -86,11 +86,12 @@ def _plants(study, coarse: bool, payloads):
     return plants
 
 
-def _bode(plants, payloads, f_range, out):
-    """Two figures: torque -> hub angle, torque -> endpoint, one column per payload."""
+def _bode(plants, payloads, f_range, out, points: int = 1500):
+    """Two figures: torque -> hub angle, torque -> endpoint, one column per payload, on
+    ``points`` log-spaced frequencies."""
     import control as ct
 
-    f = np.logspace(np.log10(f_range[0]), np.log10(f_range[1]), 1500)
+    f = np.logspace(np.log10(f_range[0]), np.log10(f_range[1]), int(points))
     w = 2 * np.pi * f
     names = []
     for k, channel in enumerate(("hub_angle", "endpoint")):
@@ -432,7 +433,7 @@ def report(study, run, out: Path, coarse: bool = False) -> list[str]:
     # 1. linear plants: Bode, pole-zero, RHP zero
     report_step("linear plants of " + ", ".join(MODELS))
     plants = _plants(study, coarse, payloads)
-    written += _bode(plants, payloads, c["bode_range"], out)
+    written += _bode(plants, payloads, c["bode_range"], out, c.get("bode_points", 1500))
     report_step("figure pole_zero, plants.csv")
     name, pz = _pole_zero(plants, payloads, out)
     written.append(name)
