@@ -222,6 +222,25 @@ class ArmResult:
         self.extra = {k: (np.asarray(v)[:n] if np.ndim(v) and np.shape(v)[0] == n_all
                           else v) for k, v in self.extra.items()}
 
+    #: a single link's result's members an arm's has not (yet), and what to use instead
+    _NOT_FOR_ARMS = {
+        "plot": "plot r.t against r.joint_angle[:, i] or r.tip_deflection[i] (matplotlib), "
+                "or r.animate()",
+        "save": "keep the arrays (numpy.savez of r.t, r.joint_angle, ...); an ArmResult is "
+                "not saved to a file yet",
+        "to_dataframe": "build one from r.t and the per-joint arrays (pandas.DataFrame)",
+        "hub_angle": "r.joint_angle[:, 0] (joint 1's angle; joint i: column i - 1)",
+        "hub_rate": "r.joint_rate[:, 0]",
+        "hub_torque": "r.applied_torque[:, 0]",
+    }
+
+    def __getattr__(self, name):
+        # only for names a SimulationResult has: a newcomer's r.plot() said nothing useful
+        if name in ArmResult._NOT_FOR_ARMS:
+            raise AttributeError(f"an ArmResult has no {name!r}: "
+                                 f"{ArmResult._NOT_FOR_ARMS[name]}")
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     def animate(self, path=None, **kwargs):
         """Animate the arm moving in the plane, every link deflected (see
         :func:`flm_exu.figures.animate_arm`): a GIF, MP4 or HTML file at ``path``, else a

@@ -203,3 +203,8 @@ def test_an_unknown_output_name_is_bad_input_listing_the_outputs():
     with pytest.raises(ValueError, match="'hub_angle' is not an output.*joint_angle"):
         a.check("hub_angle")
     assert "not vouched: " in repr(a) and "root_strain" in repr(a)
+    # a single link's members the arm's result has not say what to use instead
+    with pytest.raises(AttributeError, match="r.joint_angle"):
+        a.hub_angle
+    with pytest.raises(AttributeError, match="animate"):
+        a.plot()
