@@ -40,7 +40,7 @@ def full():
 
 
 #: the modules that take longest (wall time: study runs, subprocesses and their sleeps),
-#: collected first: pytest-xdist (pyproject's `-n 2 --dist loadfile`) hands out whole files in
+#: collected first: pytest-xdist (pyproject's `-n 2 --dist loadgroup`, a group per file) hands out whole files in
 #: collection order, so the long ones start at once and the two processes finish together on
 #: the many short ones (alphabetical order ended on test_study.py and test_validation_study.py,
 #: leaving one core idle for their last 20-40 s). Order only: no test depends on another.
@@ -50,6 +50,18 @@ LONGEST_FIRST = ("test_runner_faults.py", "test_study.py", "test_cms.py",
                  "test_companion_checks.py", "test_untrusted_files.py")
 
 
+#: the files that compile the arms' numba kernels (the general arm RK4 alone takes ~30 s to
+#: compile cold): one xdist group, so that one test process compiles them, not both at once
+ARM_FILES = "test_arm"
+
+
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))     # stable
+    # the arm group first: the longest (its kernels' compilation)
+    items.sort(key=lambda item: -1 if item.path.name.startswith(ARM_FILES)
+               else rank.get(item.path.name, len(rank)))     # stable
+    # pyproject's `--dist loadgroup`: a whole file to one process (module fixtures built
+    # once, as `loadfile` did), the arm files together
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group("arm" if name.startswith(ARM_FILES) else name))
