@@ -55,6 +55,7 @@ def test_simulate_unsets_an_optional_parameter_with_none(tmp_path, capsys):
     assert_one_line(code, err, words=["--second-moment", "'none'"])
 
 
+@pytest.mark.slow   # (11 s cold; tests/test_newcomer.py's rerun test runs the same command)
 def test_run_study_amm_only(tmp_path):
     out = run_cli("run", "paper", "--coarse", "--models", "amm", "--quiet", "--jobs", "1",
                   "--out", str(tmp_path / "rep"), "--cache", str(tmp_path / "cache"))
