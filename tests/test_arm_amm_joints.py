@@ -22,20 +22,18 @@ import pytest
 from flm_exu import BangBang, CallableMotion, Feedback, LinkParams, SpinUp, TabulatedTorque, \
     natural_frequencies, \
     simulate
-from flm_exu.arm import ArmParams, rigid_dynamics
+from flm_exu.arm import ArmParams
 from flm_exu.models.amm import arm as amm_arm
 from flm_exu.models.amm.settings import AMMSettings
 from flm_exu.outputs import arm_outputs
+
+from arm_helpers import rigid_joint_torques, stiff, stiff_arm
 
 LINK = LinkParams.from_preset("paper_table1")
 I_R, G = 2e-6, 10.0
 #: the checks off where a test compares two code paths or holds a closed form (not the
 #: model against the beam)
 UNCHECKED = dict(max_truncation_error=None, max_stiffening_error=None, max_form_error=None)
-
-
-def stiff(link: LinkParams, factor: float = 1e4, **change) -> LinkParams:
-    return link.replace(youngs_modulus=link.youngs_modulus * factor, **change)
 
 
 def held_base_arm(**joint2) -> ArmParams:
@@ -254,34 +252,20 @@ def test_the_arms_prescribed_joint_is_the_single_links_prescribed_hub():
 
 
 # ------------------------------------------------------------------ (e) prescribed joints
-def _stiff_arm(gravity):
-    """tests/test_arm_prescribed.py's stiff arm (E x 1e4, ζ₁ = 0.5)."""
-    s1 = stiff(LINK, damping_ratio=0.5).replace(length=0.6, payload_mass=0.2,
-                                                payload_inertia=1e-4, payload_offset=0.02)
-    s2 = stiff(LINK, damping_ratio=0.5).replace(length=0.5, payload_mass=0.05,
-                                                rotor_inertia=2e-6, gear_ratio=10.0,
-                                                hub_inertia=1e-4)
-    return ArmParams(segments=(s1, s2), gravity=gravity, joint_angles=(0.3, -0.5))
 
 
 @pytest.mark.parametrize("gravity, start", [
     (None, 0.0), pytest.param(9.81, 0.3, marks=pytest.mark.slow)])   # (~3 s each)
 def test_prescribed_stiff_arm_takes_the_rigid_inverse_dynamics(gravity, start):
-    arm = _stiff_arm(gravity)
+    arm = stiff_arm(gravity)
     drives = (SpinUp(omega=2.0, t_ramp=0.4), SpinUp(omega=-3.0, t_ramp=0.5))
     r = simulate("amm", arm, drives, 0.55, settings=dict(UNCHECKED, n_modes=2))
     assert r.success, r.message
-    q = np.array(arm.joint_angles) + np.column_stack([d.angle(r.t) for d in drives])
-    qd = np.column_stack([d.rate(r.t) for d in drives])
-    qdd = np.column_stack([d.acceleration(r.t) for d in drives])
+    # the rigid chain's torques for the motions (its rotors bypassed by the ideal drives)
+    q, qd, tau = rigid_joint_torques(arm, drives, r.t)
     # the joints follow their motions to round-off (set at every node from the motion)
     np.testing.assert_allclose(r.joint_angle, q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(r.joint_rate, qd, rtol=0, atol=1e-12)
-    rigid = arm.replace(segments=tuple(s.replace(rotor_inertia=0.0) for s in arm.segments))
-    tau = np.empty_like(q)
-    for k in range(len(r.t)):
-        M, c, g = rigid_dynamics(rigid, q[k], qd[k])
-        tau[k] = M @ qdd[k] + c + g
     peak = np.abs(tau).max(axis=0)
     window = r.t >= start
     error = np.abs(r.applied_torque - tau)[window].max(axis=0)

@@ -19,7 +19,9 @@ import numpy as np
 import pytest
 
 from flm_exu import BangBang, CallableMotion, LinkParams, SpinUp, simulate
-from flm_exu.arm import ArmParams, rigid_dynamics
+from flm_exu.arm import ArmParams
+
+from arm_helpers import rigid_joint_torques, stiff, stiff_arm
 
 LINK = LinkParams.from_preset("paper_table1")
 #: a coarse mesh, 4 modes a link, ν = 0 (the solid a beam) as tests/test_arm_cms.py's
@@ -29,25 +31,9 @@ HOLD = CallableMotion(angle_fn=lambda t: 0.0, rate_fn=lambda t: 0.0,
                       acceleration_fn=lambda t: 0.0, label="hold")
 
 
-def stiff(link: LinkParams, factor: float = 1e4, **change) -> LinkParams:
-    return link.replace(youngs_modulus=link.youngs_modulus * factor, **change)
-
-
-def _stiff_arm(gravity):
-    # tests/test_arm_prescribed.py's stiff arm without the housing's offset: E x 1e4 and a
-    # heavily damped structure (zeta_1 = 0.5), so that under gravity the links' sag
-    # transient from t = 0 has decayed by t = 0.3 s
-    s1 = stiff(LINK, damping_ratio=0.5).replace(length=0.6, payload_mass=0.2,
-                                                payload_inertia=1e-4)
-    s2 = stiff(LINK, damping_ratio=0.5).replace(length=0.5, payload_mass=0.05,
-                                                rotor_inertia=2e-6, gear_ratio=10.0,
-                                                hub_inertia=1e-4)
-    return ArmParams(segments=(s1, s2), gravity=gravity, joint_angles=(0.3, -0.5))
-
-
 @pytest.mark.parametrize("gravity, start", [(None, 0.0), (9.81, 0.3)])
 def test_prescribed_stiff_arm_takes_the_rigid_inverse_dynamics(gravity, start):
-    arm = _stiff_arm(gravity)
+    arm = stiff_arm(gravity, offset=0.0)
     drives = (SpinUp(omega=2.0, t_ramp=0.4), SpinUp(omega=-3.0, t_ramp=0.5))
     r = simulate("cms", arm, drives, 0.55,
                  settings=dict(mesh_size=0.06, n_modes=2, max_phase_error=None))
@@ -55,19 +41,12 @@ def test_prescribed_stiff_arm_takes_the_rigid_inverse_dynamics(gravity, start):
     # the settings' rho_inf = 1 is taken as 0.8 under a prescribed joint (at 1 joint 2's
     # torque oscillated at 64 times its peak, the angles exact: measured)
     assert r.stats["spectral_radius"] == 0.8
-    q = np.array(arm.joint_angles) + np.column_stack([d.angle(r.t) for d in drives])
-    qd = np.column_stack([d.rate(r.t) for d in drives])
-    qdd = np.column_stack([d.acceleration(r.t) for d in drives])
+    # the rigid chain's torques for the motions (its rotors bypassed by the ideal drives)
+    q, qd, tau = rigid_joint_torques(arm, drives, r.t)
     # the joints follow their motions: the angles to round-off (the index-3 constraint),
     # the rates to the integrator's (measured 1.7e-6 rad/s of a 3 rad/s peak)
     np.testing.assert_allclose(r.joint_angle, q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(r.joint_rate, qd, rtol=0, atol=1e-5)
-    # the ideal drives bypass the rotors: the rigid chain without them
-    rigid = arm.replace(segments=tuple(s.replace(rotor_inertia=0.0) for s in arm.segments))
-    tau = np.empty_like(q)
-    for k in range(len(r.t)):
-        M, c, g = rigid_dynamics(rigid, q[k], qd[k])
-        tau[k] = M @ qdd[k] + c + g
     peak = np.abs(tau).max(axis=0)
     window = r.t >= start
     error = np.abs(r.applied_torque - tau)[window].max(axis=0)

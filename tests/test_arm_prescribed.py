@@ -17,51 +17,29 @@ import numpy as np
 import pytest
 
 from flm_exu import BangBang, CallableMotion, LinkParams, SpinUp, simulate
-from flm_exu.arm import ArmParams, rigid_dynamics
+from flm_exu.arm import ArmParams
+
+from arm_helpers import rigid_joint_torques, stiff, stiff_arm
 
 LINK = LinkParams.from_preset("paper_table1")
-
-
-def stiff(link: LinkParams, factor: float = 1e4, **change) -> LinkParams:
-    return link.replace(youngs_modulus=link.youngs_modulus * factor, **change)
-
 
 HOLD = CallableMotion(angle_fn=lambda t: 0.0, rate_fn=lambda t: 0.0,
                       acceleration_fn=lambda t: 0.0, label="hold")
 
 
-def _stiff_arm(gravity):
-    # E x 1e4 and a heavily damped structure (zeta_1 = 0.5): the links start undeformed, so
-    # under gravity they sag from t = 0 and the joint torques rise from 0 to g(q) through a
-    # transient of the links' own (decayed below 1e-4 of the peaks by t = 0.3 s, measured)
-    s1 = stiff(LINK, damping_ratio=0.5).replace(length=0.6, payload_mass=0.2,
-                                                payload_inertia=1e-4, payload_offset=0.02)
-    s2 = stiff(LINK, damping_ratio=0.5).replace(length=0.5, payload_mass=0.05,
-                                                rotor_inertia=2e-6, gear_ratio=10.0,
-                                                hub_inertia=1e-4)
-    return ArmParams(segments=(s1, s2), gravity=gravity, joint_angles=(0.3, -0.5))
-
-
 @pytest.mark.parametrize("gravity, start", [(None, 0.0), (9.81, 0.3)])
 def test_prescribed_stiff_arm_takes_the_rigid_inverse_dynamics(gravity, start):
-    arm = _stiff_arm(gravity)
+    arm = stiff_arm(gravity)
     drives = (SpinUp(omega=2.0, t_ramp=0.4), SpinUp(omega=-3.0, t_ramp=0.5))
     r = simulate("ancf", arm, drives, 0.55,
                  settings=dict(dt=2.5e-4, n_elements=4, max_step_fraction=None))
     assert r.success, r.message
-    q = np.array(arm.joint_angles) + np.column_stack([d.angle(r.t) for d in drives])
-    qd = np.column_stack([d.rate(r.t) for d in drives])
-    qdd = np.column_stack([d.acceleration(r.t) for d in drives])
+    # the rigid chain's torques for the motions (its rotors bypassed by the ideal drives)
+    q, qd, tau = rigid_joint_torques(arm, drives, r.t)
     # the joints follow their motions: the angles to round-off (the index-3 constraint),
     # the rates to the integrator's (measured 4.2e-7 rad/s of a 3 rad/s peak)
     np.testing.assert_allclose(r.joint_angle, q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(r.joint_rate, qd, rtol=0, atol=1e-6)
-    # the ideal drives bypass the rotors: the rigid chain without them
-    rigid = arm.replace(segments=tuple(s.replace(rotor_inertia=0.0) for s in arm.segments))
-    tau = np.empty_like(q)
-    for k in range(len(r.t)):
-        M, c, g = rigid_dynamics(rigid, q[k], qd[k])
-        tau[k] = M @ qdd[k] + c + g
     peak = np.abs(tau).max(axis=0)
     window = r.t >= start
     error = np.abs(r.applied_torque - tau)[window].max(axis=0)
