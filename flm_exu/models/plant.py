@@ -328,3 +328,17 @@ def rigid_modes_first(mass, damping, stiffness, input, outputs: dict, n_rigid: i
     coordinates = tuple(f"rigid_{i + 1}" for i in range(n_rigid)) + tuple(
         f"{names_prefix}_{i + 1}" for i in range(len(rest)))
     return M2, C2, K2, T.T @ np.asarray(input, float), rows, coordinates
+
+
+def refuse_sag(owner: str, setting: str, max_deflection: float | None, sags, segments,
+               why: str) -> None:
+    """Refuse an arm's equilibrium whose link i sags beyond ``max_deflection`` Lᵢ (the
+    model's deflection range), naming the link, the setting (``"CMSSettings.max_deflection"``)
+    and ``why`` (the model's reason and what to use instead). None: no bound."""
+    if max_deflection is None:
+        return
+    for i, (sag, s) in enumerate(zip(np.abs(np.asarray(sags, dtype=float)), segments)):
+        if sag > max_deflection * s.length:
+            raise ValueError(f"{owner}: link {i + 1} sags {sag:.3g} m under gravity, beyond "
+                             f"{setting} = {max_deflection:g} of its length {s.length:g} m "
+                             f"{why}")

@@ -32,7 +32,7 @@ import numpy as np
 from ...arm import ArmParams
 from ...outputs import arm_outputs
 from ...results import default_stations
-from ..plant import ArmEquilibrium, ArmPlant
+from ..plant import ArmEquilibrium, ArmPlant, refuse_sag
 from .arm import ArmSystem, build_arm_system, measurement_rows
 from .arm_kernels import _arm_rows
 from .settings import AMMSettings
@@ -264,14 +264,9 @@ def _check_sag(arm: ArmParams, settings: AMMSettings, equilibrium: ArmEquilibriu
         return
     sags = np.abs(np.asarray(equilibrium.tip_deflection, dtype=float))
     lengths = np.array([s.length for s in arm.segments])
-    if settings.max_deflection is not None:
-        for i, (sag, length) in enumerate(zip(sags, lengths)):
-            if sag > settings.max_deflection * length:
-                raise ValueError(
-                    f"{_OWNER}: link {i + 1} sags {sag:.3g} m under gravity, beyond "
-                    f"AMMSettings.max_deflection = {settings.max_deflection:g} of its length "
-                    f"{length:g} m; use the 'ancf' model (geometrically exact) or stiffer "
-                    f"links")
+    refuse_sag(_OWNER, "AMMSettings.max_deflection", settings.max_deflection, sags,
+               arm.segments, "(the model's deflection range); use the 'ancf' model "
+               "(geometrically exact) or stiffer links")
     psi = float(np.max(sags / lengths))
     estimate = _FORM_SAG * psi**2
     if settings.max_form_error is not None and estimate > settings.max_form_error:

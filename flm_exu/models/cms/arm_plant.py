@@ -46,7 +46,7 @@ import numpy as np
 
 from ...arm import ArmParams
 from ...outputs import arm_outputs, parse_arm_output
-from ..plant import ArmEquilibrium, ArmPlant, rigid_modes_first
+from ..plant import ArmEquilibrium, ArmPlant, refuse_sag, rigid_modes_first
 from .settings import CMSSettings, check_mesh_size
 
 __all__ = ["linear_arm_plant", "arm_equilibrium"]
@@ -154,15 +154,10 @@ def _loaded(arm: ArmParams, settings: CMSSettings):
     names = arm_outputs(n, ("tip_deflection", "root_strain"))
     values, _ = ex.output_rows(model.mbs, arm_reader(model, arm, names, settings), names,
                                state.coordinates, step=None)
-    if settings.max_deflection is not None:
-        for i, s in enumerate(arm.segments):
-            sag = abs(values[f"tip_deflection_{i + 1}"])
-            if sag > settings.max_deflection * s.length:
-                raise ValueError(
-                    f"{_OWNER}: link {i + 1} sags {sag:.3g} m under gravity, beyond "
-                    f"CMSSettings.max_deflection = {settings.max_deflection:g} of its length "
-                    f"{s.length:g} m (the reduced body is linear in its deformation); use "
-                    f"the 'ancf' model (geometrically exact) or stiffer links")
+    refuse_sag(_OWNER, "CMSSettings.max_deflection", settings.max_deflection,
+               [values[f"tip_deflection_{i + 1}"] for i in range(n)], arm.segments,
+               "(the reduced body is linear in its deformation); use the 'ancf' model "
+               "(geometrically exact) or stiffer links")
     return model, B, outputs, state, _report(model, arm, settings, state, values)
 
 
