@@ -261,6 +261,19 @@ def test_exudyn_models_loop(table1):
 
 
 # ------------------------------------------------------- the mode solve's one-point polish
+def _random_problem(rng, i: int) -> BeamProblem:
+    """A random beam with a tip body, by turns clamped, on a free hub, on a sprung joint."""
+    common = dict(length=rng.uniform(0.3, 2.0), bending_stiffness=rng.uniform(0.5, 5.0),
+                  mass_per_length=rng.uniform(0.05, 0.5), tip_mass=rng.uniform(0, 1),
+                  tip_inertia=rng.uniform(0, 1e-3), tip_offset=rng.uniform(0, 0.1))
+    if i % 3 == 0:
+        return BeamProblem(root="clamped", **common)
+    if i % 3 == 1:
+        return BeamProblem(hub_inertia=rng.uniform(1e-4, 0.1), **common)
+    return BeamProblem(hub_inertia=rng.uniform(1e-4, 0.1), joint_stiffness=rng.uniform(1, 500),
+                       rotor_inertia=rng.uniform(1e-5, 1e-2), **common)
+
+
 def test_point_determinant_is_the_array_one():
     """Brent's polish evaluates the frequency determinant at one point with
     beam_modes._point_determinant (and the mode's coefficients come from _point_matrix),
@@ -269,17 +282,7 @@ def test_point_determinant_is_the_array_one():
     (clamped, free hub, joint spring), offset payloads, lam from 0.01 to 40."""
     rng = np.random.default_rng(7)
     for i in range(30):
-        common = dict(length=rng.uniform(0.3, 2.0), bending_stiffness=rng.uniform(0.5, 5.0),
-                      mass_per_length=rng.uniform(0.05, 0.5), tip_mass=rng.uniform(0, 1),
-                      tip_inertia=rng.uniform(0, 1e-3), tip_offset=rng.uniform(0, 0.1))
-        if i % 3 == 0:
-            problem = BeamProblem(root="clamped", **common)
-        elif i % 3 == 1:
-            problem = BeamProblem(hub_inertia=rng.uniform(1e-4, 0.1), **common)
-        else:
-            problem = BeamProblem(hub_inertia=rng.uniform(1e-4, 0.1),
-                                  joint_stiffness=rng.uniform(1, 500),
-                                  rotor_inertia=rng.uniform(1e-5, 1e-2), **common)
+        problem = _random_problem(rng, i)
         for lam in np.concatenate([rng.uniform(0.01, 3, 20), rng.uniform(3, 40, 40)]):
             matrix = _boundary_matrix(problem, np.float64(lam))
             assert np.array_equal(_point_matrix(problem, np.float64(lam)), matrix)
@@ -294,17 +297,7 @@ def test_presolved_roots_are_the_solved_ones():
     rng = np.random.default_rng(3)
     pairs = []
     for i in range(24):
-        common = dict(length=rng.uniform(0.3, 2.0), bending_stiffness=rng.uniform(0.5, 5.0),
-                      mass_per_length=rng.uniform(0.05, 0.5), tip_mass=rng.uniform(0, 1),
-                      tip_inertia=rng.uniform(0, 1e-3), tip_offset=rng.uniform(0, 0.1))
-        if i % 3 == 0:
-            problem = BeamProblem(root="clamped", **common)
-        elif i % 3 == 1:
-            problem = BeamProblem(hub_inertia=rng.uniform(1e-4, 0.1), **common)
-        else:
-            problem = BeamProblem(hub_inertia=rng.uniform(1e-4, 0.1),
-                                  joint_stiffness=rng.uniform(1, 500),
-                                  rotor_inertia=rng.uniform(1e-5, 1e-2), **common)
+        problem = _random_problem(rng, i)
         pairs.append((problem, 1 + i % 8))
     alone = [beam_modes._roots(problem, n) for problem, n in pairs]
     added = beam_modes.presolve_roots(pairs)
