@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import flm_exu
-from flm_exu import (BangBang, CaseFailure, LinkParams, TabulatedTorque, TorqueDrive,
+from flm_exu import (BangBang, CaseFailure, TabulatedTorque, TorqueDrive,
                      ValidityWarning, simulate, simulate_many)
 from flm_exu.models import beam_modes
 from flm_exu.models.amm import many as amm_many
