@@ -27,28 +27,13 @@ from flm_exu.models.amm import arm as amm_arm
 from flm_exu.models.amm.settings import AMMSettings
 from flm_exu.outputs import arm_outputs
 
-from arm_helpers import rigid_joint_torques, stiff, stiff_arm
+from arm_helpers import (G, I_R, held_base_arm, link_inertia, rigid_joint_torques, ring_frequency,
+                         stiff, stiff_arm)
 
 LINK = LinkParams.from_preset("paper_table1")
-I_R, G = 2e-6, 10.0
 #: the checks off where a test compares two code paths or holds a closed form (not the
 #: model against the beam)
 UNCHECKED = dict(max_truncation_error=None, max_stiffening_error=None, max_form_error=None)
-
-
-def held_base_arm(**joint2) -> ArmParams:
-    """tests/test_arm_joints.py's arm: joint 1 held by a hub of 1e3 kg m²; link 2 stiff
-    (E x 1e4), 0.3 m with a 0.05 kg tip mass, joint 2 a rotor geared 10:1 on link 1's
-    housing."""
-    s1 = stiff(LINK.replace(length=0.4, payload_mass=0.2, payload_inertia=1e-4,
-                            hub_inertia=1e3, damping_ratio=0.0))
-    s2 = stiff(LINK.replace(length=0.3, payload_mass=0.05, rotor_inertia=I_R, gear_ratio=G,
-                            hub_inertia=1e-4, damping_ratio=0.0, **joint2))
-    return ArmParams(segments=(s1, s2), joint_angles=(0.0, 0.4))
-
-
-def link_inertia(s: LinkParams) -> float:
-    return s.hub_inertia + s.mass_per_length * s.length ** 3 / 3 + s.payload_mass * s.length ** 2
 
 
 def energy_arm(spring=2.0, friction1=0.03, gravity=9.81) -> ArmParams:
@@ -79,16 +64,7 @@ def test_joint_2_spring_oscillates_at_two_inertias_on_a_spring():
     t = r.t[r.t > 0.01]
     rate = r.joint_rate[r.t > 0.01, 1]
 
-    def residual(w):
-        basis = np.column_stack([np.ones_like(t), t, np.sin(w * t), np.cos(w * t)])
-        coef = np.linalg.lstsq(basis, rate, rcond=None)[0]
-        return float(np.sum((basis @ coef - rate) ** 2))
-
-    grid = np.linspace(0.8 * exact, 1.2 * exact, 401)
-    w = grid[int(np.argmin([residual(v) for v in grid]))]
-    for span in (1e-3, 1e-5):
-        fine = np.linspace(w * (1 - span), w * (1 + span), 201)
-        w = fine[int(np.argmin([residual(v) for v in fine]))]
+    w = ring_frequency(t, rate, exact)
     assert abs(w / exact - 1.0) < 5e-4, (w, exact)
     assert np.abs(r.joint_angle[:, 0]).max() < 1e-6                # held
     # the rotor is its own coordinate, the spring's potential in the record (measured
