@@ -227,6 +227,12 @@ class ArmPlant:
     coordinates : tuple of str
     model, notes : str
     equilibrium : ArmEquilibrium
+    mass_normalised : bool
+        Whether the first-order form is on mass-normalised coordinates x = Lᵀq (M = L Lᵀ):
+        the Exudyn arms set it (their FE coordinates' M spans many decades: eigenvalues of
+        the form on q, with M⁻¹K, lost the slow poles under gravity at fine meshes, an ANCF
+        arm's pendulum pole 0.134 Hz → 0.043 Hz at 32 elements, while the generalised
+        problem (K, M) held it at every mesh); the ``amm`` arm keeps its physical q.
     """
 
     mass: np.ndarray
@@ -238,15 +244,7 @@ class ArmPlant:
     model: str
     notes: str = ""
     equilibrium: Any = None
-
-    @property
-    def mass_normalised(self) -> bool:
-        """Whether the first-order form is on mass-normalised coordinates x = Lᵀq (M = L Lᵀ):
-        the Exudyn arms' (their FE coordinates' M spans many decades: eigenvalues of the
-        form on q, with M⁻¹K, lost the slow poles under gravity at fine meshes, an ANCF
-        arm's pendulum pole 0.134 Hz → 0.043 Hz at 32 elements, while the generalised
-        problem (K, M) held it at every mesh); the ``amm`` arm keeps its physical q."""
-        return self.model != "amm"
+    mass_normalised: bool = False
 
     def state_names(self) -> list:
         """The first-order form's state names: the coordinates and their ``_dot``, or, on

@@ -179,7 +179,7 @@ def linear_arm_plant(arm: ArmParams, settings: ANCFSettings) -> ArmPlant:
     Mr, Cr, Kr, Br, rows, coordinates = rigid_modes_first(
         project(M), project(C), project(K), T.T @ B, rows, free)
     return ArmPlant(mass=Mr, damping=Cr, stiffness=Kr, input=Br, outputs=rows,
-                    coordinates=coordinates, model="ancf",
+                    coordinates=coordinates, model="ancf", mass_normalised=True,
                     notes=f"ancf arm, {settings.n_elements} elements per link, Exudyn's "
                           f"linearisation about {about}, friction left out",
                     equilibrium=equilibrium)

@@ -235,7 +235,7 @@ def linear_arm_plant(arm: ArmParams, settings: CMSSettings) -> ArmPlant:
     Mr, Cr, Kr, Br, rows, coordinates = rigid_modes_first(
         project(M), project(C), project(K), T.T @ B, rows, free)
     return ArmPlant(mass=Mr, damping=Cr, stiffness=Kr, input=Br, outputs=rows,
-                    coordinates=coordinates, model="cms",
+                    coordinates=coordinates, model="cms", mass_normalised=True,
                     notes=f"cms arm, {settings.n_modes} Craig-Bampton modes per link, "
                           f"Exudyn's linearisation about {about}, friction left out",
                     equilibrium=equilibrium)
