@@ -979,7 +979,7 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
             # tip (the adversarial tester's sprung, geared arm: its tips within 0.07 at 4
             # modes, joint_rate_2 0.19 of its peak off)
             joints = getattr(companion_tips, "joints", None)
-            if joints is not None and one.relative_error == one.relative_error:
+            if joints is not None and not math.isnan(one.relative_error):
                 tips(rows)
                 for output, mine, theirs in _joint_histories(result, joints, i, rows):
                     other = companion_estimate(
