@@ -347,4 +347,5 @@ def worst_link_estimate(found: list, start: float, stats: dict, name: str,
         error = math.nan if len(finite) < len(values) else max(values)
     stats[f"{name}_worst_link"] = link + 1
     return CompanionEstimate(error, first, time.perf_counter() - start,
-                             notes[0] if notes else "", min(untils) if untils else None)
+                             notes[0] if notes else "", min(untils) if untils else None,
+                             decided_by=dict(found)[link].decided_by)

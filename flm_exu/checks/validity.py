@@ -70,6 +70,10 @@ class CompanionEstimate(NamedTuple):
         ``tip_acceleration``, ``hub_torque``): output name -> factor · max |y − y_c| / max
         |y_c| over the compared times [-]; None when the companion gives only the tip (then
         the check vouches for none of them, unless ``note`` is a deliberate skip).
+    decided_by : str or None
+        The output whose estimate this is, where a check compares more than the tip and
+        another output decided (the ``amm`` arm's ``joint_rate_2``); None: the tip
+        deflection. The failure's message names it.
     """
 
     relative_error: float
@@ -78,6 +82,7 @@ class CompanionEstimate(NamedTuple):
     note: str = ""
     valid_until: float | None = None
     outputs: dict | None = None
+    decided_by: str | None = None
 
     @property
     def available(self) -> bool:
@@ -464,11 +469,6 @@ def finalize_arm(result, limits: ValidityLimits):
         stats.update(more)
         worst = result.stats.get(f"{check.name}_worst_link")
         if k is not None:
-            # the output that decided, where the estimate compares joints too (the amm arm)
-            output = result.stats.get(f"{check.name}_output_{worst}")
-            if output and not output.startswith("tip_deflection") \
-                    and text.startswith("tip deflection"):
-                text = output + text[len("tip deflection"):]
             if worst is not None:
                 text = f"link {worst}: {text}"
             events.append((k, text, check.name))
@@ -708,7 +708,7 @@ def _companion_check(t: np.ndarray, tip: np.ndarray, found, bound: float, name: 
         # diverging in a spin-up gave "off by up to 7.37e+48 of its peak")
         size = (f"off by up to {error:.3g} of its peak" if error <= 10.0 else
                 "off by more than 10 times its peak (the two runs part ways)")
-        text = (f"tip deflection {size} {beyond} = {bound:g} from t = "
+        text = (f"{found.decided_by or 'tip deflection'} {size} {beyond} = {bound:g} from t = "
                 f"{t[min(k, len(t) - 1)]:.6g} s on (valid until t = "
                 f"{t[max(k - 1, 0)]:.6g} s); {advice}")
         return k, text, stats, found

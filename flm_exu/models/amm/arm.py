@@ -987,7 +987,7 @@ def _per_link_estimate(plan: AMMArmPlan, name: str, label: str, factor: float,
                         lambda theirs=theirs: CompanionRun(tip=theirs), label,
                         factor=factor, start=start)
                     if _decides_before(other, one):
-                        one, what = other, output
+                        one, what = other._replace(decided_by=output), output
             result.stats[f"{name}_output_{i + 1}"] = what
             found.append((i, one))
             errors.append(one.relative_error)
